@@ -1,0 +1,16 @@
+"""fem-torus: finite inflation of a hyperelastic toroidal membrane on a cylindrical rim.
+
+Two independent solvers of the same model (see ``README.md`` and the module docs):
+
+* :mod:`fem_torus.fe` -- axisymmetric membrane finite elements with arc-length continuation;
+* :mod:`shooting_ref` -- the shooting method of Tamadapu & DasGupta (2014), the reference.
+
+Heavy modules are imported on first use, so ``import fem_torus`` is cheap.
+"""
+
+from .errors import InputError, MeshError, SceneError
+from .scene import Scene, load_scene
+
+__version__ = "0.1.0"
+
+__all__ = ["Scene", "load_scene", "InputError", "SceneError", "MeshError", "__version__"]

@@ -1,0 +1,157 @@
+"""Writing a path to disk as it is traced: ``path.csv``, ``events.csv``, ``states.npz``, ``scene.toml``.
+
+Both solvers hand their results to :class:`PathWriter` through the same small protocol, so the
+files are the same whichever solver made them (``interfaces`` names the columns):
+
+* a **state** has ``step`` (int), ``P`` (float), ``requested`` (bool), ``row()`` -> dict with at
+  least :data:`PATH_COLUMNS` (extra columns are kept, after the required ones) and
+  ``fields()`` -> dict of 1-D arrays on the state's meridian points, at least
+  :data:`FIELD_NAMES` (``theta`` first);
+* an **event** is a dict with the keys :data:`EVENT_COLUMNS`.
+
+Each row is flushed as soon as it is written, so a run that is killed leaves a valid CSV with
+every state it had converged; ``states.npz`` is replaced atomically.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+
+log = logging.getLogger(__name__)
+
+__all__ = ["PATH_COLUMNS", "EVENT_COLUMNS", "FIELD_NAMES", "PathWriter", "prepare_out_dir"]
+
+PATH_COLUMNS = [
+    "step", "P", "rho0", "rho_pi", "eta_max",
+    "l1_0", "l2_0", "l1_pi", "l2_pi",
+    "T1_0", "T2_0", "T1_pi", "T2_pi",
+    "T1_min", "T2_min", "l2_min",
+    "contact_angle", "contact_length", "requested",
+]  # fmt: skip
+EVENT_COLUMNS = ["kind", "P", "rho0", "theta", "detail"]
+FIELD_NAMES = ["theta", "rho", "eta", "lam1", "lam2", "T1", "T2", "sigma_n"]
+
+
+def prepare_out_dir(out_dir: str | Path) -> Path:
+    """Create ``out_dir`` (and parents) and check that it is writable, or raise InputError."""
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise InputError(f"--out: cannot write to {out} ({exc.strerror or exc})") from None
+    return out
+
+
+def _fmt(value) -> str:
+    if isinstance(value, bool | np.bool_):
+        return str(int(value))
+    if isinstance(value, int | np.integer):
+        return str(int(value))
+    if isinstance(value, float | np.floating):
+        value = float(value)
+        if not math.isfinite(value):
+            raise ValueError(f"non-finite value {value!r} in a converged state")
+        return repr(value)
+    return str(value)
+
+
+class PathWriter:
+    """Write a path's files into ``out_dir`` while the path is traced.
+
+    Parameters
+    ----------
+    out_dir : path-like
+        Output folder (created).
+    scene : Scene
+        The resolved scene; written as ``scene.toml``.
+    save : {"requested", "all"}
+        Which states go into ``states.npz``.
+    """
+
+    def __init__(self, out_dir, scene, save: str = "requested"):
+        from .scene import scene_to_toml
+
+        self.out = prepare_out_dir(out_dir)
+        (self.out / "scene.toml").write_text(scene_to_toml(scene), encoding="utf-8")
+        self.save = save
+        self._columns: list[str] | None = None
+        self._path_file = open(self.out / "path.csv", "w", newline="", encoding="utf-8")
+        self._events_file = open(self.out / "events.csv", "w", newline="", encoding="utf-8")
+        self._events = csv.writer(self._events_file, lineterminator="\n")
+        self._events.writerow(EVENT_COLUMNS)
+        self._events_file.flush()
+        self._saved: list[dict] = []
+        self._saved_steps: list[int] = []
+        self._saved_P: list[float] = []
+
+    # -- states -------------------------------------------------------------------------------
+    def add_state(self, state) -> None:
+        """Append one converged state to ``path.csv`` (and to ``states.npz`` if it is saved)."""
+        row = state.row()
+        missing = [c for c in PATH_COLUMNS if c not in row]
+        if missing:
+            raise KeyError(f"state row lacks required columns {missing}")
+        if self._columns is None:
+            self._columns = PATH_COLUMNS + [c for c in row if c not in PATH_COLUMNS]
+            self._path_file.write(",".join(self._columns) + "\n")
+        line = ",".join(_fmt(row.get(c, "")) for c in self._columns)
+        self._path_file.write(line + "\n")
+        self._path_file.flush()
+        if self.save == "all" or bool(state.requested):
+            self._saved.append({k: np.asarray(v, dtype=float) for k, v in state.fields().items()})
+            self._saved_steps.append(int(state.step))
+            self._saved_P.append(float(state.P))
+            self._write_states()
+
+    def add_event(self, event: dict) -> None:
+        """Append one event (a dict with :data:`EVENT_COLUMNS`) to ``events.csv``."""
+        self._events.writerow([_fmt(event.get(c, "")) if event.get(c) is not None else ""
+                               for c in EVENT_COLUMNS])
+        self._events_file.flush()
+
+    def _write_states(self) -> None:
+        arrays: dict[str, np.ndarray] = {
+            "step": np.asarray(self._saved_steps, dtype=int),
+            "P": np.asarray(self._saved_P, dtype=float),
+        }
+        names = list(self._saved[0])
+        for name in names:
+            stacked = [s[name] for s in self._saved]
+            if name == "theta" and all(np.array_equal(stacked[0], t) for t in stacked):
+                arrays["theta"] = stacked[0]
+                continue
+            if len({a.shape for a in stacked}) == 1:
+                arrays[name] = np.stack(stacked)
+            else:  # ragged (e.g. different point counts): one array per state
+                for step, a in zip(self._saved_steps, stacked, strict=True):
+                    arrays[f"{name}_{step}"] = a
+        tmp = self.out / "states.tmp.npz"
+        np.savez_compressed(tmp, **arrays)
+        os.replace(tmp, self.out / "states.npz")
+
+    def close(self) -> None:
+        """Close the CSV files (writing an empty ``states.npz`` if no state was saved)."""
+        if not self._saved:
+            np.savez_compressed(self.out / "states.npz", step=np.zeros(0, int), P=np.zeros(0))
+        if self._columns is None:
+            self._path_file.write(",".join(PATH_COLUMNS) + "\n")
+        self._path_file.close()
+        self._events_file.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False

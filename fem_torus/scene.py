@@ -1,0 +1,468 @@
+"""Scene files: one problem description, read from TOML, validated, with defaults.
+
+A scene names only what it needs; every other key takes the default documented here
+(``fem-torus scenes --keys`` prints them). Unknown keys, wrong types and out-of-range values
+raise :class:`~fem_torus.errors.SceneError` naming the key and what is allowed.
+
+The schema *is* the dataclasses below: each field's ``metadata`` carries its check, its allowed
+values and a one-line description, so adding a key means adding one field.
+
+Examples
+--------
+>>> from fem_torus.scene import load_scene
+>>> scene = load_scene("paper-compliant-k20-C0.3", overrides=["rim.k=2500"])
+>>> scene.rim.k
+2500.0
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, get_args, get_origin
+
+from .errors import SceneError
+
+__all__ = [
+    "Scene",
+    "TorusSpec",
+    "MaterialSpec",
+    "RimSpec",
+    "PathSpec",
+    "OutputSpec",
+    "FESpec",
+    "ShootingSpec",
+    "load_scene",
+    "scene_from_dict",
+    "scene_to_dict",
+    "scene_to_toml",
+    "bundled_scenes",
+    "apply_overrides",
+    "describe_keys",
+]
+
+_REQUIRED = object()
+
+
+def _key(default=_REQUIRED, doc="", *, check=None, choices=None):
+    """Declare one scene key: its default, a one-line description, a check and allowed values."""
+    meta = {"doc": doc, "check": check, "choices": choices, "required": default is _REQUIRED}
+    if isinstance(default, list):
+        return field(default_factory=lambda d=default: list(d), metadata=meta)
+    return field(default=None if default is _REQUIRED else default, metadata=meta)
+
+
+def _positive(x):
+    return None if x > 0 else "must be > 0"
+
+
+def _nonnegative(x):
+    return None if x >= 0 else "must be >= 0"
+
+
+def _open_unit(x):
+    return None if 0 < x < 1 else "must be in the open interval (0, 1)"
+
+
+def _at_least(n):
+    def check(x):
+        return None if x >= n else f"must be >= {n}"
+
+    return check
+
+
+def _all_positive(xs):
+    return None if all(x > 0 for x in xs) else "all values must be > 0"
+
+
+@dataclass(frozen=True)
+class TorusSpec:
+    """Undeformed torus: circular cross-section of radius ``r`` (ring radius = 1)."""
+
+    r: float = _key(0.5, "sectional radius / ring radius, 0 < r < 1", check=_open_unit)
+
+
+@dataclass(frozen=True)
+class MaterialSpec:
+    """Mooney-Rivlin membrane, W = (I1 - 3) + C2 (I2 - 3) with C1 = 1."""
+
+    model: str = _key("mooney-rivlin", "constitutive model", choices=("mooney-rivlin",))
+    C2: float = _key(0.3, "C2/C1 >= 0 (0 is neo-Hookean)", check=_nonnegative)
+
+
+@dataclass(frozen=True)
+class RimSpec:
+    """Cylindrical rim of radius 1 - r at the inner equator; omit the table for free inflation."""
+
+    kind: str = _key(doc="rim model", choices=("compliant", "rigid"))
+    k: float | None = _key(None, "distributed rim stiffness (compliant only), > 0", check=_positive)
+
+
+@dataclass(frozen=True)
+class PathSpec:
+    """Where the inflation path ends (at least one of ``P_max``, ``rho0_max``)."""
+
+    P_max: float | None = _key(None, "end the path when P reaches this pressure", check=_positive)
+    rho0_max: float | None = _key(None, "end the path when rho(0) reaches this radius", check=_positive)
+    stop_at_wrinkling: bool = _key(False, "end the path at the impending-wrinkling state")
+    max_steps: int = _key(2000, "largest number of continuation steps", check=_at_least(1))
+
+
+@dataclass(frozen=True)
+class OutputSpec:
+    """Which states are landed on exactly and what is written."""
+
+    at_P: list[float] = _key([], "pressures to land on (first crossing)", check=_all_positive)
+    at_rho0: list[float] = _key([], "outer-equator radii rho(0) to land on", check=_all_positive)
+    states: str = _key("requested", "states saved in states.npz", choices=("requested", "all"))
+    vtk: bool = _key(False, "write VTK files for the requested states and the path")
+    vtk_frames: str = _key("requested", "frames of the VTK time series", choices=("requested", "steps"))
+    vtk_n_phi: int = _key(64, "circumferential divisions of the revolved surface", check=_at_least(8))
+
+
+@dataclass(frozen=True)
+class FESpec:
+    """Finite-element discretisation and path-following controls (read by the FE solver only)."""
+
+    order: int = _key(2, "Lagrange element order", choices=(1, 2, 3))
+    elements: int = _key(128, "elements of the uniform meridian mesh", check=_at_least(2))
+    mesh: str | None = _key(None, "bundled mesh name (meshes/) or a meshio-readable file")
+    tol: float = _key(1e-10, "Newton tolerance on the scaled residual and increment", check=_positive)
+    max_iter: int = _key(30, "Newton iterations per step", check=_at_least(1))
+
+
+@dataclass(frozen=True)
+class ShootingSpec:
+    """Shooting reference controls (read by the shooting solver only)."""
+
+    method: str = _key("newton", "search for the shooting unknowns", choices=("newton", "nelder-mead"))
+    rtol: float = _key(1e-12, "relative tolerance of the ODE integrator", check=_positive)
+    atol: float = _key(1e-13, "absolute tolerance of the ODE integrator", check=_positive)
+    e_max: float = _key(1e-10, "largest accepted shooting residual", check=_positive)
+    n_output: int = _key(513, "meridian points per saved state", check=_at_least(3))
+
+
+_TABLES: dict[str, type] = {
+    "torus": TorusSpec,
+    "material": MaterialSpec,
+    "rim": RimSpec,
+    "path": PathSpec,
+    "output": OutputSpec,
+    "fe": FESpec,
+    "shooting": ShootingSpec,
+}
+
+
+@dataclass(frozen=True)
+class Scene:
+    """One problem: torus, material, optional rim, path end, outputs and solver controls.
+
+    ``rim`` is ``None`` for free inflation. Build one with :func:`load_scene` or
+    :func:`scene_from_dict`, never by hand-filled dictionaries, so that it is validated.
+    """
+
+    name: str
+    torus: TorusSpec
+    material: MaterialSpec
+    rim: RimSpec | None
+    path: PathSpec
+    output: OutputSpec
+    fe: FESpec
+    shooting: ShootingSpec
+
+    def replace(self, **changes: Any) -> Scene:
+        """A validated copy with dotted-key changes, e.g. ``scene.replace(**{"rim.k": 100.0})``."""
+        raw = scene_to_dict(self)
+        for dotted, value in changes.items():
+            _set_dotted(raw, dotted, value)
+        return scene_from_dict(raw)
+
+
+# --------------------------------------------------------------------------------------------
+# validation
+# --------------------------------------------------------------------------------------------
+
+
+def _suggest(word: str, allowed) -> str:
+    close = difflib.get_close_matches(word, list(allowed), n=1, cutoff=0.6)
+    hint = f"; did you mean '{close[0]}'?" if close else ""
+    return f"unknown key (allowed: {', '.join(allowed)}){hint}"
+
+
+def _type_name(tp) -> str:
+    args = [a for a in get_args(tp) if a is not type(None)]
+    if get_origin(tp) is list:
+        return f"a list of {_type_name(args[0])}s"
+    if args:
+        return _type_name(args[0])
+    return {float: "number", int: "integer", bool: "boolean", str: "string"}.get(tp, str(tp))
+
+
+def _coerce(key: str, value: Any, tp):
+    """Convert a TOML value to the declared type or raise a SceneError naming ``key``."""
+    args = [a for a in get_args(tp) if a is not type(None)]
+    if get_origin(tp) is list:
+        if not isinstance(value, list):
+            raise SceneError(key, f"must be {_type_name(tp)} (got {value!r})")
+        return [_coerce(f"{key}[{i}]", v, args[0]) for i, v in enumerate(value)]
+    if args:  # Optional[X]
+        tp = args[0]
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise SceneError(key, f"must be a number (got {value!r})")
+        value = float(value)
+        if not math.isfinite(value):
+            raise SceneError(key, f"must be finite (got {value!r})")
+        return value
+    if tp is int:
+        if isinstance(value, float) and value.is_integer():
+            value = int(value)
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise SceneError(key, f"must be an integer (got {value!r})")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise SceneError(key, f"must be true or false (got {value!r})")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise SceneError(key, f"must be a string (got {value!r})")
+        return value
+    raise TypeError(f"unsupported scene type {tp!r}")  # pragma: no cover - schema bug
+
+
+def _build_table(table: str, cls: type, raw: Any):
+    if not isinstance(raw, dict):
+        raise SceneError(table, f"must be a table [{table}] (got {raw!r})")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    types = _resolve_types(cls)
+    values = {}
+    for name, value in raw.items():
+        key = f"{table}.{name}"
+        if name not in fields:
+            raise SceneError(key, _suggest(name, fields))
+        value = _coerce(key, value, types[name])
+        meta = fields[name].metadata
+        if meta["choices"] is not None and value not in meta["choices"]:
+            allowed = ", ".join(repr(c) for c in meta["choices"])
+            raise SceneError(key, f"must be one of {allowed} (got {value!r})")
+        if meta["check"] is not None and value is not None:
+            problem = meta["check"](value)
+            if problem:
+                raise SceneError(key, f"{problem} (got {value!r})")
+        values[name] = value
+    for name, f in fields.items():
+        if f.metadata["required"] and name not in values:
+            raise SceneError(f"{table}.{name}", f"required ({f.metadata['doc']})")
+    return cls(**values)
+
+
+_TYPE_CACHE: dict[type, dict[str, Any]] = {}
+
+
+def _resolve_types(cls: type) -> dict[str, Any]:
+    if cls not in _TYPE_CACHE:
+        import typing
+
+        _TYPE_CACHE[cls] = typing.get_type_hints(cls)
+    return _TYPE_CACHE[cls]
+
+
+def scene_from_dict(raw: dict, *, default_name: str = "scene") -> Scene:
+    """Validate a scene given as a (TOML-like) dictionary and fill in the defaults.
+
+    Parameters
+    ----------
+    raw : dict
+        Top-level ``name`` and the tables ``torus``, ``material``, ``rim``, ``path``,
+        ``output``, ``fe``, ``shooting`` (all optional but ``path``).
+    default_name : str
+        Name used when ``raw`` has none (the file stem, for a file).
+
+    Raises
+    ------
+    SceneError
+        Naming the first offending key.
+    """
+    if not isinstance(raw, dict):
+        raise SceneError("", "a scene must be a TOML table")
+    allowed = ["name", *_TABLES]
+    for top in raw:
+        if top not in allowed:
+            raise SceneError(top, _suggest(top, allowed))
+    name = raw.get("name", default_name)
+    if not isinstance(name, str) or not name.strip():
+        raise SceneError("name", f"must be a non-empty string (got {name!r})")
+    if "path" not in raw:
+        raise SceneError("path", "required: give path.P_max and/or path.rho0_max")
+    parts = {}
+    for table, cls in _TABLES.items():
+        if table == "rim" and "rim" not in raw:
+            parts["rim"] = None
+            continue
+        parts[table] = _build_table(table, cls, raw.get(table, {}))
+    scene = Scene(name=name, **parts)
+    _check_consistency(scene, raw)
+    return scene
+
+
+def _check_consistency(scene: Scene, raw: dict) -> None:
+    """Checks that involve more than one key."""
+    path, out, rim = scene.path, scene.output, scene.rim
+    if path.P_max is None and path.rho0_max is None:
+        raise SceneError("path", "give path.P_max and/or path.rho0_max: the path needs an end")
+    if rim is not None:
+        if rim.kind == "compliant" and rim.k is None:
+            raise SceneError("rim.k", "required for rim.kind = 'compliant' (a stiffness > 0)")
+        if rim.kind == "rigid" and rim.k is not None:
+            raise SceneError("rim.k", "only for rim.kind = 'compliant'; a rigid rim has no stiffness")
+    rho0_undeformed = 1.0 + scene.torus.r
+    if path.rho0_max is not None and path.rho0_max <= rho0_undeformed:
+        raise SceneError(
+            "path.rho0_max",
+            f"must exceed the undeformed outer radius 1 + r = {rho0_undeformed:g} "
+            f"(got {path.rho0_max!r})",
+        )
+    if path.P_max is not None:
+        for P in out.at_P:
+            if P > path.P_max:
+                raise SceneError("output.at_P", f"{P!r} lies beyond path.P_max = {path.P_max!r}")
+    for rho0 in out.at_rho0:
+        if rho0 <= rho0_undeformed:
+            raise SceneError(
+                "output.at_rho0",
+                f"{rho0!r} must exceed the undeformed outer radius 1 + r = {rho0_undeformed:g}",
+            )
+        if path.rho0_max is not None and rho0 > path.rho0_max:
+            raise SceneError(
+                "output.at_rho0", f"{rho0!r} lies beyond path.rho0_max = {path.rho0_max!r}"
+            )
+    fe_raw = raw.get("fe", {})
+    if "mesh" in fe_raw and "elements" in fe_raw:
+        raise SceneError("fe.mesh", "give fe.mesh or fe.elements, not both")
+
+
+# --------------------------------------------------------------------------------------------
+# reading, overrides, writing
+# --------------------------------------------------------------------------------------------
+
+
+def _scene_dir():
+    return resources.files("fem_torus") / "scenes"
+
+
+def bundled_scenes() -> dict[str, str]:
+    """Names of the bundled scenes and their one-line descriptions (first comment line)."""
+    out = {}
+    for entry in sorted(_scene_dir().iterdir(), key=lambda p: p.name):
+        if entry.name.endswith(".toml"):
+            first = entry.read_text(encoding="utf-8").splitlines()[0]
+            out[entry.name[:-5]] = first.lstrip("# ").strip() if first.startswith("#") else ""
+    return out
+
+
+def _parse_value(text: str):
+    """A ``--set`` value: any TOML value (``2500``, ``[1, 2]``, ``true``) or a bare string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def _set_dotted(raw: dict, dotted: str, value) -> None:
+    parts = dotted.split(".")
+    if len(parts) == 1:
+        raw[parts[0]] = value
+        return
+    if len(parts) != 2 or not all(parts):
+        raise SceneError(dotted, "use table.key, e.g. rim.k")
+    table = raw.setdefault(parts[0], {})
+    if not isinstance(table, dict):
+        raise SceneError(parts[0], "is not a table")
+    table[parts[1]] = value
+
+
+def apply_overrides(raw: dict, overrides: list[str] | None) -> dict:
+    """Apply ``table.key=value`` overrides (as given to ``--set``) to a raw scene dictionary."""
+    for item in overrides or []:
+        if "=" not in item:
+            raise SceneError("--set", f"expected table.key=value (got {item!r})")
+        dotted, text = item.split("=", 1)
+        _set_dotted(raw, dotted.strip(), _parse_value(text.strip()))
+    return raw
+
+
+def load_scene(source: str | Path, overrides: list[str] | None = None) -> Scene:
+    """Read a scene from a ``.toml`` file or a bundled scene name, apply overrides, validate.
+
+    Parameters
+    ----------
+    source : str or Path
+        A path to a TOML file, or the name of a bundled scene (``fem-torus scenes`` lists them).
+    overrides : list of str, optional
+        ``"table.key=value"`` items applied before validation.
+    """
+    source_path = Path(source)
+    if source_path.suffix == ".toml" or source_path.exists():
+        if not source_path.is_file():
+            raise SceneError("scene", f"no such scene file: {source}")
+        text = source_path.read_text(encoding="utf-8")
+        stem = source_path.stem
+    else:
+        names = bundled_scenes()
+        if str(source) not in names:
+            close = difflib.get_close_matches(str(source), list(names), n=1, cutoff=0.5)
+            hint = f"; did you mean '{close[0]}'?" if close else ""
+            raise SceneError(
+                "scene", f"'{source}' is neither a .toml file nor a bundled scene "
+                f"(bundled: {', '.join(names)}){hint}"
+            )
+        text = (_scene_dir() / f"{source}.toml").read_text(encoding="utf-8")
+        stem = str(source)
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SceneError("scene", f"{source} is not valid TOML: {exc}") from None
+    return scene_from_dict(apply_overrides(raw, overrides), default_name=stem)
+
+
+def scene_to_dict(scene: Scene) -> dict:
+    """The resolved scene (every default filled in) as a TOML-ready dictionary."""
+    out: dict[str, Any] = {"name": scene.name}
+    for table in _TABLES:
+        spec = getattr(scene, table)
+        if spec is None:
+            continue
+        out[table] = {k: v for k, v in dataclasses.asdict(spec).items() if v is not None}
+    return out
+
+
+def scene_to_toml(scene: Scene) -> str:
+    """The resolved scene as TOML text (what ``scene.toml`` in an output folder holds)."""
+    import tomli_w
+
+    return tomli_w.dumps(scene_to_dict(scene))
+
+
+def describe_keys() -> list[tuple[str, str, str]]:
+    """Every scene key as ``(dotted name, default, description)`` rows, for the CLI."""
+    rows = [("name", "file stem", "optional; used in titles and file names")]
+    for table, cls in _TABLES.items():
+        for f in dataclasses.fields(cls):
+            meta = f.metadata
+            if meta["required"]:
+                default = "required"
+            elif f.default_factory is not dataclasses.MISSING:
+                default = repr(f.default_factory())
+            else:
+                default = repr(f.default)
+            doc = meta["doc"]
+            if meta["choices"]:
+                doc += " (" + " | ".join(repr(c) for c in meta["choices"]) + ")"
+            rows.append((f"{table}.{f.name}", default, doc))
+    return rows
