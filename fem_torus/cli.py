@@ -52,6 +52,15 @@ def build_parser() -> argparse.ArgumentParser:
         _add_scene_args(p)
         p.add_argument("--vtk", action="store_true", help="also write VTK files (output.vtk)")
         p.set_defaults(func=cmd_path, solver=name)
+
+    p = sub.add_parser("compare", help="FE and shooting on the same scene, side by side")
+    _add_scene_args(p)
+    p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("bench", help="print a benchmark table of one solver")
+    p.add_argument("solver", choices=("fe", "shooting"), help="which solver to time")
+    p.add_argument("rest", nargs=argparse.REMAINDER, help="options passed to the benchmark")
+    p.set_defaults(func=cmd_bench)
     return parser
 
 
@@ -85,12 +94,11 @@ def trace(scene, solver: str, out_dir: Path):
     """Trace one path with ``solver`` ("solve" = FE, "shoot" = shooting) and write its files."""
     from .output import PathWriter
 
-    if solver == "solve":
-        from .fe import trace_path
-    else:
-        from shooting_ref import trace_path
-
     with PathWriter(out_dir, scene, save=scene.output.states) as writer:
+        if solver == "solve":
+            from .fe import trace_path
+        else:
+            from shooting_ref import trace_path
         result = trace_path(scene, on_state=writer.add_state, on_event=writer.add_event)
     if scene.output.vtk:
         from .export import write_path_vtk
@@ -111,6 +119,35 @@ def cmd_path(args) -> int:
         print(f"stopped: {result.reason}", file=sys.stderr)
         return EXIT_STOPPED
     return EXIT_OK
+
+
+def cmd_compare(args) -> int:
+    from .compare import run_compare, worst_by_state
+
+    scene = _load(args)
+    out = args.out or Path(scene.name)
+    rows, fe_result, sh_result = run_compare(scene, out, trace)
+    worst = worst_by_state(rows)
+    print(f"{scene.name}: FE {len(fe_result.states)} states, shooting "
+          f"{len(sh_result.states)} states -> {out}/compare.csv")
+    print(f"{'state':<12} {'largest rel. diff':>18}  in")
+    for state, r in worst.items():
+        print(f"{state:<12} {r.rel_diff:>18.3e}  {r.quantity} (fe {r.fe:.10g}, "
+              f"shooting {r.shooting:.10g})")
+    stopped = [name for name, res in (("FE", fe_result), ("shooting", sh_result))
+               if not res.completed]
+    for name, res in (("FE", fe_result), ("shooting", sh_result)):
+        if not res.completed:
+            print(f"{name} path stopped: {res.reason}", file=sys.stderr)
+    return EXIT_STOPPED if stopped else EXIT_OK
+
+
+def cmd_bench(args) -> int:
+    if args.solver == "fe":
+        from .fe.bench import main as bench_main
+    else:
+        from shooting_ref.bench import main as bench_main
+    return bench_main(args.rest) or EXIT_OK
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -189,8 +189,9 @@ class Scene:
 
 
 def _suggest(word: str, allowed) -> str:
-    close = difflib.get_close_matches(word, list(allowed), n=1, cutoff=0.6)
-    hint = f"; did you mean '{close[0]}'?" if close else ""
+    lowered = {a.lower(): a for a in allowed}
+    close = difflib.get_close_matches(word.lower(), list(lowered), n=1, cutoff=0.6)
+    hint = f"; did you mean '{lowered[close[0]]}'?" if close else ""
     return f"unknown key (allowed: {', '.join(allowed)}){hint}"
 
 

@@ -1,0 +1,132 @@
+"""FE against the shooting reference on the same scene: ``compare.csv`` and a summary.
+
+Both solvers land exactly on the scene's requested states (``output.at_P``, ``output.at_rho0``),
+so the states are matched by their target, not by position, and every ``path.csv`` quantity of
+the pair is compared.
+
+Notes
+-----
+For a quantity q with FE value q_h and shooting value q_s,
+
+    abs_diff = |q_h - q_s|,    rel_diff = abs_diff / max(|q_s|, q_floor)
+
+with q_floor = 1e-12 for radii and stretches (never near zero here) and, for stress resultants
+and contact quantities, a floor of ``1e-8`` so that a quantity that vanishes in both solutions
+(no contact, T2 at the onset) does not produce a meaningless ratio.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+__all__ = ["COMPARED", "CompareRow", "compare_results", "run_compare", "write_compare_csv"]
+
+#: path.csv quantities compared for every requested state
+COMPARED = [
+    "P", "rho0", "rho_pi", "eta_max",
+    "l1_0", "l2_0", "l1_pi", "l2_pi",
+    "T1_0", "T2_0", "T1_pi", "T2_pi",
+    "l2_min", "volume", "contact_angle", "contact_length",
+]  # fmt: skip
+
+_FLOOR = {"contact_angle": 1e-8, "contact_length": 1e-8, "T1_0": 1e-8, "T2_0": 1e-8,
+          "T1_pi": 1e-8, "T2_pi": 1e-8}
+
+
+@dataclass(frozen=True)
+class CompareRow:
+    """One requested state and quantity: the two values and their differences."""
+
+    state: str
+    quantity: str
+    fe: float
+    shooting: float
+
+    @property
+    def abs_diff(self) -> float:
+        return abs(self.fe - self.shooting)
+
+    @property
+    def rel_diff(self) -> float:
+        return self.abs_diff / max(abs(self.shooting), _FLOOR.get(self.quantity, 1e-12))
+
+
+def _targets(scene) -> list[tuple[str, str, float]]:
+    out = [(f"P={P:g}", "P", P) for P in scene.output.at_P]
+    out += [(f"rho0={r:g}", "rho0", r) for r in scene.output.at_rho0]
+    return out
+
+
+def _find(states, column: str, value: float):
+    """The first requested state whose ``column`` equals ``value`` (to 1e-9), or None."""
+    for state in states:
+        row = state.row()
+        if row["requested"] and abs(row[column] - value) <= 1e-9 * max(1.0, abs(value)):
+            return row
+    return None
+
+
+def compare_results(fe_result, shooting_result, scene) -> list[CompareRow]:
+    """Compare the requested states of two path results of the same scene.
+
+    A requested state that one solver did not reach (its path stopped before) is skipped with a
+    warning; the caller sees it as missing rows.
+    """
+    rows: list[CompareRow] = []
+    for label, column, value in _targets(scene):
+        fe_row = _find(fe_result.states, column, value)
+        sh_row = _find(shooting_result.states, column, value)
+        if fe_row is None or sh_row is None:
+            which = "FE" if fe_row is None else "shooting"
+            log.warning("state %s was not reached by the %s path; not compared", label, which)
+            continue
+        for q in COMPARED:
+            if q in fe_row and q in sh_row:
+                rows.append(CompareRow(label, q, float(fe_row[q]), float(sh_row[q])))
+    return rows
+
+
+def write_compare_csv(rows: list[CompareRow], path: Path) -> None:
+    """Write ``compare.csv``: state, quantity, fe, shooting, abs_diff, rel_diff."""
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(["state", "quantity", "fe", "shooting", "abs_diff", "rel_diff"])
+        for r in rows:
+            w.writerow([r.state, r.quantity, repr(r.fe), repr(r.shooting),
+                        repr(r.abs_diff), repr(r.rel_diff)])
+
+
+def worst_by_state(rows: list[CompareRow]) -> dict[str, CompareRow]:
+    """For each state, the row with the largest relative difference."""
+    worst: dict[str, CompareRow] = {}
+    for r in rows:
+        if r.state not in worst or r.rel_diff > worst[r.state].rel_diff:
+            worst[r.state] = r
+    return worst
+
+
+def run_compare(scene, out_dir: Path, trace):
+    """Trace the scene with both solvers into ``out_dir/fe`` and ``out_dir/shooting``.
+
+    Parameters
+    ----------
+    scene : Scene
+    out_dir : Path
+    trace : callable
+        ``trace(scene, solver, folder) -> result`` (the CLI's writer-backed tracer).
+
+    Returns
+    -------
+    rows, fe_result, shooting_result
+    """
+    out_dir = Path(out_dir)
+    fe_result = trace(scene, "solve", out_dir / "fe")
+    shooting_result = trace(scene, "shoot", out_dir / "shooting")
+    rows = compare_results(fe_result, shooting_result, scene)
+    write_compare_csv(rows, out_dir / "compare.csv")
+    return rows, fe_result, shooting_result
