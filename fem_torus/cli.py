@@ -57,6 +57,19 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scene_args(p)
     p.set_defaults(func=cmd_compare)
 
+    p = sub.add_parser("study", help="studies over many runs")
+    studies = p.add_subparsers(dest="study", required=True, parser_class=_Parser)
+    q = studies.add_parser("error-vs-time", help="work-precision diagram: error against run time")
+    _add_scene_args(q)
+    q.add_argument("--orders", default="1,2", help="FE element orders (comma list)")
+    q.add_argument("--elements", default="8,16,32,64,128,256,512,1024",
+                   help="FE mesh sizes (comma list)")
+    q.add_argument("--rtols", default="1e-6,1e-8,1e-10,1e-12",
+                   help="shooting integrator tolerances (comma list)")
+    q.add_argument("--methods", default="newton,nelder-mead", help="shooting searches")
+    q.add_argument("--repeats", type=int, default=3, help="timing repeats (best kept)")
+    q.set_defaults(func=cmd_error_vs_time)
+
     p = sub.add_parser("bench", help="print a benchmark table of one solver")
     p.add_argument("solver", choices=("fe", "shooting"), help="which solver to time")
     p.add_argument("rest", nargs=argparse.REMAINDER, help="options passed to the benchmark")
@@ -90,7 +103,7 @@ def _load(args):
     return scene
 
 
-def trace(scene, solver: str, out_dir: Path):
+def trace(scene, solver: str, out_dir: Path, progress: bool = True):
     """Trace one path with ``solver`` ("solve" = FE, "shoot" = shooting) and write its files."""
     from .output import PathWriter
 
@@ -99,7 +112,18 @@ def trace(scene, solver: str, out_dir: Path):
             from .fe import trace_path
         else:
             from shooting_ref import trace_path
-        result = trace_path(scene, on_state=writer.add_state, on_event=writer.add_event)
+        on_state = writer.add_state
+        if progress and sys.stderr.isatty():  # a line per step on a terminal, quiet in pipes
+
+            def on_state(state, _write=writer.add_state):
+                _write(state)
+                row = state.row()
+                print(f"\r  {solver}: step {row['step']:4d}  P = {row['P']:.6f}  "
+                      f"rho0 = {row['rho0']:.6f}", end="", file=sys.stderr, flush=True)
+
+        result = trace_path(scene, on_state=on_state, on_event=writer.add_event)
+        if progress and sys.stderr.isatty():
+            print(file=sys.stderr)
     if scene.output.vtk:
         from .export import write_path_vtk
 
@@ -140,6 +164,60 @@ def cmd_compare(args) -> int:
         if not res.completed:
             print(f"{name} path stopped: {res.reason}", file=sys.stderr)
     return EXIT_STOPPED if stopped else EXIT_OK
+
+
+def _csv_list(text: str, conv, option: str) -> list:
+    try:
+        items = [conv(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise InputError(f"{option}: expected a comma-separated list (got {text!r})") from None
+    if not items:
+        raise InputError(f"{option}: the list is empty")
+    return items
+
+
+def cmd_error_vs_time(args) -> int:
+    from .studies import error_vs_time as study_mod
+
+    scene = _load(args)
+    orders = _csv_list(args.orders, int, "--orders")
+    bad = [o for o in orders if o not in (1, 2, 3)]
+    if bad:
+        raise InputError(f"--orders: allowed 1, 2, 3 (got {bad[0]})")
+    elements = _csv_list(args.elements, int, "--elements")
+    if min(elements) < 2:
+        raise InputError("--elements: every mesh needs >= 2 elements")
+    rtols = _csv_list(args.rtols, float, "--rtols")
+    if min(rtols) <= 0:
+        raise InputError("--rtols: tolerances must be > 0")
+    methods = _csv_list(args.methods, str, "--methods")
+    bad = [m for m in methods if m not in ("newton", "nelder-mead")]
+    if bad:
+        raise InputError(f"--methods: allowed newton, nelder-mead (got {bad[0]!r})")
+    out = args.out or Path(f"{scene.name}-error-vs-time")
+    from .output import prepare_out_dir
+
+    prepare_out_dir(out)
+    live = sys.stdout.isatty()
+
+    def progress(run):
+        if live:
+            print(f"  {run.solver:<8} {run.variant:<12} {run.resolution:<8g} "
+                  f"{run.wall_s:9.4f} s  error {run.error:.3e}", flush=True)
+
+    result = study_mod.error_vs_time(scene, orders, elements, rtols, methods,
+                                     repeats=args.repeats, progress=progress)
+    study_mod.write_csv(result, out / "error_vs_time.csv")
+    study_mod.plot(result, out / "error_vs_time.png", title=f"{scene.name}: error vs run time")
+    print(f"reference: {result.reference}")
+    print(f"{'solver':<9}{'variant':<13}{'resolution':>11}{'wall_s':>11}{'error':>11}")
+    for r in result.runs:
+        print(f"{r.solver:<9}{r.variant:<13}{r.resolution:>11g}{r.wall_s:>11.4f}"
+              f"{r.error:>11.2e}")
+    for variant, p in study_mod.observed_orders(result).items():
+        print(f"observed order FE {variant}: {p:.2f}")
+    print(f"-> {out}/error_vs_time.csv, {out}/error_vs_time.png")
+    return EXIT_OK
 
 
 def cmd_bench(args) -> int:

@@ -1,0 +1,1 @@
+"""Studies over many runs: the work-precision diagram and the stability matrix."""
