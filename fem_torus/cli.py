@@ -70,6 +70,16 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--repeats", type=int, default=3, help="timing repeats (best kept)")
     q.set_defaults(func=cmd_error_vs_time)
 
+    p = sub.add_parser("sweep", help="run a parameter grid of scenes in parallel")
+    _add_scene_args(p)
+    p.add_argument("--grid", action="append", default=[], metavar="TABLE.KEY=VALUES",
+                   help="v1,v2,... or start:stop:count (repeatable; the product is swept)")
+    p.add_argument("--solver", default="fe", help="fe (default) or shooting")
+    p.add_argument("--scheduler", default=None,
+                   help="Dask scheduler address (tcp://...); default: local processes")
+    p.add_argument("--workers", type=int, default=None, help="local processes (default: cores)")
+    p.set_defaults(func=cmd_sweep)
+
     p = sub.add_parser("bench", help="print a benchmark table of one solver")
     p.add_argument("solver", choices=("fe", "shooting"), help="which solver to time")
     p.add_argument("rest", nargs=argparse.REMAINDER, help="options passed to the benchmark")
@@ -218,6 +228,33 @@ def cmd_error_vs_time(args) -> int:
         print(f"observed order FE {variant}: {p:.2f}")
     print(f"-> {out}/error_vs_time.csv, {out}/error_vs_time.png")
     return EXIT_OK
+
+
+def cmd_sweep(args) -> int:
+    from .output import prepare_out_dir
+    from .sweep import parse_grid, run_sweep
+
+    scene = _load(args)
+    if not args.grid:
+        raise InputError("--grid: give at least one, e.g. --grid rim.k=20,100,1000")
+    if args.workers is not None and args.workers < 1:
+        raise InputError("--workers: must be >= 1")
+    grids = [parse_grid(g) for g in args.grid]
+    out = prepare_out_dir(args.out or Path(f"{scene.name}-sweep"))
+    live = sys.stdout.isatty()
+
+    def progress(row):
+        if live:
+            print(f"  done {row['id']}  converged={row['converged']}", flush=True)
+
+    rows = run_sweep(scene, grids, out, solver=args.solver, scheduler=args.scheduler,
+                     workers=args.workers, progress=progress)
+    failed = [r for r in rows if r["converged"] != "1"]
+    print(f"{scene.name}: {len(rows)} scenes, {len(rows) - len(failed)} converged "
+          f"-> {out}/sweep.csv")
+    for r in failed:
+        print(f"  not converged: {r['id']}: {r['reason']}")
+    return EXIT_STOPPED if failed else EXIT_OK
 
 
 def cmd_bench(args) -> int:

@@ -1,0 +1,260 @@
+"""Parameter sweeps: the independent scenes of a grid, run in parallel, one summary table.
+
+``fem-torus sweep SCENE --grid rim.k=20,100,1000 --grid material.C2=0.2:0.6:5`` builds the
+Cartesian product of the grids on top of the scene and runs every point through an executor
+with the :class:`concurrent.futures.Executor` interface:
+
+* local processes (:class:`~concurrent.futures.ProcessPoolExecutor`) by default;
+* a Dask cluster (``dask.distributed``, the optional ``dask`` extra) when a scheduler address
+  is given -- the same sweep then runs on the cluster's workers.
+
+Each finished point is appended to ``sweep.csv`` at once; a re-run with the same output folder
+skips the points already there. When the sweep is complete the table is rewritten in grid order,
+so two runs of the same sweep -- whatever the executor -- give identical tables.
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import logging
+import os
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .scene import Scene, scene_from_dict, scene_to_dict
+
+log = logging.getLogger(__name__)
+
+__all__ = ["parse_grid", "grid_points", "run_point", "run_sweep", "plot_map"]
+
+#: per-requested-pressure quantities in the summary table
+AT_P_COLUMNS = ["contact_angle", "l1_0", "l2_0", "l1_pi", "l2_pi", "T2_min"]
+
+
+def parse_grid(spec: str) -> tuple[str, list]:
+    """Parse ``table.key=v1,v2,...`` or ``table.key=start:stop:count`` (linspace, inclusive).
+
+    Raises
+    ------
+    InputError
+        Naming ``--grid`` and the expected forms.
+    """
+    if "=" not in spec:
+        raise InputError(f"--grid: expected table.key=v1,v2,... or table.key=a:b:n (got {spec!r})")
+    key, text = (s.strip() for s in spec.split("=", 1))
+    if key.count(".") != 1:
+        raise InputError(f"--grid: the key must be table.key, e.g. rim.k (got {key!r})")
+    try:
+        if ":" in text:
+            a, b, n = text.split(":")
+            if int(n) < 1:
+                raise ValueError
+            values = [float(v) for v in np.linspace(float(a), float(b), int(n))]
+        else:
+            values = [_number_or_text(v.strip()) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise InputError(f"--grid: {key}: bad values {text!r} (use v1,v2,... or a:b:n)") from None
+    if not values:
+        raise InputError(f"--grid: {key}: no values")
+    return key, values
+
+
+def _number_or_text(v: str):
+    try:
+        return int(v) if v.lstrip("-").isdigit() else float(v)
+    except ValueError:
+        return v
+
+
+def grid_points(scene: Scene, grids: list[tuple[str, list]]) -> list[dict]:
+    """The grid's points as ``{dotted key: value}`` dicts, each validated against the scene."""
+    keys = [k for k, _ in grids]
+    if len(set(keys)) != len(keys):
+        raise InputError("--grid: a key is given twice")
+    points = [dict(zip(keys, combo, strict=True))
+              for combo in itertools.product(*(v for _, v in grids))]
+    for point in points:  # validate every point before anything runs
+        scene.replace(**point)
+    return points
+
+
+def _point_id(point: dict) -> str:
+    return ";".join(f"{k}={point[k]!r}" for k in sorted(point))
+
+
+def run_point(scene_dict: dict, point: dict, solver: str) -> dict:
+    """Run one grid point and return its summary row (a plain dict, picklable).
+
+    Runs in a worker process (local or on a cluster), so it takes and returns plain data.
+    """
+    scene = scene_from_dict(scene_dict)
+    if solver == "fe":
+        from .fe import trace_path
+    else:
+        from shooting_ref import trace_path
+    row = {"id": _point_id(point), **{k: point[k] for k in sorted(point)}}
+    try:
+        result = trace_path(scene)
+    except InputError as exc:
+        return {**row, "converged": 0, "reason": str(exc)}
+    onset = next((e for e in result.events if e["kind"] == "wrinkling_onset"), None)
+    row["converged"] = int(result.completed)
+    row["reason"] = result.reason or ""
+    row["n_states"] = len(result.states)
+    row["P_end"] = result.states[-1].P if result.states else float("nan")
+    row["wrinkling_P"] = onset["P"] if onset else float("nan")
+    row["wrinkling_theta"] = onset["theta"] if onset else float("nan")
+    for P in scene.output.at_P:
+        match = next((s.row() for s in result.states
+                      if s.requested and abs(s.P - P) <= 1e-9 * max(1.0, P)), None)
+        for q in AT_P_COLUMNS:
+            row[f"{q}@P={P:g}"] = match[q] if match else float("nan")
+    return row
+
+
+def _make_executor(scheduler: str | None, workers: int | None) -> tuple[Executor, object]:
+    if scheduler is None:
+        return ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1), None
+    try:
+        from dask.distributed import Client
+    except ImportError:
+        raise InputError("--scheduler: Dask is not installed; pip install 'fem-torus[dask]'") from None
+    try:
+        client = Client(scheduler, timeout="10s")
+    except OSError as exc:
+        raise InputError(f"--scheduler: cannot reach {scheduler} ({exc})") from None
+    return client.get_executor(), client
+
+
+def _read_done(path: Path) -> dict[str, dict]:
+    if not path.exists():
+        return {}
+    with open(path, newline="", encoding="utf-8") as fh:
+        return {r["id"]: r for r in csv.DictReader(fh)}
+
+
+def _fmt(v) -> str:
+    return repr(v) if isinstance(v, float) else str(v)
+
+
+def _write_table(path: Path, rows: list[dict]) -> None:
+    columns: list[str] = []
+    for r in rows:
+        columns += [c for c in r if c not in columns]
+    tmp = path.with_suffix(".tmp")
+    with open(tmp, "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(columns)
+        for r in rows:
+            w.writerow([_fmt(r.get(c, "")) for c in columns])
+    os.replace(tmp, path)
+
+
+def run_sweep(
+    scene: Scene,
+    grids: list[tuple[str, list]],
+    out_dir: Path,
+    solver: str = "fe",
+    scheduler: str | None = None,
+    workers: int | None = None,
+    progress=None,
+) -> list[dict]:
+    """Run a sweep and write ``sweep.csv`` (and ``sweep_map.png`` if matplotlib is there).
+
+    Parameters
+    ----------
+    scene : Scene
+        The base scene.
+    grids : list of (dotted key, values)
+        From :func:`parse_grid`.
+    out_dir : Path
+        Output folder; a ``sweep.csv`` already there marks points as done.
+    solver : {"fe", "shooting"}
+    scheduler : str, optional
+        Address of a running Dask scheduler (e.g. ``tcp://host:8786``).
+    workers : int, optional
+        Local processes (default: the number of cores).
+    progress : callable, optional
+        Called with each finished row.
+
+    Returns
+    -------
+    list of dict
+        The summary rows in grid order.
+    """
+    if solver not in ("fe", "shooting"):
+        raise InputError(f"--solver: allowed fe, shooting (got {solver!r})")
+    points = grid_points(scene, grids)
+    out_dir = Path(out_dir)
+    table = out_dir / "sweep.csv"
+    done = _read_done(table)
+    todo = [p for p in points if _point_id(p) not in done]
+    log.info("sweep: %d points, %d already done", len(points), len(points) - len(todo))
+    results: dict[str, dict] = dict(done)
+    if todo:
+        executor, client = _make_executor(scheduler, workers)
+        try:
+            futures = {executor.submit(run_point, scene_to_dict(scene.replace(**p)), p, solver):
+                       _point_id(p) for p in todo}
+            for fut in as_completed(futures):
+                row = fut.result()
+                results[row["id"]] = row
+                _write_table(table, list(results.values()))  # on disk as it comes
+                if progress is not None:
+                    progress(row)
+        finally:
+            executor.shutdown(wait=True)
+            if client is not None:
+                client.close()
+    ordered = [_normalise(results[_point_id(p)]) for p in points]
+    _write_table(table, ordered)
+    try:
+        plot_map(ordered, [k for k, _ in grids], out_dir / "sweep_map.png")
+    except ImportError:
+        log.warning("matplotlib not installed: no sweep_map.png")
+    return ordered
+
+
+def _normalise(row: dict) -> dict:
+    """Rows read back from CSV are strings; give every row the same (text) form."""
+    return {k: _fmt(v) if not isinstance(v, str) else v for k, v in row.items()}
+
+
+def plot_map(rows: list[dict], keys: list[str], path: Path, quantity: str = "wrinkling_P") -> None:
+    """A map of ``quantity`` over the grid: a line for one key, a coloured grid for two."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    def num(v):
+        try:
+            return float(v)
+        except (TypeError, ValueError):
+            return float("nan")
+
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    z = np.array([num(r.get(quantity)) for r in rows])
+    if len(keys) == 1:
+        x = np.array([num(r[keys[0]]) for r in rows])
+        ax.plot(x, z, "o-")
+        ax.set_xlabel(keys[0])
+        ax.set_ylabel(quantity)
+    else:
+        x = [num(r[keys[0]]) for r in rows]
+        y = [num(r[keys[1]]) for r in rows]
+        sc = ax.scatter(x, y, c=z, s=120, cmap="viridis", marker="s")
+        fig.colorbar(sc, ax=ax, label=quantity + " (blank: none on the path)")
+        ax.set_xlabel(keys[0])
+        ax.set_ylabel(keys[1])
+        if len({v for v in x if v > 0}) > 2 and max(x) / max(min(x), 1e-300) > 50:
+            ax.set_xscale("log")
+    ax.set_title(f"sweep: {quantity}")
+    ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
