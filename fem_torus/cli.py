@@ -69,6 +69,11 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--methods", default="newton,nelder-mead", help="shooting searches")
     q.add_argument("--repeats", type=int, default=3, help="timing repeats (best kept)")
     q.set_defaults(func=cmd_error_vs_time)
+    q = studies.add_parser("stability", help="hard scenes with both solvers: one table")
+    q.add_argument("--cases", default=None, help="comma list of case names (default: all)")
+    q.add_argument("--limit", type=float, default=300.0, help="wall-clock limit per run [s]")
+    q.add_argument("--out", type=Path, default=Path("stability"), help="output folder")
+    q.set_defaults(func=cmd_stability)
 
     p = sub.add_parser("sweep", help="run a parameter grid of scenes in parallel")
     _add_scene_args(p)
@@ -255,6 +260,40 @@ def cmd_sweep(args) -> int:
     for r in failed:
         print(f"  not converged: {r['id']}: {r['reason']}")
     return EXIT_STOPPED if failed else EXIT_OK
+
+
+def cmd_stability(args) -> int:
+    from .output import prepare_out_dir
+    from .studies import stability
+
+    cases = stability.CASES
+    if args.cases:
+        names = {c.name: c for c in cases}
+        wanted = _csv_list(args.cases, str, "--cases")
+        unknown = [w for w in wanted if w not in names]
+        if unknown:
+            raise InputError(f"--cases: unknown case {unknown[0]!r} (allowed: {', '.join(names)})")
+        cases = [names[w] for w in wanted]
+    if args.limit <= 0:
+        raise InputError("--limit: must be > 0 seconds")
+    out = prepare_out_dir(args.out)
+    header = (f"{'case':<14}{'solver':<10}{'ok':>3}{'steps':>7}{'newton':>8}{'cuts':>6}"
+              f"{'max lam1':>10}{'FE-shoot':>11}{'wall s':>9}  reason")
+    print(header)
+
+    def progress(r):
+        def num(v, fmt):
+            return format(v, fmt) if isinstance(v, int | float) and v == v else "-"
+
+        print(f"{r['case']:<14}{r['solver']:<10}{r['converged']:>3}{r['steps']:>7}"
+              f"{num(r['newton_iters'], 'd'):>8}{num(r['step_cuts'], 'd'):>6}"
+              f"{num(r['max_lam1'], '.3f'):>10}{num(r['fe_shooting_diff'], '.2e'):>11}"
+              f"{r['wall_s']:>9.2f}  {r['reason']}", flush=True)
+
+    rows = stability.run_stability(cases, limit_s=args.limit, progress=progress)
+    stability.write_csv(rows, out / "stability.csv")
+    print(f"-> {out}/stability.csv")
+    return EXIT_OK
 
 
 def cmd_bench(args) -> int:

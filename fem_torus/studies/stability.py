@@ -1,0 +1,156 @@
+"""The stability matrix: hard scenes run with both solvers, one row per (case, solver).
+
+Each run happens in its own process with a wall-clock limit, so a run that hangs is reported as
+such instead of stopping the study. Every row is either converged -- and then checked against
+the other solver on the requested states -- or failed with the solver's reason.
+
+Columns: ``case, solver, converged, reason, steps, newton_iters, step_cuts, max_lam1,
+fe_shooting_diff, wall_s``. ``fe_shooting_diff`` is the largest relative difference over the
+requested states and :data:`fem_torus.compare.COMPARED` (on both rows of a case).
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import multiprocessing as mp
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+__all__ = ["CASES", "Case", "run_stability", "write_csv", "COLUMNS"]
+
+COLUMNS = ["case", "solver", "converged", "reason", "steps", "newton_iters", "step_cuts",
+           "max_lam1", "fe_shooting_diff", "wall_s"]
+
+
+@dataclass(frozen=True)
+class Case:
+    """One hard scene: a bundled base scene and the overrides that make it hard."""
+
+    name: str
+    base: str
+    overrides: tuple[str, ...]
+    why: str
+
+
+CASES: list[Case] = [
+    Case("k=20", "paper-compliant-k20-C0.3", ("path.P_max=4.0",), "the paper's compliant rim"),
+    Case("k=1e3", "paper-compliant-k20-C0.3", ("rim.k=1e3", "path.P_max=4.0"), "stiff rim"),
+    Case("k=1e5", "paper-compliant-k20-C0.3", ("rim.k=1e5", "path.P_max=4.0"), "very stiff rim"),
+    Case("k=1e8", "paper-compliant-k20-C0.3", ("rim.k=1e8", "path.P_max=4.0"),
+         "penalty at the rigid limit"),
+    Case("rigid", "paper-rigid-C0.3", ("path.P_max=4.0",), "active-set contact"),
+    Case("C2=0", "free-neo-hookean", (), "pressure maximum (limit point)"),
+    Case("C2=5", "paper-free-C0.3", ("material.C2=5.0", "path.rho0_max=2.5",
+                                     "output.at_P=[1.0]", "output.at_rho0=[2.0]"),
+         "strongly stiffening material"),
+    Case("r=0.05", "paper-free-C0.3", ("torus.r=0.05", "path.rho0_max=1.5",
+                                       "output.at_P=[1.0]", "output.at_rho0=[1.2]"),
+         "thin torus"),
+    Case("r=0.95", "paper-free-C0.3", ("torus.r=0.95", "path.rho0_max=4.0",
+                                       "output.at_P=[0.5]", "output.at_rho0=[3.0]"),
+         "fat torus, inner equator near the axis"),
+    Case("lam1~10", "paper-free-C0.3", ("path.rho0_max=4.6", "output.at_rho0=[4.5]"),
+         "huge stretches"),
+    Case("4 elements", "paper-free-C0.3", ("fe.elements=4",), "coarsest mesh"),
+    Case("2048 elements", "paper-free-C0.3", ("fe.elements=2048", "path.rho0_max=3.0",
+                                              "output.at_rho0=[2.5]"), "finest mesh"),
+    Case("P=1e-6", "paper-free-C0.3", ("output.at_P=[1e-6, 1e-3, 1.0]", "path.rho0_max=2.0",
+                                       "output.at_rho0=[]"), "very small first pressures"),
+]
+
+
+def _worker(case: Case, solver: str, queue) -> None:
+    """Run one case in a child process and put a summary dict on ``queue``."""
+    import numpy as np
+
+    from ..scene import load_scene
+
+    t0 = time.perf_counter()
+    try:
+        scene = load_scene(case.base, list(case.overrides))
+        if solver == "fe":
+            from ..fe import trace_path
+        else:
+            from shooting_ref import trace_path
+        result = trace_path(scene)
+        stats = getattr(result, "stats", {}) or {}
+        rows = [s.row() for s in result.states]
+        lam1 = [max(r.get("l1_max", r["l1_pi"]), r["l1_0"], r["l1_pi"]) for r in rows]
+        finite = all(np.isfinite(float(v)) for r in rows for v in r.values()
+                     if isinstance(v, float))
+        out = {
+            "converged": int(result.completed and finite),
+            "reason": result.reason if finite else "non-finite value in a state",
+            "steps": len(rows),
+            "newton_iters": stats.get("newton_iterations", ""),
+            "step_cuts": stats.get("step_cuts", ""),
+            "max_lam1": max(lam1) if lam1 else float("nan"),
+            "requested": [r for r in rows if r["requested"]],
+        }
+    except Exception as exc:  # reported in the table, never raised through the study
+        out = {"converged": 0, "reason": f"{type(exc).__name__}: {exc}", "steps": 0}
+    out["wall_s"] = time.perf_counter() - t0
+    queue.put(out)
+
+
+def _run_limited(case: Case, solver: str, limit_s: float) -> dict:
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    proc = ctx.Process(target=_worker, args=(case, solver, queue), daemon=True)
+    proc.start()
+    try:
+        return queue.get(timeout=limit_s)
+    except Exception:
+        return {"converged": 0, "reason": f"no answer within {limit_s:g} s (stopped)",
+                "steps": 0, "wall_s": limit_s}
+    finally:
+        proc.join(timeout=5)
+        if proc.is_alive():
+            proc.kill()
+
+
+def _diff(a: list[dict], b: list[dict]) -> float:
+    from ..compare import COMPARED, CompareRow
+
+    worst = 0.0
+    for ra in a:
+        rb = min(b, key=lambda r: abs(r["P"] - ra["P"]) + abs(r["rho0"] - ra["rho0"]),
+                 default=None)
+        if rb is None:
+            continue
+        for q in COMPARED:
+            if q in ra and q in rb:
+                worst = max(worst, CompareRow("", q, float(ra[q]), float(rb[q])).rel_diff)
+    return worst
+
+
+def run_stability(cases=None, limit_s: float = 300.0, progress=None) -> list[dict]:
+    """Run every case with the FE and the shooting solver; return the table rows."""
+    rows = []
+    for case in cases or CASES:
+        pair = {}
+        for solver in ("fe", "shooting"):
+            pair[solver] = _run_limited(case, solver, limit_s)
+        diff = float("nan")
+        if pair["fe"].get("converged") and pair["shooting"].get("converged"):
+            diff = _diff(pair["fe"].get("requested", []), pair["shooting"].get("requested", []))
+        for solver, out in pair.items():
+            row = {"case": case.name, "solver": solver, **{k: out.get(k, "") for k in COLUMNS
+                                                             if k not in ("case", "solver")}}
+            row["fe_shooting_diff"] = diff
+            rows.append(row)
+            if progress is not None:
+                progress(row)
+    return rows
+
+
+def write_csv(rows: list[dict], path: Path) -> None:
+    """Write the table (``stability.csv``)."""
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        w = csv.DictWriter(fh, fieldnames=COLUMNS, lineterminator="\n", extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)

@@ -1,0 +1,380 @@
+"""Tension-field check of membrane states: taut, wrinkled or slack, and how far from wrinkling.
+
+A membrane carries no compression. A point whose two principal Cauchy stress resultants are
+positive is **taut**; one resultant <= 0 means the taut-membrane solution is no longer physical
+there and the membrane **wrinkles**; both <= 0 means it is **slack**. For the Mooney-Rivlin
+membrane the zero-stress boundaries on the (lam1, lam2) plane are curves that depend on the
+stretches only (formulation.md, "Wrinkling"):
+
+* T2 = 0  <=>  lam2 = lam1**(-1/2)
+* T1 = 0  <=>  lam1 = lam2**(-1/2)
+
+Codes (integers, also usable as bit flags: bit 1 = "T2 <= 0", bit 2 = "T1 <= 0"):
+
+=====  ============================  ==========================================================
+code   name                          meaning
+=====  ============================  ==========================================================
+0      ``TAUT``                      T1 > 0 and T2 > 0
+1      ``WRINKLED_MERIDIONAL``       T2 <= 0 < T1: no circumferential tension; the wrinkle
+                                     crests run along the meridian (the tension field follows
+                                     the meridional fibres)
+2      ``WRINKLED_CIRCUMFERENTIAL``  T1 <= 0 < T2: no meridional tension; the crests run around
+                                     the circumference
+3      ``SLACK``                     T1 <= 0 and T2 <= 0 (e.g. the stress-free state at P = 0)
+=====  ============================  ==========================================================
+
+The **margin** of a point is its signed distance to the nearer zero-stress boundary measured in
+log-stretches (see :func:`margins`): positive when taut, zero on a boundary, negative past it.
+
+:func:`annotate` adds the check to a state: per-point codes and margins, the counts per state
+that go into ``path.csv`` (``n_wrinkled``, ``n_slack``, ``wrinkle_margin_min``) and, for a
+finite-element state, a per-element summary. :class:`~fem_torus.output.PathWriter` calls it for
+every state of either solver.
+
+Examples
+--------
+>>> import numpy as np
+>>> from fem_torus.wrinkling import classify, TAUT, WRINKLED_MERIDIONAL
+>>> classify(np.array([2.0, 4.0]), np.array([1.0, 0.45]), C2=0.3).tolist()
+[0, 1]
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "Tension",
+    "TAUT",
+    "WRINKLED_MERIDIONAL",
+    "WRINKLED_CIRCUMFERENTIAL",
+    "SLACK",
+    "CODE_NAMES",
+    "stress_resultants",
+    "margins",
+    "classify",
+    "zero_stress_boundaries",
+    "WrinkleAnnotation",
+    "annotate",
+    "annotate_state",
+    "ROW_COLUMNS",
+]
+
+
+class Tension(enum.IntEnum):
+    """Tension state of a membrane point (an ``int``; see the module docstring)."""
+
+    TAUT = 0
+    WRINKLED_MERIDIONAL = 1
+    WRINKLED_CIRCUMFERENTIAL = 2
+    SLACK = 3
+
+
+TAUT = Tension.TAUT
+WRINKLED_MERIDIONAL = Tension.WRINKLED_MERIDIONAL
+WRINKLED_CIRCUMFERENTIAL = Tension.WRINKLED_CIRCUMFERENTIAL
+SLACK = Tension.SLACK
+
+CODE_NAMES = {
+    TAUT: "taut",
+    WRINKLED_MERIDIONAL: "wrinkled, meridional crests (T2 <= 0)",
+    WRINKLED_CIRCUMFERENTIAL: "wrinkled, circumferential crests (T1 <= 0)",
+    SLACK: "slack (T1 <= 0 and T2 <= 0)",
+}
+
+#: Columns :meth:`WrinkleAnnotation.row` adds to a ``path.csv`` row.
+ROW_COLUMNS = ("n_wrinkled", "n_slack", "wrinkle_margin_min")
+
+# Integer type of the code fields (small, and exported to VTK as an integer array).
+_CODE_DTYPE = np.int32
+
+
+def _stretches(lam1, lam2) -> tuple[np.ndarray, np.ndarray]:
+    lam1 = np.asarray(lam1, dtype=float)
+    lam2 = np.asarray(lam2, dtype=float)
+    if lam1.shape != lam2.shape:
+        raise ValueError(f"lam1 and lam2 differ in shape: {lam1.shape} vs {lam2.shape}")
+    if not (np.all(lam1 > 0) and np.all(lam2 > 0)):  # also rejects NaN
+        raise ValueError("principal stretches must be finite and > 0")
+    return lam1, lam2
+
+
+def _check_C2(C2: float) -> float:
+    C2 = float(C2)
+    if not C2 >= 0:
+        raise ValueError(f"C2 must be >= 0 (got {C2!r})")
+    return C2
+
+
+def stress_resultants(lam1, lam2, C2: float) -> tuple[np.ndarray, np.ndarray]:
+    """Cauchy stress resultants of the Mooney-Rivlin membrane (non-dimensional, per C1 h).
+
+    Parameters
+    ----------
+    lam1, lam2 : array_like
+        Meridional and circumferential stretches (> 0), same shape.
+    C2 : float
+        C2 / C1 >= 0.
+
+    Returns
+    -------
+    T1, T2 : ndarray
+
+    Notes
+    -----
+    .. math::
+
+        T_1 = 2\\left(\\frac{\\lambda_1}{\\lambda_2} - \\frac{1}{\\lambda_1^3\\lambda_2^3}\\right)
+              (1 + C_2\\lambda_2^2), \\qquad
+        T_2 = 2\\left(\\frac{\\lambda_2}{\\lambda_1} - \\frac{1}{\\lambda_1^3\\lambda_2^3}\\right)
+              (1 + C_2\\lambda_1^2)
+    """
+    lam1, lam2 = _stretches(lam1, lam2)
+    C2 = _check_C2(C2)
+    inv = 1.0 / (lam1 * lam2) ** 3
+    T1 = 2.0 * (lam1 / lam2 - inv) * (1.0 + C2 * lam2**2)
+    T2 = 2.0 * (lam2 / lam1 - inv) * (1.0 + C2 * lam1**2)
+    return T1, T2
+
+
+def margins(lam1, lam2) -> tuple[np.ndarray, np.ndarray]:
+    """Signed log-stretch margins to the two zero-stress boundaries.
+
+    Parameters
+    ----------
+    lam1, lam2 : array_like
+        Meridional and circumferential stretches (> 0), same shape.
+
+    Returns
+    -------
+    m1, m2 : ndarray
+        ``m1 > 0`` <=> T1 > 0 and ``m2 > 0`` <=> T2 > 0, for every C2 >= 0.
+
+    Notes
+    -----
+    .. math::
+
+        m_1 = \\ln\\lambda_1 + \\tfrac12\\ln\\lambda_2
+            = \\ln\\frac{\\lambda_1}{\\lambda_2^{-1/2}}, \\qquad
+        m_2 = \\ln\\lambda_2 + \\tfrac12\\ln\\lambda_1
+            = \\ln\\frac{\\lambda_2}{\\lambda_1^{-1/2}}
+
+    ``m2`` is the log of the ratio of lam2 to its zero-stress value lam1^(-1/2) at the same lam1
+    (``m2 = 0.03``: lam2 is 3 % above the value where T2 vanishes). In the plane of
+    (ln lam1, ln lam2) both boundaries are straight lines with normals of the same length
+    sqrt(5)/2, so ``min(m1, m2) / (sqrt(5)/2)`` is the exact distance from a taut point to the
+    edge of the taut region.
+
+    The signs follow from the resultants: with :math:`J = \\lambda_1^4\\lambda_2^2`,
+    :math:`T_1 = 2\\,(\\lambda_1/\\lambda_2)(1 - 1/J)(1 + C_2\\lambda_2^2)`; the last factor is
+    positive for C2 >= 0, so sign(T1) = sign(ln J) = sign(m1), and likewise for T2.
+    """
+    lam1, lam2 = _stretches(lam1, lam2)
+    ln1, ln2 = np.log(lam1), np.log(lam2)
+    return ln1 + 0.5 * ln2, ln2 + 0.5 * ln1
+
+
+def _codes_from_margins(m1: np.ndarray, m2: np.ndarray, tol: float) -> np.ndarray:
+    code = (m2 <= tol).astype(_CODE_DTYPE)  # bit 1: T2 <= 0
+    code |= (m1 <= tol).astype(_CODE_DTYPE) << 1  # bit 2: T1 <= 0
+    return code
+
+
+def classify(lam1, lam2, C2: float, *, tol: float = 0.0) -> np.ndarray:
+    """Tension-state code of each stretch pair (0 taut, 1/2 wrinkled, 3 slack).
+
+    Parameters
+    ----------
+    lam1, lam2 : array_like
+        Meridional and circumferential stretches (> 0), same shape.
+    C2 : float
+        C2 / C1 >= 0 of the Mooney-Rivlin membrane.
+    tol : float, optional
+        A point counts as having lost a resultant when its margin is <= ``tol`` (default 0:
+        the exact criterion T <= 0).
+
+    Returns
+    -------
+    ndarray of int32
+        Codes of :class:`Tension`, same shape as the input.
+
+    Notes
+    -----
+    T1 <= 0 <=> lam1 <= lam2^(-1/2) and T2 <= 0 <=> lam2 <= lam1^(-1/2) (:func:`margins`).
+    For C2 >= 0 the boundaries do not depend on C2: the factors (1 + C2 lam^2) only scale the
+    resultants. C2 is checked so that a negative value (outside the model) is not silently
+    classified.
+    """
+    _check_C2(C2)
+    m1, m2 = margins(lam1, lam2)
+    return _codes_from_margins(m1, m2, float(tol))
+
+
+def zero_stress_boundaries(lam) -> tuple[np.ndarray, np.ndarray]:
+    """Both zero-stress boundary curves sampled at ``lam``.
+
+    Returns
+    -------
+    (lam, lam**-0.5), (lam**-0.5, lam) : tuple of (lam1, lam2) pairs
+        The first pair traces T2 = 0 (lam2 = lam1^(-1/2)), the second T1 = 0
+        (lam1 = lam2^(-1/2)), each as arrays of (lam1, lam2) to plot.
+    """
+    lam = np.asarray(lam, dtype=float)
+    other = lam**-0.5
+    return np.stack([lam, other]), np.stack([other, lam])
+
+
+@dataclass(frozen=True)
+class WrinkleAnnotation:
+    """The tension-field check of one state.
+
+    Attributes
+    ----------
+    theta : ndarray
+        Material coordinates of the checked points: the quadrature points of an FE state
+        (``theta_q``), otherwise the state's meridian points.
+    code, margin : ndarray
+        :class:`Tension` code and margin ``min(m1, m2)`` (:func:`margins`) at ``theta``.
+    on_quadrature : bool
+        True when the points are FE quadrature points.
+    point_code, point_margin : ndarray
+        Code and margin at the state's meridian points (``fields()["theta"]``); for a
+        shooting state these equal ``code`` and ``margin``.
+    element_code, element_margin : ndarray or None
+        FE only: per element, the bitwise OR of its quadrature-point codes (taut only if every
+        point is taut; both wrinkling directions together give SLACK) and the smallest margin.
+        Element ``e`` spans ``theta[order * e]`` to ``theta[order * (e + 1)]``.
+    """
+
+    theta: np.ndarray
+    code: np.ndarray
+    margin: np.ndarray
+    on_quadrature: bool
+    point_code: np.ndarray
+    point_margin: np.ndarray
+    element_code: np.ndarray | None = None
+    element_margin: np.ndarray | None = None
+
+    @property
+    def n_wrinkled(self) -> int:
+        """Checked points with exactly one resultant <= 0."""
+        return int(np.count_nonzero((self.code == WRINKLED_MERIDIONAL)
+                                    | (self.code == WRINKLED_CIRCUMFERENTIAL)))
+
+    @property
+    def n_slack(self) -> int:
+        """Checked points with both resultants <= 0."""
+        return int(np.count_nonzero(self.code == SLACK))
+
+    @property
+    def margin_min(self) -> float:
+        """Smallest margin over the checked points (<= 0: some point is not taut)."""
+        return float(np.min(self.margin))
+
+    @property
+    def theta_min(self) -> float:
+        """Where the smallest margin is (material coordinate)."""
+        return float(self.theta[int(np.argmin(self.margin))])
+
+    def row(self) -> dict[str, float | int]:
+        """The ``path.csv`` columns :data:`ROW_COLUMNS`."""
+        return {"n_wrinkled": self.n_wrinkled, "n_slack": self.n_slack,
+                "wrinkle_margin_min": self.margin_min}
+
+    def fields(self) -> dict[str, np.ndarray]:
+        """Fields for ``states.npz`` (and VTK point data).
+
+        ``wrinkle``, ``wrinkle_margin`` at the meridian points; FE states also get
+        ``wrinkle_q``, ``wrinkle_margin_q`` at the quadrature points and, when the elements
+        are known, ``wrinkle_e``, ``wrinkle_margin_e`` per element.
+        """
+        out = {"wrinkle": self.point_code, "wrinkle_margin": self.point_margin}
+        if self.on_quadrature:
+            out["wrinkle_q"] = self.code
+            out["wrinkle_margin_q"] = self.margin
+        if self.element_code is not None:
+            out["wrinkle_e"] = self.element_code
+            out["wrinkle_margin_e"] = self.element_margin
+        return out
+
+
+def _element_index(theta: np.ndarray, theta_q: np.ndarray, order: int | None):
+    """Element of each quadrature point from the sorted node coordinates, or None."""
+    if order is None or order < 1 or (theta.size - 1) % order:
+        return None
+    vertices = theta[::order]
+    n_elements = vertices.size - 1
+    if n_elements < 1 or np.any(np.diff(vertices) <= 0):
+        return None
+    index = np.clip(np.searchsorted(vertices, theta_q, side="right") - 1, 0, n_elements - 1)
+    if np.unique(index).size != n_elements:  # some element without points: layout unknown
+        return None
+    return index, n_elements
+
+
+def _element_summary(code, margin, index, n_elements):
+    order = np.argsort(index, kind="stable")
+    idx = index[order]
+    starts = np.flatnonzero(np.r_[True, idx[1:] != idx[:-1]])
+    element_code = np.bitwise_or.reduceat(code[order], starts).astype(_CODE_DTYPE)
+    element_margin = np.minimum.reduceat(margin[order], starts)
+    assert element_code.size == n_elements
+    return element_code, element_margin
+
+
+def annotate(fields: Mapping[str, np.ndarray], C2: float, *, order: int | None = None,
+             tol: float = 0.0) -> WrinkleAnnotation:
+    """Run the tension-field check on one state's fields.
+
+    Parameters
+    ----------
+    fields : mapping
+        A state's ``fields()``: at least ``theta, lam1, lam2`` on the meridian points; an FE
+        state also has ``theta_q, lam1_q, lam2_q`` at its quadrature points, which are then the
+        checked points (the stretches the element actually computes with).
+    C2 : float
+        C2 / C1 >= 0.
+    order : int, optional
+        FE element order. With it, and node fields sorted by theta with ``order - 1`` interior
+        nodes per element, the quadrature points are grouped into elements for the per-element
+        summary (skipped, with a debug message, when the layout does not fit).
+    tol : float, optional
+        Passed to :func:`classify`.
+
+    Returns
+    -------
+    WrinkleAnnotation
+    """
+    theta = np.asarray(fields["theta"], dtype=float)
+    m1, m2 = margins(fields["lam1"], fields["lam2"])
+    _check_C2(C2)
+    point_code = _codes_from_margins(m1, m2, tol)
+    point_margin = np.minimum(m1, m2)
+    if "lam1_q" in fields and "lam2_q" in fields:
+        theta_q = np.asarray(fields.get("theta_q", np.full(np.shape(fields["lam1_q"]), np.nan)),
+                             dtype=float)
+        q1, q2 = margins(fields["lam1_q"], fields["lam2_q"])
+        code = _codes_from_margins(q1, q2, tol)
+        margin = np.minimum(q1, q2)
+        element_code = element_margin = None
+        found = _element_index(theta, theta_q, order) if "theta_q" in fields else None
+        if found is not None:
+            element_code, element_margin = _element_summary(code, margin, *found)
+        elif order is not None:
+            log.debug("quadrature points not grouped into elements (node layout unknown)")
+        return WrinkleAnnotation(theta_q, code, margin, True, point_code, point_margin,
+                                 element_code, element_margin)
+    return WrinkleAnnotation(theta, point_code, point_margin, False, point_code, point_margin)
+
+
+def annotate_state(state, C2: float, *, order: int | None = None,
+                   tol: float = 0.0) -> WrinkleAnnotation:
+    """:func:`annotate` applied to ``state.fields()`` (any state of either solver)."""
+    return annotate(state.fields(), C2, order=order, tol=tol)
