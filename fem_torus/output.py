@@ -9,6 +9,11 @@ files are the same whichever solver made them (``interfaces`` names the columns)
   :data:`FIELD_NAMES` (``theta`` first);
 * an **event** is a dict with the keys :data:`EVENT_COLUMNS`.
 
+The writer adds the tension-field check of :mod:`fem_torus.wrinkling` to every state, so neither
+solver has to: the ``path.csv`` columns ``n_wrinkled, n_slack, wrinkle_margin_min`` and the saved
+fields ``wrinkle, wrinkle_margin`` (plus ``wrinkle_q, wrinkle_margin_q, wrinkle_e,
+wrinkle_margin_e`` for FE states with quadrature-point stretches).
+
 Each row is flushed as soon as it is written, so a run that is killed leaves a valid CSV with
 every state it had converged; ``states.npz`` is replaced atomically.
 """
@@ -24,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
+from .wrinkling import annotate
 
 log = logging.getLogger(__name__)
 
@@ -66,6 +72,12 @@ def _fmt(value) -> str:
     return str(value)
 
 
+def _field_array(values) -> np.ndarray:
+    """A state field as saved: integer arrays (codes) stay integer, everything else is float."""
+    a = np.asarray(values)
+    return a if np.issubdtype(a.dtype, np.integer) else a.astype(float)
+
+
 class PathWriter:
     """Write a path's files into ``out_dir`` while the path is traced.
 
@@ -85,6 +97,9 @@ class PathWriter:
         self.out = prepare_out_dir(out_dir)
         (self.out / "scene.toml").write_text(scene_to_toml(scene), encoding="utf-8")
         self.save = save
+        # the tension-field check (wrinkling.py) runs on every state, whichever solver made it
+        self._C2 = scene.material.C2
+        self._fe_order = scene.fe.order
         self._columns: list[str] | None = None
         self._path_file = open(self.out / "path.csv", "w", newline="", encoding="utf-8")
         self._events_file = open(self.out / "events.csv", "w", newline="", encoding="utf-8")
@@ -98,7 +113,9 @@ class PathWriter:
     # -- states -------------------------------------------------------------------------------
     def add_state(self, state) -> None:
         """Append one converged state to ``path.csv`` (and to ``states.npz`` if it is saved)."""
-        row = state.row()
+        fields = state.fields()
+        check = annotate(fields, self._C2, order=self._fe_order)
+        row = {**state.row(), **check.row()}
         missing = [c for c in PATH_COLUMNS if c not in row]
         if missing:
             raise KeyError(f"state row lacks required columns {missing}")
@@ -109,7 +126,7 @@ class PathWriter:
         self._path_file.write(line + "\n")
         self._path_file.flush()
         if self.save == "all" or bool(state.requested):
-            self._saved.append({k: np.asarray(v, dtype=float) for k, v in state.fields().items()})
+            self._saved.append({k: _field_array(v) for k, v in {**fields, **check.fields()}.items()})
             self._saved_steps.append(int(state.step))
             self._saved_P.append(float(state.P))
             self._write_states()
