@@ -89,6 +89,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("solver", choices=("fe", "shooting"), help="which solver to time")
     p.add_argument("rest", nargs=argparse.REMAINDER, help="options passed to the benchmark")
     p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("render", help="PNG of a saved state in 3-D, coloured by a field (pyvista)")
+    p.add_argument("dir", type=Path, help="an output folder of solve / shoot")
+    p.add_argument("--field", default="T1", help="field to colour by (default T1)")
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--state", type=int, default=None, metavar="N", help="the saved step N")
+    which.add_argument("--P", type=float, default=None, help="the saved state nearest this P")
+    p.add_argument("--out", type=Path, default=None,
+                   help="PNG file (default: DIR/render_<field>_<step>.png)")
+    p.add_argument("--full", action="store_true", help="the closed torus, no cut-away")
+    p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser("plot", help="the paper's figures (Figs. 2-4, 6-8) from an output folder")
+    p.add_argument("dir", type=Path, help="an output folder of solve / shoot / compare")
+    p.add_argument("--format", dest="fmt", default="png", choices=("png", "pdf", "svg"),
+                   help="image format (default png)")
+    p.add_argument("--out", type=Path, default=None, help="folder for the figures (default: DIR)")
+    p.set_defaults(func=cmd_plot)
     return parser
 
 
@@ -302,6 +320,23 @@ def cmd_bench(args) -> int:
     else:
         from shooting_ref.bench import main as bench_main
     return bench_main(args.rest) or EXIT_OK
+
+
+def cmd_render(args) -> int:
+    from .render import render_folder
+
+    out = render_folder(args.dir, args.field, step=args.state, P=args.P, out=args.out,
+                        cutaway=not args.full)
+    print(f"-> {out}")
+    return EXIT_OK
+
+
+def cmd_plot(args) -> int:
+    from .plots import plot_folder
+
+    for path in plot_folder(args.dir, args.out, args.fmt):
+        print(path)
+    return EXIT_OK
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -10,9 +10,10 @@ files are the same whichever solver made them (``interfaces`` names the columns)
 * an **event** is a dict with the keys :data:`EVENT_COLUMNS`.
 
 The writer adds the tension-field check of :mod:`fem_torus.wrinkling` to every state, so neither
-solver has to: the ``path.csv`` columns ``n_wrinkled, n_slack, wrinkle_margin_min`` and the saved
-fields ``wrinkle, wrinkle_margin`` (plus ``wrinkle_q, wrinkle_margin_q, wrinkle_e,
-wrinkle_margin_e`` for FE states with quadrature-point stretches).
+solver has to: the ``path.csv`` columns ``n_wrinkled, n_slack, wrinkle_margin_min`` (with
+``wrinkle_theta, wrinkle_l1, wrinkle_l2``, the point of smallest margin) and the saved fields
+``wrinkle, wrinkle_margin`` (plus ``wrinkle_q, wrinkle_margin_q, wrinkle_e, wrinkle_margin_e``
+for FE states with quadrature-point stretches).
 
 Each row is flushed as soon as it is written, so a run that is killed leaves a valid CSV with
 every state it had converged; ``states.npz`` is replaced atomically.

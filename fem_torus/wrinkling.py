@@ -27,7 +27,7 @@ The **margin** of a point is its signed distance to the nearer zero-stress bound
 log-stretches (see :func:`margins`): positive when taut, zero on a boundary, negative past it.
 
 :func:`annotate` adds the check to a state: per-point codes and margins, the counts per state
-that go into ``path.csv`` (``n_wrinkled``, ``n_slack``, ``wrinkle_margin_min``) and, for a
+that go into ``path.csv`` (``n_wrinkled``, ``n_slack``, ``wrinkle_margin_min`` and where it is) and, for a
 finite-element state, a per-element summary. :class:`~fem_torus.output.PathWriter` calls it for
 every state of either solver.
 
@@ -90,7 +90,8 @@ CODE_NAMES = {
 }
 
 #: Columns :meth:`WrinkleAnnotation.row` adds to a ``path.csv`` row.
-ROW_COLUMNS = ("n_wrinkled", "n_slack", "wrinkle_margin_min")
+ROW_COLUMNS = ("n_wrinkled", "n_slack", "wrinkle_margin_min", "wrinkle_theta", "wrinkle_l1",
+               "wrinkle_l2")
 
 # Integer type of the code fields (small, and exported to VTK as an integer array).
 _CODE_DTYPE = np.int32
@@ -237,9 +238,9 @@ class WrinkleAnnotation:
 
     Attributes
     ----------
-    theta : ndarray
-        Material coordinates of the checked points: the quadrature points of an FE state
-        (``theta_q``), otherwise the state's meridian points.
+    theta, lam1, lam2 : ndarray
+        The checked points and their stretches: the quadrature points of an FE state
+        (``theta_q, lam1_q, lam2_q``), otherwise the state's meridian points.
     code, margin : ndarray
         :class:`Tension` code and margin ``min(m1, m2)`` (:func:`margins`) at ``theta``.
     on_quadrature : bool
@@ -254,6 +255,8 @@ class WrinkleAnnotation:
     """
 
     theta: np.ndarray
+    lam1: np.ndarray
+    lam2: np.ndarray
     code: np.ndarray
     margin: np.ndarray
     on_quadrature: bool
@@ -284,9 +287,16 @@ class WrinkleAnnotation:
         return float(self.theta[int(np.argmin(self.margin))])
 
     def row(self) -> dict[str, float | int]:
-        """The ``path.csv`` columns :data:`ROW_COLUMNS`."""
+        """The ``path.csv`` columns :data:`ROW_COLUMNS`.
+
+        ``wrinkle_theta, wrinkle_l1, wrinkle_l2`` locate the point of smallest margin and give
+        its stretch pair: the point of the path closest to the zero-stress boundaries (Fig. 4).
+        """
+        i = int(np.argmin(self.margin))
         return {"n_wrinkled": self.n_wrinkled, "n_slack": self.n_slack,
-                "wrinkle_margin_min": self.margin_min}
+                "wrinkle_margin_min": float(self.margin[i]),
+                "wrinkle_theta": float(self.theta[i]),
+                "wrinkle_l1": float(self.lam1[i]), "wrinkle_l2": float(self.lam2[i])}
 
     def fields(self) -> dict[str, np.ndarray]:
         """Fields for ``states.npz`` (and VTK point data).
@@ -338,7 +348,8 @@ def annotate(fields: Mapping[str, np.ndarray], C2: float, *, order: int | None =
     fields : mapping
         A state's ``fields()``: at least ``theta, lam1, lam2`` on the meridian points; an FE
         state also has ``theta_q, lam1_q, lam2_q`` at its quadrature points, which are then the
-        checked points (the stretches the element actually computes with).
+        checked points (the stretches the elements compute with; ``T1_min`` and ``T2_min`` of
+        ``path.csv`` are taken over the same points).
     C2 : float
         C2 / C1 >= 0.
     order : int, optional
@@ -352,26 +363,28 @@ def annotate(fields: Mapping[str, np.ndarray], C2: float, *, order: int | None =
     -------
     WrinkleAnnotation
     """
-    theta = np.asarray(fields["theta"], dtype=float)
-    m1, m2 = margins(fields["lam1"], fields["lam2"])
     _check_C2(C2)
+    theta = np.asarray(fields["theta"], dtype=float)
+    lam1, lam2 = _stretches(fields["lam1"], fields["lam2"])
+    m1, m2 = margins(lam1, lam2)
     point_code = _codes_from_margins(m1, m2, tol)
     point_margin = np.minimum(m1, m2)
-    if "lam1_q" in fields and "lam2_q" in fields:
-        theta_q = np.asarray(fields.get("theta_q", np.full(np.shape(fields["lam1_q"]), np.nan)),
-                             dtype=float)
-        q1, q2 = margins(fields["lam1_q"], fields["lam2_q"])
+    if all(name in fields for name in ("theta_q", "lam1_q", "lam2_q")):
+        theta_q = np.asarray(fields["theta_q"], dtype=float)
+        lam1_q, lam2_q = _stretches(fields["lam1_q"], fields["lam2_q"])
+        q1, q2 = margins(lam1_q, lam2_q)
         code = _codes_from_margins(q1, q2, tol)
         margin = np.minimum(q1, q2)
         element_code = element_margin = None
-        found = _element_index(theta, theta_q, order) if "theta_q" in fields else None
+        found = _element_index(theta, theta_q, order)
         if found is not None:
             element_code, element_margin = _element_summary(code, margin, *found)
         elif order is not None:
             log.debug("quadrature points not grouped into elements (node layout unknown)")
-        return WrinkleAnnotation(theta_q, code, margin, True, point_code, point_margin,
-                                 element_code, element_margin)
-    return WrinkleAnnotation(theta, point_code, point_margin, False, point_code, point_margin)
+        return WrinkleAnnotation(theta_q, lam1_q, lam2_q, code, margin, True, point_code,
+                                 point_margin, element_code, element_margin)
+    return WrinkleAnnotation(theta, lam1, lam2, point_code, point_margin, False, point_code,
+                             point_margin)
 
 
 def annotate_state(state, C2: float, *, order: int | None = None,

@@ -1,0 +1,1 @@
+"""Axisymmetric membrane finite elements (placeholder while the package is assembled)."""

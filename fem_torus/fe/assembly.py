@@ -1,0 +1,418 @@
+"""Assembly of the residual and tangent of the discrete potential on scikit-fem data.
+
+:class:`MeridianSpace` takes the mesh, the element, the Gauss quadrature and the DOF map from
+scikit-fem once (a vector Lagrange element ``ElementVector(ElementLineP1/P2, dim=2)`` for
+(rho, eta); P3 uses scikit-fem's hierarchical ``ElementLinePp(3)``) and keeps them as plain
+arrays. :class:`Problem` then evaluates the potential, its gradient (the residual) and its
+Hessian (the tangent) with vectorised numpy: the three variables y = (rho, rho', eta') at
+every quadrature point, the integrand derivatives of :mod:`.membrane`, :mod:`.pressure` and
+:mod:`.contact` there, and the element sums scattered by ``numpy.bincount`` into a fixed
+banded pattern (LAPACK band storage). There is no Python loop over elements or quadrature
+points.
+
+Unknowns are ordered by position along the meridian, (rho, eta) per DOF, so the tangent is a
+band matrix; eta(0) = eta(pi) = 0 are removed from the unknowns.
+
+Notes
+-----
+With phi_a the scalar shape functions and w_q the quadrature weights (times the element
+Jacobian), the residual and tangent of Pi = sum_q w_q L(y_q) are
+
+.. math::
+
+    R^\\rho_a = \\sum_q w_q (L_{,\\rho} \\phi_a + L_{,\\rho'} \\phi_a'), \\quad
+    R^\\eta_a = \\sum_q w_q L_{,\\eta'} \\phi_a',
+
+    K^{\\rho\\rho}_{ab} = \\sum_q w_q (L_{,\\rho\\rho} \\phi_a \\phi_b
+        + L_{,\\rho\\rho'} (\\phi_a \\phi_b' + \\phi_a' \\phi_b)
+        + L_{,\\rho'\\rho'} \\phi_a' \\phi_b'), \\quad
+    K^{\\rho\\eta}_{ab} = \\sum_q w_q (L_{,\\rho\\eta'} \\phi_a
+        + L_{,\\rho'\\eta'} \\phi_a') \\phi_b', \\quad
+    K^{\\eta\\eta}_{ab} = \\sum_q w_q L_{,\\eta'\\eta'} \\phi_a' \\phi_b' .
+
+Gauss quadrature with ``order + 1`` points per element is used (exact for the pressure term).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from skfem import CellBasis, ElementLineP1, ElementLineP2, ElementVector
+from skfem.element import ElementLinePp
+
+from . import contact, membrane, pressure
+
+__all__ = ["MeridianSpace", "Problem", "Evaluation"]
+
+
+def _scalar_element(order: int):
+    if order == 1:
+        return ElementLineP1()
+    if order == 2:
+        return ElementLineP2()
+    if order == 3:
+        return ElementLinePp(3)
+    raise ValueError(f"element order must be 1, 2 or 3 (got {order})")
+
+
+class MeridianSpace:
+    """The FE space of (rho, eta) on a meridian mesh, as arrays taken from scikit-fem.
+
+    Parameters
+    ----------
+    mesh : skfem.MeshLine
+        Sorted vertices from theta = 0 to theta = pi (see :mod:`.mesh`).
+    order : {1, 2, 3}
+        Polynomial order.
+
+    Attributes
+    ----------
+    n : int
+        Number of unknowns (rho and eta at every DOF, without eta(0), eta(pi)).
+    phi, dphi : ndarray, shape (E, Q, a)
+        Shape functions and their theta-derivatives at the quadrature points.
+    wq, theta_q : ndarray, shape (E, Q)
+        Quadrature weights (with Jacobian) and points.
+    e_rho, e_eta : ndarray, shape (E, a)
+        Unknown index of each local DOF (a fixed eta maps to ``n``, an always-zero slot).
+    theta : ndarray
+        The output points (vertices and, for order > 1, the order - 1 equally spaced interior
+        points of each element; for Lagrange elements these are the nodes), sorted.
+    """
+
+    def __init__(self, mesh, order: int):
+        self.mesh = mesh
+        self.order = int(order)
+        elem = _scalar_element(self.order)
+        nq = self.order + 1
+        intorder = 2 * nq - 1
+        self.vbasis = CellBasis(mesh, ElementVector(elem, dim=2), intorder=intorder)
+        sbasis = CellBasis(mesh, elem, intorder=intorder, disable_doflocs=self.order == 3)
+        self.sbasis = sbasis
+        na = sbasis.Nbfun
+        self.na = na
+        self.phi = np.stack([sbasis.basis[a][0].value for a in range(na)], axis=-1)
+        self.dphi = np.stack([sbasis.basis[a][0].grad[0] for a in range(na)], axis=-1)
+        self.wq = np.asarray(sbasis.dx)
+        self.theta_q = sbasis.global_coordinates().value[0]
+        self.xg, self.wg = sbasis.X[0].copy(), sbasis.W.copy()
+        self.n_elements = E = mesh.t.shape[1]
+
+        # element geometry (vertices sorted along the meridian)
+        x = mesh.p[0]
+        t = np.sort(mesh.t, axis=0)
+        self.x0, self.x1 = x[t[0]], x[t[1]]
+        self.h = self.x1 - self.x0
+        if np.any(self.h <= 0):
+            raise ValueError("mesh elements must have positive length")
+
+        # local basis as polynomials in the reference coordinate xi in [0, 1] (from skfem)
+        p = self.order
+        xi = np.linspace(0.0, 1.0, p + 1)
+        vals = np.stack([elem.lbasis(xi[None, :], a)[0] for a in range(na)])  # (a, p+1)
+        vander = np.vander(xi, p + 1, increasing=True)  # (p+1, p+1)
+        self.poly = np.linalg.solve(vander, vals.T).T  # (a, p+1): phi_a = sum_k poly[a,k] xi^k
+        # orientation: the reference coordinate runs from x0 to x1 for every element
+        ref_x = self.x0[:, None] + self.h[:, None] * self.xg[None, :]
+        if not np.allclose(ref_x, self.theta_q, atol=1e-12 * math.pi):
+            raise ValueError("unexpected element orientation in the mesh")
+        self.out_vals = vals.T  # (p+1, a): shape functions at the output points of an element
+        self.out_dvals = np.stack([elem.lbasis(xi[None, :], a)[1][0] for a in range(na)]).T
+
+        # DOF positions -> ordering along the meridian
+        sdofs = sbasis.element_dofs  # (a, E)
+        n_s = sbasis.N
+        pos = np.empty(n_s)
+        pos[sdofs[0]] = self.x0
+        pos[sdofs[1]] = self.x1
+        for j in range(2, na):  # interior DOFs: ordered inside their element (loop over <= 2)
+            pos[sdofs[j]] = self.x0 + self.h * (j - 1) / p
+        rank = np.empty(n_s, dtype=int)
+        rank[np.argsort(pos, kind="stable")] = np.arange(n_s)
+        self.n_scalar = n_s
+        first, last = int(np.argmin(pos)), int(np.argmax(pos))
+        # full index 2*rank + comp; remove eta at the first and last position
+        full_to_free = np.full(2 * n_s, -1, dtype=int)
+        keep = np.ones(2 * n_s, dtype=bool)
+        keep[2 * rank[first] + 1] = False
+        keep[2 * rank[last] + 1] = False
+        full_to_free[keep] = np.arange(int(keep.sum()))
+        self.n = int(keep.sum())
+        full_to_free[~keep] = self.n
+        self.e_rho = full_to_free[2 * rank[sdofs]].T.copy()  # (E, a)
+        self.e_eta = full_to_free[2 * rank[sdofs] + 1].T.copy()
+        self.rho_index = full_to_free[2 * rank]  # per scalar DOF
+        self.scalar_pos = pos
+        # the vector DOF map of skfem agrees with this one (rho = u^1, eta = u^2)
+        vd = self.vbasis.element_dofs
+        if not (np.array_equal(vd[0::2] // 2, sdofs) and np.all(vd[1::2] == vd[0::2] + 1)):
+            raise RuntimeError("unexpected DOF layout of ElementVector")
+
+        # output points: per element the p+1 equally spaced points; shared vertices once
+        self.theta = np.concatenate([(self.x0[:, None] + self.h[:, None] * xi[None, :-1]).ravel(),
+                                     [self.x1[-1]]])
+        self.out_elem = np.concatenate([np.repeat(np.arange(E), p), [E - 1]])
+        self.out_k = np.concatenate([np.tile(np.arange(p), E), [p]])
+        self.is_vertex = self.out_k % p == 0 if p > 1 else np.ones(self.theta.size, bool)
+        self.vertex_points = np.flatnonzero(self.is_vertex)
+
+        # arc-length / residual scaling: integral of |phi_a| per unknown
+        absint = np.abs(self.phi) * self.wq[:, :, None]
+        m = np.bincount(self.e_rho.ravel(), absint.sum(1).ravel(), minlength=self.n + 1)
+        m += np.bincount(self.e_eta.ravel(), absint.sum(1).ravel(), minlength=self.n + 1)
+        self.mass = m[: self.n]
+
+        # banded pattern of the tangent
+        gl = np.concatenate([self.e_rho, self.e_eta], axis=1)  # (E, 2a)
+        self.e_all = gl
+        rows = np.broadcast_to(gl[:, :, None], (E, 2 * na, 2 * na))
+        cols = np.broadcast_to(gl[:, None, :], (E, 2 * na, 2 * na))
+        valid = (rows < self.n) & (cols < self.n)
+        bw = int(np.max(np.abs(rows - cols)[valid]))
+        self.kl = self.ku = bw
+        self.band_rows = 2 * bw + bw + 1  # LAPACK gbtrf storage: 2 kl + ku + 1 rows
+        flat = (2 * bw + rows - cols) * self.n + cols
+        self.dump = self.band_rows * self.n
+        self.band_index = np.where(valid, flat, self.dump)  # (E, 2a, 2a)
+
+    # -- fields -------------------------------------------------------------------------------
+    def local(self, u):
+        """Local (rho, eta) DOF values per element, shape (E, a) each."""
+        ue = np.append(u, 0.0)
+        return ue[self.e_rho], ue[self.e_eta]
+
+    def qp_values(self, u):
+        """y = (rho, rho', eta') at the quadrature points, shape (3, E, Q)."""
+        rl, el = self.local(u)
+        return self._y(self.phi, self.dphi, rl, el)
+
+    @staticmethod
+    def _y(phi, dphi, rl, el):
+        rho = np.matmul(phi, rl[:, :, None])[..., 0]
+        drho = np.matmul(dphi, rl[:, :, None])[..., 0]
+        deta = np.matmul(dphi, el[:, :, None])[..., 0]
+        return np.stack([rho, drho, deta])
+
+    def point_values(self, u):
+        """(rho, eta, rho', eta') at the output points :attr:`theta`."""
+        rl, el = self.local(u)
+        V = self.out_vals[self.out_k]  # (Npts, a)
+        dV = self.out_dvals[self.out_k] / self.h[self.out_elem, None]
+        rloc, eloc = rl[self.out_elem], el[self.out_elem]
+        return ((V * rloc).sum(1), (V * eloc).sum(1), (dV * rloc).sum(1), (dV * eloc).sum(1))
+
+    def interpolate(self, rho_fun, eta_fun):
+        """Unknown vector interpolating rho(theta), eta(theta) at the output points."""
+        p = self.order
+        xi = np.linspace(0.0, 1.0, p + 1)
+        th = self.x0[:, None] + self.h[:, None] * xi[None, :]  # (E, p+1)
+        inv = np.linalg.inv(self.out_vals)  # (a, p+1)
+        u = np.zeros(self.n + 1)
+        for fun, idx in ((rho_fun, self.e_rho), (eta_fun, self.e_eta)):
+            loc = fun(th) @ inv.T  # (E, a)
+            u[idx] = loc
+        u[self.n] = 0.0
+        return u[: self.n]
+
+    def eval_at(self, u, theta):
+        """rho, eta, rho', eta' of the FE fields at arbitrary points ``theta`` in [0, pi]."""
+        theta = np.asarray(theta, dtype=float)
+        e = np.clip(np.searchsorted(self.x1, theta, side="left"), 0, self.n_elements - 1)
+        xi = (theta - self.x0[e]) / self.h[e]
+        powers = xi[:, None] ** np.arange(self.order + 1)
+        dpowers = np.zeros_like(powers)
+        dpowers[:, 1:] = np.arange(1, self.order + 1) * xi[:, None] ** np.arange(self.order)
+        V = powers @ self.poly.T
+        dV = dpowers @ self.poly.T / self.h[e, None]
+        rl, el = self.local(u)
+        return ((V * rl[e]).sum(1), (V * el[e]).sum(1), (dV * rl[e]).sum(1), (dV * el[e]).sum(1))
+
+    def sub_quadrature(self, elems, breaks):
+        """Gauss rules on the sub-intervals ``breaks`` (n, m+1) of the reference elements.
+
+        Returns phi, dphi (n, m Q, a), weights and points (n, m Q) for the elements ``elems``.
+        """
+        a, b = breaks[:, :-1], breaks[:, 1:]  # (n, m)
+        xi = a[:, :, None] + (b - a)[:, :, None] * self.xg[None, None, :]  # (n, m, Q)
+        w = (b - a)[:, :, None] * self.wg[None, None, :] * self.h[elems, None, None]
+        n = elems.size
+        xi = xi.reshape(n, -1)
+        w = w.reshape(n, -1)
+        k = np.arange(self.order + 1)
+        powers = xi[..., None] ** k
+        dpowers = np.zeros_like(powers)
+        dpowers[..., 1:] = k[1:] * xi[..., None] ** k[:-1]
+        phi = powers @ self.poly.T
+        dphi = dpowers @ self.poly.T / self.h[elems, None, None]
+        theta = self.x0[elems, None] + self.h[elems, None] * xi
+        return phi, dphi, w, theta
+
+
+class Evaluation:
+    """Residual, its P-derivative and (optionally) the banded tangent at one (u, P)."""
+
+    __slots__ = ("R", "R_P", "band", "energy")
+
+    def __init__(self, R, R_P, band, energy=None):
+        self.R, self.R_P, self.band, self.energy = R, R_P, band, energy
+
+
+class Problem:
+    """The discrete potential of one scene on one space: membrane, pressure, compliant rim.
+
+    Parameters
+    ----------
+    space : MeridianSpace
+    r, C2 : float
+        Section radius and Mooney-Rivlin ratio.
+    k : float or None
+        Compliant-rim stiffness (None: no compliant rim; the rigid rim is a constraint handled
+        by the path driver with :class:`fem_torus.fe.contact.RigidActiveSet`).
+    """
+
+    def __init__(self, space: MeridianSpace, r: float, C2: float, k: float | None = None):
+        self.space = space
+        self.r, self.C2, self.k = float(r), float(C2), (None if k is None else float(k))
+        self.A_q = 1.0 + self.r * np.cos(space.theta_q)
+        self.bound = 1.0 - self.r
+        self.n = space.n
+
+    # -- states ---------------------------------------------------------------------------------
+    def undeformed(self):
+        """Unknowns of the undeformed meridian rho0 = 1 + r cos(theta), eta0 = r sin(theta)."""
+        r = self.r
+        return self.space.interpolate(lambda t: 1.0 + r * np.cos(t), lambda t: r * np.sin(t))
+
+    # -- integrand --------------------------------------------------------------------------------
+    def _density(self, y, A, P, order):
+        out = membrane.density(y, A, self.r, self.C2, order)
+        pr = pressure.density(y, P, order)
+        return [a + b for a, b in zip(out, pr, strict=True)]
+
+    def _rim_parts(self, u, y):
+        """Quadrature sets for the rim term: plain elements and elements cut at the junction."""
+        sp = self.space
+        rl, _ = sp.local(u)
+        vals = rl @ sp.out_vals.T  # rho at the p+1 output points of each element
+        below = vals < self.bound
+        cut = below.any(1) & ~below.all(1)
+        touching = (y[0] < self.bound).any(1) | below.any(1)
+        plain = np.flatnonzero(touching & ~cut)
+        cut = np.flatnonzero(cut)
+        parts = []
+        if plain.size:
+            parts.append((plain, sp.phi[plain], sp.dphi[plain], sp.wq[plain], y[:, plain]))
+        if cut.size:
+            breaks = self._junction_breaks(rl[cut])
+            phi, dphi, w, _ = sp.sub_quadrature(cut, breaks)
+            _, el = sp.local(u)
+            ys = sp._y(phi, dphi, rl[cut], el[cut])
+            parts.append((cut, phi, dphi, w, ys))
+        return parts
+
+    def _junction_breaks(self, rl):
+        """Break points 0 <= ... <= 1 of each cut element at the roots of rho_h = 1 - r."""
+        sp = self.space
+        p = sp.order
+        coef = rl @ sp.poly  # (n, p+1), increasing powers
+        coef[:, 0] -= self.bound
+        n = coef.shape[0]
+        if p == 1:
+            roots = (-coef[:, 0] / coef[:, 1])[:, None]
+        else:
+            lead = coef[:, -1]
+            safe = np.where(np.abs(lead) > 1e-300, lead, 1e-300)
+            comp = np.zeros((n, p, p))
+            comp[:, 1:, :-1] = np.eye(p - 1)
+            comp[:, :, -1] = -coef[:, :-1] / safe[:, None]
+            roots = np.linalg.eigvals(comp)
+            real = np.abs(roots.imag) <= 1e-9 * (1.0 + np.abs(roots.real))
+            roots = np.where(real, roots.real, -1.0)
+            # polish (Newton on the polynomial) to full precision
+            k = np.arange(p + 1)
+            for _ in range(3):
+                val = (roots[..., None] ** k * coef[:, None, :]).sum(-1)
+                der = (k[1:] * roots[..., None] ** k[:-1] * coef[:, None, 1:]).sum(-1)
+                roots = roots - np.where(np.abs(der) > 0, val / np.where(der == 0, 1, der), 0)
+        roots = np.where((roots > 0.0) & (roots < 1.0), roots, 1.0)
+        return np.sort(np.concatenate([np.zeros((n, 1)), roots, np.ones((n, 1))], axis=1), axis=1)
+
+    # -- assembly ---------------------------------------------------------------------------------
+    def evaluate(self, u, P, tangent=True, energy=False) -> Evaluation:
+        """Residual R = dPi/du, R_P = dR/dP and (if ``tangent``) the banded K = d2Pi/du2."""
+        sp = self.space
+        order = 2 if tangent else 1
+        y = sp.qp_values(u)
+        out = self._density(y, self.A_q, P, order)
+        gP = pressure.load_gradient(y)
+        n = self.n
+        R = np.zeros(n + 1)
+        R_P = np.zeros(n + 1)
+        band = np.zeros(sp.dump + 1) if tangent else None
+        self._scatter(R, band, sp.e_rho, sp.e_eta, sp.phi, sp.dphi, sp.wq, out[1],
+                      out[2] if tangent else None, sp.band_index)
+        self._scatter(R_P, None, sp.e_rho, sp.e_eta, sp.phi, sp.dphi, sp.wq, gP, None, None)
+        value = float(np.sum(sp.wq * out[0])) if energy else None
+        if self.k is not None:
+            for elems, phi, dphi, w, ys in self._rim_parts(u, y):
+                rim = contact.compliant_density(ys, self.r, self.k, order)
+                self._scatter(R, band, sp.e_rho[elems], sp.e_eta[elems], phi, dphi, w, rim[1],
+                              rim[2] if tangent else None, sp.band_index[elems])
+                if energy:
+                    value += float(np.sum(w * rim[0]))
+        if tangent:
+            band = band[:-1].reshape(sp.band_rows, n)
+        return Evaluation(R[:n], R_P[:n], band, value)
+
+    def energy(self, u, P) -> float:
+        """The discrete potential Pi(u, P)."""
+        return self.evaluate(u, P, tangent=False, energy=True).energy
+
+    def _scatter(self, R, band, e_rho, e_eta, phi, dphi, w, g, H, band_index):
+        wg = w * g  # (3, E, Q)
+        Rr = (phi * wg[0][..., None] + dphi * wg[1][..., None]).sum(1)
+        Re = (dphi * wg[2][..., None]).sum(1)
+        R += np.bincount(e_rho.ravel(), Rr.ravel(), minlength=R.size)
+        R += np.bincount(e_eta.ravel(), Re.ravel(), minlength=R.size)
+        if H is None:
+            return
+        wH = w * H  # (6, E, Q)
+        pT = np.swapaxes(phi, 1, 2)
+        dT = np.swapaxes(dphi, 1, 2)
+        cross = pT @ (dphi * wH[1][..., None])
+        Krr = pT @ (phi * wH[0][..., None]) + cross + np.swapaxes(cross, 1, 2)
+        Krr += dT @ (dphi * wH[3][..., None])
+        Kre = pT @ (dphi * wH[2][..., None]) + dT @ (dphi * wH[4][..., None])
+        Kee = dT @ (dphi * wH[5][..., None])
+        K = np.concatenate([np.concatenate([Krr, Kre], axis=2),
+                            np.concatenate([np.swapaxes(Kre, 1, 2), Kee], axis=2)], axis=1)
+        band += np.bincount(band_index.ravel(), K.ravel(), minlength=band.size)
+
+    # -- quantities at the quadrature points -------------------------------------------------------
+    def rho_flux(self, u, P):
+        """Recovered fluxes at the vertices: q1 = dL/drho' and q2 = dL/deta' (first integral).
+
+        q1 at vertex j is int_0^{theta_j} dL/drho dtheta (exact for the Euler-Lagrange equation
+        d/dtheta dL/drho' = dL/drho with dL/drho'(0) = 0); q2 is the reaction of eta at the
+        two ends (the constant L of the first integral).
+        """
+        sp = self.space
+        y = sp.qp_values(u)
+        g = self._density(y, self.A_q, P, 1)[1]
+        per_elem = (sp.wq * g[0]).sum(1)
+        # eta reaction at theta = 0 (local vertex 0 of element 0) and at pi (vertex 1 of last)
+        L0 = -float((sp.wq[0] * g[2][0] * sp.dphi[0, :, 0]).sum())
+        L1 = float((sp.wq[-1] * g[2][-1] * sp.dphi[-1, :, 1]).sum())
+        if self.k is not None:
+            for elems, _phi, dphi, w, ys in self._rim_parts(u, y):
+                gr = contact.compliant_density(ys, self.r, self.k, 1)[1]
+                per_elem = per_elem + np.bincount(elems, (w * gr[0]).sum(1),
+                                                  minlength=sp.n_elements)
+                if elems[0] == 0:
+                    L0 -= float((w[0] * gr[2][0] * dphi[0, :, 0]).sum())
+                if elems[-1] == sp.n_elements - 1:
+                    L1 += float((w[-1] * gr[2][-1] * dphi[-1, :, 1]).sum())
+        q1 = np.concatenate([[0.0], np.cumsum(per_elem)])
+        q1[-1] = 0.0  # the natural condition at pi (sum of all rho equations)
+        return q1, 0.5 * (L0 + L1)

@@ -1,0 +1,184 @@
+"""The extended system of the path: equilibrium R(u, P) = 0 plus one constraint equation.
+
+The unknowns are x = (u, P). The constraint row is one of
+
+* ``P = value`` (load control, used for the start and for landing on ``output.at_P``),
+* ``rho(0) = value`` (landing on ``output.at_rho0`` / ``path.rho0_max``),
+* the pseudo arc-length equation t_a^T W (x - x_a) = s (the corrector of a path step).
+
+W is the diagonal arc-length metric: ``mass / pi`` on u (so that the u part is a mean square
+over the meridian, independent of the mesh) and ``1 / P_scale^2`` on P. For the rigid rim the
+rows of the active rho unknowns are replaced by rho_a = 1 - r (:class:`.contact.RigidActiveSet`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .contact import RigidActiveSet
+from .linear import BorderedBand, band_matvec
+
+__all__ = ["PathSystem"]
+
+
+class PathSystem:
+    """F(x) = [R(u, P); constraint] with its bordered band Jacobian.
+
+    Parameters
+    ----------
+    problem : fem_torus.fe.assembly.Problem
+    rigid : bool
+        Constrain rho >= 1 - r at every rho node with a primal-dual active set.
+    P_scale : float
+        Pressure scale of the arc-length metric.
+    """
+
+    def __init__(self, problem, rigid: bool = False, P_scale: float = 1.0):
+        self.problem = problem
+        sp = problem.space
+        n = self.n = problem.n
+        self.weights = np.append(sp.mass / math.pi, 1.0 / P_scale**2)
+        self.rho0_index = int(sp.rho_index[np.argmin(sp.scalar_pos)])
+        self.c = np.zeros(n + 1)
+        self.value = 0.0
+        self.kind = ""
+        self.rigid = None
+        kl, ku = sp.kl, sp.ku
+        if rigid:
+            dofs = np.sort(sp.rho_index)
+            stiffness = 8.0 * (1.0 + problem.C2) / problem.r**2
+            self.rigid = RigidActiveSet(dofs, problem.bound, stiffness * sp.mass[dofs])
+            # band slots of each row (for replacing an active row by the identity)
+            i = np.arange(n)[:, None]
+            j = i - np.arange(-ku, kl + 1)[None, :]
+            ok = (j >= 0) & (j < n)
+            self._row_slots = np.where(ok, (kl + ku + i - j) * n + np.clip(j, 0, n - 1), -1)
+        self._rk = 0.0 if problem.k is None else problem.k
+        self._last_x = None
+        self._last_R = None
+
+    # -- constraints --------------------------------------------------------------------------
+    def constrain_P(self, value: float) -> None:
+        """Constraint row P = value."""
+        self.c[:] = 0.0
+        self.c[self.n] = 1.0
+        self.value, self.kind = float(value), "P"
+
+    def constrain_rho0(self, value: float) -> None:
+        """Constraint row rho(0) = value."""
+        self.c[:] = 0.0
+        self.c[self.rho0_index] = 1.0
+        self.value, self.kind = float(value), "rho0"
+
+    def constrain_arc(self, t, x_ref, s: float) -> None:
+        """Pseudo arc-length row t^T W (x - x_ref) = s."""
+        self.c[:] = self.weights * t
+        self.value, self.kind = float(self.c @ x_ref + s), "arc"
+
+    # -- evaluation -------------------------------------------------------------------------------
+    def _valid(self, x) -> bool:
+        return bool(np.all(np.isfinite(x)))
+
+    def evaluate(self, x):
+        """Residual and bordered Jacobian at x; (None, None) at an invalid point."""
+        n = self.n
+        if not self._valid(x):
+            return None, None
+        u, P = x[:n], x[n]
+        with np.errstate(all="ignore"):
+            ev = self.problem.evaluate(u, P)
+        if not (np.all(np.isfinite(ev.R)) and np.all(np.isfinite(ev.band))):
+            return None, None
+        y = self.problem.space.qp_values(u)
+        if np.any(np.hypot(y[1], y[2]) <= 0.0) or np.any(y[0] <= 0.0):
+            return None, None
+        self._last_x, self._last_R = x.copy(), ev.R
+        F = np.empty(n + 1)
+        F[:n] = ev.R
+        R_P = ev.R_P
+        band = ev.band
+        if self.rigid is not None and self.rigid.active.any():
+            act = self.rigid.dofs[self.rigid.active]
+            F[act] = u[act] - self.rigid.bound
+            slots = self._row_slots[act]
+            flat = band.reshape(-1)
+            flat[slots[slots >= 0]] = 0.0
+            sp = self.problem.space
+            band[sp.kl + sp.ku, act] = 1.0
+            R_P = R_P.copy()
+            R_P[act] = 0.0
+        F[n] = self.c @ x - self.value
+        sp = self.problem.space
+        # row scale: size of the terms that cancel in R (|K| |u|) plus a pressure-sized floor;
+        # it makes the residual test independent of the mesh (roundoff in R grows like 1/h^2)
+        scale = band_matvec(np.abs(band), sp.kl, sp.ku, np.abs(u))
+        scale += sp.mass * self.residual_scale(P)
+        J = BorderedBand(band, sp.kl, sp.ku, R_P, self.c[:n], self.c[n])
+        return F, _Jacobian(J, scale)
+
+    def unconstrained_residual(self, x):
+        """R(u, P) without the active-set rows (the reactions at the active rho nodes)."""
+        if self._last_x is not None and np.array_equal(x, self._last_x):
+            return self._last_R
+        return self.problem.evaluate(x[: self.n], x[self.n], tangent=False).R
+
+    def update(self, x, F) -> bool:
+        """Rigid rim: primal-dual active-set update; True when the set changed."""
+        if self.rigid is None:
+            return False
+        return self.rigid.update(x[: self.n], self.unconstrained_residual(x))
+
+    # -- norms ----------------------------------------------------------------------------------
+    def residual_scale(self, P) -> float:
+        return 1.0 + abs(P)
+
+    def residual_norm(self, F, J) -> float:
+        """max_i |R_i| / (sum_j |K_ij| |u_j| + m_i (1 + |P|)) and the constraint residual."""
+        n = self.n
+        ru = float(np.max(np.abs(F[:n]) / J.scale))
+        rc = abs(F[n]) / (1.0 + abs(self.value))
+        return max(ru, rc)
+
+    def increment_norm(self, dx, x) -> float:
+        n = self.n
+        du = float(np.max(np.abs(dx[:n]))) / (1.0 + float(np.max(np.abs(x[:n]))))
+        return max(du, abs(dx[n]) / (1.0 + abs(x[n])))
+
+    # -- path geometry ----------------------------------------------------------------------------
+    def wnorm(self, v) -> float:
+        return math.sqrt(float(np.sum(self.weights * v * v)))
+
+    def wdot(self, a, b) -> float:
+        return float(np.sum(self.weights * a * b))
+
+    def tangent(self, J, previous=None, sign: float = 1.0):
+        """Unit (W-norm) path tangent from the Jacobian at a converged point.
+
+        The tangent solves K t_u + R_P t_P = 0, i.e. t ~ (-K^{-1} R_P, 1); it is oriented along
+        ``previous`` (or so that sign(t_P) = ``sign`` when there is none).
+        """
+        w = J.bordered.w
+        t = np.append(-w, 1.0)
+        t /= self.wnorm(t)
+        if previous is not None:
+            if self.wdot(t, previous) < 0.0:
+                t = -t
+        elif t[self.n] * sign < 0.0:
+            t = -t
+        return t
+
+
+class _Jacobian:
+    """Newton-facing wrapper: ``solve(F)`` returns J^{-1} F for the bordered system."""
+
+    __slots__ = ("bordered", "scale")
+
+    def __init__(self, bordered, scale):
+        self.bordered = bordered
+        self.scale = scale
+
+    def solve(self, F):
+        x, y = self.bordered.solve(F[:-1], F[-1])
+        return np.append(x, y)

@@ -1,0 +1,731 @@
+"""The paper's figures from an output folder (``fem-torus plot DIR``).
+
+A folder written by ``fem-torus solve`` or ``shoot`` (``path.csv``, ``events.csv``,
+``states.npz``, ``scene.toml``) gives one set of curves; a ``compare`` folder (subfolders ``fe/``
+and ``shooting/``) overlays both: the shooting reference as lines, the FE result as markers.
+
+=========  =================================================================================
+figure     content (numbers as in Tamadapu & DasGupta 2014)
+=========  =================================================================================
+Fig. 2     P against lam1 and lam2 at theta = 0, pi (and at the junction pi - C when the path
+           has those columns)
+Fig. 3     lam1, lam2 and T1, T2 along the meridian at the saved (requested) states
+Fig. 4     the stretch domain of the path on the lam1-lam2 plane, the zero-stress boundaries
+           lam2 = lam1^(-1/2), lam1 = lam2^(-1/2) and the wrinkling onset
+Fig. 6     deformed cross-sections (mirrored about eta = 0) with the undeformed section, the
+           paths of material points and the rim
+Fig. 7     contact length against P (rim only)
+Fig. 8     contact stress sigma_n along the contact region (rim only)
+=========  =================================================================================
+
+matplotlib is imported only here and only when a figure is made; figures are drawn on
+:class:`matplotlib.figure.Figure` objects (Agg canvas), so no GUI backend is ever touched.
+
+Examples
+--------
+>>> from fem_torus.plots import plot_folder          # doctest: +SKIP
+>>> plot_folder("paper-compliant-k20-C0.3")          # doctest: +SKIP
+[PosixPath('paper-compliant-k20-C0.3/fig2_pressure_stretch.png'), ...]
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .wrinkling import zero_stress_boundaries
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "Run",
+    "load_run",
+    "load_runs",
+    "FIGURES",
+    "make_figures",
+    "plot_folder",
+    "fig2_pressure_stretch",
+    "fig3_meridian",
+    "fig4_stretch_domain",
+    "fig6_cross_sections",
+    "fig7_contact_length",
+    "fig8_contact_stress",
+]
+
+FORMATS = ("png", "pdf", "svg")
+
+# Column pairs (lam1, lam2) at the rigid rim's junction theta = pi - C, under the names a
+# solver may give them (extra path.csv columns).
+_JUNCTION_COLUMNS = (("l1_C", "l2_C"), ("l1_piC", "l2_piC"), ("l1_pi_C", "l2_pi_C"),
+                     ("l1_junction", "l2_junction"))
+_PI_TICKS = ([0, math.pi / 4, math.pi / 2, 3 * math.pi / 4, math.pi],
+             ["0", r"$\pi/4$", r"$\pi/2$", r"$3\pi/4$", r"$\pi$"])
+_REFERENCE_LABELS = ("shooting",)  # drawn as lines; everything else as markers
+
+
+# --------------------------------------------------------------------------------------------
+# reading an output folder
+# --------------------------------------------------------------------------------------------
+
+
+def _float(text: str):
+    try:
+        return float(text)
+    except ValueError:
+        return None
+
+
+@dataclass
+class Run:
+    """One solver's output folder, read back.
+
+    Attributes
+    ----------
+    folder : Path
+    label : str
+        ``"fe"``, ``"shooting"`` or ``""`` (a single folder of unknown solver).
+    scene : dict
+        The resolved ``scene.toml`` as a dictionary.
+    path : dict of ndarray
+        ``path.csv`` by column.
+    events : list of dict
+        ``events.csv`` rows (``P``, ``rho0``, ``theta`` as floats or None).
+    states : dict of ndarray
+        The arrays of ``states.npz``.
+    """
+
+    folder: Path
+    label: str
+    scene: dict
+    path: dict[str, np.ndarray]
+    events: list[dict] = field(default_factory=list)
+    states: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        return str(self.scene.get("name", self.folder.name))
+
+    @property
+    def r(self) -> float:
+        return float(self.scene.get("torus", {}).get("r", 0.5))
+
+    @property
+    def rim(self) -> dict | None:
+        return self.scene.get("rim")
+
+    @property
+    def steps(self) -> np.ndarray:
+        """Steps of the states saved in ``states.npz``."""
+        return np.asarray(self.states.get("step", np.zeros(0, int)), dtype=int)
+
+    def has(self, *columns: str) -> bool:
+        return all(c in self.path for c in columns)
+
+    def state(self, step: int) -> dict[str, np.ndarray]:
+        """The saved fields of state ``step`` (1-D arrays keyed by field name)."""
+        steps = self.steps
+        hits = np.flatnonzero(steps == step)
+        if not hits.size:
+            raise KeyError(f"step {step} is not in states.npz")
+        j = int(hits[0])
+        n = steps.size
+        out: dict[str, np.ndarray] = {}
+        for name, a in self.states.items():
+            if name in ("step", "P"):
+                continue
+            base, _, suffix = name.rpartition("_")
+            if a.ndim == 1 and base and suffix.isdigit():  # ragged: one array per state
+                if int(suffix) == step:
+                    out[base] = a
+            elif a.ndim == 2 and a.shape[0] == n:
+                out[name] = a[j]
+            elif a.ndim == 1:  # shared by all states (theta)
+                out[name] = a
+        return out
+
+    def events_of(self, kind: str) -> list[dict]:
+        return [e for e in self.events if e.get("kind") == kind]
+
+    def path_row(self, step: int) -> dict[str, float]:
+        i = int(np.flatnonzero(self.path["step"] == step)[0])
+        return {c: v[i] for c, v in self.path.items()}
+
+
+def load_run(folder: str | Path, label: str = "") -> Run:
+    """Read one output folder (``path.csv`` required; the other files when present)."""
+    folder = Path(folder)
+    path_csv = folder / "path.csv"
+    if not path_csv.is_file():
+        raise InputError(f"plot: {folder} has no path.csv (run fem-torus solve/shoot/compare)")
+    with open(path_csv, newline="", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    if not rows:
+        raise InputError(f"plot: {path_csv} has no states")
+    path = {}
+    for c in rows[0]:
+        values = [_float(row[c]) for row in rows]
+        if all(v is not None for v in values):
+            path[c] = np.asarray(values, dtype=float)
+    if "step" in path:
+        path["step"] = path["step"].astype(int)
+    events = []
+    if (folder / "events.csv").is_file():
+        with open(folder / "events.csv", newline="", encoding="utf-8") as fh:
+            for row in csv.DictReader(fh):
+                events.append({**row, **{k: _float(row.get(k) or "") for k in ("P", "rho0", "theta")}})
+    scene = {}
+    if (folder / "scene.toml").is_file():
+        scene = tomllib.loads((folder / "scene.toml").read_text(encoding="utf-8"))
+    states = {}
+    if (folder / "states.npz").is_file():
+        with np.load(folder / "states.npz") as npz:
+            states = {k: npz[k] for k in npz.files}
+    if not label:
+        label = folder.name if folder.name in ("fe", "shooting") else (
+            "fe" if "lam1_q" in states or any(k.startswith("lam1_q_") for k in states) else "")
+    return Run(folder, label, scene, path, events, states)
+
+
+def load_runs(folder: str | Path) -> list[Run]:
+    """The runs of a folder: ``[shooting, fe]`` for a ``compare`` folder, else ``[run]``.
+
+    The reference (shooting) comes first so that it is drawn underneath.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError(f"plot: no such folder: {folder}")
+    subs = [folder / s for s in ("shooting", "fe") if (folder / s / "path.csv").is_file()]
+    if subs:
+        return [load_run(s, s.name) for s in subs]
+    return [load_run(folder)]
+
+
+# --------------------------------------------------------------------------------------------
+# drawing helpers
+# --------------------------------------------------------------------------------------------
+
+
+def _matplotlib():
+    try:
+        import matplotlib
+        from matplotlib.figure import Figure
+    except ImportError:  # pragma: no cover - depends on the installation
+        raise InputError("plotting needs matplotlib: pip install fem-torus[plot]") from None
+    matplotlib.rcParams.update({"axes.grid": True, "grid.alpha": 0.3, "legend.fontsize": 8,
+                                "legend.framealpha": 0.85})
+    return Figure
+
+
+def _new_figure(ncols: int = 1, nrows: int = 1, size=(6.0, 4.2)):
+    Figure = _matplotlib()
+    fig = Figure(figsize=size, dpi=110, layout="constrained")
+    axes = fig.subplots(nrows, ncols, squeeze=False)
+    return fig, list(axes.ravel())
+
+
+def _is_reference(run: Run, runs: list[Run]) -> bool:
+    return len(runs) == 1 or run.label in _REFERENCE_LABELS
+
+
+def _draw(ax, run: Run, runs: list[Run], x, y, color, label=None, style="-", n_markers=28):
+    """Reference runs as lines, the others as open markers (at most ``n_markers`` of them)."""
+    x, y = np.asarray(x), np.asarray(y)
+    if _is_reference(run, runs):
+        ax.plot(x, y, style, color=color, lw=1.4, label=label)
+    else:
+        every = max(1, int(math.ceil(x.size / n_markers)))
+        marker = "o" if style == "-" else "s"
+        ax.plot(x, y, linestyle="none", marker=marker, ms=4.5, mfc="none", mew=1.0,
+                color=color, markevery=every, label=label)
+
+
+def _solver_name(run: Run) -> str:
+    return {"fe": "FE", "shooting": "shooting (reference)"}.get(run.label, run.label)
+
+
+def _solver_handles(runs: list[Run]) -> list:
+    """Legend entries saying which line style is which solver (none for a single run)."""
+    if len(runs) < 2:
+        return []
+    from matplotlib.lines import Line2D
+
+    handles = []
+    for run in runs:
+        if _is_reference(run, runs):
+            handles.append(Line2D([], [], color="0.3", lw=1.4, label=_solver_name(run)))
+        else:
+            handles.append(Line2D([], [], color="0.3", ls="none", marker="o", mfc="none",
+                                  label=_solver_name(run)))
+    return handles
+
+
+def _solver_legend(ax, runs: list[Run], loc="best"):
+    """A second legend saying which style is which solver (compare folders only)."""
+    if len(runs) < 2:
+        return
+    handles = _solver_handles(runs)
+    first = ax.get_legend()
+    ax.legend(handles=handles, loc=loc, title="solver")
+    if first is not None:
+        ax.add_artist(first)
+
+
+def _title(fig, runs: list[Run], what: str):
+    fig.suptitle(f"{runs[0].name}: {what}", fontsize=11)
+
+
+def _theta_axis(ax):
+    ax.set_xlim(0, math.pi)
+    ax.set_xticks(*_PI_TICKS)
+    ax.set_xlabel(r"material coordinate $\theta$ (0 outer, $\pi$ inner equator)")
+
+
+def _pi_ticks(ax, lo: float, hi: float):
+    """Ticks at round multiples of pi between ``lo`` and ``hi`` (about five of them)."""
+    span = (hi - lo) / math.pi
+    step = next((s for s in (0.005, 0.01, 0.02, 0.025, 0.05, 0.1) if span / s <= 6), 0.25)
+    first = math.ceil(lo / math.pi / step - 1e-9)
+    last = math.floor(hi / math.pi / step + 1e-9)
+    ticks = np.arange(first, last + 1) * step
+    labels = [r"$\pi$" if abs(t - 1) < 1e-12 else f"${t:g}\\pi$" for t in ticks]
+    ax.set_xticks(ticks * math.pi, labels)
+
+
+def _pick_steps(run: Run, max_states: int = 6) -> list[int]:
+    """Saved states to draw: the requested ones (not the undeformed state), at most a few."""
+    steps = [int(s) for s in run.steps if s != 0]
+    if "requested" in run.path:
+        requested = set(run.path["step"][run.path["requested"] > 0].tolist())
+        chosen = [s for s in steps if s in requested] or steps
+    else:
+        chosen = steps
+    if len(chosen) > max_states:
+        idx = np.unique(np.round(np.linspace(0, len(chosen) - 1, max_states)).astype(int))
+        chosen = [chosen[i] for i in idx]
+    return chosen
+
+
+def _state_P(run: Run, step: int) -> float:
+    return float(run.states["P"][np.flatnonzero(run.steps == step)[0]])
+
+
+def _matching_step(run: Run, P: float) -> int | None:
+    """The saved state of ``run`` at pressure ``P`` (requested states land on the same P)."""
+    if not run.steps.size:
+        return None
+    Ps = np.asarray(run.states["P"], dtype=float)
+    i = int(np.argmin(np.abs(Ps - P)))
+    return int(run.steps[i]) if abs(Ps[i] - P) <= 1e-6 * max(1.0, abs(P)) else None
+
+
+def _state_sets(runs: list[Run], max_states: int = 6):
+    """[(P, {run index: step})] for the states drawn, matched across runs by pressure."""
+    ref = runs[0]
+    out = []
+    for step in _pick_steps(ref, max_states):
+        P = _state_P(ref, step)
+        steps = {0: step}
+        for i, run in enumerate(runs[1:], start=1):
+            match = _matching_step(run, P)
+            if match is not None:
+                steps[i] = match
+        out.append((P, steps))
+    return out
+
+
+def _state_colors(n: int):
+    from matplotlib import colormaps
+
+    cmap = colormaps["viridis"]
+    return [cmap(0.85 * i / max(1, n - 1)) for i in range(n)]
+
+
+def _onset(run: Run):
+    """(P, theta, lam1, lam2) of the first wrinkling onset of a run, or None."""
+    events = run.events_of("wrinkling_onset")
+    if not events:
+        return None
+    e = events[0]
+    P, theta = e.get("P"), e.get("theta")
+    lam1 = lam2 = None
+    if P is not None and run.has("P", "wrinkle_l1", "wrinkle_l2") and run.path["P"].size:
+        i = int(np.argmin(np.abs(run.path["P"] - P)))
+        if abs(run.path["P"][i] - P) <= 1e-8 * max(1.0, abs(P)):
+            lam1, lam2 = run.path["wrinkle_l1"][i], run.path["wrinkle_l2"][i]
+    if lam1 is None:
+        detail = str(e.get("detail") or "")
+        m1 = re.search(r"lam1\s*[=:]\s*([-+0-9.eE]+)", detail)
+        m2 = re.search(r"lam2\s*[=:]\s*([-+0-9.eE]+)", detail)
+        if m1 and m2:
+            lam1, lam2 = float(m1.group(1)), float(m2.group(1))
+    if lam1 is None and P is not None and run.has("P", "l1_pi", "l2_pi"):
+        lam1 = float(np.interp(P, run.path["P"], run.path["l1_pi"]))
+        lam2 = float(np.interp(P, run.path["P"], run.path["l2_pi"]))
+    return P, theta, lam1, lam2
+
+
+def _theta_text(theta) -> str:
+    if theta is None:
+        return "?"
+    if abs(theta - math.pi) < 1e-6:
+        return r"\pi"
+    return f"{theta / math.pi:.4g}\\pi"
+
+
+# --------------------------------------------------------------------------------------------
+# the figures
+# --------------------------------------------------------------------------------------------
+
+
+def fig2_pressure_stretch(runs: list[Run]):
+    """Fig. 2: P against lam1 (left) and lam2 (right) at the equators (and the junction)."""
+    fig, (ax1, ax2) = _new_figure(2, size=(9.0, 4.2))
+    where = [("0", r"$\theta = 0$", "C0"), ("pi", r"$\theta = \pi$", "C3")]
+    for run in runs:
+        pairs = [(f"l1_{k}", f"l2_{k}", lab, c) for k, lab, c in where]
+        for c1, c2 in _JUNCTION_COLUMNS:
+            if run.has(c1, c2):
+                pairs.append((c1, c2, r"$\theta = \pi - C$", "C2"))
+                break
+        ref = _is_reference(run, runs)
+        for c1, c2, lab, color in pairs:
+            if not run.has(c1, c2):
+                continue
+            _draw(ax1, run, runs, run.path[c1], run.path["P"], color, lab if ref else None)
+            _draw(ax2, run, runs, run.path[c2], run.path["P"], color, lab if ref else None)
+    onset = _onset(runs[0])
+    for ax in (ax1, ax2):
+        for e in runs[0].events_of("limit_point"):
+            if e.get("P") is not None:
+                ax.axhline(e["P"], color="0.5", lw=0.8, ls=":")
+        if onset is not None and onset[0] is not None:
+            ax.axhline(onset[0], color="C1", lw=1.0, ls="--",
+                       label=f"wrinkling onset, $P = {onset[0]:.4g}$")
+        ax.set_ylabel(r"pressure $P = pR/(C_1 h)$")
+        ax.set_ylim(bottom=0)
+    ax1.set_xlabel(r"meridional stretch $\lambda_1$")
+    ax2.set_xlabel(r"circumferential stretch $\lambda_2$")
+    ax1.set_title("(a)", fontsize=10, loc="left")
+    ax2.set_title("(b)", fontsize=10, loc="left")
+    ax1.legend(loc="lower right")
+    ax2.legend(loc="best")
+    _solver_legend(ax1, runs, loc="center right")
+    _title(fig, runs, "pressure against principal stretches (Fig. 2)")
+    return fig
+
+
+def _junction_lines(ax, run: Run, step: int, color):
+    if run.has("contact_angle"):
+        C = float(run.path_row(step)["contact_angle"])
+        if C > 0:
+            ax.axvline(math.pi - C, color=color, lw=0.9, ls="-.")
+
+
+def fig3_meridian(runs: list[Run]):
+    """Fig. 3: lam1, lam2 (left) and T1, T2 (right) along the meridian at the saved states."""
+    sets = _state_sets(runs)
+    if not sets:
+        return None
+    fig, (ax1, ax2) = _new_figure(2, size=(10.0, 4.4))
+    colors = _state_colors(len(sets))
+    for (P, steps), color in zip(sets, colors, strict=True):
+        for i, step in steps.items():
+            run = runs[i]
+            f = run.state(step)
+            ref = _is_reference(run, runs)
+            _draw(ax1, run, runs, f["theta"], f["lam1"], color, f"$P = {P:.4g}$" if ref else None)
+            _draw(ax1, run, runs, f["theta"], f["lam2"], color, None, style="--")
+            _draw(ax2, run, runs, f["theta"], f["T1"], color, f"$P = {P:.4g}$" if ref else None)
+            _draw(ax2, run, runs, f["theta"], f["T2"], color, None, style="--")
+            if ref:
+                for ax in (ax1, ax2):
+                    _junction_lines(ax, run, step, color)
+    from matplotlib.lines import Line2D
+
+    ax2.axhline(0.0, color="k", lw=0.7)
+    styles1 = [Line2D([], [], color="0.3", ls="-", label=r"$\lambda_1$"),
+               Line2D([], [], color="0.3", ls="--", label=r"$\lambda_2$")]
+    styles2 = [Line2D([], [], color="0.3", ls="-", label=r"$T_1$"),
+               Line2D([], [], color="0.3", ls="--", label=r"$T_2$")]
+    if runs[0].rim is not None:
+        styles1.append(Line2D([], [], color="0.3", ls="-.", label=r"junction $\pi - C$"))
+    for ax, styles, ylabel in ((ax1, styles1, r"principal stretches $\lambda_1, \lambda_2$"),
+                               (ax2, styles2, r"stress resultants $T_1, T_2$ (per $C_1 h$)")):
+        _theta_axis(ax)
+        ax.set_ylabel(ylabel)
+        leg = ax.legend(loc="upper left")
+        ax.add_artist(leg)
+        ax.legend(handles=styles, loc="center left")
+    _solver_legend(ax2, runs, loc="lower left")
+    ax1.set_title("(a)", fontsize=10, loc="left")
+    ax2.set_title("(b)", fontsize=10, loc="left")
+    _title(fig, runs, "stretches and stress resultants along the meridian (Fig. 3)")
+    return fig
+
+
+def _domain_polygon(run: Run):
+    """Vertices (lam1, lam2) of the region swept by the meridian along the path.
+
+    Bounded by the theta = 0 curve, the last state's meridian (when saved) and the
+    theta = pi curve: the shaded region of the paper's Fig. 4.
+    """
+    if not run.has("l1_0", "l2_0", "l1_pi", "l2_pi"):
+        return None
+    x = [run.path["l1_0"]]
+    y = [run.path["l2_0"]]
+    last = int(run.path["step"][-1])
+    if last in run.steps.tolist():
+        f = run.state(last)
+        x.append(f["lam1"])
+        y.append(f["lam2"])
+    x.append(run.path["l1_pi"][::-1])
+    y.append(run.path["l2_pi"][::-1])
+    return np.concatenate(x), np.concatenate(y)
+
+
+def fig4_stretch_domain(runs: list[Run]):
+    """Fig. 4: the path's stretch domain on the lam1-lam2 plane and the wrinkling boundaries."""
+    fig, (ax,) = _new_figure(1, size=(6.4, 5.0))
+    ref = runs[0]
+    xs, ys = [1.0], [1.0]
+    poly = _domain_polygon(ref)
+    if poly is not None:
+        ax.fill(*poly, color="C0", alpha=0.12, lw=0, label="stretches along the path")
+        xs += [poly[0].min(), poly[0].max()]
+        ys += [poly[1].min(), poly[1].max()]
+    for run in runs:
+        is_ref = _is_reference(run, runs)
+        for c1, c2, lab, color in (("l1_0", "l2_0", r"$\theta = 0$", "C0"),
+                                   ("l1_pi", "l2_pi", r"$\theta = \pi$", "C3"),
+                                   ("wrinkle_l1", "wrinkle_l2", "least-margin point", "k")):
+            if run.has(c1, c2):
+                keep = run.path["step"] > 0  # the stress-free state has no least-margin point
+                style = ":" if c1 == "wrinkle_l1" else "-"
+                _draw(ax, run, runs, run.path[c1][keep], run.path[c2][keep], color,
+                      lab if is_ref else None, style=style)
+                xs += [run.path[c1].min(), run.path[c1].max()]
+                ys += [run.path[c2].min(), run.path[c2].max()]
+    for step in _pick_steps(ref, max_states=8):
+        f = ref.state(step)
+        ax.plot(f["lam1"], f["lam2"], color="0.55", lw=0.6)
+        ax.annotate(f"$P = {_state_P(ref, step):.3g}$", (f["lam1"][-1], f["lam2"][-1]),
+                    fontsize=7, color="0.35", xytext=(3, -8), textcoords="offset points")
+    x_lo, x_hi = min(0.9, 0.95 * min(xs)), 1.06 * max(xs)
+    y_lo = 0.9 * min(min(ys), x_hi**-0.5)
+    y_hi = 1.06 * max(ys)
+    lam = np.linspace(min(x_lo, y_lo), max(x_hi, y_hi), 400)
+    (a1, a2), (b1, b2) = zero_stress_boundaries(lam)
+    ax.fill_between(a1, 0, a2, color="C3", alpha=0.10, lw=0)
+    ax.fill_betweenx(b2, 0, b1, color="C2", alpha=0.10, lw=0)
+    ax.plot(a1, a2, color="C3", lw=1.2, label=r"$T_2 = 0$: $\lambda_2 = \lambda_1^{-1/2}$")
+    ax.plot(b1, b2, color="C2", lw=1.2, label=r"$T_1 = 0$: $\lambda_1 = \lambda_2^{-1/2}$")
+    onset = _onset(ref)
+    if onset is not None and onset[2] is not None:
+        P, theta, lam1, lam2 = onset
+        ax.plot([lam1], [lam2], marker="*", ms=13, color="C1", mec="k", ls="none",
+                label=f"wrinkling onset $P = {P:.5g}$, $\\theta = {_theta_text(theta)}$")
+    ax.set_xlim(x_lo, x_hi)
+    ax.set_ylim(y_lo, y_hi)
+    ax.set_xlabel(r"meridional stretch $\lambda_1$")
+    ax.set_ylabel(r"circumferential stretch $\lambda_2$")
+    ax.text(0.98, 0.03, r"wrinkled: $T_2 \leq 0$", transform=ax.transAxes, ha="right",
+            color="C3", fontsize=8)
+    ax.legend(loc="upper right")
+    _solver_legend(ax, runs, loc="center right")
+    _title(fig, runs, "stretch domain and zero-stress boundaries (Fig. 4)")
+    return fig
+
+
+def _rim_patch(ax, run: Run, height: float):
+    """The rim: radius 1 - r, drawn up to ``height`` (undeformed surface, dot-dashed)."""
+    if run.rim is None:
+        return
+    a = 1.0 - run.r
+    kind = run.rim.get("kind", "rim")
+    label = f"{kind} rim $\\rho = 1 - r$" + (f", $k = {run.rim['k']:g}$" if "k" in run.rim else "")
+    ax.fill_betweenx([-height, height], 0, a, color="0.6", alpha=0.25, lw=0)
+    ax.axvline(a, color="0.2", lw=1.0, ls="-.", label=label)
+
+
+def fig6_cross_sections(runs: list[Run]):
+    """Fig. 6: deformed cross-sections, the undeformed section, material-point paths, the rim."""
+    sets = _state_sets(runs, max_states=6)
+    if not sets:
+        return None
+    ref = runs[0]
+    r = ref.r
+    fig, (ax,) = _new_figure(1, size=(7.5, 5.0))
+    th = np.linspace(0, 2 * math.pi, 361)
+    ax.plot(1 + r * np.cos(th), r * np.sin(th), "k--", lw=1.0, label="undeformed")
+    colors = _state_colors(len(sets))
+    height = r
+    rho_max = 1 + r
+    for (P, steps), color in zip(sets, colors, strict=True):
+        for i, step in steps.items():
+            run = runs[i]
+            f = run.state(step)
+            rho = np.r_[f["rho"], f["rho"][::-1]]
+            eta = np.r_[f["eta"], -f["eta"][::-1]]
+            is_ref = _is_reference(run, runs)
+            _draw(ax, run, runs, rho, eta, color, f"$P = {P:.4g}$" if is_ref else None,
+                  n_markers=48)
+            height = max(height, float(np.max(f["eta"])))
+            rho_max = max(rho_max, float(np.max(f["rho"])))
+    # material points: positions at the undeformed state and every saved state, in path order
+    theta_pts = np.linspace(0, math.pi, 9)
+    track_rho = [1 + r * np.cos(theta_pts)]
+    track_eta = [r * np.sin(theta_pts)]
+    for step in ref.steps[ref.steps != 0]:
+        f = ref.state(int(step))
+        track_rho.append(np.interp(theta_pts, f["theta"], f["rho"]))
+        track_eta.append(np.interp(theta_pts, f["theta"], f["eta"]))
+    track_rho, track_eta = np.array(track_rho), np.array(track_eta)
+    drawn = [0] + [1 + int(np.flatnonzero(ref.steps[ref.steps != 0] == steps[0])[0])
+                   for _, steps in sets]  # rows of the tracks at the drawn sections
+    for j in range(theta_pts.size):
+        label = "material points" if j == 0 else None
+        for sign in (1, -1) if 0 < j < theta_pts.size - 1 else (1,):
+            ax.plot(track_rho[:, j], sign * track_eta[:, j], ":", color="0.25", lw=0.9,
+                    label=label if sign == 1 else None)
+            ax.plot(track_rho[drawn, j], sign * track_eta[drawn, j], ".", color="0.25", ms=4)
+    _rim_patch(ax, ref, 1.1 * height)
+    ax.axvline(0.0, color="k", lw=0.6)
+    ax.set_aspect("equal")
+    x_lo = 0.0 if ref.rim is not None else max(0.0, (1 - r) * 0.5)
+    ax.set_xlim(x_lo, 1.05 * rho_max)
+    ax.set_ylim(-1.1 * height, 1.1 * height)
+    ax.set_xlabel(r"distance from the axis $\rho$ (per $R$)")
+    ax.set_ylabel(r"height $\eta$ (per $R$)")
+    handles, labels = ax.get_legend_handles_labels()
+    for h in _solver_handles(runs):
+        handles.append(h)
+        labels.append(h.get_label())
+    fig.legend(handles, labels, loc="outside lower center", ncols=4)
+    _title(fig, runs, "deformed cross-sections (Fig. 6)")
+    return fig
+
+
+def fig7_contact_length(runs: list[Run]):
+    """Fig. 7: deformed contact length (both halves) against the pressure."""
+    if runs[0].rim is None or not runs[0].has("P", "contact_length"):
+        return None
+    fig, (ax,) = _new_figure(1, size=(6.0, 4.2))
+    for run in runs:
+        _draw(ax, run, runs, run.path["P"], run.path["contact_length"], "C0",
+              _solver_name(run) if len(runs) > 1 else None)
+    ax.set_xlabel(r"pressure $P = pR/(C_1 h)$")
+    ax.set_ylabel(r"contact length $l_c$ (per $R$, both halves)")
+    ax.set_xlim(left=0)
+    ax.set_ylim(bottom=0)
+    if len(runs) > 1:
+        ax.legend(loc="best")
+    _title(fig, runs, "contact length against pressure (Fig. 7)")
+    return fig
+
+
+def fig8_contact_stress(runs: list[Run]):
+    """Fig. 8: contact stress sigma_n along the contact region at the saved states."""
+    if runs[0].rim is None:
+        return None
+    sets = _state_sets(runs)
+    if not sets:
+        return None
+    fig, (ax,) = _new_figure(1, size=(6.4, 4.4))
+    colors = _state_colors(len(sets))
+    theta_lo = math.pi
+    for _, steps in sets:
+        for i, step in steps.items():
+            f = runs[i].state(step)
+            in_contact = f["sigma_n"] > 0
+            if np.any(in_contact):
+                theta_lo = min(theta_lo, float(f["theta"][in_contact].min()))
+    window = math.pi - 1.15 * max(math.pi - theta_lo, 0.02)
+    for (P, steps), color in zip(sets, colors, strict=True):
+        for i, step in steps.items():
+            run = runs[i]
+            f = run.state(step)
+            if not np.any(f["sigma_n"] > 0):
+                continue
+            shown = f["theta"] >= window
+            is_ref = _is_reference(run, runs)
+            _draw(ax, run, runs, f["theta"][shown], f["sigma_n"][shown], color,
+                  f"$P = {P:.4g}$" if is_ref else None, n_markers=20)
+    ax.set_xlim(window, math.pi)
+    ax.set_ylim(bottom=0)
+    _pi_ticks(ax, window, math.pi)
+    ax.set_xlabel(r"material coordinate $\theta$ (contact region, inner equator at $\pi$)")
+    rim = runs[0].rim or {}
+    what = f"compliant rim, $k = {rim['k']:g}$" if "k" in rim else "rigid rim"
+    ax.set_ylabel(r"contact stress $\sigma_n$ (per $C_1 h / R$)")
+    ax.set_title(what, fontsize=9)
+    ax.legend(loc="best")
+    _solver_legend(ax, runs, loc="lower left")
+    _title(fig, runs, "contact stress on the rim (Fig. 8)")
+    return fig
+
+
+#: File stem -> figure function, in the order they are made.
+FIGURES = {
+    "fig2_pressure_stretch": fig2_pressure_stretch,
+    "fig3_meridian": fig3_meridian,
+    "fig4_stretch_domain": fig4_stretch_domain,
+    "fig6_cross_sections": fig6_cross_sections,
+    "fig7_contact_length": fig7_contact_length,
+    "fig8_contact_stress": fig8_contact_stress,
+}
+
+
+def make_figures(runs: list[Run]) -> dict:
+    """Every figure that makes sense for ``runs`` as ``{file stem: Figure}``.
+
+    Figures of states need saved states; Figs. 7 and 8 need a rim.
+    """
+    out = {}
+    for stem, make in FIGURES.items():
+        fig = make(runs)
+        if fig is None:
+            log.info("%s: skipped (nothing to draw for this folder)", stem)
+            continue
+        out[stem] = fig
+    return out
+
+
+def plot_folder(folder: str | Path, out_dir: str | Path | None = None,
+                fmt: str = "png") -> list[Path]:
+    """Write the paper's figures for an output folder.
+
+    Parameters
+    ----------
+    folder : path-like
+        A ``solve``/``shoot`` output folder, or a ``compare`` folder with ``fe/`` and
+        ``shooting/``.
+    out_dir : path-like, optional
+        Where the figures go (default: ``folder``).
+    fmt : {"png", "pdf", "svg"}
+
+    Returns
+    -------
+    list of Path
+        The files written (``fig2_pressure_stretch.png``, ...).
+    """
+    if fmt not in FORMATS:
+        raise InputError(f"--format: must be one of {', '.join(FORMATS)} (got {fmt!r})")
+    runs = load_runs(folder)
+    from .output import prepare_out_dir
+
+    out = prepare_out_dir(out_dir if out_dir is not None else folder)
+    written = []
+    for stem, fig in make_figures(runs).items():
+        target = out / f"{stem}.{fmt}"
+        fig.savefig(target, format=fmt)
+        written.append(target)
+        log.info("wrote %s", target)
+    return written

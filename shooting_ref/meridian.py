@@ -1,0 +1,296 @@
+"""The meridian equations and their integration from the outer equator.
+
+The deformed meridian of the upper half, ``rho(theta)``, ``eta(theta)`` for
+``0 <= theta <= pi``, is integrated as the first-order system
+``y = (rho, eta, rho', eta')`` with scipy's DOP853 (an explicit Runge-Kutta method of order 8
+with dense output of order 7).
+
+Several trajectories that differ only in their initial values and pressure ("copies") are
+integrated as one system. They then share one step-size sequence, so that the differences
+between them are smooth functions of the perturbations: this is how the shooting Jacobian is
+obtained by finite differences (internal numerical differentiation). Events (the compliant
+rim's contact switch, break-down of the membrane) are watched on the first copy only.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from .material import derivatives, energy
+
+__all__ = ["Model", "Trajectory", "accelerations", "integrate", "first_integral"]
+
+#: terminal events that mean "no taut membrane along this trajectory"
+_RHO_FLOOR = 1e-3  # rho below this is treated as reaching the axis
+_LAM1_CEILING = 200.0  # meridional stretch beyond anything physical on these paths
+
+
+@dataclass(frozen=True)
+class Model:
+    """Problem constants read by the right-hand side.
+
+    Parameters
+    ----------
+    r : float
+        Sectional radius / ring radius.
+    C2 : float
+        Mooney-Rivlin ratio C2/C1.
+    k : float
+        Compliant-rim stiffness (0 for free inflation and for the rigid rim, whose contact
+        region is not integrated by this system).
+    rtol, atol : float
+        DOP853 tolerances.
+    """
+
+    r: float
+    C2: float
+    k: float = 0.0
+    rtol: float = 1e-12
+    atol: float = 1e-13
+
+    @property
+    def rim_radius(self) -> float:
+        """Radius of the rim, ``1 - r`` (the undeformed inner-equator radius)."""
+        return 1.0 - self.r
+
+
+def accelerations(cos_t, sin_t, rho, drho, deta, P, r, C2, k):
+    r"""Second derivatives ``(rho'', eta'')`` from the Euler-Lagrange equations.
+
+    Works on floats or on numpy arrays of one shape (``cos_t``/``sin_t`` scalars or arrays).
+
+    Notes
+    -----
+    With :math:`\rho_0 = 1 + r\cos\theta`, :math:`s = \sqrt{\rho'^2 + \eta'^2} = r\lambda_1`,
+    :math:`\lambda_2 = \rho/\rho_0`, the gap :math:`g = \langle 1 - r - \rho\rangle_+` and
+
+    .. math::
+
+        F = \frac{\rho_0 W_1 + \tfrac{k}{2} g^2 \rho}{s}
+        \quad(\partial\mathcal{L}/\partial\rho' = F\rho',\;
+              \partial\mathcal{L}/\partial\eta' = F\eta' - \tfrac{P}{2}\rho^2),
+
+    the Euler-Lagrange equations are
+
+    .. math::
+
+        (F\rho')' = R_\rho = r W_2 - P\rho\eta' + \tfrac{k}{2} s (g^2 - 2\rho g), \qquad
+        (F\eta')' = R_\eta = P\rho\rho' .
+
+    Split along the unit tangent :math:`t = (\rho', \eta')/s` and normal
+    :math:`n = (-\eta', \rho')/s`, with :math:`a_t = t\cdot u''`, :math:`a_n = n\cdot u''`,
+    :math:`u = (\rho', \eta')`:
+
+    .. math::
+
+        a_t = \frac{R\cdot t - s (F_\theta + F_\rho \rho')}{\rho_0 W_{11}/r}, \qquad
+        a_n = \frac{R\cdot n}{F},
+
+    where :math:`\rho_0 W_{11}/r = F + s F_s > 0` and
+    :math:`F_\theta = \rho_0' (W_1 - \lambda_2 W_{12})/s`,
+    :math:`F_\rho = (W_{12} + \tfrac{k}{2}(g^2 - 2\rho g))/s`. The normal equation needs
+    :math:`F > 0`: a taut meridian.
+    """
+    rho0 = 1.0 + r * cos_t
+    drho0 = -r * sin_t
+    s = (drho * drho + deta * deta) ** 0.5
+    lam1 = s / r
+    lam2 = rho / rho0
+    W1, W2, W11, W12 = derivatives(lam1, lam2, C2)
+    Fs = rho0 * W1  # F * s
+    Rrho = r * W2 - P * rho * deta
+    Frho = W12
+    if k:
+        gap = 1.0 - r - rho
+        if isinstance(gap, np.ndarray):
+            gap = np.maximum(gap, 0.0)
+        elif gap < 0.0:
+            gap = 0.0
+        Fs = Fs + 0.5 * k * gap * gap * rho
+        extra = 0.5 * k * (gap * gap - 2.0 * rho * gap)
+        Rrho = Rrho + extra * s
+        Frho = Frho + extra
+    Reta = P * rho * drho
+    Rt = (Rrho * drho + Reta * deta) / s
+    Rn = (Reta * drho - Rrho * deta) / s
+    a_t = (Rt - (drho0 * (W1 - lam2 * W12) + Frho * drho)) / (rho0 * W11 / r)
+    a_n = Rn * s / Fs
+    return (a_t * drho - a_n * deta) / s, (a_t * deta + a_n * drho) / s
+
+
+def first_integral(cos_t, rho, drho, deta, P, r, C2, k=0.0):
+    r"""The first integral L of the eta-equation (constant along a solution).
+
+    Notes
+    -----
+    .. math::
+
+        L = \tfrac12\left(F\eta' - \tfrac{P}{2}\rho^2\right)
+          = \frac{\eta'}{r}(1 + C_2\lambda_2^2)\Bigl(1 - \frac{1}{\lambda_1^4\lambda_2^2}\Bigr)
+            (1 + r\cos\theta) + \frac{k}{4} g^2 \rho \frac{\eta'}{s} - \frac{P\rho^2}{4}
+    """
+    rho0 = 1.0 + r * cos_t
+    s = np.hypot(drho, deta)
+    W1 = derivatives(s / r, rho / rho0, C2)[0]
+    gap = np.maximum(1.0 - r - rho, 0.0) if k else 0.0
+    Fs = rho0 * W1 + 0.5 * k * gap * gap * rho
+    return 0.5 * (Fs * deta / s - 0.5 * P * rho * rho)
+
+
+@dataclass
+class Trajectory:
+    """Result of :func:`integrate`.
+
+    Attributes
+    ----------
+    ok : bool
+        False if the integration broke down (``why`` says how, ``theta`` where).
+    y_end : ndarray, shape (m, 4)
+        ``(rho, eta, rho', eta')`` of every copy at the end point.
+    segments : list of (theta_start, theta_end, OdeSolution or None)
+        Pieces between restarts (dense output only if asked for).
+    crossings : list of float
+        Angles where the first copy crossed ``rho = 1 - r`` (compliant rim).
+    quad_end : ndarray
+        Quadratures at the end point (energy integrand, volume integrand), if asked for.
+    nfev : int
+        Right-hand-side evaluations (each evaluates all copies).
+    """
+
+    ok: bool
+    y_end: np.ndarray
+    segments: list = field(default_factory=list)
+    crossings: list = field(default_factory=list)
+    quad_end: np.ndarray | None = None
+    nfev: int = 0
+    why: str = ""
+    theta: float = math.nan
+
+
+def _make_rhs(model: Model, P: list[float], quad: bool):
+    r, C2, k = model.r, model.C2, model.k
+    m = len(P)
+
+    def fun(theta, y):
+        c, sn = math.cos(theta), math.sin(theta)
+        v = y.tolist()
+        out = [0.0] * len(v)
+        for j in range(m):
+            i = 4 * j
+            rho, drho, deta = v[i], v[i + 2], v[i + 3]
+            a, b = accelerations(c, sn, rho, drho, deta, P[j], r, C2, k)
+            out[i], out[i + 1], out[i + 2], out[i + 3] = drho, deta, a, b
+        if quad:
+            rho, drho, deta = v[0], v[2], v[3]
+            rho0 = 1.0 + r * c
+            s = math.hypot(drho, deta)
+            dens = r * rho0 * energy(s / r, rho / rho0, C2) - 0.5 * P[0] * rho * rho * deta
+            if k:
+                gap = max(1.0 - r - rho, 0.0)
+                dens += 0.5 * k * gap * gap * rho * s
+            out[4 * m] = dens
+            out[4 * m + 1] = rho * rho * deta
+        return out
+
+    return fun
+
+
+def _breakdown_events(model: Model):
+    r, C2, k = model.r, model.C2, model.k
+
+    def slack(theta, y):  # F s = rho0 W1 + k/2 g^2 rho reaches 0: meridian not taut
+        rho0 = 1.0 + r * math.cos(theta)
+        s = math.hypot(y[2], y[3])
+        W1 = derivatives(s / r, y[0] / rho0, C2)[0]
+        gap = max(1.0 - r - y[0], 0.0) if k else 0.0
+        return rho0 * W1 + 0.5 * k * gap * gap * y[0]
+
+    def axis(theta, y):
+        return y[0] - _RHO_FLOOR
+
+    def runaway(theta, y):
+        return _LAM1_CEILING * r - math.hypot(y[2], y[3])
+
+    for ev in (slack, axis, runaway):
+        ev.terminal = True
+        ev.direction = -1
+    return [slack, axis, runaway], ("meridian slack (T1 <= 0)", "meridian reaches the axis",
+                                    f"meridional stretch beyond {_LAM1_CEILING:g}")
+
+
+def integrate(model: Model, starts, theta_end: float, *, dense: bool = False,
+              quad: bool = False) -> Trajectory:
+    """Integrate copies of the meridian system from ``theta = 0`` to ``theta_end``.
+
+    Parameters
+    ----------
+    model : Model
+    starts : sequence of (rho(0), eta'(0), P)
+        One triple per copy; the first is the reference copy (events, quadratures).
+    theta_end : float
+    dense : bool
+        Keep dense output of every segment.
+    quad : bool
+        Also integrate the energy density and ``rho^2 eta'`` of the first copy.
+
+    Notes
+    -----
+    Initial values are the symmetry conditions at the outer equator:
+    ``rho'(0) = 0``, ``eta(0) = 0``. For a compliant rim the integration stops where the first
+    copy crosses ``rho = 1 - r`` (a terminal event, located by root finding on the dense
+    output) and restarts there, so that no step straddles the switch of the right-hand side.
+    """
+    starts = [tuple(map(float, z)) for z in starts]
+    m = len(starts)
+    P = [z[2] for z in starts]
+    y0 = []
+    for rho0, eta1, _ in starts:
+        y0 += [rho0, 0.0, 0.0, eta1]
+    if quad:
+        y0 += [0.0, 0.0]
+    y = np.array(y0)
+    fun = _make_rhs(model, P, quad)
+    stops, reasons = _breakdown_events(model)
+    rim = model.rim_radius
+    contact = None
+    if model.k:
+        def contact(theta, yy):
+            return yy[0] - rim
+
+        contact.terminal = True
+        contact.direction = -1.0 if y[0] > rim else 1.0
+    events = stops + ([contact] if contact is not None else [])
+    traj = Trajectory(ok=True, y_end=np.empty((m, 4)))
+    t0 = 0.0
+    while True:
+        sol = solve_ivp(fun, (t0, theta_end), y, method="DOP853", rtol=model.rtol,
+                        atol=model.atol, events=events, dense_output=dense)
+        traj.nfev += sol.nfev
+        traj.segments.append((t0, float(sol.t[-1]), sol.sol if dense else None))
+        if sol.status == -1:
+            traj.ok, traj.why, traj.theta = False, f"integrator: {sol.message}", float(sol.t[-1])
+            break
+        hit = [i for i, te in enumerate(sol.t_events) if len(te)]
+        stopped = [i for i in hit if i < len(stops)]
+        if stopped:
+            traj.ok, traj.why = False, reasons[stopped[0]]
+            traj.theta = float(sol.t_events[stopped[0]][0])
+            break
+        y = sol.y[:, -1].copy()
+        if sol.status == 1:  # contact switch: restart exactly at the crossing
+            t0 = float(sol.t_events[-1][0])
+            y = sol.y_events[-1][0].copy()
+            traj.crossings.append(t0)
+            contact.direction = -contact.direction
+            if theta_end - t0 > 1e-14:
+                continue
+        break
+    if traj.ok:
+        traj.y_end = y[: 4 * m].reshape(m, 4)
+        if quad:
+            traj.quad_end = y[4 * m:]
+    return traj

@@ -1,0 +1,216 @@
+"""Shooting problems: unknowns, residuals and Jacobians for the free, compliant and rigid rims.
+
+Each problem works on one vector ``Z`` of ``n + 1`` numbers, ``n`` of which are found by the
+search while one is held fixed as the continuation parameter:
+
+=================  ====================================  ======================================
+rim                ``Z``                                  residual ``R(Z)`` (``n`` entries)
+=================  ====================================  ======================================
+none, compliant    ``(rho(0), eta'(0), P)``               ``(rho'(pi), eta(pi))``
+rigid              ``(rho(0), eta'(0), P, C)``            ``(rho(pi-C) - (1-r), rho'(pi-C),
+                                                          eta(pi))``
+=================  ====================================  ======================================
+
+For the rigid rim the contact region ``pi - C <= theta <= pi`` is not integrated as an ODE:
+there ``rho = 1 - r``, ``rho' = 0`` and ``eta'`` follows pointwise from the first integral
+``L`` of the free region (the same constant), so ``eta(pi)`` is ``eta(pi - C)`` plus a
+Gauss-Legendre quadrature of that ``eta'``. The paper's residual (its eq. 25) asks for
+lambda1 continuity at the junction instead of ``eta(pi) = 0``; with ``rho'(pi - C) = 0`` and the
+shared ``L`` that continuity holds by itself, so it is checked, not imposed.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.polynomial import chebyshev, legendre
+
+from .material import energy, lam1_from_dW1
+from .meridian import Model, accelerations, first_integral, integrate
+
+__all__ = ["Breakdown", "FreeProblem", "RigidProblem", "ContactRegion", "make_problem"]
+
+_FD_REL = 1e-7  # finite-difference step of the shooting Jacobian, relative to max(|Z_i|, 1)
+_N_GAUSS = 40  # Gauss-Legendre points over the rigid contact region (smooth integrand)
+_N_CHEB = 48  # Chebyshev degree of eta' in the contact region, for eta(theta) on the grid
+
+
+class Breakdown(RuntimeError):
+    """A trajectory that is not a taut membrane (no residual can be formed)."""
+
+    def __init__(self, why: str, theta: float):
+        self.why, self.theta = why, theta
+        super().__init__(f"{why} at theta = {theta:.6g}")
+
+
+def _steps(Z) -> np.ndarray:
+    return _FD_REL * np.maximum(np.abs(Z), 1.0)
+
+
+class FreeProblem:
+    """Free inflation (``k = 0``) or inflation over a compliant rim (``k > 0``).
+
+    Parameters
+    ----------
+    model : Model
+    """
+
+    names = ("rho0", "eta1", "P")
+    n = 2
+
+    def __init__(self, model: Model):
+        self.model = model
+        self.evaluations = 0  # trajectories integrated (one per copy)
+
+    @property
+    def undeformed(self) -> np.ndarray:
+        """``Z`` of the stress-free torus (P = 0)."""
+        r = self.model.r
+        return np.array([1.0 + r, r, 0.0])
+
+    def _run(self, starts, **kw):
+        traj = integrate(self.model, starts, math.pi, **kw)
+        self.evaluations += len(starts)
+        if not traj.ok:
+            raise Breakdown(traj.why, traj.theta)
+        return traj
+
+    def residual(self, Z) -> np.ndarray:
+        """``(rho'(pi), eta(pi))`` for the start ``Z``."""
+        y = self._run([Z]).y_end[0]
+        return np.array([y[2], y[1]])
+
+    def jacobian(self, Z):
+        """Residual and its Jacobian ``dR/dZ`` (``n x (n + 1)``) by internal differences."""
+        Z = np.asarray(Z, dtype=float)
+        h = _steps(Z)
+        starts = [Z] + [Z + h[i] * np.eye(3)[i] for i in range(3)]
+        y = self._run(starts).y_end
+        R = np.array([y[:, 2], y[:, 1]])
+        return R[:, 0].copy(), (R[:, 1:] - R[:, :1]) / h
+
+
+class ContactRegion:
+    """The rigid-rim contact region ``theta_j <= theta <= pi`` for given ``L`` and ``P``.
+
+    Notes
+    -----
+    With :math:`\\rho = 1 - r` and :math:`\\rho' = 0`, :math:`s = |\\eta'|` and the first
+    integral reads :math:`\\rho_0 W_1(\\lambda_1, \\lambda_2)\\,\\mathrm{sign}(\\eta')
+    = 2L + P (1 - r)^2/2`, with :math:`\\lambda_2 = (1 - r)/\\rho_0`. For a taut meridian
+    (:math:`W_1 > 0`) this fixes the sign of :math:`\\eta'` and, through
+    :func:`~shooting_ref.material.lam1_from_dW1`, :math:`\\lambda_1 = |\\eta'|/r`.
+    """
+
+    def __init__(self, model: Model, theta_j: float, L: float, P: float):
+        self.model, self.theta_j, self.L, self.P = model, float(theta_j), float(L), float(P)
+        self._cheb = None
+
+    def eta_prime(self, theta):
+        r, C2 = self.model.r, self.model.C2
+        rho0 = 1.0 + r * np.cos(theta)
+        lam2 = (1.0 - r) / rho0
+        A = (2.0 * self.L + 0.5 * self.P * (1.0 - r) ** 2) / rho0
+        sign = np.where(A > 0.0, 1.0, -1.0)
+        return sign * r * lam1_from_dW1(np.abs(A), lam2, C2)
+
+    def _nodes(self):
+        x, w = legendre.leggauss(_N_GAUSS)
+        half = 0.5 * (math.pi - self.theta_j)
+        return self.theta_j + half * (x + 1.0), half * w
+
+    def rise(self) -> float:
+        """``eta(pi) - eta(theta_j)``: the quadrature of ``eta'`` over the region."""
+        t, w = self._nodes()
+        return float(w @ self.eta_prime(t))
+
+    def integrals(self):
+        """``(energy, rho^2 eta')`` integrals over the region (see ``meridian``)."""
+        r, C2, P = self.model.r, self.model.C2, self.P
+        t, w = self._nodes()
+        rho0 = 1.0 + r * np.cos(t)
+        deta = self.eta_prime(t)
+        dens = r * rho0 * energy(np.abs(deta) / r, (1.0 - r) / rho0, C2)
+        vol = (1.0 - r) ** 2 * float(w @ deta)
+        return float(w @ dens) - 0.5 * P * vol, vol
+
+    def eta_from_junction(self, theta):
+        """``eta(theta) - eta(theta_j)`` from a Chebyshev antiderivative of ``eta'``."""
+        if self._cheb is None:
+            f = chebyshev.Chebyshev.interpolate(self.eta_prime, _N_CHEB,
+                                                domain=[self.theta_j, math.pi])
+            self._cheb = f.integ(lbnd=self.theta_j)
+        return self._cheb(theta)
+
+
+class RigidProblem:
+    """Inflation over a rigid frictionless rim; the contact angle ``C`` is part of ``Z``."""
+
+    names = ("rho0", "eta1", "P", "C")
+    n = 3
+
+    def __init__(self, model: Model):
+        self.model = model
+        self.evaluations = 0
+
+    @property
+    def undeformed(self) -> np.ndarray:
+        r = self.model.r
+        return np.array([1.0 + r, r, 0.0, 0.0])
+
+    def _run(self, starts, theta_j, **kw):
+        if not 0.0 < theta_j < math.pi:
+            raise Breakdown("contact angle outside (0, pi)", theta_j)
+        traj = integrate(self.model, starts, theta_j, **kw)
+        self.evaluations += len(starts)
+        if not traj.ok:
+            raise Breakdown(traj.why, traj.theta)
+        return traj
+
+    def junction_L(self, theta_j, y, P):
+        """First integral ``L`` from the free-region state ``y`` at the junction."""
+        m = self.model
+        return float(first_integral(math.cos(theta_j), y[0], y[2], y[3], P, m.r, m.C2))
+
+    def _res(self, theta_j, y, P):
+        region = ContactRegion(self.model, theta_j, self.junction_L(theta_j, y, P), P)
+        return np.array([y[0] - self.model.rim_radius, y[2], y[1] + region.rise()]), region
+
+    def residual(self, Z) -> np.ndarray:
+        theta_j = math.pi - Z[3]
+        y = self._run([Z[:3]], theta_j).y_end[0]
+        return self._res(theta_j, y, Z[2])[0]
+
+    def jacobian(self, Z):
+        """Residual and ``dR/dZ`` (``3 x 4``); the ``C`` column is analytic.
+
+        Notes
+        -----
+        Moving the junction by ``dC`` moves ``theta_j = pi - C`` by ``-dC``; ``L`` is constant
+        along the free trajectory, so only the end values move:
+        ``dR/dC = -(rho', rho'', eta' - eta'_contact)`` at ``theta_j``.
+        """
+        Z = np.asarray(Z, dtype=float)
+        theta_j = math.pi - Z[3]
+        h = _steps(Z[:3])
+        starts = [Z[:3]] + [Z[:3] + h[i] * np.eye(3)[i] for i in range(3)]
+        y = self._run(starts, theta_j).y_end
+        cols = []
+        R0, region = self._res(theta_j, y[0], Z[2])
+        for j in range(1, 4):
+            cols.append((self._res(theta_j, y[j], starts[j][2])[0] - R0) / h[j - 1])
+        m = self.model
+        rho, _, drho, deta = y[0]
+        dd_rho = accelerations(math.cos(theta_j), math.sin(theta_j), rho, drho, deta, Z[2],
+                               m.r, m.C2, 0.0)[0]
+        deta_c = float(region.eta_prime(theta_j))
+        cols.append(-np.array([drho, dd_rho, deta - deta_c]))
+        return R0, np.column_stack(cols)
+
+
+def make_problem(model: Model, rim_kind: str | None):
+    """The problem class for a rim kind (None = free, "compliant", "rigid")."""
+    if rim_kind == "rigid":
+        return RigidProblem(model)
+    return FreeProblem(model)

@@ -1,0 +1,226 @@
+"""Searches for the shooting unknowns: Newton (Broyden-updated) and Nelder-Mead.
+
+Both solve ``R(Z) = 0`` for the entries of ``Z`` other than ``Z[fixed]`` (the continuation
+parameter), starting from a guess, and stop when the residual norm ``|R|`` is below
+``e_max``. Newton uses the finite-difference Jacobian of the problem, refreshed only when
+Broyden's rank-one updates stop giving fast convergence; Nelder-Mead (the paper's search)
+minimises ``|R|`` without derivatives.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import minimize
+
+from .problems import Breakdown
+
+log = logging.getLogger(__name__)
+
+__all__ = ["SearchResult", "newton", "nelder_mead", "search"]
+
+
+@dataclass
+class SearchResult:
+    """Outcome of a search.
+
+    Attributes
+    ----------
+    Z : ndarray
+        Best vector found (the fixed entry unchanged).
+    R : ndarray
+        Residual at ``Z``.
+    norm : float
+        ``|R|`` (2-norm).
+    success : bool
+        ``norm <= e_max``.
+    J : ndarray or None
+        Latest Jacobian estimate at ``Z`` (Newton only).
+    iterations : int
+    evaluations : int
+        Trajectories integrated (a Jacobian of an ``n + 1`` vector costs ``n + 2``).
+    message : str
+    """
+
+    Z: np.ndarray
+    R: np.ndarray
+    norm: float
+    success: bool
+    J: np.ndarray | None
+    iterations: int
+    evaluations: int
+    message: str = ""
+
+
+def _free(Z, fixed):
+    return [i for i in range(len(Z)) if i != fixed]
+
+
+def newton(problem, Z0, fixed: int, *, e_max: float, J=None, max_iter: int = 25,
+           target: float = 1e-2) -> SearchResult:
+    """Newton's method on the free entries of ``Z`` with Broyden updates of the Jacobian.
+
+    Parameters
+    ----------
+    problem : FreeProblem or RigidProblem
+    Z0 : array_like
+        Start (the predictor); ``Z0[fixed]`` stays as it is.
+    fixed : int
+        Index of the continuation parameter in ``Z``.
+    e_max : float
+        Largest accepted residual norm.
+    J : ndarray, optional
+        A Jacobian estimate ``dR/dZ`` (e.g. from the previous state); computed if None.
+    target : float
+        Iterate on to ``target * e_max`` while that still pays (so the accepted states sit
+        well inside the tolerance); accept ``<= e_max`` once progress stalls.
+
+    Notes
+    -----
+    A step ``dx = -J_f^{-1} R`` (``J_f``: the free columns) that does not reduce ``|R|``
+    triggers a fresh Jacobian, and with a fresh Jacobian, halving of the step (up to four
+    times). After an accepted step, Broyden's update
+    ``J += (R_new - R - J dZ) dZ^T / (dZ^T dZ)`` keeps ``J`` consistent with the secant.
+    """
+    start = problem.evaluations
+    Z = np.array(Z0, dtype=float)
+    idx = _free(Z, fixed)
+    fresh = J is None
+    try:
+        if fresh:
+            R, J = problem.jacobian(Z)
+        else:
+            J = np.array(J, dtype=float)
+            R = problem.residual(Z)
+    except Breakdown as exc:
+        return SearchResult(Z, np.full(problem.n, np.inf), np.inf, False, None, 0,
+                            problem.evaluations - start, f"start: {exc}")
+    norm = float(np.linalg.norm(R))
+    it = 0
+    stalled = 0
+    while it < max_iter:
+        if norm <= target * e_max or (norm <= e_max and stalled):
+            break
+        it += 1
+        try:
+            dx = -np.linalg.solve(J[:, idx], R)
+        except np.linalg.LinAlgError:
+            dx = -np.linalg.lstsq(J[:, idx], R, rcond=None)[0]
+        accepted = False
+        for half in range(5):
+            dZ = np.zeros_like(Z)
+            dZ[idx] = dx * 0.5**half
+            try:
+                R1 = problem.residual(Z + dZ)
+                norm1 = float(np.linalg.norm(R1))
+            except Breakdown:
+                norm1 = np.inf
+            if norm1 < norm:
+                accepted = True
+                break
+            if not fresh:  # a stale Jacobian: refresh it before shortening the step
+                break
+        if not accepted:
+            if norm <= e_max:
+                stalled += 1
+                break
+            if fresh:
+                return SearchResult(Z, R, norm, False, J, it, problem.evaluations - start,
+                                    "no decrease of the residual along the Newton step")
+            R, J = problem.jacobian(Z)
+            norm, fresh = float(np.linalg.norm(R)), True
+            continue
+        J = J + np.outer(R1 - R - J @ dZ, dZ) / (dZ @ dZ)
+        ratio = norm1 / norm
+        stalled = stalled + 1 if ratio > 0.5 else 0
+        Z, R, norm = Z + dZ, R1, norm1
+        fresh = False
+        if ratio > 0.2 and norm > e_max:  # slow: a fresh Jacobian for the next step
+            R, J = problem.jacobian(Z)
+            norm, fresh = float(np.linalg.norm(R)), True
+    success = norm <= e_max
+    msg = "" if success else f"residual {norm:.3g} > e_max after {it} iterations"
+    return SearchResult(Z, R, norm, success, J, it, problem.evaluations - start, msg)
+
+
+class _Reached(Exception):
+    pass
+
+
+def nelder_mead(problem, Z0, fixed: int, *, e_max: float, scale=None, max_fev: int = 4000,
+                restarts: int = 6) -> SearchResult:
+    """The paper's search: Nelder-Mead on ``S = |R|`` until ``S < e_max``.
+
+    Parameters
+    ----------
+    scale : array_like, optional
+        Initial simplex edge for each free entry (default ``1e-4 max(|Z_i|, 1)``).
+    max_fev : int
+        Residual evaluations allowed in all.
+    restarts : int
+        When the simplex collapses before ``S < e_max``, the search restarts from the best
+        point with a simplex ten times smaller than the last distance moved.
+
+    Notes
+    -----
+    ``S`` is the paper's optimisation function (eqs. 24-25 with the corrected rigid
+    residual). A trajectory that breaks down scores ``S = 1e3``.
+    """
+    start = problem.evaluations
+    Z = np.array(Z0, dtype=float)
+    idx = _free(Z, fixed)
+    best = {"S": np.inf, "x": Z[idx].copy(), "R": np.full(problem.n, np.inf)}
+
+    def S(x):
+        Zx = Z.copy()
+        Zx[idx] = x
+        try:
+            R = problem.residual(Zx)
+        except Breakdown:
+            return 1e3
+        val = float(np.linalg.norm(R))
+        if val < best["S"]:
+            best.update(S=val, x=np.array(x), R=R)
+        if val < e_max:
+            raise _Reached
+        if problem.evaluations - start >= max_fev:
+            raise StopIteration
+        return val
+
+    step = (np.asarray(scale, dtype=float) if scale is not None
+            else 1e-4 * np.maximum(np.abs(Z[idx]), 1.0))
+    x0 = Z[idx].copy()
+    it = 0
+    message = ""
+    for _ in range(restarts + 1):
+        simplex = np.vstack([x0] + [x0 + step[i] * np.eye(len(idx))[i] for i in range(len(idx))])
+        try:
+            res = minimize(S, x0, method="Nelder-Mead",
+                           options={"initial_simplex": simplex, "xatol": 1e-15, "fatol": 0.0,
+                                    "maxfev": max_fev})
+            it += res.nit
+        except _Reached:
+            break
+        except StopIteration:
+            message = f"Nelder-Mead: {max_fev} evaluations, best residual {best['S']:.3g}"
+            break
+        moved = np.abs(best["x"] - x0)
+        x0 = best["x"].copy()
+        step = np.maximum(0.1 * moved, 1e-12 * np.maximum(np.abs(x0), 1.0))
+    Z[idx] = best["x"]
+    success = best["S"] < e_max
+    if not success and not message:
+        message = f"Nelder-Mead stalled at residual {best['S']:.3g}"
+    return SearchResult(Z, best["R"], best["S"], success, None, it,
+                        problem.evaluations - start, message)
+
+
+def search(method: str, problem, Z0, fixed: int, *, e_max: float, J=None, scale=None):
+    """Dispatch to :func:`newton` or :func:`nelder_mead` by name."""
+    if method == "newton":
+        return newton(problem, Z0, fixed, e_max=e_max, J=J)
+    if method == "nelder-mead":
+        return nelder_mead(problem, Z0, fixed, e_max=e_max, scale=scale)
+    raise ValueError(f"unknown search method {method!r}")

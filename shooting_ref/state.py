@@ -1,0 +1,303 @@
+"""Converged shooting states: fields on a fixed meridian grid and the path.csv row.
+
+:func:`build_state` integrates a converged shooting vector once more with dense output and
+evaluates everything a state reports; :class:`ShootingState` follows the state protocol of
+``fem_torus.output`` (``step``, ``P``, ``requested``, ``row()``, ``fields()``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.polynomial import legendre
+from scipy.optimize import minimize_scalar
+
+from .material import resultants
+from .meridian import first_integral, integrate
+from .problems import Breakdown, ContactRegion, RigidProblem
+
+__all__ = ["ShootingState", "PathResult", "build_state", "undeformed_state"]
+
+_EXTREME_XTOL = 1e-11  # angle tolerance when refining a meridian extremum between grid points
+
+
+@dataclass
+class ShootingState:
+    """One converged state of the path.
+
+    Attributes
+    ----------
+    step : int
+        Position along the path (0 = undeformed); set when the state is emitted.
+    P : float
+        Pressure.
+    requested : bool
+        Landed on ``output.at_P`` / ``output.at_rho0`` (or the wrinkling onset).
+    Z : ndarray
+        Shooting vector ``(rho(0), eta'(0), P[, C])``.
+    residual : float
+        Norm of the shooting residual at ``Z`` (from the dense integration).
+    values : dict
+        Scalars of the path.csv row (without ``step`` and ``requested``).
+    arrays : dict
+        Fields on the meridian grid.
+    where : dict
+        Angles of the meridian extremes (``T1_min``, ``T2_min``, ...).
+    """
+
+    P: float
+    Z: np.ndarray
+    residual: float
+    values: dict
+    arrays: dict
+    where: dict = field(default_factory=dict)
+    step: int = -1
+    requested: bool = False
+
+    @property
+    def rho0(self) -> float:
+        return float(self.values["rho0"])
+
+    @property
+    def taut_margin(self) -> float:
+        """``min(T1_min, T2_min)``: reaches 0 at the impending-wrinkling state."""
+        return min(self.values["T1_min"], self.values["T2_min"])
+
+    def row(self) -> dict:
+        """The path.csv row: required columns first, then the extras."""
+        v = self.values
+        out = {"step": self.step, "P": self.P}
+        for key in ("rho0", "rho_pi", "eta_max", "l1_0", "l2_0", "l1_pi", "l2_pi",
+                    "T1_0", "T2_0", "T1_pi", "T2_pi", "T1_min", "T2_min", "l2_min",
+                    "contact_angle", "contact_length"):
+            out[key] = float(v[key])
+        out["requested"] = int(bool(self.requested))
+        for key in ("volume", "l1_min", "l1_max", "l2_max", "energy", "residual", "eta1", "L",
+                    "L_spread", "lam1_jump", "sigma_n_max"):
+            out[key] = float(v[key])
+        return out
+
+    def fields(self) -> dict:
+        """Meridian fields on the fixed grid (``theta`` first)."""
+        return dict(self.arrays)
+
+
+@dataclass
+class PathResult:
+    """A traced path.
+
+    Attributes
+    ----------
+    states : list of ShootingState
+        In path order (step 0 = undeformed).
+    events : list of dict
+        ``kind, P, rho0, theta, detail``.
+    completed : bool
+    reason : str
+        Why the path stopped early ("" when completed).
+    scene : Scene
+    notes : list of str
+        Remarks on the trace (start of the shooting path, parameter switches, targets that
+        could not be landed).
+    evaluations : int
+        Trajectories integrated in all.
+    wall_s : float
+        Wall-clock time of the trace.
+    """
+
+    states: list
+    events: list
+    completed: bool
+    reason: str
+    scene: object
+    notes: list = field(default_factory=list)
+    evaluations: int = 0
+    wall_s: float = 0.0
+
+    def column(self, name: str) -> np.ndarray:
+        """One path.csv column over all states."""
+        return np.array([s.row()[name] for s in self.states])
+
+
+def _grid(n: int) -> np.ndarray:
+    return np.linspace(0.0, math.pi, n)
+
+
+class _Meridian:
+    """Piecewise evaluation of ``(rho, eta, rho', eta')`` of one solution at any angle."""
+
+    def __init__(self, segments, region: ContactRegion | None, rim: float, eta_j: float):
+        self.starts = np.array([s[0] for s in segments])
+        self.sols = [s[2] for s in segments]
+        self.region, self.rim, self.eta_j = region, rim, eta_j
+
+    def __call__(self, theta):
+        theta = np.atleast_1d(np.asarray(theta, dtype=float))
+        out = np.empty((4, theta.size))
+        contact = np.zeros(theta.size, bool)
+        if self.region is not None:
+            contact = theta > self.region.theta_j
+            tc = theta[contact]
+            out[0, contact] = self.rim
+            out[1, contact] = self.eta_j + self.region.eta_from_junction(tc)
+            out[2, contact] = 0.0
+            out[3, contact] = self.region.eta_prime(tc)
+        free = ~contact
+        seg = np.clip(np.searchsorted(self.starts, theta[free], side="right") - 1, 0,
+                      len(self.sols) - 1)
+        idx = np.flatnonzero(free)
+        for j in np.unique(seg):
+            sel = idx[seg == j]
+            out[:, sel] = self.sols[j](theta[sel])[:4]
+        return out
+
+
+def _kinematics(theta, y, r, C2):
+    rho0 = 1.0 + r * np.cos(theta)
+    lam1 = np.hypot(y[2], y[3]) / r
+    lam2 = y[0] / rho0
+    T1, T2 = resultants(lam1, lam2, C2)
+    return lam1, lam2, T1, T2
+
+
+def _refine(fun, grid, values, sign):
+    """Extreme of ``values`` (min for sign=+1, max for -1), refined between grid points."""
+    i = int(np.argmin(sign * values))
+    best, where = float(values[i]), float(grid[i])
+    if 0 < i < len(grid) - 1:
+        res = minimize_scalar(lambda t: sign * fun(t), bounds=(grid[i - 1], grid[i + 1]),
+                              method="bounded", options={"xatol": _EXTREME_XTOL})
+        value = sign * float(res.fun)
+        if sign * value < sign * best:
+            best, where = value, float(res.x)
+    return best, where
+
+
+def build_state(problem, Z, n_output: int) -> ShootingState:
+    """Integrate the converged vector ``Z`` with dense output and evaluate the state.
+
+    Raises
+    ------
+    Breakdown
+        If the trajectory is not a taut membrane.
+
+    Notes
+    -----
+    * Fields are on ``n_output`` equally spaced angles in ``[0, pi]`` (the same for all states).
+    * Contact stress: compliant rim ``sigma_n = k (1 - r - rho)_+``; rigid rim, from the normal
+      equilibrium of the contact region (a straight vertical meridian, so only the hoop
+      curvature ``-1/rho`` acts): ``sigma_n = P + T2 / rho`` per unit deformed area.
+    * ``energy`` is the total potential per 2 pi h C1 of the upper half, ``volume`` the volume
+      enclosed by the whole torus, ``2 pi int rho^2 eta' dtheta``.
+    * ``L`` is the first integral at ``theta = 0``; ``L_spread`` its range over the grid points
+      of the integrated (free) region, a measure of the integration error.
+    """
+    model = problem.model
+    r, C2, k, rim = model.r, model.C2, model.k, model.rim_radius
+    Z = np.asarray(Z, dtype=float)
+    P = float(Z[2])
+    rigid = isinstance(problem, RigidProblem)
+    theta_j = math.pi - Z[3] if rigid else math.pi
+    traj = integrate(model, [Z[:3]], theta_j, dense=True, quad=True)
+    problem.evaluations += 1
+    if not traj.ok:
+        raise Breakdown(traj.why, traj.theta)
+    y_end = traj.y_end[0]
+    energy_half, vol_half = traj.quad_end
+    region = None
+    if rigid:
+        L_j = problem.junction_L(theta_j, y_end, P)
+        region = ContactRegion(model, theta_j, L_j, P)
+        R = np.array([y_end[0] - rim, y_end[2], y_end[1] + region.rise()])
+        e_c, v_c = region.integrals()
+        energy_half += e_c
+        vol_half += v_c
+    else:
+        R = np.array([y_end[2], y_end[1]])
+    meridian = _Meridian(traj.segments, region, rim, float(y_end[1]))
+    theta = _grid(n_output)
+    y = meridian(theta)
+    lam1, lam2, T1, T2 = _kinematics(theta, y, r, C2)
+    sigma_n = np.zeros_like(theta)
+    if rigid:
+        contact = theta > theta_j
+        sigma_n[contact] = P + T2[contact] / rim
+        sigma_n[-1] = P + T2[-1] / rim
+    elif k:
+        sigma_n = k * np.maximum(rim - y[0], 0.0)
+    free_pts = theta <= theta_j
+    L = first_integral(np.cos(theta), y[0], y[2], y[3], P, r, C2, k)
+    if rigid:
+        L[~free_pts] = region.L
+    values = {"rho0": Z[0], "eta1": Z[1], "rho_pi": y[0, -1]}
+
+    def quantity(name):
+        def f(t):
+            yy = meridian(t)
+            l1, l2, t1, t2 = _kinematics(t, yy, r, C2)
+            return float({"lam1": l1, "lam2": l2, "T1": t1, "T2": t2, "eta": yy[1]}[name][0])
+        return f
+
+    where = {}
+    for key, name, arr, sign in (("eta_max", "eta", y[1], -1), ("T1_min", "T1", T1, 1),
+                                 ("T2_min", "T2", T2, 1), ("l2_min", "lam2", lam2, 1),
+                                 ("l1_min", "lam1", lam1, 1), ("l1_max", "lam1", lam1, -1),
+                                 ("l2_max", "lam2", lam2, -1)):
+        values[key], where[key] = _refine(quantity(name), theta, arr, sign)
+    values.update(l1_0=lam1[0], l2_0=lam2[0], l1_pi=lam1[-1], l2_pi=lam2[-1],
+                  T1_0=T1[0], T2_0=T2[0], T1_pi=T1[-1], T2_pi=T2[-1])
+    if rigid:
+        C = float(Z[3])
+        length = 2.0 * abs(region.rise())
+        lam1_minus = math.hypot(y_end[2], y_end[3]) / r
+        lam1_plus = abs(float(region.eta_prime(theta_j))) / r
+        jump = lam1_minus - lam1_plus
+    else:
+        C, length, jump = _compliant_contact(traj, rim)
+    values.update(contact_angle=C, contact_length=length, lam1_jump=jump,
+                  volume=2.0 * math.pi * vol_half, energy=energy_half,
+                  residual=float(np.linalg.norm(R)), L=L[0],
+                  L_spread=float(np.ptp(L[free_pts])), sigma_n_max=float(sigma_n.max()))
+    arrays = {"theta": theta, "rho": y[0], "eta": y[1], "lam1": lam1, "lam2": lam2,
+              "T1": T1, "T2": T2, "sigma_n": sigma_n, "drho": y[2], "deta": y[3], "L": L}
+    values = {key: float(v) for key, v in values.items()}
+    return ShootingState(P=P, Z=Z.copy(), residual=values["residual"], values=values,
+                         arrays=arrays, where=where)
+
+
+def _compliant_contact(traj, rim):
+    """Contact angle and contact length (both halves) of a compliant-rim trajectory."""
+    y_end = traj.y_end[0]
+    if not traj.crossings or y_end[0] >= rim:
+        return 0.0, 0.0, 0.0
+    theta_c = traj.crossings[-1]
+    x, w = legendre.leggauss(40)
+    length = 0.0
+    for t0, t1, sol in traj.segments:
+        if t0 < theta_c - 1e-15:
+            continue
+        t = 0.5 * (t1 - t0) * (x + 1.0) + t0
+        yy = sol(t)
+        length += 0.5 * (t1 - t0) * float(w @ np.hypot(yy[2], yy[3]))
+    return math.pi - theta_c, 2.0 * length, 0.0
+
+
+def undeformed_state(problem, n_output: int) -> ShootingState:
+    """Step 0: the stress-free torus at P = 0."""
+    r = problem.model.r
+    theta = _grid(n_output)
+    rho0 = 1.0 + r * np.cos(theta)
+    ones, zeros = np.ones_like(theta), np.zeros_like(theta)
+    arrays = {"theta": theta, "rho": rho0, "eta": r * np.sin(theta), "lam1": ones,
+              "lam2": ones.copy(), "T1": zeros, "T2": zeros.copy(), "sigma_n": zeros.copy(),
+              "drho": -r * np.sin(theta), "deta": r * np.cos(theta), "L": zeros.copy()}
+    values = dict(rho0=1.0 + r, eta1=r, rho_pi=1.0 - r, eta_max=r, l1_0=1.0, l2_0=1.0,
+                  l1_pi=1.0, l2_pi=1.0, T1_0=0.0, T2_0=0.0, T1_pi=0.0, T2_pi=0.0, T1_min=0.0,
+                  T2_min=0.0, l2_min=1.0, l1_min=1.0, l1_max=1.0, l2_max=1.0,
+                  contact_angle=0.0, contact_length=0.0, lam1_jump=0.0,
+                  volume=2.0 * math.pi**2 * r**2, energy=0.0, residual=0.0, L=0.0,
+                  L_spread=0.0, sigma_n_max=0.0)
+    return ShootingState(P=0.0, Z=problem.undeformed, residual=0.0, values=values,
+                         arrays=arrays, where={"eta_max": math.pi / 2})

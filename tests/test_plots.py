@@ -1,0 +1,156 @@
+"""The paper's figures from output folders (fem_torus.plots, ``fem-torus plot``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("matplotlib")
+
+from matplotlib.image import imread  # noqa: E402
+
+from fem_torus.cli import main  # noqa: E402
+from fem_torus.errors import InputError  # noqa: E402
+from fem_torus.output import PathWriter  # noqa: E402
+from fem_torus.plots import load_runs, make_figures, plot_folder  # noqa: E402
+from fem_torus.scene import load_scene  # noqa: E402
+
+ALL = ["fig2_pressure_stretch", "fig3_meridian", "fig4_stretch_domain", "fig6_cross_sections",
+       "fig7_contact_length", "fig8_contact_stress"]
+NO_RIM = ALL[:4]
+
+
+class Section:
+    """A synthetic state: rho = s + A cos(theta), eta = B sin(theta), growing with t in [0, 1]."""
+
+    def __init__(self, step, t, r, C2, k, fe=False, requested=False, n=61):
+        self.step, self.P, self.requested = step, 5.0 * t, requested
+        self.t, self.r, self.C2, self.k, self.fe, self.n = t, r, C2, k, fe, n
+
+    def fields(self):
+        r, t = self.r, self.t
+        theta = np.linspace(0, np.pi, self.n)
+        rho0, rho_pi = (1 + r) * (1 + t), (1 - r) * (1 - 0.2 * t)
+        s, A, B = (rho0 + rho_pi) / 2, (rho0 - rho_pi) / 2, r * (1 + 0.5 * t)
+        rho, eta = s + A * np.cos(theta), B * np.sin(theta)
+        lam1 = np.hypot(A * np.sin(theta), B * np.cos(theta)) / r
+        lam2 = rho / (1 + r * np.cos(theta))
+        inv = 1 / (lam1 * lam2) ** 3
+        T1 = 2 * (lam1 / lam2 - inv) * (1 + self.C2 * lam2**2)
+        T2 = 2 * (lam2 / lam1 - inv) * (1 + self.C2 * lam1**2)
+        sigma_n = self.k * np.clip(1 - r - rho, 0, None)
+        f = {"theta": theta, "rho": rho, "eta": eta, "lam1": lam1, "lam2": lam2, "T1": T1,
+             "T2": T2, "sigma_n": sigma_n}
+        if self.fe:  # one "quadrature point" per node interval is enough for the plots
+            f.update(theta_q=(theta[1:] + theta[:-1]) / 2, lam1_q=(lam1[1:] + lam1[:-1]) / 2,
+                     lam2_q=(lam2[1:] + lam2[:-1]) / 2)
+        return f
+
+    def row(self):
+        f = self.fields()
+        contact = f["sigma_n"] > 0
+        C = np.pi - f["theta"][contact].min() if contact.any() else 0.0
+        return {"step": self.step, "P": self.P, "rho0": f["rho"][0], "rho_pi": f["rho"][-1],
+                "eta_max": f["eta"].max(), "l1_0": f["lam1"][0], "l2_0": f["lam2"][0],
+                "l1_pi": f["lam1"][-1], "l2_pi": f["lam2"][-1], "T1_0": f["T1"][0],
+                "T2_0": f["T2"][0], "T1_pi": f["T1"][-1], "T2_pi": f["T2"][-1],
+                "T1_min": f["T1"].min(), "T2_min": f["T2"].min(), "l2_min": f["lam2"].min(),
+                "contact_angle": C, "contact_length": 2 * self.r * C,
+                "requested": self.requested, "l1_min": f["lam1"].min()}
+
+
+def write_folder(out, scene_name, fe=False, save="requested", n_steps=26, onset=True):
+    scene = load_scene(scene_name)
+    k = 0.0 if scene.rim is None else (scene.rim.k or 1e3)
+    ts = np.linspace(0, 1, n_steps)
+    with PathWriter(out, scene, save=save) as writer:
+        for i, t in enumerate(ts):
+            writer.add_state(Section(i, t, scene.torus.r, scene.material.C2, k, fe=fe,
+                                     requested=i % 5 == 0 and i > 0))
+        if onset:
+            writer.add_event({"kind": "wrinkling_onset", "P": 5.0 * ts[15], "rho0": 2.0,
+                              "theta": np.pi, "detail": "T2 = 0"})
+    return out
+
+
+def assert_real_png(path):
+    """A figure, not an empty canvas: a sensible size and enough non-background pixels."""
+    assert path.stat().st_size > 15_000  # an axes frame with labels alone is ~10 kB
+    img = imread(path)[..., :3]
+    assert img.shape[0] > 300 and img.shape[1] > 500
+    ink = np.any(img < 0.9, axis=-1).mean()  # fraction of pixels that are not (near) white
+    assert 0.03 < ink < 0.6
+    assert img.std() > 0.05  # a blank or uniformly grey image has std ~ 0
+
+
+@pytest.fixture(scope="module")
+def folders(tmp_path_factory):
+    base = tmp_path_factory.mktemp("plots")
+    out = {
+        "rim": write_folder(base / "rim", "paper-compliant-k20-C0.3"),
+        "free": write_folder(base / "free", "paper-free-C0.3", onset=False),
+        # 4 steps, none requested: states.npz holds no state
+        "bare": write_folder(base / "bare", "paper-compliant-k20-C0.3", n_steps=4, onset=False),
+    }
+    cmp = base / "compare"
+    write_folder(cmp / "shooting", "paper-compliant-k20-C0.3")
+    write_folder(cmp / "fe", "paper-compliant-k20-C0.3", fe=True, save="all")
+    out["compare"] = cmp
+    return out
+
+
+@pytest.mark.parametrize("kind,expected", [("rim", ALL), ("free", NO_RIM), ("compare", ALL)])
+def test_figures_written_and_not_blank(folders, tmp_path, kind, expected):
+    written = plot_folder(folders[kind], tmp_path)
+    assert [p.name for p in written] == [f"{stem}.png" for stem in expected]
+    for path in written:
+        assert_real_png(path)
+
+
+def test_only_figures_that_make_sense(folders, tmp_path):
+    # no saved state: only the figures drawn from path.csv
+    names = [p.stem for p in plot_folder(folders["bare"], tmp_path)]
+    assert names == ["fig2_pressure_stretch", "fig4_stretch_domain", "fig7_contact_length"]
+
+
+def test_compare_overlays_both_solvers(folders):
+    figs = make_figures(load_runs(folders["compare"]))
+    ax = figs["fig2_pressure_stretch"].axes[0]
+    lines = [ln for ln in ax.get_lines() if np.size(ln.get_xdata()) > 2]
+    drawn = [ln for ln in lines if ln.get_linestyle() == "-" and ln.get_marker() in ("None", "")]
+    marked = [ln for ln in lines if ln.get_linestyle() == "None" and ln.get_marker() == "o"]
+    # theta = 0 and theta = pi: shooting as two lines, FE as two marker series on the same data
+    assert len(drawn) == 2 and len(marked) == 2
+    for a, b in zip(drawn, marked, strict=True):
+        np.testing.assert_array_equal(a.get_xdata(), b.get_xdata())
+
+
+def test_fig4_marks_the_onset_state(folders):
+    runs = load_runs(folders["rim"])
+    ax = make_figures(runs)["fig4_stretch_domain"].axes[0]
+    stars = [ln for ln in ax.get_lines() if ln.get_marker() == "*"]
+    assert len(stars) == 1
+    row = runs[0].path_row(15)  # the onset event was put at the P of step 15
+    # the marker sits on the least-margin stretch pair of that state, read from path.csv
+    assert stars[0].get_xdata()[0] == row["wrinkle_l1"]
+    assert stars[0].get_ydata()[0] == row["wrinkle_l2"]
+
+
+@pytest.mark.parametrize("fmt,magic", [("pdf", b"%PDF"), ("svg", b"<?xml")])
+def test_other_formats(folders, tmp_path, fmt, magic):
+    written = plot_folder(folders["free"], tmp_path, fmt=fmt)
+    assert len(written) == 4
+    for path in written:
+        assert path.suffix == f".{fmt}" and path.read_bytes()[:5].startswith(magic)
+
+
+def test_cli_plot(folders, tmp_path, capsys):
+    assert main(["plot", str(folders["free"]), "--out", str(tmp_path / "figs")]) == 0
+    printed = capsys.readouterr().out.split()
+    assert len(printed) == 4 and all((tmp_path / "figs" / p.split("/")[-1]).is_file()
+                                     for p in printed)
+    assert main(["plot", str(tmp_path / "missing")]) == 2
+    assert "no such folder" in capsys.readouterr().err
+    assert main(["plot", str(folders["free"]), "--format", "gif"]) == 2
+    with pytest.raises(InputError, match="path.csv"):
+        plot_folder(tmp_path / "figs")
