@@ -134,6 +134,12 @@ class FESpec:
     mesh: str | None = _key(None, "bundled mesh name (meshes/) or a meshio-readable file")
     tol: float = _key(1e-10, "Newton tolerance on the scaled residual and increment", check=_positive)
     max_iter: int = _key(30, "Newton iterations per step", check=_at_least(1))
+    ds_max: float = _key(0.2, "largest arc-length step (rms change of rho, eta and P)",
+                         check=_positive)
+    P_start: float | None = _key(None, "pressure of the taut starting state (default: "
+                                 "0.6 (1 + C2) / r, at most P_max / 2)", check=_positive)
+    P_first: float = _key(0.01, "lowest pressure of the path after the undeformed step 0",
+                          check=_positive)
 
 
 @dataclass(frozen=True)

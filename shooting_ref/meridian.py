@@ -265,10 +265,11 @@ def integrate(model: Model, starts, theta_end: float, *, dense: bool = False,
         contact.direction = -1.0 if y[0] > rim else 1.0
     events = stops + ([contact] if contact is not None else [])
     traj = Trajectory(ok=True, y_end=np.empty((m, 4)))
+    atol = np.r_[np.full(4 * m, model.atol), np.full(2, 1e30)] if quad else model.atol
     t0 = 0.0
     while True:
         sol = solve_ivp(fun, (t0, theta_end), y, method="DOP853", rtol=model.rtol,
-                        atol=model.atol, events=events, dense_output=dense)
+                        atol=atol, events=events, dense_output=dense)
         traj.nfev += sol.nfev
         traj.segments.append((t0, float(sol.t[-1]), sol.sol if dense else None))
         if sol.status == -1:

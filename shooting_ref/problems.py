@@ -31,9 +31,13 @@ from .meridian import Model, accelerations, first_integral, integrate
 
 __all__ = ["Breakdown", "FreeProblem", "RigidProblem", "ContactRegion", "make_problem"]
 
-_FD_REL = 1e-7  # finite-difference step of the shooting Jacobian, relative to max(|Z_i|, 1)
+# Central differences of the shooting Jacobian, step relative to max(|Z_i|, 1): the residual
+# map is ill-conditioned (condition numbers 1e3-1e5), so a forward-difference Jacobian
+# (relative error ~1e-6 at best) would turn Newton's method into a slow linear iteration.
+_FD_REL = 1e-5
 _N_GAUSS = 40  # Gauss-Legendre points over the rigid contact region (smooth integrand)
 _N_CHEB = 48  # Chebyshev degree of eta' in the contact region, for eta(theta) on the grid
+_GAUSS = legendre.leggauss(_N_GAUSS)
 
 
 class Breakdown(RuntimeError):
@@ -46,6 +50,17 @@ class Breakdown(RuntimeError):
 
 def _steps(Z) -> np.ndarray:
     return _FD_REL * np.maximum(np.abs(Z), 1.0)
+
+
+def _copies(Z, cols):
+    """Starts for central differences: ``Z``, then ``Z +- h_i e_i`` for ``i`` in ``cols``."""
+    h = _steps(Z)
+    starts = [np.array(Z, dtype=float)]
+    for i in cols:
+        e = np.zeros(len(Z))
+        e[i] = h[i]
+        starts += [Z + e, Z - e]
+    return starts, h
 
 
 class FreeProblem:
@@ -81,14 +96,19 @@ class FreeProblem:
         y = self._run([Z]).y_end[0]
         return np.array([y[2], y[1]])
 
-    def jacobian(self, Z):
-        """Residual and its Jacobian ``dR/dZ`` (``n x (n + 1)``) by internal differences."""
+    def jacobian(self, Z, cols=(0, 1, 2)):
+        """Residual and its Jacobian ``dR/dZ`` (``n x (n + 1)``) by internal differences.
+
+        Only the columns ``cols`` are computed (the others are zero).
+        """
         Z = np.asarray(Z, dtype=float)
-        h = _steps(Z)
-        starts = [Z] + [Z + h[i] * np.eye(3)[i] for i in range(3)]
+        starts, h = _copies(Z, cols)
         y = self._run(starts).y_end
         R = np.array([y[:, 2], y[:, 1]])
-        return R[:, 0].copy(), (R[:, 1:] - R[:, :1]) / h
+        J = np.zeros((2, 3))
+        for j, i in enumerate(cols):
+            J[:, i] = (R[:, 1 + 2 * j] - R[:, 2 + 2 * j]) / (2.0 * h[i])
+        return R[:, 0].copy(), J
 
 
 class ContactRegion:
@@ -116,7 +136,7 @@ class ContactRegion:
         return sign * r * lam1_from_dW1(np.abs(A), lam2, C2)
 
     def _nodes(self):
-        x, w = legendre.leggauss(_N_GAUSS)
+        x, w = _GAUSS
         half = 0.5 * (math.pi - self.theta_j)
         return self.theta_j + half * (x + 1.0), half * w
 
@@ -182,8 +202,10 @@ class RigidProblem:
         y = self._run([Z[:3]], theta_j).y_end[0]
         return self._res(theta_j, y, Z[2])[0]
 
-    def jacobian(self, Z):
+    def jacobian(self, Z, cols=(0, 1, 2, 3)):
         """Residual and ``dR/dZ`` (``3 x 4``); the ``C`` column is analytic.
+
+        Only the columns ``cols`` are computed (the others are zero).
 
         Notes
         -----
@@ -193,20 +215,22 @@ class RigidProblem:
         """
         Z = np.asarray(Z, dtype=float)
         theta_j = math.pi - Z[3]
-        h = _steps(Z[:3])
-        starts = [Z[:3]] + [Z[:3] + h[i] * np.eye(3)[i] for i in range(3)]
+        fd = [i for i in cols if i < 3]
+        starts, h = _copies(Z[:3], fd)
         y = self._run(starts, theta_j).y_end
-        cols = []
-        R0, region = self._res(theta_j, y[0], Z[2])
-        for j in range(1, 4):
-            cols.append((self._res(theta_j, y[j], starts[j][2])[0] - R0) / h[j - 1])
-        m = self.model
-        rho, _, drho, deta = y[0]
-        dd_rho = accelerations(math.cos(theta_j), math.sin(theta_j), rho, drho, deta, Z[2],
-                               m.r, m.C2, 0.0)[0]
-        deta_c = float(region.eta_prime(theta_j))
-        cols.append(-np.array([drho, dd_rho, deta - deta_c]))
-        return R0, np.column_stack(cols)
+        R = [self._res(theta_j, y[j], starts[j][2]) for j in range(len(starts))]
+        J = np.zeros((3, 4))
+        for j, i in enumerate(fd):
+            J[:, i] = (R[1 + 2 * j][0] - R[2 + 2 * j][0]) / (2.0 * h[i])
+        R0, region = R[0]
+        if 3 in cols:
+            m = self.model
+            rho, _, drho, deta = y[0]
+            dd_rho = accelerations(math.cos(theta_j), math.sin(theta_j), rho, drho, deta, Z[2],
+                                   m.r, m.C2, 0.0)[0]
+            deta_c = float(region.eta_prime(theta_j))
+            J[:, 3] = -np.array([drho, dd_rho, deta - deta_c])
+        return R0, J
 
 
 def make_problem(model: Model, rim_kind: str | None):

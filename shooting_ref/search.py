@@ -90,7 +90,7 @@ def newton(problem, Z0, fixed: int, *, e_max: float, J=None, max_iter: int = 25,
     fresh = J is None
     try:
         if fresh:
-            R, J = problem.jacobian(Z)
+            R, J = problem.jacobian(Z, idx)
         else:
             J = np.array(J, dtype=float)
             R = problem.residual(Z)
@@ -129,7 +129,7 @@ def newton(problem, Z0, fixed: int, *, e_max: float, J=None, max_iter: int = 25,
             if fresh:
                 return SearchResult(Z, R, norm, False, J, it, problem.evaluations - start,
                                     "no decrease of the residual along the Newton step")
-            R, J = problem.jacobian(Z)
+            R, J = problem.jacobian(Z, idx)
             norm, fresh = float(np.linalg.norm(R)), True
             continue
         J = J + np.outer(R1 - R - J @ dZ, dZ) / (dZ @ dZ)
@@ -138,8 +138,16 @@ def newton(problem, Z0, fixed: int, *, e_max: float, J=None, max_iter: int = 25,
         Z, R, norm = Z + dZ, R1, norm1
         fresh = False
         if ratio > 0.2 and norm > e_max:  # slow: a fresh Jacobian for the next step
-            R, J = problem.jacobian(Z)
+            R, J = problem.jacobian(Z, idx)
             norm, fresh = float(np.linalg.norm(R)), True
+    if fresh and norm <= e_max:
+        # that residual came from the Jacobian's integration of several copies (another step
+        # sequence): confirm it with a single trajectory, as a state is built from one
+        try:
+            R = problem.residual(Z)
+            norm = float(np.linalg.norm(R))
+        except Breakdown:
+            norm = np.inf
     success = norm <= e_max
     msg = "" if success else f"residual {norm:.3g} > e_max after {it} iterations"
     return SearchResult(Z, R, norm, success, J, it, problem.evaluations - start, msg)

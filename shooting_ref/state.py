@@ -14,7 +14,7 @@ import numpy as np
 from numpy.polynomial import legendre
 from scipy.optimize import minimize_scalar
 
-from .material import resultants
+from .material import energy, resultants
 from .meridian import first_integral, integrate
 from .problems import Breakdown, ContactRegion, RigidProblem
 
@@ -200,12 +200,14 @@ def build_state(problem, Z, n_output: int) -> ShootingState:
     P = float(Z[2])
     rigid = isinstance(problem, RigidProblem)
     theta_j = math.pi - Z[3] if rigid else math.pi
-    traj = integrate(model, [Z[:3]], theta_j, dense=True, quad=True)
+    # the same integration as the search's (dense output does not change the steps), so the
+    # residual is reproduced exactly; the quadratures come from the dense output
+    traj = integrate(model, [Z[:3]], theta_j, dense=True)
     problem.evaluations += 1
     if not traj.ok:
         raise Breakdown(traj.why, traj.theta)
     y_end = traj.y_end[0]
-    energy_half, vol_half = traj.quad_end
+    energy_half, vol_half = _quadratures(traj.segments, model, P)
     region = None
     if rigid:
         L_j = problem.junction_L(theta_j, y_end, P)
@@ -265,6 +267,33 @@ def build_state(problem, Z, n_output: int) -> ShootingState:
     values = {key: float(v) for key, v in values.items()}
     return ShootingState(P=P, Z=Z.copy(), residual=values["residual"], values=values,
                          arrays=arrays, where=where)
+
+
+def _quadratures(segments, model, P):
+    """Energy and ``int rho^2 eta'`` over the integrated region, Gauss on each solver step.
+
+    Eight Gauss-Legendre points per step of the order-7 dense output: the quadrature error is
+    far below the integration error.
+    """
+    r, C2, k = model.r, model.C2, model.k
+    x, w = legendre.leggauss(8)
+    energy_sum = volume_sum = 0.0
+    for _, _, sol in segments:
+        ts = sol.ts
+        half = 0.5 * np.diff(ts)
+        nodes = (ts[:-1, None] + half[:, None] * (x[None, :] + 1.0)).ravel()
+        weights = (half[:, None] * w[None, :]).ravel()
+        rho, _, drho, deta = sol(nodes)[:4]
+        rho0 = 1.0 + r * np.cos(nodes)
+        s = np.hypot(drho, deta)
+        vol = rho * rho * deta
+        dens = r * rho0 * energy(s / r, rho / rho0, C2) - 0.5 * P * vol
+        if k:
+            gap = np.maximum(1.0 - r - rho, 0.0)
+            dens = dens + 0.5 * k * gap * gap * rho * s
+        energy_sum += float(weights @ dens)
+        volume_sum += float(weights @ vol)
+    return energy_sum, volume_sum
 
 
 def _compliant_contact(traj, rim):

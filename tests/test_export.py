@@ -6,6 +6,7 @@ same protocol and files as the solvers' states, so every number has an exact ref
 
 from __future__ import annotations
 
+import csv
 import math
 from dataclasses import dataclass
 
@@ -359,3 +360,70 @@ def test_folder_export_needs_an_output_folder(tmp_path):
         export_folder_vtk(tmp_path)
     with pytest.raises(InputError, match="states.npz"):
         load_states(tmp_path)
+
+
+# ---------------------------------------------------------------------------------------------
+# end to end: real paths through the command line
+# ---------------------------------------------------------------------------------------------
+
+E2E_SETTINGS = ["--set", "path.P_max=3.0", "--set", "output.at_P=[1.0, 3.0]",
+                "--set", "output.vtk_n_phi=32"]
+
+
+_E2E_RUNS: dict = {}  # shared with test_render.py, which imports the fixture
+
+
+@pytest.fixture(scope="session")
+def solved_runs(tmp_path_factory):
+    """paper-compliant-k20-C0.3 up to P = 3 by both solvers, with --vtk (about 7 s together)."""
+    from fem_torus.cli import main
+
+    if not _E2E_RUNS:
+        out = tmp_path_factory.mktemp("e2e")
+        for command, extra in (("shoot", []), ("solve", ["--set", "fe.elements=32"])):
+            folder = out / command
+            assert main([command, "paper-compliant-k20-C0.3", *E2E_SETTINGS, *extra, "--vtk",
+                         "--out", str(folder)]) == 0
+            _E2E_RUNS[command] = folder
+    return _E2E_RUNS
+
+
+@pytest.mark.parametrize("command", ["shoot", "solve"])
+def test_real_path_vtk_agrees_with_the_solver(solved_runs, command):
+    folder = solved_runs[command]
+    with open(folder / "path.csv", encoding="utf-8") as fh:
+        rows = {int(float(r["step"])): {k: float(v) for k, v in r.items() if v}
+                for r in csv.DictReader(fh)}
+    records = {r.step: r for r in load_states(folder)}
+    frames = read_pvd(folder / "vtk" / "torus.pvd")
+    # one frame per requested state, P as the time value: landed on 1 and 3 to solver tolerance
+    assert [t for t, _ in frames] == pytest.approx([1.0, 3.0], abs=1e-8)
+    assert len(read_pvd(folder / "vtk" / "meridian.pvd")) == 2
+    for time, path in frames:
+        step = int(path.stem.split("_")[1])
+        row, rec = rows[step], records[step]
+        assert row["requested"] == 1 and rec.P == time
+        mesh = meshio.read(path)
+        n = len(rec.fields["rho"])
+        assert mesh.points.shape[0] == 32 * (2 * n - 2)
+        for name, values in rec.fields.items():  # every meridian field, wrinkle included
+            if len(values) == n:
+                np.testing.assert_array_equal(mesh.point_data[name][:n], values)
+        assert {"wrinkle", "wrinkle_margin"} <= set(mesh.point_data)
+        # the solver's own volume: the azimuthal polygon scales it by sinc(2 pi / n_phi)
+        # exactly; the meridian polygon through the n points loses about h^2 / 6 with
+        # h = pi / (n - 1) (exactly so for an ellipse; measured 6e-6 shooting, 3.9e-4 FE with
+        # 65 nodes); twice that bounds it for these smooth sections
+        h = np.pi / (n - 1)
+        loss = 1.0 - enclosed_volume(mesh) / (row["volume"] * sinc(2 * np.pi / 32))
+        assert 0 < loss < 2 * h**2 / 6
+        # bounds: the outer equator is a mesh point; the crown (eta_max) may lie between two
+        # points, a chord of length s under an arc of radius R_c being at most s^2 / (8 R_c)
+        # lower; R_c > eta_max / 2 on these sections, so s^2 / (4 eta_max) bounds the drop
+        assert mesh.points[:, 0].max() == pytest.approx(row["rho0"], rel=1e-14)
+        s_max = np.hypot(np.diff(rec.fields["rho"]), np.diff(rec.fields["eta"])).max()
+        drop = row["eta_max"] - mesh.points[:, 2].max()
+        assert -1e-12 <= drop <= s_max**2 / (4 * row["eta_max"])
+        assert mesh.points[:, 2].min() == -mesh.points[:, 2].max()
+    rim = meshio.read(folder / "vtk" / "rim.vtu")
+    np.testing.assert_allclose(np.hypot(rim.points[:, 0], rim.points[:, 1]), 1 - R, rtol=1e-14)

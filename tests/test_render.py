@@ -6,7 +6,7 @@ import sys
 
 import numpy as np
 import pytest
-from test_export import compliant_scene, fake_path, write_fake_folder
+from test_export import compliant_scene, fake_path, solved_runs, write_fake_folder  # noqa: F401
 
 from fem_torus.cli import main
 from fem_torus.errors import InputError
@@ -96,3 +96,16 @@ def test_without_pyvista_render_says_what_to_install(run_dir, monkeypatch, tmp_p
     with pytest.raises(InputError, match=r"pip install fem-torus\[view\]"):
         render_state(state, compliant_scene(), "T1", tmp_path / "x.png")
     assert not (tmp_path / "x.png").exists()
+
+
+@pytest.mark.parametrize("command", ["shoot", "solve"])
+def test_render_a_real_state(solved_runs, command, tmp_path):  # noqa: F811 - the fixture
+    pytest.importorskip("pyvista")
+    out = render_folder(solved_runs[command], "T2", P=3.0, out=tmp_path / "real.png",
+                        window_size=SIZE)
+    img = _image(out)
+    drawn = _not_background(img)
+    rgb = img.astype(int)
+    saturated = (rgb.max(axis=-1) - rgb.min(axis=-1) > 60) & drawn
+    # as for the synthetic state: a body filling > 10 % of the frame, mostly colour-mapped
+    assert drawn.mean() > 0.10 and saturated.sum() > 0.4 * drawn.sum()

@@ -36,6 +36,7 @@ Gauss quadrature with ``order + 1`` points per element is used (exact for the pr
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 from skfem import CellBasis, ElementLineP1, ElementLineP2, ElementVector
@@ -107,10 +108,13 @@ class MeridianSpace:
         if np.any(self.h <= 0):
             raise ValueError("mesh elements must have positive length")
 
-        # local basis as polynomials in the reference coordinate xi in [0, 1] (from skfem)
+        # local basis as polynomials in the reference coordinate xi in [0, 1] (from skfem; a
+        # fresh element instance, since ElementLinePp caches its values by array shape)
         p = self.order
         xi = np.linspace(0.0, 1.0, p + 1)
-        vals = np.stack([elem.lbasis(xi[None, :], a)[0] for a in range(na)])  # (a, p+1)
+        ref = _scalar_element(self.order)
+        lb = [ref.lbasis(xi[None, :], a) for a in range(na)]
+        vals = np.stack([v for v, _ in lb])  # (a, p+1)
         vander = np.vander(xi, p + 1, increasing=True)  # (p+1, p+1)
         self.poly = np.linalg.solve(vander, vals.T).T  # (a, p+1): phi_a = sum_k poly[a,k] xi^k
         # orientation: the reference coordinate runs from x0 to x1 for every element
@@ -118,7 +122,7 @@ class MeridianSpace:
         if not np.allclose(ref_x, self.theta_q, atol=1e-12 * math.pi):
             raise ValueError("unexpected element orientation in the mesh")
         self.out_vals = vals.T  # (p+1, a): shape functions at the output points of an element
-        self.out_dvals = np.stack([elem.lbasis(xi[None, :], a)[1][0] for a in range(na)]).T
+        self.out_dvals = np.stack([d[0] for _, d in lb]).T
 
         # DOF positions -> ordering along the meridian
         sdofs = sbasis.element_dofs  # (a, E)
@@ -156,6 +160,23 @@ class MeridianSpace:
         self.out_k = np.concatenate([np.tile(np.arange(p), E), [p]])
         self.is_vertex = self.out_k % p == 0 if p > 1 else np.ones(self.theta.size, bool)
         self.vertex_points = np.flatnonzero(self.is_vertex)
+
+        # interior output points: Lagrange weights on the nearest vertices (for recovered
+        # fields; degree 5 when the mesh has enough vertices)
+        vtheta = self.theta[self.vertex_points]
+        inner = np.flatnonzero(~self.is_vertex)
+        m = min(6, vtheta.size)
+        e_in = self.out_elem[inner]
+        first = np.clip(e_in - (m // 2 - 1), 0, vtheta.size - m)
+        self.interior_points = inner
+        self.interior_stencil = first[:, None] + np.arange(m)[None, :]
+        xs = vtheta[self.interior_stencil]  # (Ni, m)
+        xt = self.theta[inner][:, None]
+        wts = np.ones_like(xs)
+        for j in range(m):  # Lagrange basis products over the (<= 6) stencil points
+            others = np.delete(np.arange(m), j)
+            wts[:, j] = np.prod((xt - xs[:, others]) / (xs[:, [j]] - xs[:, others]), axis=1)
+        self.interior_weights = wts
 
         # arc-length / residual scaling: integral of |phi_a| per unknown
         absint = np.abs(self.phi) * self.wq[:, :, None]
@@ -277,6 +298,8 @@ class Problem:
         self.A_q = 1.0 + self.r * np.cos(space.theta_q)
         self.bound = 1.0 - self.r
         self.n = space.n
+        self.timer = 0.0  # seconds spent in evaluate() (for the benchmark)
+        self.calls = 0
 
     # -- states ---------------------------------------------------------------------------------
     def undeformed(self):
@@ -341,6 +364,14 @@ class Problem:
     # -- assembly ---------------------------------------------------------------------------------
     def evaluate(self, u, P, tangent=True, energy=False) -> Evaluation:
         """Residual R = dPi/du, R_P = dR/dP and (if ``tangent``) the banded K = d2Pi/du2."""
+        t0 = time.perf_counter()
+        try:
+            return self._evaluate(u, P, tangent, energy)
+        finally:
+            self.timer += time.perf_counter() - t0
+            self.calls += 1
+
+    def _evaluate(self, u, P, tangent, energy):
         sp = self.space
         order = 2 if tangent else 1
         y = sp.qp_values(u)

@@ -58,6 +58,7 @@ class PathSystem:
         self._rk = 0.0 if problem.k is None else problem.k
         self._last_x = None
         self._last_R = None
+        self.newton_iterations = 0  # all Newton steps of all solves (for the benchmark)
 
     # -- constraints --------------------------------------------------------------------------
     def constrain_P(self, value: float) -> None:

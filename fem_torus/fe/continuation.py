@@ -1,0 +1,405 @@
+"""Pseudo arc-length continuation of the FE equilibrium path in (u, P).
+
+One step from a converged point a with unit tangent t_a (W-norm, see :mod:`.system`):
+
+1. **predictor** x_p = x_a + ds t_a;
+2. **corrector** Newton on R(u, P) = 0 together with t_a^T W (x - x_a) = ds (bordered solve);
+3. **tangent** at the new point b: t_b ~ (-K^{-1} dR/dP, 1), normalised and oriented so that
+   t_a^T W t_b > 0 -- the direction is kept through limit points, where t_P changes sign;
+4. **step control**: ds grows (up to ``ds_max``) when the corrector needs few iterations and is
+   halved when it fails or the tangent turns by more than ``max_turn``; below ``ds_min``
+   the path stops with a reason.
+
+Between a and b the path is known to high order: x(s) is interpolated by the cubic Hermite
+polynomial through (x_a, t_a) and (x_b, t_b / t_a^T W t_b). Every quantity that must be
+*located* on the segment is found from it:
+
+* **targets** that are linear in x (P = value, rho(0) = value: ``output.at_P``,
+  ``output.at_rho0``, ``path.P_max``, ``path.rho0_max``) are landed exactly by a Newton solve
+  with that equation as the constraint row, from the Hermite predictor at the crossing;
+* **limit points** (t_P = 0) and the **wrinkling onset** (min(T1, T2) = 0) are located by a
+  root-find (Brent) on s in (0, ds), each evaluation a corrector solve at arc length s.
+
+:func:`trace_leg` yields the converged states of one leg in order, with the events.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import brentq
+
+from .newton import newton
+from .post import State
+
+log = logging.getLogger(__name__)
+
+__all__ = ["Point", "Target", "LegOptions", "LegOutcome", "trace_leg", "solve_point"]
+
+
+@dataclass
+class Point:
+    """A converged point of the path: x = (u, P), its unit tangent and its state."""
+
+    x: np.ndarray
+    t: np.ndarray
+    state: State
+    active: np.ndarray | None = None
+
+    @property
+    def P(self) -> float:
+        return float(self.x[-1])
+
+
+@dataclass
+class Target:
+    """Something located on the path.
+
+    kind : "at_P", "at_rho0" (requested states), "end_P", "end_rho0" (end of the leg),
+    "limit" (limit points), "wrinkling" (onset; ends the leg if ``end``).
+    """
+
+    kind: str
+    value: float = 0.0
+    end: bool = False
+    done: bool = False
+
+
+@dataclass
+class LegOptions:
+    tol: float = 1e-10
+    max_iter: int = 30
+    ds0: float = 0.05
+    ds_max: float = 0.2
+    ds_min: float = 1e-9
+    max_turn: float = math.radians(25.0)
+    iter_target: int = 4
+    max_steps: int = 2000
+    reverse: bool = False  # path order is the reverse of the leg order (the down-leg)
+
+
+@dataclass
+class LegOutcome:
+    """How a leg ended."""
+
+    completed: bool = False
+    reason: str = ""
+    steps: int = 0
+    iterations: int = 0
+    end_state: State | None = None
+    items: list = field(default_factory=list)
+
+
+def _make_state(system, res, kind="step", requested=False):
+    pb = system.problem
+    active = system.rigid.active.copy() if system.rigid is not None else None
+    return State(pb, res.x[: pb.n].copy(), float(res.x[-1]), kind=kind, requested=requested,
+                 active=active, iterations=res.iterations)
+
+
+def _set_active(system, active):
+    if system.rigid is not None and active is not None:
+        system.rigid.active = active.copy()
+        system.rigid.reset_history()
+
+
+def solve_point(system, x0, opts, *, active=None):
+    """Newton solve of the current constraint from x0 (restoring the rigid active set)."""
+    _set_active(system, active)
+    res = newton(system, x0, tol=opts.tol, max_iter=opts.max_iter)
+    system.newton_iterations += res.iterations
+    return res
+
+
+def _hermite(a: Point, b: Point, ds: float, system):
+    """x(s), s in [0, ds]: cubic Hermite through (x_a, t_a), (x_b, t_b / (t_a.W t_b))."""
+    mb = b.t / max(system.wdot(a.t, b.t), 1e-3)
+    xa, xb, ma = a.x, b.x, a.t
+
+    def x_of(s):
+        tau = s / ds
+        h00 = 2 * tau**3 - 3 * tau**2 + 1
+        h10 = tau**3 - 2 * tau**2 + tau
+        h01 = -2 * tau**3 + 3 * tau**2
+        h11 = tau**3 - tau**2
+        return h00 * xa + h10 * ds * ma + h01 * xb + h11 * ds * mb
+
+    return x_of
+
+
+def _target_value(target: Target, point_x, system, state=None, tangent=None):
+    """Signed function whose root is the target (positive before, for the leg direction)."""
+    if target.kind in ("at_P", "end_P"):
+        return float(point_x[-1]) - target.value
+    if target.kind in ("at_rho0", "end_rho0"):
+        return float(point_x[system.rho0_index]) - target.value
+    if target.kind == "limit":
+        return float(tangent[-1])
+    if target.kind == "wrinkling":
+        return state.tension_margin()[0]
+    raise ValueError(target.kind)
+
+
+def _linear_constraint(system, target: Target):
+    if target.kind in ("at_P", "end_P"):
+        system.constrain_P(target.value)
+    else:
+        system.constrain_rho0(target.value)
+
+
+def _crossed(fa: float, fb: float) -> bool:
+    return fa != 0.0 and (fb == 0.0 or (fa > 0.0) != (fb > 0.0))
+
+
+def trace_leg(system, start: Point, targets: list[Target], opts: LegOptions, *,
+              direction: float, on_item=None, step_budget=None) -> LegOutcome:
+    """Trace one leg of the path from ``start`` in the direction sign(dP) = ``direction``.
+
+    Parameters
+    ----------
+    system : PathSystem
+    start : Point
+        Converged starting point (its tangent is re-oriented to ``direction``).
+    targets : list of Target
+        What to land on / locate; ``end`` targets finish the leg.
+    on_item : callable, optional
+        Called with ``("state", State)`` and ``("event", dict)`` in leg order.
+    step_budget : list of one int, optional
+        Shared counter of remaining continuation steps (``path.max_steps``).
+
+    Returns
+    -------
+    LegOutcome
+    """
+    out = LegOutcome()
+    emit = on_item or (lambda *item: None)
+    t0 = start.t if start.t[-1] * direction > 0 else -start.t
+    a = Point(start.x, t0, start.state, start.active)
+    ds = opts.ds0
+    values_a = {id(tg): _value_at(tg, a, system) for tg in targets}
+    while True:
+        if step_budget is not None and step_budget[0] <= 0:
+            out.reason = (f"path.max_steps reached at P = {a.P:.6g}, rho0 = "
+                          f"{a.x[system.rho0_index]:.6g}")
+            out.end_state = a.state
+            return out
+        b, res, ds_used = _step(system, a, ds, opts)
+        if b is None:
+            out.reason = (f"continuation failed at P = {a.P:.6g}, rho0 = "
+                          f"{a.x[system.rho0_index]:.6g}: "
+                          f"{res.reason if res is not None else 'no step'} "
+                          f"(step length below {opts.ds_min:g})")
+            out.end_state = a.state
+            return out
+        if step_budget is not None:
+            step_budget[0] -= 1
+        out.steps += 1
+        out.iterations += res.iterations
+        values_b = {id(tg): _value_at(tg, b, system) for tg in targets}
+        hits = _segment_hits(system, targets, a, b, ds_used, values_a, values_b, opts)
+        end_hit = None
+        for s_hit, tg, st in hits:
+            if tg.kind in ("at_P", "at_rho0") or (tg.kind == "wrinkling" and not opts.reverse):
+                tg.done = True
+            kind = {"at_P": "at_P", "at_rho0": "at_rho0", "end_P": "end", "end_rho0": "end",
+                    "limit": "limit_point", "wrinkling": "wrinkling_onset"}[tg.kind]
+            if kind == "end" and opts.reverse:
+                kind = "first"  # the down-leg ends where the reported path begins
+            if st.kind == "step":
+                st.kind = kind
+            if tg.kind in ("at_P", "at_rho0", "wrinkling"):
+                st.requested = True
+            if st is not b.state and not getattr(st, "_emitted", False):
+                st._emitted = True
+                emit("state", st)
+            _emit_event(emit, tg, st)
+            if tg.end:
+                end_hit = st
+                break
+        if end_hit is not None:
+            if end_hit is b.state:
+                emit("state", b.state)
+            out.completed = True
+            out.end_state = end_hit
+            return out
+        emit("state", b.state)
+        # step control: aim at ``iter_target`` corrector iterations
+        if res.iterations <= 1:
+            factor = 2.0
+        else:
+            factor = min(2.0, max(0.5, math.sqrt(opts.iter_target / res.iterations)))
+        ds = min(opts.ds_max, ds_used * factor)
+        a, values_a = b, values_b
+
+
+def _segment_hits(system, targets, a, b, ds, values_a, values_b, opts):
+    """Targets crossed on a -> b, located, sorted by arc length: [(s, target, state)].
+
+    End targets are located first; the others only before the earliest end.
+    """
+    def crossing(tg, fa, fb):
+        if tg.done:
+            return False
+        if tg.kind == "wrinkling":
+            # onset in path order: positive -> non-positive (reversed on the down-leg)
+            before, after = (fb, fa) if opts.reverse else (fa, fb)
+            return before > 0.0 >= after
+        return _crossed(fa, fb)
+
+    hi, end_val, end = ds, values_b, None
+    for tg in targets:
+        if tg.end and crossing(tg, values_a[id(tg)], values_b[id(tg)]):
+            hit = _locate(system, tg, a, b, ds, hi, opts, values_a[id(tg)], end_val[id(tg)])
+            if hit is not None and (end is None or hit[0] < end[0]):
+                end = (hit[0], tg, hit[1], hit[2])
+    hits = []
+    if end is not None:
+        s_end, tg_end, st_end, t_end = end
+        if abs(s_end - ds) <= 1e-9 * ds:
+            st_end = b.state  # the end is the step itself
+        hi = s_end
+        end_point = Point(np.append(st_end.u, st_end.P), t_end, st_end, st_end.active)
+        end_val = {id(tg): _value_at(tg, end_point, system) for tg in targets}
+        hits.append((s_end, tg_end, st_end))
+    for tg in targets:
+        if tg.end and end is not None and tg is end[1]:
+            continue
+        if tg.end and end is not None:
+            continue  # a later end is never reached
+        fa, fb = values_a[id(tg)], end_val[id(tg)]
+        if not crossing(tg, fa, fb):
+            continue
+        hit = _locate(system, tg, a, b, ds, hi, opts, fa, fb)
+        if hit is None:
+            log.warning("could not locate %s %.6g between P = %.6g and %.6g",
+                        tg.kind, tg.value, a.P, b.P)
+            continue
+        s_hit, st = hit[0], hit[1]
+        if tg.kind in ("at_P", "at_rho0") and abs(s_hit - ds) <= 1e-9 * ds:
+            st = b.state
+        hits.append((s_hit, tg, st))
+    hits.sort(key=lambda h: h[0])
+    # one state for targets at the same point
+    merged = []
+    for s_hit, tg, st in hits:
+        if merged and abs(s_hit - merged[-1][0]) <= 1e-9 * ds:
+            st = merged[-1][2]
+        merged.append((s_hit, tg, st))
+    # ends last among coincident hits, so that every event at the end point is reported
+    merged.sort(key=lambda h: (h[0] if not (merged and abs(h[0] - hi) <= 1e-9 * ds) else hi,
+                               1 if h[1].end else 0))
+    return merged
+
+
+def _value_at(tg, point, system):
+    if tg.kind == "limit":
+        return float(point.t[-1])
+    return _target_value(tg, point.x, system, point.state, point.t)
+
+
+def _emit_event(emit, tg, st):
+    row = st.row()
+    if tg.kind == "limit":
+        emit("event", {"kind": "limit_point", "P": st.P, "rho0": row["rho0"], "theta": None,
+                       "detail": "pressure maximum" if getattr(st, "_limit_is_max", True)
+                       else "pressure minimum"})
+    elif tg.kind == "wrinkling":
+        margin, theta, which = st.tension_margin()
+        f = st.fields()
+        i = int(np.argmin(np.abs(f["theta"] - theta)))
+        emit("event", {"kind": "wrinkling_onset", "P": st.P, "rho0": row["rho0"],
+                       "theta": theta,
+                       "detail": f"{which} = 0 at theta = {theta:.6g} (lam1 = {f['lam1'][i]:.6g},"
+                                 f" lam2 = {f['lam2'][i]:.6g})"})
+
+
+def _step(system, a: Point, ds: float, opts: LegOptions):
+    """One predictor-corrector step; halves ds until it converges (or ds < ds_min)."""
+    res = None
+    while ds >= opts.ds_min:
+        system.constrain_arc(a.t, a.x, ds)
+        res = solve_point(system, a.x + ds * a.t, opts, active=a.active)
+        if res.converged:
+            t_b = system.tangent(res.J, previous=a.t)
+            changed_set = (system.rigid is not None
+                           and not np.array_equal(system.rigid.active, a.active))
+            turn = math.acos(min(1.0, max(-1.0, system.wdot(a.t, t_b))))
+            if turn <= opts.max_turn or changed_set:
+                st = _make_state(system, res)
+                if st.finite():
+                    return Point(res.x.copy(), t_b, st, st.active), res, ds
+                res.reason = "non-finite state"
+            else:
+                res.reason = f"tangent turned by {math.degrees(turn):.1f} degrees"
+        ds *= 0.5
+    return None, res, ds
+
+
+def _locate(system, tg: Target, a: Point, b: Point, ds: float, hi: float, opts, fa, fb):
+    """(s, State, tangent) of the target on the segment a -> b within s in (0, hi], or None."""
+    x_of = _hermite(a, b, ds, system)
+    if tg.kind in ("at_P", "end_P", "at_rho0", "end_rho0"):
+        idx = system.n if tg.kind in ("at_P", "end_P") else system.rho0_index
+        # crossing of the Hermite interpolant (bisection on the scalar cubic)
+        lo, up = 0.0, hi
+        flo = x_of(lo)[idx] - tg.value
+        for _ in range(60):
+            mid = 0.5 * (lo + up)
+            fm = x_of(mid)[idx] - tg.value
+            if (fm > 0) == (flo > 0):
+                lo, flo = mid, fm
+            else:
+                up = mid
+        _linear_constraint(system, tg)
+        x0 = x_of(0.5 * (lo + up))
+        x0[idx] = tg.value
+        res = solve_point(system, x0, opts, active=a.active)
+        if res.converged:
+            s = system.wdot(a.t, res.x - a.x)
+            if -1e-6 * ds <= s <= hi + 1e-6 * ds:
+                t = system.tangent(res.J, previous=a.t)
+                return s, _make_state(system, res), t
+        # fall back to a root-find in arc length
+    return _root_find(system, tg, a, hi, opts, x_of, fa, fb)
+
+
+def _root_find(system, tg, a, hi, opts, x_of, fa, fb):
+    cache = {}
+
+    def solve_at(s):
+        if s in cache:
+            return cache[s]
+        system.constrain_arc(a.t, a.x, s)
+        res = solve_point(system, x_of(s), opts, active=a.active)
+        if not res.converged:
+            raise _NoConvergence(res.reason)
+        st = _make_state(system, res)
+        t = system.tangent(res.J, previous=a.t)
+        cache[s] = (res, st, t)
+        return cache[s]
+
+    def f(s):
+        if s <= 0.0:
+            return fa
+        if s >= hi:
+            return fb
+        res, st, t = solve_at(s)
+        return _target_value(tg, res.x, system, st, t)
+
+    try:
+        s_star = brentq(f, 0.0, hi, xtol=max(1e-14, 1e-12 * hi), rtol=1e-15, maxiter=100)
+        s_star = min(max(s_star, 1e-12 * hi), hi * (1 - 1e-12))
+        res, st, t = solve_at(s_star)
+    except (_NoConvergence, ValueError) as exc:
+        log.debug("root-find failed: %s", exc)
+        return None
+    if tg.kind == "limit":
+        st._limit_is_max = bool(a.t[-1] > 0)  # P rises before the root along the leg
+    return s_star, st, t
+
+
+class _NoConvergence(RuntimeError):
+    pass

@@ -1,0 +1,221 @@
+"""The FE inflation path of a scene: :func:`trace_path` and its :class:`PathResult`.
+
+Examples
+--------
+>>> from fem_torus import load_scene
+>>> from fem_torus.fe import trace_path
+>>> result = trace_path(load_scene("paper-free-C0.3", ["fe.elements=32"]))
+>>> result.completed, round(result.states[-1].row()["rho0"], 6)
+(True, 4.0)
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+from ..errors import SceneError
+from .assembly import MeridianSpace, Problem
+from .continuation import LegOptions, Target, trace_leg
+from .mesh import build_mesh
+from .post import undeformed_state
+from .start import default_P_start, taut_start
+from .system import PathSystem
+
+log = logging.getLogger(__name__)
+
+__all__ = ["PathResult", "trace_path", "build_problem"]
+
+
+@dataclass
+class PathResult:
+    """A traced FE path.
+
+    Attributes
+    ----------
+    states : list of State
+        Converged states in path order (step 0 = undeformed, P = 0).
+    events : list of dict
+        ``kind, P, rho0, theta, detail`` (limit_point, wrinkling_onset, stopped).
+    completed : bool
+        The path reached its end (``path.P_max`` / ``path.rho0_max`` or the wrinkling onset
+        with ``path.stop_at_wrinkling``).
+    reason : str
+        Why it stopped early ("" when completed).
+    scene : Scene
+    stats : dict
+        ``wall_s, assembly_s, steps, newton_iterations, P_start, elements, order, unknowns``.
+    """
+
+    states: list = field(default_factory=list)
+    events: list = field(default_factory=list)
+    completed: bool = False
+    reason: str = ""
+    scene: object = None
+    stats: dict = field(default_factory=dict)
+
+    def rows(self) -> list[dict]:
+        """path.csv rows of all states."""
+        return [s.row() for s in self.states]
+
+
+def build_problem(scene):
+    """Mesh, space, discrete problem and path system of a scene."""
+    fe = scene.fe
+    rim = scene.rim
+    if rim is not None and rim.kind == "rigid" and fe.order == 3:
+        raise SceneError("fe.order", "the rigid rim needs a Lagrange element: order 1 or 2 "
+                         "(order 3 is hierarchical)")
+    mesh = build_mesh(fe)
+    space = MeridianSpace(mesh, fe.order)
+    k = rim.k if rim is not None and rim.kind == "compliant" else None
+    problem = Problem(space, scene.torus.r, scene.material.C2, k)
+    system = PathSystem(problem, rigid=rim is not None and rim.kind == "rigid")
+    return problem, system
+
+
+def trace_path(scene, on_state=None, on_event=None) -> PathResult:
+    """Trace the FE equilibrium path of ``scene`` from P = 0 to its end.
+
+    Parameters
+    ----------
+    scene : Scene
+    on_state : callable, optional
+        Called with every state in path order as soon as it is known (the down-leg below the
+        taut start is reported when it is done, see :mod:`.start`).
+    on_event : callable, optional
+        Called with every event dict.
+
+    Returns
+    -------
+    PathResult
+    """
+    wall0 = time.perf_counter()
+    problem, system = build_problem(scene)
+    fe, path, out = scene.fe, scene.path, scene.output
+    result = PathResult(scene=scene)
+    result._system = system
+    step = [0]
+
+    def report(state):
+        state.step = step[0]
+        step[0] += 1
+        result.states.append(state)
+        if on_state is not None:
+            on_state(state)
+
+    def event(ev):
+        result.events.append(ev)
+        if on_event is not None:
+            on_event(ev)
+
+    opts = LegOptions(tol=fe.tol, max_iter=fe.max_iter, ds_max=fe.ds_max,
+                      ds0=min(0.05, fe.ds_max))
+    budget = [path.max_steps]
+    report(undeformed_state(problem))
+
+    P_star = fe.P_start if fe.P_start is not None else default_P_start(
+        scene.torus.r, scene.material.C2, path.P_max)
+    if path.P_max is not None:
+        P_star = min(P_star, path.P_max)
+    try:
+        start = taut_start(system, opts, P_star)
+    except RuntimeError as exc:
+        result.reason = f"at P = 0, rho0 = {1 + scene.torus.r:.6g}: {exc}"
+        event({"kind": "stopped", "P": 0.0, "rho0": 1 + scene.torus.r, "theta": None,
+               "detail": result.reason})
+        return _finish(result, problem, wall0, None)
+    P_star = start.P
+    requested = [Target("at_P", v) for v in sorted(set(out.at_P))]
+    requested += [Target("at_rho0", v) for v in sorted(set(out.at_rho0))]
+    limit = Target("limit")
+    wrinkle = Target("wrinkling", end=path.stop_at_wrinkling)
+
+    # down-leg, buffered and reported in path order
+    P_first = min(fe.P_first, 0.5 * P_star)
+    down_items = []
+    down_opts = LegOptions(**{**opts.__dict__, "reverse": True})
+    down_wrinkle = Target("wrinkling")
+    down = trace_leg(system, start, requested + [Target("end_P", P_first, end=True), limit,
+                                                  down_wrinkle],
+                     down_opts, direction=-1.0, on_item=lambda *it: down_items.append(it),
+                     step_budget=budget)
+    if not down.completed:
+        log.warning("the path below P = %.4g stops at P = %.4g: %s", P_star,
+                    down.end_state.P if down.end_state else P_star, down.reason)
+    down_states = [it[1] for it in down_items if it[0] == "state"][::-1]
+    down_events = [it[1] for it in down_items if it[0] == "event"][::-1]
+    # the first wrinkling onset in path order lies on the down-leg if found there
+    onset_state = None
+    onsets = [s for s in down_states if s.kind == "wrinkling_onset"]
+    if onsets:
+        onset_state = onsets[0]
+        wrinkle.done = True
+        kept = []
+        seen = False
+        for ev in down_events:
+            if ev["kind"] == "wrinkling_onset":
+                if seen:
+                    continue
+                seen = True
+            kept.append(ev)
+        down_events = kept
+    for st in down_states:
+        if st.kind == "wrinkling_onset" and st is not onset_state:
+            st.kind, st.requested = "step", st.requested and False
+        report(st)
+        if path.stop_at_wrinkling and st is onset_state:
+            for ev in down_events:
+                if ev["kind"] != "wrinkling_onset" or ev["P"] == st.P:
+                    event(ev)
+            result.completed = True
+            return _finish(result, problem, wall0, P_star, down, None)
+    for ev in down_events:
+        event(ev)
+    report(start.state)
+
+    # up-leg, reported as it goes
+    ends = []
+    if path.P_max is not None:
+        ends.append(Target("end_P", path.P_max, end=True))
+    if path.rho0_max is not None:
+        ends.append(Target("end_rho0", path.rho0_max, end=True))
+
+    def on_item(kind, obj):
+        if kind == "state":
+            report(obj)
+        else:
+            event(obj)
+
+    up = trace_leg(system, start, requested + ends + [limit, wrinkle], opts, direction=1.0,
+                   on_item=on_item, step_budget=budget)
+    if up.completed:
+        result.completed = True
+    else:
+        result.completed = False
+        result.reason = up.reason
+        last = result.states[-1]
+        event({"kind": "stopped", "P": last.P, "rho0": last.row()["rho0"], "theta": None,
+               "detail": up.reason})
+    return _finish(result, problem, wall0, P_star, down, up)
+
+
+def problem_iterations(result):
+    return getattr(result, "_system").newton_iterations
+
+
+def _finish(result, problem, wall0, P_star, down=None, up=None):
+    sp = problem.space
+    result.stats = {
+        "wall_s": time.perf_counter() - wall0,
+        "assembly_s": problem.timer,
+        "steps": sum(x.steps for x in (down, up) if x is not None),
+        "newton_iterations": problem_iterations(result),
+        "P_start": P_star if P_star is not None else math.nan,
+        "elements": sp.n_elements,
+        "order": sp.order,
+        "unknowns": sp.n,
+    }
+    return result

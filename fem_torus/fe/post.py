@@ -1,0 +1,329 @@
+"""Post-processing of a converged FE state: stretches, stress resultants, path.csv row, fields.
+
+Fields are given at two sets of points:
+
+* the **nodes** (output points of :class:`~fem_torus.fe.assembly.MeridianSpace`: vertices and,
+  for P2/P3, the interior points of each element, sorted by theta) -- ``theta, rho, eta, lam1,
+  lam2, T1, T2, sigma_n``;
+* the **quadrature points** -- ``theta_q, lam1_q, lam2_q, T1_q, T2_q`` (direct evaluation of
+  the FE fields).
+
+Notes
+-----
+lam2 = rho / (1 + r cos theta) is a nodal value. lam1 = sqrt(rho'^2 + eta'^2) / r needs the
+derivative, which a Lagrange field has only to O(h^p) at a vertex. At the vertices it is
+therefore recovered from the equilibrium fluxes, which in one dimension are superconvergent
+like the nodal values (O(h^{2p})):
+
+.. math::
+
+    q_1(\\theta_j) = \\partial_{\\rho'} \\mathcal{L} = \\int_0^{\\theta_j}
+        \\partial_\\rho \\mathcal{L} \\, d\\theta, \\qquad
+    q_2 = \\partial_{\\eta'} \\mathcal{L} = L \\text{ (the first integral, the eta reaction)},
+
+and with (q1, q2 + P rho^2 / 2) = (A W_1(lam1, lam2) + f(rho)) t (t the unit tangent, f the
+compliant-rim factor (k/2) gap^2 rho), lam1 solves A W_1 = +-|(q1, q2 + P rho^2/2)| - f, W_1
+being increasing in lam1 (:func:`~fem_torus.fe.membrane.lam1_from_W1`); the sign is that of
+the tangent. At the equators rho' = 0 exactly (symmetry), so q1 = 0 there; for the rigid rim
+also at the contact nodes. Interior points use the direct derivative.
+
+Row extremes (``T1_min, T2_min, l1_min, l1_max, l2_min, l2_max``) are taken over the quadrature
+points and the nodes.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import membrane
+
+__all__ = ["State", "undeformed_state", "contact_geometry"]
+
+
+class State:
+    """One converged state of the FE path (the state protocol of :mod:`fem_torus.output`).
+
+    Attributes
+    ----------
+    step : int
+        Position along the path (set when the state is reported).
+    P : float
+    requested : bool
+        Landed on ``output.at_P`` / ``output.at_rho0`` or the wrinkling onset.
+    kind : str
+        "start", "step", "at_P", "at_rho0", "limit_point", "wrinkling_onset", "end".
+    u : ndarray
+        The FE unknowns.
+    """
+
+    def __init__(self, problem, u, P, *, kind="step", requested=False, active=None,
+                 iterations=0):
+        self.problem = problem
+        self.u = np.asarray(u, dtype=float)
+        self.P = float(P)
+        self.kind = kind
+        self.requested = bool(requested)
+        self.step = -1
+        self.iterations = int(iterations)
+        self.active = None if active is None else np.asarray(active, dtype=bool).copy()
+        self._cache = None
+        self._row = None
+
+    # -- computation --------------------------------------------------------------------------
+    def _compute(self):
+        if self._cache is not None:
+            return self._cache
+        pb = self.problem
+        sp = pb.space
+        r, C2, P = pb.r, pb.C2, self.P
+        u = self.u
+        rho, eta, drho, deta = sp.point_values(u)
+        A = 1.0 + r * np.cos(sp.theta)
+        lam2 = rho / A
+        lam1 = np.hypot(drho, deta) / r
+        vtx = sp.vertex_points
+        mu = self._multipliers()
+        lam1[vtx] = self._recovered_lam1(rho[vtx], drho[vtx], deta[vtx], A[vtx], lam2[vtx],
+                                         lam1[vtx], mu)
+        if sp.interior_points.size:
+            lam1[sp.interior_points] = (sp.interior_weights
+                                        * lam1[vtx][sp.interior_stencil]).sum(1)
+        T1, T2 = membrane.stress_resultants(lam1, lam2, C2)
+        # quadrature points (direct evaluation of the FE fields)
+        y = sp.qp_values(u)
+        lam1_q = (np.hypot(y[1], y[2]) / r).ravel()
+        lam2_q = (y[0] / pb.A_q).ravel()
+        T1_q, T2_q = membrane.stress_resultants(lam1_q, lam2_q, C2)
+        volume = 2.0 * math.pi * float(np.sum(sp.wq * y[0] ** 2 * y[2]))
+        sigma = self._contact_stress(rho, y, mu)
+        angle, length = contact_geometry(self, rho)
+        tv = sp.theta[vtx]
+        ext = {}
+        for key, arr, sign in (("eta_max", eta, -1), ("T1_min", T1, 1), ("T2_min", T2, 1),
+                               ("l1_min", lam1, 1), ("l1_max", lam1, -1),
+                               ("l2_min", lam2, 1), ("l2_max", lam2, -1)):
+            ext[key] = refined_extreme(tv, arr[vtx], sign)
+        self._cache = dict(
+            theta=sp.theta.copy(), rho=rho, eta=eta, lam1=lam1, lam2=lam2, T1=T1, T2=T2,
+            sigma_n=sigma, theta_q=sp.theta_q.ravel().copy(), lam1_q=lam1_q, lam2_q=lam2_q,
+            T1_q=T1_q, T2_q=T2_q, volume=volume, contact_angle=angle, contact_length=length,
+            extremes=ext,
+        )
+        return self._cache
+
+    def _recovered_lam1(self, rho, drho, deta, A, lam2, lam1_direct, mu):
+        """lam1 at the vertices from the equilibrium fluxes (module notes)."""
+        pb = self.problem
+        sp = pb.space
+        q1, L = pb.rho_flux(self.u, self.P)
+        if mu is not None:
+            # nodal contact forces enter the rho flux downstream of their node
+            vtx = sp.vertex_points
+            before = np.concatenate([[0.0], np.cumsum(mu)])[vtx]
+            q1 = q1 - before
+            q1[self.active[vtx]] = 0.0  # rho' = 0 on the rim
+        q2 = L + 0.5 * self.P * rho**2
+        mag = np.hypot(q1, q2)
+        sign = np.sign(q1 * drho + q2 * deta)
+        sign[sign == 0.0] = 1.0
+        f = 0.0
+        if pb.k is not None:
+            f = 0.5 * pb.k * np.maximum(pb.bound - rho, 0.0) ** 2 * rho
+        W1 = (sign * mag - f) / A
+        return membrane.lam1_from_W1(W1, lam2, pb.C2, guess=lam1_direct)
+
+    def _multipliers(self):
+        """Rigid rim: contact forces mu per output point (None without a rigid rim)."""
+        if self.active is None:
+            return None
+        pb = self.problem
+        R = pb.evaluate(self.u, self.P, tangent=False).R
+        dofs = np.sort(pb.space.rho_index)  # rho unknowns in position order (P1/P2 nodes)
+        return np.where(self.active, R[dofs], 0.0)
+
+    def multipliers(self):
+        """Rigid rim: the contact force (reaction) of every node, zero off the contact set."""
+        mu = self._multipliers()
+        return np.zeros(self.problem.space.theta.size) if mu is None else mu
+
+    def _contact_stress(self, rho, y, mu):
+        pb = self.problem
+        if pb.k is not None:
+            return pb.k * np.maximum(pb.bound - rho, 0.0)
+        if mu is None:
+            return np.zeros_like(rho)
+        sp = pb.space
+        area = sp.wq * y[0] * np.hypot(y[1], y[2])  # deformed area / 2 pi per quadrature point
+        lumped = np.bincount(sp.e_rho.ravel(), (sp.phi * area[..., None]).sum(1).ravel(),
+                             minlength=sp.n + 1)[: sp.n]
+        return mu / lumped[np.sort(sp.rho_index)]
+
+    # -- state protocol ---------------------------------------------------------------------------
+    def fields(self) -> dict:
+        """Meridian fields at the nodes and at the quadrature points (1-D arrays)."""
+        c = self._compute()
+        keys = ("theta", "rho", "eta", "lam1", "lam2", "T1", "T2", "sigma_n",
+                "theta_q", "lam1_q", "lam2_q", "T1_q", "T2_q")
+        return {k: np.asarray(c[k], dtype=float).copy() for k in keys}
+
+    def row(self) -> dict:
+        """One path.csv row (interfaces.md columns plus extras)."""
+        if self._row is None:
+            c = self._compute()
+            ext = c["extremes"]
+            self._row = {
+                "step": self.step, "P": self.P,
+                "rho0": float(c["rho"][0]), "rho_pi": float(c["rho"][-1]),
+                "eta_max": ext["eta_max"][0],
+                "l1_0": float(c["lam1"][0]), "l2_0": float(c["lam2"][0]),
+                "l1_pi": float(c["lam1"][-1]), "l2_pi": float(c["lam2"][-1]),
+                "T1_0": float(c["T1"][0]), "T2_0": float(c["T2"][0]),
+                "T1_pi": float(c["T1"][-1]), "T2_pi": float(c["T2"][-1]),
+                "T1_min": ext["T1_min"][0], "T2_min": ext["T2_min"][0],
+                "l2_min": ext["l2_min"][0],
+                "contact_angle": c["contact_angle"], "contact_length": c["contact_length"],
+                "requested": int(self.requested),
+                "volume": c["volume"],
+                "l1_min": ext["l1_min"][0], "l1_max": ext["l1_max"][0],
+                "l2_max": ext["l2_max"][0],
+                "T1_min_q": float(c["T1_q"].min()), "T2_min_q": float(c["T2_q"].min()),
+                "l2_min_q": float(c["lam2_q"].min()),
+                "iterations": self.iterations,
+            }
+        out = dict(self._row)
+        out["step"], out["requested"] = self.step, int(self.requested)
+        return out
+
+    def extreme_theta(self, key: str) -> float:
+        """Where a row extreme (``T1_min``, ``eta_max``, ...) is attained."""
+        return self._compute()["extremes"][key][1]
+
+    # -- path functions ---------------------------------------------------------------------------
+    def tension_margin(self):
+        """(min over the meridian of min(T1, T2), theta there, "T1" or "T2")."""
+        ext = self._compute()["extremes"]
+        (t1, th1), (t2, th2) = ext["T1_min"], ext["T2_min"]
+        return (t2, th2, "T2") if t2 <= t1 else (t1, th1, "T1")
+
+    def finite(self) -> bool:
+        """True when every row value and field is finite."""
+        vals = [v for v in self.row().values() if isinstance(v, float)]
+        return bool(np.all(np.isfinite(vals))) and all(
+            np.all(np.isfinite(a)) for a in self.fields().values())
+
+
+def refined_extreme(x, v, sign):
+    """Extreme of a field known at the vertices x: (value, location).
+
+    ``sign`` = 1 for a minimum, -1 for a maximum. The discrete extreme is refined by the
+    extreme of the degree-4 polynomial through the 5 nearest vertices on the two adjacent
+    intervals, so that superconvergent vertex values keep their accuracy.
+    """
+    w = sign * np.asarray(v, dtype=float)
+    n = w.size
+    j = int(np.argmin(w))
+    best, where = w[j], x[j]
+    m = min(5, n)
+    if m >= 3:
+        lo = min(max(j - m // 2, 0), n - m)
+        idx = np.arange(lo, lo + m)
+        xs = x[idx] - x[j]
+        coef = np.polyfit(xs, w[idx], m - 1)
+        a = x[max(j - 1, 0)] - x[j]
+        b = x[min(j + 1, n - 1)] - x[j]
+        for root in np.roots(np.polyder(coef)):
+            if abs(root.imag) < 1e-12 and a < root.real < b:
+                val = float(np.polyval(coef, root.real))
+                if val < best:
+                    best, where = val, x[j] + root.real
+    return sign * float(best), float(where)
+
+
+def contact_geometry(state, rho):
+    """Contact angle C (undeformed, from the inner equator) and contact length (both halves).
+
+    Compliant rim: C = pi - theta_j with theta_j the last root of rho_h = 1 - r (the FE
+    polynomial, found exactly in its element). Rigid rim: the contact block of active nodes
+    ending at theta = pi; its junction is placed between the last free node and the first
+    contact node by the local behaviour rho - (1 - r) ~ (theta_j - theta)^2 of a tangential
+    departure (from the two free nodes before the block). The length is 2 int s dtheta over
+    [theta_j, pi].
+    """
+    pb = state.problem
+    sp = pb.space
+    bound = pb.bound
+    if pb.k is None and state.active is None:
+        return 0.0, 0.0
+    theta = sp.theta
+    if state.active is not None:
+        act = state.active
+        if not act[-1]:
+            return 0.0, 0.0
+        free = np.flatnonzero(~act)
+        first = int(free[-1]) + 1 if free.size else 0
+        theta_j = float(theta[first])
+        if first >= 2:
+            g1 = max(rho[first - 2] - bound, 0.0)
+            g2 = max(rho[first - 1] - bound, 0.0)
+            a1, a2 = math.sqrt(g1), math.sqrt(g2)
+            if a1 > a2 > 0.0:
+                t1, t2 = theta[first - 2], theta[first - 1]
+                est = t2 + (t2 - t1) * a2 / (a1 - a2)
+                theta_j = float(min(max(est, t2), theta[first]))
+            elif a2 == 0.0:
+                theta_j = float(theta[first - 1])
+    else:
+        if rho[-1] >= bound:
+            return 0.0, 0.0
+        above = np.flatnonzero(rho >= bound)
+        if above.size == 0:
+            theta_j = 0.0
+        else:
+            j = int(above[-1])  # last output point not in contact
+            e = int(sp.out_elem[j]) if sp.out_k[j] < sp.order else int(sp.out_elem[j]) + 1
+            e = min(e, sp.n_elements - 1)
+            rl, _ = sp.local(state.u)
+            brk = pb._junction_breaks(rl[e:e + 1])[0]
+            inner = brk[(brk > 0.0) & (brk < 1.0)]
+            xi = float(inner[-1]) if inner.size else 0.0
+            theta_j = float(sp.x0[e] + sp.h[e] * xi)
+    return math.pi - theta_j, 2.0 * _arc_length(state, theta_j)
+
+
+def _arc_length(state, theta_j):
+    """int_{theta_j}^{pi} s dtheta of the FE meridian."""
+    sp = state.problem.space
+    e = int(np.clip(np.searchsorted(sp.x1, theta_j, side="right"), 0, sp.n_elements - 1))
+    xi = (theta_j - sp.x0[e]) / sp.h[e]
+    elems = np.arange(e, sp.n_elements)
+    breaks = np.zeros((elems.size, 2))
+    breaks[:, 1] = 1.0
+    breaks[0, 0] = min(max(xi, 0.0), 1.0)
+    phi, dphi, w, _ = sp.sub_quadrature(elems, breaks)
+    rl, el = sp.local(state.u)
+    y = sp._y(phi, dphi, rl[elems], el[elems])
+    return float(np.sum(w * np.hypot(y[1], y[2])))
+
+
+def undeformed_state(problem) -> State:
+    """Step 0: the exact stress-free torus at P = 0 (rho0 = 1 + r cos, eta0 = r sin)."""
+    st = State(problem, problem.undeformed(), 0.0, kind="start")
+    sp = problem.space
+    r = problem.r
+    th = sp.theta
+    ones, zeros = np.ones_like(th), np.zeros_like(th)
+    thq = sp.theta_q.ravel()
+    oq, zq = np.ones_like(thq), np.zeros_like(thq)
+    ext = {"eta_max": (r, math.pi / 2)}
+    ext.update({key: (val, 0.0) for key, val in (("T1_min", 0.0), ("T2_min", 0.0),
+                                                ("l1_min", 1.0), ("l1_max", 1.0),
+                                                ("l2_min", 1.0), ("l2_max", 1.0))})
+    st._cache = dict(
+        theta=th.copy(), rho=1.0 + r * np.cos(th), eta=r * np.sin(th), lam1=ones, lam2=ones,
+        T1=zeros, T2=zeros, sigma_n=zeros, theta_q=thq.copy(), lam1_q=oq, lam2_q=oq,
+        T1_q=zq, T2_q=zq, volume=2.0 * math.pi**2 * r**2, contact_angle=0.0,
+        contact_length=0.0, extremes=ext,
+    )
+    return st
