@@ -68,6 +68,7 @@ _JUNCTION_COLUMNS = (("l1_C", "l2_C"), ("l1_piC", "l2_piC"), ("l1_pi_C", "l2_pi_
                      ("l1_junction", "l2_junction"))
 _PI_TICKS = ([0, math.pi / 4, math.pi / 2, 3 * math.pi / 4, math.pi],
              ["0", r"$\pi/4$", r"$\pi/2$", r"$3\pi/4$", r"$\pi$"])
+_FIELD_LABELS = {"lam1": r"$\lambda_1$", "lam2": r"$\lambda_2$", "T1": r"$T_1$", "T2": r"$T_2$"}
 _REFERENCE_LABELS = ("shooting",)  # drawn as lines; everything else as markers
 
 
@@ -299,14 +300,22 @@ def _pi_ticks(ax, lo: float, hi: float):
     ax.set_xticks(ticks * math.pi, labels)
 
 
-def _pick_steps(run: Run, max_states: int = 6) -> list[int]:
-    """Saved states to draw: the requested ones (not the undeformed state), at most a few."""
+def _pick_steps(run: Run, max_states: int = 6, spread: bool = False) -> list[int]:
+    """Saved states to draw (not the undeformed one), at most ``max_states``.
+
+    The requested states when there are any; with ``spread`` and more states saved than
+    requested (``output.states = "all"``), states evenly spaced in rho(0) instead, so that
+    the shapes spread out even where the pressure hardly changes.
+    """
     steps = [int(s) for s in run.steps if s != 0]
+    requested = set()
     if "requested" in run.path:
         requested = set(run.path["step"][run.path["requested"] > 0].tolist())
-        chosen = [s for s in steps if s in requested] or steps
-    else:
-        chosen = steps
+    chosen = [s for s in steps if s in requested] or steps
+    if spread and len(steps) > len(chosen) and run.has("rho0"):
+        rho0 = np.array([run.path_row(s)["rho0"] for s in steps])
+        targets = np.linspace(rho0.min(), rho0.max(), max_states)
+        chosen = sorted({steps[int(np.argmin(np.abs(rho0 - t)))] for t in targets})
     if len(chosen) > max_states:
         idx = np.unique(np.round(np.linspace(0, len(chosen) - 1, max_states)).astype(int))
         chosen = [chosen[i] for i in idx]
@@ -326,11 +335,11 @@ def _matching_step(run: Run, P: float) -> int | None:
     return int(run.steps[i]) if abs(Ps[i] - P) <= 1e-6 * max(1.0, abs(P)) else None
 
 
-def _state_sets(runs: list[Run], max_states: int = 6):
+def _state_sets(runs: list[Run], max_states: int = 6, spread: bool = False):
     """[(P, {run index: step})] for the states drawn, matched across runs by pressure."""
     ref = runs[0]
     out = []
-    for step in _pick_steps(ref, max_states):
+    for step in _pick_steps(ref, max_states, spread):
         P = _state_P(ref, step)
         steps = {0: step}
         for i, run in enumerate(runs[1:], start=1):
@@ -430,52 +439,53 @@ def _junction_lines(ax, run: Run, step: int, color):
 
 
 def fig3_meridian(runs: list[Run]):
-    """Fig. 3: lam1, lam2 (left) and T1, T2 (right) along the meridian at the saved states."""
-    sets = _state_sets(runs)
+    """Fig. 3: lam1, lam2 (top) and T1, T2 (bottom) along the meridian, one column per state."""
+    sets = _state_sets(runs, max_states=5)
     if not sets:
         return None
-    fig, (ax1, ax2) = _new_figure(2, size=(10.0, 4.4))
-    colors = _state_colors(len(sets))
-    for (P, steps), color in zip(sets, colors, strict=True):
+    n = len(sets)
+    fig, axes = _new_figure(n, 2, size=(max(6.0, 2.9 * n + 0.6), 5.6))
+    top, bottom = axes[:n], axes[n:]
+    for col, (P, steps) in enumerate(sets):
+        ax1, ax2 = top[col], bottom[col]
         for i, step in steps.items():
             run = runs[i]
             f = run.state(step)
             ref = _is_reference(run, runs)
-            _draw(ax1, run, runs, f["theta"], f["lam1"], color, f"$P = {P:.4g}$" if ref else None)
-            _draw(ax1, run, runs, f["theta"], f["lam2"], color, None, style="--")
-            _draw(ax2, run, runs, f["theta"], f["T1"], color, f"$P = {P:.4g}$" if ref else None)
-            _draw(ax2, run, runs, f["theta"], f["T2"], color, None, style="--")
-            if ref:
-                for ax in (ax1, ax2):
-                    _junction_lines(ax, run, step, color)
-    from matplotlib.lines import Line2D
+            for ax, (a, b) in ((ax1, ("lam1", "lam2")), (ax2, ("T1", "T2"))):
+                _draw(ax, run, runs, f["theta"], f[a], "C0", _FIELD_LABELS[a] if ref else None)
+                _draw(ax, run, runs, f["theta"], f[b], "C3", _FIELD_LABELS[b] if ref else None,
+                      style="--")
+                if ref:
+                    _junction_lines(ax, run, step, "0.3")
+        ax2.axhline(0.0, color="k", lw=0.7)
+        ax1.set_title(f"$P = {P:.4g}$", fontsize=10)
+        for ax in (ax1, ax2):
+            _theta_axis(ax)
+            ax.set_xlabel(r"$\theta$")
+    top[0].set_ylabel(r"principal stretches $\lambda_1, \lambda_2$")
+    bottom[0].set_ylabel(r"stress resultants $T_1, T_2$ (per $C_1 h$)")
+    for ax in (top[0], bottom[0]):
+        handles, labels = ax.get_legend_handles_labels()
+        if runs[0].rim is not None:
+            from matplotlib.lines import Line2D
 
-    ax2.axhline(0.0, color="k", lw=0.7)
-    styles1 = [Line2D([], [], color="0.3", ls="-", label=r"$\lambda_1$"),
-               Line2D([], [], color="0.3", ls="--", label=r"$\lambda_2$")]
-    styles2 = [Line2D([], [], color="0.3", ls="-", label=r"$T_1$"),
-               Line2D([], [], color="0.3", ls="--", label=r"$T_2$")]
-    if runs[0].rim is not None:
-        styles1.append(Line2D([], [], color="0.3", ls="-.", label=r"junction $\pi - C$"))
-    for ax, styles, ylabel in ((ax1, styles1, r"principal stretches $\lambda_1, \lambda_2$"),
-                               (ax2, styles2, r"stress resultants $T_1, T_2$ (per $C_1 h$)")):
-        _theta_axis(ax)
-        ax.set_ylabel(ylabel)
-        leg = ax.legend(loc="upper left")
-        ax.add_artist(leg)
-        ax.legend(handles=styles, loc="center left")
-    _solver_legend(ax2, runs, loc="lower left")
-    ax1.set_title("(a)", fontsize=10, loc="left")
-    ax2.set_title("(b)", fontsize=10, loc="left")
-    _title(fig, runs, "stretches and stress resultants along the meridian (Fig. 3)")
+            handles.append(Line2D([], [], color="0.3", ls="-.", lw=0.9))
+            labels.append(r"junction $\pi - C$")
+        ax.legend(handles, labels, loc="upper left")
+    _solver_legend(bottom[-1], runs, loc="center left")
+    _title(fig, runs, r"stretches and stress resultants along the meridian "
+           r"($\theta = 0$ outer, $\pi$ inner equator; Fig. 3)")
     return fig
 
 
 def _domain_polygon(run: Run):
     """Vertices (lam1, lam2) of the region swept by the meridian along the path.
 
-    Bounded by the theta = 0 curve, the last state's meridian (when saved) and the
-    theta = pi curve: the shaded region of the paper's Fig. 4.
+    Bounded by the theta = 0 curve (smallest lam1), the last state's meridian (when saved) and
+    the least-margin curve (smallest lam2: theta = pi on a compliant rim, pi - K on a rigid
+    one), or the theta = pi curve when the path has no least-margin columns: the shaded
+    region of the paper's Fig. 4.
     """
     if not run.has("l1_0", "l2_0", "l1_pi", "l2_pi"):
         return None
@@ -486,8 +496,10 @@ def _domain_polygon(run: Run):
         f = run.state(last)
         x.append(f["lam1"])
         y.append(f["lam2"])
-    x.append(run.path["l1_pi"][::-1])
-    y.append(run.path["l2_pi"][::-1])
+    lower = ("wrinkle_l1", "wrinkle_l2") if run.has("wrinkle_l1", "wrinkle_l2") else (
+        "l1_pi", "l2_pi")
+    x.append(run.path[lower[0]][::-1])
+    y.append(run.path[lower[1]][::-1])
     return np.concatenate(x), np.concatenate(y)
 
 
@@ -504,7 +516,7 @@ def fig4_stretch_domain(runs: list[Run]):
     for run in runs:
         is_ref = _is_reference(run, runs)
         for c1, c2, lab, color in (("l1_0", "l2_0", r"$\theta = 0$", "C0"),
-                                   ("l1_pi", "l2_pi", r"$\theta = \pi$", "C3"),
+                                   ("l1_pi", "l2_pi", r"$\theta = \pi$", "C4"),
                                    ("wrinkle_l1", "wrinkle_l2", "least-margin point", "k")):
             if run.has(c1, c2):
                 keep = run.path["step"] > 0  # the stress-free state has no least-margin point
@@ -516,8 +528,8 @@ def fig4_stretch_domain(runs: list[Run]):
     for step in _pick_steps(ref, max_states=8):
         f = ref.state(step)
         ax.plot(f["lam1"], f["lam2"], color="0.55", lw=0.6)
-        ax.annotate(f"$P = {_state_P(ref, step):.3g}$", (f["lam1"][-1], f["lam2"][-1]),
-                    fontsize=7, color="0.35", xytext=(3, -8), textcoords="offset points")
+        ax.annotate(f"$P = {_state_P(ref, step):.3g}$", (f["lam1"][0], f["lam2"][0]),
+                    fontsize=7, color="0.35", xytext=(5, -2), textcoords="offset points")
     x_lo, x_hi = min(0.9, 0.95 * min(xs)), 1.06 * max(xs)
     y_lo = 0.9 * min(min(ys), x_hi**-0.5)
     y_hi = 1.06 * max(ys)
@@ -530,14 +542,14 @@ def fig4_stretch_domain(runs: list[Run]):
     onset = _onset(ref)
     if onset is not None and onset[2] is not None:
         P, theta, lam1, lam2 = onset
-        ax.plot([lam1], [lam2], marker="*", ms=13, color="C1", mec="k", ls="none",
+        ax.plot([lam1], [lam2], marker="*", ms=14, color="gold", mec="k", ls="none",
                 label=f"wrinkling onset $P = {P:.5g}$, $\\theta = {_theta_text(theta)}$")
     ax.set_xlim(x_lo, x_hi)
     ax.set_ylim(y_lo, y_hi)
     ax.set_xlabel(r"meridional stretch $\lambda_1$")
     ax.set_ylabel(r"circumferential stretch $\lambda_2$")
-    ax.text(0.98, 0.03, r"wrinkled: $T_2 \leq 0$", transform=ax.transAxes, ha="right",
-            color="C3", fontsize=8)
+    ax.text(0.5, 0.02, r"wrinkled: $T_2 \leq 0$", transform=ax.transAxes, ha="center",
+            va="bottom", color="C3", fontsize=8)
     ax.legend(loc="upper right")
     _solver_legend(ax, runs, loc="center right")
     _title(fig, runs, "stretch domain and zero-stress boundaries (Fig. 4)")
@@ -557,7 +569,7 @@ def _rim_patch(ax, run: Run, height: float):
 
 def fig6_cross_sections(runs: list[Run]):
     """Fig. 6: deformed cross-sections, the undeformed section, material-point paths, the rim."""
-    sets = _state_sets(runs, max_states=6)
+    sets = _state_sets(runs, max_states=6, spread=True)
     if not sets:
         return None
     ref = runs[0]
@@ -576,7 +588,7 @@ def fig6_cross_sections(runs: list[Run]):
             eta = np.r_[f["eta"], -f["eta"][::-1]]
             is_ref = _is_reference(run, runs)
             _draw(ax, run, runs, rho, eta, color, f"$P = {P:.4g}$" if is_ref else None,
-                  n_markers=48)
+                  n_markers=36)
             height = max(height, float(np.max(f["eta"])))
             rho_max = max(rho_max, float(np.max(f["rho"])))
     # material points: positions at the undeformed state and every saved state, in path order

@@ -61,6 +61,7 @@ __all__ = [
     "margins",
     "classify",
     "zero_stress_boundaries",
+    "PointCheck",
     "WrinkleAnnotation",
     "annotate",
     "annotate_state",
@@ -233,25 +234,15 @@ def zero_stress_boundaries(lam) -> tuple[np.ndarray, np.ndarray]:
 
 
 @dataclass(frozen=True)
-class WrinkleAnnotation:
-    """The tension-field check of one state.
+class PointCheck:
+    """Codes and margins at one set of points of a state.
 
     Attributes
     ----------
     theta, lam1, lam2 : ndarray
-        The checked points and their stretches: the quadrature points of an FE state
-        (``theta_q, lam1_q, lam2_q``), otherwise the state's meridian points.
+        Material coordinates of the points and the stretches there.
     code, margin : ndarray
-        :class:`Tension` code and margin ``min(m1, m2)`` (:func:`margins`) at ``theta``.
-    on_quadrature : bool
-        True when the points are FE quadrature points.
-    point_code, point_margin : ndarray
-        Code and margin at the state's meridian points (``fields()["theta"]``); for a
-        shooting state these equal ``code`` and ``margin``.
-    element_code, element_margin : ndarray or None
-        FE only: per element, the bitwise OR of its quadrature-point codes (taut only if every
-        point is taut; both wrinkling directions together give SLACK) and the smallest margin.
-        Element ``e`` spans ``theta[order * e]`` to ``theta[order * (e + 1)]``.
+        :class:`Tension` code and margin ``min(m1, m2)`` (:func:`margins`).
     """
 
     theta: np.ndarray
@@ -259,44 +250,95 @@ class WrinkleAnnotation:
     lam2: np.ndarray
     code: np.ndarray
     margin: np.ndarray
-    on_quadrature: bool
-    point_code: np.ndarray
-    point_margin: np.ndarray
+
+    @classmethod
+    def of(cls, theta, lam1, lam2, tol: float = 0.0) -> PointCheck:
+        lam1, lam2 = _stretches(lam1, lam2)
+        m1, m2 = margins(lam1, lam2)
+        theta = np.broadcast_to(np.asarray(theta, dtype=float), lam1.shape)
+        return cls(theta, lam1, lam2, _codes_from_margins(m1, m2, tol), np.minimum(m1, m2))
+
+
+@dataclass(frozen=True)
+class WrinkleAnnotation:
+    """The tension-field check of one state.
+
+    Attributes
+    ----------
+    points : PointCheck
+        The classified points: the quadrature points of an FE state (``theta_q, lam1_q,
+        lam2_q``, the stretches its elements compute with), otherwise the meridian points.
+        The counts ``n_wrinkled``, ``n_slack`` are taken over these.
+    nodes : PointCheck
+        The state's meridian points (``fields()["theta"]``); for a shooting state the same
+        points as ``points``. Their codes are the ``wrinkle`` field (VTK point data).
+    element_code, element_margin : ndarray or None
+        FE only: per element, the bitwise OR of its quadrature-point codes (taut only if every
+        point is taut; both wrinkling directions together give SLACK) and the smallest margin.
+        Element ``e`` spans ``theta[order * e]`` to ``theta[order * (e + 1)]``.
+
+    Notes
+    -----
+    The smallest margin of the state (:attr:`margin_min`, and where it is) is taken over
+    ``points`` and ``nodes`` together, like the row extremes ``T1_min``, ``T2_min`` of an FE
+    state: it changes sign where min(T1_min, T2_min) does, i.e. at the wrinkling onset the
+    solvers locate.
+    """
+
+    points: PointCheck
+    nodes: PointCheck
     element_code: np.ndarray | None = None
     element_margin: np.ndarray | None = None
 
     @property
+    def on_quadrature(self) -> bool:
+        """True when :attr:`points` are FE quadrature points (not the meridian points)."""
+        return self.points is not self.nodes
+
+    @property
     def n_wrinkled(self) -> int:
-        """Checked points with exactly one resultant <= 0."""
-        return int(np.count_nonzero((self.code == WRINKLED_MERIDIONAL)
-                                    | (self.code == WRINKLED_CIRCUMFERENTIAL)))
+        """Classified points with exactly one resultant <= 0."""
+        code = self.points.code
+        return int(np.count_nonzero((code == WRINKLED_MERIDIONAL)
+                                    | (code == WRINKLED_CIRCUMFERENTIAL)))
 
     @property
     def n_slack(self) -> int:
-        """Checked points with both resultants <= 0."""
-        return int(np.count_nonzero(self.code == SLACK))
+        """Classified points with both resultants <= 0."""
+        return int(np.count_nonzero(self.points.code == SLACK))
+
+    def _least(self) -> tuple[PointCheck, int]:
+        i = int(np.argmin(self.points.margin))
+        if not self.on_quadrature:
+            return self.points, i
+        j = int(np.argmin(self.nodes.margin))
+        if self.nodes.margin[j] < self.points.margin[i]:
+            return self.nodes, j
+        return self.points, i
 
     @property
     def margin_min(self) -> float:
-        """Smallest margin over the checked points (<= 0: some point is not taut)."""
-        return float(np.min(self.margin))
+        """Smallest margin of the state (<= 0: some point is not taut)."""
+        at, i = self._least()
+        return float(at.margin[i])
 
     @property
     def theta_min(self) -> float:
         """Where the smallest margin is (material coordinate)."""
-        return float(self.theta[int(np.argmin(self.margin))])
+        at, i = self._least()
+        return float(at.theta[i])
 
     def row(self) -> dict[str, float | int]:
         """The ``path.csv`` columns :data:`ROW_COLUMNS`.
 
         ``wrinkle_theta, wrinkle_l1, wrinkle_l2`` locate the point of smallest margin and give
-        its stretch pair: the point of the path closest to the zero-stress boundaries (Fig. 4).
+        its stretch pair: the point of the state closest to the zero-stress boundaries
+        (plotted along the path in Fig. 4).
         """
-        i = int(np.argmin(self.margin))
+        at, i = self._least()
         return {"n_wrinkled": self.n_wrinkled, "n_slack": self.n_slack,
-                "wrinkle_margin_min": float(self.margin[i]),
-                "wrinkle_theta": float(self.theta[i]),
-                "wrinkle_l1": float(self.lam1[i]), "wrinkle_l2": float(self.lam2[i])}
+                "wrinkle_margin_min": float(at.margin[i]), "wrinkle_theta": float(at.theta[i]),
+                "wrinkle_l1": float(at.lam1[i]), "wrinkle_l2": float(at.lam2[i])}
 
     def fields(self) -> dict[str, np.ndarray]:
         """Fields for ``states.npz`` (and VTK point data).
@@ -305,10 +347,10 @@ class WrinkleAnnotation:
         ``wrinkle_q``, ``wrinkle_margin_q`` at the quadrature points and, when the elements
         are known, ``wrinkle_e``, ``wrinkle_margin_e`` per element.
         """
-        out = {"wrinkle": self.point_code, "wrinkle_margin": self.point_margin}
+        out = {"wrinkle": self.nodes.code, "wrinkle_margin": self.nodes.margin}
         if self.on_quadrature:
-            out["wrinkle_q"] = self.code
-            out["wrinkle_margin_q"] = self.margin
+            out["wrinkle_q"] = self.points.code
+            out["wrinkle_margin_q"] = self.points.margin
         if self.element_code is not None:
             out["wrinkle_e"] = self.element_code
             out["wrinkle_margin_e"] = self.element_margin
@@ -365,26 +407,17 @@ def annotate(fields: Mapping[str, np.ndarray], C2: float, *, order: int | None =
     """
     _check_C2(C2)
     theta = np.asarray(fields["theta"], dtype=float)
-    lam1, lam2 = _stretches(fields["lam1"], fields["lam2"])
-    m1, m2 = margins(lam1, lam2)
-    point_code = _codes_from_margins(m1, m2, tol)
-    point_margin = np.minimum(m1, m2)
-    if all(name in fields for name in ("theta_q", "lam1_q", "lam2_q")):
-        theta_q = np.asarray(fields["theta_q"], dtype=float)
-        lam1_q, lam2_q = _stretches(fields["lam1_q"], fields["lam2_q"])
-        q1, q2 = margins(lam1_q, lam2_q)
-        code = _codes_from_margins(q1, q2, tol)
-        margin = np.minimum(q1, q2)
-        element_code = element_margin = None
-        found = _element_index(theta, theta_q, order)
-        if found is not None:
-            element_code, element_margin = _element_summary(code, margin, *found)
-        elif order is not None:
-            log.debug("quadrature points not grouped into elements (node layout unknown)")
-        return WrinkleAnnotation(theta_q, lam1_q, lam2_q, code, margin, True, point_code,
-                                 point_margin, element_code, element_margin)
-    return WrinkleAnnotation(theta, lam1, lam2, point_code, point_margin, False, point_code,
-                             point_margin)
+    nodes = PointCheck.of(theta, fields["lam1"], fields["lam2"], tol)
+    if not all(name in fields for name in ("theta_q", "lam1_q", "lam2_q")):
+        return WrinkleAnnotation(nodes, nodes)
+    points = PointCheck.of(fields["theta_q"], fields["lam1_q"], fields["lam2_q"], tol)
+    element_code = element_margin = None
+    found = _element_index(theta, points.theta, order)
+    if found is not None:
+        element_code, element_margin = _element_summary(points.code, points.margin, *found)
+    elif order is not None:
+        log.debug("quadrature points not grouped into elements (node layout unknown)")
+    return WrinkleAnnotation(points, nodes, element_code, element_margin)
 
 
 def annotate_state(state, C2: float, *, order: int | None = None,

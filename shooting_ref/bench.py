@@ -18,14 +18,24 @@ from .continuation import trace_path
 
 __all__ = ["main", "run"]
 
-SCENES = ("paper-free-C0.3", "paper-compliant-k20-C0.3", "paper-compliant-k20-C0.5",
-          "paper-rigid-C0.3", "paper-rigid-C0.5")
+SCENES = (
+    "paper-free-C0.3",
+    "paper-compliant-k20-C0.3",
+    "paper-compliant-k20-C0.5",
+    "paper-rigid-C0.3",
+    "paper-rigid-C0.5",
+)
 
 
 def _short(scene, P_end: float):
-    return scene.replace(**{"path.P_max": P_end, "path.rho0_max": None,
-                            "output.at_P": [P for P in scene.output.at_P if P <= P_end],
-                            "output.at_rho0": []})
+    return scene.replace(
+        **{
+            "path.P_max": P_end,
+            "path.rho0_max": 100.0,
+            "output.at_P": [P for P in scene.output.at_P if P <= P_end],
+            "output.at_rho0": [],
+        }
+    )
 
 
 def run(names=SCENES, nm_P: float = 1.2, methods=("newton", "nelder-mead")):
@@ -39,10 +49,19 @@ def run(names=SCENES, nm_P: float = 1.2, methods=("newton", "nelder-mead")):
             result = trace_path(sc, method=method)
             wall = time.perf_counter() - t0
             n = max(len(result.states) - 1, 1)  # step 0 is not solved
-            rows.append({"scene": name, "method": method, "path": "full" if sc is scene
-                         else f"to P = {nm_P:g}", "states": n, "wall_s": wall,
-                         "states_per_s": n / wall, "evals_per_state": result.evaluations / n,
-                         "ms_per_state": 1e3 * wall / n, "completed": result.completed})
+            rows.append(
+                {
+                    "scene": name,
+                    "method": method,
+                    "path": "full" if sc is scene else f"to P = {nm_P:g}",
+                    "states": n,
+                    "wall_s": wall,
+                    "states_per_s": n / wall,
+                    "evals_per_state": result.evaluations / n,
+                    "ms_per_state": 1e3 * wall / n,
+                    "completed": result.completed,
+                }
+            )
     return rows
 
 
@@ -50,21 +69,27 @@ def main(argv=None) -> int:
     """Print the benchmark table; returns the exit status."""
     parser = argparse.ArgumentParser(prog="python -m shooting_ref.bench", description=__doc__)
     parser.add_argument("--scenes", nargs="+", default=list(SCENES), help="bundled scene names")
-    parser.add_argument("--nm-P", type=float, default=1.2,
-                        help="Nelder-Mead paths end at this pressure (default 1.2)")
-    parser.add_argument("--methods", nargs="+", default=["newton", "nelder-mead"],
-                        choices=["newton", "nelder-mead"])
+    parser.add_argument(
+        "--nm-P", type=float, default=1.2, help="Nelder-Mead paths end at this pressure (default 1.2)"
+    )
+    parser.add_argument(
+        "--methods", nargs="+", default=["newton", "nelder-mead"], choices=["newton", "nelder-mead"]
+    )
     args = parser.parse_args(argv)
     rows = run(args.scenes, args.nm_P, args.methods)
-    head = (f"{'scene':<26} {'method':<12} {'path':<11} {'states':>6} {'wall s':>7} "
-            f"{'states/s':>9} {'ms/state':>9} {'evals/state':>11}")
+    head = (
+        f"{'scene':<26} {'method':<12} {'path':<11} {'states':>6} {'wall s':>7} "
+        f"{'states/s':>9} {'ms/state':>9} {'evals/state':>11}"
+    )
     print(head)
     print("-" * len(head))
     for r in rows:
         flag = "" if r["completed"] else "  (stopped early)"
-        print(f"{r['scene']:<26} {r['method']:<12} {r['path']:<11} {r['states']:>6d} "
-              f"{r['wall_s']:>7.2f} {r['states_per_s']:>9.1f} {r['ms_per_state']:>9.1f} "
-              f"{r['evals_per_state']:>11.1f}{flag}")
+        print(
+            f"{r['scene']:<26} {r['method']:<12} {r['path']:<11} {r['states']:>6d} "
+            f"{r['wall_s']:>7.2f} {r['states_per_s']:>9.1f} {r['ms_per_state']:>9.1f} "
+            f"{r['evals_per_state']:>11.1f}{flag}"
+        )
     by = {}
     for r in rows:
         by.setdefault(r["scene"], {})[r["method"]] = r["ms_per_state"]

@@ -79,7 +79,7 @@ def _tangent(points, i: int, at: int) -> np.ndarray:
     normalised and pointing along increasing list order.
     """
     lo = max(0, min(at - 3, len(points) - 4))
-    pts = points[lo:lo + 4]
+    pts = points[lo : lo + 4]
     x = np.array([p.Z[i] for p in pts]) - points[at].Z[i]
     Y = np.array([p.Z for p in pts])
     coef = np.polyfit(x, Y, len(pts) - 1)  # highest power first
@@ -131,8 +131,7 @@ class Tracer:
         self.events: list[dict] = []
         self.notes: list[str] = []
         self.targets = {2: sorted(scene.output.at_P), 0: sorted(scene.output.at_rho0)}
-        self.ends = {i: v for i, v in ((2, scene.path.P_max), (0, scene.path.rho0_max))
-                     if v is not None}
+        self.ends = {i: v for i, v in ((2, scene.path.P_max), (0, scene.path.rho0_max)) if v is not None}
         self.max_steps = scene.path.max_steps
         self.wrinkled = False
         self.finished = False
@@ -142,8 +141,9 @@ class Tracer:
         state.step = len(self.states)
         state.requested = requested
         self.states.append(state)
-        log.debug("step %d: P = %.6g, rho0 = %.6g, residual %.2e", state.step, state.P,
-                  state.rho0, state.residual)
+        log.debug(
+            "step %d: P = %.6g, rho0 = %.6g, residual %.2e", state.step, state.P, state.rho0, state.residual
+        )
         if self.on_state is not None:
             self.on_state(state)
 
@@ -152,8 +152,7 @@ class Tracer:
             P, rho0 = state_or_P.P, state_or_P.rho0
         else:
             P = state_or_P
-        ev = {"kind": kind, "P": float(P), "rho0": float(rho0), "theta": theta,
-              "detail": detail}
+        ev = {"kind": kind, "P": float(P), "rho0": float(rho0), "theta": theta, "detail": detail}
         self.events.append(ev)
         log.info("%s at P = %.10g, rho0 = %.10g%s", kind, P, rho0, f": {detail}" if detail else "")
         if self.on_event is not None:
@@ -168,8 +167,7 @@ class Tracer:
         """Search from ``Z_guess`` with ``Z[fixed]`` held; the state, or None on failure."""
         res = search(self.method, self.problem, Z_guess, fixed, e_max=self.e_max, scale=scale)
         if not res.success:
-            log.debug("search failed at %s: %s", np.array2string(res.Z, precision=8),
-                      res.message)
+            log.debug("search failed at %s: %s", np.array2string(res.Z, precision=8), res.message)
             self._last_failure = (res.Z, res.norm, res.message)
             return None
         jump = np.max(np.abs(res.Z - Z_guess) / np.maximum(np.abs(res.Z), 1.0))
@@ -208,8 +206,16 @@ class Tracer:
             last = self.states[-1]
             self._event("stopped", last, detail=reason)
             log.warning("path stopped: %s", reason)
-        return PathResult(self.states, self.events, completed, reason, self.scene, self.notes,
-                          self.problem.evaluations - start_evals, time.perf_counter() - t0)
+        return PathResult(
+            self.states,
+            self.events,
+            completed,
+            reason,
+            self.scene,
+            self.notes,
+            self.problem.evaluations - start_evals,
+            time.perf_counter() - t0,
+        )
 
     def _start(self) -> list[_Point]:
         r = self.model.r
@@ -221,8 +227,10 @@ class Tracer:
         top = self._solve(guess, self.param)
         if top is None:
             Z, norm, msg = self._last_failure
-            raise _Stop(f"no first state: shooting from the collocation guess at P = {Z[2]:.6g},"
-                        f" rho0 = {Z[0]:.6g} failed ({msg}; residual {norm:.3g})")
+            raise _Stop(
+                f"no first state: shooting from the collocation guess at P = {Z[2]:.6g},"
+                f" rho0 = {Z[0]:.6g} failed ({msg}; residual {norm:.3g})"
+            )
         down = [top]
         h = -0.1 * (top.Z[self.param] - self.problem.undeformed[self.param])
         while down[-1].state.P > _P_LOW and abs(h) > 1e-4 * abs(down[0].Z[self.param]):
@@ -238,8 +246,10 @@ class Tracer:
             raise _Stop(f"no descent from the first state at P = {top.state.P:.6g}")
         for j, p in enumerate(path):
             p.tangent = _tangent(path, self.param, j)
-        self._note(f"shooting path starts at P = {path[0].state.P:.6g} (rho0 = "
-                   f"{path[0].Z[0]:.6g}); below it the shooting problem is too ill-conditioned")
+        self._note(
+            f"shooting path starts at P = {path[0].state.P:.6g} (rho0 = "
+            f"{path[0].Z[0]:.6g}); below it the shooting problem is too ill-conditioned"
+        )
         for P in [v for v in self.targets[2] if v < path[0].state.P]:
             self._note(f"output.at_P = {P:g} lies below the first shooting state: not landed")
             self.targets[2].remove(P)
@@ -306,14 +316,18 @@ class Tracer:
         steps = 0
         while not self.finished:
             if steps >= self.max_steps:
-                raise _Stop(f"path.max_steps = {self.max_steps} reached at P = "
-                            f"{history[-1].state.P:.6g}, rho0 = {history[-1].Z[0]:.6g}")
+                raise _Stop(
+                    f"path.max_steps = {self.max_steps} reached at P = "
+                    f"{history[-1].state.P:.6g}, rho0 = {history[-1].Z[0]:.6g}"
+                )
             point, h = self._step(history, h)
             if point is None:
                 Z, norm, msg = self._last_failure
-                raise _Stop(f"the {self.method} search did not reach e_max = {self.e_max:g} "
-                            f"after step cuts beyond P = {history[-1].state.P:.8g}, "
-                            f"rho0 = {history[-1].Z[0]:.8g} ({msg}; residual {norm:.3g})")
+                raise _Stop(
+                    f"the {self.method} search did not reach e_max = {self.e_max:g} "
+                    f"after step cuts beyond P = {history[-1].state.P:.8g}, "
+                    f"rho0 = {history[-1].Z[0]:.8g} ({msg}; residual {norm:.3g})"
+                )
             steps += 1
             prev = history[-1]
             history.append(point)
@@ -328,8 +342,10 @@ class Tracer:
         if abs(t[i]) >= _SWITCH * np.max(np.abs(t)) or not falling:
             return h
         j = int(np.argmax(np.abs(t)))
-        self._note(f"{_NAMES[i]} is not monotonic along the path near P = {point.state.P:.6g}: "
-                   f"continuing in {_NAMES[j]}")
+        self._note(
+            f"{_NAMES[i]} is not monotonic along the path near P = {point.state.P:.6g}: "
+            f"continuing in {_NAMES[j]}"
+        )
         self.param = j
         return math.copysign(min(abs(h * t[j] / t[i]), _H_MAX[j]), t[j])
 
@@ -393,8 +409,10 @@ class Tracer:
         point = self._solve(guess, i, scale=scale)
         if point is None:
             Z, norm, msg = self._last_failure
-            raise _Stop(f"no state at {_NAMES[i]} = {sigma:.10g} between P = {a.state.P:.8g} "
-                        f"and {b.state.P:.8g} ({msg}; residual {norm:.3g})")
+            raise _Stop(
+                f"no state at {_NAMES[i]} = {sigma:.10g} between P = {a.state.P:.8g} "
+                f"and {b.state.P:.8g} ({msg}; residual {norm:.3g})"
+            )
         return point
 
     def _root(self, a: _Point, b: _Point, fun) -> _Point:
@@ -433,9 +451,12 @@ class Tracer:
         sigma = brentq(g, a.Z[i], b.Z[i], xtol=_ROOT_XTOL * max(1.0, abs(a.Z[i])), rtol=1e-14)
         p = slopes.get(sigma) or self._solve_at(a, b, sigma)
         kind = "maximum" if sa > 0 else "minimum"
-        self._event("limit_point", p.state,
-                    detail=f"P {kind}: dP/d{_NAMES[i]} = 0 at {_NAMES[i]} = {sigma:.10g} "
-                           f"(l1_pi = {p.state.values['l1_pi']:.6g})")
+        self._event(
+            "limit_point",
+            p.state,
+            detail=f"P {kind}: dP/d{_NAMES[i]} = 0 at {_NAMES[i]} = {sigma:.10g} "
+            f"(l1_pi = {p.state.values['l1_pi']:.6g})",
+        )
 
     def _wrinkling(self, a: _Point, b: _Point) -> bool:
         p = self._root(a, b, lambda q: q.state.taut_margin)
@@ -447,9 +468,12 @@ class Tracer:
         lam2 = float(np.interp(theta, fields["theta"], fields["lam2"]))
         self.wrinkled = True
         self._emit(st, requested=True)
-        self._event("wrinkling_onset", st, theta=theta,
-                    detail=f"{which[:2]} = 0 at theta = {theta:.8g} (lam1 = {lam1:.8g}, "
-                           f"lam2 = {lam2:.8g})")
+        self._event(
+            "wrinkling_onset",
+            st,
+            theta=theta,
+            detail=f"{which[:2]} = 0 at theta = {theta:.8g} (lam1 = {lam1:.8g}, lam2 = {lam2:.8g})",
+        )
         if self.scene.path.stop_at_wrinkling:
             self.finished = True
             return True

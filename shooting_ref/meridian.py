@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from .material import derivatives, energy
+from .material import derivatives
 
 __all__ = ["Model", "Trajectory", "accelerations", "integrate", "first_integral"]
 
@@ -155,8 +155,6 @@ class Trajectory:
         Pieces between restarts (dense output only if asked for).
     crossings : list of float
         Angles where the first copy crossed ``rho = 1 - r`` (compliant rim).
-    quad_end : ndarray
-        Quadratures at the end point (energy integrand, volume integrand), if asked for.
     nfev : int
         Right-hand-side evaluations (each evaluates all copies).
     """
@@ -165,13 +163,12 @@ class Trajectory:
     y_end: np.ndarray
     segments: list = field(default_factory=list)
     crossings: list = field(default_factory=list)
-    quad_end: np.ndarray | None = None
     nfev: int = 0
     why: str = ""
     theta: float = math.nan
 
 
-def _make_rhs(model: Model, P: list[float], quad: bool):
+def _make_rhs(model: Model, P: list[float]):
     r, C2, k = model.r, model.C2, model.k
     m = len(P)
 
@@ -184,16 +181,6 @@ def _make_rhs(model: Model, P: list[float], quad: bool):
             rho, drho, deta = v[i], v[i + 2], v[i + 3]
             a, b = accelerations(c, sn, rho, drho, deta, P[j], r, C2, k)
             out[i], out[i + 1], out[i + 2], out[i + 3] = drho, deta, a, b
-        if quad:
-            rho, drho, deta = v[0], v[2], v[3]
-            rho0 = 1.0 + r * c
-            s = math.hypot(drho, deta)
-            dens = r * rho0 * energy(s / r, rho / rho0, C2) - 0.5 * P[0] * rho * rho * deta
-            if k:
-                gap = max(1.0 - r - rho, 0.0)
-                dens += 0.5 * k * gap * gap * rho * s
-            out[4 * m] = dens
-            out[4 * m + 1] = rho * rho * deta
         return out
 
     return fun
@@ -218,24 +205,24 @@ def _breakdown_events(model: Model):
     for ev in (slack, axis, runaway):
         ev.terminal = True
         ev.direction = -1
-    return [slack, axis, runaway], ("meridian slack (T1 <= 0)", "meridian reaches the axis",
-                                    f"meridional stretch beyond {_LAM1_CEILING:g}")
+    return [slack, axis, runaway], (
+        "meridian slack (T1 <= 0)",
+        "meridian reaches the axis",
+        f"meridional stretch beyond {_LAM1_CEILING:g}",
+    )
 
 
-def integrate(model: Model, starts, theta_end: float, *, dense: bool = False,
-              quad: bool = False) -> Trajectory:
+def integrate(model: Model, starts, theta_end: float, *, dense: bool = False) -> Trajectory:
     """Integrate copies of the meridian system from ``theta = 0`` to ``theta_end``.
 
     Parameters
     ----------
     model : Model
     starts : sequence of (rho(0), eta'(0), P)
-        One triple per copy; the first is the reference copy (events, quadratures).
+        One triple per copy; the first is the reference copy (events).
     theta_end : float
     dense : bool
         Keep dense output of every segment.
-    quad : bool
-        Also integrate the energy density and ``rho^2 eta'`` of the first copy.
 
     Notes
     -----
@@ -250,14 +237,13 @@ def integrate(model: Model, starts, theta_end: float, *, dense: bool = False,
     y0 = []
     for rho0, eta1, _ in starts:
         y0 += [rho0, 0.0, 0.0, eta1]
-    if quad:
-        y0 += [0.0, 0.0]
     y = np.array(y0)
-    fun = _make_rhs(model, P, quad)
+    fun = _make_rhs(model, P)
     stops, reasons = _breakdown_events(model)
     rim = model.rim_radius
     contact = None
     if model.k:
+
         def contact(theta, yy):
             return yy[0] - rim
 
@@ -265,11 +251,19 @@ def integrate(model: Model, starts, theta_end: float, *, dense: bool = False,
         contact.direction = -1.0 if y[0] > rim else 1.0
     events = stops + ([contact] if contact is not None else [])
     traj = Trajectory(ok=True, y_end=np.empty((m, 4)))
-    atol = np.r_[np.full(4 * m, model.atol), np.full(2, 1e30)] if quad else model.atol
+    atol = model.atol
     t0 = 0.0
     while True:
-        sol = solve_ivp(fun, (t0, theta_end), y, method="DOP853", rtol=model.rtol,
-                        atol=atol, events=events, dense_output=dense)
+        sol = solve_ivp(
+            fun,
+            (t0, theta_end),
+            y,
+            method="DOP853",
+            rtol=model.rtol,
+            atol=atol,
+            events=events,
+            dense_output=dense,
+        )
         traj.nfev += sol.nfev
         traj.segments.append((t0, float(sol.t[-1]), sol.sol if dense else None))
         if sol.status == -1:
@@ -292,6 +286,4 @@ def integrate(model: Model, starts, theta_end: float, *, dense: bool = False,
         break
     if traj.ok:
         traj.y_end = y[: 4 * m].reshape(m, 4)
-        if quad:
-            traj.quad_end = y[4 * m:]
     return traj

@@ -158,8 +158,7 @@ class ContactRegion:
     def eta_from_junction(self, theta):
         """``eta(theta) - eta(theta_j)`` from a Chebyshev antiderivative of ``eta'``."""
         if self._cheb is None:
-            f = chebyshev.Chebyshev.interpolate(self.eta_prime, _N_CHEB,
-                                                domain=[self.theta_j, math.pi])
+            f = chebyshev.Chebyshev.interpolate(self.eta_prime, _N_CHEB, domain=[self.theta_j, math.pi])
             self._cheb = f.integ(lbnd=self.theta_j)
         return self._cheb(theta)
 
@@ -226,8 +225,9 @@ class RigidProblem:
         if 3 in cols:
             m = self.model
             rho, _, drho, deta = y[0]
-            dd_rho = accelerations(math.cos(theta_j), math.sin(theta_j), rho, drho, deta, Z[2],
-                                   m.r, m.C2, 0.0)[0]
+            dd_rho = accelerations(
+                math.cos(theta_j), math.sin(theta_j), rho, drho, deta, Z[2], m.r, m.C2, 0.0
+            )[0]
             deta_c = float(region.eta_prime(theta_j))
             J[:, 3] = -np.array([drho, dd_rho, deta - deta_c])
         return R0, J

@@ -58,8 +58,9 @@ def _free(Z, fixed):
     return [i for i in range(len(Z)) if i != fixed]
 
 
-def newton(problem, Z0, fixed: int, *, e_max: float, J=None, max_iter: int = 25,
-           target: float = 1e-2) -> SearchResult:
+def newton(
+    problem, Z0, fixed: int, *, e_max: float, J=None, max_iter: int = 25, target: float = 1e-2
+) -> SearchResult:
     """Newton's method on the free entries of ``Z`` with Broyden updates of the Jacobian.
 
     Parameters
@@ -95,8 +96,16 @@ def newton(problem, Z0, fixed: int, *, e_max: float, J=None, max_iter: int = 25,
             J = np.array(J, dtype=float)
             R = problem.residual(Z)
     except Breakdown as exc:
-        return SearchResult(Z, np.full(problem.n, np.inf), np.inf, False, None, 0,
-                            problem.evaluations - start, f"start: {exc}")
+        return SearchResult(
+            Z,
+            np.full(problem.n, np.inf),
+            np.inf,
+            False,
+            None,
+            0,
+            problem.evaluations - start,
+            f"start: {exc}",
+        )
     norm = float(np.linalg.norm(R))
     it = 0
     stalled = 0
@@ -127,8 +136,16 @@ def newton(problem, Z0, fixed: int, *, e_max: float, J=None, max_iter: int = 25,
                 stalled += 1
                 break
             if fresh:
-                return SearchResult(Z, R, norm, False, J, it, problem.evaluations - start,
-                                    "no decrease of the residual along the Newton step")
+                return SearchResult(
+                    Z,
+                    R,
+                    norm,
+                    False,
+                    J,
+                    it,
+                    problem.evaluations - start,
+                    "no decrease of the residual along the Newton step",
+                )
             R, J = problem.jacobian(Z, idx)
             norm, fresh = float(np.linalg.norm(R)), True
             continue
@@ -157,8 +174,9 @@ class _Reached(Exception):
     pass
 
 
-def nelder_mead(problem, Z0, fixed: int, *, e_max: float, scale=None, max_fev: int = 4000,
-                restarts: int = 6) -> SearchResult:
+def nelder_mead(
+    problem, Z0, fixed: int, *, e_max: float, scale=None, max_fev: int = 4000, restarts: int = 6
+) -> SearchResult:
     """The paper's search: Nelder-Mead on ``S = |R|`` until ``S < e_max``.
 
     Parameters
@@ -197,17 +215,19 @@ def nelder_mead(problem, Z0, fixed: int, *, e_max: float, scale=None, max_fev: i
             raise StopIteration
         return val
 
-    step = (np.asarray(scale, dtype=float) if scale is not None
-            else 1e-4 * np.maximum(np.abs(Z[idx]), 1.0))
+    step = np.asarray(scale, dtype=float) if scale is not None else 1e-4 * np.maximum(np.abs(Z[idx]), 1.0)
     x0 = Z[idx].copy()
     it = 0
     message = ""
     for _ in range(restarts + 1):
         simplex = np.vstack([x0] + [x0 + step[i] * np.eye(len(idx))[i] for i in range(len(idx))])
         try:
-            res = minimize(S, x0, method="Nelder-Mead",
-                           options={"initial_simplex": simplex, "xatol": 1e-15, "fatol": 0.0,
-                                    "maxfev": max_fev})
+            res = minimize(
+                S,
+                x0,
+                method="Nelder-Mead",
+                options={"initial_simplex": simplex, "xatol": 1e-15, "fatol": 0.0, "maxfev": max_fev},
+            )
             it += res.nit
         except _Reached:
             break
@@ -221,8 +241,7 @@ def nelder_mead(problem, Z0, fixed: int, *, e_max: float, scale=None, max_fev: i
     success = best["S"] < e_max
     if not success and not message:
         message = f"Nelder-Mead stalled at residual {best['S']:.3g}"
-    return SearchResult(Z, best["R"], best["S"], success, None, it,
-                        problem.evaluations - start, message)
+    return SearchResult(Z, best["R"], best["S"], success, None, it, problem.evaluations - start, message)
 
 
 def search(method: str, problem, Z0, fixed: int, *, e_max: float, J=None, scale=None):

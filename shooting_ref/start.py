@@ -70,8 +70,7 @@ def free_guess(model: Model, rho0: float):
 
     theta = np.linspace(0.0, math.pi, 101)
     scale = rho0 / (1.0 + r)
-    y = scale * np.vstack([1.0 + r * np.cos(theta), r * np.sin(theta), -r * np.sin(theta),
-                           r * np.cos(theta)])
+    y = scale * np.vstack([1.0 + r * np.cos(theta), r * np.sin(theta), -r * np.sin(theta), r * np.cos(theta)])
     sol = _solve(_rhs(model, lambda p: p[0]), bc, theta, y, p=[1.0])
     if sol.status != 0 or not np.all(np.isfinite(sol.y)):
         raise StartError(f"collocation at rho(0) = {rho0:g} failed: {sol.message}")

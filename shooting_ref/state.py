@@ -69,13 +69,39 @@ class ShootingState:
         """The path.csv row: required columns first, then the extras."""
         v = self.values
         out = {"step": self.step, "P": self.P}
-        for key in ("rho0", "rho_pi", "eta_max", "l1_0", "l2_0", "l1_pi", "l2_pi",
-                    "T1_0", "T2_0", "T1_pi", "T2_pi", "T1_min", "T2_min", "l2_min",
-                    "contact_angle", "contact_length"):
+        for key in (
+            "rho0",
+            "rho_pi",
+            "eta_max",
+            "l1_0",
+            "l2_0",
+            "l1_pi",
+            "l2_pi",
+            "T1_0",
+            "T2_0",
+            "T1_pi",
+            "T2_pi",
+            "T1_min",
+            "T2_min",
+            "l2_min",
+            "contact_angle",
+            "contact_length",
+        ):
             out[key] = float(v[key])
         out["requested"] = int(bool(self.requested))
-        for key in ("volume", "l1_min", "l1_max", "l2_max", "energy", "residual", "eta1", "L",
-                    "L_spread", "lam1_jump", "sigma_n_max"):
+        for key in (
+            "volume",
+            "l1_min",
+            "l1_max",
+            "l2_max",
+            "energy",
+            "residual",
+            "eta1",
+            "L",
+            "L_spread",
+            "lam1_jump",
+            "sigma_n_max",
+        ):
             out[key] = float(v[key])
         return out
 
@@ -145,8 +171,7 @@ class _Meridian:
             out[2, contact] = 0.0
             out[3, contact] = self.region.eta_prime(tc)
         free = ~contact
-        seg = np.clip(np.searchsorted(self.starts, theta[free], side="right") - 1, 0,
-                      len(self.sols) - 1)
+        seg = np.clip(np.searchsorted(self.starts, theta[free], side="right") - 1, 0, len(self.sols) - 1)
         idx = np.flatnonzero(free)
         for j in np.unique(seg):
             sel = idx[seg == j]
@@ -167,8 +192,12 @@ def _refine(fun, grid, values, sign):
     i = int(np.argmin(sign * values))
     best, where = float(values[i]), float(grid[i])
     if 0 < i < len(grid) - 1:
-        res = minimize_scalar(lambda t: sign * fun(t), bounds=(grid[i - 1], grid[i + 1]),
-                              method="bounded", options={"xatol": _EXTREME_XTOL})
+        res = minimize_scalar(
+            lambda t: sign * fun(t),
+            bounds=(grid[i - 1], grid[i + 1]),
+            method="bounded",
+            options={"xatol": _EXTREME_XTOL},
+        )
         value = sign * float(res.fun)
         if sign * value < sign * best:
             best, where = value, float(res.x)
@@ -240,16 +269,30 @@ def build_state(problem, Z, n_output: int) -> ShootingState:
             yy = meridian(t)
             l1, l2, t1, t2 = _kinematics(t, yy, r, C2)
             return float({"lam1": l1, "lam2": l2, "T1": t1, "T2": t2, "eta": yy[1]}[name][0])
+
         return f
 
     where = {}
-    for key, name, arr, sign in (("eta_max", "eta", y[1], -1), ("T1_min", "T1", T1, 1),
-                                 ("T2_min", "T2", T2, 1), ("l2_min", "lam2", lam2, 1),
-                                 ("l1_min", "lam1", lam1, 1), ("l1_max", "lam1", lam1, -1),
-                                 ("l2_max", "lam2", lam2, -1)):
+    for key, name, arr, sign in (
+        ("eta_max", "eta", y[1], -1),
+        ("T1_min", "T1", T1, 1),
+        ("T2_min", "T2", T2, 1),
+        ("l2_min", "lam2", lam2, 1),
+        ("l1_min", "lam1", lam1, 1),
+        ("l1_max", "lam1", lam1, -1),
+        ("l2_max", "lam2", lam2, -1),
+    ):
         values[key], where[key] = _refine(quantity(name), theta, arr, sign)
-    values.update(l1_0=lam1[0], l2_0=lam2[0], l1_pi=lam1[-1], l2_pi=lam2[-1],
-                  T1_0=T1[0], T2_0=T2[0], T1_pi=T1[-1], T2_pi=T2[-1])
+    values.update(
+        l1_0=lam1[0],
+        l2_0=lam2[0],
+        l1_pi=lam1[-1],
+        l2_pi=lam2[-1],
+        T1_0=T1[0],
+        T2_0=T2[0],
+        T1_pi=T1[-1],
+        T2_pi=T2[-1],
+    )
     if rigid:
         C = float(Z[3])
         length = 2.0 * abs(region.rise())
@@ -258,15 +301,34 @@ def build_state(problem, Z, n_output: int) -> ShootingState:
         jump = lam1_minus - lam1_plus
     else:
         C, length, jump = _compliant_contact(traj, rim)
-    values.update(contact_angle=C, contact_length=length, lam1_jump=jump,
-                  volume=2.0 * math.pi * vol_half, energy=energy_half,
-                  residual=float(np.linalg.norm(R)), L=L[0],
-                  L_spread=float(np.ptp(L[free_pts])), sigma_n_max=float(sigma_n.max()))
-    arrays = {"theta": theta, "rho": y[0], "eta": y[1], "lam1": lam1, "lam2": lam2,
-              "T1": T1, "T2": T2, "sigma_n": sigma_n, "drho": y[2], "deta": y[3], "L": L}
+    values.update(
+        contact_angle=C,
+        contact_length=length,
+        lam1_jump=jump,
+        volume=2.0 * math.pi * vol_half,
+        energy=energy_half,
+        residual=float(np.linalg.norm(R)),
+        L=L[0],
+        L_spread=float(np.ptp(L[free_pts])),
+        sigma_n_max=float(sigma_n.max()),
+    )
+    arrays = {
+        "theta": theta,
+        "rho": y[0],
+        "eta": y[1],
+        "lam1": lam1,
+        "lam2": lam2,
+        "T1": T1,
+        "T2": T2,
+        "sigma_n": sigma_n,
+        "drho": y[2],
+        "deta": y[3],
+        "L": L,
+    }
     values = {key: float(v) for key, v in values.items()}
-    return ShootingState(P=P, Z=Z.copy(), residual=values["residual"], values=values,
-                         arrays=arrays, where=where)
+    return ShootingState(
+        P=P, Z=Z.copy(), residual=values["residual"], values=values, arrays=arrays, where=where
+    )
 
 
 def _quadratures(segments, model, P):
@@ -319,14 +381,53 @@ def undeformed_state(problem, n_output: int) -> ShootingState:
     theta = _grid(n_output)
     rho0 = 1.0 + r * np.cos(theta)
     ones, zeros = np.ones_like(theta), np.zeros_like(theta)
-    arrays = {"theta": theta, "rho": rho0, "eta": r * np.sin(theta), "lam1": ones,
-              "lam2": ones.copy(), "T1": zeros, "T2": zeros.copy(), "sigma_n": zeros.copy(),
-              "drho": -r * np.sin(theta), "deta": r * np.cos(theta), "L": zeros.copy()}
-    values = dict(rho0=1.0 + r, eta1=r, rho_pi=1.0 - r, eta_max=r, l1_0=1.0, l2_0=1.0,
-                  l1_pi=1.0, l2_pi=1.0, T1_0=0.0, T2_0=0.0, T1_pi=0.0, T2_pi=0.0, T1_min=0.0,
-                  T2_min=0.0, l2_min=1.0, l1_min=1.0, l1_max=1.0, l2_max=1.0,
-                  contact_angle=0.0, contact_length=0.0, lam1_jump=0.0,
-                  volume=2.0 * math.pi**2 * r**2, energy=0.0, residual=0.0, L=0.0,
-                  L_spread=0.0, sigma_n_max=0.0)
-    return ShootingState(P=0.0, Z=problem.undeformed, residual=0.0, values=values,
-                         arrays=arrays, where={"eta_max": math.pi / 2})
+    arrays = {
+        "theta": theta,
+        "rho": rho0,
+        "eta": r * np.sin(theta),
+        "lam1": ones,
+        "lam2": ones.copy(),
+        "T1": zeros,
+        "T2": zeros.copy(),
+        "sigma_n": zeros.copy(),
+        "drho": -r * np.sin(theta),
+        "deta": r * np.cos(theta),
+        "L": zeros.copy(),
+    }
+    values = dict(
+        rho0=1.0 + r,
+        eta1=r,
+        rho_pi=1.0 - r,
+        eta_max=r,
+        l1_0=1.0,
+        l2_0=1.0,
+        l1_pi=1.0,
+        l2_pi=1.0,
+        T1_0=0.0,
+        T2_0=0.0,
+        T1_pi=0.0,
+        T2_pi=0.0,
+        T1_min=0.0,
+        T2_min=0.0,
+        l2_min=1.0,
+        l1_min=1.0,
+        l1_max=1.0,
+        l2_max=1.0,
+        contact_angle=0.0,
+        contact_length=0.0,
+        lam1_jump=0.0,
+        volume=2.0 * math.pi**2 * r**2,
+        energy=0.0,
+        residual=0.0,
+        L=0.0,
+        L_spread=0.0,
+        sigma_n_max=0.0,
+    )
+    return ShootingState(
+        P=0.0,
+        Z=problem.undeformed,
+        residual=0.0,
+        values=values,
+        arrays=arrays,
+        where={"eta_max": math.pi / 2},
+    )

@@ -169,7 +169,7 @@ def test_annotate_fe_state(order):
     fields = fe_like_fields(qp, order)
     check = annotate(fields, C2=0.3, order=order)
     assert check.on_quadrature
-    np.testing.assert_array_equal(check.code, np.ravel(qp))
+    np.testing.assert_array_equal(check.points.code, np.ravel(qp))
     # element summary = OR of the qp codes: taut only if all taut, both directions -> slack
     np.testing.assert_array_equal(check.element_code, [0, 1, 1, 2, 3, 3, 0])
     m = np.minimum(*margins(fields["lam1_q"], fields["lam2_q"])).reshape(-1, 3).min(axis=1)
@@ -189,15 +189,29 @@ def test_annotate_fe_state(order):
     np.testing.assert_array_equal(out["wrinkle"], 0)  # nodes at (2, 1): taut
 
 
+def test_state_minimum_includes_the_nodes():
+    # all quadrature points taut; the node at the inner equator just past T2 = 0 (as an FE
+    # state right at the onset, whose extremes T1_min, T2_min include the nodes)
+    fields = fe_like_fields([[0, 0, 0]] * 4, order=2)
+    fields["lam1"][-1] = 9.0
+    fields["lam2"][-1] = 9.0**-0.5 * np.exp(-1e-3)  # m2 = -1e-3 exactly (up to round-off)
+    check = annotate(fields, C2=0.3, order=2)
+    assert check.n_wrinkled == 0 and check.n_slack == 0  # counts: quadrature points
+    row = check.row()
+    assert row["wrinkle_margin_min"] == pytest.approx(-1e-3, rel=1e-10)  # log round-off
+    assert row["wrinkle_theta"] == np.pi and row["wrinkle_l1"] == 9.0
+    assert check.fields()["wrinkle"][-1] == WRINKLED_MERIDIONAL
+
+
 def test_annotate_meridian_state_and_unknown_layout():
     theta = np.linspace(0, np.pi, 9)
     lam1 = np.array([2.0, 2.0, 2.0, 4.0, 4.0, 0.4, 0.8, 2.0, 2.0])
     lam2 = np.array([1.0, 1.0, 1.0, 0.4, 0.4, 4.0, 0.8, 1.0, 1.0])
     check = annotate({"theta": theta, "lam1": lam1, "lam2": lam2}, C2=0.0)
     assert not check.on_quadrature and check.element_code is None
-    np.testing.assert_array_equal(check.code, [0, 0, 0, 1, 1, 2, 3, 0, 0])
+    np.testing.assert_array_equal(check.points.code, [0, 0, 0, 1, 1, 2, 3, 0, 0])
     assert set(check.fields()) == {"wrinkle", "wrinkle_margin"}
-    assert check.theta_min == theta[6]
+    assert check.theta_min == theta[6] and check.margin_min == pytest.approx(1.5 * np.log(0.8))
     # qp fields but a node count that does not fit the order: no element summary
     fields = fe_like_fields([[0, 0, 0], [1, 0, 0]], order=2)
     check = annotate(fields, C2=0.3, order=3)
@@ -248,11 +262,13 @@ class SyntheticState:
     def row(self):
         f = self.fields()
         T1, T2 = (f["T1_q"], f["T2_q"]) if self.fe else (f["T1"], f["T2"])
+        # row extremes as the FE solver takes them: over the quadrature points and the nodes
+        T1_min, T2_min = min(T1.min(), f["T1"].min()), min(T2.min(), f["T2"].min())
         row = {"step": self.step, "P": self.P, "rho0": f["rho"][0], "rho_pi": f["rho"][-1],
                "eta_max": f["eta"].max(), "l1_0": f["lam1"][0], "l2_0": f["lam2"][0],
                "l1_pi": f["lam1"][-1], "l2_pi": f["lam2"][-1], "T1_0": f["T1"][0],
                "T2_0": f["T2"][0], "T1_pi": f["T1"][-1], "T2_pi": f["T2"][-1],
-               "T1_min": T1.min(), "T2_min": T2.min(), "l2_min": f["lam2"].min(),
+               "T1_min": T1_min, "T2_min": T2_min, "l2_min": f["lam2"].min(),
                "contact_angle": 0.0, "contact_length": 0.0, "requested": self.requested}
         # the counts as a solver would compute them from its own resultants
         row["_n_wrinkled"] = int(np.sum((T1 > 0) != (T2 > 0)))
