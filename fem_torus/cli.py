@@ -51,6 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=helptext)
         _add_scene_args(p)
         p.add_argument("--vtk", action="store_true", help="also write VTK files (output.vtk)")
+        p.add_argument("--resume", action="store_true",
+                       help="continue a stopped or killed path in --out from its last state")
         p.set_defaults(func=cmd_path, solver=name)
 
     p = sub.add_parser("compare", help="FE and shooting on the same scene, side by side")
@@ -136,15 +138,42 @@ def _load(args):
     return scene
 
 
-def trace(scene, solver: str, out_dir: Path, progress: bool = True):
-    """Trace one path with ``solver`` ("solve" = FE, "shoot" = shooting) and write its files."""
-    from .output import PathWriter
+def _check_resumable(scene, out_dir: Path) -> None:
+    """A resume must continue the same problem: only the [path] table may differ."""
+    from .scene import load_scene, scene_to_dict
 
-    with PathWriter(out_dir, scene, save=scene.output.states) as writer:
-        if solver == "solve":
-            from .fe import trace_path
-        else:
-            from shooting_ref import trace_path
+    saved_file = Path(out_dir) / "scene.toml"
+    if not saved_file.exists():
+        raise InputError(f"--resume: no scene.toml in {out_dir} (nothing to resume)")
+    saved = scene_to_dict(load_scene(saved_file))
+    given = scene_to_dict(scene)
+    for table in sorted(set(saved) | set(given)):
+        if table not in ("path", "name") and saved.get(table) != given.get(table):
+            raise InputError(f"--resume: [{table}] differs from {saved_file}; only [path] may change")
+
+
+def trace(scene, solver: str, out_dir: Path, progress: bool = True, resume: bool = False):
+    """Trace one path with ``solver`` ("solve" = FE, "shoot" = shooting) and write its files.
+
+    With ``resume`` the path continues from the checkpoint in ``out_dir``.
+    """
+    import inspect
+
+    from .output import PathWriter, read_checkpoint
+
+    name = "fe" if solver == "solve" else "shooting"
+    if solver == "solve":
+        from .fe import trace_path
+    else:
+        from shooting_ref import trace_path
+    extra = {}
+    if resume:
+        if "resume" not in inspect.signature(trace_path).parameters:
+            raise InputError(f"--resume: the {name} solver cannot resume a path")
+        _check_resumable(scene, out_dir)
+        extra["resume"] = read_checkpoint(out_dir, name)
+    with PathWriter(out_dir, scene, save=scene.output.states, solver=name,
+                    resume=resume) as writer:
         on_state = writer.add_state
         if progress and sys.stderr.isatty():  # a line per step on a terminal, quiet in pipes
 
@@ -154,20 +183,25 @@ def trace(scene, solver: str, out_dir: Path, progress: bool = True):
                 print(f"\r  {solver}: step {row['step']:4d}  P = {row['P']:.6f}  "
                       f"rho0 = {row['rho0']:.6f}", end="", file=sys.stderr, flush=True)
 
-        result = trace_path(scene, on_state=on_state, on_event=writer.add_event)
+        result = trace_path(scene, on_state=on_state, on_event=writer.add_event, **extra)
         if progress and sys.stderr.isatty():
             print(file=sys.stderr)
     if scene.output.vtk:
-        from .export import write_path_vtk
+        if resume:  # the earlier states are on disk only
+            from .export import export_folder_vtk
 
-        write_path_vtk(result, scene, out_dir)
+            export_folder_vtk(out_dir)
+        else:
+            from .export import write_path_vtk
+
+            write_path_vtk(result, scene, out_dir)
     return result
 
 
 def cmd_path(args) -> int:
     scene = _load(args)
     out = args.out or Path(scene.name)
-    result = trace(scene, args.solver, out)
+    result = trace(scene, args.solver, out, resume=args.resume)
     n = len(result.states)
     last = result.states[-1] if n else None
     where = f"; last P = {last.P:.6g}" if last is not None else ""

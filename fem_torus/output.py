@@ -16,7 +16,10 @@ solver has to: the ``path.csv`` columns ``n_wrinkled, n_slack, wrinkle_margin_mi
 for FE states with quadrature-point stretches).
 
 Each row is flushed as soon as it is written, so a run that is killed leaves a valid CSV with
-every state it had converged; ``states.npz`` is replaced atomically.
+every state it had converged; ``states.npz`` is replaced atomically. A state that can restart
+its solver (a ``checkpoint()`` method returning a dict of arrays) is also kept, the latest one,
+in ``checkpoint.npz``; ``PathWriter(..., resume=True)`` reopens a folder at that state so that
+a stopped or killed path can be continued (``fem-torus solve SCENE --resume``).
 """
 
 from __future__ import annotations
@@ -34,7 +37,10 @@ from .wrinkling import annotate
 
 log = logging.getLogger(__name__)
 
-__all__ = ["PATH_COLUMNS", "EVENT_COLUMNS", "FIELD_NAMES", "PathWriter", "prepare_out_dir"]
+__all__ = ["PATH_COLUMNS", "EVENT_COLUMNS", "FIELD_NAMES", "PathWriter", "prepare_out_dir",
+           "read_checkpoint"]
+
+CHECKPOINT = "checkpoint.npz"
 
 PATH_COLUMNS = [
     "step", "P", "rho0", "rho_pi", "eta_max",
@@ -90,26 +96,66 @@ class PathWriter:
         The resolved scene; written as ``scene.toml``.
     save : {"requested", "all"}
         Which states go into ``states.npz``.
+    solver : str
+        Name of the solver, kept in the checkpoint (a resume must use the same one).
+    resume : bool
+        Reopen an existing folder at its checkpoint: rows and saved states after the checkpoint's
+        step and ``stopped`` events are dropped, everything else is kept and appended to.
     """
 
-    def __init__(self, out_dir, scene, save: str = "requested"):
+    def __init__(self, out_dir, scene, save: str = "requested", solver: str = "",
+                 resume: bool = False):
         from .scene import scene_to_toml
 
         self.out = prepare_out_dir(out_dir)
         (self.out / "scene.toml").write_text(scene_to_toml(scene), encoding="utf-8")
         self.save = save
+        self.solver = solver
         # the tension-field check (wrinkling.py) runs on every state, whichever solver made it
         self._C2 = scene.material.C2
         self._fe_order = scene.fe.order
         self._columns: list[str] | None = None
-        self._path_file = open(self.out / "path.csv", "w", newline="", encoding="utf-8")
-        self._events_file = open(self.out / "events.csv", "w", newline="", encoding="utf-8")
-        self._events = csv.writer(self._events_file, lineterminator="\n")
-        self._events.writerow(EVENT_COLUMNS)
-        self._events_file.flush()
         self._saved: list[dict] = []
         self._saved_steps: list[int] = []
         self._saved_P: list[float] = []
+        kept_rows, kept_events = [], []
+        if resume:
+            step = int(read_checkpoint(self.out, solver)["_step"])
+            kept_rows, kept_events = self._reload(step)
+        self._path_file = open(self.out / "path.csv", "w", newline="", encoding="utf-8")
+        if kept_rows:
+            self._columns = kept_rows[0]
+            self._path_file.write("\n".join(",".join(r) for r in kept_rows) + "\n")
+            self._path_file.flush()
+        self._events_file = open(self.out / "events.csv", "w", newline="", encoding="utf-8")
+        self._events = csv.writer(self._events_file, lineterminator="\n")
+        self._events.writerow(EVENT_COLUMNS)
+        self._events.writerows(kept_events)
+        self._events_file.flush()
+
+    def _reload(self, step: int) -> tuple[list[list[str]], list[list[str]]]:
+        """Read back what a previous run wrote, up to and including ``step``."""
+        with open(self.out / "path.csv", newline="", encoding="utf-8") as fh:
+            rows = list(csv.reader(fh))
+        kept = rows[:1] + [r for r in rows[1:] if len(r) == len(rows[0]) and int(r[0]) <= step]
+        with open(self.out / "events.csv", newline="", encoding="utf-8") as fh:
+            events = [e for e in list(csv.reader(fh))[1:] if e and e[0] != "stopped"]
+        states = self.out / "states.npz"
+        if states.exists():
+            with np.load(states) as data:
+                arrays = {k: data[k] for k in data.files}
+            for i, s in enumerate(arrays.get("step", [])):
+                if s > step:
+                    continue
+                fields = {}
+                for name, a in arrays.items():
+                    if name in ("step", "P"):
+                        continue
+                    fields[name] = a if (name == "theta" and a.ndim == 1) else a[i]
+                self._saved.append(fields)
+                self._saved_steps.append(int(s))
+                self._saved_P.append(float(arrays["P"][i]))
+        return (kept if len(kept) > 1 else []), events
 
     # -- states -------------------------------------------------------------------------------
     def add_state(self, state) -> None:
@@ -131,6 +177,16 @@ class PathWriter:
             self._saved_steps.append(int(state.step))
             self._saved_P.append(float(state.P))
             self._write_states()
+        if hasattr(state, "checkpoint"):
+            self._write_checkpoint(state)
+
+    def _write_checkpoint(self, state) -> None:
+        data = {k: np.asarray(v) for k, v in state.checkpoint().items()}
+        data["_step"] = np.asarray(int(state.step))
+        data["_solver"] = np.asarray(self.solver)
+        tmp = self.out / "checkpoint.tmp.npz"
+        np.savez(tmp, **data)
+        os.replace(tmp, self.out / CHECKPOINT)
 
     def add_event(self, event: dict) -> None:
         """Append one event (a dict with :data:`EVENT_COLUMNS`) to ``events.csv``."""
@@ -173,3 +229,24 @@ class PathWriter:
     def __exit__(self, *exc):
         self.close()
         return False
+
+
+def read_checkpoint(out_dir: str | Path, solver: str = "") -> dict:
+    """The latest checkpoint in ``out_dir`` as a dict of arrays (``_step``, ``_solver`` added).
+
+    Raises
+    ------
+    InputError
+        If there is none, it is unreadable, or it was written by another solver.
+    """
+    path = Path(out_dir) / CHECKPOINT
+    if not path.exists():
+        raise InputError(f"--resume: no {CHECKPOINT} in {out_dir} (nothing to resume)")
+    try:
+        with np.load(path) as data:
+            ckpt = {k: data[k] for k in data.files}
+    except (OSError, ValueError) as exc:
+        raise InputError(f"--resume: {path} is unreadable ({exc})") from None
+    if solver and str(ckpt.get("_solver", "")) != solver:
+        raise InputError(f"--resume: {path} was written by '{ckpt.get('_solver')}', not '{solver}'")
+    return ckpt

@@ -611,8 +611,7 @@ def fig6_cross_sections(runs: list[Run]):
     _rim_patch(ax, ref, 1.1 * height)
     ax.axvline(0.0, color="k", lw=0.6)
     ax.set_aspect("equal")
-    x_lo = 0.0 if ref.rim is not None else max(0.0, (1 - r) * 0.5)
-    ax.set_xlim(x_lo, 1.05 * rho_max)
+    ax.set_xlim(0.0, 1.05 * rho_max)  # from the axis of revolution
     ax.set_ylim(-1.1 * height, 1.1 * height)
     ax.set_xlabel(r"distance from the axis $\rho$ (per $R$)")
     ax.set_ylabel(r"height $\eta$ (per $R$)")
