@@ -154,3 +154,33 @@ def test_cli_plot(folders, tmp_path, capsys):
     assert main(["plot", str(folders["free"]), "--format", "gif"]) == 2
     with pytest.raises(InputError, match="path.csv"):
         plot_folder(tmp_path / "figs")
+
+
+@pytest.fixture(scope="module")
+def real_folders(tmp_path_factory):
+    """A real FE path on the compliant rim (every state saved) and a real compare folder."""
+    base = tmp_path_factory.mktemp("real")
+    assert main(["solve", "paper-compliant-k20-C0.3", "--out", str(base / "rim"),
+                 "--set", 'output.states="all"']) == 0
+    assert main(["compare", "paper-free-C0.3", "--out", str(base / "compare")]) == 0
+    return {"rim": base / "rim", "compare": base / "compare"}
+
+
+@pytest.mark.parametrize("kind,expected", [("rim", ALL), ("compare", NO_RIM)])
+def test_real_folders(real_folders, tmp_path, kind, expected):
+    written = plot_folder(real_folders[kind], tmp_path)
+    assert [p.name for p in written] == [f"{stem}.png" for stem in expected]
+    for path in written:
+        assert_real_png(path)
+
+
+def test_real_onset_marked_where_the_solver_put_it(real_folders):
+    (run,) = load_runs(real_folders["rim"])
+    (onset,) = run.events_of("wrinkling_onset")
+    ax = make_figures([run])["fig4_stretch_domain"].axes[0]
+    (star,) = [ln for ln in ax.get_lines() if ln.get_marker() == "*"]
+    row = run.path_row(int(run.path["step"][np.argmin(np.abs(run.path["P"] - onset["P"]))]))
+    assert row["P"] == pytest.approx(onset["P"], rel=1e-12)  # the onset is a path state
+    assert (star.get_xdata()[0], star.get_ydata()[0]) == (row["wrinkle_l1"], row["wrinkle_l2"])
+    # at the inner equator, T2 = 0 <=> lam2 = lam1^(-1/2) (to the solver's tolerance)
+    assert row["wrinkle_l2"] == pytest.approx(row["wrinkle_l1"] ** -0.5, rel=1e-8)

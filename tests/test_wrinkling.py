@@ -319,3 +319,128 @@ def test_path_writer_adds_counts_and_fields(tmp_path, fe):
             assert npz["wrinkle_e"][-1, -1] == WRINKLED_MERIDIONAL
         else:
             assert "wrinkle_q" not in npz.files
+
+
+# --------------------------------------------------------------------------------------------
+# the real solvers: onset agreement and the paper's findings (formulation.md, last section)
+# --------------------------------------------------------------------------------------------
+
+COMPLIANT = ["paper-compliant-k20-C0.3", "paper-compliant-k20-C0.5"]
+
+
+def onsets(result):
+    return [e for e in result.events if e["kind"] == "wrinkling_onset"]
+
+
+def solve(tmp_path, scene, *sets):
+    """``fem-torus solve`` (FE, P2, 128 elements) into ``tmp_path``: path rows and events."""
+    from fem_torus.cli import main
+
+    args = ["solve", scene, "--out", str(tmp_path)]
+    for item in sets:
+        args += ["--set", item]
+    assert main(args) == 0
+    return read_csv(tmp_path / "path.csv"), read_csv(tmp_path / "events.csv")
+
+
+@pytest.mark.parametrize("name", COMPLIANT)
+def test_onset_fe_and_shooting_agree(name):
+    import shooting_ref
+    from fem_torus import fe
+
+    scene = load_scene(name, ["path.stop_at_wrinkling=true", "path.P_max=9.0",
+                              "path.rho0_max=10.0"])
+    ref = shooting_ref.trace_path(scene)
+    res = fe.trace_path(scene)
+    assert ref.completed and res.completed
+    (e_ref,), (e_fe,) = onsets(ref), onsets(res)
+    # issue 6: the onset pressure to 1e-5 relative (both locate it to solver tolerance; the FE
+    # discretisation error of P2/128 elements is ~1e-7 here)
+    assert abs(e_fe["P"] - e_ref["P"]) <= 1e-5 * e_ref["P"]
+    # ... and its place to a mesh size (the FE locates the minimum between its points)
+    h = np.pi / scene.fe.elements
+    assert abs(e_fe["theta"] - e_ref["theta"]) <= h
+    # the onset is the last state (stop_at_wrinkling); there the check finds a resultant at
+    # zero to solver tolerance (|T2| <= ~1e-10 -> margin ~1e-11), and the state before taut
+    for result in (ref, res):
+        at = annotate(result.states[-1].fields(), scene.material.C2, order=scene.fe.order)
+        assert abs(at.margin_min) < 1e-8
+        assert abs(at.theta_min - e_ref["theta"]) <= h
+        before = annotate(result.states[-2].fields(), scene.material.C2, order=scene.fe.order)
+        assert before.margin_min > 0 and before.n_wrinkled == 0 and before.n_slack == 0
+    # the stretches there agree as the rim states of issue 5 do (1e-4 relative)
+    row_ref, row_fe = ref.states[-1].row(), res.states[-1].row()
+    for key in ("l1_pi", "l2_pi", "rho0"):
+        assert row_fe[key] == pytest.approx(row_ref[key], rel=1e-4)
+
+
+def test_compliant_rim_wrinkles_at_inner_equator_later_for_larger_C2(tmp_path):
+    P_onset = {}
+    for name in COMPLIANT:
+        rows, events = solve(tmp_path / name, name, "path.stop_at_wrinkling=true",
+                             "path.P_max=9.0", "path.rho0_max=10.0")
+        (onset,) = [e for e in events if e["kind"] == "wrinkling_onset"]
+        P_onset[name] = float(onset["P"])
+        # at the inner equator (within a mesh size)
+        assert abs(float(onset["theta"]) - np.pi) <= np.pi / 128
+        # path.csv: taut (no wrinkled or slack point) from the first step to just before it
+        for row in rows[1:-1]:
+            assert int(row["n_wrinkled"]) == 0 and int(row["n_slack"]) == 0
+            assert float(row["wrinkle_margin_min"]) > 0
+        last = rows[-1]
+        assert float(last["P"]) == pytest.approx(P_onset[name], rel=1e-12)  # same state
+        assert abs(float(last["wrinkle_margin_min"])) < 1e-8
+        assert abs(float(last["wrinkle_theta"]) - np.pi) <= np.pi / 128
+    # later for C2 = 0.5 than for 0.3 (measured: 6.552 vs 5.190, FE and shooting alike)
+    assert P_onset[COMPLIANT[1]] > 1.2 * P_onset[COMPLIANT[0]]
+
+
+def test_past_the_onset_the_inner_equator_wrinkles_meridionally(tmp_path):
+    rows, events = solve(tmp_path, COMPLIANT[0], "path.stop_at_wrinkling=false",
+                         "path.rho0_max=5.0", 'output.states="all"')
+    (onset,) = [e for e in events if e["kind"] == "wrinkling_onset"]
+    after = [r for r in rows if float(r["P"]) > float(onset["P"]) * (1 + 1e-9)]
+    assert len(after) >= 2
+    counts = [int(r["n_wrinkled"]) for r in after]
+    assert counts[0] > 0 and counts == sorted(counts)  # the wrinkled zone grows
+    assert all(int(r["n_slack"]) == 0 for r in after)  # T1 stays positive: not slack
+    with np.load(tmp_path / "states.npz") as npz:
+        code_q, theta_q = npz["wrinkle_q"][-1], npz["theta_q"][-1]
+        T1_q, T2_q = npz["T1_q"][-1], npz["T2_q"][-1]
+    wrinkled = code_q != TAUT
+    assert np.all(code_q[wrinkled] == WRINKLED_MERIDIONAL)  # circumferential stress lost
+    assert theta_q[wrinkled].min() > 0.9 * np.pi  # a zone around the inner equator
+    # the codes are the signs of the solver's own resultants at the quadrature points
+    np.testing.assert_array_equal(wrinkled, T2_q <= 0)
+    assert np.all(T1_q > 0)
+
+
+@pytest.mark.parametrize("C2,P_compliant", [(0.3, 5.19), (0.5, 6.55)])
+def test_rigid_rim_does_not_wrinkle(tmp_path, C2, P_compliant):
+    # over the pressures at which the compliant rim (k = 20) reaches its onset, and beyond
+    P_max = 1.05 * P_compliant
+    rows, events = solve(tmp_path, f"paper-rigid-C{C2}", f"path.P_max={P_max}",
+                         "path.rho0_max=10.0")
+    assert float(rows[-1]["P"]) == pytest.approx(P_max, rel=1e-12)
+    assert not [e for e in events if e["kind"] == "wrinkling_onset"]
+    for row in rows[1:]:
+        assert int(row["n_wrinkled"]) == 0 and int(row["n_slack"]) == 0
+        assert float(row["wrinkle_margin_min"]) > 0 and float(row["T2_min"]) > 0
+    # the paper: the least circumferential stretch lies in the free region near the junction
+    # (theta = pi - K with K > C), not on the rim
+    last = rows[-1]
+    junction = np.pi - float(last["contact_angle"])
+    assert junction - 0.5 < float(last["wrinkle_theta"]) < junction
+
+
+def test_stiffer_compliant_rim_delays_wrinkling(tmp_path):
+    P_onset = []
+    for k in (20.0, 50.0, 100.0):
+        _, events = solve(tmp_path / f"k{k:g}", COMPLIANT[0], f"rim.k={k}", "path.P_max=9.0",
+                          "path.rho0_max=10.0", "path.stop_at_wrinkling=true")
+        (onset,) = [e for e in events if e["kind"] == "wrinkling_onset"]
+        P_onset.append(float(onset["P"]))
+    # measured 5.190, 5.353, 5.566: each step in k delays the onset by well over the FE
+    # error of the onset pressure (~1e-7 relative)
+    assert P_onset[0] < P_onset[1] < P_onset[2]
+    assert P_onset[2] - P_onset[0] > 0.3

@@ -58,6 +58,7 @@ class PathSystem:
         self._rk = 0.0 if problem.k is None else problem.k
         self._last_x = None
         self._last_R = None
+        self._ones = np.ones(n)
         self.newton_iterations = 0  # all Newton steps of all solves (for the benchmark)
 
     # -- constraints --------------------------------------------------------------------------
@@ -112,9 +113,10 @@ class PathSystem:
             R_P[act] = 0.0
         F[n] = self.c @ x - self.value
         sp = self.problem.space
-        # row scale: size of the terms that cancel in R (|K| |u|) plus a pressure-sized floor;
-        # it makes the residual test independent of the mesh (roundoff in R grows like 1/h^2)
-        scale = band_matvec(np.abs(band), sp.kl, sp.ku, np.abs(u))
+        # row scale: sum_j |K_ij| max|u| (the size of the terms that cancel in R, whose
+        # roundoff grows like 1/h^2: derivatives of nodal values) plus a pressure-sized floor,
+        # so that one tolerance fits every mesh and order (a backward-error residual)
+        scale = band_matvec(np.abs(band), sp.kl, sp.ku, self._ones) * float(np.max(np.abs(u)))
         scale += sp.mass * self.residual_scale(P)
         J = BorderedBand(band, sp.kl, sp.ku, R_P, self.c[:n], self.c[n])
         return F, _Jacobian(J, scale)
@@ -136,7 +138,7 @@ class PathSystem:
         return 1.0 + abs(P)
 
     def residual_norm(self, F, J) -> float:
-        """max_i |R_i| / (sum_j |K_ij| |u_j| + m_i (1 + |P|)) and the constraint residual."""
+        """max_i |R_i| / (sum_j |K_ij| max|u| + m_i (1 + |P|)) and the constraint residual."""
         n = self.n
         ru = float(np.max(np.abs(F[:n]) / J.scale))
         rc = abs(F[n]) / (1.0 + abs(self.value))

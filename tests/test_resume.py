@@ -1,0 +1,79 @@
+"""No lost work: a path killed with SIGKILL keeps every converged state; --resume finishes it."""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from fem_torus.cli import main
+
+SCENE = "paper-free-C0.3"
+# a shorter path than the bundled one keeps the test quick; the kill still lands mid-path
+SETS = ["--set", "path.rho0_max=3.0", "--set", "output.at_rho0=[2.5]"]
+
+
+def _rows(path):
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    return rows[0], rows[1:]
+
+
+def _numeric(rows, header):
+    cols = [i for i, c in enumerate(header) if c not in ("wrinkle_theta",)]
+    return np.array([[float(r[i]) for i in cols] for r in rows])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command", ["shoot", "solve"])
+def test_sigkill_keeps_states_and_resume_finishes(command, tmp_path):
+    full = tmp_path / "full"
+    assert main([command, SCENE, "--out", str(full), *SETS]) == 0
+    header, full_rows = _rows(full / "path.csv")
+    assert len(full_rows) >= 12  # long enough to be killed in the middle
+
+    killed = tmp_path / "killed"
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "fem_torus.cli", command, SCENE, "--out", str(killed), *SETS],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
+    )
+    target = len(full_rows) // 2
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        csv_file = killed / "path.csv"
+        if csv_file.exists() and csv_file.read_text().count("\n") > target:
+            break
+        time.sleep(0.005)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    assert proc.returncode == -signal.SIGKILL
+
+    # every row on disk is a complete converged state, identical to the uninterrupted run's
+    kh, kept = _rows(killed / "path.csv")
+    assert kh == header
+    assert 0 < len(kept) < len(full_rows), "the kill must land mid-path"
+    assert [int(r[0]) for r in kept] == list(range(len(kept)))
+    np.testing.assert_array_equal(_numeric(kept, header), _numeric(full_rows[: len(kept)], header))
+
+    # resume: the finished path equals the uninterrupted one (same algorithm from the same
+    # converged state; 1e-9 relative allows the restart's re-converged first step)
+    assert main([command, SCENE, "--out", str(killed), "--resume", *SETS]) == 0
+    rh, resumed = _rows(killed / "path.csv")
+    assert rh == header and len(resumed) == len(full_rows)
+    np.testing.assert_allclose(_numeric(resumed, header), _numeric(full_rows, header),
+                               rtol=1e-9, atol=1e-12)
+    with np.load(killed / "states.npz") as a, np.load(full / "states.npz") as b:
+        np.testing.assert_array_equal(a["step"], b["step"])
+        np.testing.assert_allclose(a["rho"], b["rho"], rtol=1e-9, atol=1e-12)
+
+
+def test_resume_without_checkpoint_is_bad_input(tmp_path, capsys):
+    assert main(["shoot", SCENE, "--out", str(tmp_path / "empty"), "--resume"]) == 2
+    assert "--resume" in capsys.readouterr().err
