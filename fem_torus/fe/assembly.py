@@ -93,10 +93,10 @@ class MeridianSpace:
         self.sbasis = sbasis
         na = sbasis.Nbfun
         self.na = na
-        self.phi = np.stack([sbasis.basis[a][0].value for a in range(na)], axis=-1)
+        self.phi = np.stack([np.asarray(sbasis.basis[a][0]) for a in range(na)], axis=-1)
         self.dphi = np.stack([sbasis.basis[a][0].grad[0] for a in range(na)], axis=-1)
         self.wq = np.asarray(sbasis.dx)
-        self.theta_q = sbasis.global_coordinates().value[0]
+        self.theta_q = np.asarray(sbasis.global_coordinates())[0]
         self.xg, self.wg = sbasis.X[0].copy(), sbasis.W.copy()
         self.n_elements = E = mesh.t.shape[1]
 

@@ -150,6 +150,9 @@ def _linear_constraint(system, target: Target):
         system.constrain_rho0(target.value)
 
 
+_LINEAR = ("at_P", "at_rho0", "end_P", "end_rho0")
+
+
 def _crossed(fa: float, fb: float) -> bool:
     return fa != 0.0 and (fb == 0.0 or (fa > 0.0) != (fb > 0.0))
 
@@ -270,6 +273,13 @@ def _segment_hits(system, targets, a, b, ds, values_a, values_b, opts):
         if tg.end and end is not None:
             continue  # a later end is never reached
         fa, fb = values_a[id(tg)], end_val[id(tg)]
+        if tg.kind in _LINEAR and abs(fb) <= 1e-12 * (1.0 + abs(tg.value)):
+            if tg.done or fa == 0.0:
+                continue
+            # the target is the segment's end point itself (e.g. at_P = P_max)
+            st_hi = hits[0][2] if end is not None else b.state
+            hits.append((hi, tg, st_hi))
+            continue
         if not crossing(tg, fa, fb):
             continue
         hit = _locate(system, tg, a, b, ds, hi, opts, fa, fb)

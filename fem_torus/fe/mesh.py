@@ -23,6 +23,8 @@ so that element lengths vary smoothly from (1 + g) h at theta = 0 to (1 - g) h a
 
 from __future__ import annotations
 
+import contextlib
+import io
 import logging
 import math
 from pathlib import Path
@@ -113,10 +115,15 @@ def read_mesh(path: str | Path) -> MeshLine:
     path = Path(path)
     if not path.is_file():
         raise MeshError(f"fe.mesh: no such mesh file or bundled mesh: {path}")
+    chatter = io.StringIO()
     try:
-        m = meshio.read(path)
-    except Exception as exc:  # meshio raises many kinds; all mean "cannot read this file"
-        raise MeshError(f"fe.mesh: cannot read {path} ({type(exc).__name__}: {exc})") from None
+        # meshio prints warnings and may even call sys.exit on a corrupt file: keep it quiet
+        with contextlib.redirect_stdout(chatter), contextlib.redirect_stderr(chatter):
+            m = meshio.read(path)
+    except (Exception, SystemExit) as exc:  # every failure means "cannot read this file"
+        said = " ".join(chatter.getvalue().split())
+        why = said or f"{type(exc).__name__}: {exc}"
+        raise MeshError(f"fe.mesh: cannot read {path} ({why})") from None
     src = f"fe.mesh {path.name}"
     pts = np.asarray(m.points, dtype=float)
     if pts.ndim != 2 or pts.shape[0] == 0:
