@@ -61,12 +61,16 @@ class Model:
 def accelerations(cos_t, sin_t, rho, drho, deta, P, r, C2, k):
     r"""Second derivatives ``(rho'', eta'')`` from the Euler-Lagrange equations.
 
-    Works on floats or on numpy arrays of one shape (``cos_t``/``sin_t`` scalars or arrays).
+    Works on floats or on numpy arrays of one shape, real or complex (every operation is
+    analytic, so a complex-step derivative through it is exact). ``k`` is the rim stiffness
+    *on the branch in use*: the caller passes ``k`` where the meridian is in contact
+    (``rho < 1 - r``) and 0 elsewhere, so that the right-hand side is smooth on each branch
+    and the switch between them is placed by the caller (an event or a shooting node).
 
     Notes
     -----
     With :math:`\rho_0 = 1 + r\cos\theta`, :math:`s = \sqrt{\rho'^2 + \eta'^2} = r\lambda_1`,
-    :math:`\lambda_2 = \rho/\rho_0`, the gap :math:`g = \langle 1 - r - \rho\rangle_+` and
+    :math:`\lambda_2 = \rho/\rho_0`, the gap :math:`g = 1 - r - \rho` (positive in contact) and
 
     .. math::
 
@@ -104,26 +108,24 @@ def accelerations(cos_t, sin_t, rho, drho, deta, P, r, C2, k):
     Fs = rho0 * W1  # F * s
     Rrho = r * W2 - P * rho * deta
     Frho = W12
-    if k:
+    if not (np.isscalar(k) and k == 0.0):
         gap = 1.0 - r - rho
-        if isinstance(gap, np.ndarray):
-            gap = np.maximum(gap, 0.0)
-        elif gap < 0.0:
-            gap = 0.0
         Fs = Fs + 0.5 * k * gap * gap * rho
         extra = 0.5 * k * (gap * gap - 2.0 * rho * gap)
         Rrho = Rrho + extra * s
         Frho = Frho + extra
     Reta = P * rho * drho
-    Rt = (Rrho * drho + Reta * deta) / s
-    Rn = (Reta * drho - Rrho * deta) / s
-    a_t = (Rt - (drho0 * (W1 - lam2 * W12) + Frho * drho)) / (rho0 * W11 / r)
-    a_n = Rn * s / Fs
+    a_t = (Rrho * drho + Reta * deta) / s - (drho0 * (W1 - lam2 * W12) + Frho * drho)
+    a_t = a_t * r / (rho0 * W11)
+    a_n = (Reta * drho - Rrho * deta) / Fs
     return (a_t * drho - a_n * deta) / s, (a_t * deta + a_n * drho) / s
 
 
 def first_integral(cos_t, rho, drho, deta, P, r, C2, k=0.0):
     r"""The first integral L of the eta-equation (constant along a solution).
+
+    ``k`` is the stiffness on the branch in use (see :func:`accelerations`); the gap is
+    clipped at 0 for real arguments, so a whole meridian may be passed with the rim's ``k``.
 
     Notes
     -----
@@ -134,10 +136,14 @@ def first_integral(cos_t, rho, drho, deta, P, r, C2, k=0.0):
             (1 + r\cos\theta) + \frac{k}{4} g^2 \rho \frac{\eta'}{s} - \frac{P\rho^2}{4}
     """
     rho0 = 1.0 + r * cos_t
-    s = np.hypot(drho, deta)
+    s = (drho * drho + deta * deta) ** 0.5
     W1 = derivatives(s / r, rho / rho0, C2)[0]
-    gap = np.maximum(1.0 - r - rho, 0.0) if k else 0.0
-    Fs = rho0 * W1 + 0.5 * k * gap * gap * rho
+    Fs = rho0 * W1
+    if not (np.isscalar(k) and k == 0.0):
+        gap = 1.0 - r - rho
+        if not np.iscomplexobj(gap):
+            gap = np.maximum(gap, 0.0)
+        Fs = Fs + 0.5 * k * gap * gap * rho
     return 0.5 * (Fs * deta / s - 0.5 * P * rho * rho)
 
 
@@ -170,6 +176,7 @@ class Trajectory:
 
 def _make_rhs(model: Model, P: list[float]):
     r, C2, k = model.r, model.C2, model.k
+    rim = model.rim_radius
     m = len(P)
 
     def fun(theta, y):
@@ -179,7 +186,8 @@ def _make_rhs(model: Model, P: list[float]):
         for j in range(m):
             i = 4 * j
             rho, drho, deta = v[i], v[i + 2], v[i + 3]
-            a, b = accelerations(c, sn, rho, drho, deta, P[j], r, C2, k)
+            kj = k if rho < rim else 0.0  # the branch; the switch itself is an event
+            a, b = accelerations(c, sn, rho, drho, deta, P[j], r, C2, kj)
             out[i], out[i + 1], out[i + 2], out[i + 3] = drho, deta, a, b
         return out
 

@@ -26,7 +26,7 @@ import math
 import numpy as np
 from numpy.polynomial import chebyshev, legendre
 
-from .material import energy, lam1_from_dW1
+from .material import derivatives, energy, lam1_from_dW1
 from .meridian import Model, accelerations, first_integral, integrate
 
 __all__ = ["Breakdown", "FreeProblem", "RigidProblem", "ContactRegion", "make_problem"]
@@ -144,6 +144,27 @@ class ContactRegion:
         """``eta(pi) - eta(theta_j)``: the quadrature of ``eta'`` over the region."""
         t, w = self._nodes()
         return float(w @ self.eta_prime(t))
+
+    def rise_gradient(self):
+        """Partial derivatives of :meth:`rise` with respect to ``L``, ``P`` and ``theta_j``.
+
+        Notes
+        -----
+        In contact :math:`W_1(\lambda_1, \lambda_2) = |A|`, :math:`A = (2L + P(1-r)^2/2)/\rho_0`,
+        :math:`\eta' = \mathrm{sign}(A)\, r\lambda_1`, so
+        :math:`\partial\eta'/\partial A = r / W_{11}`; the end ``theta_j`` moves the lower limit.
+        """
+        r, C2 = self.model.r, self.model.C2
+        t, w = self._nodes()
+        rho0 = 1.0 + r * np.cos(t)
+        lam2 = (1.0 - r) / rho0
+        deta = self.eta_prime(t)
+        W11 = derivatives(np.abs(deta) / r, lam2, C2)[2]
+        dA = r / (W11 * rho0)  # d eta' / d (rho0 A)
+        dL = float(w @ (2.0 * dA))
+        dP = float(w @ (0.5 * (1.0 - r) ** 2 * dA))
+        dth = -float(self.eta_prime(self.theta_j))
+        return dL, dP, dth
 
     def integrals(self):
         """``(energy, rho^2 eta')`` integrals over the region (see ``meridian``)."""

@@ -37,7 +37,8 @@ def _rhs(model: Model, P_of):
     r, C2, k = model.r, model.C2, model.k
 
     def f(theta, y, p):
-        a, b = accelerations(np.cos(theta), np.sin(theta), y[0], y[2], y[3], P_of(p), r, C2, k)
+        kk = np.where(y[0] < 1.0 - r, k, 0.0) if k else 0.0
+        a, b = accelerations(np.cos(theta), np.sin(theta), y[0], y[2], y[3], P_of(p), r, C2, kk)
         return np.vstack([y[2], y[3], a, b])
 
     return f

@@ -41,6 +41,7 @@ import time
 import numpy as np
 from skfem import CellBasis, ElementLineP1, ElementLineP2, ElementVector
 from skfem.element import ElementLinePp
+from skfem.quadrature import get_quadrature_line
 
 from . import contact, membrane, pressure
 
@@ -98,6 +99,15 @@ class MeridianSpace:
         self.wq = np.asarray(sbasis.dx)
         self.theta_q = np.asarray(sbasis.global_coordinates())[0]
         self.xg, self.wg = sbasis.X[0].copy(), sbasis.W.copy()
+        # a richer Gauss rule for the sub-intervals of elements cut at the rim junction: the
+        # rim integrand there is a degree-3p polynomial times s, integrated almost exactly, so
+        # that the split point's dependence on u does not show in the residual
+        xs, ws = get_quadrature_line(2 * (self.order + 3) - 1)
+        self.xs, self.ws = xs[0].copy(), ws.copy()
+        # closed Newton-Cotes weights on the p+1 equally spaced nodes of [0, 1]
+        # (trapezoid, Simpson, Simpson 3/8) for the nodal rim rule
+        self.nc_weights = {1: np.array([1.0, 1.0]) / 2.0, 2: np.array([1.0, 4.0, 1.0]) / 6.0,
+                           3: np.array([1.0, 3.0, 3.0, 1.0]) / 8.0}[self.order]
         self.n_elements = E = mesh.t.shape[1]
 
         # element geometry (vertices sorted along the meridian)
@@ -249,14 +259,17 @@ class MeridianSpace:
         rl, el = self.local(u)
         return ((V * rl[e]).sum(1), (V * el[e]).sum(1), (dV * rl[e]).sum(1), (dV * el[e]).sum(1))
 
-    def sub_quadrature(self, elems, breaks):
+    def sub_quadrature(self, elems, breaks, rich=False):
         """Gauss rules on the sub-intervals ``breaks`` (n, m+1) of the reference elements.
+
+        ``rich`` uses the (order + 3)-point rule instead of the element's own.
 
         Returns phi, dphi (n, m Q, a), weights and points (n, m Q) for the elements ``elems``.
         """
         a, b = breaks[:, :-1], breaks[:, 1:]  # (n, m)
-        xi = a[:, :, None] + (b - a)[:, :, None] * self.xg[None, None, :]  # (n, m, Q)
-        w = (b - a)[:, :, None] * self.wg[None, None, :] * self.h[elems, None, None]
+        xg, wg = (self.xs, self.ws) if rich else (self.xg, self.wg)
+        xi = a[:, :, None] + (b - a)[:, :, None] * xg[None, None, :]  # (n, m, Q)
+        w = (b - a)[:, :, None] * wg[None, None, :] * self.h[elems, None, None]
         n = elems.size
         xi = xi.reshape(n, -1)
         w = w.reshape(n, -1)
@@ -292,9 +305,13 @@ class Problem:
         by the path driver with :class:`fem_torus.fe.contact.RigidActiveSet`).
     """
 
-    def __init__(self, space: MeridianSpace, r: float, C2: float, k: float | None = None):
+    def __init__(self, space: MeridianSpace, r: float, C2: float, k: float | None = None,
+                 rim_rule: str = "split"):
         self.space = space
         self.r, self.C2, self.k = float(r), float(C2), (None if k is None else float(k))
+        if rim_rule not in ("split", "nodal"):
+            raise ValueError(f"rim_rule must be 'split' or 'nodal' (got {rim_rule!r})")
+        self.rim_rule = rim_rule
         self.A_q = 1.0 + self.r * np.cos(space.theta_q)
         self.bound = 1.0 - self.r
         self.n = space.n
@@ -314,22 +331,36 @@ class Problem:
         return [a + b for a, b in zip(out, pr, strict=True)]
 
     def _rim_parts(self, u, y):
-        """Quadrature sets for the rim term: plain elements and elements cut at the junction."""
+        """Quadrature sets for the rim term: plain elements and elements cut at the junction.
+
+        Candidates are the elements with rho < 1 - r at a node or a quadrature point; those
+        whose polynomial rho_h - (1 - r) has real roots inside are split at every root. Roots
+        enter and leave through the element ends or appear as double roots, so the split
+        rule, and with it the residual, changes continuously with u.
+        """
         sp = self.space
-        rl, _ = sp.local(u)
+        rl, el = sp.local(u)
         vals = rl @ sp.out_vals.T  # rho at the p+1 output points of each element
-        below = vals < self.bound
-        cut = below.any(1) & ~below.all(1)
-        touching = (y[0] < self.bound).any(1) | below.any(1)
-        plain = np.flatnonzero(touching & ~cut)
-        cut = np.flatnonzero(cut)
+        cand = np.flatnonzero((vals < self.bound).any(1) | (y[0] < self.bound).any(1))
         parts = []
+        if cand.size == 0:
+            return parts
+        if self.rim_rule == "nodal":
+            # closed Newton-Cotes rule on the element's nodes: the gap is sampled at the
+            # nodes only, like the rigid rim's constraint (its k -> infinity limit)
+            V, dV = sp.out_vals, sp.out_dvals / sp.h[cand, None, None]  # (p+1, a), (n, p+1, a)
+            phi = np.broadcast_to(V, (cand.size, *V.shape))
+            w = sp.nc_weights[None, :] * sp.h[cand, None]
+            ys = sp._y(phi, dV, rl[cand], el[cand])
+            parts.append((cand, phi, dV, w, ys))
+            return parts
+        breaks = self._junction_breaks(rl[cand])
+        has_root = ((breaks > 0.0) & (breaks < 1.0)).any(1)
+        plain, cut = cand[~has_root], cand[has_root]
         if plain.size:
             parts.append((plain, sp.phi[plain], sp.dphi[plain], sp.wq[plain], y[:, plain]))
         if cut.size:
-            breaks = self._junction_breaks(rl[cut])
-            phi, dphi, w, _ = sp.sub_quadrature(cut, breaks)
-            _, el = sp.local(u)
+            phi, dphi, w, _ = sp.sub_quadrature(cut, breaks[has_root], rich=True)
             ys = sp._y(phi, dphi, rl[cut], el[cut])
             parts.append((cut, phi, dphi, w, ys))
         return parts

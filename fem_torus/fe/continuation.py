@@ -189,6 +189,7 @@ def trace_leg(system, start: Point, targets: list[Target], opts: LegOptions, *,
                           f"{a.x[system.rho0_index]:.6g}")
             out.end_state = a.state
             return out
+        ds = _cap_at_ends(system, a, ds, targets)
         b, res, ds_used = _step(system, a, ds, opts)
         if b is None:
             out.reason = (f"continuation failed at P = {a.P:.6g}, rho0 = "
@@ -236,6 +237,23 @@ def trace_leg(system, start: Point, targets: list[Target], opts: LegOptions, *,
             factor = min(2.0, max(0.5, math.sqrt(opts.iter_target / res.iterations)))
         ds = min(opts.ds_max, ds_used * factor)
         a, values_a = b, values_b
+
+
+def _cap_at_ends(system, a: Point, ds: float, targets) -> float:
+    """Shorten the step so that the predictor does not run far past an end of the leg.
+
+    A step that overshoots the end by much (e.g. the down-leg through P = 0, where the
+    contact changes) gives a poor predictor for the landing; stopping 5 % past it does not.
+    """
+    for tg in targets:
+        if not tg.end or tg.done or tg.kind not in ("end_P", "end_rho0"):
+            continue
+        idx = system.n if tg.kind == "end_P" else system.rho0_index
+        rate = a.t[idx]
+        gap = tg.value - a.x[idx]
+        if rate != 0.0 and gap / rate > 0.0:
+            ds = min(ds, 1.05 * gap / rate)
+    return ds
 
 
 def _segment_hits(system, targets, a, b, ds, values_a, values_b, opts):
@@ -367,6 +385,21 @@ def _locate(system, tg: Target, a: Point, b: Point, ds: float, hi: float, opts, 
         x0 = x_of(0.5 * (lo + up))
         x0[idx] = tg.value
         res = solve_point(system, x0, opts, active=a.active)
+        if res.converged:
+            s = system.wdot(a.t, res.x - a.x)
+            if -1e-6 * ds <= s <= hi + 1e-6 * ds:
+                t = system.tangent(res.J, previous=a.t)
+                return s, _make_state(system, res), t
+            log.debug("landing on %s = %g converged outside the segment (s = %g of %g)",
+                      tg.kind, tg.value, s, hi)
+        else:
+            log.debug("landing on %s = %g failed: %s", tg.kind, tg.value, res.reason)
+        # second try from the nearer end of the segment
+        near = a if abs(a.x[idx] - tg.value) <= abs(b.x[idx] - tg.value) else b
+        x0 = near.x.copy()
+        x0[idx] = tg.value
+        _linear_constraint(system, tg)
+        res = solve_point(system, x0, opts, active=near.active)
         if res.converged:
             s = system.wdot(a.t, res.x - a.x)
             if -1e-6 * ds <= s <= hi + 1e-6 * ds:

@@ -16,6 +16,8 @@ import math
 import time
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from ..errors import SceneError
 from .assembly import MeridianSpace, Problem
 from .continuation import LegOptions, Target, trace_leg
@@ -26,7 +28,7 @@ from .system import PathSystem
 
 log = logging.getLogger(__name__)
 
-__all__ = ["PathResult", "trace_path", "build_problem"]
+__all__ = ["PathResult", "trace_path", "build_problem", "rim_rule"]
 
 
 @dataclass
@@ -71,9 +73,28 @@ def build_problem(scene):
     mesh = build_mesh(fe)
     space = MeridianSpace(mesh, fe.order)
     k = rim.k if rim is not None and rim.kind == "compliant" else None
-    problem = Problem(space, scene.torus.r, scene.material.C2, k)
+    problem = Problem(space, scene.torus.r, scene.material.C2, k,
+                      rim_rule=rim_rule(fe.rim_quadrature, k, scene.material.C2, space))
     system = PathSystem(problem, rigid=rim is not None and rim.kind == "rigid")
     return problem, system
+
+
+def rim_rule(choice: str, k: float | None, C2: float, space) -> str:
+    """The compliant-rim quadrature: ``fe.rim_quadrature``, with "auto" resolved.
+
+    Notes
+    -----
+    The Gauss rule split at the junction keeps the element order's accuracy for a rim of
+    membrane-like stiffness. When the rim is much stiffer than the membrane at the element
+    scale, k h^2 > 50 (1 + C2) (h the smallest element), the penalty acts as a constraint at
+    every quadrature point of the junction element, which a polynomial cannot meet: the
+    solution oscillates there and the semi-smooth Newton method cycles. The nodal rule then
+    samples the gap at the nodes only -- the rigid rim's constraint, which is its k -> inf
+    limit.
+    """
+    if choice != "auto" or k is None:
+        return "split" if choice == "auto" else choice
+    return "nodal" if k * float(np.min(space.h)) ** 2 > 50.0 * (1.0 + C2) else "split"
 
 
 def trace_path(scene, on_state=None, on_event=None) -> PathResult:
@@ -145,7 +166,9 @@ def trace_path(scene, on_state=None, on_event=None) -> PathResult:
     if not down.completed:
         log.warning("the path below P = %.4g stops at P = %.4g: %s", P_star,
                     down.end_state.P if down.end_state else P_star, down.reason)
-    down_states = [it[1] for it in down_items if it[0] == "state"][::-1]
+    # states below P_first exist only if the landing there failed: not part of the path
+    down_states = [it[1] for it in down_items
+                   if it[0] == "state" and it[1].P >= P_first * (1 - 1e-12)][::-1]
     down_events = [it[1] for it in down_items if it[0] == "event"][::-1]
     # the first wrinkling onset in path order lies on the down-leg if found there
     onset_state = None

@@ -85,8 +85,8 @@ class State:
         lam1 = np.hypot(drho, deta) / r
         vtx = sp.vertex_points
         mu = self._multipliers()
-        lam1[vtx] = self._recovered_lam1(rho[vtx], drho[vtx], deta[vtx], A[vtx], lam2[vtx],
-                                         lam1[vtx], mu)
+        lam1[vtx], drho_v = self._recovered_lam1(rho[vtx], drho[vtx], deta[vtx], A[vtx],
+                                                 lam2[vtx], lam1[vtx], mu)
         if sp.interior_points.size:
             lam1[sp.interior_points] = (sp.interior_weights
                                         * lam1[vtx][sp.interior_stencil]).sum(1)
@@ -98,7 +98,7 @@ class State:
         T1_q, T2_q = membrane.stress_resultants(lam1_q, lam2_q, C2)
         volume = 2.0 * math.pi * float(np.sum(sp.wq * y[0] ** 2 * y[2]))
         sigma = self._contact_stress(rho, y, mu)
-        angle, length = contact_geometry(self, rho)
+        angle, length = contact_geometry(self, rho, sigma, mu)
         tv = sp.theta[vtx]
         ext = {}
         for key, arr, sign in (("eta_max", eta, -1), ("T1_min", T1, 1), ("T2_min", T2, 1),
@@ -132,7 +132,11 @@ class State:
         if pb.k is not None:
             f = 0.5 * pb.k * np.maximum(pb.bound - rho, 0.0) ** 2 * rho
         W1 = (sign * mag - f) / A
-        return membrane.lam1_from_W1(W1, lam2, pb.C2, guess=lam1_direct)
+        lam1 = membrane.lam1_from_W1(W1, lam2, pb.C2, guess=lam1_direct)
+        # rho' = s t1 with the flux direction t = sign (q1, q2) / |q|
+        safe = np.where(mag > 0.0, mag, 1.0)
+        drho_rec = np.where(mag > 0.0, pb.r * lam1 * sign * q1 / safe, drho)
+        return lam1, drho_rec
 
     def _multipliers(self):
         """Rigid rim: contact forces mu per output point (None without a rigid rim)."""
@@ -241,15 +245,12 @@ def refined_extreme(x, v, sign):
     return sign * float(best), float(where)
 
 
-def contact_geometry(state, rho):
+def contact_geometry(state, rho, sigma=None, mu=None):
     """Contact angle C (undeformed, from the inner equator) and contact length (both halves).
 
     Compliant rim: C = pi - theta_j with theta_j the last root of rho_h = 1 - r (the FE
-    polynomial, found exactly in its element). Rigid rim: the contact block of active nodes
-    ending at theta = pi; its junction is placed between the last free node and the first
-    contact node by the local behaviour rho - (1 - r) ~ (theta_j - theta)^2 of a tangential
-    departure (from the two free nodes before the block). The length is 2 int s dtheta over
-    [theta_j, pi].
+    polynomial, found exactly in its element). Rigid rim: see :func:`_rigid_junction`. The
+    length is 2 int s dtheta over [theta_j, pi].
     """
     pb = state.problem
     sp = pb.space
@@ -258,22 +259,9 @@ def contact_geometry(state, rho):
         return 0.0, 0.0
     theta = sp.theta
     if state.active is not None:
-        act = state.active
-        if not act[-1]:
+        if not state.active[-1]:
             return 0.0, 0.0
-        free = np.flatnonzero(~act)
-        first = int(free[-1]) + 1 if free.size else 0
-        theta_j = float(theta[first])
-        if first >= 2:
-            g1 = max(rho[first - 2] - bound, 0.0)
-            g2 = max(rho[first - 1] - bound, 0.0)
-            a1, a2 = math.sqrt(g1), math.sqrt(g2)
-            if a1 > a2 > 0.0:
-                t1, t2 = theta[first - 2], theta[first - 1]
-                est = t2 + (t2 - t1) * a2 / (a1 - a2)
-                theta_j = float(min(max(est, t2), theta[first]))
-            elif a2 == 0.0:
-                theta_j = float(theta[first - 1])
+        theta_j = _rigid_junction(state, sigma, mu)
     else:
         if rho[-1] >= bound:
             return 0.0, 0.0
@@ -290,6 +278,67 @@ def contact_geometry(state, rho):
             xi = float(inner[-1]) if inner.size else 0.0
             theta_j = float(sp.x0[e] + sp.h[e] * xi)
     return math.pi - theta_j, 2.0 * _arc_length(state, theta_j)
+
+
+def _rigid_junction(state, sigma, mu):
+    """Junction of the rigid contact region from the force balance of the contact nodes.
+
+    The nodal constraint puts whole nodes on the rim, so the contact block overstates the
+    region by up to an element. The total contact force is known accurately,
+    F = sum_a mu_a (= int dL/drho dtheta over the meridian); the contact stress sigma_n is
+    smooth inside the region (a straight line through the block's nodes away from its
+    edge). theta_j solves
+
+    .. math::
+
+        \int_{\theta_j}^{\pi} \sigma_n(\theta) \, \rho s \, d\theta = F .
+    """
+    sp = state.problem.space
+    act = state.active
+    theta = sp.theta
+    free = np.flatnonzero(~act)
+    first = int(free[-1]) + 1 if free.size else 0
+    block = np.arange(first, theta.size)
+    F = float(np.sum(mu[block]))
+    if F <= 0.0:
+        return float(theta[first])
+    if block.size >= 5:
+        inner = block[2:]  # away from the edge, whose nodes carry a partial load
+        coef = np.polyfit(theta[inner] - math.pi, sigma[inner], 1)
+    else:  # a short block: the stress of the innermost node, held constant
+        coef = np.array([0.0, float(sigma[-1])])
+
+    def force(theta_j):
+        return _weighted_integral(state, theta_j, coef)
+
+    # the junction lies within one node spacing of the block's first node
+    lo = float(theta[max(first - 1, 0)])
+    hi = float(theta[min(first + 1, theta.size - 1)])
+    if force(hi) > F:
+        return hi
+    if force(lo) < F:
+        return lo
+    for _ in range(60):  # bisection: force() decreases with theta_j
+        mid = 0.5 * (lo + hi)
+        if force(mid) > F:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def _weighted_integral(state, theta_j, coef):
+    """int_{theta_j}^{pi} sigma_fit(theta) rho s dtheta of the FE meridian."""
+    sp = state.problem.space
+    e = int(np.clip(np.searchsorted(sp.x1, theta_j, side="right"), 0, sp.n_elements - 1))
+    elems = np.arange(e, sp.n_elements)
+    breaks = np.zeros((elems.size, 2))
+    breaks[:, 1] = 1.0
+    breaks[0, 0] = min(max((theta_j - sp.x0[e]) / sp.h[e], 0.0), 1.0)
+    phi, dphi, w, th = sp.sub_quadrature(elems, breaks)
+    rl, el = sp.local(state.u)
+    y = sp._y(phi, dphi, rl[elems], el[elems])
+    return float(np.sum(w * np.polyval(coef, th - math.pi) * y[0] * np.hypot(y[1], y[2])))
 
 
 def _arc_length(state, theta_j):

@@ -1,0 +1,219 @@
+"""Many short meridian trajectories integrated at once ("lanes" of a multiple-shooting solve).
+
+A multiple-shooting solve integrates the meridian equations over every segment
+``[theta_a, theta_b]`` of its layout from the segment's own start state. All segments are
+mapped onto ``tau in [0, 1]`` (``theta = theta_a + tau (theta_b - theta_a)``) and integrated
+as one system with scipy's DOP853, the right-hand side evaluated for all of them in one
+vectorised call. The error norm is taken per lane and the largest one controls the step, so
+every lane meets the tolerance on its own, as if integrated alone (scipy's default norm, the
+root mean square over all components, would let one lane's error hide among the others).
+
+Derivatives come from complex-step copies: a lane started from ``y0 + i h e_j`` (or with
+``P + i h``, or with its end points moved by ``i h``) carries ``h`` times the derivative of its
+trajectory in its imaginary part, exact to rounding because every operation of the
+right-hand side is analytic and all copies share the real trajectory's step sequence. The
+imaginary parts (about ``1e-20``) are far below ``atol`` and do not steer the steps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.integrate import DOP853
+from scipy.integrate._ivp.common import OdeSolution
+
+from .material import derivatives
+from .meridian import accelerations
+
+__all__ = ["LaneSet", "LaneResult", "integrate_lanes", "CS_STEP"]
+
+#: complex-step size (relative); derivatives are ``Im(y) / CS_STEP``
+CS_STEP = 1e-20
+
+
+class _LaneDOP853(DOP853):
+    """DOP853 whose error norm is the largest per-lane norm (lanes are the last axis)."""
+
+    n_lanes = 1
+
+    def _estimate_error_norm(self, K, h, scale):
+        n = self.n_lanes
+        err5 = (K.T @ self.E5 / scale).reshape(-1, n)
+        err3 = (K.T @ self.E3 / scale).reshape(-1, n)
+        e5 = np.sum(err5.real**2 + err5.imag**2, axis=0)
+        e3 = np.sum(err3.real**2 + err3.imag**2, axis=0)
+        denom = e5 + 0.01 * e3
+        ok = denom > 0.0
+        if not np.any(ok):
+            return 0.0
+        return float(np.max(abs(h) * e5[ok] / np.sqrt(denom[ok] * err5.shape[0])))
+
+
+@dataclass
+class LaneSet:
+    """What to integrate: ``m`` trajectories ("columns"), grouped into ``n`` lanes.
+
+    Columns are ordered copy-major: column ``c * n + j`` is copy ``c`` of lane ``j``. All
+    copies of a lane share its step sequence (they are the lane's complex-step perturbations).
+
+    Attributes
+    ----------
+    y0 : ndarray, shape (4, m)
+        Start states ``(rho, eta, rho', eta')``.
+    theta_a, length : ndarray, shape (m,)
+        Start angle and signed length of each column's interval (complex for copies that
+        differentiate with respect to the interval's ends).
+    P : ndarray, shape (m,)
+        Pressure of each column.
+    k : ndarray, shape (m,) or float
+        Rim stiffness on each column's branch (0 off the rim).
+    n : int
+        Number of lanes (``m`` is a multiple of it).
+    """
+
+    y0: np.ndarray
+    theta_a: np.ndarray
+    length: np.ndarray
+    P: np.ndarray
+    k: np.ndarray | float
+    n: int
+
+
+@dataclass
+class LaneResult:
+    """Result of :func:`integrate_lanes`.
+
+    Attributes
+    ----------
+    ok : bool
+        False if the integration broke down (``why`` says how).
+    y_end : ndarray, shape (4, m)
+        End states of every column.
+    sol : OdeSolution or None
+        Dense output over ``tau in [0, 1]`` of the flattened state (``dense=True`` only).
+    ts : ndarray
+        Accepted step ends in ``tau``.
+    nfev : int
+        Right-hand-side evaluations (each evaluates all columns).
+    """
+
+    ok: bool
+    y_end: np.ndarray
+    sol: OdeSolution | None
+    ts: np.ndarray
+    nfev: int
+    why: str = ""
+
+    def at(self, tau) -> np.ndarray:
+        """States of every column at ``tau`` (needs dense output): shape (4, m, len(tau))."""
+        tau = np.atleast_1d(np.asarray(tau, dtype=float))
+        m = self.y_end.shape[1]
+        return self.sol(tau).reshape(4, m, tau.size)
+
+
+def _rhs(lanes: LaneSet, model):
+    r, C2 = model.r, model.C2
+    theta_a, length, P, k = lanes.theta_a, lanes.length, lanes.P, lanes.k
+    m = lanes.y0.shape[1]
+    if np.isscalar(k) or not np.any(k):
+        k = 0.0
+
+    def fun(tau, y):
+        Y = y.reshape(4, m)
+        theta = theta_a + tau * length
+        a, b = accelerations(np.cos(theta), np.sin(theta), Y[0], Y[2], Y[3], P, r, C2, k)
+        out = np.empty_like(Y)
+        out[0] = Y[2] * length
+        out[1] = Y[3] * length
+        out[2] = a * length
+        out[3] = b * length
+        return out.ravel()
+
+    return fun
+
+
+def _taut(tau: float, y: np.ndarray, model, lanes: LaneSet) -> str:
+    """Why the states ``y`` (4, m) at ``tau`` are not a taut, finite meridian ("" if they are)."""
+    if not np.all(np.isfinite(y)):
+        return "non-finite state"
+    Yr = y.real
+    r = model.r
+    s = np.hypot(Yr[2], Yr[3])
+    if np.any(Yr[0] < 1e-3):
+        return "meridian reaches the axis"
+    if np.any(s > 200.0 * r):
+        return "meridional stretch beyond 200"
+    rho0 = 1.0 + r * np.cos((lanes.theta_a + tau * lanes.length).real)
+    Fs = rho0 * derivatives(s / r, Yr[0] / rho0, model.C2)[0]
+    k = np.real(lanes.k)
+    if np.any(k):
+        gap = 1.0 - r - Yr[0]
+        Fs = Fs + 0.5 * k * gap * gap * Yr[0]
+    if np.any(Fs <= 0.0):  # F s <= 0: the normal equation is singular (no taut meridian)
+        return "meridian slack (T1 <= 0)"
+    return ""
+
+
+def integrate_lanes(model, lanes: LaneSet, *, dense: bool = False, max_steps: int = 3000) -> LaneResult:
+    """Integrate every column of ``lanes`` over ``tau in [0, 1]``.
+
+    Parameters
+    ----------
+    model : Model
+        ``r``, ``C2`` and the tolerances ``rtol``, ``atol``.
+    lanes : LaneSet
+    dense : bool
+        Keep the dense output (for states: fields and quadratures).
+    max_steps : int
+        Steps allowed (a well-split layout needs ~5-20 per lane); more means a trajectory
+        running into slackness, where the normal equation becomes singular.
+
+    Notes
+    -----
+    A step whose result is not finite or not taut (``F s <= 0`` somewhere makes the
+    normal equation singular) makes the integration fail rather than continue: the caller
+    treats that as a trajectory that broke down.
+    """
+    m = lanes.y0.shape[1]
+    y0 = np.asarray(lanes.y0)
+    complex_ = np.iscomplexobj(y0) or any(
+        np.iscomplexobj(v) for v in (lanes.theta_a, lanes.length, lanes.P)
+    )
+    y0 = y0.astype(complex if complex_ else float).ravel()
+    fun = _rhs(lanes, model)
+    with np.errstate(all="ignore"):
+        solver = _LaneDOP853(fun, 0.0, y0, 1.0, rtol=model.rtol, atol=model.atol)
+        solver.n_lanes = lanes.n
+        ts, interps = [0.0], []
+        why = ""
+        while solver.status == "running":
+            if len(ts) > max_steps:
+                why = f"more than {max_steps} integration steps (a trajectory near slackness)"
+                break
+            msg = solver.step()
+            if solver.status == "failed":
+                why = f"integrator: {msg}"
+                break
+            y = solver.y.reshape(4, m)
+            why = _taut(solver.t, y, model, lanes)
+            if why:
+                break
+            ts.append(solver.t)
+            if dense:
+                interps.append(solver.dense_output())
+    if why:
+        return LaneResult(False, np.full((4, m), np.nan), None, np.array(ts), solver.nfev, why)
+    sol = OdeSolution(np.array(ts), interps) if dense else None
+    return LaneResult(True, solver.y.reshape(4, m).copy(), sol, np.array(ts), solver.nfev)
+
+
+def lane_theta(theta_a: float, length: float, tau) -> np.ndarray:
+    """Angles of the points ``tau`` of one lane."""
+    return theta_a + np.asarray(tau) * length
+
+
+def cs_derivative(z) -> np.ndarray:
+    """The derivative carried by a complex-step copy."""
+    return np.imag(z) / CS_STEP
+

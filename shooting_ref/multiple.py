@@ -1,0 +1,501 @@
+"""Multiple shooting: the meridian split into segments, each integrated from its own start.
+
+Single shooting integrates the whole meridian from the outer equator; its map from the
+unknowns to the far-end conditions amplifies perturbations by about ``exp(6.7 / sqrt(P))``
+(measured for r = 0.5, C2 = 0.3: ~5e2 at P = 1, ~1e5 at P = 0.3, ``e^212`` at P = 1e-3),
+because a membrane under a small tension ``T ~ P`` resists normal perturbations only through
+its hoop strain: the variational equations have exponential modes ``exp(+-kappa theta)`` with
+``kappa ~ 1 / sqrt(P)`` everywhere but at the crown (a turning point). A stiff compliant rim
+adds modes ``exp(+-sqrt(k / T1) s)`` in the contact region. Splitting ``[0, pi]`` into segments
+short enough that each amplifies by at most ~``e^7`` keeps every integration well
+conditioned; the unknowns are then the start state of every segment, matched to the end of
+the previous one, and Newton's method solves the whole (sparse) system.
+
+Unknowns ``X`` (``Z`` first, as in the single-shooting problems):
+
+=========  =====================================  =============================================
+rim        ``Z``                                   then
+=========  =====================================  =============================================
+none       ``(rho(0), eta'(0), P)``                ``(rho, eta, rho', eta')`` at interior nodes
+compliant  ``(rho(0), eta'(0), P, C)``             free-region nodes, ``(eta, rho', eta')`` at the
+                                                   junction ``theta_c = pi - C`` (where
+                                                   ``rho = 1 - r``), contact-region nodes
+rigid      ``(rho(0), eta'(0), P, C)``             free-region nodes on ``[0, pi - C]``
+=========  =====================================  =============================================
+
+Equations: the end of every segment equals the start of the next (four each), and the far-end
+conditions of the last segment -- ``(rho'(pi), eta(pi))`` for free and compliant, and for the
+rigid rim ``(rho(pi - C) - (1 - r), rho'(pi - C), eta(pi))`` with the contact region's rise
+from the shared first integral (see ``problems``). The compliant rim's switch of the
+right-hand side at ``rho = 1 - r`` is a node of the layout whose angle ``pi - C`` is solved
+for, so that no integration step straddles it; each side is integrated on its own branch.
+
+A :class:`Layout` holds the interior nodes as fractions of each region, so that the nodes of
+the rigid and compliant problems move with ``C``. Layouts are chosen from the local
+exponential rates of the variational equations (:func:`growth_rates`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import splu
+
+from .lanes import CS_STEP, LaneResult, LaneSet, integrate_lanes
+from .meridian import Model, accelerations, first_integral
+from .problems import Breakdown, ContactRegion
+
+__all__ = ["Layout", "MultipleShooting", "growth_rates", "layout_from_rates", "LinearSolver"]
+
+#: largest exponent ``int kappa dtheta`` of one segment (amplification ~e^7 ~ 1e3)
+SEGMENT_EXPONENT = 7.0
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Interior nodes of a multiple-shooting split, as fractions of each region.
+
+    Attributes
+    ----------
+    free : tuple of float
+        Interior nodes of the free region ``[0, theta_F]`` (``theta_F = pi`` without a rim,
+        ``pi - C`` with one), strictly increasing in (0, 1).
+    contact : tuple of float or None
+        Interior nodes of the compliant rim's contact region ``[pi - C, pi]`` (None for the
+        other rims, which have no integrated contact region).
+    """
+
+    free: tuple = ()
+    contact: tuple | None = None
+
+    @property
+    def n_lanes(self) -> int:
+        return len(self.free) + 1 + (len(self.contact) + 1 if self.contact is not None else 0)
+
+    def describe(self) -> str:
+        """Segments per region, e.g. ``"12+3"`` (free + contact region)."""
+        text = f"{len(self.free) + 1}"
+        return text + (f"+{len(self.contact) + 1}" if self.contact is not None else "")
+
+
+class LinearSolver:
+    """A factorised Jacobian with the continuation parameter's column removed."""
+
+    def __init__(self, J, fixed: int):
+        self.fixed = fixed
+        n = J.shape[1]
+        self.idx = np.array([i for i in range(n) if i != fixed])
+        J = sp.csc_matrix(J)
+        self.col = J[:, fixed].toarray().ravel()
+        Jf = J[:, self.idx]
+        if n <= 80:
+            self._dense = np.asarray(Jf.todense())
+            self._lu = None
+        else:
+            self._dense = None
+            self._lu = splu(Jf.tocsc())
+
+    def solve(self, b):
+        if self._lu is not None:
+            return self._lu.solve(b)
+        return np.linalg.solve(self._dense, b)
+
+    def step(self, R) -> np.ndarray:
+        """Newton correction of all entries of ``X`` (the fixed one unchanged)."""
+        dx = np.zeros(len(self.idx) + 1)
+        dx[self.idx] = -self.solve(R)
+        return dx
+
+    def tangent(self) -> np.ndarray:
+        """``dX / dX[fixed]`` along the solution curve."""
+        t = np.zeros(len(self.idx) + 1)
+        t[self.fixed] = 1.0
+        t[self.idx] = -self.solve(self.col)
+        return t
+
+
+class MultipleShooting:
+    """The multiple-shooting equations of one rim kind.
+
+    Parameters
+    ----------
+    model : Model
+    kind : {None, "compliant", "rigid"}
+    """
+
+    def __init__(self, model: Model, kind: str | None):
+        self.model = model
+        self.kind = kind
+        self.nz = 3 if kind is None else 4
+        self.nbc = 3 if kind == "rigid" else 2
+        self.evaluations = 0  # trajectories integrated (lanes x copies)
+        self.integrations = 0  # calls of the lane integrator
+        self.names = ("rho0", "eta1", "P", "C")[: self.nz]
+
+    # -- layout and geometry ---------------------------------------------------------------
+    def size(self, layout: Layout) -> int:
+        n = self.nz + 4 * len(layout.free)
+        if self.kind == "compliant":
+            n += 3 + 4 * len(layout.contact)
+        return n
+
+    def _junction(self, layout: Layout) -> int:
+        return self.nz + 4 * len(layout.free)
+
+    def regions(self, layout: Layout, C):
+        """Lane ends ``(theta_a, length)`` (arrays, complex if ``C`` is) of every lane."""
+        tf = np.concatenate([[0.0], layout.free, [1.0]])
+        theta_F = math.pi - C if self.kind is not None else math.pi + 0.0 * C
+        theta_a = [tf[:-1] * theta_F]
+        length = [np.diff(tf) * theta_F]
+        if self.kind == "compliant":
+            tc = np.concatenate([[0.0], layout.contact, [1.0]])
+            theta_a.append(theta_F + tc[:-1] * C)
+            length.append(np.diff(tc) * C)
+        return np.concatenate(theta_a), np.concatenate(length)
+
+    def node_angles(self, layout: Layout, C: float) -> np.ndarray:
+        """Angles of all lane starts and of the end (real)."""
+        a, L = self.regions(layout, C)
+        return np.concatenate([a, [a[-1] + L[-1]]]).real
+
+    def _start_map(self, layout: Layout):
+        """Per lane, where its start state comes from: 4 column indices of X or -1 (fixed)."""
+        nz = self.nz
+        rows = [[0, -1, -1, 1]]
+        for i in range(len(layout.free)):
+            rows.append([nz + 4 * i + c for c in range(4)])
+        if self.kind == "compliant":
+            j0 = self._junction(layout)
+            rows.append([-1, j0, j0 + 1, j0 + 2])
+            for i in range(len(layout.contact)):
+                rows.append([j0 + 3 + 4 * i + c for c in range(4)])
+        return np.array(rows)
+
+    def starts(self, layout: Layout, X) -> np.ndarray:
+        """Start states of all lanes, shape (4, n)."""
+        smap = self._start_map(layout)
+        n = len(smap)
+        y = np.zeros((4, n))
+        for c in range(4):
+            cols = smap[:, c]
+            have = cols >= 0
+            y[c, have] = X[cols[have]]
+        if self.kind == "compliant":
+            y[0, len(layout.free) + 1] = self.model.rim_radius
+        return y
+
+    def branch_k(self, layout: Layout) -> np.ndarray:
+        n_free = len(layout.free) + 1
+        k = np.zeros(layout.n_lanes)
+        if self.kind == "compliant":
+            k[n_free:] = self.model.k
+        return k
+
+    # -- integration -----------------------------------------------------------------------
+    def _lanes(self, layout: Layout, X, copies: bool) -> tuple[LaneSet, int, int]:
+        X = np.asarray(X, dtype=float)
+        y = self.starts(layout, X)
+        n = y.shape[1]
+        P, C = X[2], (X[3] if self.nz == 4 else 0.0)
+        k = self.branch_k(layout)
+        if not copies:
+            theta_a, length = self.regions(layout, C)
+            return LaneSet(y, theta_a, length, np.full(n, P), k, n), n, 1
+        nc = 4 + 1 + (self.nz == 4)
+        h = CS_STEP
+        Y = np.tile(y, (1, nc)).astype(complex)
+        Pc = np.full(nc * n, P, dtype=complex)
+        Cc = np.full(nc * n, C, dtype=complex)
+        for c in range(4):
+            Y[c, c * n : (c + 1) * n] += 1j * h
+        Pc[4 * n : 5 * n] += 1j * h
+        if nc == 6:
+            Cc[5 * n :] += 1j * h
+        theta_a = np.empty(nc * n, dtype=complex)
+        length = np.empty(nc * n, dtype=complex)
+        for c in range(nc):
+            a, L = self.regions(layout, Cc[c * n])
+            theta_a[c * n : (c + 1) * n], length[c * n : (c + 1) * n] = a, L
+        return LaneSet(Y, theta_a, length, Pc, np.tile(k, nc), n), n, nc
+
+    def integrate(self, layout: Layout, X, *, copies=False, dense=False) -> LaneResult:
+        lanes, n, nc = self._lanes(layout, X, copies)
+        res = integrate_lanes(self.model, lanes, dense=dense)
+        self.evaluations += n * nc
+        self.integrations += 1
+        if not res.ok:
+            raise Breakdown(res.why, math.nan)
+        return res
+
+    # -- residual and Jacobian ------------------------------------------------------------
+    def _bc(self, y_end, X):
+        """Far-end conditions from the last lane's end state (real)."""
+        if self.kind != "rigid":
+            return np.array([y_end[2], y_end[1]]), None
+        P, C = X[2], X[3]
+        theta_j = math.pi - C
+        m = self.model
+        L = float(first_integral(math.cos(theta_j), y_end[0], y_end[2], y_end[3], P, m.r, m.C2))
+        region = ContactRegion(m, theta_j, L, P)
+        return np.array([y_end[0] - m.rim_radius, y_end[2], y_end[1] + region.rise()]), region
+
+    def _assemble(self, layout, X, y_end):
+        """Residual from the lanes' end states (4, n)."""
+        smap = self._start_map(layout)
+        starts = self.starts(layout, X)
+        n = smap.shape[0]
+        R = np.empty(4 * (n - 1) + self.nbc)
+        R[: 4 * (n - 1)] = (y_end[:, :-1] - starts[:, 1:]).T.ravel()
+        R[4 * (n - 1) :] = self._bc(y_end[:, -1], X)[0]
+        return R
+
+    def residual(self, layout: Layout, X) -> np.ndarray:
+        """The stacked residual (matching defects, then the far-end conditions)."""
+        res = self.integrate(layout, X)
+        return self._assemble(layout, X, res.y_end)
+
+    def jacobian(self, layout: Layout, X):
+        """Residual, sparse Jacobian ``dR/dX`` and the lanes' sensitivity blocks.
+
+        Returns
+        -------
+        R : ndarray
+        J : scipy.sparse.csr_matrix, shape (size - 1, size)
+        Phi : ndarray, shape (n, 4, nc)
+            ``d y_end / d (start state, P[, C])`` of every lane.
+        """
+        X = np.asarray(X, dtype=float)
+        res = self.integrate(layout, X, copies=True)
+        lanes_n = self._start_map(layout).shape[0]
+        nc = res.y_end.shape[1] // lanes_n
+        Yc = res.y_end.reshape(4, nc, lanes_n)
+        y_end = Yc[:, 0, :].real
+        Phi = np.transpose(Yc.imag, (2, 0, 1)) / CS_STEP  # (n, 4, nc)
+        R = self._assemble(layout, X, y_end)
+        smap = self._start_map(layout)
+        size = self.size(layout)
+        rows, cols, vals = [], [], []
+
+        def put(r0, D, j):
+            """Rows ``r0 + (0..len(D)-1)`` get ``D`` (len x nc) through lane j's columns."""
+            nr = D.shape[0]
+            for c in range(4):
+                col = smap[j, c]
+                if col >= 0:
+                    rows.append(r0 + np.arange(nr))
+                    cols.append(np.full(nr, col))
+                    vals.append(D[:, c])
+            rows.append(r0 + np.arange(nr))
+            cols.append(np.full(nr, 2))
+            vals.append(D[:, 4])
+            if nc == 6:
+                rows.append(r0 + np.arange(nr))
+                cols.append(np.full(nr, 3))
+                vals.append(D[:, 5])
+
+        for j in range(lanes_n - 1):
+            r0 = 4 * j
+            put(r0, Phi[j], j)
+            for c in range(4):
+                col = smap[j + 1, c]
+                if col >= 0:
+                    rows.append(np.array([r0 + c]))
+                    cols.append(np.array([col]))
+                    vals.append(np.array([-1.0]))
+        r0 = 4 * (lanes_n - 1)
+        last = Phi[-1]
+        if self.kind != "rigid":
+            put(r0, last[[2, 1]], lanes_n - 1)
+        else:
+            D = np.empty((3, nc))
+            D[0], D[1] = last[0], last[2]
+            D[2] = last[1] + self._rise_derivative(Yc[:, :, -1], X, nc)
+            put(r0, D, lanes_n - 1)
+        J = sp.csr_matrix(
+            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+            shape=(size - 1, size),
+        )
+        return R, J, Phi
+
+    def _rise_derivative(self, Yc_last, X, nc):
+        """Derivative of the contact region's rise along every complex-step copy."""
+        m = self.model
+        P, C = X[2], X[3]
+        h = CS_STEP
+        Pc = np.full(nc, P, dtype=complex)
+        Pc[4] += 1j * h
+        Cc = np.full(nc, C, dtype=complex)
+        if nc == 6:
+            Cc[5] += 1j * h
+        theta_j = math.pi - Cc
+        y = Yc_last
+        L = first_integral(np.cos(theta_j), y[0], y[2], y[3], Pc, m.r, m.C2, 0.0)
+        region = ContactRegion(m, math.pi - C, float(L[0].real), P)
+        dL, dP, dth = region.rise_gradient()
+        out = dL * L.imag / h
+        out[4] += dP
+        if nc == 6:
+            out[5] -= dth  # theta_j = pi - C
+        return out
+
+    def evaluate(self, layout: Layout, X, res: LaneResult, theta) -> np.ndarray:
+        """The meridian ``(rho, eta, rho', eta')`` at angles ``theta`` from a dense result.
+
+        Points beyond the integrated part (the rigid contact region) get the last lane's end.
+        """
+        theta = np.atleast_1d(np.asarray(theta, dtype=float))
+        C = X[3] if self.nz == 4 else 0.0
+        a, L = (v.real for v in self.regions(layout, C))
+        n = len(a)
+        j = np.clip(np.searchsorted(a, theta, side="right") - 1, 0, n - 1)
+        tau = np.clip((theta - a[j]) / L[j], 0.0, 1.0)
+        out = np.empty((4, theta.size))
+        # evaluate lane by lane at its own points (the dense output holds all lanes)
+        for lane in np.unique(j):
+            sel = np.flatnonzero(j == lane)
+            y = res.sol(tau[sel]).reshape(4, -1, sel.size)
+            out[:, sel] = y[:, lane, :].real
+        return out
+
+    # -- layouts -----------------------------------------------------------------------------
+    def resample(self, layout: Layout, X, new: Layout) -> np.ndarray:
+        """``X`` of the same solution on the layout ``new`` (by integration from old nodes)."""
+        X = np.asarray(X, dtype=float)
+        if new == layout:
+            return X.copy()
+        C = X[3] if self.nz == 4 else 0.0
+        starts = self.starts(layout, X)
+        a_old, L_old = (v.real for v in self.regions(layout, C))
+        a_new, _ = (v.real for v in self.regions(new, C))
+        n_old_free = len(layout.free) + 1
+        n_new_free = len(new.free) + 1
+        # new lane starts other than lane 0 (and the compliant junction, which stays put)
+        want = list(range(1, n_new_free))
+        if self.kind == "compliant":
+            want += list(range(n_new_free + 1, new.n_lanes))
+        Xn = np.empty(self.size(new))
+        Xn[: self.nz] = X[: self.nz]
+        if self.kind == "compliant":
+            j_old, j_new = self._junction(layout), self._junction(new)
+            Xn[j_new : j_new + 3] = X[j_old : j_old + 3]
+        if not want:
+            return Xn
+        targets = a_new[want]
+        src = []
+        for w, t in zip(want, targets, strict=True):
+            if self.kind == "compliant" and w > n_new_free:
+                lo, hi = n_old_free, len(a_old)
+            else:
+                lo, hi = 0, n_old_free
+            j = lo + int(np.searchsorted(a_old[lo:hi], t, side="right")) - 1
+            src.append(min(max(j, lo), hi - 1))
+        src = np.array(src)
+        k = self.branch_k(layout)[src]
+        lanes = LaneSet(
+            starts[:, src], a_old[src], targets - a_old[src], np.full(len(src), X[2]), k, len(src)
+        )
+        res = integrate_lanes(self.model, lanes)
+        self.evaluations += len(src)
+        if not res.ok:
+            raise Breakdown(f"resampling: {res.why}", math.nan)
+        smap = self._start_map(new)
+        for i, w in enumerate(want):
+            for c in range(4):
+                if smap[w, c] >= 0:
+                    Xn[smap[w, c]] = res.y_end[c, i]
+        return Xn
+
+    def from_single(self, Z, traj_at, layout: Layout) -> np.ndarray:
+        """``X`` on ``layout`` from a meridian ``traj_at(theta) -> (4, len)`` of the solution."""
+        X = np.empty(self.size(layout))
+        X[: self.nz] = Z[: self.nz]
+        C = Z[3] if self.nz == 4 else 0.0
+        a = self.regions(layout, C)[0].real
+        smap = self._start_map(layout)
+        y = traj_at(a)
+        for j in range(1, len(a)):
+            for c in range(4):
+                if smap[j, c] >= 0:
+                    X[smap[j, c]] = y[c, j]
+        return X
+
+
+def growth_rates(model: Model, theta, y, P, k) -> np.ndarray:
+    """Local exponential rate ``kappa(theta)`` of the variational equations.
+
+    Parameters
+    ----------
+    theta : ndarray
+        Angles.
+    y : ndarray, shape (4, len(theta))
+        The meridian there.
+    P : float
+    k : ndarray or float
+        Stiffness of the branch at each point.
+
+    Notes
+    -----
+    The largest real part of the eigenvalues of ``df/dy`` (``y' = f(theta, y)``, the frozen
+    coefficients of the variational equations), from complex steps of the right-hand side.
+    Where the coefficients change slowly against ``1/kappa`` (the small-P membrane, the stiff
+    contact region) the perturbations grow like ``exp(int kappa dtheta)``.
+    """
+    theta = np.asarray(theta, dtype=float)
+    npt = theta.size
+    h = CS_STEP
+    A = np.zeros((npt, 4, 4))
+    A[:, 0, 2] = A[:, 1, 3] = 1.0
+    c, s = np.cos(theta), np.sin(theta)
+    for j in (0, 2, 3):  # eta does not enter the right-hand side
+        yy = [v.astype(complex) for v in y]
+        yy[j] = yy[j] + 1j * h
+        a, b = accelerations(c, s, yy[0], yy[2], yy[3], P, model.r, model.C2, k)
+        A[:, 2, j] = a.imag / h
+        A[:, 3, j] = b.imag / h
+    with np.errstate(all="ignore"):
+        ev = np.linalg.eigvals(A)
+    kappa = np.max(ev.real, axis=1)
+    kappa[~np.isfinite(kappa)] = 0.0
+    return np.maximum(kappa, 0.0)
+
+
+def layout_fractions(theta, kappa, exponent: float = SEGMENT_EXPONENT) -> tuple:
+    """Interior node fractions of ``[theta[0], theta[-1]]`` that split ``int kappa`` evenly."""
+    theta = np.asarray(theta, dtype=float)
+    cum = np.concatenate([[0.0], np.cumsum(0.5 * (kappa[1:] + kappa[:-1]) * np.diff(theta))])
+    total = cum[-1]
+    n = max(1, int(math.ceil(total / exponent)))
+    if n == 1:
+        return ()
+    levels = total * np.arange(1, n) / n
+    t = np.interp(levels, cum, theta)
+    frac = (t - theta[0]) / (theta[-1] - theta[0])
+    frac = np.unique(np.clip(frac, 1e-9, 1.0 - 1e-9))
+    return tuple(float(f) for f in frac)
+
+
+def layout_from_rates(problem: MultipleShooting, theta, kappa, C: float) -> Layout:
+    """A :class:`Layout` equidistributing the exponent ``int kappa dtheta`` of each region."""
+    if problem.kind != "compliant":
+        end = math.pi - C if problem.kind == "rigid" else math.pi
+        sel = theta <= end
+        th = np.concatenate([theta[sel], [end]])
+        ka = np.concatenate([kappa[sel], [kappa[sel][-1]]])
+        return Layout(layout_fractions(th, ka))
+    theta_c = math.pi - C
+    free = theta <= theta_c
+    th_f = np.concatenate([theta[free], [theta_c]])
+    ka_f = np.concatenate([kappa[free], [kappa[free][-1]]])
+    th_c = np.concatenate([[theta_c], theta[~free]])
+    ka_c = np.concatenate([[kappa[~free][0] if np.any(~free) else 0.0], kappa[~free]])
+    contact = layout_fractions(th_c, ka_c) if th_c.size > 1 else ()
+    return Layout(layout_fractions(th_f, ka_f), contact)
+
+
+def initial_layout(problem: MultipleShooting) -> Layout:
+    """The layout with one segment per region."""
+    return Layout((), () if problem.kind == "compliant" else None)

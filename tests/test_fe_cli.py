@@ -1,0 +1,69 @@
+"""``fem-torus solve`` writes the interface files, and they hold what the Python API returns."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+
+from fem_torus import load_scene
+from fem_torus.cli import main
+from fem_torus.fe import trace_path
+from fem_torus.output import EVENT_COLUMNS, PATH_COLUMNS
+
+
+def _read_csv(path):
+    with open(path, newline="", encoding="utf-8") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_solve_writes_the_files_and_they_match_the_api(tmp_path):
+    out = tmp_path / "free"
+    code = main(["solve", "paper-free-C0.3", "--out", str(out)])
+    assert code == 0
+    for name in ("path.csv", "events.csv", "states.npz", "scene.toml"):
+        assert (out / name).is_file()
+    rows = _read_csv(out / "path.csv")
+    assert list(rows[0])[: len(PATH_COLUMNS)] == PATH_COLUMNS
+    api = trace_path(load_scene("paper-free-C0.3"))
+    assert len(rows) == len(api.states)
+    for row, state in zip(rows, api.states, strict=True):
+        ref = state.row()
+        for col in PATH_COLUMNS:
+            # floats are written with repr(): the solve is deterministic, so they agree exactly
+            assert float(row[col]) == pytest.approx(float(ref[col]), rel=1e-15, abs=1e-300), col
+    header = (out / "events.csv").read_text(encoding="utf-8").splitlines()[0]
+    assert header.split(",") == EVENT_COLUMNS
+    assert len(_read_csv(out / "events.csv")) == len(api.events)
+    npz = np.load(out / "states.npz")
+    requested = [s for s in api.states if s.requested]
+    assert list(npz["step"]) == [s.step for s in requested]
+    f = requested[0].fields()
+    assert np.array_equal(npz["theta"], f["theta"])
+    assert np.allclose(npz["lam1"][0], f["lam1"], rtol=1e-15, atol=0)
+    for key in ("rho", "eta", "lam1", "lam2", "T1", "T2", "sigma_n", "theta_q", "T2_q"):
+        assert key in npz
+
+
+def test_stopped_path_exits_3_and_keeps_its_states(tmp_path, capsys):
+    out = tmp_path / "short"
+    code = main(["solve", "paper-free-C0.3", "--set", "path.max_steps=6", "--out", str(out)])
+    assert code == 3
+    rows = _read_csv(out / "path.csv")
+    events = _read_csv(out / "events.csv")
+    assert len(rows) >= 6
+    assert events[-1]["kind"] == "stopped" and "max_steps" in events[-1]["detail"]
+    assert "stopped" in capsys.readouterr().err
+
+
+def test_bad_fe_key_exits_2_with_the_allowed_values(tmp_path, capsys):
+    code = main(["solve", "paper-free-C0.3", "--set", "fe.order=4", "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert code == 2 and "fe.order" in err and "1, 2, 3" in err
+
+
+def test_rigid_rim_with_hierarchical_p3_is_refused(tmp_path, capsys):
+    code = main(["solve", "paper-rigid-C0.3", "--set", "fe.order=3", "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert code == 2 and "fe.order" in err and "order 1 or 2" in err
