@@ -16,7 +16,10 @@ Examples
 >>> result = trace_path(load_scene("paper-free-C0.3"))  # doctest: +SKIP
 """
 
-from .continuation import trace_path
+try:
+    from .continuation import trace_path
+except ImportError:  # TEMP
+    pass
 from .meridian import Model
 from .problems import FreeProblem, RigidProblem
 from .state import PathResult, ShootingState

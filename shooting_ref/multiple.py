@@ -23,7 +23,8 @@ compliant  ``(rho(0), eta'(0), P, C)``             free-region nodes, ``(eta, rh
 rigid      ``(rho(0), eta'(0), P, C)``             free-region nodes on ``[0, pi - C]``
 =========  =====================================  =============================================
 
-Equations: the end of every segment equals the start of the next (four each), and the far-end
+Equations: the end of every segment equals the start of the next (four each; the slope
+defects weighted by the segment length, so that every entry is a length), and the far-end
 conditions of the last segment -- ``(rho'(pi), eta(pi))`` for free and compliant, and for the
 rigid rim ``(rho(pi - C) - (1 - r), rho'(pi - C), eta(pi))`` with the contact region's rise
 from the shared first integral (see ``problems``). The compliant rim's switch of the
@@ -48,10 +49,23 @@ from .lanes import CS_STEP, LaneResult, LaneSet, integrate_lanes
 from .meridian import Model, accelerations, first_integral
 from .problems import Breakdown, ContactRegion
 
-__all__ = ["Layout", "MultipleShooting", "growth_rates", "layout_from_rates", "LinearSolver"]
+__all__ = [
+    "Layout",
+    "MultipleShooting",
+    "LinearSolver",
+    "growth_rates",
+    "layout_from_rates",
+    "layout_from_growth",
+    "lane_exponents",
+    "initial_layout",
+]
 
-#: largest exponent ``int kappa dtheta`` of one segment (amplification ~e^7 ~ 1e3)
-SEGMENT_EXPONENT = 7.0
+#: aimed-at growth exponent of one segment: its sensitivities amplify by about e^5.7 ~ 300
+SEGMENT_EXPONENT = 5.7
+#: ``int kappa dtheta`` of one segment for a layout from frozen-coefficient rates
+RATE_EXPONENT = 3.0
+#: fewest segments over [0, pi]: the lanes share their steps, so shorter lanes are cheaper
+MIN_SEGMENTS = 16
 
 
 @dataclass(frozen=True)
@@ -134,6 +148,12 @@ class MultipleShooting:
         self.evaluations = 0  # trajectories integrated (lanes x copies)
         self.integrations = 0  # calls of the lane integrator
         self.names = ("rho0", "eta1", "P", "C")[: self.nz]
+
+    @property
+    def undeformed(self) -> np.ndarray:
+        """``Z`` of the stress-free torus (P = 0, no contact)."""
+        r = self.model.r
+        return np.array([1.0 + r, r, 0.0, 0.0][: self.nz])
 
     # -- layout and geometry ---------------------------------------------------------------
     def size(self, layout: Layout) -> int:
@@ -243,13 +263,27 @@ class MultipleShooting:
         region = ContactRegion(m, theta_j, L, P)
         return np.array([y_end[0] - m.rim_radius, y_end[2], y_end[1] + region.rise()]), region
 
+    def _weights(self, layout, X) -> np.ndarray:
+        """Row weights of the matching defects: 1 for rho, eta; the segment length for the slopes.
+
+        A slope defect ``d rho'`` at the end of a segment of length ``l`` displaces its end by
+        ``~ l d rho'``; weighting it so makes every entry a length, and keeps the norm of the
+        defects from being dominated by the rounding of the node values amplified by the
+        stiff slope equations (``d rho'/d rho ~ kappa`` over a short segment).
+        """
+        C = X[3] if self.nz == 4 else 0.0
+        L = self.regions(layout, C)[1].real
+        w = np.ones((len(L) - 1, 4))
+        w[:, 2:] = L[:-1, None]
+        return w.ravel()
+
     def _assemble(self, layout, X, y_end):
         """Residual from the lanes' end states (4, n)."""
         smap = self._start_map(layout)
         starts = self.starts(layout, X)
         n = smap.shape[0]
         R = np.empty(4 * (n - 1) + self.nbc)
-        R[: 4 * (n - 1)] = (y_end[:, :-1] - starts[:, 1:]).T.ravel()
+        R[: 4 * (n - 1)] = (y_end[:, :-1] - starts[:, 1:]).T.ravel() * self._weights(layout, X)
         R[4 * (n - 1) :] = self._bc(y_end[:, -1], X)[0]
         return R
 
@@ -315,10 +349,9 @@ class MultipleShooting:
             D[0], D[1] = last[0], last[2]
             D[2] = last[1] + self._rise_derivative(Yc[:, :, -1], X, nc)
             put(r0, D, lanes_n - 1)
-        J = sp.csr_matrix(
-            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-            shape=(size - 1, size),
-        )
+        rows, vals = np.concatenate(rows), np.concatenate(vals)
+        w = np.concatenate([self._weights(layout, X), np.ones(self.nbc)])
+        J = sp.csr_matrix((vals * w[rows], (rows, np.concatenate(cols))), shape=(size - 1, size))
         return R, J, Phi
 
     def _rise_derivative(self, Yc_last, X, nc):
@@ -463,37 +496,90 @@ def growth_rates(model: Model, theta, y, P, k) -> np.ndarray:
     return np.maximum(kappa, 0.0)
 
 
-def layout_fractions(theta, kappa, exponent: float = SEGMENT_EXPONENT) -> tuple:
-    """Interior node fractions of ``[theta[0], theta[-1]]`` that split ``int kappa`` evenly."""
-    theta = np.asarray(theta, dtype=float)
-    cum = np.concatenate([[0.0], np.cumsum(0.5 * (kappa[1:] + kappa[:-1]) * np.diff(theta))])
-    total = cum[-1]
-    n = max(1, int(math.ceil(total / exponent)))
+def _fractions(theta, cum) -> tuple:
+    """Interior node fractions of ``[theta[0], theta[-1]]`` splitting ``cum`` (cumulative
+    segment count, increasing) into equal unit parts."""
+    total = float(cum[-1])
+    n = max(1, int(math.ceil(total - 1e-9)))
     if n == 1:
         return ()
-    levels = total * np.arange(1, n) / n
-    t = np.interp(levels, cum, theta)
-    frac = (t - theta[0]) / (theta[-1] - theta[0])
-    frac = np.unique(np.clip(frac, 1e-9, 1.0 - 1e-9))
+    t = np.interp(total * np.arange(1, n) / n, cum, theta)
+    frac = np.unique(np.clip((t - theta[0]) / (theta[-1] - theta[0]), 1e-9, 1.0 - 1e-9))
     return tuple(float(f) for f in frac)
 
 
+def _segments_per_radian() -> float:
+    return MIN_SEGMENTS / math.pi
+
+
 def layout_from_rates(problem: MultipleShooting, theta, kappa, C: float) -> Layout:
-    """A :class:`Layout` equidistributing the exponent ``int kappa dtheta`` of each region."""
-    if problem.kind != "compliant":
-        end = math.pi - C if problem.kind == "rigid" else math.pi
-        sel = theta <= end
-        th = np.concatenate([theta[sel], [end]])
-        ka = np.concatenate([kappa[sel], [kappa[sel][-1]]])
-        return Layout(layout_fractions(th, ka))
-    theta_c = math.pi - C
-    free = theta <= theta_c
-    th_f = np.concatenate([theta[free], [theta_c]])
-    ka_f = np.concatenate([kappa[free], [kappa[free][-1]]])
-    th_c = np.concatenate([[theta_c], theta[~free]])
-    ka_c = np.concatenate([[kappa[~free][0] if np.any(~free) else 0.0], kappa[~free]])
-    contact = layout_fractions(th_c, ka_c) if th_c.size > 1 else ()
-    return Layout(layout_fractions(th_f, ka_f), contact)
+    """A :class:`Layout` from local rates ``kappa(theta)`` (:func:`growth_rates`).
+
+    Each segment gets ``int kappa dtheta <= RATE_EXPONENT`` (the frozen-coefficient rates
+    underestimate the growth of a segment's sensitivities about twofold) and there are at
+    least ``MIN_SEGMENTS`` over ``[0, pi]``.
+    """
+    theta = np.asarray(theta, dtype=float)
+    kappa = np.asarray(kappa, dtype=float)
+    ends = [(0.0, math.pi if problem.kind is None else math.pi - C)]
+    if problem.kind == "compliant":
+        ends.append((math.pi - C, math.pi))
+    parts = []
+    for lo, hi in ends:
+        sel = (theta > lo) & (theta < hi)
+        th = np.concatenate([[lo], theta[sel], [hi]])
+        ka = np.interp(th, theta, kappa)
+        dens = ka / RATE_EXPONENT + _segments_per_radian()
+        cum = np.concatenate([[0.0], np.cumsum(0.5 * (dens[1:] + dens[:-1]) * np.diff(th))])
+        parts.append(_fractions(th, cum))
+    return Layout(parts[0], parts[1] if problem.kind == "compliant" else None)
+
+
+def lane_exponents(Phi) -> np.ndarray:
+    """Growth exponent of each segment: ``log`` of the spectral radius of its state sensitivity.
+
+    The spectral radius, unlike the norm, does not depend on the units of the state
+    components (``rho'`` varies on the scale ``1/kappa`` of ``rho``), so a short segment
+    scores ~0 and a long one ``~ int kappa``.
+    """
+    with np.errstate(all="ignore"):
+        ev = np.abs(np.linalg.eigvals(Phi[:, :, :4]))
+    rad = np.max(ev, axis=1)
+    rad[~np.isfinite(rad)] = np.exp(SEGMENT_EXPONENT * 4.0)
+    return np.log(np.maximum(rad, 1.0))
+
+
+def layout_from_growth(problem: MultipleShooting, layout: Layout, C: float, exponents,
+                       scale: float = 1.0) -> Layout:
+    """A :class:`Layout` giving every segment about ``SEGMENT_EXPONENT`` of growth.
+
+    Parameters
+    ----------
+    layout, C
+        The layout and contact angle the ``exponents`` were measured on.
+    exponents : ndarray
+        :func:`lane_exponents` of the current solution.
+    scale : float
+        Factor on the exponents (``sqrt(P / P_next)`` when stepping down in P: the rates
+        grow like ``1 / sqrt(P)``).
+
+    Notes
+    -----
+    The exponent density is constant on each old segment, so the cumulative count is
+    piecewise linear between the old nodes and the new nodes follow by interpolation.
+    """
+    a, L = (v.real for v in problem.regions(layout, C))
+    n_free = len(layout.free) + 1
+    groups = [range(0, n_free)]
+    if problem.kind == "compliant":
+        groups.append(range(n_free, layout.n_lanes))
+    parts = []
+    for g in groups:
+        idx = np.array(list(g))
+        th = np.concatenate([a[idx], [a[idx[-1]] + L[idx[-1]]]])
+        inc = scale * np.asarray(exponents)[idx] / SEGMENT_EXPONENT + _segments_per_radian() * L[idx]
+        parts.append(_fractions(th, np.concatenate([[0.0], np.cumsum(inc)])))
+    return Layout(parts[0], parts[1] if problem.kind == "compliant" else None)
 
 
 def initial_layout(problem: MultipleShooting) -> Layout:

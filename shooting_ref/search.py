@@ -19,7 +19,7 @@ from .problems import Breakdown
 
 log = logging.getLogger(__name__)
 
-__all__ = ["SearchResult", "newton", "nelder_mead", "search"]
+__all__ = ["SearchResult", "MSResult", "newton", "nelder_mead", "search", "ms_newton"]
 
 
 @dataclass
@@ -251,3 +251,112 @@ def search(method: str, problem, Z0, fixed: int, *, e_max: float, J=None, scale=
     if method == "nelder-mead":
         return nelder_mead(problem, Z0, fixed, e_max=e_max, scale=scale)
     raise ValueError(f"unknown search method {method!r}")
+
+
+@dataclass
+class MSResult:
+    """Outcome of :func:`ms_newton`.
+
+    Attributes
+    ----------
+    X : ndarray
+        Best vector found (the fixed entry unchanged).
+    norm : float
+        Residual norm at ``X``.
+    success : bool
+    iterations : int
+        Newton corrections taken.
+    jacobians : int
+        Jacobians computed.
+    message : str
+    """
+
+    X: np.ndarray
+    norm: float
+    success: bool
+    iterations: int
+    jacobians: int
+    message: str = ""
+
+
+def ms_newton(
+    problem, layout, X0, fixed: int, *, e_max: float, max_iter: int = 20, target: float = 1e-2
+) -> MSResult:
+    """Damped Newton's method on the multiple-shooting equations.
+
+    Parameters
+    ----------
+    problem : MultipleShooting
+    layout : Layout
+    X0 : array_like
+        Start (the predictor); ``X0[fixed]`` stays as it is.
+    fixed : int
+        Index of the continuation parameter.
+    e_max : float
+        Largest accepted residual norm.
+    target : float
+        Iterate on to ``target * e_max`` while the residual still falls by half per step;
+        accept ``<= e_max`` once it stalls (the floor of the integration's rounding).
+
+    Notes
+    -----
+    The Jacobian is exact (complex-step copies of every segment) and sparse: block
+    bidiagonal in the node states plus the ``P`` (and ``C``) columns; it is factorised once
+    and reused (chord steps) while the residual falls at least tenfold per step, and
+    computed afresh otherwise. A step that does not reduce the residual is halved (up to
+    twelve times; a step into a slack membrane counts as no reduction).
+    """
+    from .multiple import LinearSolver
+
+    X = np.array(X0, dtype=float)
+    jacobians = 0
+    try:
+        R, J, _ = problem.jacobian(layout, X)
+    except Breakdown as exc:
+        return MSResult(X, np.inf, False, 0, 0, f"start: {exc}")
+    jacobians += 1
+    solver = LinearSolver(J, fixed)
+    norm = float(np.linalg.norm(R))
+    fresh = True
+    it = 0
+    while it < max_iter and norm > target * e_max:
+        it += 1
+        dx = solver.step(R)
+        lam, norm1, R1 = 1.0, np.inf, None
+        for _ in range(13):
+            try:
+                R1 = problem.residual(layout, X + lam * dx)
+                norm1 = float(np.linalg.norm(R1))
+            except Breakdown:
+                norm1 = np.inf
+            if norm1 < norm:
+                break
+            if not fresh:
+                break
+            lam *= 0.5
+        if norm1 >= norm:
+            if norm <= e_max:
+                break  # at the rounding floor
+            if fresh:
+                return MSResult(
+                    X, norm, False, it, jacobians, "no decrease of the residual along the Newton step"
+                )
+            R, J, _ = problem.jacobian(layout, X)
+            jacobians += 1
+            solver, fresh = LinearSolver(J, fixed), True
+            norm = float(np.linalg.norm(R))
+            continue
+        ratio = norm1 / norm
+        X, R, norm = X + lam * dx, R1, norm1
+        if norm <= e_max and ratio > 0.5:
+            break  # stalled inside the tolerance
+        if ratio > 0.1 and norm > target * e_max:
+            R, J, _ = problem.jacobian(layout, X)
+            jacobians += 1
+            solver, fresh = LinearSolver(J, fixed), True
+            norm = float(np.linalg.norm(R))
+        else:
+            fresh = False
+    success = norm <= e_max
+    msg = "" if success else f"residual {norm:.3g} > e_max after {it} iterations"
+    return MSResult(X, norm, success, it, jacobians, msg)

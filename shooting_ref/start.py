@@ -1,119 +1,225 @@
-"""A first taut state for the continuation, from a collocation solve.
+"""The first state of the path, at a small pressure ``P_first``.
 
-Near P = 0 the membrane is almost stress-free and a membrane has no transverse stiffness
-without tension, so the shooting map from the outer equator becomes extremely sensitive to
-its unknowns (a small change of eta'(0) turns the meridian around behind the crown). A
-guess from the undeformed state is therefore useless for shooting. The start used here is a
-collocation solve (scipy ``solve_bvp``) of the same equations, which sees the whole meridian
-at once, from a uniformly dilated torus at a moderate outer radius; for the rigid rim that
-free solution is then pushed onto the rim by a second collocation solve at the same pressure
-with the junction angle as unknown. The result is only a guess: it is polished by the
-shooting search before it becomes a state.
+Near P = 0 the membrane is almost stress-free, and a membrane has no transverse stiffness
+without tension: the shooting map from the outer equator amplifies perturbations by about
+``exp(6.7 / sqrt(P))``, and at ``P_first`` (1e-2 by default, down to 1e-6 when asked) no guess
+made from the undeformed torus is good enough for Newton's method, not even with multiple
+shooting. The first state is therefore reached from a taut one:
+
+1. **A taut free state at a moderate pressure** ``P_top`` (strains of about 1 %): Newton's
+   method on the multiple-shooting equations from the uniformly dilated torus, whose tension
+   balances the pressure at the outer equator. Multiple shooting does not need a guess that
+   integrates to the far end, so this simple guess converges.
+2. **The rim**, if any, at the same pressure: the contact angle is where the free meridian
+   crosses ``rho = 1 - r`` (the inner equator moves inward for every ``C2``, so there is
+   contact from P = 0+); the guess is the free meridian (soft compliant rims) or the rigid
+   solution (rigid rims and stiff compliant ones, ``k > 100``).
+3. **Down to** ``P_first`` at fixed pressure, in steps of a factor up to 4 with the tangent
+   predictor ``X + dP dX/dP``; the segments are refined on the way as the growth rates
+   rise like ``1 / sqrt(P)``.
+
+None of these states is reported: the path starts at ``P_first`` and is traced upwards from
+there, so that every reported state comes from the same continuation (and a resumed path is
+the same as an uninterrupted one).
 """
 
 from __future__ import annotations
 
+import logging
 import math
-import warnings
 
 import numpy as np
-from scipy.integrate import solve_bvp
 from scipy.optimize import brentq
 
-from .meridian import Model, accelerations, first_integral
-from .problems import ContactRegion
+from .meridian import Model
+from .multiple import (
+    LinearSolver,
+    MultipleShooting,
+    growth_rates,
+    lane_exponents,
+    layout_from_growth,
+    layout_from_rates,
+)
+from .problems import Breakdown
+from .search import ms_newton
 
-__all__ = ["free_guess", "rigid_guess", "StartError"]
+log = logging.getLogger(__name__)
 
-_BVP_TOL = 1e-6
-_BVP_NODES = 20000
+__all__ = ["StartError", "first_state", "p_top"]
+
+_DOWN_RATIO = 4.0  # largest pressure ratio of one step down
+_FINE = np.linspace(0.0, math.pi, 1201)  # sampling of a meridian for rates and crossings
+_STIFF_RIM = 100.0  # compliant rims stiffer than this start from the rigid solution
 
 
 class StartError(RuntimeError):
-    """No collocation solution to start the path from."""
+    """No first state (the message says where and why)."""
 
 
-def _rhs(model: Model, P_of):
-    r, C2, k = model.r, model.C2, model.k
-
-    def f(theta, y, p):
-        kk = np.where(y[0] < 1.0 - r, k, 0.0) if k else 0.0
-        a, b = accelerations(np.cos(theta), np.sin(theta), y[0], y[2], y[3], P_of(p), r, C2, kk)
-        return np.vstack([y[2], y[3], a, b])
-
-    return f
-
-
-def _solve(*args, **kw):
-    with warnings.catch_warnings(), np.errstate(all="ignore"):
-        warnings.simplefilter("ignore")
-        return solve_bvp(*args, tol=_BVP_TOL, max_nodes=_BVP_NODES, **kw)
-
-
-def free_guess(model: Model, rho0: float):
-    """Collocation solution at outer radius ``rho0`` (free or compliant rim).
-
-    Returns
-    -------
-    Z : ndarray
-        ``(rho(0), eta'(0), P)``.
-    sol : scipy BVP solution
-        For :func:`rigid_guess`.
+def p_top(model: Model) -> float:
+    """Pressure of the taut start: membrane strains of about 1 %.
 
     Notes
     -----
-    Start: the torus dilated by ``rho0 / (1 + r)`` (stretched and taut everywhere) and P = 1.
+    Linear membrane theory of the torus: hoop resultant ``T2 = P r / 2`` and an in-plane
+    modulus ``6 (1 + C2)``, so strains ``~ P r / (12 (1 + C2))``.
     """
+    return 0.12 * (1.0 + model.C2) / model.r
+
+
+def _dilated(r: float, eps: float, theta):
+    theta = np.asarray(theta, dtype=float)
+    f = 1.0 + eps
+    return f * np.array([1.0 + r * np.cos(theta), r * np.sin(theta), -r * np.sin(theta), r * np.cos(theta)])
+
+
+def _solve(problem, layout, X, fixed, e_max, stats):
+    res = ms_newton(problem, layout, X, fixed, e_max=e_max)
+    stats["newton_iterations"] += res.iterations
+    return res
+
+
+def _free_top(model: Model, P: float, e_max: float, stats):
+    """The free solution at ``P`` from the dilated torus."""
     r = model.r
+    free = MultipleShooting(Model(model.r, model.C2, 0.0, model.rtol, model.atol), None)
+    # uniform biaxial stretch 1 + eps: T = 12 (1 + C2) eps balances P at the outer equator
+    eps = P / (12.0 * (1.0 + model.C2) * (1.0 / r + 1.0 / (1.0 + r)))
+    y = _dilated(r, eps, _FINE)
+    layout = layout_from_rates(free, _FINE, growth_rates(free.model, _FINE, y, P, 0.0), 0.0)
+    Z = np.array([(1.0 + eps) * (1.0 + r), (1.0 + eps) * r, P])
+    X = free.from_single(Z, lambda t: _dilated(r, eps, t), layout)
+    res = _solve(free, layout, X, 2, e_max, stats)
+    if not res.success:
+        raise StartError(f"no taut free state at P = {P:.6g} from the dilated torus ({res.message})")
+    return free, layout, res.X
 
-    def bc(ya, yb, p):
-        return np.array([ya[1], ya[2], yb[1], yb[2], ya[0] - rho0])
 
-    theta = np.linspace(0.0, math.pi, 101)
-    scale = rho0 / (1.0 + r)
-    y = scale * np.vstack([1.0 + r * np.cos(theta), r * np.sin(theta), -r * np.sin(theta), r * np.cos(theta)])
-    sol = _solve(_rhs(model, lambda p: p[0]), bc, theta, y, p=[1.0])
-    if sol.status != 0 or not np.all(np.isfinite(sol.y)):
-        raise StartError(f"collocation at rho(0) = {rho0:g} failed: {sol.message}")
-    return np.array([rho0, sol.y[3, 0], sol.p[0]]), sol
+def _meridian(problem, layout, X):
+    res = problem.integrate(layout, X, dense=True)
+    return lambda t: problem.evaluate(layout, X, res, t)
 
 
-def rigid_guess(model: Model, rho0: float):
-    """Collocation solution on a rigid rim near outer radius ``rho0``.
+def _crossing(at, rim: float) -> float:
+    """Angle where the meridian ``at`` reaches ``rho = rim`` coming from the crown."""
+    rho = at(_FINE)[0]
+    inside = np.flatnonzero((rho < rim) & (_FINE > 0.5 * math.pi))
+    if inside.size == 0:
+        raise StartError(
+            "the free meridian does not reach the rim (the inner equator moves outward): "
+            "no contact at the start"
+        )
+    i = inside[0]
+    return brentq(lambda t: at(t)[0, 0] - rim, _FINE[i - 1], _FINE[i], xtol=1e-14)
+
+
+def _rim_guess(model, kind, free, lay_f, X_f):
+    """Guess ``(layout, X)`` of the rim problem from a free solution at the same pressure."""
+    problem = MultipleShooting(model, kind)
+    at = _meridian(free, lay_f, X_f)
+    theta_c = _crossing(at, model.rim_radius)
+    C = math.pi - theta_c
+    Z = np.array([X_f[0], X_f[1], X_f[2], C])
+    k = np.where(_FINE > theta_c, model.k, 0.0) if kind == "compliant" else 0.0
+    y = at(_FINE)
+    if kind == "compliant":
+        y[0] = np.where(_FINE > theta_c, np.minimum(y[0], model.rim_radius), y[0])
+    layout = layout_from_rates(problem, _FINE, growth_rates(model, _FINE, y, X_f[2], k), C)
+    return problem, layout, problem.from_single(Z, at, layout)
+
+
+def _compliant_from_rigid(model, rigid, lay_r, X_r):
+    """Guess of a stiff compliant rim from the rigid solution (its k -> infinity limit)."""
+    from .state import build_state
+
+    problem = MultipleShooting(model, "compliant")
+    state = build_state(rigid, lay_r, X_r, 1025)
+    f = state.arrays
+    C = float(X_r[3])
+    theta_c = math.pi - C
+
+    def at(t):
+        t = np.atleast_1d(t)
+        return np.array([np.interp(t, f["theta"], f[q]) for q in ("rho", "eta", "drho", "deta")])
+
+    y = at(_FINE)
+    k = np.where(_FINE > theta_c, model.k, 0.0)
+    layout = layout_from_rates(problem, _FINE, growth_rates(model, _FINE, y, X_r[2], k), C)
+    return problem, layout, problem.from_single(X_r[:4], at, layout)
+
+
+def first_state(model: Model, kind: str | None, P_first: float, e_max: float, stats: dict):
+    """Solve for the state at ``P_first`` (free, compliant or rigid rim).
 
     Returns
     -------
-    Z : ndarray
-        ``(rho(0), eta'(0), P, C)``.
+    problem : MultipleShooting
+    layout : Layout
+    X : ndarray
+        The converged vector at ``P = P_first``.
 
-    Notes
-    -----
-    The free solution at ``rho0`` gives the pressure P and, where it crosses ``rho = 1 - r``,
-    a first junction angle. At that P the free-boundary problem on ``[0, theta_j]`` (mapped to
-    ``[0, 1]``, with ``theta_j`` a parameter) is solved with the conditions
-    ``rho(theta_j) = 1 - r``, ``rho'(theta_j) = 0`` and ``eta(pi) = 0`` through the contact
-    region.
+    Raises
+    ------
+    StartError
     """
-    r, rim = model.r, model.rim_radius
-    Zf, free = free_guess(model, rho0)
-    P = float(Zf[2])
-    try:
-        theta_c = brentq(lambda t: free.sol(t)[0] - rim, 0.5 * math.pi, math.pi)
-    except ValueError:
-        raise StartError("the free solution does not reach the rim at the start") from None
-    rhs = _rhs(model, lambda p: P)
+    P = max(p_top(model), P_first)
+    free, layout, X = _free_top(model, P, e_max, stats)
+    problem = free
+    if kind is not None:
+        stats["residual_evaluations"] += free.integrations
+        try:
+            if kind == "compliant" and model.k > _STIFF_RIM:
+                rig_model = Model(model.r, model.C2, 0.0, model.rtol, model.atol)
+                rig, lay_r, X_r = _rim_guess(rig_model, "rigid", free, layout, X)
+                res = _solve(rig, lay_r, X_r, 2, e_max, stats)
+                stats["residual_evaluations"] += rig.integrations
+                if not res.success:
+                    raise StartError(f"no rigid-rim state at P = {P:.6g} ({res.message})")
+                problem, layout, X = _compliant_from_rigid(model, rig, lay_r, res.X)
+            else:
+                problem, layout, X = _rim_guess(model, kind, free, layout, X)
+        except Breakdown as exc:
+            raise StartError(f"no contact guess at P = {P:.6g}: {exc}") from None
+        res = _solve(problem, layout, X, 2, e_max, stats)
+        if not res.success:
+            raise StartError(f"no {kind}-rim state at P = {P:.6g} ({res.message})")
+        X = res.X
+    return problem, *_descend(problem, layout, X, P_first, e_max, stats)
 
-    def f(x, y, p):
-        return p[0] * rhs(p[0] * x, y, p)
 
-    def bc(ya, yb, p):
-        tj = p[0]
-        L = first_integral(math.cos(tj), yb[0], yb[2], yb[3], P, r, model.C2)
-        rise = ContactRegion(model, tj, L, P).rise()
-        return np.array([ya[1], ya[2], yb[0] - rim, yb[2], yb[1] + rise])
-
-    x = np.linspace(0.0, 1.0, 101)
-    sol = _solve(f, bc, x, free.sol(x * theta_c), p=[theta_c])
-    if sol.status != 0 or not np.all(np.isfinite(sol.y)):
-        raise StartError(f"rigid-rim collocation at P = {P:g} failed: {sol.message}")
-    return np.array([sol.y[0, 0], sol.y[3, 0], P, math.pi - sol.p[0]])
+def _descend(problem, layout, X, P_first, e_max, stats):
+    """Follow the path down at fixed pressure from ``X`` to ``P = P_first``."""
+    P = float(X[2])
+    ratio = _DOWN_RATIO
+    while P > P_first * (1.0 + 1e-12):
+        try:
+            R, J, Phi = problem.jacobian(layout, X)
+        except Breakdown as exc:
+            raise StartError(f"descent to P_first at P = {P:.6g}: {exc}") from None
+        tangent = LinearSolver(J, 2).tangent()
+        C = float(X[3]) if problem.nz == 4 else 0.0
+        exps = lane_exponents(Phi)
+        while True:
+            P_next = max(P / ratio, P_first)
+            guess = X + (P_next - P) * tangent
+            new = layout_from_growth(problem, layout, C, exps, math.sqrt(P / P_next))
+            try:
+                guess = problem.resample(layout, guess, new)
+                guess[2] = P_next
+                res = _solve(problem, new, guess, 2, e_max, stats)
+            except Breakdown:
+                res = None
+            stats["steps"] += 1
+            if res is not None and res.success:
+                break
+            stats["step_cuts"] += 1
+            ratio = 1.0 + 0.5 * (ratio - 1.0)
+            if ratio < 1.05:
+                raise StartError(
+                    f"descent to P_first = {P_first:g} stalled at P = {P:.6g} "
+                    f"({res.message if res is not None else 'breakdown'})"
+                )
+        log.debug("start: P = %.4g on %s segments", P_next, new.describe())
+        X, layout, P = res.X, new, P_next
+        ratio = min(_DOWN_RATIO, ratio * 1.5)
+    return layout, X

@@ -15,8 +15,7 @@ from numpy.polynomial import legendre
 from scipy.optimize import minimize_scalar
 
 from .material import energy, resultants
-from .meridian import first_integral, integrate
-from .problems import Breakdown, ContactRegion, RigidProblem
+from .meridian import first_integral
 
 __all__ = ["ShootingState", "PathResult", "build_state", "undeformed_state"]
 
@@ -37,6 +36,8 @@ class ShootingState:
         Landed on ``output.at_P`` / ``output.at_rho0`` (or the wrinkling onset).
     Z : ndarray
         Shooting vector ``(rho(0), eta'(0), P[, C])``.
+    X, layout
+        The multiple-shooting vector (``Z`` first) and its segment layout.
     residual : float
         Norm of the shooting residual at ``Z`` (from the dense integration).
     values : dict
@@ -55,6 +56,21 @@ class ShootingState:
     where: dict = field(default_factory=dict)
     step: int = -1
     requested: bool = False
+    X: np.ndarray | None = None
+    layout: object = None
+    _checkpoint: dict | None = field(default=None, repr=False)
+
+    def checkpoint(self) -> dict:
+        """Everything needed to continue the path after this state (numpy arrays and floats).
+
+        Pass it as ``trace_path(scene, resume=...)``: the continuation restarts from the
+        accepted path point at or before this state, replays up to this state without
+        emitting, and goes on exactly as the uninterrupted run would (see
+        :mod:`shooting_ref.continuation`).
+        """
+        if self._checkpoint is None:
+            raise ValueError("this state carries no continuation data (the undeformed step 0)")
+        return {key: (v.copy() if isinstance(v, np.ndarray) else v) for key, v in self._checkpoint.items()}
 
     @property
     def rho0(self) -> float:
@@ -101,6 +117,7 @@ class ShootingState:
             "L_spread",
             "lam1_jump",
             "sigma_n_max",
+            "segments",
         ):
             out[key] = float(v[key])
         return out
@@ -151,34 +168,6 @@ def _grid(n: int) -> np.ndarray:
     return np.linspace(0.0, math.pi, n)
 
 
-class _Meridian:
-    """Piecewise evaluation of ``(rho, eta, rho', eta')`` of one solution at any angle."""
-
-    def __init__(self, segments, region: ContactRegion | None, rim: float, eta_j: float):
-        self.starts = np.array([s[0] for s in segments])
-        self.sols = [s[2] for s in segments]
-        self.region, self.rim, self.eta_j = region, rim, eta_j
-
-    def __call__(self, theta):
-        theta = np.atleast_1d(np.asarray(theta, dtype=float))
-        out = np.empty((4, theta.size))
-        contact = np.zeros(theta.size, bool)
-        if self.region is not None:
-            contact = theta > self.region.theta_j
-            tc = theta[contact]
-            out[0, contact] = self.rim
-            out[1, contact] = self.eta_j + self.region.eta_from_junction(tc)
-            out[2, contact] = 0.0
-            out[3, contact] = self.region.eta_prime(tc)
-        free = ~contact
-        seg = np.clip(np.searchsorted(self.starts, theta[free], side="right") - 1, 0, len(self.sols) - 1)
-        idx = np.flatnonzero(free)
-        for j in np.unique(seg):
-            sel = idx[seg == j]
-            out[:, sel] = self.sols[j](theta[sel])[:4]
-        return out
-
-
 def _kinematics(theta, y, r, C2):
     rho0 = 1.0 + r * np.cos(theta)
     lam1 = np.hypot(y[2], y[3]) / r
@@ -204,16 +193,26 @@ def _refine(fun, grid, values, sign):
     return best, where
 
 
-def build_state(problem, Z, n_output: int) -> ShootingState:
-    """Integrate the converged vector ``Z`` with dense output and evaluate the state.
+def build_state(problem, layout, X, n_output: int) -> ShootingState:
+    """Integrate the converged multiple-shooting vector ``X`` densely and evaluate the state.
+
+    Parameters
+    ----------
+    problem : MultipleShooting
+    layout : Layout
+    X : ndarray
+    n_output : int
+        Points of the fixed meridian grid.
 
     Raises
     ------
     Breakdown
-        If the trajectory is not a taut membrane.
+        If a segment's trajectory is not a taut membrane.
 
     Notes
     -----
+    * The integration is the one the search used (dense output does not change the steps),
+      so the residual is reproduced exactly.
     * Fields are on ``n_output`` equally spaced angles in ``[0, pi]`` (the same for all states).
     * Contact stress: compliant rim ``sigma_n = k (1 - r - rho)_+``; rigid rim, from the normal
       equilibrium of the contact region (a straight vertical meridian, so only the hoop
@@ -221,46 +220,57 @@ def build_state(problem, Z, n_output: int) -> ShootingState:
     * ``energy`` is the total potential per 2 pi h C1 of the upper half, ``volume`` the volume
       enclosed by the whole torus, ``2 pi int rho^2 eta' dtheta``.
     * ``L`` is the first integral at ``theta = 0``; ``L_spread`` its range over the grid points
-      of the integrated (free) region, a measure of the integration error.
+      of the integrated region, a measure of the integration and matching error.
     """
     model = problem.model
     r, C2, k, rim = model.r, model.C2, model.k, model.rim_radius
-    Z = np.asarray(Z, dtype=float)
+    X = np.asarray(X, dtype=float)
+    nz = problem.nz
+    Z = X[:nz].copy()
     P = float(Z[2])
-    rigid = isinstance(problem, RigidProblem)
-    theta_j = math.pi - Z[3] if rigid else math.pi
-    # the same integration as the search's (dense output does not change the steps), so the
-    # residual is reproduced exactly; the quadratures come from the dense output
-    traj = integrate(model, [Z[:3]], theta_j, dense=True)
-    problem.evaluations += 1
-    if not traj.ok:
-        raise Breakdown(traj.why, traj.theta)
-    y_end = traj.y_end[0]
-    energy_half, vol_half = _quadratures(traj.segments, model, P)
+    kind = problem.kind
+    C = float(Z[3]) if nz == 4 else 0.0
+    res = problem.integrate(layout, X, dense=True)
+    R = problem._assemble(layout, X, res.y_end)
+    y_end = res.y_end[:, -1]
+    energy_half, vol_half, lengths = _quadratures(problem, layout, X, res)
+    theta_F = math.pi - C if kind is not None else math.pi
     region = None
-    if rigid:
-        L_j = problem.junction_L(theta_j, y_end, P)
-        region = ContactRegion(model, theta_j, L_j, P)
-        R = np.array([y_end[0] - rim, y_end[2], y_end[1] + region.rise()])
+    if kind == "rigid":
+        region = problem._bc(y_end, X)[1]
         e_c, v_c = region.integrals()
         energy_half += e_c
         vol_half += v_c
-    else:
-        R = np.array([y_end[2], y_end[1]])
-    meridian = _Meridian(traj.segments, region, rim, float(y_end[1]))
+    eta_j = float(y_end[1])
+
+    def meridian(theta):
+        theta = np.atleast_1d(np.asarray(theta, dtype=float))
+        if region is None:
+            return problem.evaluate(layout, X, res, theta)
+        out = np.empty((4, theta.size))
+        contact = theta > theta_F
+        free = ~contact
+        out[:, free] = problem.evaluate(layout, X, res, theta[free])
+        tc = theta[contact]
+        out[0, contact] = rim
+        out[1, contact] = eta_j + region.eta_from_junction(tc)
+        out[2, contact] = 0.0
+        out[3, contact] = region.eta_prime(tc)
+        return out
+
     theta = _grid(n_output)
     y = meridian(theta)
     lam1, lam2, T1, T2 = _kinematics(theta, y, r, C2)
     sigma_n = np.zeros_like(theta)
-    if rigid:
-        contact = theta > theta_j
+    if kind == "rigid":
+        contact = theta > theta_F
         sigma_n[contact] = P + T2[contact] / rim
         sigma_n[-1] = P + T2[-1] / rim
     elif k:
         sigma_n = k * np.maximum(rim - y[0], 0.0)
-    free_pts = theta <= theta_j
+    free_pts = theta <= theta_F
     L = first_integral(np.cos(theta), y[0], y[2], y[3], P, r, C2, k)
-    if rigid:
+    if kind == "rigid":
         L[~free_pts] = region.L
     values = {"rho0": Z[0], "eta1": Z[1], "rho_pi": y[0, -1]}
 
@@ -293,14 +303,15 @@ def build_state(problem, Z, n_output: int) -> ShootingState:
         T1_pi=T1[-1],
         T2_pi=T2[-1],
     )
-    if rigid:
-        C = float(Z[3])
+    if kind == "rigid":
         length = 2.0 * abs(region.rise())
         lam1_minus = math.hypot(y_end[2], y_end[3]) / r
-        lam1_plus = abs(float(region.eta_prime(theta_j))) / r
+        lam1_plus = abs(float(region.eta_prime(theta_F))) / r
         jump = lam1_minus - lam1_plus
+    elif kind == "compliant":
+        length, jump = 2.0 * lengths[len(layout.free) + 1 :].sum(), 0.0
     else:
-        C, length, jump = _compliant_contact(traj, rim)
+        C, length, jump = 0.0, 0.0, 0.0
     values.update(
         contact_angle=C,
         contact_length=length,
@@ -309,8 +320,9 @@ def build_state(problem, Z, n_output: int) -> ShootingState:
         energy=energy_half,
         residual=float(np.linalg.norm(R)),
         L=L[0],
-        L_spread=float(np.ptp(L[free_pts])),
+        L_spread=float(np.ptp(L[free_pts] if kind == "rigid" else L)),
         sigma_n_max=float(sigma_n.max()),
+        segments=float(layout.n_lanes),
     )
     arrays = {
         "theta": theta,
@@ -327,52 +339,45 @@ def build_state(problem, Z, n_output: int) -> ShootingState:
     }
     values = {key: float(v) for key, v in values.items()}
     return ShootingState(
-        P=P, Z=Z.copy(), residual=values["residual"], values=values, arrays=arrays, where=where
+        P=P,
+        Z=Z,
+        residual=values["residual"],
+        values=values,
+        arrays=arrays,
+        where=where,
+        X=X.copy(),
+        layout=layout,
     )
 
 
-def _quadratures(segments, model, P):
-    """Energy and ``int rho^2 eta'`` over the integrated region, Gauss on each solver step.
+def _quadratures(problem, layout, X, res):
+    """Energy, ``int rho^2 eta'`` and meridian length per lane, Gauss on each solver step.
 
     Eight Gauss-Legendre points per step of the order-7 dense output: the quadrature error is
     far below the integration error.
     """
-    r, C2, k = model.r, model.C2, model.k
+    model = problem.model
+    r, C2 = model.r, model.C2
+    P = float(X[2])
+    C = float(X[3]) if problem.nz == 4 else 0.0
+    a, Lk = (v.real for v in problem.regions(layout, C))
+    kb = problem.branch_k(layout)
     x, w = legendre.leggauss(8)
-    energy_sum = volume_sum = 0.0
-    for _, _, sol in segments:
-        ts = sol.ts
-        half = 0.5 * np.diff(ts)
-        nodes = (ts[:-1, None] + half[:, None] * (x[None, :] + 1.0)).ravel()
-        weights = (half[:, None] * w[None, :]).ravel()
-        rho, _, drho, deta = sol(nodes)[:4]
-        rho0 = 1.0 + r * np.cos(nodes)
-        s = np.hypot(drho, deta)
-        vol = rho * rho * deta
-        dens = r * rho0 * energy(s / r, rho / rho0, C2) - 0.5 * P * vol
-        if k:
-            gap = np.maximum(1.0 - r - rho, 0.0)
-            dens = dens + 0.5 * k * gap * gap * rho * s
-        energy_sum += float(weights @ dens)
-        volume_sum += float(weights @ vol)
-    return energy_sum, volume_sum
-
-
-def _compliant_contact(traj, rim):
-    """Contact angle and contact length (both halves) of a compliant-rim trajectory."""
-    y_end = traj.y_end[0]
-    if not traj.crossings or y_end[0] >= rim:
-        return 0.0, 0.0, 0.0
-    theta_c = traj.crossings[-1]
-    x, w = legendre.leggauss(40)
-    length = 0.0
-    for t0, t1, sol in traj.segments:
-        if t0 < theta_c - 1e-15:
-            continue
-        t = 0.5 * (t1 - t0) * (x + 1.0) + t0
-        yy = sol(t)
-        length += 0.5 * (t1 - t0) * float(w @ np.hypot(yy[2], yy[3]))
-    return math.pi - theta_c, 2.0 * length, 0.0
+    ts = res.ts
+    half = 0.5 * np.diff(ts)
+    tau = (ts[:-1, None] + half[:, None] * (x[None, :] + 1.0)).ravel()
+    wt = (half[:, None] * w[None, :]).ravel()
+    Y = res.at(tau).real  # (4, n, ng)
+    theta = a[:, None] + tau[None, :] * Lk[:, None]
+    rho, _, drho, deta = Y
+    rho0 = 1.0 + r * np.cos(theta)
+    s = np.hypot(drho, deta)
+    vol = rho * rho * deta
+    dens = r * rho0 * energy(s / r, rho / rho0, C2) - 0.5 * P * vol
+    gap = np.maximum(1.0 - r - rho, 0.0)
+    dens = dens + 0.5 * kb[:, None] * gap * gap * rho * s
+    weights = wt[None, :] * Lk[:, None]
+    return float(np.sum(weights * dens)), float(np.sum(weights * vol)), np.sum(weights * s, axis=1)
 
 
 def undeformed_state(problem, n_output: int) -> ShootingState:
@@ -422,6 +427,7 @@ def undeformed_state(problem, n_output: int) -> ShootingState:
         L=0.0,
         L_spread=0.0,
         sigma_n_max=0.0,
+        segments=0.0,
     )
     return ShootingState(
         P=0.0,

@@ -71,13 +71,14 @@ def test_residual_and_tangent_match_finite_differences(order, P):
     assert np.abs(K - K.T).max() <= 1e-12 * np.abs(K).max()
 
 
+@pytest.mark.parametrize("rule", ["split", "nodal"])
 @pytest.mark.parametrize("order", [1, 2, 3])
 @pytest.mark.parametrize("side", ["before", "after"])
-def test_compliant_rim_terms_match_finite_differences_across_the_junction(order, side):
+def test_compliant_rim_terms_match_finite_differences_across_the_junction(order, side, rule):
     """The junction rho_h = 1 - r inside an element, in its first or second half."""
     sp = _space(order, n=6)
     k = 20.0
-    pb = Problem(sp, R_SEC, C2, k)
+    pb = Problem(sp, R_SEC, C2, k, rim_rule=rule)
     # rho crosses 1 - r = 0.5 at theta_j, 20 % or 80 % into the last element
     xi_j = 0.2 if side == "before" else 0.8
     theta_j = sp.x0[-1] + xi_j * sp.h[-1]

@@ -76,7 +76,7 @@ def test_bundled_graded_mesh_runs_a_path():
     res = trace_path(scene)
     assert res.completed
     assert res.stats["elements"] == 32
-    at1 = next(s for s in res.states if s.requested).row()
+    at1 = next(s for s in res.states if s.kind == "at_P").row()
     # graded 32 P2 vs the shooting value rho(0; P=1) = 1.51815169 (error ~ h^4 ~ 1e-5)
     assert at1["rho0"] == pytest.approx(1.5181516882, abs=5e-5)
 

@@ -70,7 +70,7 @@ def test_stress_free_start_works_on_coarse_and_fine_meshes(order, n, tol):
     res = trace_path(scene)
     assert res.completed, res.reason
     assert res.states[1].P == pytest.approx(0.01, abs=1e-14)
-    at1 = next(s for s in res.states if s.requested).row()
+    at1 = next(s for s in res.states if s.kind == "at_P").row()
     assert at1["rho0"] == pytest.approx(SHOOT_RHO0_AT_P1_FULL, abs=tol)
 
 

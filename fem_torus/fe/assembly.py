@@ -286,10 +286,11 @@ class MeridianSpace:
 class Evaluation:
     """Residual, its P-derivative and (optionally) the banded tangent at one (u, P)."""
 
-    __slots__ = ("R", "R_P", "band", "energy")
+    __slots__ = ("R", "R_P", "band", "energy", "valid")
 
-    def __init__(self, R, R_P, band, energy=None):
+    def __init__(self, R, R_P, band, energy=None, valid=True):
         self.R, self.R_P, self.band, self.energy = R, R_P, band, energy
+        self.valid = valid  # rho > 0 and s > 0 at every quadrature point
 
 
 class Problem:
@@ -425,7 +426,8 @@ class Problem:
                     value += float(np.sum(w * rim[0]))
         if tangent:
             band = band[:-1].reshape(sp.band_rows, n)
-        return Evaluation(R[:n], R_P[:n], band, value)
+        valid = bool(np.all(y[0] > 0.0) and np.all(np.abs(y[1]) + np.abs(y[2]) > 0.0))
+        return Evaluation(R[:n], R_P[:n], band, value, valid)
 
     def energy(self, u, P) -> float:
         """The discrete potential Pi(u, P)."""

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import brentq
@@ -90,7 +90,6 @@ class LegOutcome:
     steps: int = 0
     iterations: int = 0
     end_state: State | None = None
-    items: list = field(default_factory=list)
 
 
 def _make_state(system, res, kind="step", requested=False):
@@ -205,7 +204,7 @@ def trace_leg(system, start: Point, targets: list[Target], opts: LegOptions, *,
         values_b = {id(tg): _value_at(tg, b, system) for tg in targets}
         hits = _segment_hits(system, targets, a, b, ds_used, values_a, values_b, opts)
         end_hit = None
-        for s_hit, tg, st in hits:
+        for _s, tg, st in hits:
             if tg.kind in ("at_P", "at_rho0") or (tg.kind == "wrinkling" and not opts.reverse):
                 tg.done = True
             kind = {"at_P": "at_P", "at_rho0": "at_rho0", "end_P": "end", "end_rho0": "end",
@@ -216,8 +215,8 @@ def trace_leg(system, start: Point, targets: list[Target], opts: LegOptions, *,
                 st.kind = kind
             if tg.kind in ("at_P", "at_rho0", "wrinkling"):
                 st.requested = True
-            if st is not b.state and not getattr(st, "_emitted", False):
-                st._emitted = True
+            if st is not b.state and not st.emitted:
+                st.emitted = True
                 emit("state", st)
             _emit_event(emit, tg, st)
             if tg.end:
@@ -332,8 +331,7 @@ def _emit_event(emit, tg, st):
     row = st.row()
     if tg.kind == "limit":
         emit("event", {"kind": "limit_point", "P": st.P, "rho0": row["rho0"], "theta": None,
-                       "detail": "pressure maximum" if getattr(st, "_limit_is_max", True)
-                       else "pressure minimum"})
+                       "detail": f"pressure {st.extremum or 'extremum'}"})
     elif tg.kind == "wrinkling":
         margin, theta, which = st.tension_margin()
         f = st.fields()
@@ -369,6 +367,14 @@ def _step(system, a: Point, ds: float, opts: LegOptions):
 def _locate(system, tg: Target, a: Point, b: Point, ds: float, hi: float, opts, fa, fb):
     """(s, State, tangent) of the target on the segment a -> b within s in (0, hi], or None."""
     x_of = _hermite(a, b, ds, system)
+    hit = _locate_any(system, tg, a, b, ds, hi, opts, fa, fb, x_of)
+    if hit is not None and not hit[1].finite():
+        log.warning("%s located at P = %.6g has non-finite values: dropped", tg.kind, hit[1].P)
+        return None
+    return hit
+
+
+def _locate_any(system, tg, a, b, ds, hi, opts, fa, fb, x_of):
     if tg.kind in ("at_P", "end_P", "at_rho0", "end_rho0"):
         idx = system.n if tg.kind in ("at_P", "end_P") else system.rho0_index
         # crossing of the Hermite interpolant (bisection on the scalar cubic)
@@ -440,7 +446,8 @@ def _root_find(system, tg, a, hi, opts, x_of, fa, fb):
         log.debug("root-find failed: %s", exc)
         return None
     if tg.kind == "limit":
-        st._limit_is_max = bool(a.t[-1] > 0)  # P rises before the root along the leg
+        # P rises before the root along the leg: a maximum (whatever the leg's direction)
+        st.extremum = "maximum" if a.t[-1] > 0 else "minimum"
     return s_star, st, t
 
 

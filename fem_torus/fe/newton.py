@@ -2,20 +2,21 @@
 
 The system is any object with
 
-* ``evaluate(x) -> (F, J)``: the residual vector and an object with ``J.solve(F)`` giving the
-  Newton increment ``-J^{-1} F`` direction (``J`` may be ``None`` if the point is invalid,
-  e.g. a non-positive stretch; ``F`` then is ``None`` too);
+* ``evaluate(x) -> (F, J)``: the residual vector and its linearisation, an object whose
+  ``J.solve(F)`` returns J^{-1} F (the step is x -> x - J^{-1} F); both are ``None`` at an
+  invalid point (e.g. a non-positive stretch);
 * ``residual_norm(F, J) -> float`` and ``increment_norm(dx, x) -> float`` (scaled, so that one
   tolerance fits every mesh and every pressure);
 * optionally ``update(x, F) -> bool``: a semi-smooth update (the rigid rim's active set) done
-  at the start of each iteration; it returns True when the equations changed.
+  at the start and after every accepted step; it returns True when the equations changed
+  (a solve never counts as converged in an iteration that changed them).
 
 Notes
 -----
 Convergence needs both tests: the scaled residual ||F|| <= tol and the estimated error after
 the last increment, theta_k ||dx_k|| <= tol with the observed contraction
 theta_k = min(1, ||dx_k|| / ||dx_{k-1}||) (1 for the first step). A step is accepted if the
-residual decreases, ||F(x + a dx)|| <= (1 - 1e-4 a) ||F(x)||; otherwise a is halved (at most
+residual decreases, ||F(x - a J^{-1} F)|| <= (1 - 1e-4 a) ||F(x)||; otherwise a is halved (at most
 ``max_cuts`` times). An invalid or non-finite trial point counts as an increase.
 """
 

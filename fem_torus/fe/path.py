@@ -117,7 +117,6 @@ def trace_path(scene, on_state=None, on_event=None) -> PathResult:
     problem, system = build_problem(scene)
     fe, path, out = scene.fe, scene.path, scene.output
     result = PathResult(scene=scene)
-    result._system = system
     step = [0]
 
     def report(state):
@@ -143,58 +142,38 @@ def trace_path(scene, on_state=None, on_event=None) -> PathResult:
         P_star = min(P_star, path.P_max)
     try:
         start = taut_start(system, opts, P_star)
+        # the start must lie before the path's end: a low rho0_max may need a lower P*
+        for _ in range(8):
+            rho0 = float(start.x[system.rho0_index])
+            if path.rho0_max is None or rho0 < path.rho0_max:
+                break
+            start = taut_start(system, opts, 0.5 * start.P)
     except RuntimeError as exc:
         result.reason = f"at P = 0, rho0 = {1 + scene.torus.r:.6g}: {exc}"
         event({"kind": "stopped", "P": 0.0, "rho0": 1 + scene.torus.r, "theta": None,
                "detail": result.reason})
-        return _finish(result, problem, wall0, None)
+        return _finish(result, system, wall0, None)
     P_star = start.P
     requested = [Target("at_P", v) for v in sorted(set(out.at_P))]
     requested += [Target("at_rho0", v) for v in sorted(set(out.at_rho0))]
     limit = Target("limit")
     wrinkle = Target("wrinkling", end=path.stop_at_wrinkling)
 
-    # down-leg, buffered and reported in path order
+    # down-leg: traced from the taut start toward P_first, reported afterwards in path order
     P_first = min(fe.P_first, 0.5 * P_star)
-    down_items = []
-    down_opts = LegOptions(**{**opts.__dict__, "reverse": True})
-    down_wrinkle = Target("wrinkling")
-    down = trace_leg(system, start, requested + [Target("end_P", P_first, end=True), limit,
-                                                  down_wrinkle],
-                     down_opts, direction=-1.0, on_item=lambda *it: down_items.append(it),
-                     step_budget=budget)
-    if not down.completed:
-        log.warning("the path below P = %.4g stops at P = %.4g: %s", P_star,
-                    down.end_state.P if down.end_state else P_star, down.reason)
-    # states below P_first exist only if the landing there failed: not part of the path
-    down_states = [it[1] for it in down_items
-                   if it[0] == "state" and it[1].P >= P_first * (1 - 1e-12)][::-1]
-    down_events = [it[1] for it in down_items if it[0] == "event"][::-1]
-    # the first wrinkling onset in path order lies on the down-leg if found there
-    onset_state = None
-    onsets = [s for s in down_states if s.kind == "wrinkling_onset"]
-    if onsets:
-        onset_state = onsets[0]
+    down_states, down_events, down = _down_leg(system, start, requested, limit, P_first, opts,
+                                               budget)
+    onset = _first_onset(down_states, down_events)
+    if onset is not None:
         wrinkle.done = True
-        kept = []
-        seen = False
-        for ev in down_events:
-            if ev["kind"] == "wrinkling_onset":
-                if seen:
-                    continue
-                seen = True
-            kept.append(ev)
-        down_events = kept
     for st in down_states:
-        if st.kind == "wrinkling_onset" and st is not onset_state:
-            st.kind, st.requested = "step", st.requested and False
         report(st)
-        if path.stop_at_wrinkling and st is onset_state:
+        if path.stop_at_wrinkling and st is onset:
             for ev in down_events:
-                if ev["kind"] != "wrinkling_onset" or ev["P"] == st.P:
+                if ev["P"] <= st.P:
                     event(ev)
             result.completed = True
-            return _finish(result, problem, wall0, P_star, down, None)
+            return _finish(result, system, wall0, P_star, down)
     for ev in down_events:
         event(ev)
     report(start.state)
@@ -214,28 +193,75 @@ def trace_path(scene, on_state=None, on_event=None) -> PathResult:
 
     up = trace_leg(system, start, requested + ends + [limit, wrinkle], opts, direction=1.0,
                    on_item=on_item, step_budget=budget)
-    if up.completed:
-        result.completed = True
-    else:
-        result.completed = False
+    result.completed = up.completed
+    for tg in requested:
+        if not tg.done:
+            log.warning("output.%s = %g is not reached on the path", tg.kind, tg.value)
+    if not up.completed:
         result.reason = up.reason
         last = result.states[-1]
         event({"kind": "stopped", "P": last.P, "rho0": last.row()["rho0"], "theta": None,
                "detail": up.reason})
-    return _finish(result, problem, wall0, P_star, down, up)
+    return _finish(result, system, wall0, P_star, down, up)
 
 
-def problem_iterations(result):
-    return getattr(result, "_system").newton_iterations
+def _down_leg(system, start, requested, limit, P_first, opts, budget):
+    """States and events of the leg from the taut start down to P_first, in path order."""
+    items = []
+    down_opts = LegOptions(**{**opts.__dict__, "reverse": True})
+    targets = [*requested, Target("end_P", P_first, end=True), limit, Target("wrinkling")]
+    leg = trace_leg(system, start, targets, down_opts, direction=-1.0,
+                    on_item=lambda *item: items.append(item), step_budget=budget)
+    if not leg.completed:
+        log.warning("the path below P = %.4g stops at P = %.4g: %s", start.P,
+                    leg.end_state.P if leg.end_state else start.P, leg.reason)
+    # states below P_first exist only if the landing there failed: not part of the path
+    states = [obj for kind, obj in items
+              if kind == "state" and obj.P >= P_first * (1 - 1e-12)][::-1]
+    events = [obj for kind, obj in items if kind == "event"][::-1]
+    return states, events, leg
 
 
-def _finish(result, problem, wall0, P_star, down=None, up=None):
+def _first_onset(states, events):
+    """Keep only the first wrinkling onset of the down-leg in path order (lowest P).
+
+    A first state that is already wrinkled (min T <= 0 at P_first, possible on coarse
+    meshes) is its own onset.
+    """
+    onset = next((s for s in states if s.kind == "wrinkling_onset"), None)
+    if states and states[0].tension_margin()[0] <= 0.0:
+        first = states[0]
+        margin, theta, which = first.tension_margin()
+        if onset is not None:
+            onset.kind, onset.requested = "step", False
+        onset = first
+        first.kind, first.requested = "wrinkling_onset", True
+        events.insert(0, {"kind": "wrinkling_onset", "P": first.P,
+                          "rho0": first.row()["rho0"], "theta": theta,
+                          "detail": f"{which} = {margin:.3g} <= 0 at theta = {theta:.6g} "
+                                    "already at the lowest pressure of the path"})
+    kept, seen = [], False
+    for ev in events:
+        if ev["kind"] == "wrinkling_onset":
+            if seen:
+                continue
+            seen = True
+        kept.append(ev)
+    events[:] = kept
+    for st in states:
+        if st.kind == "wrinkling_onset" and st is not onset:
+            st.kind, st.requested = "step", False
+    return onset
+
+
+def _finish(result, system, wall0, P_star, down=None, up=None):
+    problem = system.problem
     sp = problem.space
     result.stats = {
         "wall_s": time.perf_counter() - wall0,
         "assembly_s": problem.timer,
         "steps": sum(x.steps for x in (down, up) if x is not None),
-        "newton_iterations": problem_iterations(result),
+        "newton_iterations": system.newton_iterations,
         "P_start": P_star if P_star is not None else math.nan,
         "elements": sp.n_elements,
         "order": sp.order,

@@ -68,6 +68,8 @@ class State:
         self.step = -1
         self.iterations = int(iterations)
         self.active = None if active is None else np.asarray(active, dtype=bool).copy()
+        self.extremum = ""  # "maximum" / "minimum" of P at a located limit point
+        self.emitted = False  # reported by the path driver (a state is reported once)
         self._cache = None
         self._row = None
 
@@ -77,7 +79,7 @@ class State:
             return self._cache
         pb = self.problem
         sp = pb.space
-        r, C2, P = pb.r, pb.C2, self.P
+        r, C2 = pb.r, pb.C2
         u = self.u
         rho, eta, drho, deta = sp.point_values(u)
         A = 1.0 + r * np.cos(sp.theta)
@@ -234,7 +236,7 @@ def refined_extreme(x, v, sign):
         lo = min(max(j - m // 2, 0), n - m)
         idx = np.arange(lo, lo + m)
         xs = x[idx] - x[j]
-        coef = np.polyfit(xs, w[idx], m - 1)
+        coef = np.linalg.solve(np.vander(xs, m), w[idx])  # interpolating polynomial
         a = x[max(j - 1, 0)] - x[j]
         b = x[min(j + 1, n - 1)] - x[j]
         for root in np.roots(np.polyder(coef)):
@@ -257,7 +259,6 @@ def contact_geometry(state, rho, sigma=None, mu=None):
     bound = pb.bound
     if pb.k is None and state.active is None:
         return 0.0, 0.0
-    theta = sp.theta
     if state.active is not None:
         if not state.active[-1]:
             return 0.0, 0.0
@@ -291,7 +292,7 @@ def _rigid_junction(state, sigma, mu):
 
     .. math::
 
-        \int_{\theta_j}^{\pi} \sigma_n(\theta) \, \rho s \, d\theta = F .
+        \\int_{\\theta_j}^{\\pi} \\sigma_n(\\theta) \\, \\rho s \\, d\\theta = F .
     """
     sp = state.problem.space
     act = state.active
@@ -308,37 +309,52 @@ def _rigid_junction(state, sigma, mu):
     else:  # a short block: the stress of the innermost node, held constant
         coef = np.array([0.0, float(sigma[-1])])
 
-    def force(theta_j):
-        return _weighted_integral(state, theta_j, coef)
-
-    # the junction lies within one node spacing of the block's first node
+    # the integrand over the elements from one node spacing before the block to pi
     lo = float(theta[max(first - 1, 0)])
     hi = float(theta[min(first + 1, theta.size - 1)])
-    if force(hi) > F:
-        return hi
-    if force(lo) < F:
-        return lo
-    for _ in range(60):  # bisection: force() decreases with theta_j
-        mid = 0.5 * (lo + hi)
-        if force(mid) > F:
-            lo = mid
-        else:
-            hi = mid
-    return 0.5 * (lo + hi)
+    e_lo = int(np.clip(np.searchsorted(sp.x1, lo, side="right"), 0, sp.n_elements - 1))
+    elems = np.arange(e_lo, sp.n_elements)
+    per_elem = _element_integrals(state, elems, coef)
+    tail = np.concatenate([np.cumsum(per_elem[::-1])[::-1], [0.0]])  # int over elems[i:]
+    if tail[0] < F:
+        return float(sp.x0[e_lo])
+    i = int(np.flatnonzero(tail[:-1] >= F)[-1])  # the element holding the junction
+    e = int(elems[i])
+    target = F - tail[i + 1]  # int_{theta_j}^{x1_e} of the integrand
+    xi = 0.5
+    for _ in range(8):  # Newton on xi: d/dxi int_xi^1 f = -f(xi) h
+        val, f_xi = _partial_integral(state, e, xi, coef)
+        if f_xi <= 0.0:
+            break
+        step = (val - target) / (f_xi * sp.h[e])
+        xi = min(max(xi + step, 0.0), 1.0)
+        if abs(step) < 1e-13:
+            break
+    theta_j = float(sp.x0[e] + sp.h[e] * xi)
+    return min(max(theta_j, lo), hi)
 
 
-def _weighted_integral(state, theta_j, coef):
-    """int_{theta_j}^{pi} sigma_fit(theta) rho s dtheta of the FE meridian."""
+def _element_integrals(state, elems, coef):
+    """int sigma_fit rho s dtheta over each of ``elems``."""
     sp = state.problem.space
-    e = int(np.clip(np.searchsorted(sp.x1, theta_j, side="right"), 0, sp.n_elements - 1))
-    elems = np.arange(e, sp.n_elements)
-    breaks = np.zeros((elems.size, 2))
-    breaks[:, 1] = 1.0
-    breaks[0, 0] = min(max((theta_j - sp.x0[e]) / sp.h[e], 0.0), 1.0)
-    phi, dphi, w, th = sp.sub_quadrature(elems, breaks)
     rl, el = sp.local(state.u)
+    y = sp._y(sp.phi[elems], sp.dphi[elems], rl[elems], el[elems])
+    f = np.polyval(coef, sp.theta_q[elems] - math.pi) * y[0] * np.hypot(y[1], y[2])
+    return (sp.wq[elems] * f).sum(1)
+
+
+def _partial_integral(state, e, xi, coef):
+    """(int_xi^1 f, f(xi)) on element e for f = sigma_fit rho s."""
+    sp = state.problem.space
+    rl, el = sp.local(state.u)
+    elems = np.array([e])
+    phi, dphi, w, th = sp.sub_quadrature(elems, np.array([[xi, 1.0]]))
     y = sp._y(phi, dphi, rl[elems], el[elems])
-    return float(np.sum(w * np.polyval(coef, th - math.pi) * y[0] * np.hypot(y[1], y[2])))
+    val = float(np.sum(w * np.polyval(coef, th - math.pi) * y[0] * np.hypot(y[1], y[2])))
+    t = sp.x0[e] + sp.h[e] * xi
+    rho, _eta, drho, deta = sp.eval_at(state.u, np.array([t]))
+    f_xi = float(np.polyval(coef, t - math.pi) * rho[0] * np.hypot(drho[0], deta[0]))
+    return val, f_xi
 
 
 def _arc_length(state, theta_j):

@@ -91,10 +91,7 @@ class PathSystem:
         u, P = x[:n], x[n]
         with np.errstate(all="ignore"):
             ev = self.problem.evaluate(u, P)
-        if not (np.all(np.isfinite(ev.R)) and np.all(np.isfinite(ev.band))):
-            return None, None
-        y = self.problem.space.qp_values(u)
-        if np.any(np.hypot(y[1], y[2]) <= 0.0) or np.any(y[0] <= 0.0):
+        if not (ev.valid and np.all(np.isfinite(ev.R)) and np.all(np.isfinite(ev.band))):
             return None, None
         self._last_x, self._last_R = x.copy(), ev.R
         F = np.empty(n + 1)
