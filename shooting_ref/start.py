@@ -188,27 +188,30 @@ def first_state(model: Model, kind: str | None, P_first: float, e_max: float, st
 
 
 def _descend(problem, layout, X, P_first, e_max, stats):
-    """Follow the path down at fixed pressure from ``X`` to ``P = P_first``."""
+    """Follow the path down at fixed pressure from ``X`` to ``P = P_first``.
+
+    Each step measures the segments' growth at the current state, refines the layout for the
+    next pressure (rates ~ ``1 / sqrt(P)``), carries the current solution over to it (an exact
+    re-integration from the old nodes) and predicts with the tangent there.
+    """
     P = float(X[2])
     ratio = _DOWN_RATIO
     while P > P_first * (1.0 + 1e-12):
+        C = float(X[3]) if problem.nz == 4 else 0.0
         try:
-            R, J, Phi = problem.jacobian(layout, X)
+            exps = lane_exponents(problem.jacobian(layout, X)[2])
         except Breakdown as exc:
             raise StartError(f"descent to P_first at P = {P:.6g}: {exc}") from None
-        tangent = LinearSolver(J, 2).tangent()
-        C = float(X[3]) if problem.nz == 4 else 0.0
-        exps = lane_exponents(Phi)
         while True:
             P_next = max(P / ratio, P_first)
-            guess = X + (P_next - P) * tangent
             new = layout_from_growth(problem, layout, C, exps, math.sqrt(P / P_next))
+            res = None
             try:
-                guess = problem.resample(layout, guess, new)
-                guess[2] = P_next
-                res = _solve(problem, new, guess, 2, e_max, stats)
+                Xn = problem.resample(layout, X, new)
+                tangent = LinearSolver(problem.jacobian(new, Xn)[1], 2).tangent()
+                res = _solve(problem, new, Xn + (P_next - P) * tangent, 2, e_max, stats)
             except Breakdown:
-                res = None
+                pass
             stats["steps"] += 1
             if res is not None and res.success:
                 break
