@@ -352,6 +352,11 @@ def _check_consistency(scene: Scene, raw: dict) -> None:
             raise SceneError(
                 "output.at_rho0", f"{rho0!r} lies beyond path.rho0_max = {path.rho0_max!r}"
             )
+    if rim is not None and rim.kind == "rigid" and scene.fe.order == 3:
+        raise SceneError(
+            "fe.order",
+            "the rigid rim's active set acts on nodal values: use fe.order = 1 or 2 (got 3)",
+        )
     fe_raw = raw.get("fe", {})
     if "mesh" in fe_raw and "elements" in fe_raw:
         raise SceneError("fe.mesh", "give fe.mesh or fe.elements, not both")

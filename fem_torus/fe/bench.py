@@ -73,9 +73,10 @@ def main(argv=None) -> int:
     for label, name, over in CASES:
         meshes = MESHES if label.startswith("free to") and not args.quick else [(2, 128)]
         base = load_scene(name, over)
-        ref_scene = base.replace(**{"fe.order": 3, "fe.elements": 4 * max(n for _, n in meshes)})
-        if base.rim is not None and base.rim.kind == "rigid":
+        if base.rim is not None and base.rim.kind == "rigid":  # P3 has no nodal active set
             ref_scene = base.replace(**{"fe.order": 2, "fe.elements": 1024})
+        else:
+            ref_scene = base.replace(**{"fe.order": 3, "fe.elements": 4 * max(n for _, n in meshes)})
         reference = trace_path(ref_scene)
         for order, n in meshes:
             scene = base.replace(**{"fe.order": order, "fe.elements": n})
