@@ -442,6 +442,35 @@ class MultipleShooting:
                     Xn[smap[w, c]] = res.y_end[c, i]
         return Xn
 
+    def undeformed_X(self, layout: Layout, C: float) -> np.ndarray:
+        """``X`` of the stress-free torus on ``layout`` with the nodes placed for angle ``C``."""
+        r = self.model.r
+        Z = np.array([1.0 + r, r, 0.0, C][: self.nz])
+
+        def at(t):
+            t = np.atleast_1d(t)
+            return np.array([1.0 + r * np.cos(t), r * np.sin(t), -r * np.sin(t), r * np.cos(t)])
+
+        return self.from_single(Z, at, layout)
+
+    def scaled(self, layout: Layout, X, s: float) -> np.ndarray:
+        """Predictor at pressure ``s P``: deformation times ``s``, contact angle times ``sqrt(s)``.
+
+        Notes
+        -----
+        Near P = 0 the deformation grows like P and the contact region like ``sqrt(P)`` (the
+        rim is tangent to the undeformed torus at the inner equator, so a penetration
+        ``~ P`` spans an angle ``~ sqrt(P)``); with the nodes at fixed fractions of the
+        regions, the node states scale the same way.
+        """
+        X = np.asarray(X, dtype=float)
+        C = X[3] if self.nz == 4 else 0.0
+        Cn = C * math.sqrt(s)
+        out = self.undeformed_X(layout, Cn) + s * (X - self.undeformed_X(layout, C))
+        if self.nz == 4:
+            out[3] = Cn
+        return out
+
     def from_single(self, Z, traj_at, layout: Layout) -> np.ndarray:
         """``X`` on ``layout`` from a meridian ``traj_at(theta) -> (4, len)`` of the solution."""
         X = np.empty(self.size(layout))

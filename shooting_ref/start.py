@@ -208,8 +208,12 @@ def _descend(problem, layout, X, P_first, e_max, stats):
             res = None
             try:
                 Xn = problem.resample(layout, X, new)
-                tangent = LinearSolver(problem.jacobian(new, Xn)[1], 2).tangent()
-                res = _solve(problem, new, Xn + (P_next - P) * tangent, 2, e_max, stats)
+                if problem.kind is None:
+                    tangent = LinearSolver(problem.jacobian(new, Xn)[1], 2).tangent()
+                    guess = Xn + (P_next - P) * tangent
+                else:  # the contact angle goes like sqrt(P): scale, do not extrapolate
+                    guess = problem.scaled(new, Xn, P_next / P)
+                res = _solve(problem, new, guess, 2, e_max, stats)
             except Breakdown:
                 pass
             stats["steps"] += 1

@@ -66,4 +66,5 @@ def test_bad_fe_key_exits_2_with_the_allowed_values(tmp_path, capsys):
 def test_rigid_rim_with_hierarchical_p3_is_refused(tmp_path, capsys):
     code = main(["solve", "paper-rigid-C0.3", "--set", "fe.order=3", "--out", str(tmp_path)])
     err = capsys.readouterr().err
-    assert code == 2 and "fe.order" in err and "order 1 or 2" in err
+    # the scene check names the key and the allowed orders (one line, no traceback)
+    assert code == 2 and "fe.order" in err and "1 or 2" in err and "Traceback" not in err

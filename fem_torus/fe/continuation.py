@@ -7,8 +7,8 @@ One step from a converged point a with unit tangent t_a (W-norm, see :mod:`.syst
 3. **tangent** at the new point b: t_b ~ (-K^{-1} dR/dP, 1), normalised and oriented so that
    t_a^T W t_b > 0 -- the direction is kept through limit points, where t_P changes sign;
 4. **step control**: ds grows (up to ``ds_max``) when the corrector needs few iterations and is
-   halved when it fails or the tangent turns by more than ``max_turn``; below ``ds_min``
-   the path stops with a reason.
+   halved when it fails or the tangent turns by more than ``max_turn`` (a *step cut*, counted
+   in ``PathSystem.step_cuts``); below ``ds_min`` the path stops with a reason.
 
 Between a and b the path is known to high order: x(s) is interpolated by the cubic Hermite
 polynomial through (x_a, t_a) and (x_b, t_b / t_a^T W t_b). Every quantity that must be
@@ -37,7 +37,8 @@ from .post import State
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Point", "Target", "LegOptions", "LegOutcome", "trace_leg", "solve_point"]
+__all__ = ["Point", "Target", "LegOptions", "LegOutcome", "ReplayMismatch", "trace_leg",
+           "solve_point"]
 
 
 @dataclass
@@ -110,6 +111,7 @@ def solve_point(system, x0, opts, *, active=None):
     _set_active(system, active)
     res = newton(system, x0, tol=opts.tol, max_iter=opts.max_iter)
     system.newton_iterations += res.iterations
+    system.line_search_cuts += res.cuts
     return res
 
 
@@ -156,40 +158,71 @@ def _crossed(fa: float, fb: float) -> bool:
     return fa != 0.0 and (fb == 0.0 or (fa > 0.0) != (fb > 0.0))
 
 
+class ReplayMismatch(RuntimeError):
+    """A replayed segment did not reproduce the checkpointed state (the path was changed)."""
+
+
 def trace_leg(system, start: Point, targets: list[Target], opts: LegOptions, *,
-              direction: float, on_item=None, step_budget=None) -> LegOutcome:
+              direction: float, on_item=None, step_budget=None, ds: float | None = None,
+              orient: bool = True, replay: tuple | None = None) -> LegOutcome:
     """Trace one leg of the path from ``start`` in the direction sign(dP) = ``direction``.
 
     Parameters
     ----------
     system : PathSystem
     start : Point
-        Converged starting point (its tangent is re-oriented to ``direction``).
+        Converged starting point.
     targets : list of Target
         What to land on / locate; ``end`` targets finish the leg.
     on_item : callable, optional
-        Called with ``("state", State)`` and ``("event", dict)`` in leg order.
+        Called with ``("state", State, resume)`` and ``("event", dict, None)`` in leg order;
+        ``resume`` is the dict that restarts the leg right after that state (see Notes).
     step_budget : list of one int, optional
         Shared counter of remaining continuation steps (``path.max_steps``).
+    ds : float, optional
+        First step length (default ``opts.ds0``).
+    orient : bool
+        Turn the start tangent to ``direction`` (off when continuing a leg: past a limit
+        point the tangent's P component has the other sign).
+    replay : (skip, u, P), optional
+        The first segment from ``start`` was traced before and its first ``skip`` items were
+        reported: they are not emitted again, and the last state among them must be (u, P)
+        (else :class:`ReplayMismatch`).
 
     Returns
     -------
     LegOutcome
+
+    Notes
+    -----
+    The ``resume`` dict of a state has ``x, t, active, ds, skip, budget, done``: the point the
+    next segment starts from (its unknowns with P, unit tangent, rigid active set), the step
+    length there, how many items of that segment are already reported, the step budget left
+    before it and the (kind, value) of the targets done before it. For the last state of a
+    segment (and for the end of the leg) that point is the state itself and ``skip`` = 0. A
+    state located inside a segment (requested state, limit point, onset) restarts its
+    segment from the segment's start with ``skip`` > 0: the segment is traced again -- every
+    step is deterministic -- and only what follows that state is reported, so a resumed path
+    has the same states as an uninterrupted one.
     """
     out = LegOutcome()
     emit = on_item or (lambda *item: None)
-    t0 = start.t if start.t[-1] * direction > 0 else -start.t
+    t0 = start.t if (not orient or start.t[-1] * direction > 0) else -start.t
     a = Point(start.x, t0, start.state, start.active)
-    ds = opts.ds0
+    ds = opts.ds0 if ds is None else float(ds)
     values_a = {id(tg): _value_at(tg, a, system) for tg in targets}
+    skip = 0 if replay is None else int(replay[0])
     while True:
-        if step_budget is not None and step_budget[0] <= 0:
+        if skip == 0 and step_budget is not None and step_budget[0] <= 0:
             out.reason = (f"path.max_steps reached at P = {a.P:.6g}, rho0 = "
                           f"{a.x[system.rho0_index]:.6g}")
             out.end_state = a.state
             return out
-        ds = _cap_at_ends(system, a, ds, targets)
-        b, res, ds_used = _step(system, a, ds, opts)
+        seg = {"x": a.x, "t": a.t, "active": a.active, "ds": ds, "skip": 0,
+               "budget": None if step_budget is None else step_budget[0],
+               "done": _done(targets)}
+        ds_cap = _cap_at_ends(system, a, ds, targets)
+        b, res, ds_used = _step(system, a, ds_cap, opts)
         if b is None:
             out.reason = (f"continuation failed at P = {a.P:.6g}, rho0 = "
                           f"{a.x[system.rho0_index]:.6g}: "
@@ -203,8 +236,9 @@ def trace_leg(system, start: Point, targets: list[Target], opts: LegOptions, *,
         out.iterations += res.iterations
         values_b = {id(tg): _value_at(tg, b, system) for tg in targets}
         hits = _segment_hits(system, targets, a, b, ds_used, values_a, values_b, opts)
+        items = []  # [kind, object, resume dict] in leg order
         end_hit = None
-        for _s, tg, st in hits:
+        for _s, tg, st, t_st in hits:
             if tg.kind in ("at_P", "at_rho0") or (tg.kind == "wrinkling" and not opts.reverse):
                 tg.done = True
             kind = {"at_P": "at_P", "at_rho0": "at_rho0", "end_P": "end", "end_rho0": "end",
@@ -217,25 +251,68 @@ def trace_leg(system, start: Point, targets: list[Target], opts: LegOptions, *,
                 st.requested = True
             if st is not b.state and not st.emitted:
                 st.emitted = True
-                emit("state", st)
-            _emit_event(emit, tg, st)
+                items.append(["state", st, None])
+            ev = _event(tg, st)
+            if ev is not None:
+                items.append(["event", ev, None])
             if tg.end:
-                end_hit = st
+                end_hit = (st, t_st)
                 break
+        budget_now = None if step_budget is None else step_budget[0]
         if end_hit is not None:
-            if end_hit is b.state:
-                emit("state", b.state)
-            out.completed = True
-            out.end_state = end_hit
-            return out
-        emit("state", b.state)
-        # step control: aim at ``iter_target`` corrector iterations
-        if res.iterations <= 1:
-            factor = 2.0
+            if end_hit[0] is b.state:
+                items.append(["state", b.state, None])
+            st, t_st = end_hit
+            clean = (st, np.append(st.u, st.P), t_st, ds_used)
         else:
-            factor = min(2.0, max(0.5, math.sqrt(opts.iter_target / res.iterations)))
-        ds = min(opts.ds_max, ds_used * factor)
+            # step control: aim at ``iter_target`` corrector iterations
+            if res.iterations <= 1:
+                factor = 2.0
+            else:
+                factor = min(2.0, max(0.5, math.sqrt(opts.iter_target / res.iterations)))
+            ds_next = min(opts.ds_max, ds_used * factor)
+            items.append(["state", b.state, None])
+            clean = (b.state, b.x, b.t, ds_next)
+        for i, item in enumerate(items):
+            if item[0] != "state":
+                continue
+            if item[1] is clean[0]:
+                item[2] = {"x": clean[1], "t": clean[2], "active": item[1].active,
+                           "ds": clean[3], "skip": 0, "budget": budget_now,
+                           "done": _done(targets)}
+            else:
+                later = [j for j in range(i + 1, len(items)) if items[j][0] == "state"]
+                item[2] = {**seg, "skip": later[0] if later else len(items)}
+        if skip:
+            _check_replay(items[:skip], replay)
+            items, skip = items[skip:], 0
+        for item in items:
+            emit(*item)
+        if end_hit is not None:
+            out.completed = True
+            out.end_state = end_hit[0]
+            return out
+        ds = ds_next
         a, values_a = b, values_b
+
+
+def _done(targets) -> list[tuple[str, float]]:
+    """(kind, value) of the targets already done (requested states, the onset)."""
+    return [(tg.kind, tg.value) for tg in targets if tg.done]
+
+
+def _check_replay(items, replay) -> None:
+    """The last state of the re-traced items must be the checkpointed one."""
+    _skip, u, P = replay
+    states = [obj for kind, obj, _ in items if kind == "state"]
+    if not states:
+        raise ReplayMismatch("the checkpointed segment has fewer items than recorded")
+    st = states[-1]
+    size = 1.0 + float(np.max(np.abs(u)))
+    if st.u.shape != np.shape(u) or abs(st.P - P) > 1e-9 * (1.0 + abs(P)) or \
+            float(np.max(np.abs(st.u - u))) > 1e-9 * size:
+        raise ReplayMismatch(f"the segment traced again does not reach the checkpointed "
+                             f"state (P = {P:.6g}; found P = {st.P:.6g})")
 
 
 def _cap_at_ends(system, a: Point, ds: float, targets) -> float:
@@ -256,7 +333,9 @@ def _cap_at_ends(system, a: Point, ds: float, targets) -> float:
 
 
 def _segment_hits(system, targets, a, b, ds, values_a, values_b, opts):
-    """Targets crossed on a -> b, located, sorted by arc length: [(s, target, state)].
+    """Targets crossed on a -> b, located, sorted by arc length: [(s, target, state, t)].
+
+    ``t`` is the unit path tangent at the located state.
 
     End targets are located first; the others only before the earliest end.
     """
@@ -279,11 +358,11 @@ def _segment_hits(system, targets, a, b, ds, values_a, values_b, opts):
     if end is not None:
         s_end, tg_end, st_end, t_end = end
         if abs(s_end - ds) <= 1e-9 * ds:
-            st_end = b.state  # the end is the step itself
+            st_end, t_end = b.state, b.t  # the end is the step itself
         hi = s_end
         end_point = Point(np.append(st_end.u, st_end.P), t_end, st_end, st_end.active)
         end_val = {id(tg): _value_at(tg, end_point, system) for tg in targets}
-        hits.append((s_end, tg_end, st_end))
+        hits.append((s_end, tg_end, st_end, t_end))
     for tg in targets:
         if tg.end and end is not None and tg is end[1]:
             continue
@@ -294,8 +373,8 @@ def _segment_hits(system, targets, a, b, ds, values_a, values_b, opts):
             if tg.done or fa == 0.0:
                 continue
             # the target is the segment's end point itself (e.g. at_P = P_max)
-            st_hi = hits[0][2] if end is not None else b.state
-            hits.append((hi, tg, st_hi))
+            st_hi, t_hi = (hits[0][2], hits[0][3]) if end is not None else (b.state, b.t)
+            hits.append((hi, tg, st_hi, t_hi))
             continue
         if not crossing(tg, fa, fb):
             continue
@@ -304,17 +383,17 @@ def _segment_hits(system, targets, a, b, ds, values_a, values_b, opts):
             log.warning("could not locate %s %.6g between P = %.6g and %.6g",
                         tg.kind, tg.value, a.P, b.P)
             continue
-        s_hit, st = hit[0], hit[1]
+        s_hit, st, t = hit
         if tg.kind in ("at_P", "at_rho0") and abs(s_hit - ds) <= 1e-9 * ds:
-            st = b.state
-        hits.append((s_hit, tg, st))
+            st, t = b.state, b.t
+        hits.append((s_hit, tg, st, t))
     hits.sort(key=lambda h: h[0])
     # one state for targets at the same point
     merged = []
-    for s_hit, tg, st in hits:
+    for s_hit, tg, st, t in hits:
         if merged and abs(s_hit - merged[-1][0]) <= 1e-9 * ds:
-            st = merged[-1][2]
-        merged.append((s_hit, tg, st))
+            st, t = merged[-1][2], merged[-1][3]
+        merged.append((s_hit, tg, st, t))
     # ends last among coincident hits, so that every event at the end point is reported
     merged.sort(key=lambda h: (h[0] if not (merged and abs(h[0] - hi) <= 1e-9 * ds) else hi,
                                1 if h[1].end else 0))
@@ -327,19 +406,20 @@ def _value_at(tg, point, system):
     return _target_value(tg, point.x, system, point.state, point.t)
 
 
-def _emit_event(emit, tg, st):
+def _event(tg, st):
+    """The event dict of a located target (None for requested states and ends)."""
     row = st.row()
     if tg.kind == "limit":
-        emit("event", {"kind": "limit_point", "P": st.P, "rho0": row["rho0"], "theta": None,
-                       "detail": f"pressure {st.extremum or 'extremum'}"})
-    elif tg.kind == "wrinkling":
+        return {"kind": "limit_point", "P": st.P, "rho0": row["rho0"], "theta": None,
+                "detail": f"pressure {st.extremum or 'extremum'}"}
+    if tg.kind == "wrinkling":
         margin, theta, which = st.tension_margin()
         f = st.fields()
         i = int(np.argmin(np.abs(f["theta"] - theta)))
-        emit("event", {"kind": "wrinkling_onset", "P": st.P, "rho0": row["rho0"],
-                       "theta": theta,
-                       "detail": f"{which} = 0 at theta = {theta:.6g} (lam1 = {f['lam1'][i]:.6g},"
-                                 f" lam2 = {f['lam2'][i]:.6g})"})
+        return {"kind": "wrinkling_onset", "P": st.P, "rho0": row["rho0"], "theta": theta,
+                "detail": f"{which} = 0 at theta = {theta:.6g} (lam1 = {f['lam1'][i]:.6g},"
+                          f" lam2 = {f['lam2'][i]:.6g})"}
+    return None
 
 
 def _step(system, a: Point, ds: float, opts: LegOptions):
@@ -360,6 +440,7 @@ def _step(system, a: Point, ds: float, opts: LegOptions):
                 res.reason = "non-finite state"
             else:
                 res.reason = f"tangent turned by {math.degrees(turn):.1f} degrees"
+        system.step_cuts += 1  # a rejected trial: the step is halved
         ds *= 0.5
     return None, res, ds
 

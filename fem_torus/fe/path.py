@@ -18,11 +18,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import SceneError
+from ..errors import InputError, SceneError
 from .assembly import MeridianSpace, Problem
-from .continuation import LegOptions, Target, trace_leg
+from .continuation import LegOptions, Point, ReplayMismatch, Target, trace_leg
 from .mesh import build_mesh
-from .post import undeformed_state
+from .post import State, undeformed_state
 from .start import default_P_start, taut_start
 from .system import PathSystem
 
@@ -48,7 +48,10 @@ class PathResult:
         Why it stopped early ("" when completed).
     scene : Scene
     stats : dict
-        ``wall_s, assembly_s, steps, newton_iterations, P_start, elements, order, unknowns``.
+        ``wall_s, assembly_s`` (seconds), ``steps`` (continuation steps), ``newton_iterations``,
+        ``step_cuts`` (rejected, halved continuation steps), ``line_search_cuts``, ``P_start``,
+        ``wrinkled_start_P`` (see :func:`_wrinkled_start`), ``elements, order, unknowns`` --
+        the work of this call (after a resume: of the continuation only).
     """
 
     states: list = field(default_factory=list)
@@ -97,7 +100,7 @@ def rim_rule(choice: str, k: float | None, C2: float, space) -> str:
     return "nodal" if k * float(np.min(space.h)) ** 2 > 50.0 * (1.0 + C2) else "split"
 
 
-def trace_path(scene, on_state=None, on_event=None) -> PathResult:
+def trace_path(scene, on_state=None, on_event=None, *, resume=None) -> PathResult:
     """Trace the FE equilibrium path of ``scene`` from P = 0 to its end.
 
     Parameters
@@ -108,101 +111,292 @@ def trace_path(scene, on_state=None, on_event=None) -> PathResult:
         taut start is reported when it is done, see :mod:`.start`).
     on_event : callable, optional
         Called with every event dict.
+    resume : dict, optional
+        A state's :meth:`~fem_torus.fe.post.State.checkpoint` (values may be numpy arrays,
+        0-d for scalars, as read back from ``checkpoint.npz``): the path continues right after
+        that state. Steps are numbered after it, only the new states and events are reported
+        (``result.states`` holds the new states only), and they are the states an
+        uninterrupted run finds. Only the ``[path]`` table of the scene may differ from the
+        run that wrote the checkpoint (e.g. a larger ``path.max_steps``).
 
     Returns
     -------
     PathResult
+
+    Raises
+    ------
+    InputError
+        When ``resume`` is not an FE checkpoint of this scene's discretisation, or the path up
+        to it cannot be traced again (its ``[path]`` table was changed in a way that moves it).
+
+    Notes
+    -----
+    The checkpoint of a state holds ``format, leg, step, u, P, P_start, wrinkled_start_P``
+    and, for ``leg`` = 1 (the undeformed state and the states below the taut start),
+    ``skip``: the path is traced again from its start and its first ``skip`` items
+    (states and events) are not reported again; the down-leg is short. For ``leg`` = 2
+    (the taut start and the up-leg) it holds the continuation point ``x`` (unknowns and P),
+    its tangent ``t``, the rigid rim's ``active`` set, the step length ``ds``, the items of
+    that segment already reported ``skip`` (see :func:`.continuation.trace_leg`),
+    ``steps_used`` (continuation steps so far, against ``path.max_steps``) and the requested
+    targets done so far (``done_at_P``, ``done_at_rho0``, ``done_wrinkling``).
     """
     wall0 = time.perf_counter()
     problem, system = build_problem(scene)
     fe, path, out = scene.fe, scene.path, scene.output
+    ck = _read_checkpoint(resume, system)
     result = PathResult(scene=scene)
-    step = [0]
-
-    def report(state):
-        state.step = step[0]
-        step[0] += 1
-        result.states.append(state)
-        if on_state is not None:
-            on_state(state)
-
-    def event(ev):
-        result.events.append(ev)
-        if on_event is not None:
-            on_event(ev)
-
     opts = LegOptions(tol=fe.tol, max_iter=fe.max_iter, ds_max=fe.ds_max,
                       ds0=min(0.05, fe.ds_max))
     budget = [path.max_steps]
-    report(undeformed_state(problem))
-
-    P_star = fe.P_start if fe.P_start is not None else default_P_start(
-        scene.torus.r, scene.material.C2, path.P_max)
-    if path.P_max is not None:
-        P_star = min(P_star, path.P_max)
-    try:
-        start = taut_start(system, opts, P_star)
-        # the start must lie before the path's end: a low rho0_max may need a lower P*
-        for _ in range(8):
-            rho0 = float(start.x[system.rho0_index])
-            if path.rho0_max is None or rho0 < path.rho0_max:
-                break
-            start = taut_start(system, opts, 0.5 * start.P)
-    except RuntimeError as exc:
-        result.reason = f"at P = 0, rho0 = {1 + scene.torus.r:.6g}: {exc}"
-        event({"kind": "stopped", "P": 0.0, "rho0": 1 + scene.torus.r, "theta": None,
-               "detail": result.reason})
-        return _finish(result, system, wall0, None)
-    P_star = start.P
     requested = [Target("at_P", v) for v in sorted(set(out.at_P))]
     requested += [Target("at_rho0", v) for v in sorted(set(out.at_rho0))]
     limit = Target("limit")
     wrinkle = Target("wrinkling", end=path.stop_at_wrinkling)
-
-    # down-leg: traced from the taut start toward P_first, reported afterwards in path order
-    P_first = min(fe.P_first, 0.5 * P_star)
-    down_states, down_events, down = _down_leg(system, start, requested, limit, P_first, opts,
-                                               budget)
-    onset = _first_onset(down_states, down_events)
-    if onset is not None:
-        wrinkle.done = True
-    for st in down_states:
-        report(st)
-        if path.stop_at_wrinkling and st is onset:
-            for ev in down_events:
-                if ev["P"] <= st.P:
-                    event(ev)
-            result.completed = True
-            return _finish(result, system, wall0, P_star, down)
-    for ev in down_events:
-        event(ev)
-    report(start.state)
-
-    # up-leg, reported as it goes
     ends = []
     if path.P_max is not None:
         ends.append(Target("end_P", path.P_max, end=True))
     if path.rho0_max is not None:
         ends.append(Target("end_rho0", path.rho0_max, end=True))
+    info = {"P_start": math.nan, "wrinkled_start_P": 0.0}
+    rep = _Reporter(result, on_state, on_event, info,
+                    step=0 if ck is None else ck["step"] + 1,
+                    skip=ck["skip"] if ck is not None and ck["leg"] == 1 else 0,
+                    check=None if ck is None else (ck["u"], ck["P"]))
 
-    def on_item(kind, obj):
-        if kind == "state":
-            report(obj)
+    def up_resume(leg):
+        done = set(leg["done"])
+        return {"leg": 2, "x": leg["x"], "t": leg["t"],
+                "active": (np.zeros(0, bool) if leg["active"] is None else leg["active"]),
+                "ds": leg["ds"], "skip": leg["skip"], "steps_used": path.max_steps - leg["budget"],
+                "done_at_P": np.array([v for k, v in done if k == "at_P"], dtype=float),
+                "done_at_rho0": np.array([v for k, v in done if k == "at_rho0"], dtype=float),
+                "done_wrinkling": ("wrinkling", 0.0) in done}
+
+    down = None
+    if ck is not None and ck["leg"] == 2:
+        # continue the up-leg from the checkpoint's continuation point
+        info.update(P_start=ck["P_start"], wrinkled_start_P=ck["wrinkled_start_P"])
+        budget[0] = path.max_steps - ck["steps_used"]
+        for tg in requested:
+            tg.done = ck["done_" + tg.kind].size > 0 and bool(np.any(ck["done_" + tg.kind]
+                                                                      == tg.value))
+        wrinkle.done = ck["done_wrinkling"]
+        x, active = ck["x"], ck["active"]
+        start = Point(x, ck["t"], State(problem, x[:-1], x[-1], active=active), active)
+        ds, orient = ck["ds"], False
+        replay = (ck["skip"], ck["u"], ck["P"]) if ck["skip"] else None
+        if not ck["skip"] and _at_an_end(start, ends, wrinkle, system):
+            result.completed = True  # the checkpoint is the end of the path: nothing to add
+            return _finish(result, system, wall0, info, rep)
+    else:
+        rep.state(undeformed_state(problem), {"leg": 1, "skip": 1})
+        P_star = fe.P_start if fe.P_start is not None else default_P_start(
+            scene.torus.r, scene.material.C2, path.P_max)
+        if path.P_max is not None:
+            P_star = min(P_star, path.P_max)
+        try:
+            start = taut_start(system, opts, P_star)
+            # the start must lie before the path's end: a low rho0_max may need a lower P*
+            for _ in range(8):
+                rho0 = float(start.x[system.rho0_index])
+                if path.rho0_max is None or rho0 < path.rho0_max:
+                    break
+                start = taut_start(system, opts, 0.5 * start.P)
+        except RuntimeError as exc:
+            result.reason = f"at P = 0, rho0 = {1 + scene.torus.r:.6g}: {exc}"
+            rep.stopped({"kind": "stopped", "P": 0.0, "rho0": 1 + scene.torus.r,
+                         "theta": None, "detail": result.reason})
+            return _finish(result, system, wall0, info, rep)
+        info["P_start"] = P_star = start.P
+
+        # down-leg: traced from the taut start toward P_first, reported afterwards in path
+        # order (step 0 is item 0 of the reported sequence)
+        P_first = min(fe.P_first, 0.5 * P_star)
+        down_states, down_events, down = _down_leg(system, start, requested, limit, P_first,
+                                                   opts, budget)
+        onset = _first_onset(down_states, down_events)
+        info["wrinkled_start_P"] = _wrinkled_start(down_states, start)
+        if onset is not None:
+            wrinkle.done = True
+        seq, stop_here = [], False
+        for st in down_states:
+            seq.append(("state", st))
+            if path.stop_at_wrinkling and st is onset:
+                seq += [("event", ev) for ev in down_events if ev["P"] <= st.P]
+                stop_here = True
+                break
         else:
-            event(obj)
+            seq += [("event", ev) for ev in down_events]
+        for j, (kind, obj) in enumerate(seq):
+            if kind == "event":
+                rep.event(obj)
+                continue
+            later = [i for i in range(j + 1, len(seq)) if seq[i][0] == "state"]
+            rep.state(obj, {"leg": 1, "skip": 1 + (later[0] if later else len(seq))})
+        if stop_here:
+            result.completed = True
+            return _finish(result, system, wall0, info, rep, down)
+        rep.state(start.state, up_resume({"x": start.x, "t": start.t, "active": start.active,
+                                          "ds": opts.ds0, "skip": 0, "budget": budget[0],
+                                          "done": [(tg.kind, tg.value) for tg in
+                                                   [*requested, wrinkle] if tg.done]}))
+        ds, orient, replay = None, True, None
 
-    up = trace_leg(system, start, requested + ends + [limit, wrinkle], opts, direction=1.0,
-                   on_item=on_item, step_budget=budget)
+    # up-leg, reported as it goes
+    def on_item(kind, obj, leg=None):
+        if kind == "state":
+            rep.state(obj, up_resume(leg))
+        else:
+            rep.event(obj)
+
+    try:
+        up = trace_leg(system, start, requested + ends + [limit, wrinkle], opts, direction=1.0,
+                       on_item=on_item, step_budget=budget, ds=ds, orient=orient,
+                       replay=replay)
+    except ReplayMismatch as exc:
+        raise InputError(f"--resume: cannot continue after step {ck['step']}: {exc}; the "
+                         "changed [path] table moves the path, run it without --resume") from None
     result.completed = up.completed
     for tg in requested:
         if not tg.done:
             log.warning("output.%s = %g is not reached on the path", tg.kind, tg.value)
     if not up.completed:
         result.reason = up.reason
-        last = result.states[-1]
-        event({"kind": "stopped", "P": last.P, "rho0": last.row()["rho0"], "theta": None,
-               "detail": up.reason})
-    return _finish(result, system, wall0, P_star, down, up)
+        last = up.end_state if up.end_state is not None else start.state
+        rep.stopped({"kind": "stopped", "P": last.P, "rho0": last.row()["rho0"], "theta": None,
+                     "detail": up.reason})
+    return _finish(result, system, wall0, info, rep, down, up)
+
+
+def _at_an_end(point, ends, wrinkle, system) -> bool:
+    """A continuation point at (or past) an end of the scene's path.
+
+    The path ends at the first P = path.P_max or rho(0) = path.rho0_max, or at the onset with
+    ``path.stop_at_wrinkling``; a checkpoint there (or beyond an end lowered since) has no
+    continuation. A raised end continues the path.
+    """
+    if wrinkle.end and wrinkle.done:
+        return True
+    for tg in ends:
+        value = point.P if tg.kind == "end_P" else float(point.x[system.rho0_index])
+        if value >= tg.value - 1e-12 * (1.0 + abs(tg.value)):
+            if value > tg.value * (1 + 1e-9):
+                log.warning("the checkpoint (P = %.6g) lies beyond path.%s = %g: nothing to "
+                            "continue", point.P, "P_max" if tg.kind == "end_P" else "rho0_max",
+                            tg.value)
+            return True
+    return False
+
+
+class _Reporter:
+    """Numbers the states in path order and reports them and the events.
+
+    When the path is traced again after a resume (checkpoint ``leg`` = 1), the first ``skip``
+    items (states and events but ``stopped``, which a resumed output folder drops) were
+    reported before and are passed over; the last state among them must be the checkpointed
+    one ``check`` = (u, P).
+    """
+
+    def __init__(self, result, on_state, on_event, info, *, step, skip, check):
+        self.result, self.on_state, self.on_event, self.info = result, on_state, on_event, info
+        self.step, self.skip, self.check = step, skip, check
+        self.index = 0
+        self.last_skipped = None
+
+    def _pass_over(self, state=None) -> bool:
+        if self.index >= self.skip:
+            return False
+        self.index += 1
+        if state is not None:
+            self.last_skipped = state
+        if self.index == self.skip:
+            st = self.last_skipped
+            u, P = self.check
+            if (st is None or st.u.shape != u.shape or abs(st.P - P) > 1e-9 * (1 + abs(P))
+                    or np.max(np.abs(st.u - u)) > 1e-9 * (1 + np.max(np.abs(u)))):
+                raise InputError(f"--resume: tracing the path again does not reach the "
+                                 f"checkpointed state (P = {P:.6g}); the changed [path] table "
+                                 "moves the path, run it without --resume")
+        return True
+
+    def state(self, st, resume) -> None:
+        if self._pass_over(st):
+            return
+        st.step = self.step
+        self.step += 1
+        st.resume = {"format": 1, **resume, "step": st.step, "u": st.u, "P": st.P,
+                     "P_start": self.info["P_start"],
+                     "wrinkled_start_P": self.info["wrinkled_start_P"]}
+        self.result.states.append(st)
+        if self.on_state is not None:
+            self.on_state(st)
+
+    def event(self, ev) -> None:
+        if self._pass_over():
+            return
+        self.result.events.append(ev)
+        if self.on_event is not None:
+            self.on_event(ev)
+
+    def stopped(self, ev) -> None:
+        """A ``stopped`` event: reported even when passing over (resumed folders drop it)."""
+        self.result.events.append(ev)
+        if self.on_event is not None:
+            self.on_event(ev)
+
+    def finish(self) -> None:
+        if self.index < self.skip:
+            raise InputError("--resume: tracing the path again ends before the checkpointed "
+                             "state; the changed [path] table moves the path, run it without "
+                             "--resume")
+
+
+_CHECKPOINT_KEYS = {1: ("step", "skip", "u", "P", "P_start", "wrinkled_start_P"),
+                    2: ("step", "skip", "u", "P", "P_start", "wrinkled_start_P", "x", "t",
+                        "active", "ds", "steps_used", "done_at_P", "done_at_rho0",
+                        "done_wrinkling")}
+
+
+def _read_checkpoint(resume, system) -> dict | None:
+    """The checkpoint dict as Python values (checked against the path system), or None."""
+    if resume is None:
+        return None
+    try:
+        leg = int(np.asarray(resume["leg"]))
+        if leg not in _CHECKPOINT_KEYS or int(np.asarray(resume.get("format", 1))) != 1:
+            raise ValueError(f"unknown checkpoint leg {leg}")
+        if leg == 1 and int(np.asarray(resume.get("skip", 0))) == 0:
+            return None  # the beginning of the path: trace it from the start
+        missing = [k for k in _CHECKPOINT_KEYS[leg] if k not in resume]
+        if missing:
+            raise KeyError(missing[0])
+        ck = {"leg": leg}
+        for key in ("step", "skip", "steps_used"):
+            if key in resume:
+                ck[key] = int(np.asarray(resume[key]))
+        for key in ("P", "P_start", "wrinkled_start_P", "ds"):
+            if key in resume:
+                ck[key] = float(np.asarray(resume[key]))
+        for key in ("u", "x", "t", "done_at_P", "done_at_rho0"):
+            if key in resume:
+                ck[key] = np.array(resume[key], dtype=float).ravel()
+        if "done_wrinkling" in resume:
+            ck["done_wrinkling"] = bool(np.asarray(resume["done_wrinkling"]))
+        if "active" in resume:
+            act = np.array(resume["active"], dtype=bool).ravel()
+            ck["active"] = act if act.size else None
+    except (KeyError, ValueError, TypeError) as exc:
+        raise InputError(f"--resume: not an FE checkpoint ({type(exc).__name__}: {exc})") from None
+    n = system.n
+    if ck["u"].size != n or ck.get("x", np.zeros(n + 1)).size != n + 1:
+        raise InputError(f"--resume: the checkpoint has {ck['u'].size} unknowns, the scene's "
+                         f"mesh {n}: fe.order, fe.elements and fe.mesh must stay as they were")
+    if ck["leg"] == 2:
+        n_active = 0 if system.rigid is None else system.rigid.dofs.size
+        if ck["t"].size != n + 1 or (0 if ck["active"] is None else ck["active"].size) != n_active:
+            raise InputError("--resume: the checkpoint does not fit the scene's mesh and rim")
+    return ck
 
 
 def _down_leg(system, start, requested, limit, P_first, opts, budget):
@@ -216,30 +410,19 @@ def _down_leg(system, start, requested, limit, P_first, opts, budget):
         log.warning("the path below P = %.4g stops at P = %.4g: %s", start.P,
                     leg.end_state.P if leg.end_state else start.P, leg.reason)
     # states below P_first exist only if the landing there failed: not part of the path
-    states = [obj for kind, obj in items
+    states = [obj for kind, obj, _ in items
               if kind == "state" and obj.P >= P_first * (1 - 1e-12)][::-1]
-    events = [obj for kind, obj in items if kind == "event"][::-1]
+    events = [obj for kind, obj, _ in items if kind == "event"][::-1]
     return states, events, leg
 
 
 def _first_onset(states, events):
     """Keep only the first wrinkling onset of the down-leg in path order (lowest P).
 
-    A first state that is already wrinkled (min T <= 0 at P_first, possible on coarse
-    meshes) is its own onset.
+    The onset is a crossing from taut to wrinkled along the path; a first state that is
+    already wrinkled is not an onset (see :func:`_wrinkled_start`).
     """
     onset = next((s for s in states if s.kind == "wrinkling_onset"), None)
-    if states and states[0].tension_margin()[0] <= 0.0:
-        first = states[0]
-        margin, theta, which = first.tension_margin()
-        if onset is not None:
-            onset.kind, onset.requested = "step", False
-        onset = first
-        first.kind, first.requested = "wrinkling_onset", True
-        events.insert(0, {"kind": "wrinkling_onset", "P": first.P,
-                          "rho0": first.row()["rho0"], "theta": theta,
-                          "detail": f"{which} = {margin:.3g} <= 0 at theta = {theta:.6g} "
-                                    "already at the lowest pressure of the path"})
     kept, seen = [], False
     for ev in events:
         if ev["kind"] == "wrinkling_onset":
@@ -254,7 +437,36 @@ def _first_onset(states, events):
     return onset
 
 
-def _finish(result, system, wall0, P_star, down=None, up=None):
+def _wrinkled_start(states, start) -> float:
+    """Pressure up to which the first states of the path are wrinkled (0 if it starts taut).
+
+    Notes
+    -----
+    Linear membrane theory gives a taut torus at small P (T2 ~ P r / 2 > 0, T1 > 0). The
+    discrete states at small P, however, carry the discretisation error of the undeformed
+    meridian amplified by the nearly singular tangent there (:mod:`.start`): stresses of
+    O(h^p) that do not vanish with P. On coarse meshes (measured: P2 up to ~16 elements at
+    P = 0.01) they exceed the pressure's T2 and the lowest states come out wrinkled. That is
+    a property of the discrete solution, not of the torus, so it is not reported as a
+    wrinkling onset -- the onset is a crossing from taut to wrinkled along the path -- but
+    logged as a warning and given in ``stats["wrinkled_start_P"]``; the states show it in
+    their ``T2_min`` (and the writer's ``n_wrinkled``).
+    """
+    seq = [*states, start.state]
+    if not seq or seq[0].tension_margin()[0] > 0.0:
+        return 0.0
+    taut = next((s for s in seq if s.tension_margin()[0] > 0.0), None)
+    margin, theta, which = seq[0].tension_margin()
+    P_taut = taut.P if taut is not None else start.P
+    log.warning("the discrete path is wrinkled at its lowest pressures (%s = %.3g at theta = "
+                "%.4g, P = %.3g) %s P = %.4g: a discretisation artefact of a coarse mesh, not "
+                "a wrinkling onset (refine fe.elements)", which, margin, theta, seq[0].P,
+                "up to" if taut is not None else "at least up to", P_taut)
+    return P_taut
+
+
+def _finish(result, system, wall0, info, rep, down=None, up=None):
+    rep.finish()
     problem = system.problem
     sp = problem.space
     result.stats = {
@@ -262,7 +474,10 @@ def _finish(result, system, wall0, P_star, down=None, up=None):
         "assembly_s": problem.timer,
         "steps": sum(x.steps for x in (down, up) if x is not None),
         "newton_iterations": system.newton_iterations,
-        "P_start": P_star if P_star is not None else math.nan,
+        "step_cuts": system.step_cuts,
+        "line_search_cuts": system.line_search_cuts,
+        "P_start": info["P_start"],
+        "wrinkled_start_P": info["wrinkled_start_P"],
         "elements": sp.n_elements,
         "order": sp.order,
         "unknowns": sp.n,

@@ -70,6 +70,7 @@ class State:
         self.active = None if active is None else np.asarray(active, dtype=bool).copy()
         self.extremum = ""  # "maximum" / "minimum" of P at a located limit point
         self.emitted = False  # reported by the path driver (a state is reported once)
+        self.resume = None  # set by the path driver: what checkpoint() returns
         self._cache = None
         self._row = None
 
@@ -205,6 +206,17 @@ class State:
     def extreme_theta(self, key: str) -> float:
         """Where a row extreme (``T1_min``, ``eta_max``, ...) is attained."""
         return self._compute()["extremes"][key][1]
+
+    def checkpoint(self) -> dict:
+        """What restarts the FE path right after this state (``trace_path(..., resume=)``).
+
+        A dict of numpy arrays and numbers (see :func:`fem_torus.fe.path.trace_path`); the path
+        writer keeps the latest one in ``checkpoint.npz``. A state that was not reported by
+        :func:`~fem_torus.fe.path.trace_path` gives the checkpoint of the path's beginning.
+        """
+        if self.resume is None:
+            return {"format": 1, "leg": 1, "skip": 0, "step": -1}
+        return {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in self.resume.items()}
 
     # -- path functions ---------------------------------------------------------------------------
     def tension_margin(self):

@@ -60,6 +60,8 @@ class PathSystem:
         self._last_R = None
         self._ones = np.ones(n)
         self.newton_iterations = 0  # all Newton steps of all solves (for the benchmark)
+        self.line_search_cuts = 0  # halvings of Newton steps by the line search
+        self.step_cuts = 0  # rejected (halved) continuation steps
 
     # -- constraints --------------------------------------------------------------------------
     def constrain_P(self, value: float) -> None:
