@@ -154,6 +154,8 @@ class ShootingSpec:
     atol: float = _key(1e-13, "absolute tolerance of the ODE integrator", check=_positive)
     e_max: float = _key(1e-10, "largest accepted shooting residual", check=_positive)
     n_output: int = _key(513, "meridian points per saved state", check=_at_least(3))
+    P_first: float = _key(0.01, "pressure of the first state after the undeformed step 0 "
+                          "(lowered to the smallest output.at_P)", check=_positive)
 
 
 _TABLES: dict[str, type] = {

@@ -1,12 +1,15 @@
-"""Shooting problems: unknowns, residuals and Jacobians for the free, compliant and rigid rims.
+"""Single-shooting problems (the paper's): unknowns and residuals for the three rims.
 
+These integrate the whole meridian from the outer equator; they serve the ``nelder-mead``
+search where single shooting is well conditioned (see ``multiple`` for the default solver).
 Each problem works on one vector ``Z`` of ``n + 1`` numbers, ``n`` of which are found by the
 search while one is held fixed as the continuation parameter:
 
 =================  ====================================  ======================================
 rim                ``Z``                                  residual ``R(Z)`` (``n`` entries)
 =================  ====================================  ======================================
-none, compliant    ``(rho(0), eta'(0), P)``               ``(rho'(pi), eta(pi))``
+none               ``(rho(0), eta'(0), P)``               ``(rho'(pi), eta(pi))``
+compliant          ``(rho(0), eta'(0), P, C)``            ``(rho'(pi), eta(pi), C(Z) - C)``
 rigid              ``(rho(0), eta'(0), P, C)``            ``(rho(pi-C) - (1-r), rho'(pi-C),
                                                           eta(pi))``
 =================  ====================================  ======================================
@@ -29,7 +32,7 @@ from numpy.polynomial import chebyshev, legendre
 from .material import derivatives, energy, lam1_from_dW1
 from .meridian import Model, accelerations, first_integral, integrate
 
-__all__ = ["Breakdown", "FreeProblem", "RigidProblem", "ContactRegion", "make_problem"]
+__all__ = ["Breakdown", "FreeProblem", "CompliantProblem", "RigidProblem", "ContactRegion", "make_problem"]
 
 # Central differences of the shooting Jacobian, step relative to max(|Z_i|, 1): the residual
 # map is ill-conditioned (condition numbers 1e3-1e5), so a forward-difference Jacobian
@@ -109,6 +112,30 @@ class FreeProblem:
         for j, i in enumerate(cols):
             J[:, i] = (R[:, 1 + 2 * j] - R[:, 2 + 2 * j]) / (2.0 * h[i])
         return R[:, 0].copy(), J
+
+
+class CompliantProblem(FreeProblem):
+    """The compliant rim with the contact angle in ``Z``: ``(rho(0), eta'(0), P, C)``.
+
+    The paper's single shooting integrates through the switch at ``rho = 1 - r`` (an event);
+    ``C`` is where that happens. As an entry of ``Z`` it gets the equation
+    ``C(trajectory) - C = 0``, so that any entry of ``Z`` -- also ``C`` -- can be held as the
+    continuation parameter, as in the multiple-shooting problem.
+    """
+
+    names = ("rho0", "eta1", "P", "C")
+    n = 3
+
+    @property
+    def undeformed(self) -> np.ndarray:
+        r = self.model.r
+        return np.array([1.0 + r, r, 0.0, 0.0])
+
+    def residual(self, Z) -> np.ndarray:
+        traj = self._run([Z[:3]])
+        y = traj.y_end[0]
+        C = math.pi - traj.crossings[-1] if traj.crossings and y[0] < self.model.rim_radius else 0.0
+        return np.array([y[2], y[1], C - Z[3]])
 
 
 class ContactRegion:
@@ -255,7 +282,9 @@ class RigidProblem:
 
 
 def make_problem(model: Model, rim_kind: str | None):
-    """The problem class for a rim kind (None = free, "compliant", "rigid")."""
+    """The single-shooting problem for a rim kind (None = free, "compliant", "rigid")."""
     if rim_kind == "rigid":
         return RigidProblem(model)
+    if rim_kind == "compliant":
+        return CompliantProblem(model)
     return FreeProblem(model)

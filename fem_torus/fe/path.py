@@ -209,6 +209,10 @@ def trace_path(scene, on_state=None, on_event=None, *, resume=None) -> PathResul
                          "theta": None, "detail": result.reason})
             return _finish(result, system, wall0, info, rep)
         info["P_start"] = P_star = start.P
+        for tg in requested:  # a requested state at the taut start itself (no crossing there)
+            value = start.P if tg.kind == "at_P" else float(start.x[system.rho0_index])
+            if abs(value - tg.value) <= 1e-12 * (1.0 + abs(tg.value)):
+                tg.done, start.state.kind, start.state.requested = True, tg.kind, True
 
         # down-leg: traced from the taut start toward P_first, reported afterwards in path
         # order (step 0 is item 0 of the reported sequence)

@@ -3,8 +3,11 @@
 Every run traces the whole path of one scene and lands on its requested states. The error of a
 run is the largest relative difference, over the requested states and the compared ``path.csv``
 quantities (:data:`fem_torus.compare.COMPARED`), against a reference run: the shooting solution
-with ``newton`` at an integrator tolerance a hundred times tighter than the tightest of the
-ladder. Each run is timed by wall clock, best of ``repeats``.
+with ``newton`` at an integrator tolerance ten times tighter than the tightest of the ladder
+(but not below 1e-13, where DOP853 runs out of digits). Each run is timed by wall clock, best of
+``repeats``. A shooting run at integrator tolerance ``rtol`` accepts a shooting residual
+``e_max = max(shooting.e_max, 100 rtol)``: the residual of an integration that is only accurate
+to rtol cannot be driven below that.
 
 Notes
 -----
@@ -132,7 +135,7 @@ def error_vs_time(
         from ..errors import InputError
 
         raise InputError("output.at_P / output.at_rho0: the study needs requested states")
-    rtol_ref = min(rtols) / 100.0
+    rtol_ref = max(min(rtols) / 10.0, 1e-13)
     ref_scene = scene.replace(**{"shooting.method": "newton", "shooting.rtol": rtol_ref,
                                  "shooting.atol": rtol_ref / 10})
     ref_result = shoot(ref_scene)
@@ -161,7 +164,8 @@ def error_vs_time(
     for method in methods:
         for rtol in rtols:
             s = scene.replace(**{"shooting.method": method, "shooting.rtol": rtol,
-                                 "shooting.atol": rtol / 10})
+                                 "shooting.atol": rtol / 10,
+                                 "shooting.e_max": max(scene.shooting.e_max, 100 * rtol)})
             record("shooting", method, rtol, lambda s=s: shoot(s))
     return study
 
