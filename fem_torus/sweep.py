@@ -188,8 +188,10 @@ def run_sweep(
     """
     if solver not in ("fe", "shooting"):
         raise InputError(f"--solver: allowed fe, shooting (got {solver!r})")
+    from .output import prepare_out_dir
+
     points = grid_points(scene, grids)
-    out_dir = Path(out_dir)
+    out_dir = prepare_out_dir(out_dir)
     table = out_dir / "sweep.csv"
     done = _read_done(table)
     todo = [p for p in points if _point_id(p) not in done]

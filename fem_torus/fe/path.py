@@ -216,7 +216,8 @@ def trace_path(scene, on_state=None, on_event=None, *, resume=None) -> PathResul
 
         # down-leg: traced from the taut start toward P_first, reported afterwards in path
         # order (step 0 is item 0 of the reported sequence)
-        P_first = min(fe.P_first, 0.5 * P_star)
+        # the path starts at fe.P_first, lower if a requested pressure lies below it
+        P_first = min([fe.P_first, 0.5 * P_star, *out.at_P])
         down_states, down_events, down = _down_leg(system, start, requested, limit, P_first,
                                                    opts, budget)
         onset = _first_onset(down_states, down_events)
