@@ -16,10 +16,7 @@ Examples
 >>> result = trace_path(load_scene("paper-free-C0.3"))  # doctest: +SKIP
 """
 
-try:
-    from .continuation import trace_path
-except ImportError:  # TEMP
-    pass
+from .continuation import trace_path
 from .meridian import Model
 from .problems import FreeProblem, RigidProblem
 from .state import PathResult, ShootingState

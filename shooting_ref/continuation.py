@@ -1,23 +1,39 @@
 """Path following for the shooting reference: ``trace_path``.
 
-The path is a curve ``R(Z) = 0`` in the space of shooting vectors ``Z`` (``problems``). It
-is followed in a natural parameter, the paper's choice -- ``rho(0)`` for free and compliant
-inflation, the contact angle ``C`` for the rigid rim -- with the next guess extrapolated by a
-cubic through the last four states and an adaptive step. If the natural parameter stops
-being monotonic along the path (the tangent turns away from it), the entry of ``Z`` that
-changes fastest becomes the parameter from there on (local parametrisation), and a note
-says so.
+The path is a curve ``R(X) = 0`` of multiple-shooting vectors ``X`` (``multiple``; ``Z`` =
+``(rho(0), eta'(0), P[, C])`` first). It starts at ``P_first`` (``shooting.P_first``, lowered
+to the smallest ``output.at_P``; see ``start``) and is followed in one entry of ``Z`` held
+fixed, the *continuation parameter*, with the next guess extrapolated by a polynomial (up
+to cubic) through the last states and an adaptive step:
+
+* **free rim: rho(0)**, the paper's choice, from the start: ``rho(0) - (1 + r)`` grows like
+  P, so steps are limited to twice the current deviation (geometric growth from the tiny
+  first deviation) and to 0.1;
+* **rigid and compliant rims: the contact angle C**. At small P the contact region grows
+  like ``sqrt(P)`` and the deformation like ``P ~ C^2``: smooth in ``C``, singular in P or
+  rho(0). The rigid rim keeps C (the paper's choice). The compliant rim's C has a maximum
+  near the inflexion pressure, so it hands over to rho(0) (the paper's choice) as soon as
+  rho(0) changes faster than C along the path.
+* Whatever the parameter, if its tangent component falls below 2 % of the largest one (it
+  approaches an extremum), the fastest-changing entry takes over (local parametrisation),
+  and a note says so.
+
+The step size aims at a predictor error of 2 % of the step's change of ``X``. The segment
+layout is re-chosen from the measured growth of the segments whenever it is off by more
+than a quarter; the stored states are then carried over to the new layout.
 
 Requested pressures and radii are landed on by solving with that entry of ``Z`` held at the
-target (exact, not the nearest step); limit points of P (roots of dP/dparameter, from the
-tangent) and the impending-wrinkling state (root of ``min(T1, T2)`` over the meridian) are
-located by Brent's method on the continuation parameter.
+target (exact, not the nearest step); limit points of P (roots of ``dP/dparameter``, from
+the tangent) and the impending-wrinkling state (root of ``min(T1, T2)`` over the meridian)
+are located by Brent's method on the continuation parameter.
 
-The start: step 0 is the undeformed torus. Shooting near P = 0 is hopelessly ill-conditioned
-(see ``start``), so the first shooting state comes from a collocation guess at a moderate
-outer radius; from there the path is followed down to about P = 0.5 (or as far as the
-search converges) and then traced upwards; the states of that descent are reported in path
-order.
+**Resume.** Every state has a :meth:`~shooting_ref.state.ShootingState.checkpoint`: the
+continuation data of the last accepted path point at or before it (parameter, step,
+direction, the points of the extrapolation, layout, remaining targets, counters) and how
+many states and events after that point had been emitted. ``trace_path(..., resume=cp)``
+restarts from that point, replays silently up to the checkpointed state, and emits only
+what follows, numbered on from it; the continuation is deterministic, so the states are the
+ones an uninterrupted run gives.
 """
 
 from __future__ import annotations
@@ -30,34 +46,53 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import brentq
 
-from .meridian import Model
-from .problems import Breakdown, RigidProblem, make_problem
-from .search import search
-from .start import StartError, free_guess, rigid_guess
+from fem_torus.errors import InputError
+
+from .meridian import Model, integrate
+from .multiple import (
+    SEGMENT_EXPONENT,
+    Layout,
+    LinearSolver,
+    MultipleShooting,
+    lane_exponents,
+    layout_from_growth,
+)
+from .problems import Breakdown, make_problem
+from .search import ms_newton, nelder_mead
+from .start import StartError, first_state
 from .state import PathResult, ShootingState, build_state, undeformed_state
 
 log = logging.getLogger(__name__)
 
 __all__ = ["trace_path", "Tracer"]
 
-_P_LOW = 0.5  # the descent from the collocation start stops below this pressure
-_START_RISE = 0.1  # collocation start at rho(0) = 1 + r + 0.1 r
-_PRED_TOL = 2e-3  # aimed-at predictor error (relative), sets the step size
-_JUMP = 0.05  # a correction larger than this (relative) left the path: cut the step
-_H_MAX = {0: 0.1, 1: 0.1, 2: 0.2, 3: 0.05}  # largest step in each entry of Z
+_PRED_TOL = 0.02  # aimed-at predictor error, relative to the step's change of X
+_JUMP = 0.05  # a correction larger than this (relative to max(|Z|, 1)) left the path
+_H_MAX = {0: 0.1, 1: 0.1, 2: 0.25, 3: 0.05}  # largest step in each entry of Z
+# a step changes the parameter by at most this times its deviation from the undeformed value:
+# P at most triples per step (rho(0) - (1 + r) ~ P, C ~ sqrt(P))
+_DEV_GROWTH = {0: 2.0, 1: 2.0, 2: 2.0, 3: 0.75}
 _GROW, _SHRINK, _CUT = 2.0, 0.5, 0.25
-_SWITCH = 0.02  # switch parameter when |t_param| < _SWITCH * max |t| and falling fast
+_SWITCH = 0.02  # hand over when |t_param| < _SWITCH * max |t| and falling fast
 _ROOT_XTOL = 1e-12  # Brent tolerance on the continuation parameter
+_RELAYOUT = 0.25  # re-choose the layout when the segment count is off by this fraction
+_WORST_SEGMENT = 1.5 * SEGMENT_EXPONENT  # ... or when a segment grows by more than e^8.6
+_SINGLE_OK = math.log(1e4)  # Nelder-Mead (single shooting) where the map amplifies < 1e4
+_CHECKPOINT_VERSION = 1
+_KINDS = {None: 0.0, "compliant": 1.0, "rigid": 2.0}
 
 _NAMES = {0: "rho(0)", 1: "eta'(0)", 2: "P", 3: "C"}
 
 
 @dataclass
 class _Point:
-    """An accepted point of the path: its state and unit tangent."""
+    """An accepted point of the path: its state, ``X`` on the current layout, the tangent
+    ``dZ/ds`` (unit, along the path) and its segments' growth exponents."""
 
     state: ShootingState
-    tangent: np.ndarray | None = None
+    X: np.ndarray
+    tangent: np.ndarray
+    exponents: np.ndarray
 
     @property
     def Z(self) -> np.ndarray:
@@ -66,27 +101,6 @@ class _Point:
 
 class _Stop(Exception):
     """The path cannot go on (the message names where and why)."""
-
-
-def _null_vector(J: np.ndarray) -> np.ndarray:
-    return np.linalg.svd(J)[2][-1]
-
-
-def _tangent(points, i: int, at: int) -> np.ndarray:
-    """Unit tangent at ``points[at]`` from the polynomial through up to four neighbours.
-
-    The derivative ``dZ/dZ[i]`` of the interpolating polynomial in the parameter ``Z[i]``,
-    normalised and pointing along increasing list order.
-    """
-    lo = max(0, min(at - 3, len(points) - 4))
-    pts = points[lo : lo + 4]
-    x = np.array([p.Z[i] for p in pts]) - points[at].Z[i]
-    Y = np.array([p.Z for p in pts])
-    coef = np.polyfit(x, Y, len(pts) - 1)  # highest power first
-    t = coef[-2]  # derivative at x = 0
-    t = t / np.linalg.norm(t)
-    direction = np.sign(points[-1].Z[i] - points[0].Z[i]) or 1.0
-    return t * direction
 
 
 def _lagrange(xs, ys, x):
@@ -120,26 +134,53 @@ class Tracer:
         self.method = method or sh.method
         self.e_max = sh.e_max
         self.n_output = sh.n_output
-        kind = None if rim is None else rim.kind
-        k = rim.k if kind == "compliant" else 0.0
+        self.kind = None if rim is None else rim.kind
+        k = rim.k if self.kind == "compliant" else 0.0
         self.model = Model(scene.torus.r, scene.material.C2, k or 0.0, sh.rtol, sh.atol)
-        self.problem = make_problem(self.model, kind)
-        self.rigid = isinstance(self.problem, RigidProblem)
-        self.param = 3 if self.rigid else 0
+        self.problem = MultipleShooting(self.model, self.kind)
+        self.single = make_problem(self.model, self.kind) if self.method == "nelder-mead" else None
+        self.nz = self.problem.nz
+        self.param = 0 if self.kind is None else 3
         self.on_state, self.on_event = on_state, on_event
         self.states: list[ShootingState] = []
         self.events: list[dict] = []
         self.notes: list[str] = []
-        self.targets = {2: sorted(scene.output.at_P), 0: sorted(scene.output.at_rho0)}
+        at_P = sorted(scene.output.at_P)
+        self.P_first = min([sh.P_first, *at_P[:1]])
+        if scene.path.P_max is not None:
+            self.P_first = min(self.P_first, 0.5 * scene.path.P_max)
+        self.targets = {2: at_P, 0: sorted(scene.output.at_rho0)}
         self.ends = {i: v for i, v in ((2, scene.path.P_max), (0, scene.path.rho0_max)) if v is not None}
         self.max_steps = scene.path.max_steps
         self.wrinkled = False
         self.finished = False
+        self.layout: Layout | None = None
+        self.h = 0.0
+        self.steps = 0  # continuation steps taken (accepted)
+        self.n_emitted = 0  # states emitted (or replayed) so far, = next step number
+        self.n_events = 0
+        self.skip_states = self.skip_events = 0
+        self.stats = {"steps": 0, "newton_iterations": 0, "step_cuts": 0, "residual_evaluations": 0}
+        self._base_integrations = 0
+        self._snapshot: dict | None = None
+        self._nm_note = False
+        self._last_failure = (np.zeros(self.nz), math.inf, "")
 
     # -- bookkeeping ---------------------------------------------------------------------------
-    def _emit(self, state: ShootingState, requested: bool = False) -> None:
-        state.step = len(self.states)
+    def _emit(self, state: ShootingState, requested: bool = False, checkpoint: dict | None = None):
+        state.step = self.n_emitted
         state.requested = requested
+        self.n_emitted += 1
+        if checkpoint is None and self._snapshot is not None:
+            checkpoint = {
+                **self._snapshot,
+                "skip_states": float(self.n_emitted - self._snapshot["n_states"]),
+                "skip_events": float(self.n_events - self._snapshot["n_events"]),
+            }
+        state._checkpoint = checkpoint
+        if self.skip_states > 0:  # replaying up to the state a resumed path starts after
+            self.skip_states -= 1
+            return
         self.states.append(state)
         log.debug(
             "step %d: P = %.6g, rho0 = %.6g, residual %.2e", state.step, state.P, state.rho0, state.residual
@@ -152,6 +193,10 @@ class Tracer:
             P, rho0 = state_or_P.P, state_or_P.rho0
         else:
             P = state_or_P
+        self.n_events += 1
+        if self.skip_events > 0:
+            self.skip_events -= 1
+            return
         ev = {"kind": kind, "P": float(P), "rho0": float(rho0), "theta": theta, "detail": detail}
         self.events.append(ev)
         log.info("%s at P = %.10g, rho0 = %.10g%s", kind, P, rho0, f": {detail}" if detail else "")
@@ -162,160 +207,223 @@ class Tracer:
         self.notes.append(text)
         log.info("%s", text)
 
+    def _count(self, res) -> None:
+        self.stats["newton_iterations"] += getattr(res, "iterations", 0)
+
     # -- solving -------------------------------------------------------------------------------
-    def _solve(self, Z_guess, fixed: int, scale=None) -> _Point | None:
-        """Search from ``Z_guess`` with ``Z[fixed]`` held; the state, or None on failure."""
-        res = search(self.method, self.problem, Z_guess, fixed, e_max=self.e_max, scale=scale)
-        if not res.success:
-            log.debug("search failed at %s: %s", np.array2string(res.Z, precision=8), res.message)
-            self._last_failure = (res.Z, res.norm, res.message)
+    def _point(self, X) -> _Point:
+        """State, tangent and growth at the converged ``X`` (raises Breakdown)."""
+        state = build_state(self.problem, self.layout, X, self.n_output)
+        if not (state.residual <= self.e_max and all(map(math.isfinite, state.values.values()))):
+            raise Breakdown(f"dense re-integration: residual {state.residual:.3g}", math.nan)
+        _, J, Phi = self.problem.jacobian(self.layout, X)
+        t = LinearSolver(J, self.param).tangent()[: self.nz]
+        return _Point(state, np.array(X, dtype=float), t / np.linalg.norm(t), lane_exponents(Phi))
+
+    def _orient(self, point: _Point, direction: float) -> None:
+        """Make the tangent point along ``direction`` of the parameter."""
+        if point.tangent[self.param] * direction < 0:
+            point.tangent = -point.tangent
+
+    def _search(self, X_guess, fixed: int, exponents=None):
+        """Newton (multiple shooting), or the paper's Nelder-Mead where single shooting is
+        well conditioned; returns the converged ``X`` or None (``_last_failure`` says why)."""
+        use_nm = self.method == "nelder-mead"
+        if use_nm and exponents is not None and float(np.sum(exponents)) > _SINGLE_OK:
+            use_nm = False
+            if not self._nm_note:
+                self._nm_note = True
+                self._note(
+                    "nelder-mead: single shooting amplifies perturbations by more than 1e4 "
+                    f"near P = {X_guess[2]:.3g}; states there are solved by multiple-shooting "
+                    "Newton (a derivative-free search cannot converge on that map)"
+                )
+        if use_nm:
+            Z0 = np.array(X_guess[: self.nz], dtype=float)
+            if self.kind is None:
+                Z0 = Z0[:3]
+            res = nelder_mead(self.single, Z0, fixed, e_max=self.e_max)
+            self.stats["residual_evaluations"] += res.evaluations
+            self._count(res)
+            if not res.success:
+                self._last_failure = (res.Z, res.norm, res.message)
+                return None
+            try:
+                return self._from_single(res.Z)
+            except Breakdown as exc:
+                self._last_failure = (res.Z, res.norm, str(exc))
+                return None
+        try:
+            res = ms_newton(self.problem, self.layout, X_guess, fixed, e_max=self.e_max)
+        except Breakdown as exc:
+            self._last_failure = (X_guess[: self.nz], math.inf, str(exc))
             return None
-        jump = np.max(np.abs(res.Z - Z_guess) / np.maximum(np.abs(res.Z), 1.0))
-        if jump > _JUMP or res.Z[2] <= 0.0:
+        self._count(res)
+        if not res.success:
+            self._last_failure = (res.X[: self.nz], res.norm, res.message)
+            return None
+        return res.X
+
+    def _from_single(self, Z) -> np.ndarray:
+        """``X`` on the current layout from a single-shooting solution ``Z``."""
+        end = math.pi - Z[3] if self.kind == "rigid" else math.pi
+        traj = integrate(self.model, [Z[:3]], end, dense=True)
+        self.stats["residual_evaluations"] += 1
+        if not traj.ok:
+            raise Breakdown(traj.why, traj.theta)
+
+        def at(theta):
+            theta = np.atleast_1d(theta)
+            out = np.empty((4, theta.size))
+            starts = np.array([s[0] for s in traj.segments])
+            for i, t in enumerate(theta):
+                j = max(int(np.searchsorted(starts, t, side="right")) - 1, 0)
+                out[:, i] = traj.segments[j][2](t)[:4]
+            return out
+
+        return self.problem.from_single(np.asarray(Z, dtype=float), at, self.layout)
+
+    def _solve(self, X_guess, fixed: int, exponents=None) -> _Point | None:
+        """Search from ``X_guess`` with ``Z[fixed]`` held; the point, or None on failure."""
+        X = self._search(X_guess, fixed, exponents)
+        if X is None:
+            return None
+        jump = np.max(np.abs(X[: self.nz] - X_guess[: self.nz]) / np.maximum(np.abs(X[: self.nz]), 1.0))
+        if jump > _JUMP or X[2] <= 0.0 or (self.nz == 4 and X[3] <= 0.0):
             # a far-off solution of the shooting equations (another branch), not the path
-            self._last_failure = (res.Z, res.norm, f"the search jumped by {jump:.2g}")
+            self._last_failure = (X[: self.nz], 0.0, f"the search jumped by {jump:.2g}")
             return None
         try:
-            state = build_state(self.problem, res.Z, self.n_output)
+            return self._point(X)
         except Breakdown as exc:
-            self._last_failure = (res.Z, res.norm, str(exc))
+            self._last_failure = (X[: self.nz], math.inf, str(exc))
             return None
-        if not (state.residual <= self.e_max and all(map(math.isfinite, state.values.values()))):
-            self._last_failure = (res.Z, state.residual, "dense re-integration")
-            return None
-        return _Point(state)
 
-    def _fresh_slope(self, Z) -> float:
-        """dP/d(parameter) from a fresh Jacobian at ``Z``."""
-        J = self.problem.jacobian(Z)[1]
-        t = _null_vector(J)
-        return float(t[2] / t[self.param])
+    def _fresh_slope(self, X) -> float:
+        """dP/d(parameter) from a fresh Jacobian at ``X``."""
+        J = self.problem.jacobian(self.layout, X)[1]
+        return float(LinearSolver(J, self.param).tangent()[2])
 
     # -- the path --------------------------------------------------------------------------------
-    def run(self) -> PathResult:
+    def run(self, resume: dict | None = None) -> PathResult:
         t0 = time.perf_counter()
-        start_evals = self.problem.evaluations
         completed, reason = True, ""
-        first = undeformed_state(self.problem, self.n_output)
-        self._emit(first)
         try:
-            history = self._start()
+            if resume is None:
+                self._emit(undeformed_state(self.problem, self.n_output), checkpoint=None)
+                history = self._start()
+            else:
+                history = self._restore(resume)
             self._main(history)
         except _Stop as exc:
             completed, reason = False, str(exc)
-            last = self.states[-1]
-            self._event("stopped", last, detail=reason)
+            last = self.states[-1] if self.states else None
+            self._event("stopped", last if last is not None else 0.0, rho0=math.nan, detail=reason)
             log.warning("path stopped: %s", reason)
-        return PathResult(
+        self.stats["residual_evaluations"] += self.problem.integrations - self._base_integrations
+        self._base_integrations = self.problem.integrations
+        result = PathResult(
             self.states,
             self.events,
             completed,
             reason,
             self.scene,
             self.notes,
-            self.problem.evaluations - start_evals,
+            self.problem.evaluations,
             time.perf_counter() - t0,
         )
+        result.stats = dict(self.stats)
+        return result
 
     def _start(self) -> list[_Point]:
-        r = self.model.r
-        rho0 = 1.0 + r + _START_RISE * r
+        stats = {"steps": 0, "newton_iterations": 0, "step_cuts": 0, "residual_evaluations": 0}
         try:
-            guess = rigid_guess(self.model, rho0) if self.rigid else free_guess(self.model, rho0)[0]
-        except StartError as exc:
-            raise _Stop(f"no first state: {exc}") from None
-        top = self._solve(guess, self.param)
-        if top is None:
-            Z, norm, msg = self._last_failure
-            raise _Stop(
-                f"no first state: shooting from the collocation guess at P = {Z[2]:.6g},"
-                f" rho0 = {Z[0]:.6g} failed ({msg}; residual {norm:.3g})"
-            )
-        down = [top]
-        h = -0.1 * (top.Z[self.param] - self.problem.undeformed[self.param])
-        while down[-1].state.P > _P_LOW and abs(h) > 1e-4 * abs(down[0].Z[self.param]):
-            point, h_used = self._step(down, h, tries=2)
-            if point is None:
-                break
-            down.append(point)
-            if self._cut and point.state.P < 2.0 * _P_LOW:  # the search struggles: low enough
-                break
-            h = h_used
-        path = down[::-1]
-        if len(path) < 2:
-            raise _Stop(f"no descent from the first state at P = {top.state.P:.6g}")
-        for j, p in enumerate(path):
-            p.tangent = _tangent(path, self.param, j)
-        self._note(
-            f"shooting path starts at P = {path[0].state.P:.6g} (rho0 = "
-            f"{path[0].Z[0]:.6g}); below it the shooting problem is too ill-conditioned"
-        )
-        for P in [v for v in self.targets[2] if v < path[0].state.P]:
-            self._note(f"output.at_P = {P:g} lies below the first shooting state: not landed")
-            self.targets[2].remove(P)
-        for v in [v for v in self.targets[0] if v < path[0].Z[0]]:
-            self._note(f"output.at_rho0 = {v:g} lies below the first shooting state: not landed")
+            problem, layout, X = first_state(self.model, self.kind, self.P_first, self.e_max, stats)
+        except (StartError, Breakdown) as exc:
+            raise _Stop(f"no first state at P = {self.P_first:.6g}: {exc}") from None
+        for key, v in stats.items():
+            self.stats[key] += v
+        self.stats["residual_evaluations"] += problem.integrations
+        self.problem = problem
+        self.layout = layout
+        try:
+            first = self._point(X)
+        except Breakdown as exc:
+            raise _Stop(f"no first state at P = {self.P_first:.6g}: {exc}") from None
+        self._orient(first, 1.0)
+        requested = self.P_first in self.targets[2]
+        if requested:
+            self.targets[2].remove(self.P_first)
+        for v in [v for v in self.targets[0] if v <= first.Z[0]]:
+            self._note(f"output.at_rho0 = {v:g} lies below the first state: not landed")
             self.targets[0].remove(v)
-        self._emit(path[0].state)
-        for a, b in zip(path[:-1], path[1:], strict=True):
-            if self._advance(a, b):
-                return []
-        self._h = abs(h) * 2.0
-        return path
+        self._note(
+            f"the path starts at P = {self.P_first:.6g} (rho0 = {first.Z[0]:.10g}) on "
+            f"{layout.describe()} shooting segments"
+        )
+        dev = abs(first.Z[self.param] - self.problem.undeformed[self.param])
+        self.h = min(0.5 * _DEV_GROWTH[self.param] * dev, _H_MAX[self.param])
+        history = [first]
+        self._take_snapshot(history)
+        self._emit(first.state, requested=requested, checkpoint=self._snapshot_for_point())
+        return history
 
-    def _predict(self, history: list[_Point], h: float) -> np.ndarray:
+    def _predict(self, history: list[_Point], h: float) -> tuple[np.ndarray, int]:
+        """Guess of ``X`` at ``parameter + h`` and the number of points it used."""
         i = self.param
-        pts = [history[-1]]
+        last = history[-1]
+        x = last.X[i] + h
+        pts = [last]
         for p in reversed(history[:-1]):
             if len(pts) == 4:
                 break
             # keep the parameter strictly monotonic over the points used
-            if (pts[-1].Z[i] - p.Z[i]) * np.sign(h) > 0:
+            if (pts[-1].X[i] - p.X[i]) * np.sign(h) > 0:
                 pts.append(p)
             else:
                 break
-        xs = [p.Z[i] for p in pts]
-        ys = [p.Z for p in pts]
-        x = history[-1].Z[i] + h
         if len(pts) > 1:
-            Z = _lagrange(xs, ys, x)
+            X = _lagrange([p.X[i] for p in pts], [p.X for p in pts], x)
         else:
-            Z = history[-1].Z.copy()
-        Z[i] = x
-        return Z
+            # one point: scale the deformation (it grows like P, the contact angle like
+            # sqrt(P), see MultipleShooting.scaled) to match the parameter's new deviation
+            u = self.problem.undeformed[i]
+            ratio = (x - u) / (last.X[i] - u)
+            s = ratio * ratio if i == 3 else ratio
+            X = self.problem.scaled(self.layout, last.X, s) if s > 0 else last.X.copy()
+        X[i] = x
+        return X, len(pts)
 
-    def _step(self, history: list[_Point], h: float, tries: int = 40):
+    def _limit_h(self, h: float, point: _Point) -> float:
+        i = self.param
+        dev = abs(point.X[i] - self.problem.undeformed[i]) if i != 1 else math.inf
+        return math.copysign(min(abs(h), _H_MAX[i], _DEV_GROWTH[i] * dev if dev > 0 else math.inf), h)
+
+    def _step(self, history: list[_Point], h: float):
         """One continuation step with step cuts; ``(point, next h)`` or ``(None, h)``."""
         i = self.param
         last = history[-1]
-        self._cut = False
-        for _ in range(tries):
-            if abs(h) < 1e-9 * max(1.0, abs(last.Z[i])):
+        for _ in range(40):
+            if abs(h) < 1e-9 * max(1.0, abs(last.X[i])) or abs(h) < 1e-14:
                 break
-            Z_pred = self._predict(history, h)
-            scale = np.maximum(0.1 * np.abs(Z_pred - last.Z), 1e-7)
-            scale = np.delete(scale, i)
-            point = self._solve(Z_pred, i, scale=scale)
+            X_pred, order = self._predict(history, h)
+            self.stats["steps"] += 1
+            point = self._solve(X_pred, i, last.exponents)
             if point is not None:
-                err = np.max(np.abs(point.Z - Z_pred) / np.maximum(np.abs(point.Z), 1.0))
-                order = min(len(history), 4)
-                factor = (_PRED_TOL / max(err, 1e-16)) ** (1.0 / (order + 1))
+                change = np.max(np.abs(point.X - last.X))
+                err = np.max(np.abs(point.X - X_pred)) / max(change, 1e-300)
+                factor = (_PRED_TOL / max(err, 1e-16)) ** (1.0 / max(order, 1))
                 factor = min(_GROW, max(_SHRINK, 0.9 * factor))
-                h_next = math.copysign(min(abs(h) * factor, _H_MAX[i]), h)
-                near = history[-3:] + [point]
-                point.tangent = _tangent(near, i, len(near) - 1)
-                return point, h_next
+                self._orient(point, math.copysign(1.0, h))
+                return point, self._limit_h(h * factor, point)
             h *= _CUT
-            self._cut = True
+            self.stats["step_cuts"] += 1
         return None, h
 
     def _main(self, history: list[_Point]) -> None:
-        if self.finished:
-            return
-        h = min(self._h, _H_MAX[self.param])
-        steps = 0
+        h = self.h
         while not self.finished:
-            if steps >= self.max_steps:
+            if self.steps >= self.max_steps:
                 raise _Stop(
                     f"path.max_steps = {self.max_steps} reached at P = "
                     f"{history[-1].state.P:.6g}, rho0 = {history[-1].Z[0]:.6g}"
@@ -328,44 +436,80 @@ class Tracer:
                     f"after step cuts beyond P = {history[-1].state.P:.8g}, "
                     f"rho0 = {history[-1].Z[0]:.8g} ({msg}; residual {norm:.3g})"
                 )
-            steps += 1
+            self.steps += 1
             prev = history[-1]
             history.append(point)
             del history[:-6]
-            self._advance(prev, point)
+            if self._advance(prev, point):
+                break
             h = self._maybe_switch(prev, point, h)
+            self._relayout(history)
+            self.h = h
+            self._take_snapshot(history)
+            self._emit(point.state, checkpoint=self._snapshot_for_point())
+
+    def _relayout(self, history: list[_Point]) -> None:
+        """Re-choose the segments from the last point's growth if the layout is off."""
+        last = history[-1]
+        C = float(last.X[3]) if self.nz == 4 else 0.0
+        new = layout_from_growth(self.problem, self.layout, C, last.exponents)
+        n_old, n_new = self.layout.n_lanes, new.n_lanes
+        worst = float(np.max(last.exponents))
+        if abs(n_new - n_old) <= _RELAYOUT * n_old and worst <= _WORST_SEGMENT:
+            return
+        try:
+            moved = [self.problem.resample(self.layout, p.X, new) for p in history]
+        except Breakdown:
+            return  # keep the old layout: it still converged
+        log.debug("layout %s -> %s segments at P = %.4g", self.layout.describe(), new.describe(), last.state.P)
+        for p, X in zip(history, moved, strict=True):
+            p.X = X
+        self.layout = new
+        # exponents per new segment: spread the old ones proportionally (a fresh estimate comes
+        # with the next point)
+        last.exponents = np.full(new.n_lanes, float(np.sum(last.exponents)) / new.n_lanes)
 
     def _maybe_switch(self, prev: _Point, point: _Point, h: float) -> float:
         t = point.tangent
         i = self.param
-        falling = prev.tangent is None or abs(t[i]) < 0.7 * abs(prev.tangent[i])
-        if abs(t[i]) >= _SWITCH * np.max(np.abs(t)) or not falling:
-            return h
-        j = int(np.argmax(np.abs(t)))
-        self._note(
-            f"{_NAMES[i]} is not monotonic along the path near P = {point.state.P:.6g}: "
-            f"continuing in {_NAMES[j]}"
-        )
+        if self.kind == "compliant" and i == 3 and abs(t[0]) > abs(t[3]):
+            j = 0
+            self._note(
+                f"continuing in rho(0) from P = {point.state.P:.6g}: it now changes faster "
+                "along the path than the contact angle C (which has a maximum further on)"
+            )
+        else:
+            falling = abs(t[i]) < 0.7 * abs(prev.tangent[i])
+            if abs(t[i]) >= _SWITCH * np.max(np.abs(t)) or not falling:
+                return h
+            j = int(np.argmax(np.abs(t)))
+            self._note(
+                f"continuing in {_NAMES[j]} from P = {point.state.P:.6g}: d{_NAMES[i]}/ds has "
+                f"fallen to {abs(t[i]) / np.max(np.abs(t)):.1%} of the fastest entry "
+                f"({_NAMES[i]} approaches an extremum along the path)"
+            )
         self.param = j
+        for p in (prev, point):
+            self._orient(p, math.copysign(1.0, t[j]))
         return math.copysign(min(abs(h * t[j] / t[i]), _H_MAX[j]), t[j])
 
     # -- what happens between two accepted points ---------------------------------------------
     def _advance(self, a: _Point, b: _Point) -> bool:
-        """Land on every target between ``a`` and ``b``, emit, then emit ``b``; True at the end."""
+        """Land on every target between ``a`` and ``b`` and emit them; True at the end."""
         todo = []
         for idx, values in self.targets.items():
-            qa, qb = a.Z[idx], b.Z[idx]
+            qa, qb = a.X[idx], b.X[idx]
             for v in values:
-                if min(qa, qb) < v <= max(qa, qb):
+                if min(qa, qb) < v <= max(qa, qb) and self.ends.get(idx) != v:
                     todo.append(((v - qa) / (qb - qa), "target", idx, v))
         for idx, v in self.ends.items():
-            qa, qb = a.Z[idx], b.Z[idx]
+            qa, qb = a.X[idx], b.X[idx]
             if min(qa, qb) < v <= max(qa, qb):
                 todo.append(((v - qa) / (qb - qa), "end", idx, v))
         ma, mb = a.state.taut_margin, b.state.taut_margin
         if not self.wrinkled and ma > 0.0 >= mb:
             todo.append((ma / (ma - mb), "wrinkling", None, 0.0))
-        if a.tangent is not None and b.tangent is not None and a.tangent[2] * b.tangent[2] < 0:
+        if a.tangent[2] * b.tangent[2] < 0:
             sa, sb = a.tangent[2], b.tangent[2]
             todo.append((sa / (sa - sb), "limit", None, 0.0))
         for _, kind, idx, v in sorted(todo, key=lambda x: x[0]):
@@ -379,34 +523,33 @@ class Tracer:
                 if kind == "target":
                     self.targets[idx].remove(v)
                     self._emit(state, requested=True)
-                else:
-                    self._emit(state, requested=v in self.targets.get(idx, []))
+                else:  # the end (requested too if it is a target)
                     self.finished = True
+                    self._emit(state, requested=v in self.targets.get(idx, []))
+                    if v in self.targets.get(idx, []):
+                        self.targets[idx].remove(v)
                     return True
-        self._emit(b.state)
         return False
 
     def _interp(self, a: _Point, b: _Point, frac: float) -> np.ndarray:
-        return a.Z + frac * (b.Z - a.Z)
+        return a.X + frac * (b.X - a.X)
 
     def _land(self, a: _Point, b: _Point, idx: int, value: float) -> ShootingState:
         """The state with ``Z[idx] = value`` between ``a`` and ``b``."""
-        frac = (value - a.Z[idx]) / (b.Z[idx] - a.Z[idx])
+        frac = (value - a.X[idx]) / (b.X[idx] - a.X[idx])
         guess = self._interp(a, b, frac)
         guess[idx] = value
-        scale = np.delete(np.maximum(0.01 * np.abs(b.Z - a.Z), 1e-7), idx)
-        point = self._solve(guess, idx, scale=scale)
+        point = self._solve(guess, idx, b.exponents)
         if point is None:  # root-find on the continuation parameter instead
-            point = self._root(a, b, lambda p: p.Z[idx] - value)
+            point = self._root(a, b, lambda p: p.X[idx] - value)
         return point.state
 
     def _solve_at(self, a: _Point, b: _Point, sigma: float) -> _Point:
         i = self.param
-        frac = (sigma - a.Z[i]) / (b.Z[i] - a.Z[i])
+        frac = (sigma - a.X[i]) / (b.X[i] - a.X[i])
         guess = self._interp(a, b, frac)
         guess[i] = sigma
-        scale = np.delete(np.maximum(0.01 * np.abs(b.Z - a.Z), 1e-7), i)
-        point = self._solve(guess, i, scale=scale)
+        point = self._solve(guess, i, b.exponents)
         if point is None:
             Z, norm, msg = self._last_failure
             raise _Stop(
@@ -430,13 +573,13 @@ class Tracer:
             return a
         if fa * fb > 0.0:
             raise _Stop("root-finding between two states found no sign change")
-        sigma = brentq(g, a.Z[i], b.Z[i], xtol=_ROOT_XTOL * max(1.0, abs(a.Z[i])), rtol=1e-14)
+        sigma = brentq(g, a.X[i], b.X[i], xtol=_ROOT_XTOL * max(1.0, abs(a.X[i])), rtol=1e-14)
         return cache.get(sigma) or self._solve_at(a, b, sigma)
 
     def _limit(self, a: _Point, b: _Point) -> None:
         i = self.param
         try:
-            sa, sb = self._fresh_slope(a.Z), self._fresh_slope(b.Z)
+            sa, sb = self._fresh_slope(a.X), self._fresh_slope(b.X)
         except Breakdown:
             return
         if sa * sb > 0.0:
@@ -446,11 +589,11 @@ class Tracer:
         def g(sigma):
             p = self._solve_at(a, b, sigma)
             slopes[sigma] = p
-            return self._fresh_slope(p.Z)
+            return self._fresh_slope(p.X)
 
-        sigma = brentq(g, a.Z[i], b.Z[i], xtol=_ROOT_XTOL * max(1.0, abs(a.Z[i])), rtol=1e-14)
+        sigma = brentq(g, a.X[i], b.X[i], xtol=_ROOT_XTOL * max(1.0, abs(a.X[i])), rtol=1e-14)
         p = slopes.get(sigma) or self._solve_at(a, b, sigma)
-        kind = "maximum" if sa > 0 else "minimum"
+        kind = "maximum" if sa * np.sign(b.X[i] - a.X[i]) > 0 else "minimum"
         self._event(
             "limit_point",
             p.state,
@@ -467,6 +610,9 @@ class Tracer:
         lam1 = float(np.interp(theta, fields["theta"], fields["lam1"]))
         lam2 = float(np.interp(theta, fields["theta"], fields["lam2"]))
         self.wrinkled = True
+        stop = self.scene.path.stop_at_wrinkling
+        if stop:
+            self.finished = True
         self._emit(st, requested=True)
         self._event(
             "wrinkling_onset",
@@ -474,13 +620,96 @@ class Tracer:
             theta=theta,
             detail=f"{which[:2]} = 0 at theta = {theta:.8g} (lam1 = {lam1:.8g}, lam2 = {lam2:.8g})",
         )
-        if self.scene.path.stop_at_wrinkling:
-            self.finished = True
-            return True
-        return False
+        return stop
+
+    # -- checkpoints -------------------------------------------------------------------------------
+    def _take_snapshot(self, history: list[_Point]) -> None:
+        """Continuation data after the last accepted point (see the module notes)."""
+        pts = history[-4:]
+        m = self.model
+        self._snapshot = {
+            "version": float(_CHECKPOINT_VERSION),
+            "kind": _KINDS[self.kind],
+            "r": m.r,
+            "C2": m.C2,
+            "k": m.k,
+            "rtol": m.rtol,
+            "atol": m.atol,
+            "e_max": self.e_max,
+            "n_output": float(self.n_output),
+            "nelder_mead": float(self.method == "nelder-mead"),
+            "P_first": self.P_first,
+            "param": float(self.param),
+            "h": float(self.h),
+            "steps": float(self.steps),
+            "n_states": float(self.n_emitted + 1),  # the point itself is emitted next
+            "n_events": float(self.n_events),
+            "layout_free": np.array(self.layout.free, dtype=float),
+            "layout_contact": np.array(self.layout.contact if self.layout.contact is not None else [], float),
+            "history_X": np.array([p.X for p in pts]),
+            "history_tangent": np.array([p.tangent for p in pts]),
+            "exponents": np.array(history[-1].exponents, dtype=float),
+            "targets_P": np.array(self.targets[2], dtype=float),
+            "targets_rho0": np.array(self.targets[0], dtype=float),
+            "wrinkled": float(self.wrinkled),
+            "nm_note": float(self._nm_note),
+            **{f"stats_{k}": float(v) for k, v in self.stats.items()},
+        }
+        self._snapshot["stats_residual_evaluations"] += float(
+            self.problem.integrations - self._base_integrations
+        )
+
+    def _snapshot_for_point(self) -> dict:
+        return {**self._snapshot, "skip_states": 0.0, "skip_events": 0.0}
+
+    def _restore(self, cp: dict) -> list[_Point]:
+        """Rebuild the tracer's state from a checkpoint; the history of the extrapolation."""
+        if int(cp.get("version", -1)) != _CHECKPOINT_VERSION:
+            raise InputError("resume: not a shooting checkpoint of this version")
+        m = self.model
+        mine = {"kind": _KINDS[self.kind], "r": m.r, "C2": m.C2, "k": m.k, "rtol": m.rtol,
+                "atol": m.atol, "e_max": self.e_max, "n_output": float(self.n_output),
+                "nelder_mead": float(self.method == "nelder-mead")}  # fmt: skip
+        names = {"kind": "rim.kind", "r": "torus.r", "C2": "material.C2", "k": "rim.k",
+                 "rtol": "shooting.rtol", "atol": "shooting.atol", "e_max": "shooting.e_max",
+                 "n_output": "shooting.n_output", "nelder_mead": "shooting.method"}  # fmt: skip
+        for key, v in mine.items():
+            if float(cp[key]) != v:
+                raise InputError(f"resume: {names[key]} differs from the checkpointed path")
+        self.P_first = float(cp["P_first"])
+        self.param = int(cp["param"])
+        self.h = float(cp["h"])
+        self.steps = int(cp["steps"])
+        self.n_emitted = int(cp["n_states"]) - 1
+        self.n_events = int(cp["n_events"])
+        contact = tuple(float(v) for v in cp["layout_contact"]) if self.kind == "compliant" else None
+        self.layout = Layout(tuple(float(v) for v in cp["layout_free"]), contact)
+        self.targets = {2: [float(v) for v in cp["targets_P"]], 0: [float(v) for v in cp["targets_rho0"]]}
+        self.wrinkled = bool(cp["wrinkled"])
+        self._nm_note = bool(cp["nm_note"])
+        for key in self.stats:
+            self.stats[key] = int(cp[f"stats_{key}"])
+        history = []
+        for X, t in zip(cp["history_X"], cp["history_tangent"], strict=True):
+            state = build_state(self.problem, self.layout, X, self.n_output)
+            history.append(_Point(state, np.array(X, dtype=float), np.array(t, dtype=float), None))
+        history[-1].exponents = np.array(cp["exponents"], dtype=float)
+        self._base_integrations = self.problem.integrations
+        self._snapshot = self._checkpoint_copy(cp)
+        last = history[-1].state
+        # the point itself was emitted with this snapshot: re-emit it silently so the
+        # numbering and the replay of what followed it line up
+        self.skip_states = int(cp["skip_states"]) + 1
+        self.skip_events = int(cp["skip_events"])
+        self._emit(last, checkpoint=self._snapshot_for_point())
+        return history
+
+    @staticmethod
+    def _checkpoint_copy(cp: dict) -> dict:
+        return {k: v for k, v in cp.items() if k not in ("skip_states", "skip_events")}
 
 
-def trace_path(scene, on_state=None, on_event=None, *, method: str | None = None) -> PathResult:
+def trace_path(scene, on_state=None, on_event=None, *, method: str | None = None, resume=None) -> PathResult:
     """Trace the inflation path of ``scene`` with the shooting method.
 
     Parameters
@@ -494,11 +723,18 @@ def trace_path(scene, on_state=None, on_event=None, *, method: str | None = None
         Called with each event dict (``kind, P, rho0, theta, detail``).
     method : {"newton", "nelder-mead"}, optional
         Overrides ``scene.shooting.method``.
+    resume : dict, optional
+        A state's :meth:`~shooting_ref.state.ShootingState.checkpoint`: continue that path
+        after that state (same physics and tolerances; the path's ends and targets still to
+        come are the checkpoint's). Only the new states are emitted and returned; their
+        steps are numbered on from the checkpointed state.
 
     Returns
     -------
     PathResult
-        ``states``, ``events``, ``completed``, ``reason``, ``scene`` and ``notes``.
+        ``states``, ``events``, ``completed``, ``reason``, ``scene``, ``notes`` and
+        ``stats`` (``steps`` tried, ``newton_iterations``, ``step_cuts``,
+        ``residual_evaluations``).
 
     Examples
     --------
@@ -507,4 +743,4 @@ def trace_path(scene, on_state=None, on_event=None, *, method: str | None = None
     >>> result = trace_path(load_scene("paper-free-C0.3"))  # doctest: +SKIP
     >>> [round(s.P, 6) for s in result.states if s.requested]  # doctest: +SKIP
     """
-    return Tracer(scene, on_state, on_event, method).run()
+    return Tracer(scene, on_state, on_event, method).run(resume)

@@ -155,7 +155,7 @@ def _taut(tau: float, y: np.ndarray, model, lanes: LaneSet) -> str:
     return ""
 
 
-def integrate_lanes(model, lanes: LaneSet, *, dense: bool = False, max_steps: int = 3000) -> LaneResult:
+def integrate_lanes(model, lanes: LaneSet, *, dense: bool = False, max_steps: int = 2000) -> LaneResult:
     """Integrate every column of ``lanes`` over ``tau in [0, 1]``.
 
     Parameters
@@ -166,7 +166,7 @@ def integrate_lanes(model, lanes: LaneSet, *, dense: bool = False, max_steps: in
     dense : bool
         Keep the dense output (for states: fields and quadratures).
     max_steps : int
-        Steps allowed (a well-split layout needs ~5-20 per lane); more means a trajectory
+        Steps allowed (a well-split layout needs 5-50); more means a trajectory
         running into slackness, where the normal equation becomes singular.
 
     Notes

@@ -23,13 +23,15 @@ compliant  ``(rho(0), eta'(0), P, C)``             free-region nodes, ``(eta, rh
 rigid      ``(rho(0), eta'(0), P, C)``             free-region nodes on ``[0, pi - C]``
 =========  =====================================  =============================================
 
-Equations: the end of every segment equals the start of the next (four each; the slope
-defects weighted by the segment length, so that every entry is a length), and the far-end
+Equations: the end of every segment equals the start of the next (four each), and the far-end
 conditions of the last segment -- ``(rho'(pi), eta(pi))`` for free and compliant, and for the
 rigid rim ``(rho(pi - C) - (1 - r), rho'(pi - C), eta(pi))`` with the contact region's rise
 from the shared first integral (see ``problems``). The compliant rim's switch of the
 right-hand side at ``rho = 1 - r`` is a node of the layout whose angle ``pi - C`` is solved
 for, so that no integration step straddles it; each side is integrated on its own branch.
+Every slope entry (``rho'``, ``eta'`` defects, ``rho'`` at the far end) is weighted by its
+segment's length, so that all entries of the residual are lengths (see ``_weights``); the
+residual norm is the ``e_max`` criterion.
 
 A :class:`Layout` holds the interior nodes as fractions of each region, so that the nodes of
 the rigid and compliant problems move with ``C``. Layouts are chosen from the local
@@ -264,18 +266,19 @@ class MultipleShooting:
         return np.array([y_end[0] - m.rim_radius, y_end[2], y_end[1] + region.rise()]), region
 
     def _weights(self, layout, X) -> np.ndarray:
-        """Row weights of the matching defects: 1 for rho, eta; the segment length for the slopes.
+        """Row weights: 1 for positions, the segment's length for slopes (matching and far end).
 
         A slope defect ``d rho'`` at the end of a segment of length ``l`` displaces its end by
-        ``~ l d rho'``; weighting it so makes every entry a length, and keeps the norm of the
-        defects from being dominated by the rounding of the node values amplified by the
-        stiff slope equations (``d rho'/d rho ~ kappa`` over a short segment).
+        ``~ l d rho'``; weighting it so makes every entry a length, and keeps the norm from
+        being dominated by the rounding of the node values amplified by the stiff slope
+        equations (``d rho'/d rho ~ kappa`` over a segment, up to ~1e4 for a stiff rim).
         """
         C = X[3] if self.nz == 4 else 0.0
         L = self.regions(layout, C)[1].real
         w = np.ones((len(L) - 1, 4))
         w[:, 2:] = L[:-1, None]
-        return w.ravel()
+        bc = [L[-1], 1.0] if self.kind != "rigid" else [1.0, L[-1], 1.0]
+        return np.concatenate([w.ravel(), bc])
 
     def _assemble(self, layout, X, y_end):
         """Residual from the lanes' end states (4, n)."""
@@ -283,9 +286,9 @@ class MultipleShooting:
         starts = self.starts(layout, X)
         n = smap.shape[0]
         R = np.empty(4 * (n - 1) + self.nbc)
-        R[: 4 * (n - 1)] = (y_end[:, :-1] - starts[:, 1:]).T.ravel() * self._weights(layout, X)
+        R[: 4 * (n - 1)] = (y_end[:, :-1] - starts[:, 1:]).T.ravel()
         R[4 * (n - 1) :] = self._bc(y_end[:, -1], X)[0]
-        return R
+        return R * self._weights(layout, X)
 
     def residual(self, layout: Layout, X) -> np.ndarray:
         """The stacked residual (matching defects, then the far-end conditions)."""
@@ -350,7 +353,7 @@ class MultipleShooting:
             D[2] = last[1] + self._rise_derivative(Yc[:, :, -1], X, nc)
             put(r0, D, lanes_n - 1)
         rows, vals = np.concatenate(rows), np.concatenate(vals)
-        w = np.concatenate([self._weights(layout, X), np.ones(self.nbc)])
+        w = self._weights(layout, X)
         J = sp.csr_matrix((vals * w[rows], (rows, np.concatenate(cols))), shape=(size - 1, size))
         return R, J, Phi
 

@@ -173,7 +173,7 @@ class ContactRegion:
         return float(w @ self.eta_prime(t))
 
     def rise_gradient(self):
-        """Partial derivatives of :meth:`rise` with respect to ``L``, ``P`` and ``theta_j``.
+        r"""Partial derivatives of :meth:`rise` with respect to ``L``, ``P`` and ``theta_j``.
 
         Notes
         -----

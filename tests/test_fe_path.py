@@ -148,3 +148,179 @@ def test_envelope_identity_holds_for_the_discrete_path():
     dPi = (energies[2] - energies[0]) / (2 * dP)
     # central difference error O(dP^2) ~ 1e-7 relative
     assert dPi == pytest.approx(-volume / (4 * math.pi), rel=1e-6)
+
+
+# -- checkpoint and resume ------------------------------------------------------------------------
+
+
+def _saved(checkpoint: dict, path) -> dict:
+    """The checkpoint as it comes back from checkpoint.npz (numpy arrays, 0-d for scalars)."""
+    np.savez(path, **{k: np.asarray(v) for k, v in checkpoint.items()})
+    with np.load(path) as data:
+        return {k: data[k] for k in data.files}
+
+
+def _numbers(row: dict) -> np.ndarray:
+    return np.array([float(v) for v in row.values() if isinstance(v, int | float)])
+
+
+def _sequence(scene, resume=None):
+    """(result, [("state", State) | ("event", dict)] in the order they were reported)."""
+    items = []
+    res = trace_path(scene, on_state=lambda s: items.append(("state", s)),
+                     on_event=lambda e: items.append(("event", e)), resume=resume)
+    return res, items
+
+
+def _after(items, i):
+    """What comes after item i once the events reported with it (right after it) are on disk."""
+    j = i + 1
+    while j < len(items) and items[j][0] == "event" and items[j][1]["kind"] != "stopped":
+        j += 1
+    return items[j:]
+
+
+def _assert_same(got, expected):
+    assert [k for k, _ in got] == [k for k, _ in expected]
+    for (kind, a), (_, b) in zip(got, expected, strict=True):
+        if kind == "state":
+            assert a.step == b.step and a.kind == b.kind
+            # the same steps from the same stored floats: identical up to roundoff
+            np.testing.assert_allclose(_numbers(a.row()), _numbers(b.row()), rtol=1e-12,
+                                       atol=1e-14)
+        else:
+            assert a["kind"] == b["kind"] and a["detail"] == b["detail"]
+            assert a["P"] == pytest.approx(b["P"], rel=1e-12)
+
+
+def test_a_path_stopped_by_max_steps_resumes_to_the_uninterrupted_path(tmp_path):
+    scene = load_scene("paper-free-C0.3", ["fe.elements=64"])
+    full, items = _sequence(scene)
+    stopped = trace_path(scene.replace(**{"path.max_steps": 15}))
+    assert not stopped.completed and "max_steps" in stopped.reason
+    n = len(stopped.states)
+    last = stopped.states[-1]
+    assert last.checkpoint()["leg"] == 2  # stopped on the up-leg
+    res, got = _sequence(scene, resume=_saved(last.checkpoint(), tmp_path / "ck.npz"))
+    assert res.completed and res.reason == ""
+    assert [s.step for s in res.states] == list(range(n, len(full.states)))
+    i = next(j for j, (k, s) in enumerate(items) if k == "state" and s.step == n - 1)
+    _assert_same(got, _after(items, i))
+    # resumed stats count the continuation only; a step budget already spent stops at once
+    assert 0 < res.stats["steps"] < full.stats["steps"]
+    again = trace_path(scene.replace(**{"path.max_steps": 15}), resume=last.checkpoint())
+    assert not again.completed and again.states == [] and "max_steps" in again.reason
+
+
+@pytest.mark.parametrize("name, sets, every", [
+    # limit point (the tangent's P component changes sign: a resume keeps its direction)
+    ("free-neo-hookean", ["fe.elements=32"], 1),
+    # onset and at_P located below the taut start (the down-leg, traced again on resume),
+    # at_rho0 located inside an up-leg segment
+    ("paper-free-C0.3", ["torus.r=0.95", "path.rho0_max=4.0", "output.at_P=[0.5]",
+                         "output.at_rho0=[3.0]", "fe.P_start=1.5", "fe.elements=32"], 1),
+    # the rigid rim's active set is part of the checkpoint
+    ("paper-rigid-C0.3", ["fe.elements=32", "path.P_max=3.0", "output.at_P=[1.0, 2.0]"], 2),
+])
+def test_resume_after_any_state_gives_the_rest_of_the_same_path(name, sets, every, tmp_path):
+    scene = load_scene(name, sets)
+    full, items = _sequence(scene)
+    assert full.completed
+    legs = set()
+    for i, (kind, st) in enumerate(items):
+        if kind != "state" or st.step % every:
+            continue
+        ck = st.checkpoint()
+        legs.add(int(ck["leg"]))
+        res, got = _sequence(scene, resume=_saved(ck, tmp_path / "ck.npz"))
+        assert res.completed
+        _assert_same(got, _after(items, i))
+    assert legs == {1, 2}  # both kinds of checkpoint were exercised
+
+
+def test_resume_after_step_0_starts_over_and_after_the_end_adds_nothing():
+    scene = load_scene("paper-free-C0.3", ["fe.elements=32", "path.rho0_max=3.0",
+                                           "output.at_rho0=[2.5]"])
+    full = trace_path(scene)
+    again = trace_path(scene, resume=full.states[0].checkpoint())
+    assert [s.step for s in again.states] == list(range(1, len(full.states)))
+    assert again.states[-1].P == full.states[-1].P
+    end = trace_path(scene, resume=full.states[-1].checkpoint())
+    assert end.completed and end.states == [] and end.events == []
+    # a raised end continues from the old one and lands on the new one exactly
+    longer = trace_path(scene.replace(**{"path.rho0_max": 3.5}),
+                        resume=full.states[-1].checkpoint())
+    assert longer.completed and longer.states[0].step == len(full.states)
+    assert longer.states[-1].row()["rho0"] == pytest.approx(3.5, abs=1e-12)
+
+
+def test_resume_that_cannot_reproduce_the_path_is_refused():
+    from fem_torus.errors import InputError
+
+    scene = load_scene("paper-free-C0.3", ["fe.elements=32"])
+    full = trace_path(scene)
+    i = next(i for i, s in enumerate(full.states) if s.kind == "at_rho0")
+    located, before = full.states[i], full.states[i - 1]
+    assert located.checkpoint()["skip"] > 0  # inside its segment: the segment is redone
+    assert before.P < located.P
+    # an end moved into that segment changes it: the checkpointed state is not reached again
+    moved = scene.replace(**{"path.P_max": 0.5 * (before.P + located.P)})
+    with pytest.raises(InputError, match="--resume"):
+        trace_path(moved, resume=located.checkpoint())
+    other_mesh = load_scene("paper-free-C0.3", ["fe.elements=16"])
+    with pytest.raises(InputError, match="unknowns"):
+        trace_path(other_mesh, resume=located.checkpoint())
+    with pytest.raises(InputError, match="not an FE checkpoint"):
+        trace_path(scene, resume={"leg": np.asarray(2), "step": np.asarray(3)})
+
+
+# -- step control, small pressures, coarse meshes --------------------------------------------------
+
+
+def test_step_cuts_count_the_halvings_of_a_rejected_step():
+    from fem_torus.fe.continuation import LegOptions, _step
+    from fem_torus.fe.start import taut_start
+
+    pb = Problem(MeridianSpace(mesh_from_points(uniform_points(32)), 2), 0.5, 0.3)
+    system = PathSystem(pb)
+    start = taut_start(system, LegOptions(), 1.0)
+    opts = LegOptions(max_iter=3)
+    b, res, ds_used = _step(system, start, 4.0, opts)  # far too long for 3 iterations
+    assert b is not None and res.converged
+    # every rejected trial halves the step: 4 / ds_used = 2^cuts exactly
+    assert system.step_cuts >= 2
+    assert ds_used == 4.0 / 2**system.step_cuts
+
+
+def test_pressures_below_P_first_are_landed_on_and_a_coarse_start_is_no_onset():
+    # P3 resolves the stresses at P -> 0 (T2 = P r / 2 at first order): shooting_ref (rtol
+    # 1e-12) gives T2(pi) = 2.4999859e-7 at P = 1e-6; P3 on 512 elements is within 2.3e-5
+    # relative (measured), P2 on 128 elements not even of the right sign (below)
+    sets = ["output.at_P=[1e-6, 1e-3]", "path.P_max=0.5", "output.at_rho0=[]",
+            "path.rho0_max=3.0"]
+    res = trace_path(load_scene("paper-free-C0.3", [*sets, "fe.order=3", "fe.elements=512"]))
+    assert res.completed
+    first = res.states[1].row()
+    assert first["P"] == 1e-6 and res.states[1].requested
+    assert first["T2_pi"] == pytest.approx(2.4999859354624966e-07, rel=1e-4)
+    assert res.stats["wrinkled_start_P"] == 0.0
+    coarse = trace_path(load_scene("paper-free-C0.3", sets))
+    row = coarse.states[1].row()
+    assert row["P"] == 1e-6 and row["T2_min"] < 0.0  # the discretisation artefact ...
+    assert 1e-6 < coarse.stats["wrinkled_start_P"] < 0.01  # ... is reported, not an onset
+    assert not [e for e in coarse.events if e["kind"] == "wrinkling_onset"]
+
+
+@pytest.mark.parametrize("n, tol", [(4, 0.2), (8, 0.2), (16, 0.01)])
+def test_a_wrinkled_first_state_on_a_coarse_mesh_is_not_the_onset(n, tol):
+    scene = load_scene("paper-compliant-k20-C0.3", [f"fe.elements={n}"])
+    res = trace_path(scene)
+    assert res.completed
+    assert res.states[1].row()["T2_min"] < 0.0  # the lowest state is wrinkled ...
+    assert res.stats["wrinkled_start_P"] > res.states[1].P
+    (onset,) = [e for e in res.events if e["kind"] == "wrinkling_onset"]
+    # ... but the onset is the real one, at the inner equator: shooting finds P = 5.1904; the
+    # coarse meshes miss it by 0.1 (4, 8 elements) and 3e-3 (16 elements), measured
+    assert onset["P"] == pytest.approx(5.1904, abs=tol)
+    assert onset["theta"] == pytest.approx(math.pi, abs=1e-9)
+    assert res.states[-1].kind == "wrinkling_onset"  # stop_at_wrinkling stops there

@@ -80,6 +80,7 @@ class LegOptions:
     iter_target: int = 4
     max_steps: int = 2000
     reverse: bool = False  # path order is the reverse of the leg order (the down-leg)
+    P_floor: float | None = None  # a step to P <= P_floor is rejected (the down-leg: 0)
 
 
 @dataclass
@@ -221,21 +222,38 @@ def trace_leg(system, start: Point, targets: list[Target], opts: LegOptions, *,
         seg = {"x": a.x, "t": a.t, "active": a.active, "ds": ds, "skip": 0,
                "budget": None if step_budget is None else step_budget[0],
                "done": _done(targets)}
-        ds_cap = _cap_at_ends(system, a, ds, targets)
-        b, res, ds_used = _step(system, a, ds_cap, opts)
-        if b is None:
-            out.reason = (f"continuation failed at P = {a.P:.6g}, rho0 = "
-                          f"{a.x[system.rho0_index]:.6g}: "
-                          f"{res.reason if res is not None else 'no step'} "
-                          f"(step length below {opts.ds_min:g})")
-            out.end_state = a.state
-            return out
+        ds_try = _cap_at_ends(system, a, ds, targets)
+        while True:
+            b, res, ds_used = _step(system, a, ds_try, opts)
+            if b is None:
+                out.reason = (f"continuation failed at P = {a.P:.6g}, rho0 = "
+                              f"{a.x[system.rho0_index]:.6g}: "
+                              f"{res.reason if res is not None else 'no step'} "
+                              f"(step length below {opts.ds_min:g})")
+                out.end_state = a.state
+                return out
+            values_b = {id(tg): _value_at(tg, b, system) for tg in targets}
+            hits, missed = _segment_hits(system, targets, a, b, ds_used, values_a, values_b,
+                                         opts)
+            if not missed:
+                break
+            # a target crossed but not located: a shorter step gives a closer predictor
+            if 0.5 * ds_used < opts.ds_min:
+                names = ", ".join(f"{tg.kind} = {tg.value:g}" for tg in missed)
+                if any(tg.end for tg in missed):
+                    out.reason = (f"could not land on {names} after P = {a.P:.6g}, rho0 = "
+                                  f"{a.x[system.rho0_index]:.6g} (step length below "
+                                  f"{opts.ds_min:g})")
+                    out.end_state = a.state
+                    return out
+                log.warning("could not locate %s between P = %.6g and %.6g", names, a.P, b.P)
+                break
+            system.step_cuts += 1
+            ds_try = 0.5 * ds_used
         if step_budget is not None:
             step_budget[0] -= 1
         out.steps += 1
         out.iterations += res.iterations
-        values_b = {id(tg): _value_at(tg, b, system) for tg in targets}
-        hits = _segment_hits(system, targets, a, b, ds_used, values_a, values_b, opts)
         items = []  # [kind, object, resume dict] in leg order
         end_hit = None
         for _s, tg, st, t_st in hits:
@@ -319,7 +337,9 @@ def _cap_at_ends(system, a: Point, ds: float, targets) -> float:
     """Shorten the step so that the predictor does not run far past an end of the leg.
 
     A step that overshoots the end by much (e.g. the down-leg through P = 0, where the
-    contact changes) gives a poor predictor for the landing; stopping 5 % past it does not.
+    contact changes and the membrane loses its tension) gives a poor predictor for the
+    landing; stopping 5 % past it does not. A pressure end is overshot by at most half its
+    value, so that the down-leg to a tiny ``P_first`` never predicts P <= 0.
     """
     for tg in targets:
         if not tg.end or tg.done or tg.kind not in ("end_P", "end_rho0"):
@@ -328,14 +348,18 @@ def _cap_at_ends(system, a: Point, ds: float, targets) -> float:
         rate = a.t[idx]
         gap = tg.value - a.x[idx]
         if rate != 0.0 and gap / rate > 0.0:
-            ds = min(ds, 1.05 * gap / rate)
+            over = 0.05 * abs(gap)
+            if tg.kind == "end_P":
+                over = min(over, 0.5 * abs(tg.value))
+            ds = min(ds, (abs(gap) + over) / abs(rate))
     return ds
 
 
 def _segment_hits(system, targets, a, b, ds, values_a, values_b, opts):
     """Targets crossed on a -> b, located, sorted by arc length: [(s, target, state, t)].
 
-    ``t`` is the unit path tangent at the located state.
+    ``t`` is the unit path tangent at the located state. Returns the hits and the targets
+    that were crossed but could not be located (``[]`` hits when an end is among them).
 
     End targets are located first; the others only before the earliest end.
     """
@@ -349,11 +373,16 @@ def _segment_hits(system, targets, a, b, ds, values_a, values_b, opts):
         return _crossed(fa, fb)
 
     hi, end_val, end = ds, values_b, None
+    missed = []
     for tg in targets:
         if tg.end and crossing(tg, values_a[id(tg)], values_b[id(tg)]):
             hit = _locate(system, tg, a, b, ds, hi, opts, values_a[id(tg)], end_val[id(tg)])
-            if hit is not None and (end is None or hit[0] < end[0]):
+            if hit is None:
+                missed.append(tg)
+            elif end is None or hit[0] < end[0]:
                 end = (hit[0], tg, hit[1], hit[2])
+    if missed:
+        return [], missed
     hits = []
     if end is not None:
         s_end, tg_end, st_end, t_end = end
@@ -380,8 +409,9 @@ def _segment_hits(system, targets, a, b, ds, values_a, values_b, opts):
             continue
         hit = _locate(system, tg, a, b, ds, hi, opts, fa, fb)
         if hit is None:
-            log.warning("could not locate %s %.6g between P = %.6g and %.6g",
-                        tg.kind, tg.value, a.P, b.P)
+            log.debug("could not locate %s %.6g between P = %.6g and %.6g",
+                      tg.kind, tg.value, a.P, b.P)
+            missed.append(tg)
             continue
         s_hit, st, t = hit
         if tg.kind in ("at_P", "at_rho0") and abs(s_hit - ds) <= 1e-9 * ds:
@@ -397,7 +427,7 @@ def _segment_hits(system, targets, a, b, ds, values_a, values_b, opts):
     # ends last among coincident hits, so that every event at the end point is reported
     merged.sort(key=lambda h: (h[0] if not (merged and abs(h[0] - hi) <= 1e-9 * ds) else hi,
                                1 if h[1].end else 0))
-    return merged
+    return merged, missed
 
 
 def _value_at(tg, point, system):
@@ -433,7 +463,9 @@ def _step(system, a: Point, ds: float, opts: LegOptions):
             changed_set = (system.rigid is not None
                            and not np.array_equal(system.rigid.active, a.active))
             turn = math.acos(min(1.0, max(-1.0, system.wdot(a.t, t_b))))
-            if turn <= opts.max_turn or changed_set:
+            if opts.P_floor is not None and res.x[-1] <= opts.P_floor:
+                res.reason = f"step to P = {res.x[-1]:.3g} <= {opts.P_floor:g}"
+            elif turn <= opts.max_turn or changed_set:
                 st = _make_state(system, res)
                 if st.finite():
                     return Point(res.x.copy(), t_b, st, st.active), res, ds

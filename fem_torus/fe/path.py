@@ -407,7 +407,7 @@ def _read_checkpoint(resume, system) -> dict | None:
 def _down_leg(system, start, requested, limit, P_first, opts, budget):
     """States and events of the leg from the taut start down to P_first, in path order."""
     items = []
-    down_opts = LegOptions(**{**opts.__dict__, "reverse": True})
+    down_opts = LegOptions(**{**opts.__dict__, "reverse": True, "P_floor": 0.0})
     targets = [*requested, Target("end_P", P_first, end=True), limit, Target("wrinkling")]
     leg = trace_leg(system, start, targets, down_opts, direction=-1.0,
                     on_item=lambda *item: items.append(item), step_budget=budget)

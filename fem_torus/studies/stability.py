@@ -58,8 +58,12 @@ CASES: list[Case] = [
     Case("4 elements", "paper-free-C0.3", ("fe.elements=4",), "coarsest mesh"),
     Case("2048 elements", "paper-free-C0.3", ("fe.elements=2048", "path.rho0_max=3.0",
                                               "output.at_rho0=[2.5]"), "finest mesh"),
+    # the FE stresses at P -> 0 carry the discretisation error of the undeformed circle, which
+    # does not vanish with P: O(h^2) for P2 (|T2| error 1.5e-4 on 128, 4e-7 on 2048 elements,
+    # above T2 = P r / 2 = 2.5e-7 at P = 1e-6) but 1e-13 for P3 on 2048 elements
     Case("P=1e-6", "paper-free-C0.3", ("output.at_P=[1e-6, 1e-3, 1.0]", "path.rho0_max=2.0",
-                                       "output.at_rho0=[]"), "very small first pressures"),
+                                       "output.at_rho0=[]", "fe.order=3", "fe.elements=2048"),
+         "very small first pressures"),
 ]
 
 
@@ -114,12 +118,28 @@ def _run_limited(case: Case, solver: str, limit_s: float) -> dict:
 
 
 def _diff(a: list[dict], b: list[dict]) -> float:
+    """Largest relative difference over the requested states that both solvers report.
+
+    States are paired by their target: the same P or rho(0) to 1e-9 (``output.at_P`` and
+    ``output.at_rho0`` are landed exactly by both) or else, for the located onset, P and
+    rho(0) both within 1e-3; a state that the other solver lacks is not paired with another.
+    """
     from ..compare import COMPARED, CompareRow
+
+    def gaps(ra, rb):
+        return (abs(ra["P"] - rb["P"]) / (1.0 + abs(rb["P"])),
+                abs(ra["rho0"] - rb["rho0"]) / abs(rb["rho0"]))
+
+    def partner(ra):
+        exact = [rb for rb in b if min(gaps(ra, rb)) <= 1e-9]
+        if exact:
+            return exact[0]
+        near = [rb for rb in b if max(gaps(ra, rb)) <= 1e-3]
+        return min(near, key=lambda rb: max(gaps(ra, rb)), default=None)
 
     worst = 0.0
     for ra in a:
-        rb = min(b, key=lambda r: abs(r["P"] - ra["P"]) + abs(r["rho0"] - ra["rho0"]),
-                 default=None)
+        rb = partner(ra)
         if rb is None:
             continue
         for q in COMPARED:
