@@ -149,6 +149,7 @@ class MultipleShooting:
         self.nbc = 3 if kind == "rigid" else 2
         self.evaluations = 0  # trajectories integrated (lanes x copies)
         self.integrations = 0  # calls of the lane integrator
+        self.last_steps = 0  # integration steps of the latest call
         self.names = ("rho0", "eta1", "P", "C")[: self.nz]
 
     @property
@@ -244,11 +245,12 @@ class MultipleShooting:
             theta_a[c * n : (c + 1) * n], length[c * n : (c + 1) * n] = a, L
         return LaneSet(Y, theta_a, length, Pc, np.tile(k, nc), n), n, nc
 
-    def integrate(self, layout: Layout, X, *, copies=False, dense=False) -> LaneResult:
+    def integrate(self, layout: Layout, X, *, copies=False, dense=False, max_steps=2000) -> LaneResult:
         lanes, n, nc = self._lanes(layout, X, copies)
-        res = integrate_lanes(self.model, lanes, dense=dense)
+        res = integrate_lanes(self.model, lanes, dense=dense, max_steps=max_steps)
         self.evaluations += n * nc
         self.integrations += 1
+        self.last_steps = len(res.ts) - 1
         if not res.ok:
             raise Breakdown(res.why, math.nan)
         return res
@@ -290,9 +292,12 @@ class MultipleShooting:
         R[4 * (n - 1) :] = self._bc(y_end[:, -1], X)[0]
         return R * self._weights(layout, X)
 
-    def residual(self, layout: Layout, X) -> np.ndarray:
-        """The stacked residual (matching defects, then the far-end conditions)."""
-        res = self.integrate(layout, X)
+    def residual(self, layout: Layout, X, max_steps: int = 2000) -> np.ndarray:
+        """The stacked residual (matching defects, then the far-end conditions).
+
+        ``max_steps`` caps the integration (a trial point that needs more is a breakdown).
+        """
+        res = self.integrate(layout, X, max_steps=max_steps)
         return self._assemble(layout, X, res.y_end)
 
     def jacobian(self, layout: Layout, X):

@@ -19,6 +19,11 @@ from .problems import Breakdown
 
 log = logging.getLogger(__name__)
 
+# integration steps allowed for a Newton trial point: a point near the solution needs 5-50 (the
+# segments are short); one that needs more has excited the stiff modes of a segment (a stiff
+# rim, a nearly slack membrane) and is treated as a failed trial, not integrated at great cost
+_TRIAL_STEPS = 300
+
 __all__ = ["SearchResult", "MSResult", "newton", "nelder_mead", "search", "ms_newton"]
 
 
@@ -304,7 +309,8 @@ def ms_newton(
     bidiagonal in the node states plus the ``P`` (and ``C``) columns; it is factorised once
     and reused (chord steps) while the residual falls at least tenfold per step, and
     computed afresh otherwise. A step that does not reduce the residual is halved (up to
-    twelve times; a step into a slack membrane counts as no reduction).
+    twelve times; a step into a slack membrane, or one whose integration needs more than
+    ``max(_TRIAL_STEPS, 3 x`` the steps at the start point``)`` steps, counts as no reduction).
     """
     from .multiple import LinearSolver
 
@@ -314,6 +320,8 @@ def ms_newton(
         R, J, _ = problem.jacobian(layout, X)
     except Breakdown as exc:
         return MSResult(X, np.inf, False, 0, 0, f"start: {exc}")
+    # trial points may take a few times the steps of the start (stiff rims need hundreds)
+    trial_steps = max(_TRIAL_STEPS, 3 * problem.last_steps)
     jacobians += 1
     solver = LinearSolver(J, fixed)
     norm = float(np.linalg.norm(R))
@@ -325,7 +333,7 @@ def ms_newton(
         lam, norm1, R1 = 1.0, np.inf, None
         for _ in range(13):
             try:
-                R1 = problem.residual(layout, X + lam * dx)
+                R1 = problem.residual(layout, X + lam * dx, max_steps=trial_steps)
                 norm1 = float(np.linalg.norm(R1))
             except Breakdown:
                 norm1 = np.inf
@@ -339,7 +347,12 @@ def ms_newton(
                 break  # at the rounding floor
             if fresh:
                 return MSResult(
-                    X, norm, False, it, jacobians, "no decrease of the residual along the Newton step"
+                    X,
+                    norm,
+                    False,
+                    it,
+                    jacobians,
+                    f"no decrease of the residual {norm:.3g} along the Newton step",
                 )
             R, J, _ = problem.jacobian(layout, X)
             jacobians += 1

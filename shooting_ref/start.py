@@ -140,7 +140,10 @@ def _compliant_from_rigid(model, rigid, lay_r, X_r):
 
     def at(t):
         t = np.atleast_1d(t)
-        return np.array([np.interp(t, f["theta"], f[q]) for q in ("rho", "eta", "drho", "deta")])
+        y = np.array([np.interp(t, f["theta"], f[q]) for q in ("rho", "eta", "drho", "deta")])
+        # the penalty's outer solution: the rim gives way by the rigid contact pressure / k
+        y[0] -= np.interp(t, f["theta"], f["sigma_n"]) / model.k
+        return y
 
     y = at(_FINE)
     k = np.where(_FINE > theta_c, model.k, 0.0)
@@ -195,7 +198,8 @@ def _descend(problem, layout, X, P_first, e_max, stats):
     re-integration from the old nodes) and predicts with the tangent there.
     """
     P = float(X[2])
-    ratio = _DOWN_RATIO
+    top = _DOWN_RATIO if problem.model.k <= _STIFF_RIM else 2.0
+    ratio = top
     while P > P_first * (1.0 + 1e-12):
         C = float(X[3]) if problem.nz == 4 else 0.0
         try:
@@ -222,11 +226,12 @@ def _descend(problem, layout, X, P_first, e_max, stats):
             stats["step_cuts"] += 1
             ratio = 1.0 + 0.5 * (ratio - 1.0)
             if ratio < 1.05:
+                why = res.message if res is not None else "a trajectory broke down"
                 raise StartError(
-                    f"descent to P_first = {P_first:g} stalled at P = {P:.6g} "
-                    f"({res.message if res is not None else 'breakdown'})"
+                    f"descent to P_first = {P_first:g} stalled below P = {P:.6g}, rho0 = "
+                    f"{X[0]:.8g} ({why}; on {new.describe()} segments)"
                 )
         log.debug("start: P = %.4g on %s segments", P_next, new.describe())
         X, layout, P = res.X, new, P_next
-        ratio = min(_DOWN_RATIO, ratio * 1.5)
+        ratio = min(top, ratio * 1.5)
     return layout, X

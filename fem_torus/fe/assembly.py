@@ -342,7 +342,7 @@ class Problem:
         sp = self.space
         rl, el = sp.local(u)
         vals = rl @ sp.out_vals.T  # rho at the p+1 output points of each element
-        cand = np.flatnonzero((vals < self.bound).any(1) | (y[0] < self.bound).any(1))
+        cand = np.flatnonzero((vals <= self.bound).any(1) | (y[0] <= self.bound).any(1))
         parts = []
         if cand.size == 0:
             return parts

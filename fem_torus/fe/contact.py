@@ -62,7 +62,10 @@ def compliant_density(y, r, k, order=2):
     grad = np.stack([df * s, f * t1, f * t2])
     if order == 1:
         return value, grad
-    d2f = k * (np.where(gap > 0.0, rho, 0.0) - 2.0 * gap)
+    # at the kink (touching, gap = 0) the tangent takes the contact branch: a Newton step from
+    # a touching state then feels the rim instead of running into it (semi-smooth Newton may
+    # use either one-sided derivative there)
+    d2f = k * (np.where(1.0 - r - rho >= 0.0, rho, 0.0) - 2.0 * gap)
     fs = f / s
     hess = np.stack([d2f * s, df * t1, df * t2, fs * t2 * t2, -fs * t1 * t2, fs * t1 * t1])
     return value, grad, hess

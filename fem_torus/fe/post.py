@@ -263,7 +263,10 @@ def contact_geometry(state, rho, sigma=None, mu=None):
     """Contact angle C (undeformed, from the inner equator) and contact length (both halves).
 
     Compliant rim: C = pi - theta_j with theta_j the last root of rho_h = 1 - r (the FE
-    polynomial, found exactly in its element). Rigid rim: see :func:`_rigid_junction`. The
+    polynomial, found exactly in its element). Rigid rim: see :func:`_rigid_junction`. A
+    compliant rim on the nodal rule (so stiff that its junction layer is far thinner than an
+    element) has its junction from the same force balance, with the rim's nodal forces: the
+    FE polynomial cannot follow the layer, and its root wanders within the element. The
     length is 2 int s dtheta over [theta_j, pi].
     """
     pb = state.problem
@@ -275,9 +278,12 @@ def contact_geometry(state, rho, sigma=None, mu=None):
         if not state.active[-1]:
             return 0.0, 0.0
         theta_j = _rigid_junction(state, sigma, mu)
+    elif rho[-1] >= bound:
+        return 0.0, 0.0
+    elif _thin_layer(pb):
+        # the penalty layer is thinner than an element: the rim acts like the rigid one
+        theta_j = _rigid_junction(state, sigma, _rim_forces(state), rho < bound)
     else:
-        if rho[-1] >= bound:
-            return 0.0, 0.0
         above = np.flatnonzero(rho >= bound)
         if above.size == 0:
             theta_j = 0.0
@@ -293,7 +299,25 @@ def contact_geometry(state, rho, sigma=None, mu=None):
     return math.pi - theta_j, 2.0 * _arc_length(state, theta_j)
 
 
-def _rigid_junction(state, sigma, mu):
+def _thin_layer(pb) -> bool:
+    """A compliant rim integrated with the nodal rule: stiff at the element scale, its
+    junction layer (width ~ sqrt((1 + C2) / k)) far thinner than an element (see
+    :func:`fem_torus.fe.path.rim_rule`), the rigid rim's constraint at the nodes."""
+    return pb.rim_rule == "nodal" and pb.space.order in (1, 2)
+
+
+def _rim_forces(state):
+    """Compliant rim: its nodal forces on the membrane, -dPi_rim/drho_a, per output point."""
+    from .assembly import Problem
+
+    pb = state.problem
+    free = Problem(pb.space, pb.r, pb.C2, None)
+    R_rim = (pb.evaluate(state.u, state.P, tangent=False).R
+             - free.evaluate(state.u, state.P, tangent=False).R)
+    return -R_rim[np.sort(pb.space.rho_index)]
+
+
+def _rigid_junction(state, sigma, mu, act=None):
     """Junction of the rigid contact region from the force balance of the contact nodes.
 
     The nodal constraint puts whole nodes on the rim, so the contact block overstates the
@@ -307,7 +331,7 @@ def _rigid_junction(state, sigma, mu):
         \\int_{\\theta_j}^{\\pi} \\sigma_n(\\theta) \\, \\rho s \\, d\\theta = F .
     """
     sp = state.problem.space
-    act = state.active
+    act = state.active if act is None else act
     theta = sp.theta
     free = np.flatnonzero(~act)
     first = int(free[-1]) + 1 if free.size else 0

@@ -20,7 +20,9 @@ What is done
    ``path.P_max``) is solved at fixed pressure by Newton's method with a line search, from
    the undeformed meridian as the guess. There the tension makes the tangent well
    conditioned on every mesh. If that solve fails, the same is tried on a coarse mesh (16
-   elements) whose solution, interpolated, is the guess on the real mesh; if that fails too,
+   elements) whose solution, interpolated, is the guess on the real mesh; then, for a stiff
+   compliant rim, with the rim stiffened from k = 100 tenfold per solve (a first Newton
+   step into a rim of k = 1e8 overshoots out of the line search's reach); if that fails too,
    P* is halved (up to 6 times).
 2. **Arc-length continuation both ways** from that state: *down* to ``fe.P_first`` (landed on
    exactly; 0.01 by default) and *up* to the end of the path. Along the way down the tension
@@ -82,7 +84,7 @@ def _coarse_guess(system, P, opts):
     pb = system.problem
     sp = pb.space
     coarse = MeridianSpace(mesh_from_points(uniform_points(COARSE_ELEMENTS)), sp.order)
-    cpb = Problem(coarse, pb.r, pb.C2, pb.k)
+    cpb = Problem(coarse, pb.r, pb.C2, pb.k, rim_rule=pb.rim_rule)
     csys = PathSystem(cpb, rigid=system.rigid is not None)
     res = _solve_at(csys, np.append(cpb.undeformed(), P), P, opts)
     if not res.converged:
@@ -102,6 +104,31 @@ def _coarse_guess(system, P, opts):
     return np.append(u, P)
 
 
+def _stiffness_ladder(system, P, opts, k_soft: float = 100.0):
+    """A stiff compliant rim's start: solve with k_soft, then raise k tenfold per solve.
+
+    From the undeformed guess the first Newton step of a stiff rim (k >~ 1e6) pushes the inner
+    equator deep into the rim, where the penalty force is out of all proportion, and the line
+    search cannot recover. Each rung's solution penetrates the next rim only ten times as far
+    as its own solution will: a few Newton steps each. Returns the guess for the real rim, or
+    None.
+    """
+    pb = system.problem
+    if pb.k is None or pb.k <= k_soft:
+        return None
+    x = np.append(pb.undeformed(), P)
+    k = k_soft
+    while k < pb.k:
+        rung = PathSystem(Problem(pb.space, pb.r, pb.C2, k, rim_rule=pb.rim_rule))
+        res = _solve_at(rung, x, P, opts)
+        if not res.converged:
+            log.info("stiffness ladder: no taut state at k = %.3g: %s", k, res.reason)
+            return None
+        x = res.x
+        k = min(10.0 * k, pb.k)
+    return x
+
+
 def taut_start(system, opts: LegOptions, P_start: float, max_halvings: int = 6) -> Point:
     """Converged taut state at (or below) ``P_start`` with its path tangent (dP > 0).
 
@@ -117,9 +144,12 @@ def taut_start(system, opts: LegOptions, P_start: float, max_halvings: int = 6) 
         res = _solve_at(system, np.append(pb.undeformed(), P), P, opts)
         if not res.converged:
             log.info("taut start at P = %.4g from the undeformed guess: %s", P, res.reason)
-            guess = _coarse_guess(system, P, opts)
-            if guess is not None:
-                res = _solve_at(system, guess, P, opts)
+            for make_guess in (_coarse_guess, _stiffness_ladder):
+                guess = make_guess(system, P, opts)
+                if guess is not None:
+                    res = _solve_at(system, guess, P, opts)
+                    if res.converged:
+                        break
         if res.converged:
             t = system.tangent(res.J, sign=1.0)
             active = system.rigid.active.copy() if system.rigid is not None else None

@@ -40,6 +40,11 @@ CASES: list[Case] = [
     Case("k=20", "paper-compliant-k20-C0.3", ("path.P_max=4.0",), "the paper's compliant rim"),
     Case("k=1e3", "paper-compliant-k20-C0.3", ("rim.k=1e3", "path.P_max=4.0"), "stiff rim"),
     Case("k=1e5", "paper-compliant-k20-C0.3", ("rim.k=1e5", "path.P_max=4.0"), "very stiff rim"),
+    # the penalty layer at the junction is sqrt(T / k) ~ 2e-3 wide: 128 elements (h = 0.025)
+    # place the junction to ~2 % of the contact length, 2048 elements to 1e-6
+    Case("k=1e5 2048el", "paper-compliant-k20-C0.3", ("rim.k=1e5", "path.P_max=4.0",
+                                                      "fe.elements=2048"),
+         "very stiff rim, layer resolved"),
     Case("k=1e8", "paper-compliant-k20-C0.3", ("rim.k=1e8", "path.P_max=4.0"),
          "penalty at the rigid limit"),
     Case("rigid", "paper-rigid-C0.3", ("path.P_max=4.0",), "active-set contact"),
@@ -50,8 +55,11 @@ CASES: list[Case] = [
     Case("r=0.05", "paper-free-C0.3", ("torus.r=0.05", "path.rho0_max=1.5",
                                        "output.at_P=[1.0]", "output.at_rho0=[1.2]"),
          "thin torus"),
+    # the inner equator lies at radius 0.05: its layer needs the mesh graded toward it (the
+    # onset pressure on 128 uniform elements is 2e-3 low, on graded-256 within 3e-6)
     Case("r=0.95", "paper-free-C0.3", ("torus.r=0.95", "path.rho0_max=4.0",
-                                       "output.at_P=[0.5]", "output.at_rho0=[3.0]"),
+                                       "output.at_P=[0.5]", "output.at_rho0=[3.0]",
+                                       "fe.mesh=graded-256"),
          "fat torus, inner equator near the axis"),
     Case("lam1~10", "paper-free-C0.3", ("path.rho0_max=4.6", "output.at_rho0=[4.5]"),
          "huge stretches"),
@@ -137,14 +145,21 @@ def _diff(a: list[dict], b: list[dict]) -> float:
         near = [rb for rb in b if max(gaps(ra, rb)) <= 1e-3]
         return min(near, key=lambda rb: max(gaps(ra, rb)), default=None)
 
+    stresses = ("T1_0", "T2_0", "T1_pi", "T2_pi")
     worst = 0.0
     for ra in a:
         rb = partner(ra)
         if rb is None:
             continue
+        # a resultant that is zero to solver tolerance in both (T2 at the located onset) has
+        # no relative difference: its size there is the root-finders' tolerance
+        zero = 1e-9 * (1.0 + max(abs(float(ra.get(q, 0.0))) for q in stresses))
         for q in COMPARED:
-            if q in ra and q in rb:
-                worst = max(worst, CompareRow("", q, float(ra[q]), float(rb[q])).rel_diff)
+            if q not in ra or q not in rb:
+                continue
+            if q in stresses and max(abs(float(ra[q])), abs(float(rb[q]))) <= zero:
+                continue
+            worst = max(worst, CompareRow("", q, float(ra[q]), float(rb[q])).rel_diff)
     return worst
 
 
