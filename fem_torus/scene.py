@@ -138,8 +138,8 @@ class FESpec:
                          check=_positive)
     P_start: float | None = _key(None, "pressure of the taut starting state (default: "
                                  "0.6 (1 + C2) / r, at most P_max / 2)", check=_positive)
-    P_first: float = _key(0.01, "lowest pressure of the path after the undeformed step 0",
-                          check=_positive)
+    P_first: float = _key(0.01, "lowest pressure of the path after the undeformed step 0 "
+                          "(lower if output.at_P asks for less)", check=_positive)
     rim_quadrature: str = _key("auto", "compliant-rim integration: Gauss split at the junction"
                                ", nodal (the rigid rim's k -> inf limit), or auto (split unless"
                                " k h^2 > 50 (1 + C2))", choices=("auto", "split", "nodal"))
