@@ -17,7 +17,7 @@ for FE states with quadrature-point stretches).
 
 Each row is flushed as soon as it is written, so a run that is killed leaves a valid CSV with
 every state it had converged; ``states.npz`` is replaced atomically. A state that can restart
-its solver (a ``checkpoint()`` method returning a dict of arrays) is also kept, the latest one,
+its solver (a ``checkpoint()`` method returning a dict of arrays, or None) is also kept, the latest one,
 in ``checkpoint.npz``; ``PathWriter(..., resume=True)`` reopens a folder at that state so that
 a stopped or killed path can be continued (``fem-torus solve SCENE --resume``).
 """
@@ -181,7 +181,13 @@ class PathWriter:
             self._write_checkpoint(state)
 
     def _write_checkpoint(self, state) -> None:
-        data = {k: np.asarray(v) for k, v in state.checkpoint().items()}
+        try:
+            ckpt = state.checkpoint()
+        except ValueError:  # a state the solver cannot restart from (e.g. its step 0)
+            ckpt = None
+        if ckpt is None:
+            return
+        data = {k: np.asarray(v) for k, v in ckpt.items()}
         data["_step"] = np.asarray(int(state.step))
         data["_solver"] = np.asarray(self.solver)
         tmp = self.out / "checkpoint.tmp.npz"
