@@ -1,10 +1,12 @@
 """Benchmark of the shooting searches: ``python -m shooting_ref.bench``.
 
-For each bundled paper scene it traces the whole path with ``newton`` and a shortened path
-with ``nelder-mead`` (the paper's search is slow: by default the path ends at
-``P = 1.2``, which still includes the start and the descent to about P = 0.5), and prints
-states per second and residual evaluations (integrated trajectories) per state. Both run at
-the scene's ``e_max``.
+For each bundled paper scene it traces the whole path with ``newton`` (multiple shooting)
+and a shortened path with ``nelder-mead`` (the paper's single-shooting search is slow: by
+default the path ends at ``P = 1.2``; below P ~ 0.3, where single shooting amplifies
+perturbations by more than 1e4, that path too is solved by Newton), and prints states per
+second, Newton iterations and residual evaluations per state. A residual evaluation is one
+call of the integrator: a Newton residual or Jacobian (all segments at once), or one
+single-shooting trajectory of Nelder-Mead. Both run at the scene's ``e_max``.
 """
 
 from __future__ import annotations
@@ -49,6 +51,7 @@ def run(names=SCENES, nm_P: float = 1.2, methods=("newton", "nelder-mead")):
             result = trace_path(sc, method=method)
             wall = time.perf_counter() - t0
             n = max(len(result.states) - 1, 1)  # step 0 is not solved
+            stats = result.stats
             rows.append(
                 {
                     "scene": name,
@@ -57,8 +60,10 @@ def run(names=SCENES, nm_P: float = 1.2, methods=("newton", "nelder-mead")):
                     "states": n,
                     "wall_s": wall,
                     "states_per_s": n / wall,
-                    "evals_per_state": result.evaluations / n,
+                    "evals_per_state": stats["residual_evaluations"] / n,
+                    "newton_per_state": stats["newton_iterations"] / n,
                     "ms_per_state": 1e3 * wall / n,
+                    "max_residual": max(s.residual for s in result.states[1:]),
                     "completed": result.completed,
                 }
             )
@@ -79,7 +84,7 @@ def main(argv=None) -> int:
     rows = run(args.scenes, args.nm_P, args.methods)
     head = (
         f"{'scene':<26} {'method':<12} {'path':<11} {'states':>6} {'wall s':>7} "
-        f"{'states/s':>9} {'ms/state':>9} {'evals/state':>11}"
+        f"{'states/s':>9} {'ms/state':>9} {'evals/state':>11} {'iters/state':>11} {'max resid':>9}"
     )
     print(head)
     print("-" * len(head))
@@ -88,7 +93,7 @@ def main(argv=None) -> int:
         print(
             f"{r['scene']:<26} {r['method']:<12} {r['path']:<11} {r['states']:>6d} "
             f"{r['wall_s']:>7.2f} {r['states_per_s']:>9.1f} {r['ms_per_state']:>9.1f} "
-            f"{r['evals_per_state']:>11.1f}{flag}"
+            f"{r['evals_per_state']:>11.1f} {r['newton_per_state']:>11.1f} {r['max_residual']:>9.1e}{flag}"
         )
     by = {}
     for r in rows:

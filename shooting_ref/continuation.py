@@ -18,7 +18,7 @@ to cubic) through the last states and an adaptive step:
   approaches an extremum), the fastest-changing entry takes over (local parametrisation),
   and a note says so.
 
-The step size aims at a predictor error of 2 % of the step's change of ``X``. The segment
+The step size aims at a predictor error of 10 % of the step's change of ``X``. The segment
 layout is re-chosen from the measured growth of the segments whenever it is off by more
 than a quarter; the stored states are then carried over to the new layout.
 
@@ -66,7 +66,7 @@ log = logging.getLogger(__name__)
 
 __all__ = ["trace_path", "Tracer"]
 
-_PRED_TOL = 0.02  # aimed-at predictor error, relative to the step's change of X
+_PRED_TOL = 0.1  # aimed-at predictor error, relative to the step's change of X
 _JUMP = 0.05  # a correction larger than this (relative to max(|Z|, 1)) left the path
 _H_MAX = {0: 0.1, 1: 0.1, 2: 0.25, 3: 0.05}  # largest step in each entry of Z
 # a step changes the parameter by at most this times its deviation from the undeformed value:
@@ -244,7 +244,6 @@ class Tracer:
                 Z0 = Z0[:3]
             res = nelder_mead(self.single, Z0, fixed, e_max=self.e_max)
             self.stats["residual_evaluations"] += res.evaluations
-            self._count(res)
             if not res.success:
                 self._last_failure = (res.Z, res.norm, res.message)
                 return None
@@ -383,7 +382,9 @@ class Tracer:
             else:
                 break
         if len(pts) > 1:
-            X = _lagrange([p.X[i] for p in pts], [p.X for p in pts], x)
+            # extrapolate the changes from the last point: at small P they are ~1e-8 of X,
+            # and rounding of the weights times X itself would swamp them
+            X = last.X + _lagrange([p.X[i] for p in pts], [p.X - last.X for p in pts], x)
         else:
             # one point: scale the deformation (it grows like P, the contact angle like
             # sqrt(P), see MultipleShooting.scaled) to match the parameter's new deviation
@@ -414,6 +415,7 @@ class Tracer:
                 err = np.max(np.abs(point.X - X_pred)) / max(change, 1e-300)
                 factor = (_PRED_TOL / max(err, 1e-16)) ** (1.0 / max(order, 1))
                 factor = min(_GROW, max(_SHRINK, 0.9 * factor))
+                log.debug("step h = %.3g: predictor error %.3g of the change (%d points)", h, err, order)
                 self._orient(point, math.copysign(1.0, h))
                 return point, self._limit_h(h * factor, point)
             h *= _CUT

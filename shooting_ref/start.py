@@ -217,6 +217,7 @@ def _descend(problem, layout, X, P_first, e_max, stats):
                     guess = Xn + (P_next - P) * tangent
                 else:  # the contact angle goes like sqrt(P): scale, do not extrapolate
                     guess = problem.scaled(new, Xn, P_next / P)
+                guess[2] = P_next  # exactly (P_first is landed on)
                 res = _solve(problem, new, guess, 2, e_max, stats)
             except Breakdown:
                 pass

@@ -14,10 +14,9 @@ import pytest
 
 from fem_torus.scene import load_scene
 from shooting_ref import trace_path
-from shooting_ref.meridian import Model
-from shooting_ref.problems import FreeProblem, RigidProblem
-from shooting_ref.search import nelder_mead, newton
-from shooting_ref.state import build_state
+from shooting_ref.meridian import Model, integrate
+from shooting_ref.problems import ContactRegion, make_problem
+from shooting_ref.search import nelder_mead
 
 E_MAX = 1e-10  # the paper's shooting tolerance (scene default)
 
@@ -141,22 +140,40 @@ def test_results_unchanged_when_rtol_tightened(free03):
             assert a.values[key] == pytest.approx(b.values[key], abs=1e-8), (P, key)
 
 
+def _single_stretches(model, kind, Z):
+    """lam1, lam2 at theta = 0 and pi of a single-shooting solution Z (one trajectory)."""
+    r = model.r
+    end = math.pi - Z[3] if kind == "rigid" else math.pi
+    y = integrate(model, [Z[:3]], end).y_end[0]
+    out = {"l1_0": Z[1] / r, "l2_0": Z[0] / (1.0 + r)}
+    if kind == "rigid":  # inner equator on the rim; its lam1 from the contact region
+        L = make_problem(model, "rigid").junction_L(end, y, Z[2])
+        eta1_pi = ContactRegion(model, end, L, Z[2]).eta_prime(math.pi)
+        out.update(l1_pi=abs(float(eta1_pi)) / r, l2_pi=1.0)
+        return out
+    out.update(l1_pi=math.hypot(y[2], y[3]) / r, l2_pi=y[0] / (1.0 - r))
+    return out
+
+
 @pytest.mark.parametrize("kind", ["free", "rigid", "compliant"])
 def test_newton_and_nelder_mead_agree(kind, free03, rigid03, compliant03):
     result = {"free": free03, "rigid": rigid03, "compliant": compliant03}[kind]
-    state = _at(result, 2.0)
+    state = _at(result, 2.0)  # a multiple-shooting Newton state
     model = Model(0.5, 0.3, 20.0 if kind == "compliant" else 0.0)
-    problem = RigidProblem(model) if kind == "rigid" else FreeProblem(model)
+    problem = make_problem(model, None if kind == "free" else kind)
+    # the paper's search on its single-shooting residual, from a perturbed start, at the
+    # Newton state's parameter (rho(0) for free / compliant, C for rigid)
     fixed = 3 if kind == "rigid" else 0
-    guess = state.Z * (1.0 + 2e-4 * np.array([0.0, 1.0, -1.0, 0.0])[: len(state.Z)])
-    a = newton(problem, guess, fixed, e_max=E_MAX)
+    Z = state.Z.copy() if kind != "compliant" else np.array([*state.Z[:3], state.values["contact_angle"]])
+    guess = Z * (1.0 + 2e-4 * np.array([0.0, 1.0, -1.0, 1.0])[: len(Z)])
+    guess[fixed] = Z[fixed]
     b = nelder_mead(problem, guess, fixed, e_max=E_MAX)
-    assert a.success and b.success, (a.message, b.message)
-    sa, sb = build_state(problem, a.Z, 65), build_state(problem, b.Z, 65)
-    for key in ("l1_0", "l2_0", "l1_pi", "l2_pi"):
-        # both searches stop below e_max = 1e-10 on the same residual: the stretches agree far
-        # inside the contract's 1e-8
-        assert sa.values[key] == pytest.approx(sb.values[key], abs=1e-8), key
+    assert b.success, b.message
+    nm = _single_stretches(model, kind, b.Z)
+    for key, value in nm.items():
+        # both searches stop below e_max = 1e-10 on residuals of the same equations: the
+        # stretches agree far inside the contract's 1e-8
+        assert value == pytest.approx(state.values[key], abs=1e-8), key
 
 
 @pytest.mark.parametrize("name", ["rigid03", "rigid05"])
@@ -179,8 +196,9 @@ def test_rigid_junction_and_contact(name, request):
 @pytest.mark.parametrize("name", ["rigid03", "rigid05"])
 def test_rigid_paper_findings(name, request):
     result = request.getfixturevalue(name)
-    # no impending wrinkling on a rigid rim: T2 stays positive all along the path
-    assert min(s.values["T2_min"] for s in result.states[1:]) > 0.05
+    # no impending wrinkling on a rigid rim: T2 stays positive all along the path, from
+    # P_first on (where T2 ~ P r / 2, membrane theory): a margin relative to that scale
+    assert min(s.values["T2_min"] / (0.25 * s.P) for s in result.states[1:]) > 0.5
     assert not [e for e in result.events if e["kind"] == "wrinkling_onset"]
     for P in (2.0, 3.0, 4.0):
         s = _at(result, P)
@@ -220,26 +238,42 @@ def test_contact_length_decreases_with_C2_and_stiffness(compliant03, compliant05
         assert lc["c5"] > lc["r5"] + 1e-3
 
 
+@pytest.fixture(scope="module")
+def stiff_rims():
+    """Compliant rims k = 1e2 .. 1e5 to P = 2 (C2 = 0.3): the state at P = 2 of each."""
+    out = {}
+    for k in (1e2, 1e3, 1e4, 1e5):
+        over = [f"rim.k={k}", "path.P_max=2.0", "output.at_P=[2.0]", "path.stop_at_wrinkling=false"]
+        result = _trace("paper-compliant-k20-C0.3", over)
+        assert max(s.residual for s in result.states[1:]) < E_MAX
+        out[k] = _at(result, 2.0)
+    return out
+
+
 @pytest.mark.slow
-def test_stiff_compliant_rim_approaches_rigid(rigid03):
+def test_stiff_compliant_rim_approaches_rigid(rigid03, stiff_rims):
     rigid = _at(rigid03, 2.0)
-    diffs = {}
-    for k in (20.0, 1000.0):
-        over = [
-            f"rim.k={k}",
-            "path.P_max=2.0",
-            "output.at_P=[2.0]",
-            "path.stop_at_wrinkling=false",
-            "shooting.rtol=1e-13",
-            "shooting.atol=1e-14",
-        ]
-        s = _at(_trace("paper-compliant-k20-C0.3", over), 2.0)
-        diffs[k] = {key: abs(s.values[key] - rigid.values[key]) for key in ("rho0", "l1_pi")}
+    ks = np.array(sorted(stiff_rims))
     for key in ("rho0", "l1_pi"):
-        # penalty solutions converge to the rigid one as O(1/k): a 50-fold stiffer rim cuts
-        # the difference by more than 10 (and it is small at k = 1000)
-        assert diffs[1000.0][key] < diffs[20.0][key] / 10.0
-        assert diffs[1000.0][key] < 1e-2
+        diff = np.array([abs(stiff_rims[k].values[key] - rigid.values[key]) for k in ks])
+        slope = np.polyfit(np.log(ks), np.log(diff), 1)[0]
+        # the penalty solution converges to the rigid one as O(1/k) (formulation.md): the
+        # fitted order over k = 1e2..1e5 is -1 (to 0.1: the k = 1e2 point is pre-asymptotic)
+        assert slope == pytest.approx(-1.0, abs=0.1), (key, diff)
+        # ... and k = 1e5 is within 1e-4 of the rigid rim
+        assert diff[-1] < 1e-4, key
+    # the contact angle converges too, more slowly (formulation.md)
+    C = [abs(stiff_rims[k].values["contact_angle"] - rigid.values["contact_angle"]) for k in ks]
+    assert C[-1] < C[0] / 10.0
+
+
+def test_stiff_rim_segments_the_contact_region(stiff_rims):
+    # the contact region's modes grow like exp(sqrt(k / T1) s): the layout gives it more
+    # segments the stiffer the rim (each segment amplifies by at most ~e^8.6)
+    n = [stiff_rims[k].values["segments"] for k in sorted(stiff_rims)]
+    assert n[-1] > n[0]
+    # and the integrated first integral stays constant to integration accuracy
+    assert max(s.values["L_spread"] for s in stiff_rims.values()) < 1e-9
 
 
 def test_cli_shoot_writes_the_four_files(tmp_path, free03):
@@ -267,3 +301,114 @@ def test_cli_shoot_writes_the_four_files(tmp_path, free03):
         assert data["lam1"].shape == (len(requested), api.shooting.n_output)
         assert data["theta"].shape == (api.shooting.n_output,)
         assert np.isfinite(data["T2"]).all()
+
+
+# -- the start near P = 0, multiple shooting, resume --------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["paper-compliant-k20-C0.3", "paper-rigid-C0.3"])
+def test_small_first_pressures_with_a_rim(name):
+    over = ["output.at_P=[1e-4, 1e-3, 0.5]", "path.P_max=0.5", "path.stop_at_wrinkling=false"]
+    result = _trace(name, over)
+    first = result.states[1]
+    # the path starts at the smallest requested pressure, landed exactly
+    assert first.requested and first.P == 1e-4
+    # ... with every state a converged shooting solution
+    assert max(s.residual for s in result.states[1:]) < E_MAX
+    for P in (1e-4, 1e-3):
+        s = _at(result, P)
+        # small-strain limit of linear membrane theory at the outer equator: hoop strain
+        # lam2(0) - 1 ~ P r (...) is linear in P; the ratio of the two states is 10 to O(P)
+        assert (s.values["l2_0"] - 1.0) / P == pytest.approx(
+            (first.values["l2_0"] - 1.0) / first.P, rel=2e-2
+        )
+    # the contact angle grows like sqrt(P) (the rim is tangent to the undeformed inner
+    # equator): a tenfold pressure widens it by sqrt(10) to within the O(sqrt(P)) correction
+    ratio = _at(result, 1e-3).values["contact_angle"] / first.values["contact_angle"]
+    assert ratio == pytest.approx(math.sqrt(10.0), rel=3e-2)
+
+
+@pytest.mark.slow
+def test_path_from_P_1e_6_free():
+    over = ["output.at_P=[1e-6, 1e-5]", "path.P_max=1e-5", "output.at_rho0=[]"]
+    result = _trace("paper-free-C0.3", over)
+    first = result.states[1]
+    assert first.P == 1e-6 and first.requested
+    # at P = 1e-6 the single-shooting map would amplify by ~e^6700; the multiple-shooting
+    # residual is still below e_max at every state
+    assert max(s.residual for s in result.states[1:]) < E_MAX
+    assert first.values["segments"] > 500
+    # linear membrane theory at the outer equator: the strains are proportional to P
+    a, b = first, _at(result, 1e-5)
+    assert (b.values["l1_0"] - 1.0) / 1e-5 == pytest.approx((a.values["l1_0"] - 1.0) / 1e-6, rel=1e-2)
+    # T2 = P r / 2 at small P (membrane theory of the torus, every angle)
+    assert a.values["T2_0"] == pytest.approx(0.25e-6, rel=1e-2)
+
+
+def test_multiple_shooting_jacobian_matches_differences(rigid03):
+    from shooting_ref.multiple import MultipleShooting
+
+    state = _at(rigid03, 2.0)
+    problem = MultipleShooting(Model(0.5, 0.3, 0.0), "rigid")
+    X = state.X
+    _, J, _ = problem.jacobian(state.layout, X)
+    J = J.toarray()
+    for i in (0, 2, 3, 7):
+        h = 1e-6 * max(1.0, abs(X[i]))
+        e = np.zeros_like(X)
+        e[i] = h
+        fd = (problem.residual(state.layout, X + e) - problem.residual(state.layout, X - e)) / (2 * h)
+        # complex-step columns are exact; central differences err by ~h^2 and the integrator
+        # tolerance / h ~ 1e-6 relative
+        assert np.max(np.abs(J[:, i] - fd)) < 1e-5 * max(1.0, np.max(np.abs(fd))), i
+
+
+def test_stats_count_the_work(free03):
+    st = free03.stats
+    assert set(st) >= {"steps", "newton_iterations", "step_cuts", "residual_evaluations"}
+    # every accepted continuation step is a tried step; each solve takes >= 1 Newton
+    # correction and >= 2 integrations (a residual and the state's Jacobian)
+    accepted = sum(1 for s in free03.states[2:] if not s.requested)
+    assert st["steps"] >= accepted
+    assert st["newton_iterations"] >= accepted
+    assert st["residual_evaluations"] >= 2 * accepted
+
+
+def test_resume_continues_a_stopped_path():
+    scene = load_scene("paper-free-C0.3", ["path.rho0_max=2.0", "output.at_rho0=[]", "output.at_P=[1.0, 3.0]"])
+    full = trace_path(scene)
+    assert full.completed
+    short = trace_path(scene.replace(**{"path.max_steps": 12}))
+    assert not short.completed and "max_steps" in short.reason
+    last = short.states[-1]
+    resumed = trace_path(scene, resume=last.checkpoint())
+    assert resumed.completed
+    # numbering goes on after the checkpointed state, nothing is emitted twice
+    assert [s.step for s in resumed.states] == list(range(last.step + 1, len(full.states)))
+    for a, b in zip(full.states[last.step + 1 :], resumed.states, strict=True):
+        assert a.requested == b.requested
+        ra, rb = a.row(), b.row()
+        for key in ("P", "rho0", "l1_pi", "l2_pi", "T2_min", "contact_length", "volume"):
+            # the continuation is deterministic: the same later states (contract: 1e-9)
+            assert ra[key] == pytest.approx(rb[key], abs=1e-9), (b.step, key)
+
+
+def test_resume_from_a_landed_state_replays_to_it():
+    scene = load_scene("paper-rigid-C0.3", ["path.P_max=3.0", "output.at_P=[1.0, 2.0, 3.0]"])
+    full = trace_path(scene)
+    landed = [s for s in full.states if s.requested and s.P == 2.0][0]
+    resumed = trace_path(scene, resume=landed.checkpoint())
+    # the states after the landed one, and only those, with their numbers
+    assert [s.step for s in resumed.states] == [s.step for s in full.states[landed.step + 1 :]]
+    assert resumed.states[-1].P == pytest.approx(3.0, abs=0)  # the end, landed exactly
+    for a, b in zip(full.states[landed.step + 1 :], resumed.states, strict=True):
+        assert a.row()["l1_pi"] == pytest.approx(b.row()["l1_pi"], abs=1e-9)
+
+
+def test_resume_rejects_other_physics(free03):
+    from fem_torus.errors import InputError
+
+    cp = free03.states[5].checkpoint()
+    other = load_scene("paper-free-C0.3", ["material.C2=0.5"])
+    with pytest.raises(InputError, match="material.C2"):
+        trace_path(other, resume=cp)
