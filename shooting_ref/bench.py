@@ -1,10 +1,11 @@
 """Benchmark of the shooting searches: ``python -m shooting_ref.bench``.
 
-For each bundled paper scene it traces the whole path with ``newton`` (multiple shooting)
-and a shortened path with ``nelder-mead`` (the paper's single-shooting search is slow: by
-default the path ends at ``P = 1.2``; below P ~ 0.3, where single shooting amplifies
-perturbations by more than 1e4, that path too is solved by Newton), and prints states per
-second, Newton iterations and residual evaluations per state. A residual evaluation is one
+For each bundled paper scene it traces the whole path with ``newton`` (multiple shooting),
+and a short path from ``P = 0.5`` to ``P = 1.5`` with both ``newton`` and ``nelder-mead``
+(the paper's single-shooting search is slow, and below P ~ 0.3, where single shooting
+amplifies perturbations by more than 1e4, it cannot be used at all; the first state of a
+path is always Newton's), and prints states per second, Newton iterations and residual
+evaluations per state. A residual evaluation is one
 call of the integrator: a Newton residual or Jacobian (all segments at once), or one
 single-shooting trajectory of Nelder-Mead. Both run at the scene's ``e_max``.
 """
@@ -29,24 +30,26 @@ SCENES = (
 )
 
 
-def _short(scene, P_end: float):
+def _short(scene, P_start: float, P_end: float):
     return scene.replace(
         **{
             "path.P_max": P_end,
             "path.rho0_max": 100.0,
-            "output.at_P": [P for P in scene.output.at_P if P <= P_end],
+            "output.at_P": [P for P in scene.output.at_P if P_start < P <= P_end],
             "output.at_rho0": [],
+            "shooting.P_first": P_start,
         }
     )
 
 
-def run(names=SCENES, nm_P: float = 1.2, methods=("newton", "nelder-mead")):
-    """Trace the scenes and return one dict per (scene, method)."""
+def run(names=SCENES, nm_P: float = 1.5, methods=("newton", "nelder-mead"), nm_start: float = 0.5):
+    """Trace the scenes and return one dict per (scene, method, path)."""
     rows = []
     for name in names:
         scene = load_scene(name)
-        for method in methods:
-            sc = scene if method == "newton" else _short(scene, nm_P)
+        runs = [("newton", scene)] if "newton" in methods else []
+        runs += [(m, _short(scene, nm_start, nm_P)) for m in methods]
+        for method, sc in runs:
             t0 = time.perf_counter()
             result = trace_path(sc, method=method)
             wall = time.perf_counter() - t0
@@ -56,7 +59,7 @@ def run(names=SCENES, nm_P: float = 1.2, methods=("newton", "nelder-mead")):
                 {
                     "scene": name,
                     "method": method,
-                    "path": "full" if sc is scene else f"to P = {nm_P:g}",
+                    "path": "full" if sc is scene else f"P {nm_start:g}-{nm_P:g}",
                     "states": n,
                     "wall_s": wall,
                     "states_per_s": n / wall,
@@ -75,7 +78,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m shooting_ref.bench", description=__doc__)
     parser.add_argument("--scenes", nargs="+", default=list(SCENES), help="bundled scene names")
     parser.add_argument(
-        "--nm-P", type=float, default=1.2, help="Nelder-Mead paths end at this pressure (default 1.2)"
+        "--nm-P", type=float, default=1.5, help="the short paths end at this pressure (default 1.5)"
     )
     parser.add_argument(
         "--methods", nargs="+", default=["newton", "nelder-mead"], choices=["newton", "nelder-mead"]
@@ -97,10 +100,11 @@ def main(argv=None) -> int:
         )
     by = {}
     for r in rows:
-        by.setdefault(r["scene"], {})[r["method"]] = r["ms_per_state"]
+        if r["path"] != "full":
+            by.setdefault(r["scene"], {})[r["method"]] = r["ms_per_state"]
     ratios = [v["nelder-mead"] / v["newton"] for v in by.values() if len(v) == 2]
     if ratios:
-        print(f"\nNelder-Mead / Newton time per state: {min(ratios):.1f}x to {max(ratios):.1f}x")
+        print(f"\nNelder-Mead / Newton time per state (short paths): {min(ratios):.1f}x to {max(ratios):.1f}x")
     return 0
 
 

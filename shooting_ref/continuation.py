@@ -77,7 +77,7 @@ _SWITCH = 0.02  # hand over when |t_param| < _SWITCH * max |t| and falling fast
 _ROOT_XTOL = 1e-12  # Brent tolerance on the continuation parameter
 _RELAYOUT = 0.25  # re-choose the layout when the segment count is off by this fraction
 _WORST_SEGMENT = 1.5 * SEGMENT_EXPONENT  # ... or when a segment grows by more than e^8.6
-_SINGLE_OK = math.log(1e4)  # Nelder-Mead (single shooting) where the map amplifies < 1e4
+_SINGLE_OK = math.log(1e5)  # Nelder-Mead (single shooting) where the map amplifies < 1e5
 _CHECKPOINT_VERSION = 1
 _KINDS = {None: 0.0, "compliant": 1.0, "rigid": 2.0}
 
@@ -93,6 +93,7 @@ class _Point:
     X: np.ndarray
     tangent: np.ndarray
     exponents: np.ndarray
+    single: float = math.inf  # log of the single-shooting amplification through all segments
 
     @property
     def Z(self) -> np.ndarray:
@@ -218,23 +219,30 @@ class Tracer:
             raise Breakdown(f"dense re-integration: residual {state.residual:.3g}", math.nan)
         _, J, Phi = self.problem.jacobian(self.layout, X)
         t = LinearSolver(J, self.param).tangent()[: self.nz]
-        return _Point(state, np.array(X, dtype=float), t / np.linalg.norm(t), lane_exponents(Phi))
+        chain = np.eye(4)
+        for block in Phi:  # what single shooting would see: the segments' product
+            chain = block[:, :4] @ chain
+        with np.errstate(all="ignore"):
+            single = float(np.log(max(np.linalg.norm(chain, 2), 1.0)))
+        if not math.isfinite(single):
+            single = math.inf
+        return _Point(state, np.array(X, dtype=float), t / np.linalg.norm(t), lane_exponents(Phi), single)
 
     def _orient(self, point: _Point, direction: float) -> None:
         """Make the tangent point along ``direction`` of the parameter."""
         if point.tangent[self.param] * direction < 0:
             point.tangent = -point.tangent
 
-    def _search(self, X_guess, fixed: int, exponents=None):
+    def _search(self, X_guess, fixed: int, single: float = math.inf):
         """Newton (multiple shooting), or the paper's Nelder-Mead where single shooting is
         well conditioned; returns the converged ``X`` or None (``_last_failure`` says why)."""
         use_nm = self.method == "nelder-mead"
-        if use_nm and exponents is not None and float(np.sum(exponents)) > _SINGLE_OK:
+        if use_nm and single > _SINGLE_OK:
             use_nm = False
             if not self._nm_note:
                 self._nm_note = True
                 self._note(
-                    "nelder-mead: single shooting amplifies perturbations by more than 1e4 "
+                    "nelder-mead: single shooting amplifies perturbations by more than 1e5 "
                     f"near P = {X_guess[2]:.3g}; states there are solved by multiple-shooting "
                     "Newton (a derivative-free search cannot converge on that map)"
                 )
@@ -244,6 +252,7 @@ class Tracer:
                 Z0 = Z0[:3]
             res = nelder_mead(self.single, Z0, fixed, e_max=self.e_max)
             self.stats["residual_evaluations"] += res.evaluations
+            self.stats["nelder_mead_solves"] = self.stats.get("nelder_mead_solves", 0) + 1
             if not res.success:
                 self._last_failure = (res.Z, res.norm, res.message)
                 return None
@@ -282,9 +291,12 @@ class Tracer:
 
         return self.problem.from_single(np.asarray(Z, dtype=float), at, self.layout)
 
-    def _solve(self, X_guess, fixed: int, exponents=None) -> _Point | None:
-        """Search from ``X_guess`` with ``Z[fixed]`` held; the point, or None on failure."""
-        X = self._search(X_guess, fixed, exponents)
+    def _solve(self, X_guess, fixed: int, near: _Point | None = None) -> _Point | None:
+        """Search from ``X_guess`` with ``Z[fixed]`` held; the point, or None on failure.
+
+        ``near`` is an accepted point close by: its conditioning decides where Nelder-Mead
+        (single shooting) can be used."""
+        X = self._search(X_guess, fixed, near.single if near is not None else math.inf)
         if X is None:
             return None
         jump = np.max(np.abs(X[: self.nz] - X_guess[: self.nz]) / np.maximum(np.abs(X[: self.nz]), 1.0))
@@ -330,8 +342,8 @@ class Tracer:
             self.notes,
             self.problem.evaluations,
             time.perf_counter() - t0,
+            stats=dict(self.stats),
         )
-        result.stats = dict(self.stats)
         return result
 
     def _start(self) -> list[_Point]:
@@ -409,7 +421,7 @@ class Tracer:
                 break
             X_pred, order = self._predict(history, h)
             self.stats["steps"] += 1
-            point = self._solve(X_pred, i, last.exponents)
+            point = self._solve(X_pred, i, last)
             if point is not None:
                 change = np.max(np.abs(point.X - last.X))
                 err = np.max(np.abs(point.X - X_pred)) / max(change, 1e-300)
@@ -541,7 +553,7 @@ class Tracer:
         frac = (value - a.X[idx]) / (b.X[idx] - a.X[idx])
         guess = self._interp(a, b, frac)
         guess[idx] = value
-        point = self._solve(guess, idx, b.exponents)
+        point = self._solve(guess, idx, b)
         if point is None:  # root-find on the continuation parameter instead
             point = self._root(a, b, lambda p: p.X[idx] - value)
         return point.state
@@ -551,7 +563,7 @@ class Tracer:
         frac = (sigma - a.X[i]) / (b.X[i] - a.X[i])
         guess = self._interp(a, b, frac)
         guess[i] = sigma
-        point = self._solve(guess, i, b.exponents)
+        point = self._solve(guess, i, b)
         if point is None:
             Z, norm, msg = self._last_failure
             raise _Stop(
@@ -651,6 +663,7 @@ class Tracer:
             "history_X": np.array([p.X for p in pts]),
             "history_tangent": np.array([p.tangent for p in pts]),
             "exponents": np.array(history[-1].exponents, dtype=float),
+            "single": float(history[-1].single),
             "targets_P": np.array(self.targets[2], dtype=float),
             "targets_rho0": np.array(self.targets[0], dtype=float),
             "wrinkled": float(self.wrinkled),
@@ -689,13 +702,14 @@ class Tracer:
         self.targets = {2: [float(v) for v in cp["targets_P"]], 0: [float(v) for v in cp["targets_rho0"]]}
         self.wrinkled = bool(cp["wrinkled"])
         self._nm_note = bool(cp["nm_note"])
-        for key in self.stats:
+        for key in [k[6:] for k in cp if k.startswith("stats_")]:
             self.stats[key] = int(cp[f"stats_{key}"])
         history = []
         for X, t in zip(cp["history_X"], cp["history_tangent"], strict=True):
             state = build_state(self.problem, self.layout, X, self.n_output)
             history.append(_Point(state, np.array(X, dtype=float), np.array(t, dtype=float), None))
         history[-1].exponents = np.array(cp["exponents"], dtype=float)
+        history[-1].single = float(cp["single"])
         self._base_integrations = self.problem.integrations
         self._snapshot = self._checkpoint_copy(cp)
         last = history[-1].state

@@ -145,9 +145,14 @@ class PathResult:
         Remarks on the trace (start of the shooting path, parameter switches, targets that
         could not be landed).
     evaluations : int
-        Trajectories integrated in all.
+        Segment trajectories integrated in all (segments x complex-step copies).
     wall_s : float
         Wall-clock time of the trace.
+    stats : dict
+        ``steps`` (continuation steps tried, also in the start's descent),
+        ``newton_iterations`` (Newton corrections in all), ``step_cuts`` (steps retried
+        shorter) and ``residual_evaluations`` (integrator calls: one per Newton residual or
+        Jacobian over all segments, one per single-shooting trajectory of Nelder-Mead).
     """
 
     states: list
@@ -158,6 +163,7 @@ class PathResult:
     notes: list = field(default_factory=list)
     evaluations: int = 0
     wall_s: float = 0.0
+    stats: dict = field(default_factory=dict)
 
     def column(self, name: str) -> np.ndarray:
         """One path.csv column over all states."""

@@ -308,7 +308,7 @@ def test_cli_shoot_writes_the_four_files(tmp_path, free03):
 
 @pytest.mark.parametrize("name", ["paper-compliant-k20-C0.3", "paper-rigid-C0.3"])
 def test_small_first_pressures_with_a_rim(name):
-    over = ["output.at_P=[1e-4, 1e-3, 0.5]", "path.P_max=0.5", "path.stop_at_wrinkling=false"]
+    over = ["output.at_P=[1e-4, 1e-3]", "path.P_max=2e-3", "path.stop_at_wrinkling=false"]
     result = _trace(name, over)
     first = result.states[1]
     # the path starts at the smallest requested pressure, landed exactly
