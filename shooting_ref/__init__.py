@@ -1,10 +1,16 @@
 """Shooting reference solver for the inflation of a Mooney-Rivlin torus on a rim.
 
-The method of Tamadapu & DasGupta (2014): the meridian equations are integrated from the
-outer equator as an initial-value problem (scipy DOP853 at tight tolerance), the unknown
-initial values and pressure are found by a search on the far-end conditions (Newton, or the
-paper's Nelder-Mead), and the inflation path is followed by continuation in rho(0) (free,
-compliant rim) or in the contact angle C (rigid rim).
+The method of Tamadapu & DasGupta (2014): the meridian equations are integrated as
+initial-value problems (scipy DOP853 at tight tolerance) and the unknown initial values and
+pressure are found from the far-end conditions. The default search, ``newton``, uses
+*multiple* shooting (``multiple``): the meridian is split into segments short enough that
+each integration is well conditioned -- near P = 0 and on stiff rims single shooting
+amplifies perturbations by up to ``e^6700`` -- and Newton's method with an exact (complex-step)
+sparse Jacobian solves for all segment starts at once. The paper's single-shooting
+Nelder-Mead search, ``nelder-mead``, is used where single shooting is well conditioned
+(P >~ 0.3 on the paper's scenes). The path starts at a small pressure ``shooting.P_first``
+(``start``) and is followed by continuation in rho(0) (free, compliant rim) or in the
+contact angle C (rigid rim; the compliant rim at small P), ``continuation``.
 
 It imports nothing from the finite-element package but the scene format, so that it can
 judge the FE results independently.
@@ -18,7 +24,18 @@ Examples
 
 from .continuation import trace_path
 from .meridian import Model
-from .problems import FreeProblem, RigidProblem
+from .multiple import Layout, MultipleShooting
+from .problems import CompliantProblem, FreeProblem, RigidProblem
 from .state import PathResult, ShootingState
 
-__all__ = ["trace_path", "PathResult", "ShootingState", "Model", "FreeProblem", "RigidProblem"]
+__all__ = [
+    "trace_path",
+    "PathResult",
+    "ShootingState",
+    "Model",
+    "MultipleShooting",
+    "Layout",
+    "FreeProblem",
+    "CompliantProblem",
+    "RigidProblem",
+]

@@ -1,7 +1,7 @@
 """Benchmark of the shooting searches: ``python -m shooting_ref.bench``.
 
 For each bundled paper scene it traces the whole path with ``newton`` (multiple shooting),
-and a short path from ``P = 0.5`` to ``P = 1.5`` with both ``newton`` and ``nelder-mead``
+and a short path from ``P = 0.5`` to ``P = 0.8`` with both ``newton`` and ``nelder-mead``
 (the paper's single-shooting search is slow, and below P ~ 0.3, where single shooting
 amplifies perturbations by more than 1e4, it cannot be used at all; the first state of a
 path is always Newton's), and prints states per second, Newton iterations and residual
@@ -42,7 +42,7 @@ def _short(scene, P_start: float, P_end: float):
     )
 
 
-def run(names=SCENES, nm_P: float = 1.5, methods=("newton", "nelder-mead"), nm_start: float = 0.5):
+def run(names=SCENES, nm_P: float = 0.8, methods=("newton", "nelder-mead"), nm_start: float = 0.5):
     """Trace the scenes and return one dict per (scene, method, path)."""
     rows = []
     for name in names:
@@ -78,7 +78,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m shooting_ref.bench", description=__doc__)
     parser.add_argument("--scenes", nargs="+", default=list(SCENES), help="bundled scene names")
     parser.add_argument(
-        "--nm-P", type=float, default=1.5, help="the short paths end at this pressure (default 1.5)"
+        "--nm-P", type=float, default=0.8, help="the short paths end at this pressure (default 0.8)"
     )
     parser.add_argument(
         "--methods", nargs="+", default=["newton", "nelder-mead"], choices=["newton", "nelder-mead"]
@@ -104,7 +104,8 @@ def main(argv=None) -> int:
             by.setdefault(r["scene"], {})[r["method"]] = r["ms_per_state"]
     ratios = [v["nelder-mead"] / v["newton"] for v in by.values() if len(v) == 2]
     if ratios:
-        print(f"\nNelder-Mead / Newton time per state (short paths): {min(ratios):.1f}x to {max(ratios):.1f}x")
+        lo, hi = min(ratios), max(ratios)
+        print(f"\nNelder-Mead / Newton time per state (short paths): {lo:.1f}x to {hi:.1f}x")
     return 0
 
 

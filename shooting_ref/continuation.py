@@ -219,13 +219,17 @@ class Tracer:
             raise Breakdown(f"dense re-integration: residual {state.residual:.3g}", math.nan)
         _, J, Phi = self.problem.jacobian(self.layout, X)
         t = LinearSolver(J, self.param).tangent()[: self.nz]
-        chain = np.eye(4)
-        for block in Phi:  # what single shooting would see: the segments' product
+        # what single shooting would see: the product of the segments' sensitivities, kept
+        # normalised (near P = 0 it reaches e^6700) with its log-norm summed aside
+        chain, single = np.eye(4), 0.0
+        for block in Phi:
             chain = block[:, :4] @ chain
-        with np.errstate(all="ignore"):
-            single = float(np.log(max(np.linalg.norm(chain, 2), 1.0)))
-        if not math.isfinite(single):
-            single = math.inf
+            size = float(np.linalg.norm(chain))
+            if not (math.isfinite(size) and size > 0.0):
+                single = math.inf
+                break
+            single += math.log(size)
+            chain /= size
         return _Point(state, np.array(X, dtype=float), t / np.linalg.norm(t), lane_exponents(Phi), single)
 
     def _orient(self, point: _Point, direction: float) -> None:
@@ -351,6 +355,8 @@ class Tracer:
         try:
             problem, layout, X = first_state(self.model, self.kind, self.P_first, self.e_max, stats)
         except (StartError, Breakdown) as exc:
+            for key, v in stats.items():
+                self.stats[key] += v
             raise _Stop(f"no first state at P = {self.P_first:.6g}: {exc}") from None
         for key, v in stats.items():
             self.stats[key] += v
@@ -475,7 +481,9 @@ class Tracer:
             moved = [self.problem.resample(self.layout, p.X, new) for p in history]
         except Breakdown:
             return  # keep the old layout: it still converged
-        log.debug("layout %s -> %s segments at P = %.4g", self.layout.describe(), new.describe(), last.state.P)
+        log.debug(
+            "layout %s -> %s segments at P = %.4g", self.layout.describe(), new.describe(), last.state.P
+        )
         for p, X in zip(history, moved, strict=True):
             p.X = X
         self.layout = new

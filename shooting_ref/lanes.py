@@ -177,9 +177,7 @@ def integrate_lanes(model, lanes: LaneSet, *, dense: bool = False, max_steps: in
     """
     m = lanes.y0.shape[1]
     y0 = np.asarray(lanes.y0)
-    complex_ = np.iscomplexobj(y0) or any(
-        np.iscomplexobj(v) for v in (lanes.theta_a, lanes.length, lanes.P)
-    )
+    complex_ = np.iscomplexobj(y0) or any(np.iscomplexobj(v) for v in (lanes.theta_a, lanes.length, lanes.P))
     y0 = y0.astype(complex if complex_ else float).ravel()
     fun = _rhs(lanes, model)
     with np.errstate(all="ignore"):
@@ -216,4 +214,3 @@ def lane_theta(theta_a: float, length: float, tau) -> np.ndarray:
 def cs_derivative(z) -> np.ndarray:
     """The derivative carried by a complex-step copy."""
     return np.imag(z) / CS_STEP
-

@@ -5,11 +5,13 @@ The deformed meridian of the upper half, ``rho(theta)``, ``eta(theta)`` for
 ``y = (rho, eta, rho', eta')`` with scipy's DOP853 (an explicit Runge-Kutta method of order 8
 with dense output of order 7).
 
-Several trajectories that differ only in their initial values and pressure ("copies") are
-integrated as one system. They then share one step-size sequence, so that the differences
-between them are smooth functions of the perturbations: this is how the shooting Jacobian is
-obtained by finite differences (internal numerical differentiation). Events (the compliant
-rim's contact switch, break-down of the membrane) are watched on the first copy only.
+The right-hand side (:func:`accelerations`) is shared by both integrators: the whole-meridian
+trajectories of single shooting here (:func:`integrate`), and the segments of multiple
+shooting (``lanes``). In :func:`integrate` several trajectories that differ only in their
+initial values and pressure ("copies") are integrated as one system, sharing one step-size
+sequence, so that their differences are smooth functions of the perturbations (internal
+numerical differentiation for the single-shooting Jacobian). Events (the compliant rim's
+contact switch, break-down of the membrane) are watched on the first copy only.
 """
 
 from __future__ import annotations

@@ -586,8 +586,9 @@ def lane_exponents(Phi) -> np.ndarray:
     return np.log(np.maximum(rad, 1.0))
 
 
-def layout_from_growth(problem: MultipleShooting, layout: Layout, C: float, exponents,
-                       scale: float = 1.0) -> Layout:
+def layout_from_growth(
+    problem: MultipleShooting, layout: Layout, C: float, exponents, scale: float = 1.0
+) -> Layout:
     """A :class:`Layout` giving every segment about ``SEGMENT_EXPONENT`` of growth.
 
     Parameters

@@ -319,9 +319,7 @@ def test_small_first_pressures_with_a_rim(name):
         s = _at(result, P)
         # small-strain limit of linear membrane theory at the outer equator: hoop strain
         # lam2(0) - 1 ~ P r (...) is linear in P; the ratio of the two states is 10 to O(P)
-        assert (s.values["l2_0"] - 1.0) / P == pytest.approx(
-            (first.values["l2_0"] - 1.0) / first.P, rel=2e-2
-        )
+        assert (s.values["l2_0"] - 1.0) / P == pytest.approx((first.values["l2_0"] - 1.0) / first.P, rel=2e-2)
     # the contact angle grows like sqrt(P) (the rim is tangent to the undeformed inner
     # equator): a tenfold pressure widens it by sqrt(10) to within the O(sqrt(P)) correction
     ratio = _at(result, 1e-3).values["contact_angle"] / first.values["contact_angle"]
@@ -375,7 +373,8 @@ def test_stats_count_the_work(free03):
 
 
 def test_resume_continues_a_stopped_path():
-    scene = load_scene("paper-free-C0.3", ["path.rho0_max=2.0", "output.at_rho0=[]", "output.at_P=[1.0, 3.0]"])
+    over = ["path.rho0_max=2.0", "output.at_rho0=[]", "output.at_P=[1.0, 3.0]"]
+    scene = load_scene("paper-free-C0.3", over)
     full = trace_path(scene)
     assert full.completed
     short = trace_path(scene.replace(**{"path.max_steps": 12}))
