@@ -9,7 +9,8 @@ shooting. The first state is therefore reached from a taut one:
 1. **A taut free state at a moderate pressure** ``P_top`` (strains of about 1 %): Newton's
    method on the multiple-shooting equations from the uniformly dilated torus, whose tension
    balances the pressure at the outer equator. Multiple shooting does not need a guess that
-   integrates to the far end, so this simple guess converges.
+   integrates to the far end, so this simple guess converges (if not, at 0.5, 2, 0.25 and 4
+   times that pressure).
 2. **The rim**, if any, at the same pressure: the contact angle is where the free meridian
    crosses ``rho = 1 - r`` (the inner equator moves inward for every ``C2``, so there is
    contact from P = 0+); the guess is the free meridian (soft compliant rims) or the rigid
@@ -165,8 +166,16 @@ def first_state(model: Model, kind: str | None, P_first: float, e_max: float, st
     ------
     StartError
     """
-    P = max(p_top(model), P_first)
-    free, layout, X = _free_top(model, P, e_max, stats)
+    failure = None
+    for factor in (1.0, 0.5, 2.0, 0.25, 4.0):  # the dilated torus is a better guess for some P
+        P = max(factor * p_top(model), P_first)
+        try:
+            free, layout, X = _free_top(model, P, e_max, stats)
+            break
+        except (StartError, Breakdown) as exc:
+            failure = exc
+    else:
+        raise StartError(f"{failure} (and at 0.25-4 times that pressure)")
     problem = free
     if kind is not None:
         stats["residual_evaluations"] += free.integrations

@@ -11,7 +11,7 @@ from fem_torus.errors import InputError
 from fem_torus.scene import load_scene
 from fem_torus.sweep import grid_points, parse_grid, run_sweep
 
-# short compliant paths: cheap with the shooting solver, still with contact
+# short compliant paths: cheap with the FE solver, still with contact
 BASE = ["path.P_max=1.0", "path.rho0_max=4.0", "output.at_P=[0.5, 1.0]"]
 GRIDS = ["rim.k=20,200", "material.C2=0.3:0.5:2"]
 
@@ -42,10 +42,10 @@ def test_local_processes_and_dask_give_identical_tables(tmp_path):
     distributed = pytest.importorskip("dask.distributed")
     scene = load_scene("paper-compliant-k20-C0.3", BASE)
     grids = [parse_grid(g) for g in GRIDS]
-    local = run_sweep(scene, grids, tmp_path / "local", solver="shooting", workers=2)
+    local = run_sweep(scene, grids, tmp_path / "local", solver="fe", workers=2)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   dashboard_address=None) as cluster:
-        dask_rows = run_sweep(scene, grids, tmp_path / "dask", solver="shooting",
+        dask_rows = run_sweep(scene, grids, tmp_path / "dask", solver="fe",
                               scheduler=cluster.scheduler_address)
     assert local == dask_rows
     assert _table(tmp_path / "local" / "sweep.csv") == _table(tmp_path / "dask" / "sweep.csv")
@@ -62,14 +62,14 @@ def test_local_processes_and_dask_give_identical_tables(tmp_path):
 def test_rerun_skips_done_points(tmp_path, monkeypatch):
     scene = load_scene("paper-compliant-k20-C0.3", BASE)
     grids = [parse_grid("rim.k=20,200")]
-    first = run_sweep(scene, grids, tmp_path, solver="shooting", workers=1)
+    first = run_sweep(scene, grids, tmp_path, solver="fe", workers=1)
     import fem_torus.sweep as sweep_mod
 
     def refuse(*args, **kwargs):  # any run now would be a failure of skip-what-is-done
         raise AssertionError("a finished point was run again")
 
     monkeypatch.setattr(sweep_mod, "_make_executor", refuse)
-    again = run_sweep(scene, grids, tmp_path, solver="shooting", workers=1)
+    again = run_sweep(scene, grids, tmp_path, solver="fe", workers=1)
     assert again == first
 
 
