@@ -24,7 +24,8 @@ from pathlib import Path
 
 log = logging.getLogger(__name__)
 
-__all__ = ["COMPARED", "CompareRow", "compare_results", "run_compare", "write_compare_csv"]
+__all__ = ["COMPARED", "CompareRow", "compare_results", "requested_rows", "run_compare",
+           "write_compare_csv"]
 
 #: path.csv quantities compared for every requested state
 COMPARED = [
@@ -69,6 +70,16 @@ def _find(states, column: str, value: float):
         if row["requested"] and abs(row[column] - value) <= 1e-9 * max(1.0, abs(value)):
             return row
     return None
+
+
+def requested_rows(result, scene) -> dict[str, dict]:
+    """The path.csv row of each requested state a result reached, keyed by its label."""
+    out = {}
+    for label, column, value in _targets(scene):
+        row = _find(result.states, column, value)
+        if row is not None:
+            out[label] = row
+    return out
 
 
 def compare_results(fe_result, shooting_result, scene) -> list[CompareRow]:

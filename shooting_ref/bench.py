@@ -1,7 +1,7 @@
 """Benchmark of the shooting searches: ``python -m shooting_ref.bench``.
 
 For each bundled paper scene it traces the whole path with ``newton`` (multiple shooting),
-and a short path from ``P = 0.5`` to ``P = 0.8`` with both ``newton`` and ``nelder-mead``
+and a short path from ``P = 1`` to ``P = 1.2`` with both ``newton`` and ``nelder-mead``
 (the paper's single-shooting search is slow, and below P ~ 0.3, where single shooting
 amplifies perturbations by more than 1e4, it cannot be used at all; the first state of a
 path is always Newton's), and prints states per second, Newton iterations and residual
@@ -42,7 +42,7 @@ def _short(scene, P_start: float, P_end: float):
     )
 
 
-def run(names=SCENES, nm_P: float = 0.8, methods=("newton", "nelder-mead"), nm_start: float = 0.5):
+def run(names=SCENES, nm_P: float = 1.2, methods=("newton", "nelder-mead"), nm_start: float = 1.0):
     """Trace the scenes and return one dict per (scene, method, path)."""
     rows = []
     for name in names:
@@ -78,7 +78,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m shooting_ref.bench", description=__doc__)
     parser.add_argument("--scenes", nargs="+", default=list(SCENES), help="bundled scene names")
     parser.add_argument(
-        "--nm-P", type=float, default=0.8, help="the short paths end at this pressure (default 0.8)"
+        "--nm-P", type=float, default=1.2, help="the short paths end at this pressure (default 1.2)"
     )
     parser.add_argument(
         "--methods", nargs="+", default=["newton", "nelder-mead"], choices=["newton", "nelder-mead"]

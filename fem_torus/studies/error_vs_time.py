@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..compare import COMPARED, CompareRow
+from ..compare import COMPARED, CompareRow, requested_rows
 
 log = logging.getLogger(__name__)
 
@@ -61,25 +61,12 @@ class StudyResult:
     reference: str = ""
 
 
-def _requested_rows(result, scene) -> dict[str, dict]:
-    out: dict[str, dict] = {}
-    targets = [(f"P={P:g}", "P", P) for P in scene.output.at_P]
-    targets += [(f"rho0={r:g}", "rho0", r) for r in scene.output.at_rho0]
-    for label, column, value in targets:
-        for state in result.states:
-            row = state.row()
-            if row["requested"] and abs(row[column] - value) <= 1e-9 * max(1.0, abs(value)):
-                out[label] = row
-                break
-    return out
-
-
 def run_error(result, reference: dict[str, dict], scene) -> tuple[float, str]:
     """Largest relative difference of a result's requested states against the reference rows.
 
     A state the run did not reach counts as an infinite error.
     """
-    rows = _requested_rows(result, scene)
+    rows = requested_rows(result, scene)
     worst, where = 0.0, ""
     for label, ref in reference.items():
         if label not in rows:
@@ -139,7 +126,7 @@ def error_vs_time(
     ref_scene = scene.replace(**{"shooting.method": "newton", "shooting.rtol": rtol_ref,
                                  "shooting.atol": rtol_ref / 10})
     ref_result = shoot(ref_scene)
-    reference = _requested_rows(ref_result, scene)
+    reference = requested_rows(ref_result, scene)
     study = StudyResult(reference=f"shooting newton rtol={rtol_ref:g}")
     log.info("reference: %s, %d requested states", study.reference, len(reference))
 
