@@ -1,10 +1,11 @@
 """Benchmark of the shooting searches: ``python -m shooting_ref.bench``.
 
 For each bundled paper scene it traces the whole path with ``newton`` (multiple shooting),
-and a short path from ``P = 1`` to ``P = 1.2`` with both ``newton`` and ``nelder-mead``
-(the paper's single-shooting search is slow, and below P ~ 0.3, where single shooting
-amplifies perturbations by more than 1e4, it cannot be used at all; the first state of a
-path is always Newton's), and prints states per second, Newton iterations and residual
+and a short path from ``P = 1`` to ``P = 1.1`` with ``newton`` and with ``nelder-mead``. The
+paper's single-shooting search takes 1-10 s per state, so by default it runs on one scene per
+rim kind (``--nm-scenes`` for more); below P ~ 0.3, where single shooting amplifies
+perturbations by more than 1e5, it is not used at all, and the first state of a path is
+always Newton's. The table gives states per second, Newton iterations and residual
 evaluations per state. A residual evaluation is one
 call of the integrator: a Newton residual or Jacobian (all segments at once), or one
 single-shooting trajectory of Nelder-Mead. Both run at the scene's ``e_max``.
@@ -42,13 +43,25 @@ def _short(scene, P_start: float, P_end: float):
     )
 
 
-def run(names=SCENES, nm_P: float = 1.2, methods=("newton", "nelder-mead"), nm_start: float = 1.0):
+#: scenes whose short paths are also run with Nelder-Mead by default (one per rim kind: the
+#: paper's search takes 1-10 s per state, so all five would take minutes)
+NM_SCENES = ("paper-free-C0.3", "paper-compliant-k20-C0.3", "paper-rigid-C0.3")
+
+
+def run(
+    names=SCENES,
+    nm_P: float = 1.1,
+    methods=("newton", "nelder-mead"),
+    nm_start: float = 1.0,
+    nm_scenes=NM_SCENES,
+):
     """Trace the scenes and return one dict per (scene, method, path)."""
     rows = []
     for name in names:
         scene = load_scene(name)
         runs = [("newton", scene)] if "newton" in methods else []
-        runs += [(m, _short(scene, nm_start, nm_P)) for m in methods]
+        if name in nm_scenes or "nelder-mead" not in methods:
+            runs += [(m, _short(scene, nm_start, nm_P)) for m in methods]
         for method, sc in runs:
             t0 = time.perf_counter()
             result = trace_path(sc, method=method)
@@ -78,13 +91,19 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m shooting_ref.bench", description=__doc__)
     parser.add_argument("--scenes", nargs="+", default=list(SCENES), help="bundled scene names")
     parser.add_argument(
-        "--nm-P", type=float, default=1.2, help="the short paths end at this pressure (default 1.2)"
+        "--nm-P", type=float, default=1.1, help="the short paths end at this pressure (default 1.1)"
+    )
+    parser.add_argument(
+        "--nm-scenes",
+        nargs="+",
+        default=list(NM_SCENES),
+        help="scenes also run with Nelder-Mead (default: one per rim kind)",
     )
     parser.add_argument(
         "--methods", nargs="+", default=["newton", "nelder-mead"], choices=["newton", "nelder-mead"]
     )
     args = parser.parse_args(argv)
-    rows = run(args.scenes, args.nm_P, args.methods)
+    rows = run(args.scenes, args.nm_P, args.methods, nm_scenes=args.nm_scenes)
     head = (
         f"{'scene':<26} {'method':<12} {'path':<11} {'states':>6} {'wall s':>7} "
         f"{'states/s':>9} {'ms/state':>9} {'evals/state':>11} {'iters/state':>11} {'max resid':>9}"
