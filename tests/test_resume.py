@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import os
 import signal
 import subprocess
 import sys
@@ -39,10 +38,9 @@ def test_sigkill_keeps_states_and_resume_finishes(command, tmp_path):
     assert len(full_rows) >= 12  # long enough to be killed in the middle
 
     killed = tmp_path / "killed"
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
     proc = subprocess.Popen(
         [sys.executable, "-m", "fem_torus.cli", command, SCENE, "--out", str(killed), *SETS],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )
     target = len(full_rows) // 2
     deadline = time.monotonic() + 120
@@ -55,12 +53,15 @@ def test_sigkill_keeps_states_and_resume_finishes(command, tmp_path):
     proc.wait(timeout=30)
     assert proc.returncode == -signal.SIGKILL
 
-    # every row on disk is a complete converged state, identical to the uninterrupted run's
+    # every row on disk is a complete converged state, the same as the uninterrupted run's
+    # (to 1e-12: a separate process may round differently, e.g. in multi-threaded BLAS, but
+    # a lost, truncated or out-of-order row would differ at O(1))
     kh, kept = _rows(killed / "path.csv")
     assert kh == header
     assert 0 < len(kept) < len(full_rows), "the kill must land mid-path"
     assert [int(r[0]) for r in kept] == list(range(len(kept)))
-    np.testing.assert_array_equal(_numeric(kept, header), _numeric(full_rows[: len(kept)], header))
+    np.testing.assert_allclose(_numeric(kept, header), _numeric(full_rows[: len(kept)], header),
+                               rtol=1e-12, atol=1e-13)
 
     # resume: the finished path equals the uninterrupted one (same algorithm from the same
     # converged state; 1e-9 relative allows the restart's re-converged first step)
