@@ -37,7 +37,8 @@ def _add_scene_args(p: argparse.ArgumentParser, out=True) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="fem-torus", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="fem-torus", description="Finite inflation of a Mooney-Rivlin torus on a rim: "
+                     "FE solver, shooting reference, comparisons and studies.")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     parser.add_argument("-q", "--quiet", action="store_true", help="only errors")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
