@@ -500,30 +500,21 @@ def _locate_any(system, tg, a, b, ds, hi, opts, fa, fb, x_of):
                 lo, flo = mid, fm
             else:
                 up = mid
-        _linear_constraint(system, tg)
-        x0 = x_of(0.5 * (lo + up))
-        x0[idx] = tg.value
-        res = solve_point(system, x0, opts, active=a.active)
-        if res.converged:
+        # first from the interpolated crossing, then from the nearer end of the segment
+        near = a if abs(a.x[idx] - tg.value) <= abs(b.x[idx] - tg.value) else b
+        for guess, active in ((x_of(0.5 * (lo + up)), a.active), (near.x.copy(), near.active)):
+            guess[idx] = tg.value
+            _linear_constraint(system, tg)
+            res = solve_point(system, guess, opts, active=active)
+            if not res.converged:
+                log.debug("landing on %s = %g failed: %s", tg.kind, tg.value, res.reason)
+                continue
             s = system.wdot(a.t, res.x - a.x)
             if -1e-6 * ds <= s <= hi + 1e-6 * ds:
                 t = system.tangent(res.J, previous=a.t)
                 return s, _make_state(system, res), t
             log.debug("landing on %s = %g converged outside the segment (s = %g of %g)",
                       tg.kind, tg.value, s, hi)
-        else:
-            log.debug("landing on %s = %g failed: %s", tg.kind, tg.value, res.reason)
-        # second try from the nearer end of the segment
-        near = a if abs(a.x[idx] - tg.value) <= abs(b.x[idx] - tg.value) else b
-        x0 = near.x.copy()
-        x0[idx] = tg.value
-        _linear_constraint(system, tg)
-        res = solve_point(system, x0, opts, active=near.active)
-        if res.converged:
-            s = system.wdot(a.t, res.x - a.x)
-            if -1e-6 * ds <= s <= hi + 1e-6 * ds:
-                t = system.tangent(res.J, previous=a.t)
-                return s, _make_state(system, res), t
         # fall back to a root-find in arc length
     return _root_find(system, tg, a, hi, opts, x_of, fa, fb)
 
