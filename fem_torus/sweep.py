@@ -108,9 +108,11 @@ def run_point(scene_dict: dict, point: dict, solver: str) -> dict:
     row["P_end"] = result.states[-1].P if result.states else float("nan")
     row["wrinkling_P"] = onset["P"] if onset else float("nan")
     row["wrinkling_theta"] = onset["theta"] if onset else float("nan")
+    from .compare import requested_rows
+
+    reached = requested_rows(result, scene)
     for P in scene.output.at_P:
-        match = next((s.row() for s in result.states
-                      if s.requested and abs(s.P - P) <= 1e-9 * max(1.0, P)), None)
+        match = reached.get(f"P={P:g}")
         for q in AT_P_COLUMNS:
             row[f"{q}@P={P:g}"] = match[q] if match else float("nan")
     return row
