@@ -2,6 +2,12 @@
 
 Exit status: 0 done; 2 bad input (one line on stderr, no traceback); 3 the path stopped early
 (every converged state is in ``path.csv`` and ``events.csv`` says where and why).
+
+One handler maps what can go wrong outside the program's control to these codes with one line:
+while a path runs, any failure of the solver or of the disk (a numerical breakdown, a full
+disk, no memory) ends the path with a ``stopped`` event (when the disk still takes it) and
+exit 3, every converged state kept; before or after, an ``OSError`` or ``MemoryError`` is
+exit 2. ``-vv`` logs the traceback of such a failure.
 """
 
 from __future__ import annotations
@@ -153,41 +159,90 @@ def _check_resumable(scene, out_dir: Path) -> None:
             raise InputError(f"--resume: [{table}] differs from {saved_file}; only [path] may change")
 
 
+class BrokenPath:
+    """The result of a path that a failure ended (see :func:`trace`): what had converged."""
+
+    def __init__(self, scene, states, events, reason):
+        self.scene, self.states, self.events = scene, states, events
+        self.completed, self.reason, self.stats = False, reason, {}
+
+    def rows(self) -> list[dict]:
+        return [s.row() for s in self.states]
+
+
+def describe_failure(exc: BaseException) -> str:
+    """One line for an error from outside the program's logic (disk, memory, numerics)."""
+    if isinstance(exc, MemoryError):
+        return "out of memory" + (f" ({exc})" if str(exc) else "")
+    if isinstance(exc, OSError):
+        where = f"{exc.filename}: " if exc.filename else ""
+        return f"{where}{exc.strerror or exc}"
+    text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
 def trace(scene, solver: str, out_dir: Path, progress: bool = True, resume: bool = False):
     """Trace one path with ``solver`` ("solve" = FE, "shoot" = shooting) and write its files.
 
-    With ``resume`` the path continues from the checkpoint in ``out_dir``.
+    With ``resume`` the path continues from the checkpoint in ``out_dir`` (the writer cuts the
+    files back to it; a folder that cannot be resumed is written afresh). A failure while the
+    path runs -- the solver's or the disk's -- ends the path: a ``stopped`` event is written
+    (if the disk takes it) and a :class:`BrokenPath` with the converged states is returned.
     """
     import inspect
 
-    from .output import PathWriter, read_checkpoint
+    from .output import PathWriter
 
     name = "fe" if solver == "solve" else "shooting"
     if solver == "solve":
         from .fe import trace_path
     else:
         from shooting_ref import trace_path
-    extra = {}
     if resume:
         if "resume" not in inspect.signature(trace_path).parameters:
             raise InputError(f"--resume: the {name} solver cannot resume a path")
         _check_resumable(scene, out_dir)
-        extra["resume"] = read_checkpoint(out_dir, name)
+    states, events = [], []
     with PathWriter(out_dir, scene, save=scene.output.states, solver=name,
                     resume=resume) as writer:
-        on_state = writer.add_state
-        if progress and sys.stderr.isatty():  # a line per step on a terminal, quiet in pipes
+        extra = {"resume": writer.resume_from} if writer.resume_from is not None else {}
+        live = progress and sys.stderr.isatty()  # a line per step on a terminal, quiet in pipes
 
-            def on_state(state, _write=writer.add_state):
-                _write(state)
+        def on_state(state):
+            writer.add_state(state)
+            states.append(state)
+            if live:
                 row = state.row()
                 print(f"\r  {solver}: step {row['step']:4d}  P = {row['P']:.6f}  "
                       f"rho0 = {row['rho0']:.6f}", end="", file=sys.stderr, flush=True)
 
-        result = trace_path(scene, on_state=on_state, on_event=writer.add_event, **extra)
-        if progress and sys.stderr.isatty():
-            print(file=sys.stderr)
-    if scene.output.vtk:
+        def on_event(event):
+            writer.add_event(event)
+            events.append(event)
+
+        try:
+            result = trace_path(scene, on_state=on_state, on_event=on_event, **extra)
+        except (InputError, KeyboardInterrupt):
+            raise
+        except Exception as exc:  # noqa: BLE001 - the one handler of a running path
+            log.debug("the %s path failed", name, exc_info=True)
+            last = states[-1] if states else None
+            where = (f"after step {last.step} (P = {last.P:.6g})" if last is not None
+                     else "before its first state")
+            reason = f"{describe_failure(exc)} {where}"
+            stop = {"kind": "stopped", "P": last.P if last is not None else 0.0,
+                    "rho0": last.row()["rho0"] if last is not None else 1 + scene.torus.r,
+                    "theta": None, "detail": reason}
+            try:
+                writer.add_event(stop)
+            except OSError as err:
+                log.warning("could not record the stop in events.csv: %s", describe_failure(err))
+            events.append(stop)
+            result = BrokenPath(scene, states, events, reason)
+        finally:
+            if live:
+                print(file=sys.stderr)
+    if scene.output.vtk and not isinstance(result, BrokenPath):
         if resume:  # the earlier states are on disk only
             from .export import export_folder_vtk
 
@@ -216,9 +271,12 @@ def cmd_path(args) -> int:
 def cmd_compare(args) -> int:
     from .compare import run_compare, worst_by_state
 
+    from .output import FolderLock, prepare_out_dir
+
     scene = _load(args)
     out = args.out or Path(scene.name)
-    rows, fe_result, sh_result = run_compare(scene, out, trace)
+    with FolderLock(prepare_out_dir(out)):
+        rows, fe_result, sh_result = run_compare(scene, out, trace)
     worst = worst_by_state(rows)
     print(f"{scene.name}: FE {len(fe_result.states)} states, shooting "
           f"{len(sh_result.states)} states -> {out}/compare.csv")
@@ -388,6 +446,10 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except InputError as exc:
         print(f"fem-torus: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except (OSError, MemoryError) as exc:
+        log.debug("failed", exc_info=True)
+        print(f"fem-torus: error: {describe_failure(exc)}", file=sys.stderr)
         return EXIT_INPUT
     except KeyboardInterrupt:
         print("fem-torus: interrupted; converged states are in the output folder", file=sys.stderr)

@@ -181,15 +181,13 @@ def load_states(out_dir: str | Path) -> list[StateRecord]:
     Raises
     ------
     InputError
-        When the folder has no ``states.npz``.
+        When the folder has no saved states (``states.npz`` or ``states.part``).
     """
+    from .output import read_states
+
     out = Path(out_dir)
-    npz_path = out / "states.npz"
-    if not npz_path.is_file():
-        raise InputError(f"{out}: no states.npz (is this an output folder of solve/shoot?)")
+    data = read_states(out)  # states.npz, and the records of a run still going or killed
     rows = _read_path_rows(out / "path.csv") if (out / "path.csv").is_file() else {}
-    with np.load(npz_path) as npz:
-        data = {k: npz[k] for k in npz.files}
     steps = [int(s) for s in np.atleast_1d(data.pop("step", np.zeros(0)))]
     pressures = [float(p) for p in np.atleast_1d(data.pop("P", np.zeros(0)))]
     n_states = len(steps)

@@ -6,7 +6,9 @@ files are the same whichever solver made them (``interfaces`` names the columns)
 * a **state** has ``step`` (int), ``P`` (float), ``requested`` (bool), ``row()`` -> dict with at
   least :data:`PATH_COLUMNS` (extra columns are kept, after the required ones) and
   ``fields()`` -> dict of 1-D arrays on the state's meridian points, at least
-  :data:`FIELD_NAMES` (``theta`` first);
+  :data:`FIELD_NAMES` (``theta`` first); a state at an accepted continuation point also has
+  ``checkpoint()`` -> dict of arrays that restarts its solver right after it (None or a
+  ``ValueError`` for any other state);
 * an **event** is a dict with the keys :data:`EVENT_COLUMNS`.
 
 The writer adds the tension-field check of :mod:`fem_torus.wrinkling` to every state, so neither
@@ -15,19 +17,43 @@ solver has to: the ``path.csv`` columns ``n_wrinkled, n_slack, wrinkle_margin_mi
 ``wrinkle, wrinkle_margin`` (plus ``wrinkle_q, wrinkle_margin_q, wrinkle_e, wrinkle_margin_e``
 for FE states with quadrature-point stretches).
 
-Each row is flushed as soon as it is written, so a run that is killed leaves a valid CSV with
-every state it had converged; ``states.npz`` is replaced atomically. A state that can restart
-its solver (a ``checkpoint()`` method returning a dict of arrays, or None) is also kept, the latest one,
-in ``checkpoint.npz``; ``PathWriter(..., resume=True)`` reopens a folder at that state so that
-a stopped or killed path can be continued (``fem-torus solve SCENE --resume``).
+What a folder guarantees
+------------------------
+* **Nothing converged is lost.** Every row of ``path.csv`` and ``events.csv`` is appended with
+  one ``write`` as soon as it is known, so a killed run leaves whole rows of every state it had
+  converged. Saved states are appended, one record each, to ``states.part`` while the run goes
+  (linear cost: no file is rewritten per state); when the run ends -- completed, stopped, or
+  failed -- they are gathered into ``states.npz`` (written to a temporary file and renamed)
+  and ``states.part`` is removed. :func:`read_states` reads either or both.
+* **Checkpoints are consistent.** At every accepted continuation point the solver's restart
+  data go into ``checkpoint.npz``, after ``path.csv``, ``events.csv`` and ``states.part`` have
+  been flushed to the disk (``fsync``); the checkpoint records the length and CRC-32 of those
+  files at that moment and a SHA-256 digest of itself, and is written to a temporary file and
+  renamed, so it is either the old or the new one, never a mixture.
+* **Resume cuts back and recomputes.** ``PathWriter(..., resume=True)`` checks the checkpoint
+  and the prefixes it records, cuts ``path.csv``, ``events.csv`` and the saved states back to the
+  checkpoint's step and hands the checkpoint to the solver (:attr:`PathWriter.resume_from`),
+  which recomputes everything after it. A folder whose checkpoint or files do not pass the
+  checks (missing, truncated, edited, NaN) is traced again from the start, with a warning that
+  says what was wrong; a checkpoint of the other solver is an :class:`InputError`.
+* **One writer per folder.** The writer holds an exclusive lock (``fcntl.flock`` on ``.lock``)
+  while it is open; a second writer into the same folder raises :class:`FolderBusy` at once.
+  The lock dies with its process, so a killed run never leaves a folder locked.
+* **No stray files.** Temporary files are removed when a write fails (e.g. a full disk); the
+  error is re-raised as the ``OSError`` it is.
 """
 
 from __future__ import annotations
 
 import csv
+import errno
+import hashlib
+import io
 import logging
 import math
 import os
+import struct
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -37,10 +63,13 @@ from .wrinkling import annotate
 
 log = logging.getLogger(__name__)
 
-__all__ = ["PATH_COLUMNS", "EVENT_COLUMNS", "FIELD_NAMES", "PathWriter", "prepare_out_dir",
-           "read_checkpoint"]
+__all__ = ["PATH_COLUMNS", "EVENT_COLUMNS", "FIELD_NAMES", "PathWriter", "FolderBusy", "FolderLock",
+           "prepare_out_dir", "read_checkpoint", "read_states", "atomic_write"]
 
 CHECKPOINT = "checkpoint.npz"
+STATES = "states.npz"
+STATES_PART = "states.part"
+LOCK = ".lock"
 
 PATH_COLUMNS = [
     "step", "P", "rho0", "rho_pi", "eta_max",
@@ -52,18 +81,129 @@ PATH_COLUMNS = [
 EVENT_COLUMNS = ["kind", "P", "rho0", "theta", "detail"]
 FIELD_NAMES = ["theta", "rho", "eta", "lam1", "lam2", "T1", "T2", "sigma_n"]
 
+_RECORD_MAGIC = b"FTS1"
+_RECORD_HEAD = struct.Struct("<4sQI")  # magic, payload length, CRC-32 of the payload
+
+
+class FolderBusy(InputError):
+    """Another run is writing the output folder (exit status 2)."""
+
 
 def prepare_out_dir(out_dir: str | Path) -> Path:
-    """Create ``out_dir`` (and parents) and check that it is writable, or raise InputError."""
+    """Create ``out_dir`` (and parents) and check that it is a writable folder, or raise InputError."""
     out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out: {out} exists and is not a folder")
     try:
         out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".write-test"
+        probe = out / f".write-test-{os.getpid()}"
         probe.write_text("")
         probe.unlink()
     except OSError as exc:
         raise InputError(f"--out: cannot write to {out} ({exc.strerror or exc})") from None
     return out
+
+
+def _fsync_dir(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def atomic_write(path: str | Path, data: bytes | str, *, sync: bool = True) -> None:
+    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename.
+
+    Readers see the old file or the new one, never a part; the temporary file is removed when
+    the write fails (the ``OSError`` is re-raised).
+    """
+    path = Path(path)
+    if isinstance(data, str):
+        data = data.encode("utf-8")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        try:
+            _write_all(fd, data)
+            if sync:
+                os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    if sync:
+        _fsync_dir(path.parent)
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    view = memoryview(data)
+    while view:
+        n = os.write(fd, view)
+        if n <= 0:  # pragma: no cover - os.write raises instead
+            raise OSError(errno.EIO, "short write")
+        view = view[n:]
+
+
+class FolderLock:
+    """An exclusive, non-blocking lock on an output folder (``.lock``, ``fcntl.flock``).
+
+    The lock belongs to the open file, so it is released when the process ends in any way;
+    the file itself (holding the owner's pid) stays.
+    """
+
+    def __init__(self, folder: str | Path):
+        self.folder = Path(folder)
+        self._fd: int | None = None
+
+    def acquire(self) -> FolderLock:
+        import fcntl
+
+        path = self.folder / LOCK
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise InputError(f"--out: cannot lock {self.folder} ({exc.strerror or exc})") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            owner = ""
+            try:
+                owner = os.pread(fd, 64, 0).decode("ascii", "replace").strip()
+            except OSError:
+                pass
+            os.close(fd)
+            if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                who = f" (pid {owner})" if owner.isdigit() else ""
+                raise FolderBusy(f"--out: {self.folder} is being written by another run{who}; "
+                                 "wait for it to finish or choose another --out") from None
+            raise InputError(f"--out: cannot lock {self.folder} ({exc.strerror or exc})") from None
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode("ascii"), 0)
+        except OSError:
+            pass  # the pid is a courtesy; the lock holds without it
+        self._fd = fd
+        return self
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # closing the file drops the flock
+            self._fd = None
+
+    def __enter__(self):
+        return self.acquire()
+
+    def __exit__(self, *exc):
+        self.release()
+        return False
 
 
 def _fmt(value) -> str:
@@ -85,174 +225,444 @@ def _field_array(values) -> np.ndarray:
     return a if np.issubdtype(a.dtype, np.integer) else a.astype(float)
 
 
+# --------------------------------------------------------------------------------------------
+# saved states: an append-only record file while a run writes, states.npz when it ends
+# --------------------------------------------------------------------------------------------
+
+
+def _encode_record(step: int, P: float, fields: dict) -> bytes:
+    buf = io.BytesIO()
+    np.savez(buf, step=np.asarray(int(step)), P=np.asarray(float(P)), **fields)
+    payload = buf.getvalue()
+    return _RECORD_HEAD.pack(_RECORD_MAGIC, len(payload), zlib.crc32(payload)) + payload
+
+
+def _read_records(path: Path) -> tuple[list[dict], int]:
+    """The whole records of a ``states.part`` file and the byte length they span.
+
+    A torn or corrupt record ends the list (what follows it is not trusted).
+    """
+    records, end = [], 0
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return [], 0
+    while end + _RECORD_HEAD.size <= len(data):
+        magic, size, crc = _RECORD_HEAD.unpack_from(data, end)
+        start = end + _RECORD_HEAD.size
+        payload = data[start:start + size]
+        if magic != _RECORD_MAGIC or len(payload) != size or zlib.crc32(payload) != crc:
+            log.warning("%s: record at byte %d is damaged; the %d records before it are kept",
+                        path, end, len(records))
+            break
+        try:
+            with np.load(io.BytesIO(payload)) as npz:
+                rec = {k: npz[k] for k in npz.files}
+            rec["step"] = int(rec["step"])
+            rec["P"] = float(rec["P"])
+        except (OSError, ValueError, KeyError, zlib.error) as exc:
+            log.warning("%s: record at byte %d is unreadable (%s)", path, end, exc)
+            break
+        records.append(rec)
+        end = start + size
+    return records, end
+
+
+def _npz_records(path: Path) -> list[dict]:
+    """The states of a stacked ``states.npz`` as one dict per state (``step``, ``P``, fields)."""
+    with np.load(path) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    steps = [int(s) for s in np.atleast_1d(arrays.pop("step", np.zeros(0, int)))]
+    pressures = [float(p) for p in np.atleast_1d(arrays.pop("P", np.zeros(0)))]
+    n = len(steps)
+    records = [{"step": s, "P": p} for s, p in zip(steps, pressures, strict=True)]
+    index = {s: i for i, s in enumerate(steps)}
+    for name, a in arrays.items():
+        base, _, suffix = name.rpartition("_")
+        if a.ndim == 2 and a.shape[0] == n:
+            for i in range(n):
+                records[i][name] = a[i]
+        elif a.ndim == 1 and base and suffix.isdigit() and int(suffix) in index:
+            records[index[int(suffix)]][base] = a
+        elif a.ndim == 1:  # shared by every state (theta)
+            for rec in records:
+                rec[name] = a
+    return records
+
+
+def _stack(records: list[dict]) -> dict[str, np.ndarray]:
+    """The ``states.npz`` layout of a list of state records (sorted by step)."""
+    arrays: dict[str, np.ndarray] = {
+        "step": np.asarray([r["step"] for r in records], dtype=int),
+        "P": np.asarray([r["P"] for r in records], dtype=float),
+    }
+    names: list[str] = []
+    for r in records:
+        names += [k for k in r if k not in ("step", "P") and k not in names]
+    for name in names:
+        have = [r for r in records if name in r]
+        stacked = [r[name] for r in have]
+        if name == "theta" and len(have) == len(records) and all(
+                np.array_equal(stacked[0], t) for t in stacked):
+            arrays["theta"] = stacked[0]
+            continue
+        if len(have) == len(records) and len({a.shape for a in stacked}) == 1:
+            arrays[name] = np.stack(stacked)
+        else:  # ragged (e.g. different point counts): one array per state
+            for r, a in zip(have, stacked, strict=True):
+                arrays[f"{name}_{r['step']}"] = a
+    return arrays
+
+
+def _all_records(folder: Path) -> list[dict]:
+    by_step: dict[int, dict] = {}
+    npz = folder / STATES
+    if npz.is_file():
+        try:
+            for rec in _npz_records(npz):
+                by_step[rec["step"]] = rec
+        except (OSError, ValueError, KeyError, zlib.error) as exc:
+            log.warning("%s is unreadable (%s): its states are not used", npz, exc)
+    for rec in _read_records(folder / STATES_PART)[0]:
+        by_step[rec["step"]] = rec
+    return [by_step[s] for s in sorted(by_step)]
+
+
+def read_states(folder: str | Path) -> dict[str, np.ndarray]:
+    """The saved states of an output folder in the ``states.npz`` layout.
+
+    ``step`` and ``P`` (one entry per state), ``theta`` (shared) and one 2-D array per field
+    (a row per state; ``<field>_<step>`` 1-D arrays when the states differ in point count).
+    Reads ``states.npz`` and, for a run that is still going or was killed, the records of
+    ``states.part`` (which win for the same step).
+
+    Raises
+    ------
+    InputError
+        When the folder has neither file.
+    """
+    folder = Path(folder)
+    if not (folder / STATES).is_file() and not (folder / STATES_PART).is_file():
+        raise InputError(f"{folder}: no {STATES} (is this an output folder of solve/shoot?)")
+    return _stack(_all_records(folder))
+
+
+# --------------------------------------------------------------------------------------------
+# append-only text files with their length and CRC
+# --------------------------------------------------------------------------------------------
+
+
+class _AppendFile:
+    """A file written by appending whole records; its length and running CRC-32 are kept."""
+
+    def __init__(self, path: Path, keep: int = 0, crc: int = 0):
+        self.path = path
+        mode = os.O_WRONLY | os.O_CREAT | os.O_APPEND
+        self.fd = os.open(path, mode, 0o644)
+        os.ftruncate(self.fd, keep)
+        self.size, self.crc = keep, crc
+
+    def append(self, data: bytes) -> None:
+        try:
+            _write_all(self.fd, data)
+        except OSError:
+            try:  # leave the file whole: drop the torn record
+                os.ftruncate(self.fd, self.size)
+            except OSError:
+                pass
+            raise
+        self.size += len(data)
+        self.crc = zlib.crc32(data, self.crc)
+
+    def sync(self) -> None:
+        os.fsync(self.fd)
+
+    def close(self) -> None:
+        if self.fd >= 0:
+            os.close(self.fd)
+            self.fd = -1
+
+
+def _prefix_ok(path: Path, size: int, crc: int) -> str:
+    """"" when the first ``size`` bytes of ``path`` have CRC-32 ``crc``, else what is wrong."""
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read(size)
+    except FileNotFoundError:
+        return f"{path.name} is missing"
+    except OSError as exc:
+        return f"{path.name} is unreadable ({exc.strerror or exc})"
+    if len(data) < size:
+        return f"{path.name} is shorter than at the checkpoint ({len(data)} of {size} bytes)"
+    if zlib.crc32(data) != crc:
+        return f"{path.name} was changed before the checkpoint's step"
+    return ""
+
+
+def _steps_crc(crc: int, step: int, P: float) -> int:
+    return zlib.crc32(struct.pack("<qd", int(step), float(P)), crc)
+
+
 class PathWriter:
-    """Write a path's files into ``out_dir`` while the path is traced.
+    """Write a path's files into ``out_dir`` while the path is traced (see the module notes).
 
     Parameters
     ----------
     out_dir : path-like
-        Output folder (created).
+        Output folder (created). It is locked while the writer is open.
     scene : Scene
         The resolved scene; written as ``scene.toml``.
     save : {"requested", "all"}
-        Which states go into ``states.npz``.
+        Which states are saved (``states.npz``).
     solver : str
         Name of the solver, kept in the checkpoint (a resume must use the same one).
     resume : bool
-        Reopen an existing folder at its checkpoint: rows and saved states after the checkpoint's
-        step and ``stopped`` events are dropped, everything else is kept and appended to.
+        Reopen an existing folder at its checkpoint: everything after the checkpoint's step is
+        cut off, and :attr:`resume_from` is the checkpoint to hand to the solver (None when
+        the folder could not be resumed and is written afresh; :attr:`resume_note` says why).
+    sync : bool
+        ``fsync`` the files before each checkpoint (off only for throw-away folders).
+
+    Raises
+    ------
+    FolderBusy
+        When another writer holds the folder.
+    InputError
+        When the folder cannot be written, or its checkpoint is another solver's.
     """
 
     def __init__(self, out_dir, scene, save: str = "requested", solver: str = "",
-                 resume: bool = False):
+                 resume: bool = False, sync: bool = True):
         from .scene import scene_to_toml
 
         self.out = prepare_out_dir(out_dir)
-        (self.out / "scene.toml").write_text(scene_to_toml(scene), encoding="utf-8")
         self.save = save
         self.solver = solver
+        self.sync = sync
+        self.resume_from: dict | None = None
+        self.resume_note = ""
         # the tension-field check (wrinkling.py) runs on every state, whichever solver made it
         self._C2 = scene.material.C2
         self._fe_order = scene.fe.order
         self._columns: list[str] | None = None
-        self._saved: list[dict] = []
-        self._saved_steps: list[int] = []
-        self._saved_P: list[float] = []
-        kept_rows, kept_events = [], []
-        if resume:
-            step = int(read_checkpoint(self.out, solver)["_step"])
-            kept_rows, kept_events = self._reload(step)
-        self._path_file = open(self.out / "path.csv", "w", newline="", encoding="utf-8")
-        if kept_rows:
-            self._columns = kept_rows[0]
-            self._path_file.write("\n".join(",".join(r) for r in kept_rows) + "\n")
-            self._path_file.flush()
-        self._events_file = open(self.out / "events.csv", "w", newline="", encoding="utf-8")
-        self._events = csv.writer(self._events_file, lineterminator="\n")
-        self._events.writerow(EVENT_COLUMNS)
-        self._events.writerows(kept_events)
-        self._events_file.flush()
+        self._n_saved, self._saved_crc = 0, 0
+        self._closed = False
+        self._files: list[_AppendFile] = []
+        self._lock = FolderLock(self.out).acquire()
+        try:
+            if resume:
+                self._open_resumed()
+            else:
+                self._open_fresh()
+            atomic_write(self.out / "scene.toml", scene_to_toml(scene), sync=False)
+        except BaseException:
+            self._close_files()
+            self._lock.release()
+            raise
 
-    def _reload(self, step: int) -> tuple[list[list[str]], list[list[str]]]:
-        """Read back what a previous run wrote, up to and including ``step``."""
-        with open(self.out / "path.csv", newline="", encoding="utf-8") as fh:
-            rows = list(csv.reader(fh))
-        kept = rows[:1] + [r for r in rows[1:] if len(r) == len(rows[0]) and int(r[0]) <= step]
-        with open(self.out / "events.csv", newline="", encoding="utf-8") as fh:
-            events = [e for e in list(csv.reader(fh))[1:] if e and e[0] != "stopped"]
-        states = self.out / "states.npz"
-        if states.exists():
-            with np.load(states) as data:
-                arrays = {k: data[k] for k in data.files}
-            for i, s in enumerate(arrays.get("step", [])):
-                if s > step:
-                    continue
-                fields = {}
-                for name, a in arrays.items():
-                    if name in ("step", "P"):
-                        continue
-                    fields[name] = a if (name == "theta" and a.ndim == 1) else a[i]
-                self._saved.append(fields)
-                self._saved_steps.append(int(s))
-                self._saved_P.append(float(arrays["P"][i]))
-        return (kept if len(kept) > 1 else []), events
+    # -- opening -----------------------------------------------------------------------------
+    def _open_fresh(self) -> None:
+        for name in (CHECKPOINT, STATES, STATES_PART):
+            (self.out / name).unlink(missing_ok=True)
+        self._path = _AppendFile(self.out / "path.csv")
+        self._events = _AppendFile(self.out / "events.csv")
+        self._states = _AppendFile(self.out / STATES_PART)
+        self._files = [self._path, self._events, self._states]
+        self._events.append((",".join(EVENT_COLUMNS) + "\n").encode("utf-8"))
+
+    def _open_resumed(self) -> None:
+        try:
+            ck = read_checkpoint(self.out, self.solver)
+        except FolderDamaged as exc:
+            self._fall_back(str(exc))
+            return
+        problem = ""
+        for name, key in (("path.csv", "_path"), ("events.csv", "_events")):
+            problem = problem or _prefix_ok(self.out / name, int(ck[key + "_bytes"]),
+                                            int(ck[key + "_crc"]))
+        records: list[dict] = []
+        step = int(ck["_step"])
+        if not problem:
+            records = [r for r in _all_records(self.out) if r["step"] <= step]
+            crc = 0
+            for r in records:
+                crc = _steps_crc(crc, r["step"], r["P"])
+            if len(records) != int(ck["_saved_count"]) or crc != int(ck["_saved_crc"]):
+                problem = (f"the saved states do not match the checkpoint ({len(records)} of "
+                           f"{int(ck['_saved_count'])} up to step {step})")
+        if problem:
+            self._fall_back(problem)
+            return
+        header = (self.out / "path.csv").read_bytes()[: int(ck["_path_bytes"])].split(b"\n", 1)[0]
+        self._columns = header.decode("utf-8").split(",") if header else None
+        self._path = _AppendFile(self.out / "path.csv", int(ck["_path_bytes"]), int(ck["_path_crc"]))
+        self._events = _AppendFile(self.out / "events.csv", int(ck["_events_bytes"]),
+                                   int(ck["_events_crc"]))
+        self._files = [self._path, self._events]
+        # the kept states, alone and whole, in a fresh record file; states.npz goes (it is
+        # written again when this run ends)
+        blob = b"".join(_encode_record(r["step"], r["P"], _fields_of(r)) for r in records)
+        atomic_write(self.out / STATES_PART, blob, sync=self.sync)
+        (self.out / STATES).unlink(missing_ok=True)
+        self._states = _AppendFile(self.out / STATES_PART, len(blob), zlib.crc32(blob))
+        self._files.append(self._states)
+        self._n_saved = len(records)
+        for r in records:
+            self._saved_crc = _steps_crc(self._saved_crc, r["step"], r["P"])
+        ck = {k: v for k, v in ck.items() if not k.startswith("_") or k in ("_step", "_solver")}
+        self.resume_from = ck
+        log.info("resuming %s after step %d (rows and states after it are recomputed)",
+                 self.out, step)
+
+    def _fall_back(self, problem: str) -> None:
+        self.resume_note = f"{problem}: the path is traced again from its start"
+        log.warning("--resume %s: %s", self.out, self.resume_note)
+        self._open_fresh()
 
     # -- states -------------------------------------------------------------------------------
     def add_state(self, state) -> None:
-        """Append one converged state to ``path.csv`` (and to ``states.npz`` if it is saved)."""
+        """Append one converged state to ``path.csv`` (and its fields if it is saved)."""
         fields = state.fields()
         check = annotate(fields, self._C2, order=self._fe_order)
         row = {**state.row(), **check.row()}
         missing = [c for c in PATH_COLUMNS if c not in row]
         if missing:
             raise KeyError(f"state row lacks required columns {missing}")
+        text = ""
         if self._columns is None:
             self._columns = PATH_COLUMNS + [c for c in row if c not in PATH_COLUMNS]
-            self._path_file.write(",".join(self._columns) + "\n")
-        line = ",".join(_fmt(row.get(c, "")) for c in self._columns)
-        self._path_file.write(line + "\n")
-        self._path_file.flush()
+            text = ",".join(self._columns) + "\n"
+        text += ",".join(_fmt(row.get(c, "")) for c in self._columns) + "\n"
+        self._path.append(text.encode("utf-8"))
         if self.save == "all" or bool(state.requested):
-            self._saved.append({k: _field_array(v) for k, v in {**fields, **check.fields()}.items()})
-            self._saved_steps.append(int(state.step))
-            self._saved_P.append(float(state.P))
-            self._write_states()
+            saved = {k: _field_array(v) for k, v in {**fields, **check.fields()}.items()}
+            self._states.append(_encode_record(int(state.step), float(state.P), saved))
+            self._n_saved += 1
+            self._saved_crc = _steps_crc(self._saved_crc, int(state.step), float(state.P))
         if hasattr(state, "checkpoint"):
             self._write_checkpoint(state)
 
     def _write_checkpoint(self, state) -> None:
         try:
             ckpt = state.checkpoint()
-        except ValueError:  # a state the solver cannot restart from (e.g. its step 0)
+        except ValueError:  # a state the solver cannot restart from
             ckpt = None
         if ckpt is None:
             return
+        if self.sync:
+            for f in self._files:
+                f.sync()
         data = {k: np.asarray(v) for k, v in ckpt.items()}
-        data["_step"] = np.asarray(int(state.step))
-        data["_solver"] = np.asarray(self.solver)
-        tmp = self.out / "checkpoint.tmp.npz"
-        np.savez(tmp, **data)
-        os.replace(tmp, self.out / CHECKPOINT)
+        data.update({
+            "_step": np.asarray(int(state.step)),
+            "_solver": np.asarray(self.solver),
+            "_path_bytes": np.asarray(self._path.size), "_path_crc": np.asarray(self._path.crc),
+            "_events_bytes": np.asarray(self._events.size),
+            "_events_crc": np.asarray(self._events.crc),
+            "_saved_count": np.asarray(self._n_saved), "_saved_crc": np.asarray(self._saved_crc),
+        })
+        data["_digest"] = np.asarray(_digest(data))
+        buf = io.BytesIO()
+        np.savez(buf, **data)
+        atomic_write(self.out / CHECKPOINT, buf.getvalue(), sync=self.sync)
 
     def add_event(self, event: dict) -> None:
         """Append one event (a dict with :data:`EVENT_COLUMNS`) to ``events.csv``."""
-        self._events.writerow([_fmt(event.get(c, "")) if event.get(c) is not None else ""
-                               for c in EVENT_COLUMNS])
-        self._events_file.flush()
+        line = io.StringIO()
+        csv.writer(line, lineterminator="\n").writerow(
+            [_fmt(event.get(c, "")) if event.get(c) is not None else "" for c in EVENT_COLUMNS])
+        self._events.append(line.getvalue().encode("utf-8"))
 
-    def _write_states(self) -> None:
-        arrays: dict[str, np.ndarray] = {
-            "step": np.asarray(self._saved_steps, dtype=int),
-            "P": np.asarray(self._saved_P, dtype=float),
-        }
-        names = list(self._saved[0])
-        for name in names:
-            stacked = [s[name] for s in self._saved]
-            if name == "theta" and all(np.array_equal(stacked[0], t) for t in stacked):
-                arrays["theta"] = stacked[0]
-                continue
-            if len({a.shape for a in stacked}) == 1:
-                arrays[name] = np.stack(stacked)
-            else:  # ragged (e.g. different point counts): one array per state
-                for step, a in zip(self._saved_steps, stacked, strict=True):
-                    arrays[f"{name}_{step}"] = a
-        tmp = self.out / "states.tmp.npz"
-        np.savez_compressed(tmp, **arrays)
-        os.replace(tmp, self.out / "states.npz")
+    # -- closing ------------------------------------------------------------------------------
+    def _close_files(self) -> None:
+        for f in self._files:
+            f.close()
 
     def close(self) -> None:
-        """Close the CSV files (writing an empty ``states.npz`` if no state was saved)."""
-        if not self._saved:
-            np.savez_compressed(self.out / "states.npz", step=np.zeros(0, int), P=np.zeros(0))
-        if self._columns is None:
-            self._path_file.write(",".join(PATH_COLUMNS) + "\n")
-        self._path_file.close()
-        self._events_file.close()
+        """Finish the files: the header of an empty ``path.csv``, ``states.npz`` from the records.
+
+        The folder's lock is released even when finishing fails (the ``OSError`` is raised;
+        ``states.part`` then still holds the saved states).
+        """
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            if self._columns is None:
+                self._path.append((",".join(PATH_COLUMNS) + "\n").encode("utf-8"))
+            self._close_files()
+            records, _ = _read_records(self.out / STATES_PART)
+            buf = io.BytesIO()
+            np.savez_compressed(buf, **(_stack(records) if records else
+                                        {"step": np.zeros(0, int), "P": np.zeros(0)}))
+            atomic_write(self.out / STATES, buf.getvalue(), sync=self.sync)
+            (self.out / STATES_PART).unlink(missing_ok=True)
+        finally:
+            self._close_files()
+            self._lock.release()
 
     def __enter__(self):
         return self
 
-    def __exit__(self, *exc):
-        self.close()
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            self.close()
+        else:  # the error that ended the run is the one to report
+            try:
+                self.close()
+            except OSError as err:
+                log.warning("could not finish %s: %s", self.out, err)
         return False
 
 
+def _fields_of(record: dict) -> dict:
+    return {k: v for k, v in record.items() if k not in ("step", "P")}
+
+
+def _digest(data: dict) -> str:
+    h = hashlib.sha256()
+    for key in sorted(k for k in data if k != "_digest"):
+        a = np.asarray(data[key])
+        h.update(f"{key}|{a.dtype.str}|{a.shape}|".encode())
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+class FolderDamaged(InputError):
+    """An output folder's checkpoint is missing or fails its checks (the run starts afresh)."""
+
+
+_WRITER_KEYS = ("_step", "_solver", "_path_bytes", "_path_crc", "_events_bytes", "_events_crc",
+                "_saved_count", "_saved_crc", "_digest")
+
+
 def read_checkpoint(out_dir: str | Path, solver: str = "") -> dict:
-    """The latest checkpoint in ``out_dir`` as a dict of arrays (``_step``, ``_solver`` added).
+    """The latest checkpoint in ``out_dir`` as a dict of arrays (the writer's ``_`` keys added).
 
     Raises
     ------
+    FolderDamaged
+        If there is none, it is unreadable, incomplete, contains NaN or fails its digest.
     InputError
-        If there is none, it is unreadable, or it was written by another solver.
+        If it was written by another solver.
     """
     path = Path(out_dir) / CHECKPOINT
-    if not path.exists():
-        raise InputError(f"--resume: no {CHECKPOINT} in {out_dir} (nothing to resume)")
+    if not path.is_file():
+        raise FolderDamaged(f"no {CHECKPOINT} (the run ended before its first checkpoint)")
     try:
         with np.load(path) as data:
             ckpt = {k: data[k] for k in data.files}
-    except (OSError, ValueError) as exc:
-        raise InputError(f"--resume: {path} is unreadable ({exc})") from None
-    if solver and str(ckpt.get("_solver", "")) != solver:
-        raise InputError(f"--resume: {path} was written by '{ckpt.get('_solver')}', not '{solver}'")
+    except (OSError, ValueError, EOFError, zlib.error) as exc:
+        raise FolderDamaged(f"{CHECKPOINT} is unreadable ({exc})") from None
+    missing = [k for k in _WRITER_KEYS if k not in ckpt]
+    if missing:
+        raise FolderDamaged(f"{CHECKPOINT} lacks {missing[0]}")
+    if str(ckpt["_digest"]) != _digest(ckpt):
+        raise FolderDamaged(f"{CHECKPOINT} fails its digest (it was changed or damaged)")
+    for key, a in ckpt.items():
+        if a.dtype.kind == "f" and np.isnan(a).any():
+            raise FolderDamaged(f"{CHECKPOINT} holds NaN in {key}")
+    if solver and str(ckpt["_solver"]) != solver:
+        raise InputError(f"--resume: {path} was written by the '{ckpt['_solver']}' solver, "
+                         f"not '{solver}'")
     return ckpt

@@ -186,9 +186,10 @@ def load_run(folder: str | Path, label: str = "") -> Run:
     if (folder / "scene.toml").is_file():
         scene = tomllib.loads((folder / "scene.toml").read_text(encoding="utf-8"))
     states = {}
-    if (folder / "states.npz").is_file():
-        with np.load(folder / "states.npz") as npz:
-            states = {k: npz[k] for k in npz.files}
+    if (folder / "states.npz").is_file() or (folder / "states.part").is_file():
+        from .output import read_states
+
+        states = read_states(folder)
     if not label:
         label = folder.name if folder.name in ("fe", "shooting") else (
             "fe" if "lam1_q" in states or any(k.startswith("lam1_q_") for k in states) else "")

@@ -19,7 +19,10 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import logging
 import math
+import os
+import stat
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -27,6 +30,8 @@ from pathlib import Path
 from typing import Any, get_args, get_origin
 
 from .errors import SceneError
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "Scene",
@@ -80,6 +85,54 @@ def _all_positive(xs):
     return None if all(x > 0 for x in xs) else "all values must be > 0"
 
 
+def _mib(n_bytes: float) -> str:
+    """A memory size in words a user reads at a glance."""
+    for unit, size in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6)):
+        if n_bytes >= size:
+            return f"{n_bytes / size:.3g} {unit}"
+    return f"{n_bytes / 1e3:.3g} kB"
+
+
+# Size limits: each bound keeps one run within a few GB of memory. The estimates are the
+# dominant arrays: for the FE solver the band tangent, its factor and the fields of a state on
+# the quadrature points (~1.2 kB per unknown); for a revolved VTK surface 3 coordinates and ~20
+# fields per vertex; for the saved states a row of ~20 fields per meridian point.
+MAX_FE_UNKNOWNS = 2_000_000
+FE_BYTES_PER_UNKNOWN = 1200.0
+MAX_VTK_N_PHI = 4096
+MAX_N_OUTPUT = 200_001
+MAX_REQUESTED = 100_000
+MAX_STEPS = 1_000_000
+
+
+def _bounded(n_max: int, what: str, bytes_each: float):
+    def check(x):
+        if x > n_max:
+            return (f"must be <= {n_max} ({what}: {x} would need about {_mib(x * bytes_each)} of "
+                    "memory)")
+        return None
+
+    return check
+
+
+def _both(*checks):
+    def check(x):
+        for c in checks:
+            problem = c(x)
+            if problem:
+                return problem
+        return None
+
+    return check
+
+
+def _requested(xs):
+    if len(xs) > MAX_REQUESTED:
+        return (f"at most {MAX_REQUESTED} values (got {len(xs)}; each saved state takes about "
+                f"{_mib(20 * 8 * 1025)})")
+    return _all_positive(xs)
+
+
 @dataclass(frozen=True)
 class TorusSpec:
     """Undeformed torus: circular cross-section of radius ``r`` (ring radius = 1)."""
@@ -110,19 +163,22 @@ class PathSpec:
     P_max: float | None = _key(None, "end the path when P reaches this pressure", check=_positive)
     rho0_max: float | None = _key(None, "end the path when rho(0) reaches this radius", check=_positive)
     stop_at_wrinkling: bool = _key(False, "end the path at the impending-wrinkling state")
-    max_steps: int = _key(2000, "largest number of continuation steps", check=_at_least(1))
+    max_steps: int = _key(2000, "largest number of continuation steps",
+                          check=_both(_at_least(1), _bounded(MAX_STEPS, "steps", 20 * 8 * 1025)))
 
 
 @dataclass(frozen=True)
 class OutputSpec:
     """Which states are landed on exactly and what is written."""
 
-    at_P: list[float] = _key([], "pressures to land on (first crossing)", check=_all_positive)
-    at_rho0: list[float] = _key([], "outer-equator radii rho(0) to land on", check=_all_positive)
+    at_P: list[float] = _key([], "pressures to land on (first crossing)", check=_requested)
+    at_rho0: list[float] = _key([], "outer-equator radii rho(0) to land on", check=_requested)
     states: str = _key("requested", "states saved in states.npz", choices=("requested", "all"))
     vtk: bool = _key(False, "write VTK files for the requested states and the path")
     vtk_frames: str = _key("requested", "frames of the VTK time series", choices=("requested", "steps"))
-    vtk_n_phi: int = _key(64, "circumferential divisions of the revolved surface", check=_at_least(8))
+    vtk_n_phi: int = _key(64, "circumferential divisions of the revolved surface",
+                          check=_both(_at_least(8), _bounded(MAX_VTK_N_PHI, "divisions",
+                                                             1025 * 23 * 8)))
 
 
 @dataclass(frozen=True)
@@ -130,7 +186,8 @@ class FESpec:
     """Finite-element discretisation and path-following controls (read by the FE solver only)."""
 
     order: int = _key(2, "Lagrange element order", choices=(1, 2, 3))
-    elements: int = _key(128, "elements of the uniform meridian mesh", check=_at_least(2))
+    elements: int = _key(128, "elements of the uniform meridian mesh (at most "
+                         f"{MAX_FE_UNKNOWNS // 6} for order 3)", check=_at_least(2))
     mesh: str | None = _key(None, "bundled mesh name (meshes/) or a meshio-readable file")
     tol: float = _key(1e-10, "Newton tolerance on the scaled residual and increment", check=_positive)
     max_iter: int = _key(30, "Newton iterations per step", check=_at_least(1))
@@ -153,7 +210,8 @@ class ShootingSpec:
     rtol: float = _key(1e-12, "relative tolerance of the ODE integrator", check=_positive)
     atol: float = _key(1e-13, "absolute tolerance of the ODE integrator", check=_positive)
     e_max: float = _key(1e-10, "largest accepted shooting residual", check=_positive)
-    n_output: int = _key(513, "meridian points per saved state", check=_at_least(3))
+    n_output: int = _key(513, "meridian points per saved state",
+                         check=_both(_at_least(3), _bounded(MAX_N_OUTPUT, "points", 20 * 8)))
     P_first: float = _key(0.01, "pressure of the first state after the undeformed step 0 "
                           "(lowered to the smallest output.at_P)", check=_positive)
 
@@ -308,8 +366,7 @@ def scene_from_dict(raw: dict, *, default_name: str = "scene") -> Scene:
         if top not in allowed:
             raise SceneError(top, _suggest(top, allowed))
     name = raw.get("name", default_name)
-    if not isinstance(name, str) or not name.strip():
-        raise SceneError("name", f"must be a non-empty string (got {name!r})")
+    _check_name(name)
     if "path" not in raw:
         raise SceneError("path", "required: give path.P_max and/or path.rho0_max")
     parts = {}
@@ -321,6 +378,21 @@ def scene_from_dict(raw: dict, *, default_name: str = "scene") -> Scene:
     scene = Scene(name=name, **parts)
     _check_consistency(scene, raw)
     return scene
+
+
+def _check_name(name) -> None:
+    """A scene name is used as a folder and file name: one plain path component."""
+    if not isinstance(name, str) or not name.strip():
+        raise SceneError("name", f"must be a non-empty string (got {name!r})")
+    bad = next((c for c in name if ord(c) < 32 or ord(c) == 127), None)
+    if bad is not None:
+        raise SceneError("name", f"must not contain control characters (got {name!r})")
+    if "/" in name or "\\" in name or name in (".", "..") or name != name.strip():
+        raise SceneError("name", "must be a plain file name: no '/' or '\\', not '.' or '..', "
+                         f"no leading or trailing blanks (got {name!r}); it names the output "
+                         "folder")
+    if len(name.encode("utf-8")) > 200:
+        raise SceneError("name", f"must be at most 200 bytes long (got {len(name.encode())})")
 
 
 def _check_consistency(scene: Scene, raw: dict) -> None:
@@ -362,6 +434,14 @@ def _check_consistency(scene: Scene, raw: dict) -> None:
     fe_raw = raw.get("fe", {})
     if "mesh" in fe_raw and "elements" in fe_raw:
         raise SceneError("fe.mesh", "give fe.mesh or fe.elements, not both")
+    unknowns = 2 * (scene.fe.order * scene.fe.elements + 1)
+    if unknowns > MAX_FE_UNKNOWNS:
+        most = (MAX_FE_UNKNOWNS // 2 - 1) // scene.fe.order
+        raise SceneError(
+            "fe.elements",
+            f"must be <= {most} for fe.order = {scene.fe.order} (got {scene.fe.elements}: "
+            f"{unknowns} unknowns would need about {_mib(unknowns * FE_BYTES_PER_UNKNOWN)} "
+            "of memory)")
 
 
 # --------------------------------------------------------------------------------------------
@@ -414,6 +494,37 @@ def apply_overrides(raw: dict, overrides: list[str] | None) -> dict:
     return raw
 
 
+MAX_SCENE_BYTES = 1_000_000
+
+
+def _read_scene_file(path: Path, shown: str) -> str:
+    """The text of a scene file: a regular file of UTF-8 text, at most 1 MB."""
+    try:
+        info = os.stat(path)
+    except FileNotFoundError:
+        raise SceneError("scene", f"no such scene file: {shown}") from None
+    except OSError as exc:
+        raise SceneError("scene", f"cannot read {shown} ({exc.strerror or exc})") from None
+    if stat.S_ISDIR(info.st_mode):
+        raise SceneError("scene", f"{shown} is a folder, not a scene file (give a .toml file "
+                         "or a bundled scene name)")
+    if not stat.S_ISREG(info.st_mode):
+        raise SceneError("scene", f"{shown} is not a regular file (a scene is a .toml file)")
+    if info.st_size > MAX_SCENE_BYTES:
+        raise SceneError("scene", f"{shown} is {info.st_size} bytes; a scene file is at most "
+                         f"{MAX_SCENE_BYTES} bytes")
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read(MAX_SCENE_BYTES + 1)
+    except OSError as exc:
+        raise SceneError("scene", f"cannot read {shown} ({exc.strerror or exc})") from None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise SceneError("scene", f"{shown} is not UTF-8 text (byte {data[exc.start]:#04x} at "
+                         f"offset {exc.start})") from None
+
+
 def load_scene(source: str | Path, overrides: list[str] | None = None) -> Scene:
     """Read a scene from a ``.toml`` file or a bundled scene name, apply overrides, validate.
 
@@ -421,30 +532,41 @@ def load_scene(source: str | Path, overrides: list[str] | None = None) -> Scene:
     ----------
     source : str or Path
         A path to a TOML file, or the name of a bundled scene (``fem-torus scenes`` lists them).
+        A name ending in ``.toml`` is always a file; any other name of a bundled scene is
+        that scene, even where a file or folder of that name exists (e.g. the output folder
+        of an earlier run); other names are files.
     overrides : list of str, optional
         ``"table.key=value"`` items applied before validation.
     """
-    source_path = Path(source)
-    if source_path.suffix == ".toml" or source_path.exists():
-        if not source_path.is_file():
-            raise SceneError("scene", f"no such scene file: {source}")
-        text = source_path.read_text(encoding="utf-8")
+    text_source = os.fspath(source)
+    if "\x00" in text_source:
+        raise SceneError("scene", f"the scene name contains a NUL character ({text_source!r})")
+    source_path = Path(text_source)
+    names = bundled_scenes()
+    if source_path.suffix != ".toml" and text_source in names:
+        if source_path.exists():
+            log.info("scene %r: the bundled scene (the %s of that name here is not read; give "
+                     "a path ending in .toml to read a file)", text_source,
+                     "folder" if source_path.is_dir() else "file")
+        else:
+            log.info("scene %r: the bundled scene", text_source)
+        text = (_scene_dir() / f"{text_source}.toml").read_text(encoding="utf-8")
+        stem = text_source
+    elif source_path.suffix == ".toml" or source_path.exists():
+        text = _read_scene_file(source_path, text_source)
         stem = source_path.stem
+        log.info("scene %r: the file %s", text_source, source_path)
     else:
-        names = bundled_scenes()
-        if str(source) not in names:
-            close = difflib.get_close_matches(str(source), list(names), n=1, cutoff=0.5)
-            hint = f"; did you mean '{close[0]}'?" if close else ""
-            raise SceneError(
-                "scene", f"'{source}' is neither a .toml file nor a bundled scene "
-                f"(bundled: {', '.join(names)}){hint}"
-            )
-        text = (_scene_dir() / f"{source}.toml").read_text(encoding="utf-8")
-        stem = str(source)
+        close = difflib.get_close_matches(text_source, list(names), n=1, cutoff=0.5)
+        hint = f"; did you mean '{close[0]}'?" if close else ""
+        raise SceneError(
+            "scene", f"'{text_source}' is neither a .toml file nor a bundled scene "
+            f"(bundled: {', '.join(names)}){hint}"
+        )
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise SceneError("scene", f"{source} is not valid TOML: {exc}") from None
+        raise SceneError("scene", f"{text_source} is not valid TOML: {exc}") from None
     return scene_from_dict(apply_overrides(raw, overrides), default_name=stem)
 
 
@@ -456,6 +578,8 @@ def scene_to_dict(scene: Scene) -> dict:
         if spec is None:
             continue
         out[table] = {k: v for k, v in dataclasses.asdict(spec).items() if v is not None}
+    if scene.fe.mesh is not None:  # the mesh sets the elements: writing both would not load
+        out["fe"].pop("elements", None)
     return out
 
 

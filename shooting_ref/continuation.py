@@ -27,13 +27,14 @@ target (exact, not the nearest step); limit points of P (roots of ``dP/dparamete
 the tangent) and the impending-wrinkling state (root of ``min(T1, T2)`` over the meridian)
 are located by Brent's method on the continuation parameter.
 
-**Resume.** Every state has a :meth:`~shooting_ref.state.ShootingState.checkpoint`: the
-continuation data of the last accepted path point at or before it (parameter, step,
-direction, the points of the extrapolation, layout, remaining targets, counters) and how
-many states and events after that point had been emitted. ``trace_path(..., resume=cp)``
-restarts from that point, replays silently up to the checkpointed state, and emits only
-what follows, numbered on from it; the continuation is deterministic, so the states are the
-ones an uninterrupted run gives.
+**Resume.** The state of every accepted path point has a
+:meth:`~shooting_ref.state.ShootingState.checkpoint`: the continuation data at that point
+(parameter, step, direction, the points of the extrapolation, layout, remaining targets,
+counters). ``trace_path(..., resume=cp)`` continues from that point and computes everything
+after it afresh, numbered on from it; the continuation is deterministic, so the states are
+the ones an uninterrupted run gives. States landed or located between two accepted points
+(requested states, the onset, the end) carry no checkpoint: a writer resumes from the
+accepted point before them and they are found again.
 """
 
 from __future__ import annotations
@@ -78,7 +79,7 @@ _ROOT_XTOL = 1e-12  # Brent tolerance on the continuation parameter
 _RELAYOUT = 0.25  # re-choose the layout when the segment count is off by this fraction
 _WORST_SEGMENT = 1.5 * SEGMENT_EXPONENT  # ... or when a segment grows by more than e^8.6
 _SINGLE_OK = math.log(1e5)  # Nelder-Mead (single shooting) where the map amplifies < 1e5
-_CHECKPOINT_VERSION = 1
+_CHECKPOINT_VERSION = 2  # 1 replayed up to states inside a step; no longer read
 _KINDS = {None: 0.0, "compliant": 1.0, "rigid": 2.0}
 
 _NAMES = {0: "rho(0)", 1: "eta'(0)", 2: "P", 3: "C"}
@@ -160,7 +161,6 @@ class Tracer:
         self.steps = 0  # continuation steps taken (accepted)
         self.n_emitted = 0  # states emitted (or replayed) so far, = next step number
         self.n_events = 0
-        self.skip_states = self.skip_events = 0
         self.stats = {"steps": 0, "newton_iterations": 0, "step_cuts": 0, "residual_evaluations": 0}
         self._base_integrations = 0
         self._snapshot: dict | None = None
@@ -169,19 +169,11 @@ class Tracer:
 
     # -- bookkeeping ---------------------------------------------------------------------------
     def _emit(self, state: ShootingState, requested: bool = False, checkpoint: dict | None = None):
+        """Number and report a state; ``checkpoint`` only for an accepted path point."""
         state.step = self.n_emitted
         state.requested = requested
         self.n_emitted += 1
-        if checkpoint is None and self._snapshot is not None:
-            checkpoint = {
-                **self._snapshot,
-                "skip_states": float(self.n_emitted - self._snapshot["n_states"]),
-                "skip_events": float(self.n_events - self._snapshot["n_events"]),
-            }
         state._checkpoint = checkpoint
-        if self.skip_states > 0:  # replaying up to the state a resumed path starts after
-            self.skip_states -= 1
-            return
         self.states.append(state)
         log.debug(
             "step %d: P = %.6g, rho0 = %.6g, residual %.2e", state.step, state.P, state.rho0, state.residual
@@ -195,9 +187,6 @@ class Tracer:
         else:
             P = state_or_P
         self.n_events += 1
-        if self.skip_events > 0:
-            self.skip_events -= 1
-            return
         ev = {"kind": kind, "P": float(P), "rho0": float(rho0), "theta": theta, "detail": detail}
         self.events.append(ev)
         log.info("%s at P = %.10g, rho0 = %.10g%s", kind, P, rho0, f": {detail}" if detail else "")
@@ -328,7 +317,13 @@ class Tracer:
                 self._emit(undeformed_state(self.problem, self.n_output), checkpoint=None)
                 history = self._start()
             else:
-                history = self._restore(resume)
+                try:
+                    history = self._restore(resume)
+                except (KeyError, IndexError, TypeError, ValueError) as exc:
+                    if isinstance(exc, InputError):
+                        raise
+                    raise InputError(f"resume: not a shooting checkpoint ({type(exc).__name__}: "
+                                     f"{exc})") from None
             self._main(history)
         except _Stop as exc:
             completed, reason = False, str(exc)
@@ -683,7 +678,7 @@ class Tracer:
         )
 
     def _snapshot_for_point(self) -> dict:
-        return {**self._snapshot, "skip_states": 0.0, "skip_events": 0.0}
+        return dict(self._snapshot)
 
     def _restore(self, cp: dict) -> list[_Point]:
         """Rebuild the tracer's state from a checkpoint; the history of the extrapolation."""
@@ -703,7 +698,7 @@ class Tracer:
         self.param = int(cp["param"])
         self.h = float(cp["h"])
         self.steps = int(cp["steps"])
-        self.n_emitted = int(cp["n_states"]) - 1
+        self.n_emitted = int(cp["n_states"])  # the next step number
         self.n_events = int(cp["n_events"])
         contact = tuple(float(v) for v in cp["layout_contact"]) if self.kind == "compliant" else None
         self.layout = Layout(tuple(float(v) for v in cp["layout_free"]), contact)
@@ -719,18 +714,8 @@ class Tracer:
         history[-1].exponents = np.array(cp["exponents"], dtype=float)
         history[-1].single = float(cp["single"])
         self._base_integrations = self.problem.integrations
-        self._snapshot = self._checkpoint_copy(cp)
-        last = history[-1].state
-        # the point itself was emitted with this snapshot: re-emit it silently so the
-        # numbering and the replay of what followed it line up
-        self.skip_states = int(cp["skip_states"]) + 1
-        self.skip_events = int(cp["skip_events"])
-        self._emit(last, checkpoint=self._snapshot_for_point())
+        self._snapshot = {k: v for k, v in cp.items() if not k.startswith("_")}
         return history
-
-    @staticmethod
-    def _checkpoint_copy(cp: dict) -> dict:
-        return {k: v for k, v in cp.items() if k not in ("skip_states", "skip_events")}
 
 
 def trace_path(scene, on_state=None, on_event=None, *, method: str | None = None, resume=None) -> PathResult:
@@ -748,10 +733,10 @@ def trace_path(scene, on_state=None, on_event=None, *, method: str | None = None
     method : {"newton", "nelder-mead"}, optional
         Overrides ``scene.shooting.method``.
     resume : dict, optional
-        A state's :meth:`~shooting_ref.state.ShootingState.checkpoint`: continue that path
-        after that state (same physics and tolerances; the path's ends and targets still to
-        come are the checkpoint's). Only the new states are emitted and returned; their
-        steps are numbered on from the checkpointed state.
+        The :meth:`~shooting_ref.state.ShootingState.checkpoint` of an accepted path point:
+        continue the path after it (same physics and tolerances; the path's ends and targets
+        still to come are the checkpoint's). Everything after it is computed afresh; only the
+        new states are emitted and returned, numbered on from the checkpointed state.
 
     Returns
     -------

@@ -173,11 +173,8 @@ def _sequence(scene, resume=None):
 
 
 def _after(items, i):
-    """What comes after item i once the events reported with it (right after it) are on disk."""
-    j = i + 1
-    while j < len(items) and items[j][0] == "event" and items[j][1]["kind"] != "stopped":
-        j += 1
-    return items[j:]
+    """What a resume from the checkpoint of item i recomputes: everything after it."""
+    return items[i + 1:]
 
 
 def _assert_same(got, expected):
@@ -200,7 +197,7 @@ def test_a_path_stopped_by_max_steps_resumes_to_the_uninterrupted_path(tmp_path)
     assert not stopped.completed and "max_steps" in stopped.reason
     n = len(stopped.states)
     last = stopped.states[-1]
-    assert last.checkpoint()["leg"] == 2  # stopped on the up-leg
+    assert last.checkpoint()["leg"] == 2  # stopped at an accepted point of the up-leg
     res, got = _sequence(scene, resume=_saved(last.checkpoint(), tmp_path / "ck.npz"))
     assert res.completed and res.reason == ""
     assert [s.step for s in res.states] == list(range(n, len(full.states)))
@@ -215,36 +212,38 @@ def test_a_path_stopped_by_max_steps_resumes_to_the_uninterrupted_path(tmp_path)
 @pytest.mark.parametrize("name, sets, every", [
     # limit point (the tangent's P component changes sign: a resume keeps its direction)
     ("free-neo-hookean", ["fe.elements=32"], 1),
-    # onset and at_P located below the taut start (the down-leg, traced again on resume),
-    # at_rho0 located inside an up-leg segment
+    # onset and at_P located below the taut start (the down-leg, computed again on resume),
+    # at_rho0 located inside an up-leg step
     ("paper-free-C0.3", ["torus.r=0.95", "path.rho0_max=4.0", "output.at_P=[0.5]",
                          "output.at_rho0=[3.0]", "fe.P_start=1.5", "fe.elements=32"], 1),
     # the rigid rim's active set is part of the checkpoint
     ("paper-rigid-C0.3", ["fe.elements=32", "path.P_max=3.0", "output.at_P=[1.0, 2.0]"], 2),
 ])
-def test_resume_after_any_state_gives_the_rest_of_the_same_path(name, sets, every, tmp_path):
+def test_resume_after_any_checkpoint_gives_the_rest_of_the_same_path(name, sets, every, tmp_path):
     scene = load_scene(name, sets)
     full, items = _sequence(scene)
     assert full.completed
-    legs = set()
+    start = next(i for i, s in enumerate(full.states) if s.checkpoint() is not None)
+    for i, st in enumerate(full.states):
+        # checkpoints: the taut start and every accepted up-leg step; none for step 0, the
+        # down-leg and the states located inside a step (a resume computes them again)
+        has = st.checkpoint() is not None
+        assert has == (i >= start and (st.kind in ("step", "end") or i == start)), (i, st.kind)
+    located = [s for s in full.states[start:] if s.checkpoint() is None]
+    assert located, "the scene must have states located inside a step"
     for i, (kind, st) in enumerate(items):
-        if kind != "state" or st.step % every:
+        if kind != "state" or st.checkpoint() is None or st.step % every:
             continue
-        ck = st.checkpoint()
-        legs.add(int(ck["leg"]))
-        res, got = _sequence(scene, resume=_saved(ck, tmp_path / "ck.npz"))
+        res, got = _sequence(scene, resume=_saved(st.checkpoint(), tmp_path / "ck.npz"))
         assert res.completed
         _assert_same(got, _after(items, i))
-    assert legs == {1, 2}  # both kinds of checkpoint were exercised
 
 
-def test_resume_after_step_0_starts_over_and_after_the_end_adds_nothing():
+def test_no_checkpoint_before_the_taut_start_and_after_the_end_nothing_to_add():
     scene = load_scene("paper-free-C0.3", ["fe.elements=32", "path.rho0_max=3.0",
                                            "output.at_rho0=[2.5]"])
     full = trace_path(scene)
-    again = trace_path(scene, resume=full.states[0].checkpoint())
-    assert [s.step for s in again.states] == list(range(1, len(full.states)))
-    assert again.states[-1].P == full.states[-1].P
+    assert full.states[0].checkpoint() is None  # a resume there is a fresh run
     end = trace_path(scene, resume=full.states[-1].checkpoint())
     assert end.completed and end.states == [] and end.events == []
     # a raised end continues from the old one and lands on the new one exactly
@@ -254,24 +253,21 @@ def test_resume_after_step_0_starts_over_and_after_the_end_adds_nothing():
     assert longer.states[-1].row()["rho0"] == pytest.approx(3.5, abs=1e-12)
 
 
-def test_resume_that_cannot_reproduce_the_path_is_refused():
+def test_resume_from_a_checkpoint_of_another_mesh_or_garbage_is_refused():
     from fem_torus.errors import InputError
 
     scene = load_scene("paper-free-C0.3", ["fe.elements=32"])
     full = trace_path(scene)
-    i = next(i for i, s in enumerate(full.states) if s.kind == "at_rho0")
-    located, before = full.states[i], full.states[i - 1]
-    assert located.checkpoint()["skip"] > 0  # inside its segment: the segment is redone
-    assert before.P < located.P
-    # an end moved into that segment changes it: the checkpointed state is not reached again
-    moved = scene.replace(**{"path.P_max": 0.5 * (before.P + located.P)})
-    with pytest.raises(InputError, match="--resume"):
-        trace_path(moved, resume=located.checkpoint())
+    located = next(s for s in full.states if s.kind == "at_rho0")
+    assert located.checkpoint() is None  # inside its step: found again from the step's start
+    ck = full.states[-1].checkpoint()
     other_mesh = load_scene("paper-free-C0.3", ["fe.elements=16"])
     with pytest.raises(InputError, match="unknowns"):
-        trace_path(other_mesh, resume=located.checkpoint())
+        trace_path(other_mesh, resume=ck)
     with pytest.raises(InputError, match="not an FE checkpoint"):
         trace_path(scene, resume={"leg": np.asarray(2), "step": np.asarray(3)})
+    with pytest.raises(InputError, match="not an FE checkpoint"):
+        trace_path(scene, resume={**ck, "ds": np.asarray(np.nan)})
 
 
 # -- step control, small pressures, coarse meshes --------------------------------------------------

@@ -32,13 +32,13 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import brentq
 
-from .newton import newton
+from .linear import SingularMatrix
+from .newton import NewtonResult, newton
 from .post import State
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Point", "Target", "LegOptions", "LegOutcome", "ReplayMismatch", "trace_leg",
-           "solve_point"]
+__all__ = ["Point", "Target", "LegOptions", "LegOutcome", "trace_leg", "solve_point"]
 
 
 @dataclass
@@ -110,7 +110,10 @@ def _set_active(system, active):
 def solve_point(system, x0, opts, *, active=None):
     """Newton solve of the current constraint from x0 (restoring the rigid active set)."""
     _set_active(system, active)
-    res = newton(system, x0, tol=opts.tol, max_iter=opts.max_iter)
+    try:
+        res = newton(system, x0, tol=opts.tol, max_iter=opts.max_iter)
+    except SingularMatrix as exc:  # raised while assembling a trial point of the line search
+        return NewtonResult(np.array(x0, dtype=float), False, 0, [], [], f"singular tangent ({exc})")
     system.newton_iterations += res.iterations
     system.line_search_cuts += res.cuts
     return res
@@ -159,13 +162,9 @@ def _crossed(fa: float, fb: float) -> bool:
     return fa != 0.0 and (fb == 0.0 or (fa > 0.0) != (fb > 0.0))
 
 
-class ReplayMismatch(RuntimeError):
-    """A replayed segment did not reproduce the checkpointed state (the path was changed)."""
-
-
 def trace_leg(system, start: Point, targets: list[Target], opts: LegOptions, *,
               direction: float, on_item=None, step_budget=None, ds: float | None = None,
-              orient: bool = True, replay: tuple | None = None) -> LegOutcome:
+              orient: bool = True) -> LegOutcome:
     """Trace one leg of the path from ``start`` in the direction sign(dP) = ``direction``.
 
     Parameters
@@ -177,7 +176,8 @@ def trace_leg(system, start: Point, targets: list[Target], opts: LegOptions, *,
         What to land on / locate; ``end`` targets finish the leg.
     on_item : callable, optional
         Called with ``("state", State, resume)`` and ``("event", dict, None)`` in leg order;
-        ``resume`` is the dict that restarts the leg right after that state (see Notes).
+        ``resume`` is the dict that restarts the leg right after that state, for a state at an
+        accepted continuation point, else None (see Notes).
     step_budget : list of one int, optional
         Shared counter of remaining continuation steps (``path.max_steps``).
     ds : float, optional
@@ -185,10 +185,6 @@ def trace_leg(system, start: Point, targets: list[Target], opts: LegOptions, *,
     orient : bool
         Turn the start tangent to ``direction`` (off when continuing a leg: past a limit
         point the tangent's P component has the other sign).
-    replay : (skip, u, P), optional
-        The first segment from ``start`` was traced before and its first ``skip`` items were
-        reported: they are not emitted again, and the last state among them must be (u, P)
-        (else :class:`ReplayMismatch`).
 
     Returns
     -------
@@ -196,15 +192,13 @@ def trace_leg(system, start: Point, targets: list[Target], opts: LegOptions, *,
 
     Notes
     -----
-    The ``resume`` dict of a state has ``x, t, active, ds, skip, budget, done``: the point the
-    next segment starts from (its unknowns with P, unit tangent, rigid active set), the step
-    length there, how many items of that segment are already reported, the step budget left
-    before it and the (kind, value) of the targets done before it. For the last state of a
-    segment (and for the end of the leg) that point is the state itself and ``skip`` = 0. A
-    state located inside a segment (requested state, limit point, onset) restarts its
-    segment from the segment's start with ``skip`` > 0: the segment is traced again -- every
-    step is deterministic -- and only what follows that state is reported, so a resumed path
-    has the same states as an uninterrupted one.
+    The ``resume`` dict of the state at the end of an accepted step (and of the end of the
+    leg) has ``x, t, active, ds, budget, done``: that point (its unknowns with P, unit tangent,
+    rigid active set), the next step length, the step budget left and the (kind, value) of
+    the targets done. Calling :func:`trace_leg` from it (``orient=False``) gives what follows
+    exactly as the uninterrupted leg does -- every step is deterministic. States located
+    inside a step (requested states, limit points, the onset) get ``resume`` None: they are
+    found again from the step's start. Each event follows its state.
     """
     out = LegOutcome()
     emit = on_item or (lambda *item: None)
@@ -212,16 +206,12 @@ def trace_leg(system, start: Point, targets: list[Target], opts: LegOptions, *,
     a = Point(start.x, t0, start.state, start.active)
     ds = opts.ds0 if ds is None else float(ds)
     values_a = {id(tg): _value_at(tg, a, system) for tg in targets}
-    skip = 0 if replay is None else int(replay[0])
     while True:
-        if skip == 0 and step_budget is not None and step_budget[0] <= 0:
+        if step_budget is not None and step_budget[0] <= 0:
             out.reason = (f"path.max_steps reached at P = {a.P:.6g}, rho0 = "
                           f"{a.x[system.rho0_index]:.6g}")
             out.end_state = a.state
             return out
-        seg = {"x": a.x, "t": a.t, "active": a.active, "ds": ds, "skip": 0,
-               "budget": None if step_budget is None else step_budget[0],
-               "done": _done(targets)}
         ds_try = _cap_at_ends(system, a, ds, targets)
         while True:
             b, res, ds_used = _step(system, a, ds_try, opts)
@@ -267,7 +257,7 @@ def trace_leg(system, start: Point, targets: list[Target], opts: LegOptions, *,
                 st.kind = kind
             if tg.kind in ("at_P", "at_rho0", "wrinkling"):
                 st.requested = True
-            if st is not b.state and not st.emitted:
+            if not st.emitted:  # the state first, then its event
                 st.emitted = True
                 items.append(["state", st, None])
             ev = _event(tg, st)
@@ -278,8 +268,6 @@ def trace_leg(system, start: Point, targets: list[Target], opts: LegOptions, *,
                 break
         budget_now = None if step_budget is None else step_budget[0]
         if end_hit is not None:
-            if end_hit[0] is b.state:
-                items.append(["state", b.state, None])
             st, t_st = end_hit
             clean = (st, np.append(st.u, st.P), t_st, ds_used)
         else:
@@ -289,21 +277,14 @@ def trace_leg(system, start: Point, targets: list[Target], opts: LegOptions, *,
             else:
                 factor = min(2.0, max(0.5, math.sqrt(opts.iter_target / res.iterations)))
             ds_next = min(opts.ds_max, ds_used * factor)
-            items.append(["state", b.state, None])
+            if not b.state.emitted:
+                b.state.emitted = True
+                items.append(["state", b.state, None])
             clean = (b.state, b.x, b.t, ds_next)
-        for i, item in enumerate(items):
-            if item[0] != "state":
-                continue
-            if item[1] is clean[0]:
+        for item in items:
+            if item[0] == "state" and item[1] is clean[0]:
                 item[2] = {"x": clean[1], "t": clean[2], "active": item[1].active,
-                           "ds": clean[3], "skip": 0, "budget": budget_now,
-                           "done": _done(targets)}
-            else:
-                later = [j for j in range(i + 1, len(items)) if items[j][0] == "state"]
-                item[2] = {**seg, "skip": later[0] if later else len(items)}
-        if skip:
-            _check_replay(items[:skip], replay)
-            items, skip = items[skip:], 0
+                           "ds": clean[3], "budget": budget_now, "done": _done(targets)}
         for item in items:
             emit(*item)
         if end_hit is not None:
@@ -317,20 +298,6 @@ def trace_leg(system, start: Point, targets: list[Target], opts: LegOptions, *,
 def _done(targets) -> list[tuple[str, float]]:
     """(kind, value) of the targets already done (requested states, the onset)."""
     return [(tg.kind, tg.value) for tg in targets if tg.done]
-
-
-def _check_replay(items, replay) -> None:
-    """The last state of the re-traced items must be the checkpointed one."""
-    _skip, u, P = replay
-    states = [obj for kind, obj, _ in items if kind == "state"]
-    if not states:
-        raise ReplayMismatch("the checkpointed segment has fewer items than recorded")
-    st = states[-1]
-    size = 1.0 + float(np.max(np.abs(u)))
-    if st.u.shape != np.shape(u) or abs(st.P - P) > 1e-9 * (1.0 + abs(P)) or \
-            float(np.max(np.abs(st.u - u))) > 1e-9 * size:
-        raise ReplayMismatch(f"the segment traced again does not reach the checkpointed "
-                             f"state (P = {P:.6g}; found P = {st.P:.6g})")
 
 
 def _cap_at_ends(system, a: Point, ds: float, targets) -> float:
@@ -452,6 +419,29 @@ def _event(tg, st):
     return None
 
 
+def _inadmissible(st) -> str:
+    """Why a converged solution of the equations is not a membrane state ("" if it is one).
+
+    Beyond the last admissible state the inner equator passes through the axis (rho <= 0,
+    lam2 <= 0) or the meridian folds (lam1 <= 0): the equations still have solutions there,
+    but no membrane.
+    """
+    if not st.finite():
+        return "non-finite state"
+    f = st.fields()
+    theta = f["theta"]
+    rho = np.asarray(f["rho"])
+    if rho.size and float(np.min(rho)) <= 0.0:
+        i = int(np.argmin(rho))
+        return (f"rho = {rho[i]:.3g} <= 0 at theta = {theta[i]:.4g}: the meridian reached "
+                "the axis")
+    for name in sorted(k for k in f if k.startswith(("lam1", "lam2"))):
+        a = np.asarray(f[name], dtype=float)
+        if a.size and float(np.min(a)) <= 0.0:
+            return f"{name} = {float(np.min(a)):.3g} <= 0: the meridian folds"
+    return ""
+
+
 def _step(system, a: Point, ds: float, opts: LegOptions):
     """One predictor-corrector step; halves ds until it converges (or ds < ds_min)."""
     res = None
@@ -467,9 +457,9 @@ def _step(system, a: Point, ds: float, opts: LegOptions):
                 res.reason = f"step to P = {res.x[-1]:.3g} <= {opts.P_floor:g}"
             elif turn <= opts.max_turn or changed_set:
                 st = _make_state(system, res)
-                if st.finite():
+                res.reason = _inadmissible(st)
+                if not res.reason:
                     return Point(res.x.copy(), t_b, st, st.active), res, ds
-                res.reason = "non-finite state"
             else:
                 res.reason = f"tangent turned by {math.degrees(turn):.1f} degrees"
         system.step_cuts += 1  # a rejected trial: the step is halved
@@ -481,8 +471,8 @@ def _locate(system, tg: Target, a: Point, b: Point, ds: float, hi: float, opts, 
     """(s, State, tangent) of the target on the segment a -> b within s in (0, hi], or None."""
     x_of = _hermite(a, b, ds, system)
     hit = _locate_any(system, tg, a, b, ds, hi, opts, fa, fb, x_of)
-    if hit is not None and not hit[1].finite():
-        log.warning("%s located at P = %.6g has non-finite values: dropped", tg.kind, hit[1].P)
+    if hit is not None and _inadmissible(hit[1]):
+        log.warning("%s located at P = %.6g dropped: %s", tg.kind, hit[1].P, _inadmissible(hit[1]))
         return None
     return hit
 

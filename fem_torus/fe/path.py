@@ -20,7 +20,7 @@ import numpy as np
 
 from ..errors import InputError, SceneError
 from .assembly import MeridianSpace, Problem
-from .continuation import LegOptions, Point, ReplayMismatch, Target, trace_leg
+from .continuation import LegOptions, Point, Target, trace_leg
 from .mesh import build_mesh
 from .post import State, undeformed_state
 from .start import default_P_start, taut_start
@@ -112,12 +112,14 @@ def trace_path(scene, on_state=None, on_event=None, *, resume=None) -> PathResul
     on_event : callable, optional
         Called with every event dict.
     resume : dict, optional
-        A state's :meth:`~fem_torus.fe.post.State.checkpoint` (values may be numpy arrays,
-        0-d for scalars, as read back from ``checkpoint.npz``): the path continues right after
-        that state. Steps are numbered after it, only the new states and events are reported
-        (``result.states`` holds the new states only), and they are the states an
-        uninterrupted run finds. Only the ``[path]`` table of the scene may differ from the
-        run that wrote the checkpoint (e.g. a larger ``path.max_steps``).
+        The :meth:`~fem_torus.fe.post.State.checkpoint` of a state at an accepted continuation
+        point (values may be numpy arrays, 0-d for scalars, as read back from
+        ``checkpoint.npz``): the path is continued from that point and everything after it
+        is computed afresh -- steps numbered after it, only the new states and events
+        reported (``result.states`` holds the new states only). The continuation is
+        deterministic, so they are the states an uninterrupted run finds. Only the ``[path]``
+        table of the scene may differ from the run that wrote the checkpoint (e.g. a larger
+        ``path.max_steps`` or a later end).
 
     Returns
     -------
@@ -126,20 +128,18 @@ def trace_path(scene, on_state=None, on_event=None, *, resume=None) -> PathResul
     Raises
     ------
     InputError
-        When ``resume`` is not an FE checkpoint of this scene's discretisation, or the path up
-        to it cannot be traced again (its ``[path]`` table was changed in a way that moves it).
+        When ``resume`` is not an FE checkpoint of this scene's discretisation.
 
     Notes
     -----
-    The checkpoint of a state holds ``format, leg, step, u, P, P_start, wrinkled_start_P``
-    and, for ``leg`` = 1 (the undeformed state and the states below the taut start),
-    ``skip``: the path is traced again from its start and its first ``skip`` items
-    (states and events) are not reported again; the down-leg is short. For ``leg`` = 2
-    (the taut start and the up-leg) it holds the continuation point ``x`` (unknowns and P),
-    its tangent ``t``, the rigid rim's ``active`` set, the step length ``ds``, the items of
-    that segment already reported ``skip`` (see :func:`.continuation.trace_leg`),
-    ``steps_used`` (continuation steps so far, against ``path.max_steps``) and the requested
-    targets done so far (``done_at_P``, ``done_at_rho0``, ``done_wrinkling``).
+    Only the taut start and the ends of accepted up-leg steps carry a checkpoint: the point
+    ``x`` (unknowns and P), its unit tangent ``t`` along the path, the rigid rim's ``active``
+    set, the next step length ``ds``, ``steps_used`` (continuation steps so far, against
+    ``path.max_steps``), the requested targets done so far (``done_at_P``, ``done_at_rho0``,
+    ``done_wrinkling``) and ``P_start``, ``wrinkled_start_P``. The undeformed state, the
+    down-leg below the taut start (traced before it is reported) and states located inside a
+    step (requested states, limit points, the onset) have none: a writer resumes from the
+    checkpoint before them, and they are computed again.
     """
     wall0 = time.perf_counter()
     problem, system = build_problem(scene)
@@ -159,22 +159,21 @@ def trace_path(scene, on_state=None, on_event=None, *, resume=None) -> PathResul
     if path.rho0_max is not None:
         ends.append(Target("end_rho0", path.rho0_max, end=True))
     info = {"P_start": math.nan, "wrinkled_start_P": 0.0}
-    rep = _Reporter(result, on_state, on_event, info,
-                    step=0 if ck is None else ck["step"] + 1,
-                    skip=ck["skip"] if ck is not None and ck["leg"] == 1 else 0,
-                    check=None if ck is None else (ck["u"], ck["P"]))
+    rep = _Reporter(result, on_state, on_event, info, step=0 if ck is None else ck["step"] + 1)
 
     def up_resume(leg):
+        if leg is None:  # a state inside a step: no continuation point of its own
+            return None
         done = set(leg["done"])
-        return {"leg": 2, "x": leg["x"], "t": leg["t"],
+        return {"x": leg["x"], "t": leg["t"],
                 "active": (np.zeros(0, bool) if leg["active"] is None else leg["active"]),
-                "ds": leg["ds"], "skip": leg["skip"], "steps_used": path.max_steps - leg["budget"],
+                "ds": leg["ds"], "steps_used": path.max_steps - leg["budget"],
                 "done_at_P": np.array([v for k, v in done if k == "at_P"], dtype=float),
                 "done_at_rho0": np.array([v for k, v in done if k == "at_rho0"], dtype=float),
                 "done_wrinkling": ("wrinkling", 0.0) in done}
 
     down = None
-    if ck is not None and ck["leg"] == 2:
+    if ck is not None:
         # continue the up-leg from the checkpoint's continuation point
         info.update(P_start=ck["P_start"], wrinkled_start_P=ck["wrinkled_start_P"])
         budget[0] = path.max_steps - ck["steps_used"]
@@ -185,12 +184,11 @@ def trace_path(scene, on_state=None, on_event=None, *, resume=None) -> PathResul
         x, active = ck["x"], ck["active"]
         start = Point(x, ck["t"], State(problem, x[:-1], x[-1], active=active), active)
         ds, orient = ck["ds"], False
-        replay = (ck["skip"], ck["u"], ck["P"]) if ck["skip"] else None
-        if not ck["skip"] and _at_an_end(start, ends, wrinkle, system):
+        if _at_an_end(start, ends, wrinkle, system):
             result.completed = True  # the checkpoint is the end of the path: nothing to add
             return _finish(result, system, wall0, info, rep)
     else:
-        rep.state(undeformed_state(problem), {"leg": 1, "skip": 1})
+        rep.state(undeformed_state(problem), None)
         P_star = fe.P_start if fe.P_start is not None else default_P_start(
             scene.torus.r, scene.material.C2, path.P_max)
         if path.P_max is not None:
@@ -203,7 +201,7 @@ def trace_path(scene, on_state=None, on_event=None, *, resume=None) -> PathResul
                 if path.rho0_max is None or rho0 < path.rho0_max:
                     break
                 start = taut_start(system, opts, 0.5 * start.P)
-        except RuntimeError as exc:
+        except (RuntimeError, ArithmeticError) as exc:
             result.reason = f"at P = 0, rho0 = {1 + scene.torus.r:.6g}: {exc}"
             rep.stopped({"kind": "stopped", "P": 0.0, "rho0": 1 + scene.torus.r,
                          "theta": None, "detail": result.reason})
@@ -233,20 +231,22 @@ def trace_path(scene, on_state=None, on_event=None, *, resume=None) -> PathResul
                 break
         else:
             seq += [("event", ev) for ev in down_events]
-        for j, (kind, obj) in enumerate(seq):
+        for kind, obj in seq:
             if kind == "event":
                 rep.event(obj)
-                continue
-            later = [i for i in range(j + 1, len(seq)) if seq[i][0] == "state"]
-            rep.state(obj, {"leg": 1, "skip": 1 + (later[0] if later else len(seq))})
+            else:  # the down-leg is computed again on any resume before the taut start
+                rep.state(obj, None)
         if stop_here:
             result.completed = True
             return _finish(result, system, wall0, info, rep, down)
-        rep.state(start.state, up_resume({"x": start.x, "t": start.t, "active": start.active,
-                                          "ds": opts.ds0, "skip": 0, "budget": budget[0],
+        # the up-leg's first tangent, turned to dP > 0 as trace_leg turns it
+        t_up = start.t if start.t[-1] > 0 else -start.t
+        rep.state(start.state, up_resume({"x": start.x, "t": t_up, "active": start.active,
+                                          "ds": opts.ds0, "budget": budget[0],
                                           "done": [(tg.kind, tg.value) for tg in
                                                    [*requested, wrinkle] if tg.done]}))
-        ds, orient, replay = None, True, None
+        start = Point(start.x, t_up, start.state, start.active)
+        ds, orient = None, True
 
     # up-leg, reported as it goes
     def on_item(kind, obj, leg=None):
@@ -255,13 +255,8 @@ def trace_path(scene, on_state=None, on_event=None, *, resume=None) -> PathResul
         else:
             rep.event(obj)
 
-    try:
-        up = trace_leg(system, start, requested + ends + [limit, wrinkle], opts, direction=1.0,
-                       on_item=on_item, step_budget=budget, ds=ds, orient=orient,
-                       replay=replay)
-    except ReplayMismatch as exc:
-        raise InputError(f"--resume: cannot continue after step {ck['step']}: {exc}; the "
-                         "changed [path] table moves the path, run it without --resume") from None
+    up = trace_leg(system, start, requested + ends + [limit, wrinkle], opts, direction=1.0,
+                   on_item=on_item, step_budget=budget, ds=ds, orient=orient)
     result.completed = up.completed
     for tg in requested:
         if not tg.done:
@@ -297,70 +292,34 @@ def _at_an_end(point, ends, wrinkle, system) -> bool:
 class _Reporter:
     """Numbers the states in path order and reports them and the events.
 
-    When the path is traced again after a resume (checkpoint ``leg`` = 1), the first ``skip``
-    items (states and events but ``stopped``, which a resumed output folder drops) were
-    reported before and are passed over; the last state among them must be the checkpointed
-    one ``check`` = (u, P).
+    A state at a continuation point gets its checkpoint (``State.resume``); the others none.
     """
 
-    def __init__(self, result, on_state, on_event, info, *, step, skip, check):
+    def __init__(self, result, on_state, on_event, info, *, step):
         self.result, self.on_state, self.on_event, self.info = result, on_state, on_event, info
-        self.step, self.skip, self.check = step, skip, check
-        self.index = 0
-        self.last_skipped = None
-
-    def _pass_over(self, state=None) -> bool:
-        if self.index >= self.skip:
-            return False
-        self.index += 1
-        if state is not None:
-            self.last_skipped = state
-        if self.index == self.skip:
-            st = self.last_skipped
-            u, P = self.check
-            if (st is None or st.u.shape != u.shape or abs(st.P - P) > 1e-9 * (1 + abs(P))
-                    or np.max(np.abs(st.u - u)) > 1e-9 * (1 + np.max(np.abs(u)))):
-                raise InputError(f"--resume: tracing the path again does not reach the "
-                                 f"checkpointed state (P = {P:.6g}); the changed [path] table "
-                                 "moves the path, run it without --resume")
-        return True
+        self.step = step
 
     def state(self, st, resume) -> None:
-        if self._pass_over(st):
-            return
         st.step = self.step
         self.step += 1
-        st.resume = {"format": 1, **resume, "step": st.step, "u": st.u, "P": st.P,
-                     "P_start": self.info["P_start"],
-                     "wrinkled_start_P": self.info["wrinkled_start_P"]}
+        st.resume = None if resume is None else {
+            "format": _FORMAT, "leg": 2, **resume, "step": st.step, "u": st.u, "P": st.P,
+            "P_start": self.info["P_start"], "wrinkled_start_P": self.info["wrinkled_start_P"]}
         self.result.states.append(st)
         if self.on_state is not None:
             self.on_state(st)
 
     def event(self, ev) -> None:
-        if self._pass_over():
-            return
         self.result.events.append(ev)
         if self.on_event is not None:
             self.on_event(ev)
 
-    def stopped(self, ev) -> None:
-        """A ``stopped`` event: reported even when passing over (resumed folders drop it)."""
-        self.result.events.append(ev)
-        if self.on_event is not None:
-            self.on_event(ev)
-
-    def finish(self) -> None:
-        if self.index < self.skip:
-            raise InputError("--resume: tracing the path again ends before the checkpointed "
-                             "state; the changed [path] table moves the path, run it without "
-                             "--resume")
+    stopped = event
 
 
-_CHECKPOINT_KEYS = {1: ("step", "skip", "u", "P", "P_start", "wrinkled_start_P"),
-                    2: ("step", "skip", "u", "P", "P_start", "wrinkled_start_P", "x", "t",
-                        "active", "ds", "steps_used", "done_at_P", "done_at_rho0",
-                        "done_wrinkling")}
+_FORMAT = 2  # format 1 (replayed segments) is no longer read
+_CHECKPOINT_KEYS = ("step", "u", "P", "P_start", "wrinkled_start_P", "x", "t", "active", "ds",
+                    "steps_used", "done_at_P", "done_at_rho0", "done_wrinkling")
 
 
 def _read_checkpoint(resume, system) -> dict | None:
@@ -368,39 +327,35 @@ def _read_checkpoint(resume, system) -> dict | None:
     if resume is None:
         return None
     try:
-        leg = int(np.asarray(resume["leg"]))
-        if leg not in _CHECKPOINT_KEYS or int(np.asarray(resume.get("format", 1))) != 1:
-            raise ValueError(f"unknown checkpoint leg {leg}")
-        if leg == 1 and int(np.asarray(resume.get("skip", 0))) == 0:
-            return None  # the beginning of the path: trace it from the start
-        missing = [k for k in _CHECKPOINT_KEYS[leg] if k not in resume]
+        fmt = int(np.asarray(resume.get("format", 0)))
+        if fmt != _FORMAT or int(np.asarray(resume.get("leg", 0))) != 2:
+            raise ValueError(f"checkpoint format {fmt}, leg {resume.get('leg')} (expected "
+                             f"format {_FORMAT}, leg 2)")
+        missing = [k for k in _CHECKPOINT_KEYS if k not in resume]
         if missing:
             raise KeyError(missing[0])
-        ck = {"leg": leg}
-        for key in ("step", "skip", "steps_used"):
-            if key in resume:
-                ck[key] = int(np.asarray(resume[key]))
+        ck = {"leg": 2}
+        for key in ("step", "steps_used"):
+            ck[key] = int(np.asarray(resume[key]))
         for key in ("P", "P_start", "wrinkled_start_P", "ds"):
-            if key in resume:
-                ck[key] = float(np.asarray(resume[key]))
+            ck[key] = float(np.asarray(resume[key]))
         for key in ("u", "x", "t", "done_at_P", "done_at_rho0"):
-            if key in resume:
-                ck[key] = np.array(resume[key], dtype=float).ravel()
-        if "done_wrinkling" in resume:
-            ck["done_wrinkling"] = bool(np.asarray(resume["done_wrinkling"]))
-        if "active" in resume:
-            act = np.array(resume["active"], dtype=bool).ravel()
-            ck["active"] = act if act.size else None
-    except (KeyError, ValueError, TypeError) as exc:
+            ck[key] = np.array(resume[key], dtype=float).ravel()
+        ck["done_wrinkling"] = bool(np.asarray(resume["done_wrinkling"]))
+        act = np.array(resume["active"], dtype=bool).ravel()
+        ck["active"] = act if act.size else None
+        values = [ck[k] for k in ("P", "ds")] + [ck[k] for k in ("u", "x", "t")]
+        if not all(np.all(np.isfinite(v)) for v in values) or ck["ds"] <= 0:
+            raise ValueError("non-finite or non-positive values")
+    except (KeyError, ValueError, TypeError, AttributeError) as exc:
         raise InputError(f"--resume: not an FE checkpoint ({type(exc).__name__}: {exc})") from None
     n = system.n
-    if ck["u"].size != n or ck.get("x", np.zeros(n + 1)).size != n + 1:
+    if ck["u"].size != n or ck["x"].size != n + 1:
         raise InputError(f"--resume: the checkpoint has {ck['u'].size} unknowns, the scene's "
                          f"mesh {n}: fe.order, fe.elements and fe.mesh must stay as they were")
-    if ck["leg"] == 2:
-        n_active = 0 if system.rigid is None else system.rigid.dofs.size
-        if ck["t"].size != n + 1 or (0 if ck["active"] is None else ck["active"].size) != n_active:
-            raise InputError("--resume: the checkpoint does not fit the scene's mesh and rim")
+    n_active = 0 if system.rigid is None else system.rigid.dofs.size
+    if ck["t"].size != n + 1 or (0 if ck["active"] is None else ck["active"].size) != n_active:
+        raise InputError("--resume: the checkpoint does not fit the scene's mesh and rim")
     return ck
 
 
@@ -471,7 +426,6 @@ def _wrinkled_start(states, start) -> float:
 
 
 def _finish(result, system, wall0, info, rep, down=None, up=None):
-    rep.finish()
     problem = system.problem
     sp = problem.space
     result.stats = {

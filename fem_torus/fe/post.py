@@ -207,15 +207,16 @@ class State:
         """Where a row extreme (``T1_min``, ``eta_max``, ...) is attained."""
         return self._compute()["extremes"][key][1]
 
-    def checkpoint(self) -> dict:
+    def checkpoint(self) -> dict | None:
         """What restarts the FE path right after this state (``trace_path(..., resume=)``).
 
         A dict of numpy arrays and numbers (see :func:`fem_torus.fe.path.trace_path`); the path
-        writer keeps the latest one in ``checkpoint.npz``. A state that was not reported by
-        :func:`~fem_torus.fe.path.trace_path` gives the checkpoint of the path's beginning.
+        writer keeps the latest one in ``checkpoint.npz``. Only states at accepted continuation
+        points have one; any other state (the undeformed one, the down-leg, a state located
+        inside a step, a state not reported by the path driver) gives None.
         """
         if self.resume is None:
-            return {"format": 1, "leg": 1, "skip": 0, "step": -1}
+            return None
         return {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in self.resume.items()}
 
     # -- path functions ---------------------------------------------------------------------------
