@@ -79,6 +79,7 @@ _ROOT_XTOL = 1e-12  # Brent tolerance on the continuation parameter
 _RELAYOUT = 0.25  # re-choose the layout when the segment count is off by this fraction
 _WORST_SEGMENT = 1.5 * SEGMENT_EXPONENT  # ... or when a segment grows by more than e^8.6
 _SINGLE_OK = math.log(1e5)  # Nelder-Mead (single shooting) where the map amplifies < 1e5
+_JAC_REUSE = 1e-4  # a search's Jacobian this close to the solution serves its tangent
 _CHECKPOINT_VERSION = 2  # 1 replayed up to states inside a step; no longer read
 _KINDS = {None: 0.0, "compliant": 1.0, "rigid": 2.0}
 
@@ -166,6 +167,7 @@ class Tracer:
         self._snapshot: dict | None = None
         self._nm_note = False
         self._last_failure = (np.zeros(self.nz), math.inf, "")
+        self._jacobian = None  # the latest search's (X_j, J, Phi), for _point
 
     # -- bookkeeping ---------------------------------------------------------------------------
     def _emit(self, state: ShootingState, requested: bool = False, checkpoint: dict | None = None):
@@ -201,12 +203,23 @@ class Tracer:
         self.stats["newton_iterations"] += getattr(res, "iterations", 0)
 
     # -- solving -------------------------------------------------------------------------------
-    def _point(self, X) -> _Point:
-        """State, tangent and growth at the converged ``X`` (raises Breakdown)."""
+    def _point(self, X, jacobian=None) -> _Point:
+        """State, tangent and growth at the converged ``X`` (raises Breakdown).
+
+        ``jacobian`` is the search's latest ``(X_j, J, Phi)``: used for the tangent and the
+        segments' growth if ``X_j`` is within ``_JAC_REUSE`` of ``X`` (the tangent is then
+        exact to that relative order, ample for the predictor and the sign tests), and
+        computed afresh at ``X`` otherwise.
+        """
         state = build_state(self.problem, self.layout, X, self.n_output)
         if not (state.residual <= self.e_max and all(map(math.isfinite, state.values.values()))):
             raise Breakdown(f"dense re-integration: residual {state.residual:.3g}", math.nan)
-        _, J, Phi = self.problem.jacobian(self.layout, X)
+        if jacobian is not None and (
+            np.max(np.abs(jacobian[0] - X) / np.maximum(np.abs(X), 1.0)) <= _JAC_REUSE
+        ):
+            J, Phi = jacobian[1], jacobian[2]
+        else:
+            _, J, Phi = self.problem.jacobian(self.layout, X)
         t = LinearSolver(J, self.param).tangent()[: self.nz]
         # what single shooting would see: the product of the segments' sensitivities, kept
         # normalised (near P = 0 it reaches e^6700) with its log-norm summed aside
@@ -263,6 +276,7 @@ class Tracer:
         if not res.success:
             self._last_failure = (res.X[: self.nz], res.norm, res.message)
             return None
+        self._jacobian = res.jacobian
         return res.X
 
     def _from_single(self, Z) -> np.ndarray:
@@ -289,6 +303,7 @@ class Tracer:
 
         ``near`` is an accepted point close by: its conditioning decides where Nelder-Mead
         (single shooting) can be used."""
+        self._jacobian = None
         X = self._search(X_guess, fixed, near.single if near is not None else math.inf)
         if X is None:
             return None
@@ -298,7 +313,7 @@ class Tracer:
             self._last_failure = (X[: self.nz], 0.0, f"the search jumped by {jump:.2g}")
             return None
         try:
-            return self._point(X)
+            return self._point(X, self._jacobian)
         except Breakdown as exc:
             self._last_failure = (X[: self.nz], math.inf, str(exc))
             return None

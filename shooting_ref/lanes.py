@@ -23,6 +23,7 @@ import numpy as np
 from scipy.integrate import DOP853
 from scipy.integrate._ivp.common import OdeSolution
 
+from . import kernel
 from .material import derivatives
 from .meridian import accelerations
 
@@ -104,10 +105,13 @@ class LaneResult:
     ts: np.ndarray
     nfev: int
     why: str = ""
+    compiled: tuple | None = None
 
     def at(self, tau) -> np.ndarray:
         """States of every column at ``tau`` (needs dense output): shape (4, m, len(tau))."""
         tau = np.atleast_1d(np.asarray(tau, dtype=float))
+        if self.compiled is not None:
+            return kernel.evaluate(self.compiled, tau)
         m = self.y_end.shape[1]
         return self.sol(tau).reshape(4, m, tau.size)
 
@@ -155,6 +159,10 @@ def _taut(tau: float, y: np.ndarray, model, lanes: LaneSet) -> str:
     return ""
 
 
+#: use the compiled integrator (:mod:`shooting_ref.kernel`) where numba is installed
+USE_KERNEL = kernel.available()
+
+
 def integrate_lanes(model, lanes: LaneSet, *, dense: bool = False, max_steps: int = 2000) -> LaneResult:
     """Integrate every column of ``lanes`` over ``tau in [0, 1]``.
 
@@ -174,7 +182,23 @@ def integrate_lanes(model, lanes: LaneSet, *, dense: bool = False, max_steps: in
     A step whose result is not finite or not taut (``F s <= 0`` somewhere makes the
     normal equation singular) makes the integration fail rather than continue: the caller
     treats that as a trajectory that broke down.
+
+    With :data:`USE_KERNEL` the same method runs compiled (:mod:`shooting_ref.kernel`);
+    otherwise scipy's :class:`~scipy.integrate.DOP853` takes the steps.
     """
+    if USE_KERNEL:
+        status, y, ts, compiled, nfev = kernel.integrate(
+            model, np.asarray(lanes.y0), lanes.theta_a, lanes.length, lanes.P, lanes.k, lanes.n,
+            dense=dense, max_steps=max_steps,
+        )  # fmt: skip
+        if status == 0:
+            return LaneResult(True, y, None, ts, nfev, compiled=compiled)
+        why = (
+            f"more than {max_steps} integration steps (a trajectory near slackness)"
+            if status == -1
+            else kernel.WHY[status]
+        )
+        return LaneResult(False, np.full(y.shape, np.nan), None, ts, nfev, why)
     m = lanes.y0.shape[1]
     y0 = np.asarray(lanes.y0)
     complex_ = np.iscomplexobj(y0) or any(np.iscomplexobj(v) for v in (lanes.theta_a, lanes.length, lanes.P))
@@ -204,13 +228,3 @@ def integrate_lanes(model, lanes: LaneSet, *, dense: bool = False, max_steps: in
         return LaneResult(False, np.full((4, m), np.nan), None, np.array(ts), solver.nfev, why)
     sol = OdeSolution(np.array(ts), interps) if dense else None
     return LaneResult(True, solver.y.reshape(4, m).copy(), sol, np.array(ts), solver.nfev)
-
-
-def lane_theta(theta_a: float, length: float, tau) -> np.ndarray:
-    """Angles of the points ``tau`` of one lane."""
-    return theta_a + np.asarray(tau) * length
-
-
-def cs_derivative(z) -> np.ndarray:
-    """The derivative carried by a complex-step copy."""
-    return np.imag(z) / CS_STEP

@@ -398,8 +398,7 @@ class MultipleShooting:
         # evaluate lane by lane at its own points (the dense output holds all lanes)
         for lane in np.unique(j):
             sel = np.flatnonzero(j == lane)
-            y = res.sol(tau[sel]).reshape(4, -1, sel.size)
-            out[:, sel] = y[:, lane, :].real
+            out[:, sel] = res.at(tau[sel])[:, lane, :].real
         return out
 
     # -- layouts -----------------------------------------------------------------------------

@@ -274,6 +274,9 @@ class MSResult:
     jacobians : int
         Jacobians computed.
     message : str
+    jacobian : tuple or None
+        ``(X_j, J, Phi)``: the latest Jacobian computed and the point ``X_j`` it was
+        computed at (see :meth:`MultipleShooting.jacobian`).
     """
 
     X: np.ndarray
@@ -282,6 +285,7 @@ class MSResult:
     iterations: int
     jacobians: int
     message: str = ""
+    jacobian: tuple | None = None
 
 
 def ms_newton(
@@ -317,9 +321,10 @@ def ms_newton(
     X = np.array(X0, dtype=float)
     jacobians = 0
     try:
-        R, J, _ = problem.jacobian(layout, X)
+        R, J, Phi = problem.jacobian(layout, X)
     except Breakdown as exc:
         return MSResult(X, np.inf, False, 0, 0, f"start: {exc}")
+    latest = (X.copy(), J, Phi)
     # trial points may take a few times the steps of the start (stiff rims need hundreds)
     trial_steps = max(_TRIAL_STEPS, 3 * problem.last_steps)
     jacobians += 1
@@ -354,7 +359,8 @@ def ms_newton(
                     jacobians,
                     f"no decrease of the residual {norm:.3g} along the Newton step",
                 )
-            R, J, _ = problem.jacobian(layout, X)
+            R, J, Phi = problem.jacobian(layout, X)
+            latest = (X.copy(), J, Phi)
             jacobians += 1
             solver, fresh = LinearSolver(J, fixed), True
             norm = float(np.linalg.norm(R))
@@ -364,7 +370,8 @@ def ms_newton(
         if norm <= e_max and ratio > 0.5:
             break  # stalled inside the tolerance
         if ratio > 0.1 and norm > target * e_max:
-            R, J, _ = problem.jacobian(layout, X)
+            R, J, Phi = problem.jacobian(layout, X)
+            latest = (X.copy(), J, Phi)
             jacobians += 1
             solver, fresh = LinearSolver(J, fixed), True
             norm = float(np.linalg.norm(R))
@@ -372,4 +379,4 @@ def ms_newton(
             fresh = False
     success = norm <= e_max
     msg = "" if success else f"residual {norm:.3g} > e_max after {it} iterations"
-    return MSResult(X, norm, success, it, jacobians, msg)
+    return MSResult(X, norm, success, it, jacobians, msg, latest)
