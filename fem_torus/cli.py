@@ -202,10 +202,12 @@ def trace(scene, solver: str, out_dir: Path, progress: bool = True, resume: bool
         if "resume" not in inspect.signature(trace_path).parameters:
             raise InputError(f"--resume: the {name} solver cannot resume a path")
         _check_resumable(scene, out_dir)
-    states, events = [], []
-    with PathWriter(out_dir, scene, save=scene.output.states, solver=name,
-                    resume=resume) as writer:
+    states, events, result = [], [], None
+    writer = PathWriter(out_dir, scene, save=scene.output.states, solver=name, resume=resume)
+    try:
         extra = {"resume": writer.resume_from} if writer.resume_from is not None else {}
+        if writer.resume_note:
+            print(f"fem-torus: --resume {out_dir}: {writer.resume_note}", file=sys.stderr)
         live = progress and sys.stderr.isatty()  # a line per step on a terminal, quiet in pipes
 
         def on_state(state):
@@ -242,6 +244,16 @@ def trace(scene, solver: str, out_dir: Path, progress: bool = True, resume: bool
         finally:
             if live:
                 print(file=sys.stderr)
+    finally:
+        try:
+            writer.close()  # states.npz from the saved records; the lock goes
+        except OSError as exc:
+            note = f"{describe_failure(exc)} while finishing {out_dir} (the saved states stay " \
+                   "in states.part)"
+            if result is not None and not isinstance(result, BrokenPath):
+                result = BrokenPath(scene, states, events, note)
+            else:
+                log.warning("%s", note)
     if scene.output.vtk and not isinstance(result, BrokenPath):
         if resume:  # the earlier states are on disk only
             from .export import export_folder_vtk

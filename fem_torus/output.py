@@ -53,6 +53,7 @@ import logging
 import math
 import os
 import struct
+import zipfile
 import zlib
 from pathlib import Path
 
@@ -82,6 +83,8 @@ EVENT_COLUMNS = ["kind", "P", "rho0", "theta", "detail"]
 FIELD_NAMES = ["theta", "rho", "eta", "lam1", "lam2", "T1", "T2", "sigma_n"]
 
 _RECORD_MAGIC = b"FTS1"
+# what reading a damaged .npz can raise
+_UNREADABLE = (OSError, ValueError, EOFError, KeyError, zlib.error, zipfile.BadZipFile)
 _RECORD_HEAD = struct.Struct("<4sQI")  # magic, payload length, CRC-32 of the payload
 
 
@@ -141,6 +144,22 @@ def atomic_write(path: str | Path, data: bytes | str, *, sync: bool = True) -> N
         raise
     if sync:
         _fsync_dir(path.parent)
+
+
+def remove_stale_temporaries(folder: Path) -> list[str]:
+    """Remove the temporary files of :func:`atomic_write` that a killed run left in ``folder``.
+
+    Call it only while holding the folder's lock (no other writer can be half-way through).
+    """
+    removed = []
+    for tmp in Path(folder).glob(".*.tmp"):
+        parts = tmp.name.rsplit(".", 2)
+        if len(parts) == 3 and parts[1].isdigit():
+            tmp.unlink(missing_ok=True)
+            removed.append(tmp.name)
+    if removed:
+        log.info("%s: removed %s left by a killed run", folder, ", ".join(removed))
+    return removed
 
 
 def _write_all(fd: int, data: bytes) -> None:
@@ -260,7 +279,7 @@ def _read_records(path: Path) -> tuple[list[dict], int]:
                 rec = {k: npz[k] for k in npz.files}
             rec["step"] = int(rec["step"])
             rec["P"] = float(rec["P"])
-        except (OSError, ValueError, KeyError, zlib.error) as exc:
+        except _UNREADABLE as exc:
             log.warning("%s: record at byte %d is unreadable (%s)", path, end, exc)
             break
         records.append(rec)
@@ -321,7 +340,7 @@ def _all_records(folder: Path) -> list[dict]:
         try:
             for rec in _npz_records(npz):
                 by_step[rec["step"]] = rec
-        except (OSError, ValueError, KeyError, zlib.error) as exc:
+        except _UNREADABLE as exc:
             log.warning("%s is unreadable (%s): its states are not used", npz, exc)
     for rec in _read_records(folder / STATES_PART)[0]:
         by_step[rec["step"]] = rec
@@ -450,6 +469,7 @@ class PathWriter:
         self._files: list[_AppendFile] = []
         self._lock = FolderLock(self.out).acquire()
         try:
+            remove_stale_temporaries(self.out)
             if resume:
                 self._open_resumed()
             else:
@@ -516,7 +536,7 @@ class PathWriter:
 
     def _fall_back(self, problem: str) -> None:
         self.resume_note = f"{problem}: the path is traced again from its start"
-        log.warning("--resume %s: %s", self.out, self.resume_note)
+        log.info("--resume %s: %s", self.out, self.resume_note)
         self._open_fresh()
 
     # -- states -------------------------------------------------------------------------------
@@ -652,7 +672,7 @@ def read_checkpoint(out_dir: str | Path, solver: str = "") -> dict:
     try:
         with np.load(path) as data:
             ckpt = {k: data[k] for k in data.files}
-    except (OSError, ValueError, EOFError, zlib.error) as exc:
+    except _UNREADABLE as exc:
         raise FolderDamaged(f"{CHECKPOINT} is unreadable ({exc})") from None
     missing = [k for k in _WRITER_KEYS if k not in ckpt]
     if missing:

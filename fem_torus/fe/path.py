@@ -220,6 +220,10 @@ def trace_path(scene, on_state=None, on_event=None, *, resume=None) -> PathResul
                                                    opts, budget)
         onset = _first_onset(down_states, down_events)
         info["wrinkled_start_P"] = _wrinkled_start(down_states, start)
+        if not down.completed:
+            # what the down-leg lacks may depend on the [path] table (path.max_steps), which a
+            # resume may change: this path carries no checkpoint, a resume starts it afresh
+            rep.checkpoints = False
         if onset is not None:
             wrinkle.done = True
         seq, stop_here = [], False
@@ -298,11 +302,12 @@ class _Reporter:
     def __init__(self, result, on_state, on_event, info, *, step):
         self.result, self.on_state, self.on_event, self.info = result, on_state, on_event, info
         self.step = step
+        self.checkpoints = True
 
     def state(self, st, resume) -> None:
         st.step = self.step
         self.step += 1
-        st.resume = None if resume is None else {
+        st.resume = None if resume is None or not self.checkpoints else {
             "format": _FORMAT, "leg": 2, **resume, "step": st.step, "u": st.u, "P": st.P,
             "P_start": self.info["P_start"], "wrinkled_start_P": self.info["wrinkled_start_P"]}
         self.result.states.append(st)
