@@ -381,7 +381,8 @@ def cmd_sweep(args) -> int:
     print(f"{scene.name}: {len(rows)} scenes, {len(rows) - len(failed)} converged "
           f"-> {out}/sweep.csv")
     for r in failed:
-        print(f"  not converged: {r['id']}: {r['reason']}")
+        print(f"  {'failed' if r.get('status') == 'failed' else 'not converged'}: {r['id']}: "
+              f"{r['reason']}")
     return EXIT_STOPPED if failed else EXIT_OK
 
 

@@ -8,18 +8,33 @@ with the :class:`concurrent.futures.Executor` interface:
 * a Dask cluster (``dask.distributed``, the optional ``dask`` extra) when a scheduler address
   is given -- the same sweep then runs on the cluster's workers.
 
-Each finished point is appended to ``sweep.csv`` at once; a re-run with the same output folder
-skips the points already there. When the sweep is complete the table is rewritten in grid order,
-so two runs of the same sweep -- whatever the executor -- give identical tables.
+Each finished point is written to ``sweep.csv`` at once (the table is replaced atomically); a
+re-run with the same output folder skips the points already there *for the same problem*: a row
+is reused only when its ``scene_key`` -- a digest of the point's whole resolved scene and the
+solver -- matches, so a changed base scene (``--set material.C2=0.5``) runs every point again.
+When the sweep is complete the table is rewritten in grid order, so two runs of the same sweep
+-- whatever the executor -- give identical tables.
+
+A point never takes the sweep down with it: its row has ``status`` ``ok`` (completed),
+``stopped`` (the path ended early: ``reason`` says where and why) or ``failed`` (the run raised
+or its worker process died; ``reason`` says what). Failed points are run again by a re-run.
+A local worker process that dies breaks its pool; the points that were running are then run
+again one per process, so the one that kills its process is the one marked failed. On a Dask
+cluster the sweep watches the scheduler: with no worker for ``no_worker_timeout`` seconds the
+points still to do are marked failed and the table is written.
 """
 
 from __future__ import annotations
 
 import csv
+import hashlib
 import itertools
+import json
 import logging
 import os
-from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+import time
+from concurrent.futures import FIRST_COMPLETED, Executor, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 import numpy as np
@@ -86,22 +101,40 @@ def _point_id(point: dict) -> str:
     return ";".join(f"{k}={point[k]!r}" for k in sorted(point))
 
 
+def scene_key(scene_dict: dict, solver: str) -> str:
+    """Digest of a point's whole resolved scene and solver: when a stored row may be reused."""
+    text = json.dumps({"scene": scene_dict, "solver": solver}, sort_keys=True, default=repr)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:20]
+
+
+def _failed_row(point: dict, key: str, reason: str) -> dict:
+    return {"id": _point_id(point), **{k: point[k] for k in sorted(point)}, "scene_key": key,
+            "status": "failed", "converged": 0, "reason": reason}
+
+
 def run_point(scene_dict: dict, point: dict, solver: str) -> dict:
     """Run one grid point and return its summary row (a plain dict, picklable).
 
     Runs in a worker process (local or on a cluster), so it takes and returns plain data.
     """
-    scene = scene_from_dict(scene_dict)
-    if solver == "fe":
-        from .fe import trace_path
-    else:
-        from shooting_ref import trace_path
-    row = {"id": _point_id(point), **{k: point[k] for k in sorted(point)}}
+    key = scene_key(scene_dict, solver)
+    row = {"id": _point_id(point), **{k: point[k] for k in sorted(point)}, "scene_key": key}
     try:
+        scene = scene_from_dict(scene_dict)
+        if solver == "fe":
+            from .fe import trace_path
+        else:
+            from shooting_ref import trace_path
         result = trace_path(scene)
     except InputError as exc:
-        return {**row, "converged": 0, "reason": str(exc)}
+        return {**row, "status": "failed", "converged": 0, "reason": str(exc)}
+    except Exception as exc:  # noqa: BLE001 - one point must not end the sweep
+        log.warning("sweep point %s failed", row["id"], exc_info=True)
+        text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        return {**row, "status": "failed", "converged": 0,
+                "reason": f"{type(exc).__name__}: {text}" if text else type(exc).__name__}
     onset = next((e for e in result.events if e["kind"] == "wrinkling_onset"), None)
+    row["status"] = "ok" if result.completed else "stopped"
     row["converged"] = int(result.completed)
     row["reason"] = result.reason or ""
     row["n_states"] = len(result.states)
@@ -127,8 +160,10 @@ def _make_executor(scheduler: str | None, workers: int | None) -> tuple[Executor
         raise InputError("--scheduler: Dask is not installed; pip install 'fem-torus[dask]'") from None
     try:
         client = Client(scheduler, timeout="10s")
-    except OSError as exc:
-        raise InputError(f"--scheduler: cannot reach {scheduler} ({exc})") from None
+    except Exception as exc:  # noqa: BLE001 - dask raises OSError, ValueError, TypeError, ...
+        text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise InputError(f"--scheduler: cannot reach {scheduler!r} ({text}); give the address "
+                         "of a running Dask scheduler, e.g. tcp://host:8786") from None
     return client.get_executor(), client
 
 
@@ -164,6 +199,7 @@ def run_sweep(
     scheduler: str | None = None,
     workers: int | None = None,
     progress=None,
+    no_worker_timeout: float = 120.0,
 ) -> list[dict]:
     """Run a sweep and write ``sweep.csv`` (and ``sweep_map.png`` if matplotlib is there).
 
@@ -174,7 +210,8 @@ def run_sweep(
     grids : list of (dotted key, values)
         From :func:`parse_grid`.
     out_dir : Path
-        Output folder; a ``sweep.csv`` already there marks points as done.
+        Output folder (locked while the sweep runs); a ``sweep.csv`` already there marks
+        points as done when their ``scene_key`` matches.
     solver : {"fe", "shooting"}
     scheduler : str, optional
         Address of a running Dask scheduler (e.g. ``tcp://host:8786``).
@@ -182,38 +219,65 @@ def run_sweep(
         Local processes (default: the number of cores).
     progress : callable, optional
         Called with each finished row.
+    no_worker_timeout : float
+        Dask only: seconds without any worker after which the points not done are marked
+        failed.
 
     Returns
     -------
     list of dict
-        The summary rows in grid order.
+        The summary rows in grid order (``status`` ok / stopped / failed).
     """
     if solver not in ("fe", "shooting"):
         raise InputError(f"--solver: allowed fe, shooting (got {solver!r})")
-    from .output import prepare_out_dir
+    from .output import FolderLock, prepare_out_dir
 
     points = grid_points(scene, grids)
     out_dir = prepare_out_dir(out_dir)
+    with FolderLock(out_dir):
+        return _run_locked(scene, grids, points, out_dir, solver, scheduler, workers, progress,
+                           no_worker_timeout)
+
+
+def _run_locked(scene, grids, points, out_dir, solver, scheduler, workers, progress,
+                no_worker_timeout):
     table = out_dir / "sweep.csv"
-    done = _read_done(table)
+    dicts = {_point_id(p): scene_to_dict(scene.replace(**p)) for p in points}
+    keys = {pid: scene_key(d, solver) for pid, d in dicts.items()}
+    done = {pid: row for pid, row in _read_done(table).items()
+            if pid in keys and row.get("scene_key") == keys[pid] and row.get("status") in ("ok", "stopped")}
+    stale = len([1 for pid, row in _read_done(table).items() if pid in keys and pid not in done])
     todo = [p for p in points if _point_id(p) not in done]
-    log.info("sweep: %d points, %d already done", len(points), len(points) - len(todo))
+    log.info("sweep: %d points, %d already done%s", len(points), len(points) - len(todo),
+             f", {stale} stored rows of another scene or failed: run again" if stale else "")
     results: dict[str, dict] = dict(done)
+
+    def finished(row):
+        results[row["id"]] = row
+        _write_table(table, list(results.values()))  # on disk as it comes
+        if progress is not None:
+            progress(row)
+
     if todo:
+        by_id = {_point_id(p): p for p in todo}
         executor, client = _make_executor(scheduler, workers)
         try:
-            futures = {executor.submit(run_point, scene_to_dict(scene.replace(**p)), p, solver):
-                       _point_id(p) for p in todo}
-            for fut in as_completed(futures):
-                row = fut.result()
-                results[row["id"]] = row
-                _write_table(table, list(results.values()))  # on disk as it comes
-                if progress is not None:
-                    progress(row)
+            lost = _drain(executor, client, todo, dicts, solver, finished, no_worker_timeout)
         finally:
-            executor.shutdown(wait=True)
-            if client is not None:
+            if client is None:
+                executor.shutdown(wait=True, cancel_futures=True)
+            else:  # what is still pending on a cluster without workers is not waited for
+                executor.shutdown(wait=False)
                 client.close()
+        # a local worker died: its pool is broken; run those points one process each
+        for pid in lost:
+            with ProcessPoolExecutor(max_workers=1) as single:
+                fut = single.submit(run_point, dicts[pid], by_id[pid], solver)
+                try:
+                    finished(fut.result())
+                except BrokenProcessPool:
+                    finished(_failed_row(by_id[pid], keys[pid], "the worker process died "
+                                         "(killed, out of memory or crashed)"))
     ordered = [_normalise(results[_point_id(p)]) for p in points]
     _write_table(table, ordered)
     try:
@@ -221,6 +285,50 @@ def run_sweep(
     except ImportError:
         log.warning("matplotlib not installed: no sweep_map.png")
     return ordered
+
+
+def _drain(executor, client, todo, dicts, solver, finished, no_worker_timeout) -> list[str]:
+    """Submit the points, hand each finished row to ``finished``; the ids lost with a pool."""
+    futures = {executor.submit(run_point, dicts[_point_id(p)], p, solver): p for p in todo}
+    pending = set(futures)
+    lost: list[str] = []
+    no_worker_since = None
+    while pending:
+        ready, pending = wait(pending, timeout=2.0, return_when=FIRST_COMPLETED)
+        for fut in ready:
+            point = futures[fut]
+            pid = _point_id(point)
+            try:
+                finished(fut.result())
+            except BrokenProcessPool:
+                lost.append(pid)
+            except Exception as exc:  # noqa: BLE001 - e.g. dask's KilledWorker, CancelledError
+                text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+                finished(_failed_row(point, scene_key(dicts[pid], solver),
+                                     f"{type(exc).__name__}: {text}" if text else type(exc).__name__))
+        if client is None or not pending:
+            continue
+        try:
+            n_workers = len(client.scheduler_info().get("workers", {}))
+        except Exception:  # noqa: BLE001 - the scheduler itself is gone
+            n_workers = 0
+        if n_workers:
+            no_worker_since = None
+            continue
+        now = time.monotonic()
+        if no_worker_since is None:
+            no_worker_since = now
+            log.warning("sweep: the Dask scheduler has no worker; waiting up to %g s",
+                        no_worker_timeout)
+        elif now - no_worker_since >= no_worker_timeout:
+            reason = f"no Dask worker for {no_worker_timeout:g} s (the workers died or left)"
+            log.error("sweep: %s; %d points not done", reason, len(pending))
+            for fut in pending:
+                fut.cancel()
+                point = futures[fut]
+                finished(_failed_row(point, scene_key(dicts[_point_id(point)], solver), reason))
+            pending = set()
+    return lost
 
 
 def _normalise(row: dict) -> dict:

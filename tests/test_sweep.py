@@ -77,3 +77,105 @@ def test_sweep_cli_bad_grid(capsys):
     assert main(["sweep", "paper-compliant-k20-C0.3", "--grid", "rim.q=1,2"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "rim.q: unknown key" in err
+
+
+# -- a sweep never reuses rows of another problem and never dies with one point --------------------
+
+SMALL = ["fe.elements=16", "path.P_max=1.0", "output.at_P=[1.0]"]
+
+
+def test_rerun_with_a_changed_base_scene_runs_every_point_again(tmp_path):
+    grids = [parse_grid("rim.k=20,200")]
+    soft = run_sweep(load_scene("paper-compliant-k20-C0.3", SMALL), grids, tmp_path, workers=1)
+    harder = run_sweep(load_scene("paper-compliant-k20-C0.3", [*SMALL, "material.C2=0.5"]),
+                       grids, tmp_path, workers=1)
+    assert [r["id"] for r in soft] == [r["id"] for r in harder]
+    for a, b in zip(soft, harder, strict=True):
+        assert a["scene_key"] != b["scene_key"]
+        # a stiffer material (C2 = 0.5) stretches less at P = 1: lam1(pi) is smaller, by
+        # far more than the 1e-7 of a mesh of 16 elements' roundoff
+        assert float(b["l1_pi@P=1"]) < float(a["l1_pi@P=1"]) - 1e-3
+    assert _table(tmp_path / "sweep.csv")[1:] == [[*r.values()] for r in harder]
+
+
+def test_a_crashing_point_and_a_dying_worker_are_rows_marked_failed(tmp_path, monkeypatch, capsys):
+    import os
+
+    import fem_torus.fe as fe
+
+    real = fe.trace_path
+
+    def fragile(scene, *args, **kwargs):  # forked workers inherit the patch
+        if scene.material.C2 == 0.4:
+            raise FloatingPointError("overflow in an element")
+        if scene.material.C2 == 0.5:
+            os._exit(9)  # the worker process dies
+        return real(scene, *args, **kwargs)
+
+    monkeypatch.setattr(fe, "trace_path", fragile)
+    out = tmp_path / "sw"
+    code = main(["sweep", "paper-compliant-k20-C0.3", *sum((["--set", s] for s in SMALL), []),
+                 "--grid", "material.C2=0.3,0.4,0.5", "--workers", "2", "--out", str(out)])
+    assert code == 3
+    rows = {r[1]: r for r in _table(out / "sweep.csv")[1:]}
+    header = _table(out / "sweep.csv")[0]
+    status, reason = header.index("status"), header.index("reason")
+    assert rows["0.3"][status] == "ok"
+    assert rows["0.4"][status] == "failed" and "FloatingPointError" in rows["0.4"][reason]
+    assert rows["0.5"][status] == "failed" and "worker process died" in rows["0.5"][reason]
+    printed = capsys.readouterr().out
+    assert "failed: material.C2=0.4" in printed and "failed: material.C2=0.5" in printed
+    # failed points are run again by a re-run; the good one is reused
+    monkeypatch.setattr(fe, "trace_path", real)
+    again = run_sweep(load_scene("paper-compliant-k20-C0.3", SMALL),
+                      [parse_grid("material.C2=0.3,0.4,0.5")], out, workers=1)
+    assert [r["status"] for r in again] == ["ok", "ok", "ok"]
+    assert again[0] == {k: v for k, v in zip(header, rows["0.3"], strict=True)}
+
+
+def test_bad_scheduler_address_is_one_line(tmp_path, capsys):
+    pytest.importorskip("dask.distributed")
+    code = main(["sweep", "paper-compliant-k20-C0.3", "--grid", "rim.k=20,200",
+                 "--scheduler", "not a scheduler://", "--out", str(tmp_path)])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.count("\n") == 0 and "--scheduler" in err
+
+
+@pytest.mark.slow
+def test_dask_sweep_whose_only_worker_dies_ends_with_failed_rows(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import threading
+    import time
+
+    distributed = pytest.importorskip("dask.distributed")
+    with distributed.LocalCluster(n_workers=0, processes=True, dashboard_address=None) as cluster:
+        worker = subprocess.Popen(
+            [sys.executable, "-m", "distributed.cli.dask_worker", cluster.scheduler_address,
+             "--no-nanny", "--nthreads", "1", "--no-dashboard"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            with distributed.Client(cluster.scheduler_address) as client:
+                client.wait_for_workers(1, timeout=60)
+                out, box = tmp_path / "dask", {}
+                # shooting paths of several seconds: the worker dies while running one
+                scene = load_scene("paper-free-C0.3")
+                thread = threading.Thread(target=lambda: box.update(rows=run_sweep(
+                    scene, [parse_grid("material.C2=0.3,0.31")], out, solver="shooting",
+                    scheduler=cluster.scheduler_address, no_worker_timeout=3.0)))
+                t0 = time.monotonic()
+                thread.start()
+                while not client.processing().get(next(iter(client.scheduler_info()["workers"]), ""), ()):
+                    assert time.monotonic() - t0 < 60
+                    time.sleep(0.05)
+                worker.send_signal(signal.SIGKILL)
+                thread.join(timeout=120)
+                assert not thread.is_alive(), "the sweep hangs"
+        finally:
+            worker.kill()
+            worker.wait()
+    rows = box["rows"]
+    assert [r["status"] for r in rows] == ["failed", "failed"]
+    assert all("no Dask worker for 3 s" in r["reason"] for r in rows)
+    assert len(_table(out / "sweep.csv")) == 3
