@@ -68,3 +68,70 @@ def test_rigid_rim_with_hierarchical_p3_is_refused(tmp_path, capsys):
     err = capsys.readouterr().err
     # the scene check names the key and the allowed orders (one line, no traceback)
     assert code == 2 and "fe.order" in err and "1 or 2" in err and "Traceback" not in err
+
+
+# -- class 7: a path that runs into a wall ends with exit 3 and a stopped event --------------------
+
+
+def _last_event(out):
+    return _read_csv(out / "events.csv")[-1]
+
+
+def test_a_singular_tangent_stops_the_path_with_exit_3(tmp_path, capsys):
+    # rim.k = 1e30: the penalty swamps the membrane in the tangent, which LAPACK then finds
+    # exactly singular at P = 1.60 on 32 elements
+    out = tmp_path / "stiff"
+    code = main(["solve", "paper-compliant-k20-C0.3", "--set", "rim.k=1e30", "--set",
+                 "fe.elements=32", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 3 and "Traceback" not in err
+    ev = _last_event(out)
+    assert ev["kind"] == "stopped" and "continuation failed" in ev["detail"]
+    rows = _read_csv(out / "path.csv")
+    assert float(ev["P"]) == pytest.approx(float(rows[-1]["P"]), rel=1e-12)
+    assert 1.0 < float(rows[-1]["P"]) < 5.0  # the converged states up to the wall are kept
+
+
+@pytest.mark.slow
+def test_the_inner_equator_reaching_the_axis_stops_the_path_with_exit_3(tmp_path, capsys):
+    out = tmp_path / "far"
+    code = main(["solve", "paper-free-C0.3", "--set", "path.P_max=50", "--set",
+                 "path.rho0_max=1000", "--set", "fe.elements=16", "--set", "fe.ds_max=2",
+                 "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 3 and "Traceback" not in err
+    ev = _last_event(out)
+    # beyond the last state the meridian passes through the axis / folds: no membrane there
+    assert ev["kind"] == "stopped" and "<= 0" in ev["detail"]
+    rows = _read_csv(out / "path.csv")
+    assert min(float(r["rho_pi"]) for r in rows) > 0.0
+    assert float(rows[-1]["P"]) > 10.0
+
+
+def test_any_failure_inside_a_running_path_is_exit_3_with_a_stopped_event(tmp_path, monkeypatch,
+                                                                           capsys):
+    import fem_torus.fe as fe
+
+    real = fe.trace_path
+
+    def breaking(scene, on_state=None, on_event=None, **kw):
+        def on(st):
+            on_state(st)
+            if st.step == 5:
+                raise FloatingPointError("overflow encountered in multiply")
+        return real(scene, on_state=on, on_event=on_event, **kw)
+
+    monkeypatch.setattr(fe, "trace_path", breaking)
+    out = tmp_path / "broken"
+    code = main(["solve", "paper-free-C0.3", "--set", "fe.elements=16", "--set", "path.P_max=1",
+                 "--set", "output.at_P=[1.0]", "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 3 and not any("Traceback" in e for e in err)
+    assert err[-1] == ("stopped: FloatingPointError: overflow encountered in multiply after "
+                       "step 5 (P = " + err[-1].split("(P = ")[1])
+    rows = _read_csv(out / "path.csv")
+    assert [int(r["step"]) for r in rows] == list(range(6))  # every state before it is kept
+    ev = _last_event(out)
+    assert ev["kind"] == "stopped" and "FloatingPointError" in ev["detail"]
+    assert float(ev["P"]) == float(rows[-1]["P"])
+    assert (out / "states.npz").is_file() and not (out / "states.part").exists()

@@ -155,3 +155,150 @@ def test_unwritable_output_folder(tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2
     assert err.count("\n") == 1 and "--out: cannot write" in err
+
+
+# -- class 1: a bundled name is the bundled scene, whatever lies in the working folder ---------------
+
+
+def test_a_bundled_name_wins_over_a_folder_or_file_of_that_name(tmp_path, monkeypatch, caplog):
+    import logging
+
+    monkeypatch.chdir(tmp_path)
+    sets = ["--set", "fe.elements=16", "--set", "path.P_max=1", "--set", "output.at_P=[1.0]"]
+    assert main(["solve", "paper-compliant-k20-C0.3", *sets]) == 0
+    assert (tmp_path / "paper-compliant-k20-C0.3").is_dir()  # the output folder
+    with caplog.at_level(logging.INFO, logger="fem_torus.scene"):
+        assert main(["solve", "paper-compliant-k20-C0.3", *sets]) == 0  # run again: same name
+    assert any("the bundled scene" in r.message and "folder" in r.message for r in caplog.records)
+    # a file of that name is not read either; a .toml path is
+    (tmp_path / "paper-free-C0.3").write_text("not toml at all")
+    assert load_scene("paper-free-C0.3") == load_scene("paper-free-C0.3")
+    mine = tmp_path / "paper-free-C0.3.toml"
+    mine.write_text(scene_to_toml(load_scene("paper-free-C0.3", ["material.C2=0.7"])))
+    assert load_scene(str(mine)).material.C2 == 0.7
+    assert load_scene("paper-free-C0.3").material.C2 == 0.3
+
+
+def test_a_folder_is_never_a_scene_file(tmp_path, capsys):
+    (tmp_path / "results").mkdir()
+    (tmp_path / "dir.toml").mkdir()
+    for arg in (tmp_path / "results", tmp_path / "dir.toml"):
+        assert main(["solve", str(arg)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and "is a folder, not a scene file" in err
+
+
+# -- class 2: every written scene loads again ---------------------------------------------------------
+
+# one override per table (and the optional keys) on top of every bundled scene
+ROUND_TRIP_SETS = [
+    [], ["torus.r=0.3"], ["material.C2=0.0"], ["path.max_steps=50", "path.stop_at_wrinkling=true"],
+    ["output.at_P=[0.5]", "output.vtk=true", "output.states='all'", "output.vtk_n_phi=16"],
+    ["fe.mesh='graded-32'"], ["fe.order=1", "fe.elements=40", "fe.P_start=0.4"],
+    ["shooting.method='nelder-mead'", "shooting.n_output=101"],
+]
+
+
+@pytest.mark.parametrize("name", sorted(bundled_scenes()))
+def test_every_bundled_scene_with_every_table_round_trips(name, tmp_path):
+    for sets in ROUND_TRIP_SETS:
+        if name.startswith("paper-rigid") and "fe.order=3" in sets:
+            continue
+        base = load_scene(name)
+        extra = [s for s in sets if not (s.startswith("output.at_P") and base.path.P_max
+                                          is not None and base.path.P_max < 0.5)]
+        scene = load_scene(name, extra)
+        file = tmp_path / "scene.toml"
+        file.write_text(scene_to_toml(scene))
+        again = load_scene(file)
+        assert again == scene, (name, sets)
+        assert scene_to_toml(again) == scene_to_toml(scene)
+
+
+def test_a_written_scene_with_a_mesh_resumes_and_renders(tmp_path):
+    out = tmp_path / "graded"
+    args = ["solve", "paper-free-C0.3", "--set", "fe.mesh=graded-16", "--set", "path.P_max=1",
+            "--set", "output.at_P=[1.0]", "--out", str(out)]
+    assert main(args) == 0
+    raw = tomllib.loads((out / "scene.toml").read_text())
+    assert raw["fe"]["mesh"] == "graded-16" and "elements" not in raw["fe"]
+    assert load_scene(out / "scene.toml").fe.mesh == "graded-16"
+    assert main([*args, "--resume"]) == 0  # reads scene.toml back
+
+
+# -- class 8: hostile scene input: one line, exit 2, never a hang --------------------------------------
+
+
+def _one_line_exit_2(argv, capsys, expected):
+    code = main(argv)
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.count("\n") == 0 and "Traceback" not in err, err
+    assert expected in err, err
+    return err
+
+
+def test_hostile_scene_files(tmp_path, capsys):
+    import os
+
+    latin1 = tmp_path / "latin1.toml"
+    latin1.write_bytes('name = "Ä"\n[path]\nP_max = 1.0\n'.encode("latin-1"))
+    _one_line_exit_2(["solve", str(latin1)], capsys, "is not UTF-8 text (byte 0xc4 at offset 8)")
+    fifo = tmp_path / "pipe.toml"
+    os.mkfifo(fifo)  # reading it would block for ever
+    _one_line_exit_2(["solve", str(fifo)], capsys, "is not a regular file")
+    _one_line_exit_2(["solve", "/dev/zero"], capsys, "is not a regular file")
+    huge = tmp_path / "huge.toml"
+    with open(huge, "wb") as fh:
+        fh.truncate(50_000_000)
+    _one_line_exit_2(["solve", str(huge)], capsys, "a scene file is at most 1000000 bytes")
+    _one_line_exit_2(["solve", "paper-free\x00.toml"], capsys, "NUL")
+
+
+@pytest.mark.parametrize("name, expected", [
+    ('"a\\u0000b"', "name: must not contain control characters"),
+    ('"../x"', "name: must be a plain file name"),
+    ('"/tmp/abs"', "name: must be a plain file name"),
+    ('"a/b"', "name: must be a plain file name"),
+    ('".."', "name: must be a plain file name"),
+    ('" padded"', "name: must be a plain file name"),
+])
+def test_names_that_could_leave_the_output_folder_are_refused(name, expected, tmp_path,
+                                                              monkeypatch, capsys):
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    scene = work / "s.toml"
+    scene.write_text(f"name = {name}\n" + _VALID)
+    before = sorted(p.name for p in tmp_path.iterdir())
+    _one_line_exit_2(["solve", str(scene)], capsys, expected)
+    assert sorted(p.name for p in tmp_path.iterdir()) == before  # nothing written beside
+    assert sorted(p.name for p in work.iterdir()) == ["s.toml"]
+
+
+@pytest.mark.parametrize("sets, expected", [
+    (["fe.elements=1e11"], "fe.elements: must be <= 499999 for fe.order = 2 (got 100000000000"),
+    (["fe.elements=400000", "fe.order=3"], "would need about 2.88 GB"),
+    (["output.vtk_n_phi=100000000"], "output.vtk_n_phi: must be <= 4096"),
+    (["shooting.n_output=1e9"], "shooting.n_output: must be <= 200001"),
+    (["path.max_steps=1e12"], "path.max_steps: must be <= 1000000"),
+])
+def test_size_limits_are_scene_bounds_with_a_memory_estimate(sets, expected, tmp_path, capsys):
+    args = ["solve", "paper-free-C0.3", "--out", str(tmp_path / "o")]
+    for s in sets:
+        args += ["--set", s]
+    err = _one_line_exit_2(args, capsys, expected)
+    assert "memory" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_an_output_name_taken_by_a_file_or_folder(tmp_path, capsys):
+    taken = tmp_path / "taken"
+    taken.write_text("a file")
+    sets = ["--set", "fe.elements=16", "--set", "path.P_max=1", "--set", "output.at_P=[1.0]"]
+    _one_line_exit_2(["solve", "paper-free-C0.3", *sets, "--out", str(taken)], capsys,
+                     "exists and is not a folder")
+    out = tmp_path / "out"
+    (out / "path.csv").mkdir(parents=True)  # a file the run must write is a folder
+    code = main(["solve", "paper-free-C0.3", *sets, "--out", str(out)])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.count("\n") == 0 and "path.csv" in err and "Is a directory" in err
