@@ -145,18 +145,31 @@ def _load(args):
     return scene
 
 
-def _check_resumable(scene, out_dir: Path) -> None:
-    """A resume must continue the same problem: only the [path] table may differ."""
+def _check_resumable(scene, out_dir: Path) -> str:
+    """A resume must continue the same problem: only the [path] table may differ.
+
+    Returns "" when the folder can be resumed, or why it is written afresh instead (its
+    ``scene.toml`` is damaged); raises InputError when there is nothing to resume or the
+    scene differs.
+    """
+    from .errors import SceneError
     from .scene import load_scene, scene_to_dict
 
-    saved_file = Path(out_dir) / "scene.toml"
-    if not saved_file.exists():
+    out_dir = Path(out_dir)
+    saved_file = out_dir / "scene.toml"
+    if not saved_file.is_file():
+        if (out_dir / "path.csv").is_file():
+            return "scene.toml is missing: the path is traced again from its start"
         raise InputError(f"--resume: no scene.toml in {out_dir} (nothing to resume)")
-    saved = scene_to_dict(load_scene(saved_file))
+    try:
+        saved = scene_to_dict(load_scene(saved_file))
+    except SceneError as exc:
+        return f"scene.toml is damaged ({exc}): the path is traced again from its start"
     given = scene_to_dict(scene)
     for table in sorted(set(saved) | set(given)):
         if table not in ("path", "name") and saved.get(table) != given.get(table):
             raise InputError(f"--resume: [{table}] differs from {saved_file}; only [path] may change")
+    return ""
 
 
 class BrokenPath:
@@ -201,7 +214,10 @@ def trace(scene, solver: str, out_dir: Path, progress: bool = True, resume: bool
     if resume:
         if "resume" not in inspect.signature(trace_path).parameters:
             raise InputError(f"--resume: the {name} solver cannot resume a path")
-        _check_resumable(scene, out_dir)
+        note = _check_resumable(scene, out_dir)
+        if note:
+            print(f"fem-torus: --resume {out_dir}: {note}", file=sys.stderr)
+            resume = False
     states, events, result = [], [], None
     writer = PathWriter(out_dir, scene, save=scene.output.states, solver=name, resume=resume)
     try:
@@ -273,7 +289,9 @@ def cmd_path(args) -> int:
     n = len(result.states)
     last = result.states[-1] if n else None
     where = f"; last P = {last.P:.6g}" if last is not None else ""
-    print(f"{scene.name}: {n} states{where} -> {out}/")
+    first = result.states[0].step if n else None
+    new = f" (steps {first}-{last.step} new)" if args.resume and n and first else ""
+    print(f"{scene.name}: {n} states{new}{where} -> {out}/")
     if not result.completed:
         print(f"stopped: {result.reason}", file=sys.stderr)
         return EXIT_STOPPED

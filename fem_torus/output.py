@@ -49,6 +49,7 @@ import csv
 import errno
 import hashlib
 import io
+import json
 import logging
 import math
 import os
@@ -82,7 +83,7 @@ PATH_COLUMNS = [
 EVENT_COLUMNS = ["kind", "P", "rho0", "theta", "detail"]
 FIELD_NAMES = ["theta", "rho", "eta", "lam1", "lam2", "T1", "T2", "sigma_n"]
 
-_RECORD_MAGIC = b"FTS1"
+_RECORD_MAGIC = b"FTS2"
 # what reading a damaged .npz can raise
 _UNREADABLE = (OSError, ValueError, EOFError, KeyError, zlib.error, zipfile.BadZipFile)
 _RECORD_HEAD = struct.Struct("<4sQI")  # magic, payload length, CRC-32 of the payload
@@ -250,10 +251,29 @@ def _field_array(values) -> np.ndarray:
 
 
 def _encode_record(step: int, P: float, fields: dict) -> bytes:
-    buf = io.BytesIO()
-    np.savez(buf, step=np.asarray(int(step)), P=np.asarray(float(P)), **fields)
-    payload = buf.getvalue()
+    """One saved state as a record: head, JSON index of the arrays, their raw bytes."""
+    arrays = {k: np.ascontiguousarray(v) for k, v in fields.items()}
+    index = {"step": int(step), "P": float(P),
+             "fields": [[k, a.dtype.str, list(a.shape)] for k, a in arrays.items()]}
+    meta = json.dumps(index, separators=(",", ":")).encode("utf-8")
+    payload = b"".join([struct.pack("<I", len(meta)), meta, *(a.tobytes() for a in arrays.values())])
     return _RECORD_HEAD.pack(_RECORD_MAGIC, len(payload), zlib.crc32(payload)) + payload
+
+
+def _decode_record(payload: bytes) -> dict:
+    (n_meta,) = struct.unpack_from("<I", payload, 0)
+    index = json.loads(payload[4:4 + n_meta].decode("utf-8"))
+    rec = {"step": int(index["step"]), "P": float(index["P"])}
+    pos = 4 + n_meta
+    for name, dtype, shape in index["fields"]:
+        dt = np.dtype(dtype)
+        count = int(np.prod(shape)) if shape else 1
+        size = count * dt.itemsize
+        if pos + size > len(payload):
+            raise ValueError(f"field {name!r} runs past the record")
+        rec[name] = np.frombuffer(payload, dt, count, pos).reshape(shape).copy()
+        pos += size
+    return rec
 
 
 def _read_records(path: Path) -> tuple[list[dict], int]:
@@ -275,11 +295,8 @@ def _read_records(path: Path) -> tuple[list[dict], int]:
                         path, end, len(records))
             break
         try:
-            with np.load(io.BytesIO(payload)) as npz:
-                rec = {k: npz[k] for k in npz.files}
-            rec["step"] = int(rec["step"])
-            rec["P"] = float(rec["P"])
-        except _UNREADABLE as exc:
+            rec = _decode_record(payload)
+        except (ValueError, KeyError, TypeError, struct.error) as exc:
             log.warning("%s: record at byte %d is unreadable (%s)", path, end, exc)
             break
         records.append(rec)

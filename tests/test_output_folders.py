@@ -250,6 +250,10 @@ def _damage(folder, how):
         lines = (folder / "path.csv").read_text().splitlines(keepends=True)
         lines[3] = "3,not a number,\x00\n"
         (folder / "path.csv").write_text("".join(lines))
+    elif how == "damaged scene.toml":
+        (folder / "scene.toml").write_bytes(b"\xff\xfe[torus")
+    elif how == "missing scene.toml":
+        (folder / "scene.toml").unlink()
     elif how == "garbage row at the end":
         with open(folder / "path.csv", "a") as fh:
             fh.write("99,garbage\n")
@@ -260,7 +264,8 @@ def _damage(folder, how):
 @pytest.mark.parametrize("how", [
     "empty checkpoint", "truncated checkpoint", "NaN checkpoint", "edited checkpoint",
     "corrupt states.npz", "missing path.csv", "missing events.csv", "emptied path.csv",
-    "cut path.csv", "garbage row inside", "garbage row at the end"])
+    "cut path.csv", "garbage row inside", "garbage row at the end", "damaged scene.toml",
+    "missing scene.toml"])
 def test_resume_on_a_damaged_folder_recovers_the_whole_path(how, fe_full, tmp_path, capsys):
     import shutil
 
