@@ -247,6 +247,11 @@ class Scene:
     def replace(self, **changes: Any) -> Scene:
         """A validated copy with dotted-key changes, e.g. ``scene.replace(**{"rim.k": 100.0})``."""
         raw = scene_to_dict(self)
+        # fe.mesh and fe.elements are alternatives: the one changed replaces the other
+        if "fe.mesh" in changes and "fe.elements" not in changes:
+            raw["fe"].pop("elements", None)
+        if "fe.elements" in changes and "fe.mesh" not in changes:
+            raw["fe"].pop("mesh", None)
         for dotted, value in changes.items():
             _set_dotted(raw, dotted, value)
         return scene_from_dict(raw)

@@ -447,3 +447,18 @@ def test_saved_states_cost_linear_bytes(tmp_path, monkeypatch):
     small = _bytes_written(tmp_path, monkeypatch, 20)
     large = _bytes_written(tmp_path, monkeypatch, 40)
     assert 1.8 < large / small < 2.2
+
+
+# -- class 1: the main job, run twice in the same folder ----------------------------------------------
+
+
+@pytest.mark.slow
+def test_the_main_job_runs_twice_in_the_same_folder(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    job = ["compare", "paper-compliant-k20-C0.3", "--set", "fe.elements=32", "--set",
+           "path.P_max=1", "--set", "output.at_P=[0.5, 1.0]"]
+    assert main(job) == 0
+    first = _rows(tmp_path / "paper-compliant-k20-C0.3" / "compare.csv")
+    assert len(first) > 10
+    assert main(job) == 0  # the output folder of the first run is not taken for a scene
+    assert _rows(tmp_path / "paper-compliant-k20-C0.3" / "compare.csv") == first

@@ -179,3 +179,13 @@ def test_dask_sweep_whose_only_worker_dies_ends_with_failed_rows(tmp_path):
     assert [r["status"] for r in rows] == ["failed", "failed"]
     assert all("no Dask worker for 3 s" in r["reason"] for r in rows)
     assert len(_table(out / "sweep.csv")) == 3
+
+
+def test_a_sweep_over_bundled_meshes_validates_and_runs(tmp_path):
+    # each point's scene is written as a resolved dict and read back: fe.mesh must round-trip
+    rows = run_sweep(load_scene("paper-compliant-k20-C0.3", SMALL[1:]),
+                     [parse_grid("fe.mesh=graded-16,uniform-16")], tmp_path, workers=1)
+    assert [r["status"] for r in rows] == ["ok", "ok"]
+    # the same problem on two meshes of 16 elements: close, not equal (different nodes)
+    a, b = (float(r["l1_pi@P=1"]) for r in rows)
+    assert a != b and abs(a - b) < 1e-2 * abs(a)
