@@ -13,12 +13,18 @@ For a quantity q with FE value q_h and shooting value q_s,
 with q_floor = 1e-12 for radii and stretches (never near zero here) and, for stress resultants
 and contact quantities, a floor of ``1e-8`` so that a quantity that vanishes in both solutions
 (no contact, T2 at the onset) does not produce a meaningless ratio.
+
+A requested state that the FE path reached and the shooting path did not (the reference
+stopped first: it says where and why in its ``events.csv``) is still listed, with an empty
+``shooting`` value, ``verified = 0`` and the reason in ``note``: an FE result that nothing
+checked is never passed off as a compared one.
 """
 
 from __future__ import annotations
 
 import csv
 import logging
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -47,6 +53,12 @@ class CompareRow:
     quantity: str
     fe: float
     shooting: float
+    note: str = ""
+
+    @property
+    def verified(self) -> bool:
+        """True if both solvers reached the state (the row is a comparison)."""
+        return not math.isnan(self.shooting)
 
     @property
     def abs_diff(self) -> float:
@@ -92,6 +104,12 @@ def compare_results(fe_result, shooting_result, scene) -> list[CompareRow]:
     for label, column, value in _targets(scene):
         fe_row = _find(fe_result.states, column, value)
         sh_row = _find(shooting_result.states, column, value)
+        if fe_row is not None and sh_row is None:
+            why = shooting_result.reason or "its path ended before this state"
+            note = f"unverified: the shooting reference did not reach this state ({why})"
+            log.warning("state %s: FE result %s", label, note)
+            rows += [CompareRow(label, q, float(fe_row[q]), math.nan, note) for q in COMPARED if q in fe_row]
+            continue
         if fe_row is None or sh_row is None:
             which = "FE" if fe_row is None else "shooting"
             log.warning("state %s was not reached by the %s path; not compared", label, which)
@@ -103,19 +121,28 @@ def compare_results(fe_result, shooting_result, scene) -> list[CompareRow]:
 
 
 def write_compare_csv(rows: list[CompareRow], path: Path) -> None:
-    """Write ``compare.csv``: state, quantity, fe, shooting, abs_diff, rel_diff."""
+    """Write ``compare.csv``: state, quantity, fe, shooting, abs_diff, rel_diff, verified, note.
+
+    Unverified rows (see the module notes) leave ``shooting``, ``abs_diff`` and ``rel_diff``
+    empty.
+    """
     with open(path, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh, lineterminator="\n")
-        w.writerow(["state", "quantity", "fe", "shooting", "abs_diff", "rel_diff"])
+        w.writerow(["state", "quantity", "fe", "shooting", "abs_diff", "rel_diff", "verified", "note"])
         for r in rows:
-            w.writerow([r.state, r.quantity, repr(r.fe), repr(r.shooting),
-                        repr(r.abs_diff), repr(r.rel_diff)])
+            if r.verified:
+                w.writerow([r.state, r.quantity, repr(r.fe), repr(r.shooting),
+                            repr(r.abs_diff), repr(r.rel_diff), 1, ""])
+            else:
+                w.writerow([r.state, r.quantity, repr(r.fe), "", "", "", 0, r.note])
 
 
 def worst_by_state(rows: list[CompareRow]) -> dict[str, CompareRow]:
     """For each state, the row with the largest relative difference."""
     worst: dict[str, CompareRow] = {}
     for r in rows:
+        if not r.verified:
+            continue
         if r.state not in worst or r.rel_diff > worst[r.state].rel_diff:
             worst[r.state] = r
     return worst

@@ -79,6 +79,7 @@ _ROOT_XTOL = 1e-12  # Brent tolerance on the continuation parameter
 _RELAYOUT = 0.25  # re-choose the layout when the segment count is off by this fraction
 _WORST_SEGMENT = 1.5 * SEGMENT_EXPONENT  # ... or when a segment grows by more than e^8.6
 _SINGLE_OK = math.log(1e5)  # Nelder-Mead (single shooting) where the map amplifies < 1e5
+_SUBDIVIDE = 6  # halvings of the interval when a state between two points is not found
 _JAC_REUSE = 1e-4  # a search's Jacobian this close to the solution serves its tangent
 _CHECKPOINT_VERSION = 2  # 1 replayed up to states inside a step; no longer read
 _KINDS = {None: 0.0, "compliant": 1.0, "rigid": 2.0}
@@ -576,19 +577,29 @@ class Tracer:
             point = self._root(a, b, lambda p: p.X[idx] - value)
         return point.state
 
-    def _solve_at(self, a: _Point, b: _Point, sigma: float) -> _Point:
+    def _solve_at(self, a: _Point, b: _Point, sigma: float, depth: int = 0) -> _Point:
+        """The state with the continuation parameter at ``sigma`` between ``a`` and ``b``.
+
+        The guess interpolates ``a`` and ``b`` linearly. Two accepted points can lie far apart
+        (the step grows while the predictor is good), and between them a straight line can
+        be too poor a guess; then the interval is halved towards ``sigma`` (a state solved
+        half way serves as the nearer end), up to ``_SUBDIVIDE`` times.
+        """
         i = self.param
         frac = (sigma - a.X[i]) / (b.X[i] - a.X[i])
         guess = self._interp(a, b, frac)
         guess[i] = sigma
         point = self._solve(guess, i, b)
-        if point is None:
-            Z, norm, msg = self._last_failure
-            raise _Stop(
-                f"no state at {_NAMES[i]} = {sigma:.10g} between P = {a.state.P:.8g} "
-                f"and {b.state.P:.8g} ({msg}; residual {norm:.3g})"
-            )
-        return point
+        if point is not None:
+            return point
+        if depth < _SUBDIVIDE:
+            near = self._solve_at(a, b, 0.5 * (a.X[i] + sigma), depth + 1)
+            return self._solve_at(near, b, sigma, depth + 1)
+        Z, norm, msg = self._last_failure
+        raise _Stop(
+            f"no state at {_NAMES[i]} = {sigma:.10g} between P = {a.state.P:.8g} "
+            f"and {b.state.P:.8g} ({msg}; residual {norm:.3g})"
+        )
 
     def _root(self, a: _Point, b: _Point, fun) -> _Point:
         """Brent's method on the continuation parameter for ``fun(point) = 0``."""

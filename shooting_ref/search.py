@@ -366,6 +366,7 @@ def ms_newton(
             norm = float(np.linalg.norm(R))
             continue
         ratio = norm1 / norm
+        log.debug("ms_newton %d: |R| %.3g -> %.3g (step %.3g, fresh %s)", it, norm, norm1, lam, fresh)
         X, R, norm = X + lam * dx, R1, norm1
         if norm <= e_max and ratio > 0.5:
             break  # stalled inside the tolerance

@@ -1,27 +1,32 @@
-"""The first state of the path, at a small pressure ``P_first``.
+"""The first state of the path, at a small pressure ``P_first``, reached by homotopy.
 
 Near P = 0 the membrane is almost stress-free, and a membrane has no transverse stiffness
 without tension: the shooting map from the outer equator amplifies perturbations by about
 ``exp(6.7 / sqrt(P))``, and at ``P_first`` (1e-2 by default, down to 1e-6 when asked) no guess
 made from the undeformed torus is good enough for Newton's method, not even with multiple
-shooting. The first state is therefore reached from a taut one:
+shooting. A stiff rim adds its own stiff modes, and a guess for its contact region made from
+a free meridian is poor. The first state is therefore reached by a path of solved states, each
+a Newton solve of the multiple-shooting equations from the one before, with step control:
 
-1. **A taut free state at a moderate pressure** ``P_top`` (strains of about 1 %): Newton's
-   method on the multiple-shooting equations from the uniformly dilated torus, whose tension
-   balances the pressure at the outer equator. Multiple shooting does not need a guess that
-   integrates to the far end, so this simple guess converges (if not, at 0.5, 2, 0.25 and 4
-   times that pressure).
-2. **The rim**, if any, at the same pressure: the contact angle is where the free meridian
-   crosses ``rho = 1 - r`` (the inner equator moves inward for every ``C2``, so there is
-   contact from P = 0+); the guess is the free meridian (soft compliant rims) or the rigid
-   solution (rigid rims and stiff compliant ones, ``k > 100``).
+1. **A taut free state at a moderate pressure** ``P_top(r, C2) = 0.12 (1 + C2) / r`` (strains
+   of about 1 %), from the uniformly dilated torus. Where that guess does not converge (a very
+   thick torus, ``r`` near 1, where the hole is small), the free state is solved at
+   ``r = 1/2`` and followed in ``r`` to the scene's value, ``P`` following ``P_top(r)``.
+2. **The rim** at the same pressure. A compliant rim is followed in ``log k`` from a soft
+   rim, ``k_soft = min(k, 1)`` (where the free meridian, cut at its crossing of ``rho = 1 - r``,
+   is a good guess), up to the scene's ``k``. The rigid rim is the end of the same homotopy:
+   after every compliant state the rigid problem is tried from it (contact angle and free
+   region as they are), and ``k`` is raised until the rigid solve converges.
 3. **Down to** ``P_first`` at fixed pressure, in steps of a factor up to 4 with the tangent
-   predictor ``X + dP dX/dP``; the segments are refined on the way as the growth rates
-   rise like ``1 / sqrt(P)``.
+   predictor ``X + dP dX/dP`` (free) or the small-P scaling of the deformation (rims); the
+   segments are refined on the way as the growth rates rise like ``1 / sqrt(P)``.
 
-None of these states is reported: the path starts at ``P_first`` and is traced upwards from
-there, so that every reported state comes from the same continuation (and a resumed path is
-the same as an uninterrupted one).
+Every homotopy step has the same step control: a step that does not converge (or jumps off
+the branch) is halved, one that does is followed by a longer one. The segment layout is
+re-chosen from the measured growth of the segments as it changes (a stiff rim needs many
+short segments in its contact region). None of these states is reported: the path starts at
+``P_first`` and is traced upwards from there, so that every reported state comes from the same
+continuation.
 """
 
 from __future__ import annotations
@@ -34,6 +39,8 @@ from scipy.optimize import brentq
 
 from .meridian import Model
 from .multiple import (
+    SEGMENT_EXPONENT,
+    Layout,
     LinearSolver,
     MultipleShooting,
     growth_rates,
@@ -50,7 +57,11 @@ __all__ = ["StartError", "first_state", "p_top"]
 
 _DOWN_RATIO = 4.0  # largest pressure ratio of one step down
 _FINE = np.linspace(0.0, math.pi, 1201)  # sampling of a meridian for rates and crossings
-_STIFF_RIM = 100.0  # compliant rims stiffer than this start from the rigid solution
+_R_EASY = 0.5  # sectional radius at which the dilated torus is a good guess
+_K_SOFT = 1.0  # the compliant homotopy starts at min(k, this)
+_K_RIGID_MAX = 1e12  # the rigid end of the k homotopy gives up beyond this stiffness
+_JUMP = 0.2  # a homotopy step whose Z moves more than this (relative) left the branch
+_MIN_STEP = 1e-4  # smallest homotopy step (fraction of the whole interval, or of a decade)
 
 
 class StartError(RuntimeError):
@@ -68,32 +79,150 @@ def p_top(model: Model) -> float:
     return 0.12 * (1.0 + model.C2) / model.r
 
 
+def _with(model: Model, **changes) -> Model:
+    values = {"r": model.r, "C2": model.C2, "k": model.k, "rtol": model.rtol, "atol": model.atol}
+    values.update(changes)
+    return Model(**values)
+
+
 def _dilated(r: float, eps: float, theta):
     theta = np.asarray(theta, dtype=float)
     f = 1.0 + eps
     return f * np.array([1.0 + r * np.cos(theta), r * np.sin(theta), -r * np.sin(theta), r * np.cos(theta)])
 
 
-def _solve(problem, layout, X, fixed, e_max, stats):
-    res = ms_newton(problem, layout, X, fixed, e_max=e_max)
-    stats["newton_iterations"] += res.iterations
-    return res
+class _Budget:
+    """Counters of the start, added into the path's statistics."""
+
+    def __init__(self, stats: dict):
+        self.stats = stats
+
+    def solve(self, problem, layout, X, e_max):
+        res = ms_newton(problem, layout, X, 2, e_max=e_max)
+        self.stats["newton_iterations"] += res.iterations
+        self.stats["residual_evaluations"] += problem.integrations
+        problem.integrations = 0
+        return res
 
 
-def _free_top(model: Model, P: float, e_max: float, stats):
-    """The free solution at ``P`` from the dilated torus."""
+def _free_top(model: Model, e_max: float, budget: _Budget):
+    """The free solution at ``P_top`` from the dilated torus: ``(problem, layout, X)`` or raise."""
     r = model.r
-    free = MultipleShooting(Model(model.r, model.C2, 0.0, model.rtol, model.atol), None)
+    free = MultipleShooting(_with(model, k=0.0), None)
+    P = p_top(model)
     # uniform biaxial stretch 1 + eps: T = 12 (1 + C2) eps balances P at the outer equator
     eps = P / (12.0 * (1.0 + model.C2) * (1.0 / r + 1.0 / (1.0 + r)))
     y = _dilated(r, eps, _FINE)
     layout = layout_from_rates(free, _FINE, growth_rates(free.model, _FINE, y, P, 0.0), 0.0)
     Z = np.array([(1.0 + eps) * (1.0 + r), (1.0 + eps) * r, P])
     X = free.from_single(Z, lambda t: _dilated(r, eps, t), layout)
-    res = _solve(free, layout, X, 2, e_max, stats)
+    res = budget.solve(free, layout, X, e_max)
     if not res.success:
         raise StartError(f"no taut free state at P = {P:.6g} from the dilated torus ({res.message})")
     return free, layout, res.X
+
+
+def _relayout(problem, layout, X, Phi):
+    """``(layout, X)`` re-chosen from the segments' growth, if the layout is off by a quarter."""
+    C = float(X[3]) if problem.nz == 4 else 0.0
+    exps = lane_exponents(Phi)
+    new = layout_from_growth(problem, layout, C, exps)
+    if abs(new.n_lanes - layout.n_lanes) <= 0.25 * layout.n_lanes and np.max(exps) <= 1.5 * SEGMENT_EXPONENT:
+        return layout, X
+    try:
+        return new, problem.resample(layout, X, new)
+    except Breakdown:
+        return layout, X
+
+
+def _follow(what, make, s0, s1, X0, layout, e_max, budget, *, step, on_state=None):
+    """Follow solutions of ``make(s)`` (a MultipleShooting problem) from ``s0`` to ``s1``.
+
+    Parameters
+    ----------
+    what : str
+        Name of the homotopy parameter, for messages.
+    make : callable
+        ``make(s) -> MultipleShooting`` (same unknowns for every ``s``) and ``prepare(s, X)``:
+        ``make(s)`` returns ``(problem, prepare)``, where ``prepare`` fixes the entries of a
+        guess that ``s`` decides (the pressure).
+    s0, s1 : float
+        Start (solved: ``X0`` on ``layout``) and end of the parameter.
+    step : float
+        First step in ``s``; steps double after a success (up to ``4 step``) and halve after a
+        failure, down to ``_MIN_STEP`` of ``step``.
+    on_state : callable, optional
+        ``on_state(s, problem, layout, X)`` after every accepted state; a true return ends
+        the homotopy there.
+
+    Returns
+    -------
+    s, problem, layout, X
+        The last accepted state.
+    """
+    s, X = s0, np.array(X0, dtype=float)
+    problem = make(s0)[0]
+    prev = None  # (s, X) on the same layout, for the secant predictor
+    ds = math.copysign(min(abs(step), abs(s1 - s0)), s1 - s0)
+    failure = ""
+    while s != s1:
+        if abs(ds) < _MIN_STEP * abs(step):
+            raise StartError(
+                f"the {what} homotopy stalled at {what} = {s:.6g} on the way to {s1:.6g} ({failure})"
+            )
+        s_new = s1 if abs(s1 - s) <= abs(ds) * (1.0 + 1e-9) else s + ds
+        cand, prepare = make(s_new)
+        guess = X + (X - prev[1]) * (s_new - s) / (s - prev[0]) if prev is not None else X.copy()
+        prepare(guess)
+        budget.stats["steps"] += 1
+        try:
+            res = budget.solve(cand, layout, guess, e_max)
+        except Breakdown as exc:
+            res, failure = None, str(exc)
+        if res is not None and res.success:
+            nz = cand.nz
+            jump = np.max(np.abs(res.X[:nz] - guess[:nz]) / np.maximum(np.abs(res.X[:nz]), 1.0))
+            if jump <= _JUMP and (nz == 3 or res.X[3] > 0.0):
+                prev, s, X, problem = (s, X), s_new, res.X, cand
+                new_layout, X = _relayout(problem, layout, X, res.jacobian[2])
+                if new_layout != layout:
+                    layout, prev = new_layout, None
+                log.debug("start: %s = %.6g on %s segments", what, s, layout.describe())
+                if on_state is not None and on_state(s, problem, layout, X):
+                    return s, problem, layout, X
+                ds = math.copysign(min(2.0 * abs(ds), 4.0 * abs(step)), ds)
+                continue
+            failure = f"the solve jumped by {jump:.2g}"
+        elif res is not None:
+            failure = res.message
+        budget.stats["step_cuts"] += 1
+        ds *= 0.5
+    return s, problem, layout, X
+
+
+def _free_state(model: Model, e_max: float, budget: _Budget):
+    """The taut free state at ``P_top``, by homotopy in ``r`` where the direct guess fails."""
+    try:
+        return _free_top(model, e_max, budget)
+    except (StartError, Breakdown) as exc:
+        if model.r == _R_EASY:
+            raise StartError(str(exc)) from None
+        log.info("start: %s; following the free state in r from r = %g", exc, _R_EASY)
+    try:
+        free, layout, X = _free_top(_with(model, r=_R_EASY), e_max, budget)
+    except Breakdown as exc:
+        raise StartError(f"no taut free state at r = {_R_EASY}: {exc}") from None
+
+    def make(r):
+        problem = MultipleShooting(_with(model, r=r, k=0.0), None)
+
+        def prepare(X):
+            X[2] = p_top(problem.model)
+
+        return problem, prepare
+
+    _, free, layout, X = _follow("r", make, _R_EASY, model.r, X, layout, e_max, budget, step=0.05)
+    return free, layout, X
 
 
 def _meridian(problem, layout, X):
@@ -114,42 +243,66 @@ def _crossing(at, rim: float) -> float:
     return brentq(lambda t: at(t)[0, 0] - rim, _FINE[i - 1], _FINE[i], xtol=1e-14)
 
 
-def _rim_guess(model, kind, free, lay_f, X_f):
-    """Guess ``(layout, X)`` of the rim problem from a free solution at the same pressure."""
-    problem = MultipleShooting(model, kind)
+def _soft_rim(model: Model, k: float, free, lay_f, X_f):
+    """Compliant problem with stiffness ``k`` and its guess from the free solution."""
+    problem = MultipleShooting(_with(model, k=k), "compliant")
     at = _meridian(free, lay_f, X_f)
     theta_c = _crossing(at, model.rim_radius)
     C = math.pi - theta_c
     Z = np.array([X_f[0], X_f[1], X_f[2], C])
-    k = np.where(_FINE > theta_c, model.k, 0.0) if kind == "compliant" else 0.0
     y = at(_FINE)
-    if kind == "compliant":
-        y[0] = np.where(_FINE > theta_c, np.minimum(y[0], model.rim_radius), y[0])
-    layout = layout_from_rates(problem, _FINE, growth_rates(model, _FINE, y, X_f[2], k), C)
+    y[0] = np.where(_FINE > theta_c, np.minimum(y[0], model.rim_radius), y[0])
+    kk = np.where(_FINE > theta_c, k, 0.0)
+    layout = layout_from_rates(problem, _FINE, growth_rates(problem.model, _FINE, y, X_f[2], kk), C)
     return problem, layout, problem.from_single(Z, at, layout)
 
 
-def _compliant_from_rigid(model, rigid, lay_r, X_r):
-    """Guess of a stiff compliant rim from the rigid solution (its k -> infinity limit)."""
-    from .state import build_state
+def _rim_state(model: Model, kind: str, e_max: float, budget: _Budget, free, lay_f, X_f):
+    """The rim's state at ``P_top``: compliant by homotopy in ``log k``, rigid at its end."""
+    k_end = model.k if kind == "compliant" else _K_RIGID_MAX
+    k0 = min(k_end, _K_SOFT)
+    try:
+        problem, layout, X = _soft_rim(model, k0, free, lay_f, X_f)
+        res = budget.solve(problem, layout, X, e_max)
+    except Breakdown as exc:
+        raise StartError(f"no soft-rim state (k = {k0:g}) at P = {X_f[2]:.6g}: {exc}") from None
+    if not res.success:
+        raise StartError(f"no soft-rim state (k = {k0:g}) at P = {X_f[2]:.6g} ({res.message})")
+    X = res.X
+    rigid = {}
 
-    problem = MultipleShooting(model, "compliant")
-    state = build_state(rigid, lay_r, X_r, 1025)
-    f = state.arrays
-    C = float(X_r[3])
-    theta_c = math.pi - C
+    def make(logk):
+        problem = MultipleShooting(_with(model, k=10.0**logk), "compliant")
+        return problem, lambda X: None
 
-    def at(t):
-        t = np.atleast_1d(t)
-        y = np.array([np.interp(t, f["theta"], f[q]) for q in ("rho", "eta", "drho", "deta")])
-        # the penalty's outer solution: the rim gives way by the rigid contact pressure / k
-        y[0] -= np.interp(t, f["theta"], f["sigma_n"]) / model.k
-        return y
+    def try_rigid(logk, problem, layout, X):
+        """The rigid problem from the compliant state (same contact angle and free region)."""
+        rig = MultipleShooting(_with(model, k=0.0), "rigid")
+        lay_r = Layout(layout.free, None)
+        X_r = np.array(X[: rig.size(lay_r)], dtype=float)
+        try:
+            res = budget.solve(rig, lay_r, X_r, e_max)
+        except Breakdown:
+            return False
+        if res.success and res.X[3] > 0.0 and abs(res.X[3] - X[3]) <= _JUMP * max(X[3], 0.1):
+            rigid.update(problem=rig, layout=lay_r, X=res.X, k=10.0**logk)
+            return True
+        return False
 
-    y = at(_FINE)
-    k = np.where(_FINE > theta_c, model.k, 0.0)
-    layout = layout_from_rates(problem, _FINE, growth_rates(model, _FINE, y, X_r[2], k), C)
-    return problem, layout, problem.from_single(X_r[:4], at, layout)
+    if kind == "rigid" and try_rigid(math.log10(k0), problem, layout, X):
+        pass
+    else:
+        on_state = try_rigid if kind == "rigid" else None
+        logk, problem, layout, X = _follow(
+            "log10(k)", make, math.log10(k0), math.log10(k_end), X, layout, e_max, budget,
+            step=0.5, on_state=on_state,
+        )  # fmt: skip
+        if kind == "rigid" and not rigid:
+            raise StartError(f"the rigid rim did not converge from the compliant one up to k = {k_end:g}")
+    if kind == "rigid":
+        log.info("start: rigid rim from the compliant state at k = %.3g", rigid["k"])
+        return rigid["problem"], rigid["layout"], rigid["X"]
+    return problem, layout, X
 
 
 def first_state(model: Model, kind: str | None, P_first: float, e_max: float, stats: dict):
@@ -166,40 +319,56 @@ def first_state(model: Model, kind: str | None, P_first: float, e_max: float, st
     ------
     StartError
     """
-    failure = None
-    for factor in (1.0, 0.5, 2.0, 0.25, 4.0):  # the dilated torus is a better guess for some P
-        P = max(factor * p_top(model), P_first)
-        try:
-            free, layout, X = _free_top(model, P, e_max, stats)
-            break
-        except (StartError, Breakdown) as exc:
-            failure = exc
-    else:
-        raise StartError(f"{failure} (and at 0.25-4 times that pressure)")
+    budget = _Budget(stats)
+    free, layout, X = _free_state(model, e_max, budget)
     problem = free
     if kind is not None:
-        stats["residual_evaluations"] += free.integrations
         try:
-            if kind == "compliant" and model.k > _STIFF_RIM:
-                rig_model = Model(model.r, model.C2, 0.0, model.rtol, model.atol)
-                rig, lay_r, X_r = _rim_guess(rig_model, "rigid", free, layout, X)
-                res = _solve(rig, lay_r, X_r, 2, e_max, stats)
-                stats["residual_evaluations"] += rig.integrations
-                if not res.success:
-                    raise StartError(f"no rigid-rim state at P = {P:.6g} ({res.message})")
-                problem, layout, X = _compliant_from_rigid(model, rig, lay_r, res.X)
-            else:
-                problem, layout, X = _rim_guess(model, kind, free, layout, X)
+            problem, layout, X = _rim_state(model, kind, e_max, budget, free, layout, X)
         except Breakdown as exc:
-            raise StartError(f"no contact guess at P = {P:.6g}: {exc}") from None
-        res = _solve(problem, layout, X, 2, e_max, stats)
-        if not res.success:
-            raise StartError(f"no {kind}-rim state at P = {P:.6g} ({res.message})")
-        X = res.X
-    return problem, *_descend(problem, layout, X, P_first, e_max, stats)
+            raise StartError(f"no {kind}-rim state at P = {X[2]:.6g}: {exc}") from None
+    P_top = float(X[2])
+    if P_first >= P_top:
+        raise StartError(f"P_first = {P_first:g} is not below the start's pressure {P_top:.6g}")
+    return problem, *_descend(problem, layout, X, P_first, e_max, budget)
 
 
-def _descend(problem, layout, X, P_first, e_max, stats):
+def _down_guess(problem, layout, X, P_next):
+    """Predictor at ``P_next`` from the state ``X``: the best of three by residual.
+
+    The tangent ``X + (P_next - P) dX/dP`` is right for smooth dependence on P; near P = 0
+    the deformation grows like P and a contact angle like ``sqrt(P)``, for which the scaling
+    of :meth:`MultipleShooting.scaled` is exact to leading order, and the tangent taken in
+    ``u = sqrt(P)`` is right for the angle. Which of them is closest differs between rims and
+    pressures, so each is tried on the residual (one integration each) and the smallest wins.
+    """
+    P = float(X[2])
+    candidates = []
+    try:
+        tangent = LinearSolver(problem.jacobian(layout, X)[1], 2).tangent()
+        candidates.append(X + (P_next - P) * tangent)
+        if problem.kind is not None:
+            u, u_next = math.sqrt(P), math.sqrt(P_next)
+            candidates.append(X + 2.0 * u * (u_next - u) * tangent)
+    except Breakdown:
+        pass
+    if problem.kind is not None:
+        candidates.append(problem.scaled(layout, X, P_next / P))
+    best, best_norm = None, math.inf
+    for guess in candidates:
+        guess[2] = P_next  # exactly (P_first is landed on)
+        try:
+            norm = float(np.linalg.norm(problem.residual(layout, guess)))
+        except Breakdown:
+            continue
+        if norm < best_norm:
+            best, best_norm = guess, norm
+    if best is None:
+        raise Breakdown("no predictor integrates", math.nan)
+    return best
+
+
+def _descend(problem, layout, X, P_first, e_max, budget: _Budget):
     """Follow the path down at fixed pressure from ``X`` to ``P = P_first``.
 
     Each step measures the segments' growth at the current state, refines the layout for the
@@ -207,8 +376,8 @@ def _descend(problem, layout, X, P_first, e_max, stats):
     re-integration from the old nodes) and predicts with the tangent there.
     """
     P = float(X[2])
-    top = _DOWN_RATIO if problem.model.k <= _STIFF_RIM else 2.0
-    ratio = top
+    ratio = 2.0
+    stats = budget.stats
     while P > P_first * (1.0 + 1e-12):
         C = float(X[3]) if problem.nz == 4 else 0.0
         try:
@@ -221,13 +390,8 @@ def _descend(problem, layout, X, P_first, e_max, stats):
             res = None
             try:
                 Xn = problem.resample(layout, X, new)
-                if problem.kind is None:
-                    tangent = LinearSolver(problem.jacobian(new, Xn)[1], 2).tangent()
-                    guess = Xn + (P_next - P) * tangent
-                else:  # the contact angle goes like sqrt(P): scale, do not extrapolate
-                    guess = problem.scaled(new, Xn, P_next / P)
-                guess[2] = P_next  # exactly (P_first is landed on)
-                res = _solve(problem, new, guess, 2, e_max, stats)
+                guess = _down_guess(problem, new, Xn, P_next)
+                res = budget.solve(problem, new, guess, e_max)
             except Breakdown:
                 pass
             stats["steps"] += 1
@@ -243,5 +407,5 @@ def _descend(problem, layout, X, P_first, e_max, stats):
                 )
         log.debug("start: P = %.4g on %s segments", P_next, new.describe())
         X, layout, P = res.X, new, P_next
-        ratio = min(top, ratio * 1.5)
+        ratio = min(_DOWN_RATIO, ratio * 1.5)
     return layout, X

@@ -1,0 +1,151 @@
+"""Scenes drawn at random from the domain in which both solvers are expected to finish.
+
+The domain (README, "Where both solvers finish"): sectional radius ``r`` in [0.05, 0.95],
+Mooney-Rivlin ``C2`` in [0, 5], free inflation, a compliant rim with ``k`` in [1, 1e8]
+(log-uniform) or the rigid rim; the path runs until the outer equator has stretched by
+``STRETCH_MAX`` or to the impending-wrinkling state, whichever comes first, and lands on three
+outer-equator radii on the way. :func:`draw_scenes` makes such scenes from a seed;
+:func:`run_scene` traces one with both solvers and compares the requested states.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..compare import compare_results, requested_rows
+from ..scene import scene_from_dict
+
+log = logging.getLogger(__name__)
+
+__all__ = ["DOMAIN", "STRETCH_MAX", "draw_scenes", "run_scene", "SceneOutcome", "tolerance"]
+
+#: the domain of the random scenes
+DOMAIN = {"r": (0.05, 0.95), "C2": (0.0, 5.0), "log10_k": (0.0, 8.0)}
+#: the path ends when rho(0) = STRETCH_MAX (1 + r) (or at the wrinkling onset)
+STRETCH_MAX = 1.25
+_STRETCHES = (1.05, 1.15, 1.25)  # requested outer-equator stretches rho(0) / (1 + r)
+
+
+def draw_scenes(n: int, seed: int, *, elements: int = 256) -> list:
+    """``n`` scenes drawn with ``numpy.random.default_rng(seed)``.
+
+    A quarter are free, a quarter have the rigid rim and half a compliant rim.
+    """
+    rng = np.random.default_rng(seed)
+    scenes = []
+    for i in range(n):
+        r = float(rng.uniform(*DOMAIN["r"]))
+        C2 = float(rng.uniform(*DOMAIN["C2"]))
+        u = float(rng.uniform())
+        log_k = float(rng.uniform(*DOMAIN["log10_k"]))
+        raw = {
+            "name": f"random-{seed}-{i:02d}",
+            "torus": {"r": round(r, 4)},
+            "material": {"C2": round(C2, 3)},
+            "path": {"rho0_max": (1.0 + round(r, 4)) * STRETCH_MAX, "stop_at_wrinkling": True},
+            "output": {"at_rho0": [(1.0 + round(r, 4)) * s for s in _STRETCHES[:-1]]},
+            "fe": {"elements": elements},
+        }
+        if u < 0.25:
+            pass
+        elif u < 0.5:
+            raw["rim"] = {"kind": "rigid"}
+        else:
+            raw["rim"] = {"kind": "compliant", "k": float(f"{10.0**log_k:.4g}")}
+        scenes.append(scene_from_dict(raw))
+    return scenes
+
+
+def tolerance(scene) -> float:
+    """Expected largest relative FE-shooting difference of a scene's requested states.
+
+    Free and soft compliant rims: 1e-5 (P2 on 256 elements is ~1e-7 there). A stiff compliant
+    rim has a penalty boundary layer of width ``~ sqrt(T1 / k)`` at the contact junction that a
+    uniform mesh resolves only while ``k h^2`` is small; the FE error then grows like
+    ``k h^2`` (measured: 1.5e-5 at k = 1e3, 1.6e-2 at k = 1e5 on 128 elements), and the rigid
+    rim converges at first order in h (its active set is a set of nodes).
+    """
+    rim = scene.rim
+    if rim is None:
+        return 1e-5
+    h = math.pi / scene.fe.elements
+    if rim.kind == "rigid":
+        return 2e-2
+    return min(2e-1, max(1e-5, 2e-4 * rim.k * h * h))
+
+
+@dataclass
+class SceneOutcome:
+    """Both solvers on one scene.
+
+    Attributes
+    ----------
+    compared : int
+        Requested states reached by both solvers.
+    worst, worst_where : float, str
+        Largest relative difference over the compared states and quantities, and where.
+    onset : tuple of float or None
+        Pressures of the wrinkling onset (FE, shooting) if both paths stopped there.
+    missing : list of str
+        Requested states reached by one solver only (a disagreement about where the path
+        ends).
+    """
+
+    scene: object
+    fe_completed: bool
+    fe_reason: str
+    shooting_completed: bool
+    shooting_reason: str
+    compared: int
+    worst: float
+    worst_where: str
+    fe_s: float
+    shooting_s: float
+    onset: tuple | None = None
+    missing: list = field(default_factory=list)
+
+    @property
+    def finished(self) -> bool:
+        """Both paths reached their end (``path.rho0_max`` or the wrinkling onset)."""
+        return self.fe_completed and self.shooting_completed
+
+
+def _onset(result):
+    for ev in result.events:
+        if ev["kind"] == "wrinkling_onset":
+            return float(ev["P"])
+    return None
+
+
+def run_scene(scene) -> SceneOutcome:
+    """Trace ``scene`` with the FE solver and the shooting reference; compare the requested states."""
+    from ..fe import trace_path as fe_trace
+    from shooting_ref import trace_path as shooting_trace
+
+    t0 = time.perf_counter()
+    fe = fe_trace(scene)
+    t1 = time.perf_counter()
+    sh = shooting_trace(scene)
+    t2 = time.perf_counter()
+    rows = [row for row in compare_results(fe, sh, scene) if row.verified]
+    worst, where = 0.0, ""
+    for row in rows:
+        if row.rel_diff > worst:
+            worst, where = row.rel_diff, f"{row.quantity} at {row.state}"
+    onsets = (_onset(fe), _onset(sh))
+    onset = onsets if None not in onsets else None
+    if onset is not None:
+        rel = abs(onset[0] - onset[1]) / onset[1]
+        if rel > worst:
+            worst, where = rel, "P of the wrinkling onset"
+    reached = [set(requested_rows(res, scene)) for res in (fe, sh)]
+    return SceneOutcome(
+        scene, bool(fe.completed), fe.reason, bool(sh.completed), sh.reason,
+        len(reached[0] & reached[1]), worst, where, t1 - t0, t2 - t1, onset,
+        sorted(reached[0] ^ reached[1]),
+    )  # fmt: skip
