@@ -18,6 +18,7 @@ import time
 
 from fem_torus.scene import load_scene
 
+from . import lanes
 from .continuation import trace_path
 
 __all__ = ["main", "run"]
@@ -48,30 +49,54 @@ def _short(scene, P_start: float, P_end: float):
 NM_SCENES = ("paper-free-C0.3", "paper-compliant-k20-C0.3", "paper-rigid-C0.3")
 
 
+#: integrators of the multiple-shooting segments: compiled (numba) and scipy's DOP853 class
+INTEGRATORS = ("compiled", "scipy")
+
+
+def _trace(scene, method, integrator):
+    saved = lanes.USE_KERNEL
+    lanes.USE_KERNEL = integrator == "compiled"
+    try:
+        t0 = time.perf_counter()
+        result = trace_path(scene, method=method)
+        return result, time.perf_counter() - t0
+    finally:
+        lanes.USE_KERNEL = saved
+
+
 def run(
     names=SCENES,
     nm_P: float = 1.1,
     methods=("newton", "nelder-mead"),
     nm_start: float = 1.0,
     nm_scenes=NM_SCENES,
+    integrators=None,
 ):
-    """Trace the scenes and return one dict per (scene, method, path)."""
+    """Trace the scenes and return one dict per (scene, method, integrator, path).
+
+    ``integrators`` defaults to both where numba is installed (the full Newton paths are
+    then traced with each, side by side), else scipy's alone. Nelder-Mead runs with the
+    compiled integrator where it is available (it only uses it below P ~ 0.3).
+    """
+    if integrators is None:
+        integrators = INTEGRATORS if lanes.kernel.available() else ("scipy",)
+    if "compiled" in integrators:  # load the compiled code before any timing
+        _trace(_short(load_scene(names[0]), 1.0, 1.01), "newton", "compiled")
     rows = []
     for name in names:
         scene = load_scene(name)
-        runs = [("newton", scene)] if "newton" in methods else []
+        runs = [("newton", scene, i) for i in integrators] if "newton" in methods else []
         if name in nm_scenes or "nelder-mead" not in methods:
-            runs += [(m, _short(scene, nm_start, nm_P)) for m in methods]
-        for method, sc in runs:
-            t0 = time.perf_counter()
-            result = trace_path(sc, method=method)
-            wall = time.perf_counter() - t0
+            runs += [(m, _short(scene, nm_start, nm_P), integrators[0]) for m in methods]
+        for method, sc, integrator in runs:
+            result, wall = _trace(sc, method, integrator)
             n = max(len(result.states) - 1, 1)  # step 0 is not solved
             stats = result.stats
             rows.append(
                 {
                     "scene": name,
                     "method": method,
+                    "integrator": integrator,
                     "path": "full" if sc is scene else f"P {nm_start:g}-{nm_P:g}",
                     "states": n,
                     "wall_s": wall,
@@ -102,10 +127,16 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--methods", nargs="+", default=["newton", "nelder-mead"], choices=["newton", "nelder-mead"]
     )
+    parser.add_argument(
+        "--integrators", nargs="+", choices=list(INTEGRATORS), default=None,
+        help="segment integrators of the full Newton paths (default: both where numba is installed)",
+    )  # fmt: skip
     args = parser.parse_args(argv)
-    rows = run(args.scenes, args.nm_P, args.methods, nm_scenes=args.nm_scenes)
+    if args.integrators and "compiled" in args.integrators and not lanes.kernel.available():
+        parser.error("--integrators compiled: numba is not installed (pip install 'fem-torus[fast]')")
+    rows = run(args.scenes, args.nm_P, args.methods, nm_scenes=args.nm_scenes, integrators=args.integrators)
     head = (
-        f"{'scene':<26} {'method':<12} {'path':<11} {'states':>6} {'wall s':>7} "
+        f"{'scene':<26} {'method':<12} {'integrator':<10} {'path':<11} {'states':>6} {'wall s':>7} "
         f"{'states/s':>9} {'ms/state':>9} {'evals/state':>11} {'iters/state':>11} {'max resid':>9}"
     )
     print(head)
@@ -113,7 +144,7 @@ def main(argv=None) -> int:
     for r in rows:
         flag = "" if r["completed"] else "  (stopped early)"
         print(
-            f"{r['scene']:<26} {r['method']:<12} {r['path']:<11} {r['states']:>6d} "
+            f"{r['scene']:<26} {r['method']:<12} {r['integrator']:<10} {r['path']:<11} {r['states']:>6d} "
             f"{r['wall_s']:>7.2f} {r['states_per_s']:>9.1f} {r['ms_per_state']:>9.1f} "
             f"{r['evals_per_state']:>11.1f} {r['newton_per_state']:>11.1f} {r['max_residual']:>9.1e}{flag}"
         )
@@ -125,6 +156,14 @@ def main(argv=None) -> int:
     if ratios:
         lo, hi = min(ratios), max(ratios)
         print(f"\nNelder-Mead / Newton time per state (short paths): {lo:.1f}x to {hi:.1f}x")
+    full = {}
+    for r in rows:
+        if r["path"] == "full":
+            full.setdefault(r["scene"], {})[r["integrator"]] = r["ms_per_state"]
+    speed = [v["scipy"] / v["compiled"] for v in full.values() if len(v) == 2]
+    if speed:
+        print(f"Newton, scipy / compiled integrator time per state (full paths): "
+              f"{min(speed):.1f}x to {max(speed):.1f}x")
     return 0
 
 

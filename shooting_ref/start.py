@@ -272,7 +272,8 @@ def _rim_state(model: Model, kind: str, e_max: float, budget: _Budget, free, lay
     rigid = {}
 
     def make(logk):
-        problem = MultipleShooting(_with(model, k=10.0**logk), "compliant")
+        k = k_end if logk == math.log10(k_end) else 10.0**logk  # the scene's k exactly at the end
+        problem = MultipleShooting(_with(model, k=k), "compliant")
         return problem, lambda X: None
 
     def try_rigid(logk, problem, layout, X):
@@ -327,9 +328,6 @@ def first_state(model: Model, kind: str | None, P_first: float, e_max: float, st
             problem, layout, X = _rim_state(model, kind, e_max, budget, free, layout, X)
         except Breakdown as exc:
             raise StartError(f"no {kind}-rim state at P = {X[2]:.6g}: {exc}") from None
-    P_top = float(X[2])
-    if P_first >= P_top:
-        raise StartError(f"P_first = {P_first:g} is not below the start's pressure {P_top:.6g}")
     return problem, *_descend(problem, layout, X, P_first, e_max, budget)
 
 
@@ -369,7 +367,8 @@ def _down_guess(problem, layout, X, P_next):
 
 
 def _descend(problem, layout, X, P_first, e_max, budget: _Budget):
-    """Follow the path down at fixed pressure from ``X`` to ``P = P_first``.
+    """Follow the path at fixed pressure from ``X`` to ``P = P_first`` (down, or up if
+    ``P_first`` lies above the taut start).
 
     Each step measures the segments' growth at the current state, refines the layout for the
     next pressure (rates ~ ``1 / sqrt(P)``), carries the current solution over to it (an exact
@@ -378,14 +377,15 @@ def _descend(problem, layout, X, P_first, e_max, budget: _Budget):
     P = float(X[2])
     ratio = 2.0
     stats = budget.stats
-    while P > P_first * (1.0 + 1e-12):
+    up = P_first > P
+    while abs(P - P_first) > 1e-12 * P_first:
         C = float(X[3]) if problem.nz == 4 else 0.0
         try:
             exps = lane_exponents(problem.jacobian(layout, X)[2])
         except Breakdown as exc:
-            raise StartError(f"descent to P_first at P = {P:.6g}: {exc}") from None
+            raise StartError(f"walk to P_first at P = {P:.6g}: {exc}") from None
         while True:
-            P_next = max(P / ratio, P_first)
+            P_next = min(P * ratio, P_first) if up else max(P / ratio, P_first)
             new = layout_from_growth(problem, layout, C, exps, math.sqrt(P / P_next))
             res = None
             try:
@@ -402,7 +402,7 @@ def _descend(problem, layout, X, P_first, e_max, budget: _Budget):
             if ratio < 1.05:
                 why = res.message if res is not None else "a trajectory broke down"
                 raise StartError(
-                    f"descent to P_first = {P_first:g} stalled below P = {P:.6g}, rho0 = "
+                    f"walk to P_first = {P_first:g} stalled at P = {P:.6g}, rho0 = "
                     f"{X[0]:.8g} ({why}; on {new.describe()} segments)"
                 )
         log.debug("start: P = %.4g on %s segments", P_next, new.describe())
