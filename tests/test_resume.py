@@ -78,3 +78,31 @@ def test_sigkill_keeps_states_and_resume_finishes(command, tmp_path):
 def test_resume_without_checkpoint_is_bad_input(tmp_path, capsys):
     assert main(["shoot", SCENE, "--out", str(tmp_path / "empty"), "--resume"]) == 2
     assert "--resume" in capsys.readouterr().err
+
+
+def test_shooting_checkpoints_are_the_accepted_points_and_a_resume_recomputes_what_follows():
+    from fem_torus import load_scene
+    from shooting_ref import trace_path
+
+    scene = load_scene(SCENE, ["path.rho0_max=2.0", "output.at_rho0=[]", "output.at_P=[1.0]"])
+    full = trace_path(scene)
+    assert full.completed
+    landed = next(s for s in full.states if s.requested and s.P == 1.0)
+
+    def has_checkpoint(state):
+        try:
+            return state.checkpoint() is not None
+        except ValueError:
+            return False
+
+    # a landed state lies inside a step: no checkpoint of its own, nor the undeformed step 0
+    assert not has_checkpoint(landed) and not has_checkpoint(full.states[0])
+    before = max(s.step for s in full.states[: landed.step] if has_checkpoint(s))
+    resumed = trace_path(scene, resume=full.states[before].checkpoint())
+    # the landed state is found again, with every state after it, numbered as before
+    assert [s.step for s in resumed.states] == list(range(before + 1, len(full.states)))
+    for a, b in zip(full.states[before + 1:], resumed.states, strict=True):
+        assert a.requested == b.requested
+        np.testing.assert_allclose([b.row()[k] for k in ("P", "rho0", "l1_pi", "T2_min")],
+                                   [a.row()[k] for k in ("P", "rho0", "l1_pi", "T2_min")],
+                                   rtol=1e-12, atol=1e-14)
