@@ -63,13 +63,16 @@ class ShootingState:
     def checkpoint(self) -> dict:
         """Everything needed to continue the path after this state (numpy arrays and floats).
 
-        Pass it as ``trace_path(scene, resume=...)``: the continuation restarts from the
-        accepted path point at or before this state, replays up to this state without
-        emitting, and goes on exactly as the uninterrupted run would (see
+        Only accepted continuation points carry it (not step 0, nor states landed between
+        two points). Pass it as ``trace_path(scene, resume=...)``: the continuation restarts
+        from this point and goes on exactly as the uninterrupted run would (see
         :mod:`shooting_ref.continuation`).
         """
         if self._checkpoint is None:
-            raise ValueError("this state carries no continuation data (the undeformed step 0)")
+            raise ValueError(
+                "this state carries no continuation data (step 0 and states landed between two "
+                "continuation points do not)"
+            )
         return {key: (v.copy() if isinstance(v, np.ndarray) else v) for key, v in self._checkpoint.items()}
 
     @property

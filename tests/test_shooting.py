@@ -392,16 +392,20 @@ def test_resume_continues_a_stopped_path():
             assert ra[key] == pytest.approx(rb[key], abs=1e-9), (b.step, key)
 
 
-def test_resume_from_a_landed_state_replays_to_it():
+def test_resume_before_a_landed_state_lands_it_again():
     scene = load_scene("paper-rigid-C0.3", ["path.P_max=3.0", "output.at_P=[1.0, 2.0, 3.0]"])
     full = trace_path(scene)
     landed = [s for s in full.states if s.requested and s.P == 2.0][0]
-    resumed = trace_path(scene, resume=landed.checkpoint())
-    # the states after the landed one, and only those, with their numbers
-    assert [s.step for s in resumed.states] == [s.step for s in full.states[landed.step + 1 :]]
+    with pytest.raises(ValueError, match="landed between"):
+        landed.checkpoint()  # a landed state is not a continuation point
+    point = [s for s in full.states[: landed.step] if s._checkpoint is not None][-1]
+    resumed = trace_path(scene, resume=point.checkpoint())
+    # the states after that point, and only those, with their numbers: the landed P = 2 again
+    assert [s.step for s in resumed.states] == [s.step for s in full.states[point.step + 1 :]]
     assert resumed.states[-1].P == pytest.approx(3.0, abs=0)  # the end, landed exactly
-    for a, b in zip(full.states[landed.step + 1 :], resumed.states, strict=True):
-        assert a.row()["l1_pi"] == pytest.approx(b.row()["l1_pi"], abs=1e-9)
+    for a, b in zip(full.states[point.step + 1 :], resumed.states, strict=True):
+        # the continuation is deterministic: the same states to rounding
+        assert a.row()["l1_pi"] == pytest.approx(b.row()["l1_pi"], abs=1e-12)
 
 
 def test_resume_rejects_other_physics(free03):
