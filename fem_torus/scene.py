@@ -188,7 +188,8 @@ class FESpec:
     order: int = _key(2, "Lagrange element order", choices=(1, 2, 3))
     elements: int = _key(128, "elements of the uniform meridian mesh (at most "
                          f"{MAX_FE_UNKNOWNS // 6} for order 3)", check=_at_least(2))
-    mesh: str | None = _key(None, "name of a bundled mesh (package data fem_torus/meshes/) or a meshio-readable file")
+    mesh: str | None = _key(None, "name of a bundled mesh (package data fem_torus/meshes/) or a "
+                            "meshio-readable file")
     tol: float = _key(1e-10, "Newton tolerance on the scaled residual and increment", check=_positive)
     max_iter: int = _key(30, "Newton iterations per step", check=_at_least(1))
     ds_max: float = _key(0.2, "largest arc-length step (rms change of rho, eta and P)",
