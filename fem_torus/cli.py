@@ -291,7 +291,10 @@ def cmd_path(args) -> int:
     where = f"; last P = {last.P:.6g}" if last is not None else ""
     first = result.states[0].step if n else None
     new = f" (steps {first}-{last.step} new)" if args.resume and n and first else ""
-    print(f"{scene.name}: {n} states{new}{where} -> {out}/")
+    if args.resume and not n and result.completed:
+        print(f"{scene.name}: the checkpoint is the end of the path; nothing to add -> {out}/")
+    else:
+        print(f"{scene.name}: {n} states{new}{where} -> {out}/")
     if not result.completed:
         print(f"stopped: {result.reason}", file=sys.stderr)
         return EXIT_STOPPED

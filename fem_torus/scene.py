@@ -103,6 +103,8 @@ MAX_VTK_N_PHI = 4096
 MAX_N_OUTPUT = 200_001
 MAX_REQUESTED = 100_000
 MAX_STEPS = 1_000_000
+MAX_VTK_VERTICES = 20_000_000
+VTK_BYTES_PER_VERTEX = 23 * 8.0
 
 
 def _bounded(n_max: int, what: str, bytes_each: float):
@@ -440,6 +442,17 @@ def _check_consistency(scene: Scene, raw: dict) -> None:
     fe_raw = raw.get("fe", {})
     if "mesh" in fe_raw and "elements" in fe_raw:
         raise SceneError("fe.mesh", "give fe.mesh or fe.elements, not both")
+    if out.vtk:
+        # the revolved surface: one vertex per meridian point and division, per state written
+        points = max(scene.shooting.n_output,
+                     0 if scene.fe.mesh is not None else scene.fe.order * scene.fe.elements + 1)
+        vertices = points * out.vtk_n_phi
+        if vertices > MAX_VTK_VERTICES:
+            raise SceneError(
+                "output.vtk_n_phi",
+                f"{out.vtk_n_phi} divisions of {points} meridian points make {vertices} vertices "
+                f"per VTK surface, about {_mib(vertices * VTK_BYTES_PER_VERTEX)} of memory (at "
+                f"most {MAX_VTK_VERTICES}): lower output.vtk_n_phi or the resolution")
     unknowns = 2 * (scene.fe.order * scene.fe.elements + 1)
     if unknowns > MAX_FE_UNKNOWNS:
         most = (MAX_FE_UNKNOWNS // 2 - 1) // scene.fe.order

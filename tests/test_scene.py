@@ -281,6 +281,8 @@ def test_names_that_could_leave_the_output_folder_are_refused(name, expected, tm
     (["output.vtk_n_phi=100000000"], "output.vtk_n_phi: must be <= 4096"),
     (["shooting.n_output=1e9"], "shooting.n_output: must be <= 200001"),
     (["path.max_steps=1e12"], "path.max_steps: must be <= 1000000"),
+    (["output.vtk=true", "output.vtk_n_phi=4096", "fe.elements=100000"],
+     "output.vtk_n_phi: 4096 divisions of 200001 meridian points make 819204096 vertices"),
 ])
 def test_size_limits_are_scene_bounds_with_a_memory_estimate(sets, expected, tmp_path, capsys):
     args = ["solve", "paper-free-C0.3", "--out", str(tmp_path / "o")]
