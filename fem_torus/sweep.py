@@ -179,16 +179,20 @@ def _fmt(v) -> str:
 
 
 def _write_table(path: Path, rows: list[dict]) -> None:
+    """Replace ``path`` by the table of ``rows`` (a temporary file renamed into place)."""
+    import io
+
+    from .output import atomic_write
+
     columns: list[str] = []
     for r in rows:
         columns += [c for c in r if c not in columns]
-    tmp = path.with_suffix(".tmp")
-    with open(tmp, "w", newline="", encoding="utf-8") as fh:
-        w = csv.writer(fh, lineterminator="\n")
-        w.writerow(columns)
-        for r in rows:
-            w.writerow([_fmt(r.get(c, "")) for c in columns])
-    os.replace(tmp, path)
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(columns)
+    for r in rows:
+        w.writerow([_fmt(r.get(c, "")) for c in columns])
+    atomic_write(path, buf.getvalue(), sync=False)
 
 
 def run_sweep(

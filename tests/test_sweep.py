@@ -189,3 +189,13 @@ def test_a_sweep_over_bundled_meshes_validates_and_runs(tmp_path):
     # the same problem on two meshes of 16 elements: close, not equal (different nodes)
     a, b = (float(r["l1_pi@P=1"]) for r in rows)
     assert a != b and abs(a - b) < 1e-2 * abs(a)
+
+
+def test_a_table_name_taken_by_a_folder_is_one_line_and_leaves_no_temporary(tmp_path, capsys):
+    out = tmp_path / "sw"
+    (out / "sweep.csv").mkdir(parents=True)
+    code = main(["sweep", "paper-compliant-k20-C0.3", *sum((["--set", s] for s in SMALL), []),
+                 "--grid", "rim.k=20", "--workers", "1", "--out", str(out)])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.count("\n") == 0 and "sweep.csv" in err
+    assert sorted(p.name for p in out.iterdir()) == [".lock", "sweep.csv"]
