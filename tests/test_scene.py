@@ -192,7 +192,8 @@ def test_a_folder_is_never_a_scene_file(tmp_path, capsys):
 
 # one override per table (and the optional keys) on top of every bundled scene
 ROUND_TRIP_SETS = [
-    [], ["torus.r=0.3"], ["material.C2=0.0"], ["path.max_steps=50", "path.stop_at_wrinkling=true"],
+    [], ["torus.r=0.3"], ["material.C2=0.0"], ["rim.kind='compliant'", "rim.k=50"],
+    ["path.max_steps=50", "path.stop_at_wrinkling=true"],
     ["output.at_P=[0.5]", "output.vtk=true", "output.states='all'", "output.vtk_n_phi=16"],
     ["fe.mesh='graded-32'"], ["fe.order=1", "fe.elements=40", "fe.P_start=0.4"],
     ["shooting.method='nelder-mead'", "shooting.n_output=101"],
@@ -215,7 +216,7 @@ def test_every_bundled_scene_with_every_table_round_trips(name, tmp_path):
         assert scene_to_toml(again) == scene_to_toml(scene)
 
 
-def test_a_written_scene_with_a_mesh_resumes_and_renders(tmp_path):
+def test_a_written_scene_with_a_mesh_loads_again_on_resume(tmp_path):
     out = tmp_path / "graded"
     args = ["solve", "paper-free-C0.3", "--set", "fe.mesh=graded-16", "--set", "path.P_max=1",
             "--set", "output.at_P=[1.0]", "--out", str(out)]
