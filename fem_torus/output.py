@@ -72,6 +72,8 @@ CHECKPOINT = "checkpoint.npz"
 STATES = "states.npz"
 STATES_PART = "states.part"
 LOCK = ".lock"
+#: the files a writer replaces through a temporary (whose leftovers it may remove)
+OWN_FILES = ("path.csv", "events.csv", "scene.toml", CHECKPOINT, STATES, STATES_PART, "sweep.csv")
 
 PATH_COLUMNS = [
     "step", "P", "rho0", "rho_pi", "eta_max",
@@ -154,8 +156,8 @@ def remove_stale_temporaries(folder: Path) -> list[str]:
     """
     removed = []
     for tmp in Path(folder).glob(".*.tmp"):
-        parts = tmp.name.rsplit(".", 2)
-        if len(parts) == 3 and parts[1].isdigit():
+        parts = tmp.name[1:].rsplit(".", 2)  # ".<file name>.<pid>.tmp"
+        if len(parts) == 3 and parts[1].isdigit() and parts[0] in OWN_FILES:
             tmp.unlink(missing_ok=True)
             removed.append(tmp.name)
     if removed:

@@ -234,11 +234,12 @@ def run_sweep(
     """
     if solver not in ("fe", "shooting"):
         raise InputError(f"--solver: allowed fe, shooting (got {solver!r})")
-    from .output import FolderLock, prepare_out_dir
+    from .output import FolderLock, prepare_out_dir, remove_stale_temporaries
 
     points = grid_points(scene, grids)
     out_dir = prepare_out_dir(out_dir)
     with FolderLock(out_dir):
+        remove_stale_temporaries(out_dir)
         return _run_locked(scene, grids, points, out_dir, solver, scheduler, workers, progress,
                            no_worker_timeout)
 

@@ -448,8 +448,13 @@ def _step(system, a: Point, ds: float, opts: LegOptions):
     while ds >= opts.ds_min:
         system.constrain_arc(a.t, a.x, ds)
         res = solve_point(system, a.x + ds * a.t, opts, active=a.active)
+        t_b = None
         if res.converged:
-            t_b = system.tangent(res.J, previous=a.t)
+            try:
+                t_b = system.tangent(res.J, previous=a.t)
+            except SingularMatrix as exc:
+                res.reason = f"singular tangent at the new point ({exc})"
+        if t_b is not None:
             changed_set = (system.rigid is not None
                            and not np.array_equal(system.rigid.active, a.active))
             turn = math.acos(min(1.0, max(-1.0, system.wdot(a.t, t_b))))
