@@ -462,3 +462,29 @@ def test_the_main_job_runs_twice_in_the_same_folder(tmp_path, monkeypatch):
     assert len(first) > 10
     assert main(job) == 0  # the output folder of the first run is not taken for a scene
     assert _rows(tmp_path / "paper-compliant-k20-C0.3" / "compare.csv") == first
+
+
+@pytest.mark.slow
+def test_two_real_runs_into_one_folder(tmp_path):
+    import subprocess
+    import sys
+    import time
+
+    full = tmp_path / "full"
+    longer = ["solve", "paper-compliant-k20-C0.3", "--set", "fe.elements=2048"]  # a few seconds
+    assert main([*longer, "--out", str(full)]) == 0
+    out = tmp_path / "shared"
+    first = subprocess.Popen([sys.executable, "-m", "fem_torus.cli", *longer, "--out", str(out)],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not (out / "path.csv").exists() or (out / "path.csv").stat().st_size == 0:
+        assert time.monotonic() < deadline and first.poll() is None
+        time.sleep(0.01)
+    second = subprocess.run([sys.executable, "-m", "fem_torus.cli", *longer, "--out", str(out)],
+                            capture_output=True, text=True, timeout=120)
+    assert first.poll() is None, "the first run must still be writing"
+    assert second.returncode == 2
+    lines = second.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"pid {first.pid}" in lines[0]
+    assert first.wait(timeout=300) == 0
+    assert_same_folder(out, full)  # the refused run left no trace
