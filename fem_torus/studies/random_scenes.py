@@ -34,7 +34,10 @@ _STRETCHES = (1.05, 1.15, 1.25)  # requested outer-equator stretches rho(0) / (1
 def draw_scenes(n: int, seed: int, *, elements: int = 256) -> list:
     """``n`` scenes drawn with ``numpy.random.default_rng(seed)``.
 
-    A quarter are free, a quarter have the rigid rim and half a compliant rim.
+    A quarter are free, a quarter have the rigid rim and half a compliant rim. The FE mesh
+    has ``elements`` P2 elements, twice as many for ``r > 0.8``: there the inner equator's
+    radius ``1 - r`` is small and its stretch gradients steep (the wrinkling onset of a free
+    ``r = 0.92`` torus is off by 5e-4, 3.4e-5, 2.2e-6 on 128, 256, 512 elements: order 4).
     """
     rng = np.random.default_rng(seed)
     scenes = []
@@ -49,7 +52,7 @@ def draw_scenes(n: int, seed: int, *, elements: int = 256) -> list:
             "material": {"C2": round(C2, 3)},
             "path": {"rho0_max": (1.0 + round(r, 4)) * STRETCH_MAX, "stop_at_wrinkling": True},
             "output": {"at_rho0": [(1.0 + round(r, 4)) * s for s in _STRETCHES[:-1]]},
-            "fe": {"elements": elements},
+            "fe": {"elements": elements if r <= 0.8 else 2 * elements},
         }
         if u < 0.25:
             pass
