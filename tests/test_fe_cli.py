@@ -82,14 +82,15 @@ def test_a_singular_tangent_stops_the_path_with_exit_3(tmp_path, capsys):
     # exactly singular at P = 1.60 on 32 elements
     out = tmp_path / "stiff"
     code = main(["solve", "paper-compliant-k20-C0.3", "--set", "rim.k=1e30", "--set",
-                 "fe.elements=32", "--out", str(out)])
+                 "fe.elements=32", "--set", "path.P_max=2", "--set", "output.at_P=[1.0]",
+                 "--out", str(out)])
     err = capsys.readouterr().err
     assert code == 3 and "Traceback" not in err
     ev = _last_event(out)
     assert ev["kind"] == "stopped" and "continuation failed" in ev["detail"]
     rows = _read_csv(out / "path.csv")
     assert float(ev["P"]) == pytest.approx(float(rows[-1]["P"]), rel=1e-12)
-    assert 1.0 < float(rows[-1]["P"]) < 5.0  # the converged states up to the wall are kept
+    assert 1.0 < float(rows[-1]["P"]) < 2.0  # the converged states up to the wall are kept
 
 
 @pytest.mark.slow

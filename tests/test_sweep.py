@@ -38,6 +38,7 @@ def test_grid_points_are_validated_before_running():
         grid_points(scene, [parse_grid("rim.k=20,-1")])
 
 
+@pytest.mark.slow
 def test_local_processes_and_dask_give_identical_tables(tmp_path):
     distributed = pytest.importorskip("dask.distributed")
     scene = load_scene("paper-compliant-k20-C0.3", BASE)
