@@ -28,7 +28,8 @@ __all__ = ["DOMAIN", "STRETCH_MAX", "draw_scenes", "run_scene", "SceneOutcome", 
 DOMAIN = {"r": (0.05, 0.95), "C2": (0.0, 5.0), "log10_k": (0.0, 8.0)}
 #: the path ends when rho(0) = STRETCH_MAX (1 + r) (or at the wrinkling onset)
 STRETCH_MAX = 1.25
-_STRETCHES = (1.05, 1.15, 1.25)  # requested outer-equator stretches rho(0) / (1 + r)
+_STRETCHES = (1.05, 1.15, 1.25)
+_STRESSES = ("T1_0", "T2_0", "T1_pi", "T2_pi")  # requested outer-equator stretches rho(0) / (1 + r)
 
 
 def draw_scenes(n: int, seed: int, *, elements: int = 256) -> list:
@@ -91,7 +92,8 @@ class SceneOutcome:
     compared : int
         Requested states reached by both solvers.
     worst, worst_where : float, str
-        Largest relative difference over the compared states and quantities, and where.
+        Largest relative difference over the compared states and quantities, and where
+        (stress resultants relative to the state's largest resultant at the equators).
     onset : tuple of float or None
         Pressures of the wrinkling onset (FE, shooting) if both paths stopped there.
     missing : list of str
@@ -136,10 +138,20 @@ def run_scene(scene) -> SceneOutcome:
     sh = shooting_trace(scene)
     t2 = time.perf_counter()
     rows = [row for row in compare_results(fe, sh, scene) if row.verified]
+    # stress resultants are measured against the state's stress level (its largest resultant
+    # at the equators): near the onset T2 -> 0, and a relative difference of a vanishing
+    # quantity says nothing about the solution
+    level = {}
+    for row in rows:
+        if row.quantity in _STRESSES:
+            level[row.state] = max(level.get(row.state, 0.0), abs(row.shooting))
     worst, where = 0.0, ""
     for row in rows:
-        if row.rel_diff > worst:
-            worst, where = row.rel_diff, f"{row.quantity} at {row.state}"
+        rel = row.rel_diff
+        if row.quantity in _STRESSES:
+            rel = row.abs_diff / max(level[row.state], 1e-12)
+        if rel > worst:
+            worst, where = rel, f"{row.quantity} at {row.state}"
     onsets = (_onset(fe), _onset(sh))
     onset = onsets if None not in onsets else None
     if onset is not None:
