@@ -244,12 +244,12 @@ def trace(scene, solver: str, out_dir: Path, progress: bool = True, resume: bool
             raise
         except Exception as exc:  # noqa: BLE001 - the one handler of a running path
             log.debug("the %s path failed", name, exc_info=True)
-            last = states[-1] if states else None
-            where = (f"after step {last.step} (P = {last.P:.6g})" if last is not None
+            last = writer.last_row  # the last state on disk (after a resume, maybe an old one)
+            where = (f"after step {last['step']} (P = {last['P']:.6g})" if last is not None
                      else "before its first state")
             reason = f"{describe_failure(exc)} {where}"
-            stop = {"kind": "stopped", "P": last.P if last is not None else 0.0,
-                    "rho0": last.row()["rho0"] if last is not None else 1 + scene.torus.r,
+            stop = {"kind": "stopped", "P": last["P"] if last is not None else 0.0,
+                    "rho0": last["rho0"] if last is not None else 1 + scene.torus.r,
                     "theta": None, "detail": reason}
             try:
                 writer.add_event(stop)

@@ -479,6 +479,8 @@ class PathWriter:
         self.sync = sync
         self.resume_from: dict | None = None
         self.resume_note = ""
+        #: ``step, P, rho0`` of the last row in ``path.csv`` (None before the first)
+        self.last_row: dict | None = None
         # the tension-field check (wrinkling.py) runs on every state, whichever solver made it
         self._C2 = scene.material.C2
         self._fe_order = scene.fe.order
@@ -532,8 +534,13 @@ class PathWriter:
         if problem:
             self._fall_back(problem)
             return
-        header = (self.out / "path.csv").read_bytes()[: int(ck["_path_bytes"])].split(b"\n", 1)[0]
-        self._columns = header.decode("utf-8").split(",") if header else None
+        kept = (self.out / "path.csv").read_bytes()[: int(ck["_path_bytes"])].decode("utf-8")
+        lines = kept.splitlines()
+        self._columns = lines[0].split(",") if lines else None
+        if len(lines) > 1:
+            last = dict(zip(self._columns, lines[-1].split(","), strict=False))
+            self.last_row = {"step": int(last["step"]), "P": float(last["P"]),
+                             "rho0": float(last["rho0"])}
         self._path = _AppendFile(self.out / "path.csv", int(ck["_path_bytes"]), int(ck["_path_crc"]))
         self._events = _AppendFile(self.out / "events.csv", int(ck["_events_bytes"]),
                                    int(ck["_events_crc"]))
@@ -573,6 +580,7 @@ class PathWriter:
             text = ",".join(self._columns) + "\n"
         text += ",".join(_fmt(row.get(c, "")) for c in self._columns) + "\n"
         self._path.append(text.encode("utf-8"))
+        self.last_row = {"step": int(row["step"]), "P": float(row["P"]), "rho0": float(row["rho0"])}
         if self.save == "all" or bool(state.requested):
             saved = {k: _field_array(v) for k, v in {**fields, **check.fields()}.items()}
             self._states.append(_encode_record(int(state.step), float(state.P), saved))

@@ -488,3 +488,32 @@ def test_two_real_runs_into_one_folder(tmp_path):
     assert len(lines) == 1 and f"pid {first.pid}" in lines[0]
     assert first.wait(timeout=300) == 0
     assert_same_folder(out, full)  # the refused run left no trace
+
+
+def test_a_failure_right_after_a_resume_names_the_last_state_on_disk(fe_full, tmp_path,
+                                                                    monkeypatch, capsys):
+    import shutil
+
+    import fem_torus.fe as fe
+
+    out = tmp_path / "run"
+    shutil.copytree(fe_full, out)
+    kept = _rows(out / "path.csv")
+    n_down = len(_down_leg_rows(fe_full))
+    assert main([*FE, "--out", str(out), "--set", f"path.max_steps={n_down + 3}"]) == 3
+    last = _rows(out / "path.csv")[-1]
+
+    def failing(scene, on_state=None, on_event=None, *, resume=None):
+        assert resume is not None  # the stopped run's checkpoint
+        raise MemoryError()
+
+    monkeypatch.setattr(fe, "trace_path", failing)
+    capsys.readouterr()
+    assert main([*FE, "--out", str(out), "--resume"]) == 3
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == f"stopped: out of memory after step {last[0]} (P = {float(last[1]):.6g})"
+    ev = _rows(out / "events.csv")[-1]
+    assert ev[0] == "stopped" and float(ev[1]) == float(last[1]) and float(ev[2]) == float(last[2])
+    monkeypatch.undo()
+    assert main([*FE, "--out", str(out), "--resume"]) == 0
+    assert _rows(out / "path.csv") == kept
