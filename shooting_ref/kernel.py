@@ -15,19 +15,22 @@ It needs ``numba`` (the ``fast`` extra). Without it :func:`available` is False a
 
 Notes
 -----
-The right-hand side is a second statement of :func:`shooting_ref.meridian.accelerations` for
-one trajectory (the same equations, written as scalar code for the compiler); a test holds
-the two to rounding on real and complex arguments. Complex inputs carry complex-step
-derivatives exactly as in the numpy version.
+The right-hand side is :func:`shooting_ref.meridian.accelerations` itself, compiled for one
+trajectory at a time (its source is written so that numpy and numba both take it); a test
+holds the compiled and the numpy evaluation to rounding on real and complex arguments.
+Complex inputs carry complex-step derivatives exactly as in the numpy version.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import types
 
 import numpy as np
 from scipy.integrate import DOP853
+
+from . import material, meridian
 
 log = logging.getLogger(__name__)
 
@@ -64,45 +67,6 @@ def available() -> bool:
     return numba is not None
 
 
-def _accelerations_one(c, sn, rho, drho, deta, P, r, C2, k):
-    r"""``(rho'', eta'')`` of one trajectory: :func:`shooting_ref.meridian.accelerations`.
-
-    Notes
-    -----
-    With :math:`\rho_0 = 1 + r\cos\theta`, :math:`s = r\lambda_1`, :math:`q =
-    1/(\lambda_1^3\lambda_2^2)`: :math:`W_1 = 2(1 + C_2\lambda_2^2)(\lambda_1 - q)`,
-    :math:`W_2 = 2(1 + C_2\lambda_1^2)(\lambda_2 - 1/(\lambda_2^3\lambda_1^2))`,
-    :math:`W_{11} = 2(1 + C_2\lambda_2^2)(1 + 3q/\lambda_1)`, :math:`W_{12} = 4C_2\lambda_2
-    (\lambda_1 - q) + 4(1 + C_2\lambda_2^2) q/\lambda_2`; tangential and normal accelerations
-    as in ``meridian.accelerations``.
-    """
-    rho0 = 1.0 + r * c
-    drho0 = -r * sn
-    s = (drho * drho + deta * deta) ** 0.5
-    lam1 = s / r
-    lam2 = rho / rho0
-    a = 1.0 + C2 * lam2 * lam2
-    q = 1.0 / (lam1 * lam1 * lam1 * lam2 * lam2)
-    W1 = 2.0 * a * (lam1 - q)
-    W2 = 2.0 * (1.0 + C2 * lam1 * lam1) * (lam2 - 1.0 / (lam2 * lam2 * lam2 * lam1 * lam1))
-    W11 = 2.0 * a * (1.0 + 3.0 * q / lam1)
-    W12 = 4.0 * C2 * lam2 * (lam1 - q) + 4.0 * a * q / lam2
-    Fs = rho0 * W1
-    Rrho = r * W2 - P * rho * deta
-    Frho = W12
-    if k != 0.0:
-        gap = 1.0 - r - rho
-        Fs = Fs + 0.5 * k * gap * gap * rho
-        extra = 0.5 * k * (gap * gap - 2.0 * rho * gap)
-        Rrho = Rrho + extra * s
-        Frho = Frho + extra
-    Reta = P * rho * drho
-    a_t = (Rrho * drho + Reta * deta) / s - (drho0 * (W1 - lam2 * W12) + Frho * drho)
-    a_t = a_t * r / (rho0 * W11)
-    a_n = (Reta * drho - Rrho * deta) / Fs
-    return (a_t * drho - a_n * deta) / s, (a_t * deta + a_n * drho) / s
-
-
 def _rhs(tau, Y, out, theta_a, length, P, k, r, C2):
     m = Y.shape[1]
     for j in range(m):
@@ -114,7 +78,7 @@ def _rhs(tau, Y, out, theta_a, length, P, k, r, C2):
         else:
             c = np.cos(theta)
             sn = np.sin(theta)
-        a, b = _accelerations_one(c, sn, Y[0, j], Y[2, j], Y[3, j], P[j], r, C2, k[j])
+        a, b = _accelerations(c, sn, Y[0, j], Y[2, j], Y[3, j], P[j], r, C2, k[j])
         out[0, j] = Y[2, j] * L
         out[1, j] = Y[3, j] * L
         out[2, j] = a * L
@@ -362,8 +326,18 @@ def _evaluate(ts, F, Yold, tau):
     return out
 
 
+def _compiled_accelerations():
+    """:func:`meridian.accelerations` compiled, its call of ``derivatives`` bound to the
+    compiled :func:`material.derivatives` (the same source, one statement of the equations)."""
+    fun = meridian.accelerations
+    scope = {**fun.__globals__, "derivatives": numba.njit(cache=True)(material.derivatives)}
+    bound = types.FunctionType(fun.__code__, scope, fun.__name__, fun.__defaults__, fun.__closure__)
+    return numba.njit(cache=True)(bound)
+
+
+_accelerations = meridian.accelerations
 if numba is not None:
-    _accelerations_one = numba.njit(cache=True)(_accelerations_one)
+    _accelerations = _compiled_accelerations()
     _rhs = numba.njit(cache=True)(_rhs)
     _rms = numba.njit(cache=True)(_rms)
     _taut = numba.njit(cache=True)(_taut)
@@ -372,7 +346,8 @@ if numba is not None:
     _integrate = numba.njit(cache=True)(_integrate)
     _evaluate = numba.njit(cache=True)(_evaluate)
 
-accelerations_one = _accelerations_one
+#: the compiled right-hand side for one trajectory (the numpy function where numba is absent)
+accelerations_one = _accelerations
 
 
 def integrate(model, y0, theta_a, length, P, k, n_lanes: int, *, dense: bool, max_steps: int):

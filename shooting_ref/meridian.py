@@ -64,7 +64,8 @@ def accelerations(cos_t, sin_t, rho, drho, deta, P, r, C2, k):
     r"""Second derivatives ``(rho'', eta'')`` from the Euler-Lagrange equations.
 
     Works on floats or on numpy arrays of one shape, real or complex (every operation is
-    analytic, so a complex-step derivative through it is exact). ``k`` is the rim stiffness
+    analytic, so a complex-step derivative through it is exact), and compiles unchanged
+    with numba for one trajectory at a time (``shooting_ref.kernel``). ``k`` is the rim stiffness
     *on the branch in use*: the caller passes ``k`` where the meridian is in contact
     (``rho < 1 - r``) and 0 elsewhere, so that the right-hand side is smooth on each branch
     and the switch between them is placed by the caller (an event or a shooting node).
@@ -107,15 +108,13 @@ def accelerations(cos_t, sin_t, rho, drho, deta, P, r, C2, k):
     lam1 = s / r
     lam2 = rho / rho0
     W1, W2, W11, W12 = derivatives(lam1, lam2, C2)
-    Fs = rho0 * W1  # F * s
-    Rrho = r * W2 - P * rho * deta
-    Frho = W12
-    if not (np.isscalar(k) and k == 0.0):
-        gap = 1.0 - r - rho
-        Fs = Fs + 0.5 * k * gap * gap * rho
-        extra = 0.5 * k * (gap * gap - 2.0 * rho * gap)
-        Rrho = Rrho + extra * s
-        Frho = Frho + extra
+    # the rim terms vanish exactly for k = 0 (x + 0.0 is x), so they are always added: one
+    # statement for numpy arrays and for the compiled scalar kernel (shooting_ref.kernel)
+    gap = 1.0 - r - rho
+    extra = 0.5 * k * (gap * gap - 2.0 * rho * gap)
+    Fs = rho0 * W1 + 0.5 * k * gap * gap * rho  # F * s
+    Rrho = r * W2 - P * rho * deta + extra * s
+    Frho = W12 + extra
     Reta = P * rho * drho
     a_t = (Rrho * drho + Reta * deta) / s - (drho0 * (W1 - lam2 * W12) + Frho * drho)
     a_t = a_t * r / (rho0 * W11)
