@@ -64,6 +64,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("compare", help="FE and shooting on the same scene, side by side")
     _add_scene_args(p)
+    p.add_argument("--resume", action="store_true",
+                   help="continue a stopped or killed comparison in --out (each solver's folder)")
     p.set_defaults(func=cmd_compare)
 
     p = sub.add_parser("study", help="studies over many runs")
@@ -282,6 +284,43 @@ def trace(scene, solver: str, out_dir: Path, progress: bool = True, resume: bool
     return result
 
 
+class _RowState:
+    """A state as ``path.csv`` holds it: what comparing requested states needs."""
+
+    def __init__(self, row: dict):
+        self._row = row
+        self.step, self.P, self.requested = int(row["step"]), row["P"], bool(row["requested"])
+
+    def row(self) -> dict:
+        return self._row
+
+
+class _FolderResult:
+    """A resumed path's result with every state of its folder (a resume returns the new ones)."""
+
+    def __init__(self, result, folder: Path):
+        import csv
+
+        with open(folder / "path.csv", newline="", encoding="utf-8") as fh:
+            rows = list(csv.DictReader(fh))
+        numbers = []
+        for raw in rows:
+            row = {}
+            for key, text in raw.items():
+                try:
+                    row[key] = float(text)
+                except (TypeError, ValueError):
+                    row[key] = text
+            numbers.append(row)
+        self.states = [_RowState(r) for r in numbers]
+        self.events = result.events
+        self.completed, self.reason = result.completed, result.reason
+        self.scene, self.stats = result.scene, getattr(result, "stats", {})
+
+    def rows(self) -> list[dict]:
+        return [s.row() for s in self.states]
+
+
 def cmd_path(args) -> int:
     scene = _load(args)
     out = args.out or Path(scene.name)
@@ -308,8 +347,16 @@ def cmd_compare(args) -> int:
 
     scene = _load(args)
     out = args.out or Path(scene.name)
+
+    def traced(scene, solver, folder):
+        folder = Path(folder)
+        if not args.resume or not ((folder / "scene.toml").is_file()
+                                   or (folder / "path.csv").is_file()):
+            return trace(scene, solver, folder)  # a folder never begun is begun
+        return _FolderResult(trace(scene, solver, folder, resume=True), folder)
+
     with FolderLock(prepare_out_dir(out)):
-        rows, fe_result, sh_result = run_compare(scene, out, trace)
+        rows, fe_result, sh_result = run_compare(scene, out, traced)
     worst = worst_by_state(rows)
     print(f"{scene.name}: FE {len(fe_result.states)} states, shooting "
           f"{len(sh_result.states)} states -> {out}/compare.csv")

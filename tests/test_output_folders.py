@@ -517,3 +517,19 @@ def test_a_failure_right_after_a_resume_names_the_last_state_on_disk(fe_full, tm
     monkeypatch.undo()
     assert main([*FE, "--out", str(out), "--resume"]) == 0
     assert _rows(out / "path.csv") == kept
+
+
+@pytest.mark.slow
+def test_the_main_job_killed_anywhere_resumes_to_the_same_comparison(tmp_path, monkeypatch):
+    job = ["compare", "paper-compliant-k20-C0.3", "--set", "fe.elements=16", "--set",
+           "path.P_max=1", "--set", "output.at_P=[0.2, 0.7, 1.0]"]
+    full = tmp_path / "full"
+    n = count_writes(monkeypatch, [*job, "--out", str(full)])
+    rng = random.Random(5)
+    for i, k in enumerate(sorted(rng.sample(range(3, n), 3))):  # in the FE or the shooting run
+        out = tmp_path / f"k{i}"
+        assert run_killed([*job, "--out", str(out)], kill_at=k, torn=True) == KILLED
+        assert main([*job, "--out", str(out), "--resume"]) == 0
+        assert _rows(out / "compare.csv") == _rows(full / "compare.csv")
+        for sub in ("fe", "shooting"):
+            assert_same_folder(out / sub, full / sub)
