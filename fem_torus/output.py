@@ -65,8 +65,9 @@ from .wrinkling import annotate
 
 log = logging.getLogger(__name__)
 
-__all__ = ["PATH_COLUMNS", "EVENT_COLUMNS", "FIELD_NAMES", "PathWriter", "FolderBusy", "FolderLock",
-           "prepare_out_dir", "read_checkpoint", "read_states", "atomic_write"]
+__all__ = ["PATH_COLUMNS", "EVENT_COLUMNS", "FIELD_NAMES", "PathWriter", "FolderBusy", "FolderDamaged",
+           "FolderLock", "prepare_out_dir", "read_checkpoint", "read_states", "atomic_write",
+           "remove_stale_temporaries"]
 
 CHECKPOINT = "checkpoint.npz"
 STATES = "states.npz"
