@@ -430,7 +430,7 @@ def cmd_error_vs_time(args) -> int:
 
 def cmd_sweep(args) -> int:
     from .output import prepare_out_dir
-    from .sweep import parse_grid, run_sweep
+    from .sweep import grid_points, parse_grid, run_sweep
 
     scene = _load(args)
     if not args.grid:
@@ -438,6 +438,7 @@ def cmd_sweep(args) -> int:
     if args.workers is not None and args.workers < 1:
         raise InputError("--workers: must be >= 1")
     grids = [parse_grid(g) for g in args.grid]
+    grid_points(scene, grids)  # every point valid before a folder is made
     out = prepare_out_dir(args.out or Path(f"{scene.name}-sweep"))
     live = sys.stdout.isatty()
 

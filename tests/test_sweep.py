@@ -74,10 +74,12 @@ def test_rerun_skips_done_points(tmp_path, monkeypatch):
     assert again == first
 
 
-def test_sweep_cli_bad_grid(capsys):
+def test_sweep_cli_bad_grid(capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
     assert main(["sweep", "paper-compliant-k20-C0.3", "--grid", "rim.q=1,2"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "rim.q: unknown key" in err
+    assert list(tmp_path.iterdir()) == []  # bad input makes no folder
 
 
 # -- a sweep never reuses rows of another problem and never dies with one point --------------------
