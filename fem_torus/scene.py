@@ -203,6 +203,10 @@ class FESpec:
     rim_quadrature: str = _key("auto", "compliant-rim integration: Gauss split at the junction"
                                ", nodal (the rigid rim's k -> inf limit), or auto (split unless"
                                " k h^2 > 50 (1 + C2))", choices=("auto", "split", "nodal"))
+    contact: str = _key("moving-node", "rigid-rim contact: moving-node (a mesh vertex moves to the"
+                        " junction, its theta an unknown: full order) or active-set (the "
+                        "contact set is a set of fixed nodes: first order in the contact angle)",
+                        choices=("moving-node", "active-set"))
 
 
 @dataclass(frozen=True)

@@ -171,22 +171,7 @@ class MeridianSpace:
         self.is_vertex = self.out_k % p == 0 if p > 1 else np.ones(self.theta.size, bool)
         self.vertex_points = np.flatnonzero(self.is_vertex)
 
-        # interior output points: Lagrange weights on the nearest vertices (for recovered
-        # fields; degree 5 when the mesh has enough vertices)
-        vtheta = self.theta[self.vertex_points]
-        inner = np.flatnonzero(~self.is_vertex)
-        m = min(6, vtheta.size)
-        e_in = self.out_elem[inner]
-        first = np.clip(e_in - (m // 2 - 1), 0, vtheta.size - m)
-        self.interior_points = inner
-        self.interior_stencil = first[:, None] + np.arange(m)[None, :]
-        xs = vtheta[self.interior_stencil]  # (Ni, m)
-        xt = self.theta[inner][:, None]
-        wts = np.ones_like(xs)
-        for j in range(m):  # Lagrange basis products over the (<= 6) stencil points
-            others = np.delete(np.arange(m), j)
-            wts[:, j] = np.prod((xt - xs[:, others]) / (xs[:, [j]] - xs[:, others]), axis=1)
-        self.interior_weights = wts
+        self._interior_stencils()
 
         # arc-length / residual scaling: integral of |phi_a| per unknown
         absint = np.abs(self.phi) * self.wq[:, :, None]
@@ -206,6 +191,41 @@ class MeridianSpace:
         flat = (2 * bw + rows - cols) * self.n + cols
         self.dump = self.band_rows * self.n
         self.band_index = np.where(valid, flat, self.dump)  # (E, 2a, 2a)
+
+    def _interior_stencils(self, split: int | None = None):
+        """Lagrange weights of the interior output points on the nearest vertices.
+
+        Recovered fields (lam1) are interpolated from the vertices with degree 5 when the mesh
+        has enough vertices. With ``split`` (a vertex number: the rigid rim's junction, where
+        the second derivative of the fields jumps) no stencil reaches across that vertex.
+        """
+        vtheta = self.theta[self.vertex_points]
+        nv = vtheta.size
+        inner = np.flatnonzero(~self.is_vertex)
+        m = min(6, nv)
+        e_in = self.out_elem[inner]
+        lo = np.zeros_like(e_in)
+        hi = np.full_like(e_in, nv)
+        if split is not None and 0 < split < nv - 1:
+            left = e_in < split
+            hi = np.where(left, split + 1, nv)
+            lo = np.where(left, 0, split)
+        width = np.minimum(m, hi - lo)
+        first = np.clip(e_in - (width // 2 - 1), lo, hi - width)
+        self.interior_points = inner
+        self.interior_stencil = first[:, None] + np.minimum(np.arange(m)[None, :],
+                                                            width[:, None] - 1)
+        xs = vtheta[self.interior_stencil]  # (Ni, m)
+        xt = self.theta[inner][:, None]
+        wts = np.ones_like(xs)
+        used = np.arange(m)[None, :] < width[:, None]
+        for j in range(m):  # Lagrange basis products over the (<= 6) stencil points
+            others = np.delete(np.arange(m), j)
+            both = used[:, others] & used[:, [j]]
+            den = np.where(both, xs[:, [j]] - xs[:, others], 1.0)
+            num = np.where(used[:, others], xt - xs[:, others], 1.0)
+            wts[:, j] = np.where(used[:, j], np.prod(num / den, axis=1), 0.0)
+        self.interior_weights = wts
 
     # -- fields -------------------------------------------------------------------------------
     def local(self, u):
@@ -316,6 +336,7 @@ class Problem:
         self.A_q = 1.0 + self.r * np.cos(space.theta_q)
         self.bound = 1.0 - self.r
         self.n = space.n
+        self.junction = None  # the rigid rim's moving junction (set by the path system)
         self.timer = 0.0  # seconds spent in evaluate() (for the benchmark)
         self.calls = 0
 

@@ -78,7 +78,8 @@ def build_problem(scene):
     k = rim.k if rim is not None and rim.kind == "compliant" else None
     problem = Problem(space, scene.torus.r, scene.material.C2, k,
                       rim_rule=rim_rule(fe.rim_quadrature, k, scene.material.C2, space))
-    system = PathSystem(problem, rigid=rim is not None and rim.kind == "rigid")
+    system = PathSystem(problem, rigid=rim is not None and rim.kind == "rigid",
+                        contact=fe.contact)
     return problem, system
 
 

@@ -73,15 +73,42 @@ class State:
         self.resume = None  # set by the path driver: what checkpoint() returns
         self._cache = None
         self._row = None
+        self._real = None
+
+    # -- the discretisation of this state --------------------------------------------------------
+    def _realise(self):
+        if self._real is None:
+            pb = self.problem
+            mj = getattr(pb, "junction", None)
+            if mj is not None and self.active is not None and self.active.any():
+                self._real = mj.realise(pb, self.u, mj.junction_of(self.active))
+            else:
+                self._real = (pb, self.u, None)
+        return self._real
+
+    @property
+    def fe_problem(self):
+        """The discrete problem of this state's mesh (the moved mesh of a moving junction)."""
+        return self._realise()[0]
+
+    @property
+    def fe_u(self):
+        """The nodal values of rho and eta on :attr:`fe_problem`'s mesh."""
+        return self._realise()[1]
+
+    @property
+    def junction_theta(self):
+        """theta_c of a rigid rim with a moving junction vertex (None otherwise)."""
+        return self._realise()[2]
 
     # -- computation --------------------------------------------------------------------------
     def _compute(self):
         if self._cache is not None:
             return self._cache
-        pb = self.problem
+        pb = self.fe_problem
         sp = pb.space
         r, C2 = pb.r, pb.C2
-        u = self.u
+        u = self.fe_u
         rho, eta, drho, deta = sp.point_values(u)
         A = 1.0 + r * np.cos(sp.theta)
         lam2 = rho / A
@@ -118,9 +145,9 @@ class State:
 
     def _recovered_lam1(self, rho, drho, deta, A, lam2, lam1_direct, mu):
         """lam1 at the vertices from the equilibrium fluxes (module notes)."""
-        pb = self.problem
+        pb = self.fe_problem
         sp = pb.space
-        q1, L = pb.rho_flux(self.u, self.P)
+        q1, L = pb.rho_flux(self.fe_u, self.P)
         if mu is not None:
             # nodal contact forces enter the rho flux downstream of their node
             vtx = sp.vertex_points
@@ -145,8 +172,8 @@ class State:
         """Rigid rim: contact forces mu per output point (None without a rigid rim)."""
         if self.active is None:
             return None
-        pb = self.problem
-        R = pb.evaluate(self.u, self.P, tangent=False).R
+        pb = self.fe_problem
+        R = pb.evaluate(self.fe_u, self.P, tangent=False).R
         dofs = np.sort(pb.space.rho_index)  # rho unknowns in position order (P1/P2 nodes)
         return np.where(self.active, R[dofs], 0.0)
 
@@ -156,7 +183,7 @@ class State:
         return np.zeros(self.problem.space.theta.size) if mu is None else mu
 
     def _contact_stress(self, rho, y, mu):
-        pb = self.problem
+        pb = self.fe_problem
         if pb.k is not None:
             return pb.k * np.maximum(pb.bound - rho, 0.0)
         if mu is None:
@@ -270,7 +297,7 @@ def contact_geometry(state, rho, sigma=None, mu=None):
     FE polynomial cannot follow the layer, and its root wanders within the element. The
     length is 2 int s dtheta over [theta_j, pi].
     """
-    pb = state.problem
+    pb = state.fe_problem
     sp = pb.space
     bound = pb.bound
     if pb.k is None and state.active is None:
@@ -278,7 +305,9 @@ def contact_geometry(state, rho, sigma=None, mu=None):
     if state.active is not None:
         if not state.active[-1]:
             return 0.0, 0.0
-        theta_j = _rigid_junction(state, sigma, mu)
+        theta_j = state.junction_theta
+        if theta_j is None:
+            theta_j = _rigid_junction(state, sigma, mu)
     elif rho[-1] >= bound:
         return 0.0, 0.0
     elif _thin_layer(pb):
@@ -292,7 +321,7 @@ def contact_geometry(state, rho, sigma=None, mu=None):
             j = int(above[-1])  # last output point not in contact
             e = int(sp.out_elem[j]) if sp.out_k[j] < sp.order else int(sp.out_elem[j]) + 1
             e = min(e, sp.n_elements - 1)
-            rl, _ = sp.local(state.u)
+            rl, _ = sp.local(state.fe_u)
             brk = pb._junction_breaks(rl[e:e + 1])[0]
             inner = brk[(brk > 0.0) & (brk < 1.0)]
             xi = float(inner[-1]) if inner.size else 0.0
@@ -311,10 +340,10 @@ def _rim_forces(state):
     """Compliant rim: its nodal forces on the membrane, -dPi_rim/drho_a, per output point."""
     from .assembly import Problem
 
-    pb = state.problem
+    pb = state.fe_problem
     free = Problem(pb.space, pb.r, pb.C2, None)
-    R_rim = (pb.evaluate(state.u, state.P, tangent=False).R
-             - free.evaluate(state.u, state.P, tangent=False).R)
+    R_rim = (pb.evaluate(state.fe_u, state.P, tangent=False).R
+             - free.evaluate(state.fe_u, state.P, tangent=False).R)
     return -R_rim[np.sort(pb.space.rho_index)]
 
 
@@ -331,7 +360,7 @@ def _rigid_junction(state, sigma, mu, act=None):
 
         \\int_{\\theta_j}^{\\pi} \\sigma_n(\\theta) \\, \\rho s \\, d\\theta = F .
     """
-    sp = state.problem.space
+    sp = state.fe_problem.space
     act = state.active if act is None else act
     theta = sp.theta
     free = np.flatnonzero(~act)
@@ -373,8 +402,8 @@ def _rigid_junction(state, sigma, mu, act=None):
 
 def _element_integrals(state, elems, coef):
     """int sigma_fit rho s dtheta over each of ``elems``."""
-    sp = state.problem.space
-    rl, el = sp.local(state.u)
+    sp = state.fe_problem.space
+    rl, el = sp.local(state.fe_u)
     y = sp._y(sp.phi[elems], sp.dphi[elems], rl[elems], el[elems])
     f = np.polyval(coef, sp.theta_q[elems] - math.pi) * y[0] * np.hypot(y[1], y[2])
     return (sp.wq[elems] * f).sum(1)
@@ -382,21 +411,21 @@ def _element_integrals(state, elems, coef):
 
 def _partial_integral(state, e, xi, coef):
     """(int_xi^1 f, f(xi)) on element e for f = sigma_fit rho s."""
-    sp = state.problem.space
-    rl, el = sp.local(state.u)
+    sp = state.fe_problem.space
+    rl, el = sp.local(state.fe_u)
     elems = np.array([e])
     phi, dphi, w, th = sp.sub_quadrature(elems, np.array([[xi, 1.0]]))
     y = sp._y(phi, dphi, rl[elems], el[elems])
     val = float(np.sum(w * np.polyval(coef, th - math.pi) * y[0] * np.hypot(y[1], y[2])))
     t = sp.x0[e] + sp.h[e] * xi
-    rho, _eta, drho, deta = sp.eval_at(state.u, np.array([t]))
+    rho, _eta, drho, deta = sp.eval_at(state.fe_u, np.array([t]))
     f_xi = float(np.polyval(coef, t - math.pi) * rho[0] * np.hypot(drho[0], deta[0]))
     return val, f_xi
 
 
 def _arc_length(state, theta_j):
     """int_{theta_j}^{pi} s dtheta of the FE meridian."""
-    sp = state.problem.space
+    sp = state.fe_problem.space
     e = int(np.clip(np.searchsorted(sp.x1, theta_j, side="right"), 0, sp.n_elements - 1))
     xi = (theta_j - sp.x0[e]) / sp.h[e]
     elems = np.arange(e, sp.n_elements)
@@ -404,7 +433,7 @@ def _arc_length(state, theta_j):
     breaks[:, 1] = 1.0
     breaks[0, 0] = min(max(xi, 0.0), 1.0)
     phi, dphi, w, _ = sp.sub_quadrature(elems, breaks)
-    rl, el = sp.local(state.u)
+    rl, el = sp.local(state.fe_u)
     y = sp._y(phi, dphi, rl[elems], el[elems])
     return float(np.sum(w * np.hypot(y[1], y[2])))
 

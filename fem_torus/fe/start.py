@@ -44,6 +44,7 @@ import numpy as np
 
 from .assembly import MeridianSpace, Problem
 from .continuation import LegOptions, Point, solve_point
+from .junction import MovingJunction
 from .mesh import mesh_from_points, uniform_points
 from .post import State
 from .system import PathSystem
@@ -74,9 +75,40 @@ def _solve_at(system, x0, P, opts):
     x0 = np.array(x0, dtype=float)
     x0[-1] = P
     active = None
+    if isinstance(system.rigid, MovingJunction):
+        return _solve_moving(system, x0, P, opts)
     if system.rigid is not None:
         active = np.zeros(system.rigid.dofs.size, dtype=bool)
     return solve_point(system, x0, opts, active=active)
+
+
+def _solve_moving(system, x0, P, opts):
+    """Rigid rim with a moving junction vertex: first the node-based rim, then the junction.
+
+    The node-based active set finds the contact region from any guess; its first contact
+    node, half an element back toward the free side, is the first guess of theta_c.
+    """
+    pb = system.problem
+    nodal = PathSystem(Problem(pb.space, pb.r, pb.C2, None), rigid=True)
+    nodal.constrain_P(P)
+    res = solve_point(nodal, x0, opts, active=np.zeros(nodal.rigid.dofs.size, dtype=bool))
+    if not res.converged or not nodal.rigid.active[-1]:
+        if res.converged:
+            res.converged = False
+            res.reason = "no contact with the rigid rim at the start"
+        return res
+    mj = system.rigid
+    sp = pb.space
+    first = int(np.flatnonzero(~nodal.rigid.active)[-1]) + 1
+    theta_c = float(sp.theta[first] - 0.5 * (sp.theta[first] - sp.theta[first - 1]))
+    J = int(np.argmin(np.abs(mj.vertices - theta_c)))
+    J = min(max(J, 1), mj.n_elements - 1)
+    if not mj.window(J)[0] < theta_c < mj.window(J)[1]:
+        theta_c = 0.5 * (mj.vertices[J] + mj.window(J)[1])
+    u = mj.transfer(pb, res.x[:-1], None, J, theta_c)
+    mj.J = J
+    system.constrain_P(P)
+    return solve_point(system, np.append(u, P), opts, active=mj.active)
 
 
 def _coarse_guess(system, P, opts):
@@ -85,7 +117,7 @@ def _coarse_guess(system, P, opts):
     sp = pb.space
     coarse = MeridianSpace(mesh_from_points(uniform_points(COARSE_ELEMENTS)), sp.order)
     cpb = Problem(coarse, pb.r, pb.C2, pb.k, rim_rule=pb.rim_rule)
-    csys = PathSystem(cpb, rigid=system.rigid is not None)
+    csys = PathSystem(cpb, rigid=system.rigid is not None)  # the node-based rim
     res = _solve_at(csys, np.append(cpb.undeformed(), P), P, opts)
     if not res.converged:
         return None

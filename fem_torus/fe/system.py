@@ -8,7 +8,10 @@ The unknowns are x = (u, P). The constraint row is one of
 
 W is the diagonal arc-length metric: ``mass / pi`` on u (so that the u part is a mean square
 over the meridian, independent of the mesh) and ``1 / P_scale^2`` on P. For the rigid rim the
-rows of the active rho unknowns are replaced by rho_a = 1 - r (:class:`.contact.RigidActiveSet`).
+rows of the active rho unknowns are replaced by rho_a = 1 - r: at the nodes of a fixed mesh
+(``contact="active-set"``, :class:`.contact.RigidActiveSet`) or with the junction vertex moving
+to the contact junction, its theta an unknown (``contact="moving-node"``,
+:class:`.junction.MovingJunction`).
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import math
 import numpy as np
 
 from .contact import RigidActiveSet
+from .junction import MovingJunction
 from .linear import BorderedBand, band_matvec
 
 __all__ = ["PathSystem"]
@@ -33,9 +37,14 @@ class PathSystem:
         Constrain rho >= 1 - r at every rho node with a primal-dual active set.
     P_scale : float
         Pressure scale of the arc-length metric.
+    contact : {"active-set", "moving-node"}
+        The rigid rim's discretisation (see :mod:`.junction`).
     """
 
-    def __init__(self, problem, rigid: bool = False, P_scale: float = 1.0):
+    def __init__(self, problem, rigid: bool = False, P_scale: float = 1.0,
+                 contact: str = "active-set"):
+        if contact not in ("active-set", "moving-node"):
+            raise ValueError(f"contact must be 'active-set' or 'moving-node' (got {contact!r})")
         self.problem = problem
         sp = problem.space
         n = self.n = problem.n
@@ -49,7 +58,11 @@ class PathSystem:
         if rigid:
             dofs = np.sort(sp.rho_index)
             stiffness = 8.0 * (1.0 + problem.C2) / problem.r**2
-            self.rigid = RigidActiveSet(dofs, problem.bound, stiffness * sp.mass[dofs])
+            if contact == "moving-node":
+                self.rigid = MovingJunction(sp, problem.bound)
+                problem.junction = self.rigid
+            else:
+                self.rigid = RigidActiveSet(dofs, problem.bound, stiffness * sp.mass[dofs])
             # band slots of each row (for replacing an active row by the identity)
             i = np.arange(n)[:, None]
             j = i - np.arange(-ku, kl + 1)[None, :]
@@ -91,6 +104,8 @@ class PathSystem:
         if not self._valid(x):
             return None, None
         u, P = x[:n], x[n]
+        if isinstance(self.rigid, MovingJunction):
+            return self._evaluate_moving(x)
         with np.errstate(all="ignore"):
             ev = self.problem.evaluate(u, P)
         if not (ev.valid and np.all(np.isfinite(ev.R)) and np.all(np.isfinite(ev.band))):
@@ -120,6 +135,57 @@ class PathSystem:
         J = BorderedBand(band, sp.kl, sp.ku, R_P, self.c[:n], self.c[n])
         return F, _Jacobian(J, scale)
 
+    def _evaluate_moving(self, x):
+        """Residual and Jacobian with the junction vertex at theta_c (see :mod:`.junction`)."""
+        n = self.n
+        u, P = x[:n], x[n]
+        mj = self.rigid
+        if not mj.valid(u):
+            return None, None
+        pb, u_eff, _theta_c = mj.realise(self.problem, u)
+        with np.errstate(all="ignore"):
+            ev = pb.evaluate(u_eff, P)
+            terms = mj.junction_terms(pb, u_eff, P)
+        if not (ev.valid and np.all(np.isfinite(ev.R)) and np.all(np.isfinite(ev.band))
+                and np.all(np.isfinite(terms["dR_m"])) and np.all(np.isfinite(terms["dG"]))):
+            return None, None
+        self._last_x, self._last_R = x.copy(), ev.R
+        sp = self.problem.space
+        kl, ku = sp.kl, sp.ku
+        band = ev.band
+        F = np.empty(n + 1)
+        F[:n] = ev.R
+        R_P = ev.R_P.copy()
+        slot = mj.slot
+        act = mj.dofs[mj.active]
+        act = act[act != slot]
+        # rows: contact nodes rho = 1 - r, the junction row G; column theta_c
+        rows = np.append(act, slot)
+        slots = self._row_slots[rows]
+        flat = band.reshape(-1)
+        flat[slots[slots >= 0]] = 0.0
+        band[:, slot] = 0.0
+        fixed = np.zeros(n + 1, dtype=bool)
+        fixed[rows] = True
+        fixed[n] = True
+        for idx, dR in ((terms["rows_m"], terms["dR_m"]), (terms["rows_p"], terms["dR_p"])):
+            keep = ~fixed[idx]
+            band[kl + ku + idx[keep] - slot, slot] += dR[keep]
+        cols = terms["rows_m"]
+        keep = (cols < n) & (cols != slot)
+        band[kl + ku + slot - cols[keep], cols[keep]] = terms["dG"][keep]
+        band[kl + ku, slot] = terms["dG_dt"]
+        band[kl + ku, act] = 1.0
+        F[act] = u[act] - mj.bound
+        F[slot] = terms["G"]
+        R_P[act] = 0.0
+        R_P[slot] = terms["dG_dP"]
+        F[n] = self.c @ x - self.value
+        scale = band_matvec(np.abs(band), kl, ku, self._ones) * float(np.max(np.abs(u_eff)))
+        scale += sp.mass * self.residual_scale(P)
+        J = BorderedBand(band, kl, ku, R_P, self.c[:n], self.c[n])
+        return F, _Jacobian(J, scale)
+
     def unconstrained_residual(self, x):
         """R(u, P) without the active-set rows (the reactions at the active rho nodes)."""
         if self._last_x is not None and np.array_equal(x, self._last_x):
@@ -130,6 +196,9 @@ class PathSystem:
         """Rigid rim: primal-dual active-set update; True when the set changed."""
         if self.rigid is None:
             return False
+        if isinstance(self.rigid, MovingJunction):
+            # in place: the unknowns are carried over to the new junction vertex
+            return self.rigid.update(self.problem, x[: self.n].view())
         return self.rigid.update(x[: self.n], self.unconstrained_residual(x))
 
     # -- norms ----------------------------------------------------------------------------------
