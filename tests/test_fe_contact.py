@@ -39,10 +39,11 @@ def shooting():
     return out
 
 
-def _rates(name, ref_rows, order, meshes):
+def _rates(name, ref_rows, order, meshes, extra=()):
     errs = {q: [] for q in (*QUANTITIES, "contact_angle")}
     for n in meshes:
-        fe = trace_path(load_scene(name, [*TO_P4, f"fe.order={order}", f"fe.elements={n}"]))
+        fe = trace_path(load_scene(name, [*TO_P4, f"fe.order={order}", f"fe.elements={n}",
+                                          *extra]))
         assert fe.completed, fe.reason
         rows = _at_P(fe.states)
         for q in errs:
@@ -69,7 +70,9 @@ def test_compliant_rim_converges_to_shooting(shooting, name, order, meshes, expe
         assert max(errs[q][-1] for q in QUANTITIES) < 1e-6
 
 
-# Rigid rim: rho >= 1 - r at the nodes. The solution's rho'' jumps at the junction, which
+# Rigid rim on the node-based active set (fe.contact = "active-set"; the default moving
+# junction vertex is tested in test_fe_junction.py): rho >= 1 - r at the nodes. The solution's
+# rho'' jumps at the junction, which
 # lies inside an element: like an obstacle problem, the error is limited by that regularity
 # (measured orders: P1 1.7-2.1, P2 1.6-1.7 with the junction's position relative to the nodes
 # making the sequence uneven). The contact angle comes from the force balance of the contact
@@ -79,7 +82,7 @@ def test_compliant_rim_converges_to_shooting(shooting, name, order, meshes, expe
                          [(1, (32, 64, 128, 256), (1.5, 2.4), 1.2),
                           (2, (32, 64, 128, 256), (1.2, 2.4), 1.5)])
 def test_rigid_rim_converges_to_shooting(shooting, name, order, meshes, band, angle_rate):
-    rates, errs = _rates(name, shooting[name], order, meshes)
+    rates, errs = _rates(name, shooting[name], order, meshes, ["fe.contact=active-set"])
     assert max(errs["l2_pi"]) == 0.0  # rho(pi) = 1 - r exactly: the inner equator is on the rim
     for q in QUANTITIES:
         if q != "l2_pi":
@@ -97,11 +100,14 @@ def test_penalty_converges_to_the_rigid_rim_like_one_over_k():
 
     The nodal rim rule samples the penalty at the nodes, where the rigid rim's constraint
     acts, so the two discrete problems share the limit k -> inf (the split Gauss rule tends to
-    a constraint at quadrature points instead, ~1e-6 away on this mesh).
+    a constraint at quadrature points instead, ~1e-6 away on this mesh). The rigid rim is
+    therefore the node-based one here; the moving-junction rigid rim differs from it by the
+    latter's discretisation error (~1e-4 on 128 elements), far above O(1/k) at k = 1e8.
     """
     common = ["fe.elements=128", "path.P_max=3.0", "path.rho0_max=4.0",
               "path.stop_at_wrinkling=false", "output.at_P=[2.0, 3.0]"]
-    rigid = _at_P(trace_path(load_scene("paper-rigid-C0.3", common)).states, (2.0, 3.0))
+    rigid = _at_P(trace_path(load_scene("paper-rigid-C0.3",
+                                        [*common, "fe.contact=active-set"])).states, (2.0, 3.0))
     ks = 10.0 ** np.arange(2, 9)
     d_rho0, d_l1 = [], []
     for k in ks:
