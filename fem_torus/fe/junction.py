@@ -98,8 +98,16 @@ def moved_space(space, J: int | None, theta_c: float):
     p = space.order
     xi = np.linspace(0.0, 1.0, p + 1)
     sp.theta = np.concatenate([(x0[:, None] + h[:, None] * xi[None, :-1]).ravel(), [x1[-1]]])
-    sp._interior_stencils(split=J)
+    sp.interior_weights = None  # recovered-field stencils: made on demand (stencils_of)
+    sp.junction_vertex = J
     return sp
+
+
+def stencils_of(space):
+    """Make the interior-point stencils of a moved space (not reaching across the junction)."""
+    if getattr(space, "interior_weights", 0) is None:
+        space._interior_stencils(split=space.junction_vertex)
+    return space
 
 
 class MovingJunction:

@@ -38,6 +38,7 @@ import math
 import numpy as np
 
 from . import membrane
+from .junction import stencils_of
 
 __all__ = ["State", "undeformed_state", "contact_geometry"]
 
@@ -82,6 +83,7 @@ class State:
             mj = getattr(pb, "junction", None)
             if mj is not None and self.active is not None and self.active.any():
                 self._real = mj.realise(pb, self.u, mj.junction_of(self.active))
+                stencils_of(self._real[0].space)
             else:
                 self._real = (pb, self.u, None)
         return self._real

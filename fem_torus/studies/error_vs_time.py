@@ -96,6 +96,7 @@ def error_vs_time(
     methods=("newton", "nelder-mead"),
     repeats: int = 3,
     progress=None,
+    contacts=(),
 ) -> StudyResult:
     """Run the work-precision study of one scene.
 
@@ -113,6 +114,10 @@ def error_vs_time(
         Each run is timed this many times and the best time kept (runs above 5 s once).
     progress : callable, optional
         Called with each finished :class:`Run` (the CLI prints a line).
+    contacts : sequence of str
+        Rigid rim only: further ``fe.contact`` methods to run beside the scene's own; every
+        FE variant is then named ``P<order> <method>`` (e.g. ``P2 moving-node``,
+        ``P2 active-set``).
     """
     from shooting_ref import trace_path as shoot
 
@@ -144,10 +149,19 @@ def error_vs_time(
         if progress is not None:
             progress(run)
 
-    for order in orders:
-        for n in elements:
-            s = scene.replace(**{"fe.order": order, "fe.elements": n})
-            record("fe", f"P{order}", n, lambda s=s: solve(s))
+    rigid = scene.rim is not None and scene.rim.kind == "rigid"
+    extra = [c for c in contacts if rigid and c != scene.fe.contact]
+    for contact in (None, *extra):
+        for order in orders:
+            for n in elements:
+                s = scene.replace(**{"fe.order": order, "fe.elements": n})
+                variant = f"P{order}"
+                if contact is not None:
+                    s = s.replace(**{"fe.contact": contact})
+                    variant = f"P{order} {contact}"
+                elif extra:
+                    variant = f"P{order} {scene.fe.contact}"
+                record("fe", variant, n, lambda s=s: solve(s))
     for method in methods:
         for rtol in rtols:
             s = scene.replace(**{"shooting.method": method, "shooting.rtol": rtol,
@@ -189,7 +203,9 @@ def plot(study: StudyResult, path: Path, title: str = "") -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.4, 4.6))
-    markers = {"P1": "o", "P2": "s", "P3": "^", "newton": "D", "nelder-mead": "v"}
+    markers = {"P1": "o", "P2": "s", "P3": "^", "newton": "D", "nelder-mead": "v",
+               "P1 active-set": "x", "P2 active-set": "+", "P1 moving-node": "o",
+               "P2 moving-node": "s"}
     for (solver, variant) in dict.fromkeys((r.solver, r.variant) for r in study.runs):
         runs = [r for r in study.runs if r.variant == variant and r.solver == solver
                 and np.isfinite(r.error) and r.error > 0]
