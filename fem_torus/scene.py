@@ -66,6 +66,19 @@ def _positive(x):
     return None if x > 0 else "must be > 0"
 
 
+#: stiffest compliant rim: beyond it the penalty is the rigid rim to ~1e-10 relative (the
+#: compliant solution approaches the rigid one as 1/k) and its contact layer is ~1e-5 of r wide
+MAX_RIM_K = 1e10
+
+
+def _rim_stiffness(x):
+    if not x > 0:
+        return "must be > 0"
+    if x > MAX_RIM_K:
+        return f"must be <= {MAX_RIM_K:g} (a stiffer rim is the rigid one: use rim.kind = 'rigid')"
+    return None
+
+
 def _nonnegative(x):
     return None if x >= 0 else "must be >= 0"
 
@@ -155,7 +168,8 @@ class RimSpec:
     """Cylindrical rim of radius 1 - r at the inner equator; omit the table for free inflation."""
 
     kind: str = _key(doc="rim model", choices=("compliant", "rigid"))
-    k: float | None = _key(None, "distributed rim stiffness (compliant only), > 0", check=_positive)
+    k: float | None = _key(None, f"distributed rim stiffness (compliant only), 0 < k <= {MAX_RIM_K:g}",
+                           check=_rim_stiffness)
 
 
 @dataclass(frozen=True)

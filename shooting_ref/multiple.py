@@ -68,6 +68,10 @@ SEGMENT_EXPONENT = 5.7
 RATE_EXPONENT = 3.0
 #: fewest segments over [0, pi]: the lanes share their steps, so shorter lanes are cheaper
 MIN_SEGMENTS = 16
+#: integration steps allowed for one pass over all segments: a well-split layout needs 5-50,
+#: a stiff rim integrated at rtol = 1e-13 up to a few thousand; far more means a trajectory
+#: running into slackness (Newton's trial points have a tighter cap, see ``search``)
+MAX_STEPS = 20000
 
 
 @dataclass(frozen=True)
@@ -245,7 +249,7 @@ class MultipleShooting:
             theta_a[c * n : (c + 1) * n], length[c * n : (c + 1) * n] = a, L
         return LaneSet(Y, theta_a, length, Pc, np.tile(k, nc), n), n, nc
 
-    def integrate(self, layout: Layout, X, *, copies=False, dense=False, max_steps=2000) -> LaneResult:
+    def integrate(self, layout: Layout, X, *, copies=False, dense=False, max_steps=MAX_STEPS) -> LaneResult:
         lanes, n, nc = self._lanes(layout, X, copies)
         res = integrate_lanes(self.model, lanes, dense=dense, max_steps=max_steps)
         self.evaluations += n * nc
@@ -292,7 +296,7 @@ class MultipleShooting:
         R[4 * (n - 1) :] = self._bc(y_end[:, -1], X)[0]
         return R * self._weights(layout, X)
 
-    def residual(self, layout: Layout, X, max_steps: int = 2000) -> np.ndarray:
+    def residual(self, layout: Layout, X, max_steps: int = MAX_STEPS) -> np.ndarray:
         """The stacked residual (matching defects, then the far-end conditions).
 
         ``max_steps`` caps the integration (a trial point that needs more is a breakdown).
@@ -438,7 +442,7 @@ class MultipleShooting:
         lanes = LaneSet(
             starts[:, src], a_old[src], targets - a_old[src], np.full(len(src), X[2]), k, len(src)
         )
-        res = integrate_lanes(self.model, lanes)
+        res = integrate_lanes(self.model, lanes, max_steps=MAX_STEPS)
         self.evaluations += len(src)
         if not res.ok:
             raise Breakdown(f"resampling: {res.why}", math.nan)

@@ -331,14 +331,15 @@ def first_state(model: Model, kind: str | None, P_first: float, e_max: float, st
     return problem, *_descend(problem, layout, X, P_first, e_max, budget)
 
 
-def _down_guess(problem, layout, X, P_next):
-    """Predictor at ``P_next`` from the state ``X``: the best of three by residual.
+def _down_guesses(problem, layout, X, P_next):
+    """Predictors at ``P_next`` from the state ``X``, the one of smallest residual first.
 
     The tangent ``X + (P_next - P) dX/dP`` is right for smooth dependence on P; near P = 0
     the deformation grows like P and a contact angle like ``sqrt(P)``, for which the scaling
     of :meth:`MultipleShooting.scaled` is exact to leading order, and the tangent taken in
     ``u = sqrt(P)`` is right for the angle. Which of them is closest differs between rims and
-    pressures, so each is tried on the residual (one integration each) and the smallest wins.
+    pressures, so each is measured on the residual (one integration each); the caller tries
+    them in that order.
     """
     P = float(X[2])
     candidates = []
@@ -352,18 +353,15 @@ def _down_guess(problem, layout, X, P_next):
         pass
     if problem.kind is not None:
         candidates.append(problem.scaled(layout, X, P_next / P))
-    best, best_norm = None, math.inf
+    scored = []
     for guess in candidates:
         guess[2] = P_next  # exactly (P_first is landed on)
         try:
-            norm = float(np.linalg.norm(problem.residual(layout, guess)))
+            R = problem.residual(layout, guess)
+            scored.append((float(np.linalg.norm(R)), len(scored), guess))
         except Breakdown:
             continue
-        if norm < best_norm:
-            best, best_norm = guess, norm
-    if best is None:
-        raise Breakdown("no predictor integrates", math.nan)
-    return best
+    return [guess for _, _, guess in sorted(scored, key=lambda item: item[:2])]
 
 
 def _descend(problem, layout, X, P_first, e_max, budget: _Budget):
@@ -390,8 +388,13 @@ def _descend(problem, layout, X, P_first, e_max, budget: _Budget):
             res = None
             try:
                 Xn = problem.resample(layout, X, new)
-                guess = _down_guess(problem, new, Xn, P_next)
-                res = budget.solve(problem, new, guess, e_max)
+                for guess in _down_guesses(problem, new, Xn, P_next):
+                    try:
+                        res = budget.solve(problem, new, guess, e_max)
+                    except Breakdown:
+                        continue
+                    if res.success:
+                        break
             except Breakdown:
                 pass
             stats["steps"] += 1
