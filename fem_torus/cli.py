@@ -17,7 +17,16 @@ import logging
 import sys
 from pathlib import Path
 
+from .app import SOLVERS, describe_failure, get_solver, trace_to_folder
+from .compare import run_compare, worst_by_state
 from .errors import InputError
+from .output import FolderLock, prepare_out_dir
+from .plots import plot_folder
+from .render import render_folder
+from .scene import bundled_scenes, describe_keys, load_scene
+from .studies import error_vs_time as study_mod
+from .studies import stability
+from .sweep import grid_points, parse_grid, run_sweep
 
 log = logging.getLogger("fem_torus")
 
@@ -97,7 +106,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("bench", help="print a benchmark table of one solver")
-    p.add_argument("solver", choices=("fe", "shooting"), help="which solver to time")
+    p.add_argument("solver", choices=tuple(SOLVERS), help="which solver to time")
     p.add_argument("rest", nargs=argparse.REMAINDER, help="options passed to the benchmark")
     p.set_defaults(func=cmd_bench)
 
@@ -122,8 +131,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_scenes(args) -> int:
-    from .scene import bundled_scenes, describe_keys
-
     if args.keys:
         rows = describe_keys()
         width = max(len(r[0]) for r in rows)
@@ -139,186 +146,37 @@ def cmd_scenes(args) -> int:
 
 
 def _load(args):
-    from .scene import load_scene
-
     scene = load_scene(args.scene, args.overrides)
     if getattr(args, "vtk", False) and not scene.output.vtk:
         scene = scene.replace(**{"output.vtk": True})
     return scene
 
 
-def _check_resumable(scene, out_dir: Path) -> str:
-    """A resume must continue the same problem: only the [path] table may differ.
+def _progress(label: str):
+    """A per-state progress line on a terminal (nothing in pipes); None when not shown."""
+    if not sys.stderr.isatty():
+        return None
 
-    Returns "" when the folder can be resumed, or why it is written afresh instead (its
-    ``scene.toml`` is damaged); raises InputError when there is nothing to resume or the
-    scene differs.
-    """
-    from .errors import SceneError
-    from .scene import load_scene, scene_to_dict
+    def show(state):
+        row = state.row()
+        print(f"\r  {label}: step {row['step']:4d}  P = {row['P']:.6f}  rho0 = {row['rho0']:.6f}",
+              end="", file=sys.stderr, flush=True)
 
-    out_dir = Path(out_dir)
-    saved_file = out_dir / "scene.toml"
-    if not saved_file.is_file():
-        if (out_dir / "path.csv").is_file():
-            return "scene.toml is missing: the path is traced again from its start"
-        raise InputError(f"--resume: no scene.toml in {out_dir} (nothing to resume)")
-    try:
-        saved = scene_to_dict(load_scene(saved_file))
-    except SceneError as exc:
-        return f"scene.toml is damaged ({exc}): the path is traced again from its start"
-    given = scene_to_dict(scene)
-    for table in sorted(set(saved) | set(given)):
-        if table not in ("path", "name") and saved.get(table) != given.get(table):
-            raise InputError(f"--resume: [{table}] differs from {saved_file}; only [path] may change")
-    return ""
+    return show
 
 
-class BrokenPath:
-    """The result of a path that a failure ended (see :func:`trace`): what had converged."""
-
-    def __init__(self, scene, states, events, reason):
-        self.scene, self.states, self.events = scene, states, events
-        self.completed, self.reason, self.stats = False, reason, {}
-
-    def rows(self) -> list[dict]:
-        return [s.row() for s in self.states]
-
-
-def describe_failure(exc: BaseException) -> str:
-    """One line for an error from outside the program's logic (disk, memory, numerics)."""
-    if isinstance(exc, MemoryError):
-        return "out of memory" + (f" ({exc})" if str(exc) else "")
-    if isinstance(exc, OSError):
-        where = f"{exc.filename}: " if exc.filename else ""
-        return f"{where}{exc.strerror or exc}"
-    text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+def _note(text: str) -> None:
+    print(f"fem-torus: {text}", file=sys.stderr)
 
 
 def trace(scene, solver: str, out_dir: Path, progress: bool = True, resume: bool = False):
-    """Trace one path with ``solver`` ("solve" = FE, "shoot" = shooting) and write its files.
-
-    With ``resume`` the path continues from the checkpoint in ``out_dir`` (the writer cuts the
-    files back to it; a folder that cannot be resumed is written afresh). A failure while the
-    path runs -- the solver's or the disk's -- ends the path: a ``stopped`` event is written
-    (if the disk takes it) and a :class:`BrokenPath` with the converged states is returned.
-    """
-    import inspect
-
-    from .output import PathWriter
-
-    name = "fe" if solver == "solve" else "shooting"
-    if solver == "solve":
-        from .fe import trace_path
-    else:
-        from shooting_ref import trace_path
-    if resume:
-        if "resume" not in inspect.signature(trace_path).parameters:
-            raise InputError(f"--resume: the {name} solver cannot resume a path")
-        note = _check_resumable(scene, out_dir)
-        if note:
-            print(f"fem-torus: --resume {out_dir}: {note}", file=sys.stderr)
-            resume = False
-    states, events, result = [], [], None
-    writer = PathWriter(out_dir, scene, save=scene.output.states, solver=name, resume=resume)
+    """:func:`fem_torus.app.trace_to_folder` with the CLI's progress line and notes on stderr."""
+    show = _progress(solver) if progress else None
     try:
-        extra = {"resume": writer.resume_from} if writer.resume_from is not None else {}
-        if writer.resume_note:
-            print(f"fem-torus: --resume {out_dir}: {writer.resume_note}", file=sys.stderr)
-        live = progress and sys.stderr.isatty()  # a line per step on a terminal, quiet in pipes
-
-        def on_state(state):
-            writer.add_state(state)
-            states.append(state)
-            if live:
-                row = state.row()
-                print(f"\r  {solver}: step {row['step']:4d}  P = {row['P']:.6f}  "
-                      f"rho0 = {row['rho0']:.6f}", end="", file=sys.stderr, flush=True)
-
-        def on_event(event):
-            writer.add_event(event)
-            events.append(event)
-
-        try:
-            result = trace_path(scene, on_state=on_state, on_event=on_event, **extra)
-        except (InputError, KeyboardInterrupt):
-            raise
-        except Exception as exc:  # noqa: BLE001 - the one handler of a running path
-            log.debug("the %s path failed", name, exc_info=True)
-            last = writer.last_row  # the last state on disk (after a resume, maybe an old one)
-            where = (f"after step {last['step']} (P = {last['P']:.6g})" if last is not None
-                     else "before its first state")
-            reason = f"{describe_failure(exc)} {where}"
-            stop = {"kind": "stopped", "P": last["P"] if last is not None else 0.0,
-                    "rho0": last["rho0"] if last is not None else 1 + scene.torus.r,
-                    "theta": None, "detail": reason}
-            try:
-                writer.add_event(stop)
-            except OSError as err:
-                log.warning("could not record the stop in events.csv: %s", describe_failure(err))
-            events.append(stop)
-            result = BrokenPath(scene, states, events, reason)
-        finally:
-            if live:
-                print(file=sys.stderr)
+        return trace_to_folder(scene, solver, out_dir, resume=resume, on_state=show, on_note=_note)
     finally:
-        try:
-            writer.close()  # states.npz from the saved records; the lock goes
-        except OSError as exc:
-            note = f"{describe_failure(exc)} while finishing {out_dir} (the saved states stay " \
-                   "in states.part)"
-            if result is not None and not isinstance(result, BrokenPath):
-                result = BrokenPath(scene, states, events, note)
-            else:
-                log.warning("%s", note)
-    if scene.output.vtk and not isinstance(result, BrokenPath):
-        if resume:  # the earlier states are on disk only
-            from .export import export_folder_vtk
-
-            export_folder_vtk(out_dir)
-        else:
-            from .export import write_path_vtk
-
-            write_path_vtk(result, scene, out_dir)
-    return result
-
-
-class _RowState:
-    """A state as ``path.csv`` holds it: what comparing requested states needs."""
-
-    def __init__(self, row: dict):
-        self._row = row
-        self.step, self.P, self.requested = int(row["step"]), row["P"], bool(row["requested"])
-
-    def row(self) -> dict:
-        return self._row
-
-
-class _FolderResult:
-    """A resumed path's result with every state of its folder (a resume returns the new ones)."""
-
-    def __init__(self, result, folder: Path):
-        import csv
-
-        with open(folder / "path.csv", newline="", encoding="utf-8") as fh:
-            rows = list(csv.DictReader(fh))
-        numbers = []
-        for raw in rows:
-            row = {}
-            for key, text in raw.items():
-                try:
-                    row[key] = float(text)
-                except (TypeError, ValueError):
-                    row[key] = text
-            numbers.append(row)
-        self.states = [_RowState(r) for r in numbers]
-        self.events = result.events
-        self.completed, self.reason = result.completed, result.reason
-        self.scene, self.stats = result.scene, getattr(result, "stats", {})
-
-    def rows(self) -> list[dict]:
-        return [s.row() for s in self.states]
+        if show is not None:
+            print(file=sys.stderr)
 
 
 def cmd_path(args) -> int:
@@ -341,22 +199,21 @@ def cmd_path(args) -> int:
 
 
 def cmd_compare(args) -> int:
-    from .compare import run_compare, worst_by_state
-
-    from .output import FolderLock, prepare_out_dir
-
     scene = _load(args)
     out = args.out or Path(scene.name)
+    live = {name: _progress(get_solver(name).command) for name in SOLVERS}
 
-    def traced(scene, solver, folder):
-        folder = Path(folder)
-        if not args.resume or not ((folder / "scene.toml").is_file()
-                                   or (folder / "path.csv").is_file()):
-            return trace(scene, solver, folder)  # a folder never begun is begun
-        return _FolderResult(trace(scene, solver, folder, resume=True), folder)
+    def progress(name, state):
+        if live[name] is not None:
+            live[name](state)
 
-    with FolderLock(prepare_out_dir(out)):
-        rows, fe_result, sh_result = run_compare(scene, out, traced)
+    try:
+        with FolderLock(prepare_out_dir(out)):
+            rows, fe_result, sh_result = run_compare(scene, out, resume=args.resume,
+                                                     progress=progress, on_note=_note)
+    finally:
+        if any(live.values()):
+            print(file=sys.stderr)
     worst = worst_by_state(rows)
     print(f"{scene.name}: FE {len(fe_result.states)} states, shooting "
           f"{len(sh_result.states)} states -> {out}/compare.csv")
@@ -385,8 +242,6 @@ def _csv_list(text: str, conv, option: str) -> list:
 
 
 def cmd_error_vs_time(args) -> int:
-    from .studies import error_vs_time as study_mod
-
     scene = _load(args)
     orders = _csv_list(args.orders, int, "--orders")
     bad = [o for o in orders if o not in (1, 2, 3)]
@@ -399,12 +254,11 @@ def cmd_error_vs_time(args) -> int:
     if min(rtols) <= 0:
         raise InputError("--rtols: tolerances must be > 0")
     methods = _csv_list(args.methods, str, "--methods")
-    bad = [m for m in methods if m not in ("newton", "nelder-mead")]
+    allowed = SOLVERS["shooting"].methods
+    bad = [m for m in methods if m not in allowed]
     if bad:
-        raise InputError(f"--methods: allowed newton, nelder-mead (got {bad[0]!r})")
+        raise InputError(f"--methods: allowed {', '.join(allowed)} (got {bad[0]!r})")
     out = args.out or Path(f"{scene.name}-error-vs-time")
-    from .output import prepare_out_dir
-
     prepare_out_dir(out)
     live = sys.stdout.isatty()
 
@@ -429,9 +283,6 @@ def cmd_error_vs_time(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from .output import prepare_out_dir
-    from .sweep import grid_points, parse_grid, run_sweep
-
     scene = _load(args)
     if not args.grid:
         raise InputError("--grid: give at least one, e.g. --grid rim.k=20,100,1000")
@@ -458,9 +309,6 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_stability(args) -> int:
-    from .output import prepare_out_dir
-    from .studies import stability
-
     cases = stability.CASES
     if args.cases:
         names = {c.name: c for c in cases}
@@ -492,16 +340,10 @@ def cmd_stability(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    if args.solver == "fe":
-        from .fe.bench import main as bench_main
-    else:
-        from shooting_ref.bench import main as bench_main
-    return bench_main(args.rest) or EXIT_OK
+    return get_solver(args.solver).run_bench(args.rest) or EXIT_OK
 
 
 def cmd_render(args) -> int:
-    from .render import render_folder
-
     out = render_folder(args.dir, args.field, step=args.state, P=args.P, out=args.out,
                         cutaway=not args.full)
     print(f"-> {out}")
@@ -509,8 +351,6 @@ def cmd_render(args) -> int:
 
 
 def cmd_plot(args) -> int:
-    from .plots import plot_folder
-
     for path in plot_folder(args.dir, args.out, args.fmt):
         print(path)
     return EXIT_OK

@@ -26,20 +26,16 @@ import csv
 import logging
 import math
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
+
+from .app import trace_or_resume
+from .results import COMPARED
 
 log = logging.getLogger(__name__)
 
 __all__ = ["COMPARED", "CompareRow", "compare_results", "requested_rows", "run_compare",
            "write_compare_csv"]
-
-#: path.csv quantities compared for every requested state
-COMPARED = [
-    "P", "rho0", "rho_pi", "eta_max",
-    "l1_0", "l2_0", "l1_pi", "l2_pi",
-    "T1_0", "T2_0", "T1_pi", "T2_pi",
-    "l2_min", "volume", "contact_angle", "contact_length",
-]  # fmt: skip
 
 _FLOOR = {"contact_angle": 1e-8, "contact_length": 1e-8, "T1_0": 1e-8, "T2_0": 1e-8,
           "T1_pi": 1e-8, "T2_pi": 1e-8}
@@ -148,23 +144,31 @@ def worst_by_state(rows: list[CompareRow]) -> dict[str, CompareRow]:
     return worst
 
 
-def run_compare(scene, out_dir: Path, trace):
+def run_compare(scene, out_dir: Path, *, resume: bool = False, progress=None, on_note=None):
     """Trace the scene with both solvers into ``out_dir/fe`` and ``out_dir/shooting``.
 
     Parameters
     ----------
     scene : Scene
     out_dir : Path
-    trace : callable
-        ``trace(scene, solver, folder) -> result`` (the CLI's writer-backed tracer).
+    resume : bool
+        Continue each solver's folder from its checkpoint (a folder never begun is begun);
+        the comparison is then made from every row on disk.
+    progress : callable, optional
+        ``progress(solver_name, state)`` after each converged state.
+    on_note : callable, optional
+        Remarks for the user (see :func:`fem_torus.app.trace_to_folder`).
 
     Returns
     -------
     rows, fe_result, shooting_result
     """
     out_dir = Path(out_dir)
-    fe_result = trace(scene, "solve", out_dir / "fe")
-    shooting_result = trace(scene, "shoot", out_dir / "shooting")
-    rows = compare_results(fe_result, shooting_result, scene)
+    results = {}
+    for name in ("fe", "shooting"):
+        on_state = None if progress is None else partial(progress, name)
+        results[name] = trace_or_resume(scene, name, out_dir / name, resume=resume,
+                                        on_state=on_state, on_note=on_note)
+    rows = compare_results(results["fe"], results["shooting"], scene)
     write_compare_csv(rows, out_dir / "compare.csv")
-    return rows, fe_result, shooting_result
+    return rows, results["fe"], results["shooting"]

@@ -1,6 +1,6 @@
 """VTK export of deformed shapes: meridian polylines, revolved tori, the rim and a path series.
 
-Everything here is built on the state protocol of :mod:`fem_torus.output` (``step``, ``P``,
+Everything here is built on the state protocol of :mod:`fem_torus.results` (``step``, ``P``,
 ``requested``, ``row()``, ``fields()``), so it works for either solver, from a result in memory
 (:func:`write_path_vtk`) or from an output folder's files (:func:`export_folder_vtk`). Only
 meshio is needed; pyvista is not imported.
@@ -23,26 +23,25 @@ Coordinates: the axis of revolution is the z axis; a meridian point (rho, eta) a
 
 from __future__ import annotations
 
-import csv
 import logging
 import math
-import re
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import meshio
 import numpy as np
 
 from .errors import InputError
+from .results import StateRecord, field_array, load_states, read_path_rows
+from .scene import load_scene
+from .wrinkling import annotate
 
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "StateRecord",
     "VTKFiles",
     "as_record",
-    "load_states",
     "meridian_mesh",
     "revolved_mesh",
     "rim_mesh",
@@ -56,32 +55,6 @@ __all__ = [
 ]
 
 VTK_DIR = "vtk"
-
-
-@dataclass(frozen=True)
-class StateRecord:
-    """One state as plain data: what the exporter and the renderer need of a solver state.
-
-    Attributes
-    ----------
-    step : int
-        Position along the path (0 = undeformed).
-    P : float
-        Pressure.
-    requested : bool
-        Landed on an ``output.at_P`` / ``output.at_rho0`` value (or an event state).
-    fields : dict of str to ndarray
-        1-D arrays on the meridian points, ``theta`` first (theta, rho, eta, lam1, lam2, T1, T2,
-        sigma_n and any extras).
-    row : dict of str to float
-        The state's ``path.csv`` row (may be empty when it is not known).
-    """
-
-    step: int
-    P: float
-    requested: bool
-    fields: dict[str, np.ndarray]
-    row: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass
@@ -112,14 +85,8 @@ class VTKFiles:
     time_kind: str  # "P" or "step"
 
 
-def _array(values) -> np.ndarray:
-    """Integer arrays (codes such as ``wrinkle``) stay integer, everything else is float."""
-    a = np.asarray(values)
-    return a if np.issubdtype(a.dtype, np.integer) else a.astype(float)
-
-
 def as_record(state, scene=None) -> StateRecord:
-    """A :class:`StateRecord` from a solver state (protocol of :mod:`fem_torus.output`).
+    """A :class:`~fem_torus.results.StateRecord` from a solver state (:class:`~fem_torus.results.State`).
 
     With ``scene``, a state without a ``wrinkle`` field gets the tension-field check of
     :func:`fem_torus.wrinkling.annotate` added (``wrinkle``, ``wrinkle_margin``, ...), as
@@ -128,93 +95,18 @@ def as_record(state, scene=None) -> StateRecord:
     if isinstance(state, StateRecord):
         rec = state
     else:
-        fields = {k: _array(v) for k, v in state.fields().items()}
+        fields = {k: field_array(v) for k, v in state.fields().items()}
         row = dict(state.row()) if hasattr(state, "row") else {}
         rec = StateRecord(int(state.step), float(state.P), bool(state.requested), fields, row)
     if scene is not None and "wrinkle" not in rec.fields:
-        from .wrinkling import annotate
-
         try:
             check = annotate(rec.fields, scene.material.C2, order=scene.fe.order)
         except (KeyError, ValueError) as exc:
             log.warning("step %d: no tension-field check in the VTK data (%s)", rec.step, exc)
         else:
-            extra = {k: _array(v) for k, v in check.fields().items()}
+            extra = {k: field_array(v) for k, v in check.fields().items()}
             rec = StateRecord(rec.step, rec.P, rec.requested, {**rec.fields, **extra}, rec.row)
     return rec
-
-
-# --------------------------------------------------------------------------------------------
-# reading an output folder
-# --------------------------------------------------------------------------------------------
-
-
-def _read_path_rows(path_csv: Path) -> dict[int, dict[str, float]]:
-    rows: dict[int, dict[str, float]] = {}
-    with open(path_csv, newline="", encoding="utf-8") as fh:
-        for raw in csv.DictReader(fh):
-            row = {}
-            for key, text in raw.items():
-                try:
-                    row[key] = float(text)
-                except (TypeError, ValueError):
-                    continue
-            if "step" in row:
-                rows[int(row["step"])] = row
-    return rows
-
-
-def load_states(out_dir: str | Path) -> list[StateRecord]:
-    """The states saved in an output folder (``states.npz`` joined with ``path.csv``).
-
-    Parameters
-    ----------
-    out_dir : path-like
-        A folder written by ``fem-torus solve`` / ``shoot``.
-
-    Returns
-    -------
-    list of StateRecord
-        In path order; ``requested`` and ``row`` come from ``path.csv`` (False / empty when the
-        step is not in it).
-
-    Raises
-    ------
-    InputError
-        When the folder has no saved states (``states.npz`` or ``states.part``).
-    """
-    from .output import read_states
-
-    out = Path(out_dir)
-    data = read_states(out)  # states.npz, and the records of a run still going or killed
-    rows = _read_path_rows(out / "path.csv") if (out / "path.csv").is_file() else {}
-    steps = [int(s) for s in np.atleast_1d(data.pop("step", np.zeros(0)))]
-    pressures = [float(p) for p in np.atleast_1d(data.pop("P", np.zeros(0)))]
-    n_states = len(steps)
-    per_state: list[dict[str, np.ndarray]] = [{} for _ in range(n_states)]
-    shared: dict[str, np.ndarray] = {}
-    ragged = re.compile(r"^(?P<name>.+)_(?P<step>\d+)$")
-    index_of = {s: i for i, s in enumerate(steps)}
-    for key, arr in data.items():
-        if arr.ndim == 2 and arr.shape[0] == n_states:
-            for i in range(n_states):
-                per_state[i][key] = _array(arr[i])
-        elif arr.ndim == 1 and (m := ragged.match(key)) and int(m["step"]) in index_of:
-            per_state[index_of[int(m["step"])]][m["name"]] = _array(arr)
-        elif arr.ndim == 1:
-            shared[key] = _array(arr)
-        else:
-            log.debug("states.npz: array %r of shape %s skipped", key, arr.shape)
-    records = []
-    for i, (step, P) in enumerate(zip(steps, pressures, strict=True)):
-        fields = {"theta": shared["theta"]} if "theta" in shared else {}
-        fields.update({k: v for k, v in shared.items() if k != "theta"})
-        fields.update(per_state[i])
-        if "theta" in fields:  # theta first, as in the protocol
-            fields = {"theta": fields.pop("theta"), **fields}
-        row = rows.get(step, {})
-        records.append(StateRecord(step, P, bool(row.get("requested", 0.0)), fields, row))
-    return records
 
 
 # --------------------------------------------------------------------------------------------
@@ -232,7 +124,7 @@ def _point_fields(fields: dict[str, np.ndarray]) -> tuple[int, dict[str, np.ndar
     for name, values in fields.items():
         arr = np.asarray(values)
         if arr.ndim == 1 and arr.shape[0] == n and np.issubdtype(arr.dtype, np.number):
-            keep[name] = _array(arr)
+            keep[name] = field_array(arr)
         else:
             log.debug("field %r (shape %s) is not point data of %d points", name, arr.shape, n)
     if n < 2:
@@ -571,8 +463,6 @@ def export_folder_vtk(out_dir: str | Path, *, frames: str | None = None,
     InputError
         When the folder lacks ``scene.toml`` or ``states.npz``.
     """
-    from .scene import load_scene
-
     out = Path(out_dir)
     if not (out / "scene.toml").is_file():
         raise InputError(f"{out}: no scene.toml (is this an output folder of solve/shoot?)")
@@ -581,7 +471,7 @@ def export_folder_vtk(out_dir: str | Path, *, frames: str | None = None,
     n_phi = n_phi or scene.output.vtk_n_phi
     records = load_states(out)
     if frames == "steps" and (out / "path.csv").is_file():
-        n_rows = len(_read_path_rows(out / "path.csv"))
+        n_rows = len(read_path_rows(out / "path.csv"))
         if n_rows > len(records):
             log.warning("states.npz holds %d of the %d states (output.states = 'all' saves "
                         "every one)", len(records), n_rows)

@@ -1,15 +1,11 @@
 """Writing a path to disk as it is traced: ``path.csv``, ``events.csv``, ``states.npz``, ``scene.toml``.
 
-Both solvers hand their results to :class:`PathWriter` through the same small protocol, so the
-files are the same whichever solver made them (``interfaces`` names the columns):
-
-* a **state** has ``step`` (int), ``P`` (float), ``requested`` (bool), ``row()`` -> dict with at
-  least :data:`PATH_COLUMNS` (extra columns are kept, after the required ones) and
-  ``fields()`` -> dict of 1-D arrays on the state's meridian points, at least
-  :data:`FIELD_NAMES` (``theta`` first); a state at an accepted continuation point also has
-  ``checkpoint()`` -> dict of arrays that restarts its solver right after it (None or a
-  ``ValueError`` for any other state);
-* an **event** is a dict with the keys :data:`EVENT_COLUMNS`.
+Both solvers hand their states and events to :class:`PathWriter` through the results contract
+of :mod:`fem_torus.results` (:class:`~fem_torus.results.State`, the columns
+:data:`~fem_torus.results.PATH_COLUMNS` and :data:`~fem_torus.results.EVENT_COLUMNS`, the
+states file's records), so the files are the same whichever solver made them. A state at an
+accepted continuation point also has ``checkpoint()`` -> dict of arrays that restarts its
+solver right after it (None or a ``ValueError`` for any other state).
 
 The writer adds the tension-field check of :mod:`fem_torus.wrinkling` to every state, so neither
 solver has to: the ``path.csv`` columns ``n_wrinkled, n_slack, wrinkle_margin_min`` (with
@@ -49,18 +45,32 @@ import csv
 import errno
 import hashlib
 import io
-import json
 import logging
 import math
 import os
 import struct
-import zipfile
 import zlib
 from pathlib import Path
 
 import numpy as np
 
 from .errors import InputError
+from .results import (
+    EVENT_COLUMNS,
+    FIELD_NAMES,
+    PATH_COLUMNS,
+    STATES,
+    STATES_PART,
+    UNREADABLE,
+    encode_record,
+    encode_states_npz,
+    field_array,
+    missing_columns,
+    read_records,
+    read_state_records,
+    read_states,
+)
+from .scene import scene_to_toml
 from .wrinkling import annotate
 
 log = logging.getLogger(__name__)
@@ -70,26 +80,10 @@ __all__ = ["PATH_COLUMNS", "EVENT_COLUMNS", "FIELD_NAMES", "PathWriter", "Folder
            "remove_stale_temporaries"]
 
 CHECKPOINT = "checkpoint.npz"
-STATES = "states.npz"
-STATES_PART = "states.part"
 LOCK = ".lock"
 #: the files a writer replaces through a temporary (whose leftovers it may remove)
 OWN_FILES = ("path.csv", "events.csv", "scene.toml", CHECKPOINT, STATES, STATES_PART, "sweep.csv")
 
-PATH_COLUMNS = [
-    "step", "P", "rho0", "rho_pi", "eta_max",
-    "l1_0", "l2_0", "l1_pi", "l2_pi",
-    "T1_0", "T2_0", "T1_pi", "T2_pi",
-    "T1_min", "T2_min", "l2_min",
-    "contact_angle", "contact_length", "requested",
-]  # fmt: skip
-EVENT_COLUMNS = ["kind", "P", "rho0", "theta", "detail"]
-FIELD_NAMES = ["theta", "rho", "eta", "lam1", "lam2", "T1", "T2", "sigma_n"]
-
-_RECORD_MAGIC = b"FTS2"
-# what reading a damaged .npz can raise
-_UNREADABLE = (OSError, ValueError, EOFError, KeyError, zlib.error, zipfile.BadZipFile)
-_RECORD_HEAD = struct.Struct("<4sQI")  # magic, payload length, CRC-32 of the payload
 
 
 class FolderBusy(InputError):
@@ -242,149 +236,6 @@ def _fmt(value) -> str:
     return str(value)
 
 
-def _field_array(values) -> np.ndarray:
-    """A state field as saved: integer arrays (codes) stay integer, everything else is float."""
-    a = np.asarray(values)
-    return a if np.issubdtype(a.dtype, np.integer) else a.astype(float)
-
-
-# --------------------------------------------------------------------------------------------
-# saved states: an append-only record file while a run writes, states.npz when it ends
-# --------------------------------------------------------------------------------------------
-
-
-def _encode_record(step: int, P: float, fields: dict) -> bytes:
-    """One saved state as a record: head, JSON index of the arrays, their raw bytes."""
-    arrays = {k: np.ascontiguousarray(v) for k, v in fields.items()}
-    index = {"step": int(step), "P": float(P),
-             "fields": [[k, a.dtype.str, list(a.shape)] for k, a in arrays.items()]}
-    meta = json.dumps(index, separators=(",", ":")).encode("utf-8")
-    payload = b"".join([struct.pack("<I", len(meta)), meta, *(a.tobytes() for a in arrays.values())])
-    return _RECORD_HEAD.pack(_RECORD_MAGIC, len(payload), zlib.crc32(payload)) + payload
-
-
-def _decode_record(payload: bytes) -> dict:
-    (n_meta,) = struct.unpack_from("<I", payload, 0)
-    index = json.loads(payload[4:4 + n_meta].decode("utf-8"))
-    rec = {"step": int(index["step"]), "P": float(index["P"])}
-    pos = 4 + n_meta
-    for name, dtype, shape in index["fields"]:
-        dt = np.dtype(dtype)
-        count = int(np.prod(shape)) if shape else 1
-        size = count * dt.itemsize
-        if pos + size > len(payload):
-            raise ValueError(f"field {name!r} runs past the record")
-        rec[name] = np.frombuffer(payload, dt, count, pos).reshape(shape).copy()
-        pos += size
-    return rec
-
-
-def _read_records(path: Path) -> tuple[list[dict], int]:
-    """The whole records of a ``states.part`` file and the byte length they span.
-
-    A torn or corrupt record ends the list (what follows it is not trusted).
-    """
-    records, end = [], 0
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        return [], 0
-    while end + _RECORD_HEAD.size <= len(data):
-        magic, size, crc = _RECORD_HEAD.unpack_from(data, end)
-        start = end + _RECORD_HEAD.size
-        payload = data[start:start + size]
-        if magic != _RECORD_MAGIC or len(payload) != size or zlib.crc32(payload) != crc:
-            log.warning("%s: record at byte %d is damaged; the %d records before it are kept",
-                        path, end, len(records))
-            break
-        try:
-            rec = _decode_record(payload)
-        except (ValueError, KeyError, TypeError, struct.error) as exc:
-            log.warning("%s: record at byte %d is unreadable (%s)", path, end, exc)
-            break
-        records.append(rec)
-        end = start + size
-    return records, end
-
-
-def _npz_records(path: Path) -> list[dict]:
-    """The states of a stacked ``states.npz`` as one dict per state (``step``, ``P``, fields)."""
-    with np.load(path) as npz:
-        arrays = {k: npz[k] for k in npz.files}
-    steps = [int(s) for s in np.atleast_1d(arrays.pop("step", np.zeros(0, int)))]
-    pressures = [float(p) for p in np.atleast_1d(arrays.pop("P", np.zeros(0)))]
-    n = len(steps)
-    records = [{"step": s, "P": p} for s, p in zip(steps, pressures, strict=True)]
-    index = {s: i for i, s in enumerate(steps)}
-    for name, a in arrays.items():
-        base, _, suffix = name.rpartition("_")
-        if a.ndim == 2 and a.shape[0] == n:
-            for i in range(n):
-                records[i][name] = a[i]
-        elif a.ndim == 1 and base and suffix.isdigit() and int(suffix) in index:
-            records[index[int(suffix)]][base] = a
-        elif a.ndim == 1:  # shared by every state (theta)
-            for rec in records:
-                rec[name] = a
-    return records
-
-
-def _stack(records: list[dict]) -> dict[str, np.ndarray]:
-    """The ``states.npz`` layout of a list of state records (sorted by step)."""
-    arrays: dict[str, np.ndarray] = {
-        "step": np.asarray([r["step"] for r in records], dtype=int),
-        "P": np.asarray([r["P"] for r in records], dtype=float),
-    }
-    names: list[str] = []
-    for r in records:
-        names += [k for k in r if k not in ("step", "P") and k not in names]
-    for name in names:
-        have = [r for r in records if name in r]
-        stacked = [r[name] for r in have]
-        if name == "theta" and len(have) == len(records) and all(
-                np.array_equal(stacked[0], t) for t in stacked):
-            arrays["theta"] = stacked[0]
-            continue
-        if len(have) == len(records) and len({a.shape for a in stacked}) == 1:
-            arrays[name] = np.stack(stacked)
-        else:  # ragged (e.g. different point counts): one array per state
-            for r, a in zip(have, stacked, strict=True):
-                arrays[f"{name}_{r['step']}"] = a
-    return arrays
-
-
-def _all_records(folder: Path) -> list[dict]:
-    by_step: dict[int, dict] = {}
-    npz = folder / STATES
-    if npz.is_file():
-        try:
-            for rec in _npz_records(npz):
-                by_step[rec["step"]] = rec
-        except _UNREADABLE as exc:
-            log.warning("%s is unreadable (%s): its states are not used", npz, exc)
-    for rec in _read_records(folder / STATES_PART)[0]:
-        by_step[rec["step"]] = rec
-    return [by_step[s] for s in sorted(by_step)]
-
-
-def read_states(folder: str | Path) -> dict[str, np.ndarray]:
-    """The saved states of an output folder in the ``states.npz`` layout.
-
-    ``step`` and ``P`` (one entry per state), ``theta`` (shared) and one 2-D array per field
-    (a row per state; ``<field>_<step>`` 1-D arrays when the states differ in point count).
-    Reads ``states.npz`` and, for a run that is still going or was killed, the records of
-    ``states.part`` (which win for the same step).
-
-    Raises
-    ------
-    InputError
-        When the folder has neither file.
-    """
-    folder = Path(folder)
-    if not (folder / STATES).is_file() and not (folder / STATES_PART).is_file():
-        raise InputError(f"{folder}: no {STATES} (is this an output folder of solve/shoot?)")
-    return _stack(_all_records(folder))
-
 
 # --------------------------------------------------------------------------------------------
 # append-only text files with their length and CRC
@@ -472,8 +323,6 @@ class PathWriter:
 
     def __init__(self, out_dir, scene, save: str = "requested", solver: str = "",
                  resume: bool = False, sync: bool = True):
-        from .scene import scene_to_toml
-
         self.out = prepare_out_dir(out_dir)
         self.save = save
         self.solver = solver
@@ -525,7 +374,7 @@ class PathWriter:
         records: list[dict] = []
         step = int(ck["_step"])
         if not problem:
-            records = [r for r in _all_records(self.out) if r["step"] <= step]
+            records = [r for r in read_state_records(self.out) if r["step"] <= step]
             crc = 0
             for r in records:
                 crc = _steps_crc(crc, r["step"], r["P"])
@@ -548,7 +397,7 @@ class PathWriter:
         self._files = [self._path, self._events]
         # the kept states, alone and whole, in a fresh record file; states.npz goes (it is
         # written again when this run ends)
-        blob = b"".join(_encode_record(r["step"], r["P"], _fields_of(r)) for r in records)
+        blob = b"".join(encode_record(r["step"], r["P"], _fields_of(r)) for r in records)
         atomic_write(self.out / STATES_PART, blob, sync=self.sync)
         (self.out / STATES).unlink(missing_ok=True)
         self._states = _AppendFile(self.out / STATES_PART, len(blob), zlib.crc32(blob))
@@ -572,7 +421,7 @@ class PathWriter:
         fields = state.fields()
         check = annotate(fields, self._C2, order=self._fe_order)
         row = {**state.row(), **check.row()}
-        missing = [c for c in PATH_COLUMNS if c not in row]
+        missing = missing_columns(row)
         if missing:
             raise KeyError(f"state row lacks required columns {missing}")
         text = ""
@@ -583,8 +432,8 @@ class PathWriter:
         self._path.append(text.encode("utf-8"))
         self.last_row = {"step": int(row["step"]), "P": float(row["P"]), "rho0": float(row["rho0"])}
         if self.save == "all" or bool(state.requested):
-            saved = {k: _field_array(v) for k, v in {**fields, **check.fields()}.items()}
-            self._states.append(_encode_record(int(state.step), float(state.P), saved))
+            saved = {k: field_array(v) for k, v in {**fields, **check.fields()}.items()}
+            self._states.append(encode_record(int(state.step), float(state.P), saved))
             self._n_saved += 1
             self._saved_crc = _steps_crc(self._saved_crc, int(state.step), float(state.P))
         if hasattr(state, "checkpoint"):
@@ -639,11 +488,8 @@ class PathWriter:
             if self._columns is None:
                 self._path.append((",".join(PATH_COLUMNS) + "\n").encode("utf-8"))
             self._close_files()
-            records, _ = _read_records(self.out / STATES_PART)
-            buf = io.BytesIO()
-            np.savez_compressed(buf, **(_stack(records) if records else
-                                        {"step": np.zeros(0, int), "P": np.zeros(0)}))
-            atomic_write(self.out / STATES, buf.getvalue(), sync=self.sync)
+            records, _ = read_records(self.out / STATES_PART)
+            atomic_write(self.out / STATES, encode_states_npz(records), sync=self.sync)
             (self.out / STATES_PART).unlink(missing_ok=True)
         finally:
             self._close_files()
@@ -700,7 +546,7 @@ def read_checkpoint(out_dir: str | Path, solver: str = "") -> dict:
     try:
         with np.load(path) as data:
             ckpt = {k: data[k] for k in data.files}
-    except _UNREADABLE as exc:
+    except UNREADABLE as exc:
         raise FolderDamaged(f"{CHECKPOINT} is unreadable ({exc})") from None
     missing = [k for k in _WRITER_KEYS if k not in ckpt]
     if missing:

@@ -41,6 +41,8 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
+from .output import prepare_out_dir
+from .results import read_states, unstack
 from .wrinkling import zero_stress_boundaries
 
 log = logging.getLogger(__name__)
@@ -109,6 +111,7 @@ class Run:
     path: dict[str, np.ndarray]
     events: list[dict] = field(default_factory=list)
     states: dict[str, np.ndarray] = field(default_factory=dict)
+    _by_step: dict | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def name(self) -> str:
@@ -132,25 +135,11 @@ class Run:
 
     def state(self, step: int) -> dict[str, np.ndarray]:
         """The saved fields of state ``step`` (1-D arrays keyed by field name)."""
-        steps = self.steps
-        hits = np.flatnonzero(steps == step)
-        if not hits.size:
+        if self._by_step is None:
+            self._by_step = {rec["step"]: rec for rec in unstack(self.states)}
+        if step not in self._by_step:
             raise KeyError(f"step {step} is not in states.npz")
-        j = int(hits[0])
-        n = steps.size
-        out: dict[str, np.ndarray] = {}
-        for name, a in self.states.items():
-            if name in ("step", "P"):
-                continue
-            base, _, suffix = name.rpartition("_")
-            if a.ndim == 1 and base and suffix.isdigit():  # ragged: one array per state
-                if int(suffix) == step:
-                    out[base] = a
-            elif a.ndim == 2 and a.shape[0] == n:
-                out[name] = a[j]
-            elif a.ndim == 1:  # shared by all states (theta)
-                out[name] = a
-        return out
+        return {k: v for k, v in self._by_step[step].items() if k not in ("step", "P")}
 
     def events_of(self, kind: str) -> list[dict]:
         return [e for e in self.events if e.get("kind") == kind]
@@ -187,8 +176,6 @@ def load_run(folder: str | Path, label: str = "") -> Run:
         scene = tomllib.loads((folder / "scene.toml").read_text(encoding="utf-8"))
     states = {}
     if (folder / "states.npz").is_file() or (folder / "states.part").is_file():
-        from .output import read_states
-
         states = read_states(folder)
     if not label:
         label = folder.name if folder.name in ("fe", "shooting") else (
@@ -731,8 +718,6 @@ def plot_folder(folder: str | Path, out_dir: str | Path | None = None,
     if fmt not in FORMATS:
         raise InputError(f"--format: must be one of {', '.join(FORMATS)} (got {fmt!r})")
     runs = load_runs(folder)
-    from .output import prepare_out_dir
-
     out = prepare_out_dir(out_dir if out_dir is not None else folder)
     written = []
     for stem, fig in make_figures(runs).items():

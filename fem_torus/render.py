@@ -26,7 +26,8 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
-from .export import StateRecord, as_record, load_states, revolved_mesh, rim_half_height, rim_mesh
+from .export import as_record, revolved_mesh, rim_half_height, rim_mesh
+from .results import StateRecord, load_states
 
 log = logging.getLogger(__name__)
 

@@ -49,6 +49,7 @@ __all__ = [
     "bundled_scenes",
     "apply_overrides",
     "describe_keys",
+    "key_choices",
 ]
 
 _REQUIRED = object()
@@ -221,6 +222,11 @@ class FESpec:
                         " junction, its theta an unknown: full order) or active-set (the "
                         "contact set is a set of fixed nodes: first order in the contact angle)",
                         choices=("moving-node", "active-set"))
+    junction_refinement: int = _key(0, "compliant rim: split the 4 base elements at the contact"
+                                    " junction into this many parts, the refinement following"
+                                    " the junction along the path (0: none; -1: auto, enough "
+                                    "parts for 2 per layer width sqrt((1 + C2) / k))",
+                                    check=_at_least(-1))
 
 
 @dataclass(frozen=True)
@@ -625,6 +631,22 @@ def scene_to_toml(scene: Scene) -> str:
     import tomli_w
 
     return tomli_w.dumps(scene_to_dict(scene))
+
+
+def key_choices(dotted: str) -> tuple:
+    """The allowed values of a scene key with a fixed set of them (``"shooting.method"``).
+
+    Raises
+    ------
+    KeyError
+        When there is no such key or it has no fixed set of values.
+    """
+    table, _, name = dotted.partition(".")
+    fields = {f.name: f for f in dataclasses.fields(_TABLES[table])}
+    choices = fields[name].metadata["choices"]
+    if not choices:
+        raise KeyError(f"{dotted} has no fixed set of values")
+    return tuple(choices)
 
 
 def describe_keys() -> list[tuple[str, str, str]]:

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import io
 import itertools
 import json
 import logging
@@ -39,7 +40,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .app import get_solver
+from .compare import requested_rows
 from .errors import InputError
+from .output import FolderLock, atomic_write, prepare_out_dir, remove_stale_temporaries
 from .scene import Scene, scene_from_dict, scene_to_dict
 
 log = logging.getLogger(__name__)
@@ -121,11 +125,7 @@ def run_point(scene_dict: dict, point: dict, solver: str) -> dict:
     row = {"id": _point_id(point), **{k: point[k] for k in sorted(point)}, "scene_key": key}
     try:
         scene = scene_from_dict(scene_dict)
-        if solver == "fe":
-            from .fe import trace_path
-        else:
-            from shooting_ref import trace_path
-        result = trace_path(scene)
+        result = get_solver(solver).trace_path(scene)
     except InputError as exc:
         return {**row, "status": "failed", "converged": 0, "reason": str(exc)}
     except Exception as exc:  # noqa: BLE001 - one point must not end the sweep
@@ -141,8 +141,6 @@ def run_point(scene_dict: dict, point: dict, solver: str) -> dict:
     row["P_end"] = result.states[-1].P if result.states else float("nan")
     row["wrinkling_P"] = onset["P"] if onset else float("nan")
     row["wrinkling_theta"] = onset["theta"] if onset else float("nan")
-    from .compare import requested_rows
-
     reached = requested_rows(result, scene)
     for P in scene.output.at_P:
         match = reached.get(f"P={P:g}")
@@ -180,10 +178,6 @@ def _fmt(v) -> str:
 
 def _write_table(path: Path, rows: list[dict]) -> None:
     """Replace ``path`` by the table of ``rows`` (a temporary file renamed into place)."""
-    import io
-
-    from .output import atomic_write
-
     columns: list[str] = []
     for r in rows:
         columns += [c for c in r if c not in columns]
@@ -232,9 +226,7 @@ def run_sweep(
     list of dict
         The summary rows in grid order (``status`` ok / stopped / failed).
     """
-    if solver not in ("fe", "shooting"):
-        raise InputError(f"--solver: allowed fe, shooting (got {solver!r})")
-    from .output import FolderLock, prepare_out_dir, remove_stale_temporaries
+    solver = get_solver(solver).name
 
     points = grid_points(scene, grids)
     out_dir = prepare_out_dir(out_dir)

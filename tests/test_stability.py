@@ -14,7 +14,7 @@ import pytest
 
 from fem_torus import load_scene
 from fem_torus.fe import trace_path
-from fem_torus.studies.stability import CASES, _diff
+from fem_torus.studies.stability import CASES, fe_shooting_diff
 
 
 def _case(name: str, *extra: str):
@@ -150,4 +150,4 @@ def test_diff_pairs_states_by_their_target():
     b = [{"P": 2.0, "rho0": 1.6, "T2_pi": 0.9},  # another state: never paired with P = 1
          {"P": 5.000001, "rho0": 4.000001, "T2_pi": 2e-13}]  # the same onset, 2e-7 apart
     # rho0 of the onset differs by 2.5e-7 relative; its T2 is zero in both (no ratio)
-    assert _diff(a, b) == pytest.approx(2.5e-7, rel=1e-3)
+    assert fe_shooting_diff(a, b) == pytest.approx(2.5e-7, rel=1e-3)

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..app import SOLVERS
 from ..compare import compare_results, requested_rows
 from ..scene import scene_from_dict
 
@@ -129,13 +130,10 @@ def _onset(result):
 
 def run_scene(scene) -> SceneOutcome:
     """Trace ``scene`` with the FE solver and the shooting reference; compare the requested states."""
-    from ..fe import trace_path as fe_trace
-    from shooting_ref import trace_path as shooting_trace
-
     t0 = time.perf_counter()
-    fe = fe_trace(scene)
+    fe = SOLVERS["fe"].trace_path(scene)
     t1 = time.perf_counter()
-    sh = shooting_trace(scene)
+    sh = SOLVERS["shooting"].trace_path(scene)
     t2 = time.perf_counter()
     rows = [row for row in compare_results(fe, sh, scene) if row.verified]
     # stress resultants are measured against the state's stress level (its largest resultant

@@ -18,9 +18,15 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
+from ..app import SOLVERS, get_solver
+from ..compare import COMPARED, CompareRow
+from ..scene import load_scene
+
 log = logging.getLogger(__name__)
 
-__all__ = ["CASES", "Case", "run_stability", "write_csv", "COLUMNS"]
+__all__ = ["CASES", "Case", "run_stability", "fe_shooting_diff", "write_csv", "COLUMNS"]
 
 COLUMNS = ["case", "solver", "converged", "reason", "steps", "newton_iters", "step_cuts",
            "max_lam1", "fe_shooting_diff", "wall_s"]
@@ -77,18 +83,10 @@ CASES: list[Case] = [
 
 def _worker(case: Case, solver: str, queue) -> None:
     """Run one case in a child process and put a summary dict on ``queue``."""
-    import numpy as np
-
-    from ..scene import load_scene
-
     t0 = time.perf_counter()
     try:
         scene = load_scene(case.base, list(case.overrides))
-        if solver == "fe":
-            from ..fe import trace_path
-        else:
-            from shooting_ref import trace_path
-        result = trace_path(scene)
+        result = get_solver(solver).trace_path(scene)
         stats = getattr(result, "stats", {}) or {}
         rows = [s.row() for s in result.states]
         lam1 = [max(r.get("l1_max", r["l1_pi"]), r["l1_0"], r["l1_pi"]) for r in rows]
@@ -125,15 +123,15 @@ def _run_limited(case: Case, solver: str, limit_s: float) -> dict:
             proc.kill()
 
 
-def _diff(a: list[dict], b: list[dict]) -> float:
+def fe_shooting_diff(a: list[dict], b: list[dict]) -> float:
     """Largest relative difference over the requested states that both solvers report.
+
+    ``a`` and ``b`` are the requested ``path.csv`` rows of the two solvers.
 
     States are paired by their target: the same P or rho(0) to 1e-9 (``output.at_P`` and
     ``output.at_rho0`` are landed exactly by both) or else, for the located onset, P and
     rho(0) both within 1e-3; a state that the other solver lacks is not paired with another.
     """
-    from ..compare import COMPARED, CompareRow
-
     def gaps(ra, rb):
         return (abs(ra["P"] - rb["P"]) / (1.0 + abs(rb["P"])),
                 abs(ra["rho0"] - rb["rho0"]) / abs(rb["rho0"]))
@@ -168,11 +166,11 @@ def run_stability(cases=None, limit_s: float = 300.0, progress=None) -> list[dic
     rows = []
     for case in cases or CASES:
         pair = {}
-        for solver in ("fe", "shooting"):
+        for solver in SOLVERS:
             pair[solver] = _run_limited(case, solver, limit_s)
         diff = float("nan")
         if pair["fe"].get("converged") and pair["shooting"].get("converged"):
-            diff = _diff(pair["fe"].get("requested", []), pair["shooting"].get("requested", []))
+            diff = fe_shooting_diff(pair["fe"].get("requested", []), pair["shooting"].get("requested", []))
         for solver, out in pair.items():
             row = {"case": case.name, "solver": solver, **{k: out.get(k, "") for k in COLUMNS
                                                              if k not in ("case", "solver")}}

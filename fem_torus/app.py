@@ -1,0 +1,296 @@
+"""The application layer: the solver registry and a path traced into its output folder.
+
+:data:`SOLVERS` names the two solvers of the same scene and what each supports; the command
+line, the comparison, the sweeps and the studies pick a solver here and nowhere else::
+
+    >>> from fem_torus.app import SOLVERS, get_solver
+    >>> sorted(SOLVERS)
+    ['fe', 'shooting']
+    >>> get_solver("shoot").name, get_solver("shoot").method_key
+    ('shooting', 'shooting.method')
+
+:func:`trace_to_folder` is the one workflow of ``solve``, ``shoot`` and ``compare``: a path
+traced with a :class:`~fem_torus.output.PathWriter` as its state and event callback, a
+failure while it runs turned into a ``stopped`` event and a :class:`BrokenPath`, and a resume
+checked against the folder's scene. It logs; the caller decides what to print (``on_note``).
+
+A solver's package is imported when it is first used (:meth:`Solver.trace_path`), so a run of
+one solver -- a sweep worker, say -- never loads the other.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+from .errors import InputError, SceneError
+from .export import export_folder_vtk, write_path_vtk
+from .output import PathWriter
+from .results import read_path_rows
+from .scene import key_choices, load_scene, scene_to_dict
+
+log = logging.getLogger(__name__)
+
+__all__ = ["Solver", "SOLVERS", "get_solver", "trace_to_folder", "trace_or_resume", "BrokenPath",
+           "FolderResult", "describe_failure", "check_resumable"]
+
+
+@dataclass(frozen=True)
+class Solver:
+    """One solver of a scene and what it supports.
+
+    Attributes
+    ----------
+    name : str
+        ``"fe"`` or ``"shooting"``: the subfolder of a comparison, the ``solver`` column of the
+        studies and the tag of the checkpoints it writes.
+    command : str
+        Its command (``solve``, ``shoot``).
+    package : str
+        The package whose ``trace_path(scene, on_state=, on_event=, resume=)`` traces a path.
+    bench : str
+        The module whose ``main(argv)`` prints its benchmark table.
+    method_key : str
+        The scene key choosing its method (the rigid rim's contact for FE, the search for
+        shooting); :attr:`methods` are its allowed values.
+    resume : bool
+        Whether a stopped path continues from a checkpoint (``--resume``).
+    """
+
+    name: str
+    command: str
+    package: str
+    bench: str
+    method_key: str
+    resume: bool = True
+
+    @property
+    def methods(self) -> tuple[str, ...]:
+        """The allowed values of :attr:`method_key`."""
+        return key_choices(self.method_key)
+
+    def trace_path(self, scene, on_state=None, on_event=None, resume=None):
+        """Trace the scene's path (a :class:`~fem_torus.results.PathResult`)."""
+        trace = importlib.import_module(self.package).trace_path
+        extra = {"resume": resume} if resume is not None else {}
+        return trace(scene, on_state=on_state, on_event=on_event, **extra)
+
+    def run_bench(self, argv: list[str]) -> int:
+        """Run the benchmark with command-line options ``argv``; its exit status."""
+        return importlib.import_module(self.bench).main(argv) or 0
+
+
+SOLVERS: dict[str, Solver] = {
+    "fe": Solver("fe", "solve", "fem_torus.fe", "fem_torus.fe.bench", "fe.contact"),
+    "shooting": Solver("shooting", "shoot", "shooting_ref", "shooting_ref.bench", "shooting.method"),
+}
+
+
+def get_solver(name: str) -> Solver:
+    """The solver called ``name`` (``fe``, ``shooting``) or run by the command ``name``.
+
+    Raises
+    ------
+    InputError
+        Naming the allowed solvers.
+    """
+    if isinstance(name, Solver):
+        return name
+    for solver in SOLVERS.values():
+        if name in (solver.name, solver.command):
+            return solver
+    raise InputError(f"--solver: allowed {', '.join(SOLVERS)} (got {name!r})")
+
+
+class BrokenPath:
+    """The result of a path that a failure ended (see :func:`trace_to_folder`): what had converged."""
+
+    def __init__(self, scene, states, events, reason):
+        self.scene, self.states, self.events = scene, states, events
+        self.completed, self.reason, self.stats = False, reason, {}
+
+    def rows(self) -> list[dict]:
+        return [s.row() for s in self.states]
+
+
+class _RowState:
+    """A state as ``path.csv`` holds it (no fields): what comparing requested states needs."""
+
+    def __init__(self, row: dict):
+        self._row = row
+        self.step, self.P, self.requested = int(row["step"]), row["P"], bool(row["requested"])
+
+    def row(self) -> dict:
+        return self._row
+
+    def fields(self) -> dict:
+        return {}
+
+
+class FolderResult:
+    """A resumed path's result with every state of its folder (a resume returns the new ones)."""
+
+    def __init__(self, result, folder: Path):
+        self.states = [_RowState(r) for r in read_path_rows(Path(folder) / "path.csv")]
+        self.events = result.events
+        self.completed, self.reason = result.completed, result.reason
+        self.scene, self.stats = result.scene, getattr(result, "stats", {})
+
+    def rows(self) -> list[dict]:
+        return [s.row() for s in self.states]
+
+
+def describe_failure(exc: BaseException) -> str:
+    """One line for an error from outside the program's logic (disk, memory, numerics)."""
+    if isinstance(exc, MemoryError):
+        return "out of memory" + (f" ({exc})" if str(exc) else "")
+    if isinstance(exc, OSError):
+        where = f"{exc.filename}: " if exc.filename else ""
+        return f"{where}{exc.strerror or exc}"
+    text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+def check_resumable(scene, out_dir: Path) -> str:
+    """A resume must continue the same problem: only the [path] table may differ.
+
+    Returns "" when the folder can be resumed, or why it is written afresh instead (its
+    ``scene.toml`` is damaged or missing beside a ``path.csv``).
+
+    Raises
+    ------
+    InputError
+        When there is nothing to resume or the scene differs outside ``[path]``.
+    """
+    out_dir = Path(out_dir)
+    saved_file = out_dir / "scene.toml"
+    if not saved_file.is_file():
+        if (out_dir / "path.csv").is_file():
+            return "scene.toml is missing: the path is traced again from its start"
+        raise InputError(f"--resume: no scene.toml in {out_dir} (nothing to resume)")
+    try:
+        saved = scene_to_dict(load_scene(saved_file))
+    except SceneError as exc:
+        return f"scene.toml is damaged ({exc}): the path is traced again from its start"
+    given = scene_to_dict(scene)
+    for table in sorted(set(saved) | set(given)):
+        if table not in ("path", "name") and saved.get(table) != given.get(table):
+            raise InputError(f"--resume: [{table}] differs from {saved_file}; only [path] may change")
+    return ""
+
+
+def _log_note(text: str) -> None:
+    log.warning("%s", text)
+
+
+def trace_to_folder(scene, solver, out_dir: Path, *, resume: bool = False, on_state=None,
+                    on_note=None):
+    """Trace one path with ``solver`` and write its files into ``out_dir``.
+
+    Parameters
+    ----------
+    scene : Scene
+    solver : Solver or str
+        A :data:`SOLVERS` entry, its name or its command.
+    out_dir : path-like
+        The output folder (locked while the path runs).
+    resume : bool
+        Continue from the checkpoint in ``out_dir`` (the writer cuts the files back to it; a
+        folder that cannot be resumed is written afresh, with a note saying why).
+    on_state : callable, optional
+        Called with each converged state after it is written (a progress line, say).
+    on_note : callable, optional
+        Called with each remark a user should see (why a resume starts afresh); by default
+        they are logged as warnings.
+
+    Returns
+    -------
+    PathResult
+        The solver's result, or a :class:`BrokenPath` with the converged states when a failure
+        -- the solver's or the disk's -- ended the path (a ``stopped`` event is then written
+        when the disk takes it).
+
+    Raises
+    ------
+    InputError
+        Bad input: the solver cannot resume, the folder is another run's or another scene's.
+    """
+    solver = get_solver(solver)
+    note = on_note or _log_note
+    out_dir = Path(out_dir)
+    if resume:
+        if not solver.resume:
+            raise InputError(f"--resume: the {solver.name} solver cannot resume a path")
+        why = check_resumable(scene, out_dir)
+        if why:
+            note(f"--resume {out_dir}: {why}")
+            resume = False
+    states, events, result = [], [], None
+    writer = PathWriter(out_dir, scene, save=scene.output.states, solver=solver.name, resume=resume)
+    try:
+        if writer.resume_note:
+            note(f"--resume {out_dir}: {writer.resume_note}")
+
+        def state_done(state):
+            writer.add_state(state)
+            states.append(state)
+            if on_state is not None:
+                on_state(state)
+
+        def event_done(event):
+            writer.add_event(event)
+            events.append(event)
+
+        try:
+            result = solver.trace_path(scene, on_state=state_done, on_event=event_done,
+                                       resume=writer.resume_from)
+        except (InputError, KeyboardInterrupt):
+            raise
+        except Exception as exc:  # noqa: BLE001 - the one handler of a running path
+            log.debug("the %s path failed", solver.name, exc_info=True)
+            last = writer.last_row  # the last state on disk (after a resume, maybe an old one)
+            where = (f"after step {last['step']} (P = {last['P']:.6g})" if last is not None
+                     else "before its first state")
+            reason = f"{describe_failure(exc)} {where}"
+            stop = {"kind": "stopped", "P": last["P"] if last is not None else 0.0,
+                    "rho0": last["rho0"] if last is not None else 1 + scene.torus.r,
+                    "theta": None, "detail": reason}
+            try:
+                writer.add_event(stop)
+            except OSError as err:
+                log.warning("could not record the stop in events.csv: %s", describe_failure(err))
+            events.append(stop)
+            result = BrokenPath(scene, states, events, reason)
+    finally:
+        try:
+            writer.close()  # states.npz from the saved records; the lock goes
+        except OSError as exc:
+            text = (f"{describe_failure(exc)} while finishing {out_dir} (the saved states stay "
+                    "in states.part)")
+            if result is not None and not isinstance(result, BrokenPath):
+                result = BrokenPath(scene, states, events, text)
+            else:
+                log.warning("%s", text)
+    if scene.output.vtk and not isinstance(result, BrokenPath):
+        if resume:  # the earlier states are on disk only
+            export_folder_vtk(out_dir)
+        else:
+            write_path_vtk(result, scene, out_dir)
+    return result
+
+
+def trace_or_resume(scene, solver, out_dir: Path, *, resume: bool = False, on_state=None,
+                    on_note=None):
+    """:func:`trace_to_folder`, with a resume that returns every state of the folder.
+
+    A folder never begun is begun (``compare --resume`` after a kill before the second
+    solver started); a resumed one gives a :class:`FolderResult` of all its ``path.csv`` rows.
+    """
+    out_dir = Path(out_dir)
+    begun = (out_dir / "scene.toml").is_file() or (out_dir / "path.csv").is_file()
+    if not resume or not begun:
+        return trace_to_folder(scene, solver, out_dir, on_state=on_state, on_note=on_note)
+    result = trace_to_folder(scene, solver, out_dir, resume=True, on_state=on_state, on_note=on_note)
+    return FolderResult(result, out_dir)
