@@ -18,7 +18,6 @@ from fem_torus.errors import InputError
 from fem_torus.export import (
     enclosed_volume,
     export_folder_vtk,
-    load_states,
     meridian_mesh,
     read_pvd,
     revolved_mesh,
@@ -26,6 +25,7 @@ from fem_torus.export import (
     write_path_vtk,
 )
 from fem_torus.output import PathWriter
+from fem_torus.results import load_states
 from fem_torus.scene import load_scene
 
 R = 0.5  # sectional radius of the bundled paper scenes

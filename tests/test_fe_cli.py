@@ -10,7 +10,7 @@ import pytest
 from fem_torus import load_scene
 from fem_torus.cli import main
 from fem_torus.fe import trace_path
-from fem_torus.output import EVENT_COLUMNS, PATH_COLUMNS
+from fem_torus.results import EVENT_COLUMNS, PATH_COLUMNS
 
 
 def _read_csv(path):

@@ -407,7 +407,7 @@ class _FakeState:
         self.theta = np.linspace(0, np.pi, n)
 
     def row(self):
-        from fem_torus.output import PATH_COLUMNS
+        from fem_torus.results import PATH_COLUMNS
 
         return {c: float(self.step) if c != "step" else self.step for c in PATH_COLUMNS}
 

@@ -10,8 +10,8 @@ from test_export import compliant_scene, fake_path, solved_runs, write_fake_fold
 
 from fem_torus.cli import main
 from fem_torus.errors import InputError
-from fem_torus.export import load_states
 from fem_torus.render import render_folder, render_state, select_state
+from fem_torus.results import load_states
 
 SIZE = (360, 270)  # small pictures: a render takes well under a second
 

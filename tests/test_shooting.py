@@ -278,7 +278,7 @@ def test_stiff_rim_segments_the_contact_region(stiff_rims):
 
 def test_cli_shoot_writes_the_four_files(tmp_path, free03):
     from fem_torus.cli import main
-    from fem_torus.output import EVENT_COLUMNS, PATH_COLUMNS
+    from fem_torus.results import EVENT_COLUMNS, PATH_COLUMNS
 
     out = tmp_path / "run"
     assert main(["-q", "shoot", "paper-free-C0.3", "--out", str(out)]) == 0
