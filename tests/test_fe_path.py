@@ -274,18 +274,26 @@ def test_resume_from_a_checkpoint_of_another_mesh_or_garbage_is_refused():
 
 
 def test_step_cuts_count_the_halvings_of_a_rejected_step():
-    from fem_torus.fe.continuation import LegOptions, _step
+    from fem_torus.fe.continuation import LegOptions, Target, trace_leg
     from fem_torus.fe.start import taut_start
 
     pb = Problem(MeridianSpace(mesh_from_points(uniform_points(32)), 2), 0.5, 0.3)
     system = PathSystem(pb)
     start = taut_start(system, LegOptions(), 1.0)
-    opts = LegOptions(max_iter=3)
-    b, res, ds_used = _step(system, start, 4.0, opts)  # far too long for 3 iterations
-    assert b is not None and res.converged
-    # every rejected trial halves the step: 4 / ds_used = 2^cuts exactly
+    opts = LegOptions(max_iter=3, ds_max=100.0)
+    items = []
+    out = trace_leg(system, start, [Target("end_P", 1e3, end=True)], opts, direction=1.0,
+                    ds=4.0, step_budget=[1], on_item=lambda *item: items.append(item))
+    # one step, far too long for 3 iterations at first: it converged after halvings
+    (state_item,) = [it for it in items if it[0] == "state"]
+    _, st, resume = state_item
+    assert out.steps == 1 and st.iterations <= 3 and resume is not None
+    # every rejected trial halves the step: 4 / ds_used = 2^cuts exactly, and the next step
+    # (in the state's resume data) is ds_used times the step control's factor, bit for bit
     assert system.step_cuts >= 2
-    assert ds_used == 4.0 / 2**system.step_cuts
+    it = st.iterations
+    factor = 2.0 if it <= 1 else min(2.0, max(0.5, math.sqrt(opts.iter_target / it)))
+    assert float(resume["ds"]) == (4.0 / 2**system.step_cuts) * factor
 
 
 def test_pressures_below_P_first_are_landed_on_and_a_coarse_start_is_no_onset():
