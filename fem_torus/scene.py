@@ -222,10 +222,12 @@ class FESpec:
                         " junction, its theta an unknown: full order) or active-set (the "
                         "contact set is a set of fixed nodes: first order in the contact angle)",
                         choices=("moving-node", "active-set"))
-    junction_refinement: int = _key(0, "compliant rim: split the 4 base elements at the contact"
-                                    " junction into this many parts, the refinement following"
-                                    " the junction along the path (0: none; -1: auto, enough "
-                                    "parts for 2 per layer width sqrt((1 + C2) / k))",
+    junction_refinement: int = _key(-1, "compliant rim: split the 4 base elements at the "
+                                    "contact junction into this many parts, the refinement "
+                                    "following the junction along the path (0: none; -1: "
+                                    "auto, 2 parts per layer width sqrt((1 + C2) / k); none "
+                                    "for k <= 400 (1 + C2), when the mesh resolves the layer"
+                                    ", it needs > 64 or the rim takes the nodal rule)",
                                     check=_at_least(-1))
 
 

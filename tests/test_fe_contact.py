@@ -111,8 +111,10 @@ def test_penalty_converges_to_the_rigid_rim_like_one_over_k():
     ks = 10.0 ** np.arange(2, 9)
     d_rho0, d_l1 = [], []
     for k in ks:
+        # on the rigid rim's own mesh: no junction refinement (fe/layer.py)
         res = trace_path(load_scene("paper-compliant-k20-C0.3",
-                                    [*common, f"rim.k={k}", "fe.rim_quadrature=nodal"]))
+                                    [*common, f"rim.k={k}", "fe.rim_quadrature=nodal",
+                                     "fe.junction_refinement=0"]))
         assert res.completed, (k, res.reason)
         # no loss to ill-conditioning: a handful of Newton steps per continuation step
         assert res.stats["newton_iterations"] <= 6 * res.stats["steps"], k
@@ -130,7 +132,8 @@ def test_auto_rim_rule_switches_to_nodal_for_very_stiff_rims():
     from fem_torus.fe.path import build_problem
 
     soft, _ = build_problem(load_scene("paper-compliant-k20-C0.3"))
-    stiff, _ = build_problem(load_scene("paper-compliant-k20-C0.3", ["rim.k=1e6"]))
+    stiff, _ = build_problem(load_scene("paper-compliant-k20-C0.3",
+                                        ["rim.k=1e6", "fe.junction_refinement=0"]))
     assert soft.rim_rule == "split" and stiff.rim_rule == "nodal"
 
 

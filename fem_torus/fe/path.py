@@ -15,12 +15,14 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import numpy as np
 
 from ..errors import InputError, SceneError
 from .assembly import MeridianSpace, Problem
 from .continuation import LegOptions, Point, Target, trace_leg
+from .layer import default_refinement
 from .mesh import build_mesh
 from .post import State, undeformed_state
 from .start import default_P_start, taut_start
@@ -78,8 +80,16 @@ def build_problem(scene):
     k = rim.k if rim is not None and rim.kind == "compliant" else None
     problem = Problem(space, scene.torus.r, scene.material.C2, k,
                       rim_rule=rim_rule(fe.rim_quadrature, k, scene.material.C2, space))
+    refine = fe.junction_refinement
+    if refine < 0:
+        refine = (0 if problem.rim_rule == "nodal" else
+                  default_refinement(k, scene.material.C2, float(np.max(space.h)), fe.order))
+    if refine > 1 and k is not None:
+        # the rim rule of the refined elements at the junction, where the rim acts
+        fine = SimpleNamespace(h=np.asarray(space.h) / refine)
+        problem.rim_rule = rim_rule(fe.rim_quadrature, k, scene.material.C2, fine)
     system = PathSystem(problem, rigid=rim is not None and rim.kind == "rigid",
-                        contact=fe.contact)
+                        contact=fe.contact, refine=refine)
     return problem, system
 
 

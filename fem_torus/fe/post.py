@@ -39,6 +39,7 @@ import numpy as np
 
 from . import membrane
 from .junction import stencils_of
+from .layer import FollowingRefinement
 
 __all__ = ["State", "undeformed_state", "contact_geometry"]
 
@@ -87,6 +88,14 @@ class State:
             else:
                 self._real = (pb, self.u, None)
         return self._real
+
+    @property
+    def contact_set(self):
+        """The rigid rim's contact nodes (None without a rigid rim)."""
+        if self.active is None or isinstance(getattr(self.problem, "junction", None),
+                                             FollowingRefinement):
+            return None
+        return self.active
 
     @property
     def fe_problem(self):
@@ -155,7 +164,7 @@ class State:
             vtx = sp.vertex_points
             before = np.concatenate([[0.0], np.cumsum(mu)])[vtx]
             q1 = q1 - before
-            q1[self.active[vtx]] = 0.0  # rho' = 0 on the rim
+            q1[self.contact_set[vtx]] = 0.0  # rho' = 0 on the rim
         q2 = L + 0.5 * self.P * rho**2
         mag = np.hypot(q1, q2)
         sign = np.sign(q1 * drho + q2 * deta)
@@ -172,12 +181,12 @@ class State:
 
     def _multipliers(self):
         """Rigid rim: contact forces mu per output point (None without a rigid rim)."""
-        if self.active is None:
+        if self.contact_set is None:
             return None
         pb = self.fe_problem
         R = pb.evaluate(self.fe_u, self.P, tangent=False).R
         dofs = np.sort(pb.space.rho_index)  # rho unknowns in position order (P1/P2 nodes)
-        return np.where(self.active, R[dofs], 0.0)
+        return np.where(self.contact_set, R[dofs], 0.0)
 
     def multipliers(self):
         """Rigid rim: the contact force (reaction) of every node, zero off the contact set."""
@@ -302,10 +311,10 @@ def contact_geometry(state, rho, sigma=None, mu=None):
     pb = state.fe_problem
     sp = pb.space
     bound = pb.bound
-    if pb.k is None and state.active is None:
+    if pb.k is None and state.contact_set is None:
         return 0.0, 0.0
-    if state.active is not None:
-        if not state.active[-1]:
+    if state.contact_set is not None:
+        if not state.contact_set[-1]:
             return 0.0, 0.0
         theta_j = state.junction_theta
         if theta_j is None:
@@ -363,7 +372,7 @@ def _rigid_junction(state, sigma, mu, act=None):
         \\int_{\\theta_j}^{\\pi} \\sigma_n(\\theta) \\, \\rho s \\, d\\theta = F .
     """
     sp = state.fe_problem.space
-    act = state.active if act is None else act
+    act = state.contact_set if act is None else act
     theta = sp.theta
     free = np.flatnonzero(~act)
     first = int(free[-1]) + 1 if free.size else 0

@@ -45,6 +45,7 @@ import numpy as np
 from .assembly import MeridianSpace, Problem
 from .continuation import LegOptions, Point, solve_point
 from .junction import MovingJunction
+from .layer import FollowingRefinement
 from .mesh import mesh_from_points, uniform_points
 from .post import State
 from .system import PathSystem
@@ -77,6 +78,16 @@ def _solve_at(system, x0, P, opts):
     active = None
     if isinstance(system.rigid, MovingJunction):
         return _solve_moving(system, x0, P, opts)
+    if isinstance(system.rigid, FollowingRefinement):
+        # x0 lives on the current anchor's mesh; a failed solve returns to that mesh, so
+        # that the next guess is made on it
+        fr = system.rigid
+        J0 = fr.J
+        res = solve_point(system, x0, opts, active=fr.active)
+        if not res.converged:
+            fr.J = J0
+            fr.problem = fr.problem_for(J0)
+        return res
     if system.rigid is not None:
         active = np.zeros(system.rigid.dofs.size, dtype=bool)
     return solve_point(system, x0, opts, active=active)

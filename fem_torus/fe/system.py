@@ -22,6 +22,7 @@ import numpy as np
 
 from .contact import RigidActiveSet
 from .junction import MovingJunction
+from .layer import FollowingRefinement
 from .linear import BorderedBand, band_matvec
 
 __all__ = ["PathSystem"]
@@ -39,13 +40,22 @@ class PathSystem:
         Pressure scale of the arc-length metric.
     contact : {"active-set", "moving-node"}
         The rigid rim's discretisation (see :mod:`.junction`).
+    refine : int
+        Compliant rim: split the base elements at the contact junction into this many parts,
+        the refinement following the junction (:mod:`.layer`); 0 or 1: none.
     """
 
     def __init__(self, problem, rigid: bool = False, P_scale: float = 1.0,
-                 contact: str = "active-set"):
+                 contact: str = "active-set", refine: int = 0):
         if contact not in ("active-set", "moving-node"):
             raise ValueError(f"contact must be 'active-set' or 'moving-node' (got {contact!r})")
-        self.problem = problem
+        self._problem = problem
+        self.rigid = None
+        if refine > 1 and problem.k is not None and not rigid:
+            # the anchor of the refinement travels with the path points like an active set
+            self.rigid = FollowingRefinement(problem, refine)
+            problem.junction = self.rigid
+            problem = self.rigid.problem
         sp = problem.space
         n = self.n = problem.n
         self.weights = np.append(sp.mass / math.pi, 1.0 / P_scale**2)
@@ -53,7 +63,6 @@ class PathSystem:
         self.c = np.zeros(n + 1)
         self.value = 0.0
         self.kind = ""
-        self.rigid = None
         kl, ku = sp.kl, sp.ku
         if rigid:
             dofs = np.sort(sp.rho_index)
@@ -75,6 +84,13 @@ class PathSystem:
         self.newton_iterations = 0  # all Newton steps of all solves (for the benchmark)
         self.line_search_cuts = 0  # halvings of Newton steps by the line search
         self.step_cuts = 0  # rejected (halved) continuation steps
+
+    @property
+    def problem(self):
+        """The discrete problem of the current mesh (the refinement's anchor may move it)."""
+        if isinstance(self.rigid, FollowingRefinement):
+            return self.rigid.problem
+        return self._problem
 
     # -- constraints --------------------------------------------------------------------------
     def constrain_P(self, value: float) -> None:
@@ -115,7 +131,7 @@ class PathSystem:
         F[:n] = ev.R
         R_P = ev.R_P
         band = ev.band
-        if self.rigid is not None and self.rigid.active.any():
+        if isinstance(self.rigid, RigidActiveSet) and self.rigid.active.any():
             act = self.rigid.dofs[self.rigid.active]
             F[act] = u[act] - self.rigid.bound
             slots = self._row_slots[act]
@@ -199,6 +215,8 @@ class PathSystem:
         if isinstance(self.rigid, MovingJunction):
             # in place: the unknowns are carried over to the new junction vertex
             return self.rigid.update(self.problem, x[: self.n].view())
+        if isinstance(self.rigid, FollowingRefinement):
+            return self.rigid.update(x[: self.n].view())  # in place, onto the new mesh
         return self.rigid.update(x[: self.n], self.unconstrained_residual(x))
 
     # -- norms ----------------------------------------------------------------------------------
