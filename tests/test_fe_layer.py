@@ -146,3 +146,25 @@ def test_newton_converges_for_every_stiffness_with_the_default_refinement():
                                     [f"rim.k={k}", "path.P_max=3.0", "output.at_P=[2.0, 3.0]"]))
         assert res.completed, (k, res.reason)
         assert res.stats["newton_iterations"] <= 6 * res.stats["steps"], k
+
+
+def test_resume_continues_on_the_checkpoint_s_mesh():
+    # the anchor of the refinement is part of the checkpoint (its ``active`` array)
+    scene = load_scene("paper-compliant-k20-C0.3", ["rim.k=1e5", "fe.elements=64",
+                                                    "fe.junction_refinement=4",
+                                                    "path.P_max=3.0", "output.at_P=[2.0]"])
+    full = trace_path(scene)
+    assert full.completed
+    marks = [i for i, s in enumerate(full.states) if s.checkpoint() is not None]
+    anchors = [full.states[i].fe_problem.junction.anchor_of(full.states[i].active)
+               for i in marks]
+    assert len(set(anchors)) >= 2
+    for i in (marks[len(marks) // 3], marks[2 * len(marks) // 3]):
+        res = trace_path(scene, resume=full.states[i].checkpoint())
+        assert res.completed
+        rest = [s.row() for s in full.states[i + 1:]]
+        got = [s.row() for s in res.states]
+        assert len(got) == len(rest)
+        for a, b in zip(got, rest, strict=True):
+            for q in ("P", "rho0", "l1_pi", "contact_angle", "contact_length"):
+                assert a[q] == pytest.approx(b[q], rel=1e-12, abs=1e-14), (q, a["step"])
