@@ -51,8 +51,8 @@ def _rho_error(result, reference) -> float:
     err = 0.0
     for sa, sb in zip(a, b, strict=True):
         fa = sa.fields()
-        sp = sb.problem.space
-        rho_ref = sp.eval_at(sb.u, fa["theta"])[0]
+        sp = sb.fe_problem.space  # the state's own mesh (a moved or refined one)
+        rho_ref = sp.eval_at(sb.fe_u, fa["theta"])[0]
         err = max(err, float(np.max(np.abs(fa["rho"] - rho_ref))))
     return err
 

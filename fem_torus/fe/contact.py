@@ -1,4 +1,4 @@
-"""Contact with the rim: the compliant rim as a penalty energy, the rigid rim as an active set.
+"""Contact with the rim: the compliant rim as a penalty energy, the rigid rim as a constraint.
 
 Compliant rim
 -------------
@@ -26,13 +26,18 @@ H is the Heaviside function: the integrand is C^1 in rho with a jump of its seco
 at the junction rho = 1 - r, so Newton with H in the tangent is a semi-smooth Newton method.
 The element containing the junction is integrated with its Gauss rule split at the junction
 (:class:`fem_torus.fe.assembly.Problem`), so the quadrature sees a smooth integrand on each
-side and P2 keeps its accuracy. The contact stress is sigma_n = k (1 - r - rho)_+.
+side and P2 keeps its accuracy. The contact stress is sigma_n = k (1 - r - rho)_+. A stiff rim's
+boundary layer at the junction is resolved by a refinement that follows the junction
+(:mod:`fem_torus.fe.layer`).
 
 Rigid rim
 ---------
-The constraint rho >= 1 - r at the nodes, frictionless, enforced exactly by a primal-dual
-active set (a semi-smooth Newton method on the complementarity conditions)
-:class:`RigidActiveSet`. The multiplier of node a is the reaction of its rho equation,
+Two discretisations (``fe.contact``). The default, ``moving-node``, puts a mesh vertex at the
+contact junction, its theta an unknown (:mod:`fem_torus.fe.junction`): full order. The
+node-based one, ``active-set``, is described here: the constraint rho >= 1 - r at the nodes of
+the fixed mesh, frictionless, enforced exactly by a primal-dual active set (a semi-smooth
+Newton method on the complementarity conditions) :class:`RigidActiveSet`; its contact angle
+converges at first order in h, the junction lying between nodes. The multiplier of node a is the reaction of its rho equation,
 mu_a = dPi/drho_a >= 0 (the rim can only push); the contact stress per unit deformed area is
 sigma_n = mu_a / int phi_a rho s dtheta.
 """

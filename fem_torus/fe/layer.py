@@ -142,8 +142,16 @@ class FollowingRefinement:
     def active(self, value) -> None:
         value = np.asarray(value, dtype=bool)
         if value.any():
-            self.J = self.anchor_of(value)
-            self.problem = self.problem_for(self.J)
+            self._switch(self.anchor_of(value))
+
+    def _switch(self, J: int) -> None:
+        """Make J the anchor; the assembly time and calls move with it (for the statistics)."""
+        new = self.problem_for(J)
+        if new is not self.problem:
+            new.timer += self.problem.timer
+            new.calls += self.problem.calls
+            self.problem.timer, self.problem.calls = 0.0, 0
+        self.J, self.problem = J, new
 
     def anchor_of(self, active) -> int:
         first = int(np.flatnonzero(np.asarray(active, dtype=bool))[0])
@@ -182,8 +190,7 @@ class FollowingRefinement:
         if J_new == J:
             return False
         u[:] = self.transfer(u, J, J_new)
-        self.J = J_new
-        self.problem = self.problem_for(J_new)
+        self._switch(J_new)
         self.moves += 1
         log.debug("junction refinement moved to vertex %d (theta_c = %.6g)", J_new, theta_c)
         return True

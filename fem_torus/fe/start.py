@@ -85,8 +85,7 @@ def _solve_at(system, x0, P, opts):
         J0 = fr.J
         res = solve_point(system, x0, opts, active=fr.active)
         if not res.converged:
-            fr.J = J0
-            fr.problem = fr.problem_for(J0)
+            fr._switch(J0)
         return res
     if system.rigid is not None:
         active = np.zeros(system.rigid.dofs.size, dtype=bool)

@@ -17,6 +17,7 @@ to the contact junction, its theta an unknown (``contact="moving-node"``,
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
@@ -159,9 +160,12 @@ class PathSystem:
         if not mj.valid(u):
             return None, None
         pb, u_eff, _theta_c = mj.realise(self.problem, u)
+        t0 = time.perf_counter()
         with np.errstate(all="ignore"):
             ev = pb.evaluate(u_eff, P)
             terms = mj.junction_terms(pb, u_eff, P)
+        self.problem.timer += time.perf_counter() - t0  # assembly on the moved mesh
+        self.problem.calls += 1
         if not (ev.valid and np.all(np.isfinite(ev.R)) and np.all(np.isfinite(ev.band))
                 and np.all(np.isfinite(terms["dR_m"])) and np.all(np.isfinite(terms["dG"]))):
             return None, None
