@@ -37,9 +37,9 @@ contact junction, its theta an unknown (:mod:`fem_torus.fe.junction`): full orde
 node-based one, ``active-set``, is described here: the constraint rho >= 1 - r at the nodes of
 the fixed mesh, frictionless, enforced exactly by a primal-dual active set (a semi-smooth
 Newton method on the complementarity conditions) :class:`RigidActiveSet`; its contact angle
-converges at first order in h, the junction lying between nodes. The multiplier of node a is the reaction of its rho equation,
-mu_a = dPi/drho_a >= 0 (the rim can only push); the contact stress per unit deformed area is
-sigma_n = mu_a / int phi_a rho s dtheta.
+converges at first order in h, the junction lying between nodes. The multiplier of node a is
+the reaction of its rho equation, mu_a = dPi/drho_a >= 0 (the rim can only push); the contact
+stress per unit deformed area is sigma_n = mu_a / int phi_a rho s dtheta.
 """
 
 from __future__ import annotations

@@ -217,8 +217,9 @@ def default_refinement(k: float | None, C2: float, h: float, order: int) -> int:
     :data:`MAX_LAYER`, whatever the mesh: k = 20 keeps its discretisation); while the layer
     spans half a base element or more (h <= 2 delta, i.e. up to 4 parts: k = 1e3 on 128
     elements); or when it would take more than :data:`MAX_PARTS` parts (k >~ 1e7 on 128
-    elements): a layer that thin is left to the nodal rim rule, the rigid rim's constraint (:func:`fem_torus.fe.path.rim_rule`); the
-    split rule on sub-elements with k h_sub^2 ~ 10 converges, but in some 400 steps. The path
+    elements): a layer that thin is left to the nodal rim rule, the rigid rim's constraint
+    (:func:`fem_torus.fe.path.rim_rule`); the split rule on sub-elements with k h_sub^2 ~ 10
+    converges, but in some 400 steps. The path
     driver also leaves a rim alone whose base mesh already takes the nodal rule
     (k h^2 > 50 (1 + C2)); an explicit ``fe.junction_refinement`` refines any rim.
     """
