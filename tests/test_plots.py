@@ -75,7 +75,6 @@ def write_folder(out, scene_name, fe=False, save="requested", n_steps=26, onset=
 
 def assert_real_png(path):
     """A figure, not an empty canvas: a sensible size and enough non-background pixels."""
-    assert path.stat().st_size > 15_000  # an axes frame with labels alone is ~10 kB
     img = imread(path)[..., :3]
     assert img.shape[0] > 300 and img.shape[1] > 500
     ink = np.any(img < 0.9, axis=-1).mean()  # fraction of pixels that are not (near) white
@@ -107,6 +106,55 @@ def test_figures_written_and_not_blank(folders, tmp_path, kind, expected):
         assert_real_png(path)
 
 
+def _pixels_near(img, points, rgb, radius=2, tol=0.15):
+    """For each display point, whether a pixel within ``radius`` has colour ``rgb`` (to ``tol``)."""
+    height = img.shape[0]
+    near = []
+    for x, y in points:
+        col, row = int(round(x)), int(round(height - y))  # display y runs up, image rows down
+        if not (0 <= row < height and 0 <= col < img.shape[1]):
+            near.append(False)
+            continue
+        window = img[max(row - radius, 0):row + radius + 1, max(col - radius, 0):col + radius + 1]
+        near.append(bool(window.size) and np.abs(window - rgb).sum(-1).min() < tol)
+    return np.array(near)
+
+
+def test_the_written_curve_lies_where_the_data_says(folders, tmp_path):
+    # Fig. 7 of the synthetic rim folder: the line's pixels in the PNG that plot_folder
+    # writes sit at (P, contact length) of path.csv, and not a fifth of the axis above it
+    from matplotlib.colors import to_rgb
+
+    runs = load_runs(folders["rim"])
+    fig = make_figures(runs)["fig7_contact_length"]
+    own = tmp_path / "own.png"
+    fig.savefig(own)  # draws the figure: its layout (and so the transforms) are now fixed
+    (written,) = [p for p in plot_folder(folders["rim"], tmp_path) if p.stem == "fig7_contact_length"]
+    img = imread(written)[..., :3]
+    np.testing.assert_array_equal(img, imread(own)[..., :3])  # the same picture, drawn alike
+    ax = fig.axes[0]
+    P, lc = runs[0].path["P"], runs[0].path["contact_length"]
+    inside = lc > 0.05 * ax.get_ylim()[1]  # off the axis line, where the grid is not the curve
+    xy = np.column_stack([P[inside], lc[inside]])
+    assert len(xy) >= 10
+    rgb = np.array(to_rgb("C0"))
+    curve = ax.transData.transform(np.column_stack([P, lc]))
+    assert _pixels_near(img, ax.transData.transform(xy), rgb).all()
+    # the same points a fifth of the axis higher, where they are inside the axes and far
+    # (> 6 px) from the curve drawn through the data: none of them has the curve's colour
+    wrong = ax.transData.transform(xy + [0.0, 0.2 * ax.get_ylim()[1]])
+    far = np.array([_distance_to_polyline(w, curve) > 6.0 and ax.bbox.contains(*w) for w in wrong])
+    assert far.sum() >= 5
+    assert not _pixels_near(img, wrong[far], rgb).any()
+
+
+def _distance_to_polyline(p, line):
+    a, b = line[:-1], line[1:]
+    ab = b - a
+    t = np.clip(((p - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-300), 0.0, 1.0)
+    return float(np.min(np.hypot(*(a + t[:, None] * ab - p).T)))
+
+
 def test_only_figures_that_make_sense(folders, tmp_path):
     # no saved state: only the figures drawn from path.csv
     names = [p.stem for p in plot_folder(folders["bare"], tmp_path)]
@@ -136,6 +184,7 @@ def test_fig4_marks_the_onset_state(folders):
     assert stars[0].get_ydata()[0] == row["wrinkle_l2"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fmt,magic", [("pdf", b"%PDF"), ("svg", b"<?xml")])
 def test_other_formats(folders, tmp_path, fmt, magic):
     written = plot_folder(folders["free"], tmp_path, fmt=fmt)
@@ -166,6 +215,7 @@ def real_folders(tmp_path_factory):
     return {"rim": base / "rim", "compare": base / "compare"}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind,expected", [("rim", ALL), ("compare", NO_RIM)])
 def test_real_folders(real_folders, tmp_path, kind, expected):
     written = plot_folder(real_folders[kind], tmp_path)

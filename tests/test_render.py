@@ -69,7 +69,9 @@ def test_render_command(run_dir, tmp_path, capsys):
     png = tmp_path / "cli.png"
     assert main(["render", str(run_dir), "--P", "2.3", "--field", "sigma_n",
                  "--out", str(png)]) == 0
-    assert png.stat().st_size > 5000  # a real picture, not an empty file
+    # a picture of the torus at the default size, not an empty frame (the torus fills about
+    # a third of the frame in the default view; text alone is far below 10 %)
+    assert _not_background(_image(png)).mean() > 0.10
     assert str(png) in capsys.readouterr().out
     assert main(["render", str(run_dir), "--field", "nope"]) == 2
     err = capsys.readouterr().err

@@ -60,7 +60,9 @@ def compliant05():
     return _trace("paper-compliant-k20-C0.5")
 
 
-PATHS = ["free03", "neo", "rigid03", "rigid05", "compliant03", "compliant05"]
+# the free path in the fast tier; the others (about 1 s each to trace) are slow
+PATHS = ["free03", *(pytest.param(name, marks=pytest.mark.slow)
+                     for name in ("neo", "rigid03", "rigid05", "compliant03", "compliant05"))]
 
 
 def _at(result, P):
@@ -109,6 +111,7 @@ def test_requested_states_landed_exactly(name, request):
     assert any(ends)
 
 
+@pytest.mark.slow
 def test_neo_hookean_passes_a_pressure_maximum(neo):
     P = neo.column("P")
     i = int(np.argmax(P))
@@ -122,6 +125,7 @@ def test_neo_hookean_passes_a_pressure_maximum(neo):
     assert limits[0]["rho0"] == pytest.approx(1.94184498, abs=1e-6)  # flat: rho0 less sharp
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["free03", "rigid03", "compliant03"])
 def test_envelope_identity(name, request):
     result = request.getfixturevalue(name)
@@ -155,9 +159,11 @@ def _single_stretches(model, kind, Z):
     return out
 
 
-@pytest.mark.parametrize("kind", ["free", "rigid", "compliant"])
-def test_newton_and_nelder_mead_agree(kind, free03, rigid03, compliant03):
-    result = {"free": free03, "rigid": rigid03, "compliant": compliant03}[kind]
+@pytest.mark.parametrize("kind", ["free", pytest.param("rigid", marks=pytest.mark.slow),
+                                  pytest.param("compliant", marks=pytest.mark.slow)])
+def test_newton_and_nelder_mead_agree(kind, request):
+    result = request.getfixturevalue({"free": "free03", "rigid": "rigid03",
+                                      "compliant": "compliant03"}[kind])
     state = _at(result, 2.0)  # a multiple-shooting Newton state
     model = Model(0.5, 0.3, 20.0 if kind == "compliant" else 0.0)
     problem = make_problem(model, None if kind == "free" else kind)
@@ -176,6 +182,7 @@ def test_newton_and_nelder_mead_agree(kind, free03, rigid03, compliant03):
         assert value == pytest.approx(state.values[key], abs=1e-8), key
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["rigid03", "rigid05"])
 def test_rigid_junction_and_contact(name, request):
     result = request.getfixturevalue(name)
@@ -193,6 +200,7 @@ def test_rigid_junction_and_contact(name, request):
         assert abs(f["eta"][-1]) < 1e-9  # eta(pi) = 0 through the contact quadrature
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["rigid03", "rigid05"])
 def test_rigid_paper_findings(name, request):
     result = request.getfixturevalue(name)
@@ -208,6 +216,7 @@ def test_rigid_paper_findings(name, request):
         assert math.pi - C - 0.5 < where < math.pi - C
 
 
+@pytest.mark.slow
 def test_compliant_wrinkling_onset_at_inner_equator(compliant03, compliant05):
     onsets = []
     for result in (compliant03, compliant05):
@@ -225,6 +234,7 @@ def test_compliant_wrinkling_onset_at_inner_equator(compliant03, compliant05):
     assert onsets[1] > onsets[0]
 
 
+@pytest.mark.slow
 def test_contact_length_decreases_with_C2_and_stiffness(compliant03, compliant05, rigid03, rigid05):
     for P in (2.0, 3.0, 4.0):
         lc = {
@@ -267,6 +277,7 @@ def test_stiff_compliant_rim_approaches_rigid(rigid03, stiff_rims):
     assert C[-1] < C[0] / 10.0
 
 
+@pytest.mark.slow
 def test_stiff_rim_segments_the_contact_region(stiff_rims):
     # the contact region's modes grow like exp(sqrt(k / T1) s): the layout gives it more
     # segments the stiffer the rim (each segment amplifies by at most ~e^8.6)
@@ -306,6 +317,7 @@ def test_cli_shoot_writes_the_four_files(tmp_path, free03):
 # -- the start near P = 0, multiple shooting, resume --------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["paper-compliant-k20-C0.3", "paper-rigid-C0.3"])
 def test_small_first_pressures_with_a_rim(name):
     over = ["output.at_P=[1e-4, 1e-3]", "path.P_max=2e-3", "path.stop_at_wrinkling=false"]
@@ -343,6 +355,7 @@ def test_path_from_P_1e_6_free():
     assert a.values["T2_0"] == pytest.approx(0.25e-6, rel=1e-2)
 
 
+@pytest.mark.slow
 def test_multiple_shooting_jacobian_matches_differences(rigid03):
     from shooting_ref.multiple import MultipleShooting
 
@@ -372,6 +385,7 @@ def test_stats_count_the_work(free03):
     assert st["residual_evaluations"] >= 2 * accepted
 
 
+@pytest.mark.slow
 def test_resume_continues_a_stopped_path():
     over = ["path.rho0_max=2.0", "output.at_rho0=[]", "output.at_P=[1.0, 3.0]"]
     scene = load_scene("paper-free-C0.3", over)
@@ -392,6 +406,7 @@ def test_resume_continues_a_stopped_path():
             assert ra[key] == pytest.approx(rb[key], abs=1e-9), (b.step, key)
 
 
+@pytest.mark.slow
 def test_resume_before_a_landed_state_lands_it_again():
     scene = load_scene("paper-rigid-C0.3", ["path.P_max=3.0", "output.at_P=[1.0, 2.0, 3.0]"])
     full = trace_path(scene)

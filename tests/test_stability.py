@@ -53,6 +53,7 @@ def test_penalty_at_the_rigid_limit_k_1e8():
     assert at4["contact_length"] == pytest.approx(RIGID_CONTACT_LENGTH_P4, rel=2e-3)
 
 
+@pytest.mark.slow
 def test_k_1e8_starts_on_2048_elements_and_converges_to_the_rigid_rim():
     # the first Newton step into a rim this stiff overshoots; the start stiffens the rim
     # step by step (fem_torus.fe.start) instead of failing at P = 0
@@ -63,6 +64,7 @@ def test_k_1e8_starts_on_2048_elements_and_converges_to_the_rigid_rim():
     assert at4["contact_length"] == pytest.approx(RIGID_CONTACT_LENGTH_P4, rel=1e-4)  # 3e-5
 
 
+@pytest.mark.slow
 def test_stiff_rim_k_1e5_resolved_on_2048_elements():
     res = trace_path(_case("k=1e5 2048el"))
     assert res.completed
@@ -109,6 +111,7 @@ def test_huge_stretches_lam1_10():
     assert _max_lam1(res) > 9.8
 
 
+@pytest.mark.slow
 def test_finest_mesh_2048_elements_agrees_with_shooting_to_1e_9():
     res = trace_path(_case("2048 elements"))
     assert res.completed
@@ -117,6 +120,7 @@ def test_finest_mesh_2048_elements_agrees_with_shooting_to_1e_9():
     assert at25["P"] == pytest.approx(4.685269004520, rel=1e-9)
 
 
+@pytest.mark.slow
 def test_very_small_first_pressures_with_P3():
     res = trace_path(_case("P=1e-6"))
     assert res.completed

@@ -6,6 +6,7 @@ import csv
 
 import numpy as np
 import pytest
+from matplotlib.image import imread
 
 from fem_torus.cli import main
 from fem_torus.scene import load_scene
@@ -21,6 +22,7 @@ def study():
                          methods=("newton",), repeats=1)
 
 
+@pytest.mark.slow
 def test_observed_fe_orders(study):
     orders = observed_orders(study)
     # smooth free inflation: the nodal and equator quantities converge at the L2 rates h^2
@@ -53,7 +55,10 @@ def test_cli_writes_csv_and_png(tmp_path):
         ("fe", "P2", 8.0), ("fe", "P2", 16.0), ("shooting", "newton", 1e-8)]
     assert {"wall_s", "error"} <= set(rows[0])
     assert float(rows[1]["error"]) < float(rows[0]["error"])
-    assert (tmp_path / "error_vs_time.png").stat().st_size > 10_000  # a real plot, not empty
+    # the diagram has one series per (solver, variant): FE P2 and shooting newton
+    img = imread(tmp_path / "error_vs_time.png")[..., :3]
+    ink = np.any(img < 0.9, axis=-1).mean()  # an empty axes frame with labels is ~3 %
+    assert 0.03 < ink < 0.6 and img.std() > 0.05
 
 
 def test_cli_rejects_bad_ladders(capsys):

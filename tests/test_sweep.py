@@ -57,7 +57,12 @@ def test_local_processes_and_dask_give_identical_tables(tmp_path):
     for C2 in (0.3, 0.5):
         soft, stiff = by_key[(20.0, C2)], by_key[(200.0, C2)]
         assert abs(float(stiff["l2_pi@P=1"]) - 1.0) < abs(float(soft["l2_pi@P=1"]) - 1.0)
-    assert (tmp_path / "local" / "sweep_map.png").stat().st_size > 5000
+    # the map of a 2-key grid: one viridis square per point (saturated colour; axes, text
+    # and grid are grey), so a blank or failed map has none
+    from matplotlib.image import imread
+
+    rgb = imread(tmp_path / "local" / "sweep_map.png")[..., :3]
+    assert ((rgb.max(axis=-1) - rgb.min(axis=-1)) > 0.25).mean() > 0.01
 
 
 def test_rerun_skips_done_points(tmp_path, monkeypatch):

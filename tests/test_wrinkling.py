@@ -374,6 +374,7 @@ def test_onset_fe_and_shooting_agree(name):
         assert row_fe[key] == pytest.approx(row_ref[key], rel=1e-4)
 
 
+@pytest.mark.slow
 def test_compliant_rim_wrinkles_at_inner_equator_later_for_larger_C2(tmp_path):
     P_onset = {}
     for name in COMPLIANT:
@@ -395,6 +396,7 @@ def test_compliant_rim_wrinkles_at_inner_equator_later_for_larger_C2(tmp_path):
     assert P_onset[COMPLIANT[1]] > 1.2 * P_onset[COMPLIANT[0]]
 
 
+@pytest.mark.slow
 def test_past_the_onset_the_inner_equator_wrinkles_meridionally(tmp_path):
     rows, events = solve(tmp_path, COMPLIANT[0], "path.stop_at_wrinkling=false",
                          "path.rho0_max=5.0", 'output.states="all"')
@@ -415,6 +417,7 @@ def test_past_the_onset_the_inner_equator_wrinkles_meridionally(tmp_path):
     assert np.all(T1_q > 0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("C2,P_compliant", [(0.3, 5.19), (0.5, 6.55)])
 def test_rigid_rim_does_not_wrinkle(tmp_path, C2, P_compliant):
     # over the pressures at which the compliant rim (k = 20) reaches its onset, and beyond
@@ -433,6 +436,7 @@ def test_rigid_rim_does_not_wrinkle(tmp_path, C2, P_compliant):
     assert junction - 0.5 < float(last["wrinkle_theta"]) < junction
 
 
+@pytest.mark.slow
 def test_stiffer_compliant_rim_delays_wrinkling(tmp_path):
     P_onset = []
     for k in (20.0, 50.0, 100.0):
