@@ -22,8 +22,8 @@ FIELD_QUANTITIES = {"P", "rho0", "rho_pi", "eta_max", "l1_0", "l2_0", "l1_pi", "
                     "T1_0", "T2_0", "T1_pi", "T2_pi", "l2_min", "volume"}
 
 
-# the main job's scene and a rigid rim in the fast tier, the other three slow
-FAST = ("paper-compliant-k20-C0.3", "paper-rigid-C0.3")
+# the main job's scene in the fast tier, the other four slow
+FAST = ("paper-compliant-k20-C0.3",)
 
 
 @pytest.mark.parametrize("name", [n if n in FAST else pytest.param(n, marks=pytest.mark.slow)

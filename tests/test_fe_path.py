@@ -211,7 +211,7 @@ def test_a_path_stopped_by_max_steps_resumes_to_the_uninterrupted_path(tmp_path)
 
 @pytest.mark.parametrize("name, sets, every", [
     # limit point (the tangent's P component changes sign: a resume keeps its direction)
-    ("free-neo-hookean", ["fe.elements=32"], 1),
+    pytest.param("free-neo-hookean", ["fe.elements=32"], 1, marks=pytest.mark.slow),
     # onset and at_P located below the taut start (the down-leg, computed again on resume),
     # at_rho0 located inside an up-leg step
     ("paper-free-C0.3", ["torus.r=0.95", "path.rho0_max=4.0", "output.at_P=[0.5]",

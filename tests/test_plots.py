@@ -98,7 +98,11 @@ def folders(tmp_path_factory):
     return out
 
 
-@pytest.mark.parametrize("kind,expected", [("rim", ALL), ("free", NO_RIM), ("compare", ALL)])
+@pytest.mark.parametrize("kind,expected", [
+    ("rim", ALL),
+    pytest.param("free", NO_RIM, marks=pytest.mark.slow),
+    pytest.param("compare", ALL, marks=pytest.mark.slow),
+])
 def test_figures_written_and_not_blank(folders, tmp_path, kind, expected):
     written = plot_folder(folders[kind], tmp_path)
     assert [p.name for p in written] == [f"{stem}.png" for stem in expected]
@@ -224,6 +228,7 @@ def test_real_folders(real_folders, tmp_path, kind, expected):
         assert_real_png(path)
 
 
+@pytest.mark.slow
 def test_real_onset_marked_where_the_solver_put_it(real_folders):
     (run,) = load_runs(real_folders["rim"])
     (onset,) = run.events_of("wrinkling_onset")

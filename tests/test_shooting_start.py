@@ -82,9 +82,11 @@ HARD = {
     "free r=0.95": (0.95, 0.3, None, 0.0),
     "compliant k=2.4e4 r=0.084": (0.084, 4.38, "compliant", 2.4e4),
 }
+FAST_HARD = ("compliant k=158 r=0.385", "rigid r=0.25 neo-Hookean")  # the others take 1-2 s
 
 
-@pytest.mark.parametrize("case", list(HARD))
+@pytest.mark.parametrize("case", [c if c in FAST_HARD else pytest.param(c, marks=pytest.mark.slow)
+                                  for c in HARD])
 def test_homotopy_start_reaches_the_first_state(case):
     r, C2, kind, k = HARD[case]
     e_max = 1e-10

@@ -32,6 +32,7 @@ def test_observed_fe_orders(study):
     assert orders["P2"] == pytest.approx(4.0, abs=0.5)
 
 
+@pytest.mark.slow
 def test_errors_fall_with_resolution(study):
     for variant in ("P1", "P2"):
         errs = [r.error for r in study.runs if r.variant == variant]
