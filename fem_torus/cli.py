@@ -91,7 +91,8 @@ def build_parser() -> argparse.ArgumentParser:
     q.set_defaults(func=cmd_error_vs_time)
     q = studies.add_parser("stability", help="hard scenes with both solvers: one table")
     q.add_argument("--cases", default=None, help="comma list of case names (default: all)")
-    q.add_argument("--limit", type=float, default=300.0, help="wall-clock limit per run [s]")
+    q.add_argument("--limit", type=float, default=900.0,
+                   help="wall-clock limit per run [s] (default 900: a k = 1e8 rim takes minutes in shooting)")
     q.add_argument("--out", type=Path, default=Path("stability"), help="output folder")
     q.set_defaults(func=cmd_stability)
 

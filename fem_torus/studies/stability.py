@@ -161,7 +161,7 @@ def fe_shooting_diff(a: list[dict], b: list[dict]) -> float:
     return worst
 
 
-def run_stability(cases=None, limit_s: float = 300.0, progress=None) -> list[dict]:
+def run_stability(cases=None, limit_s: float = 900.0, progress=None) -> list[dict]:
     """Run every case with the FE and the shooting solver; return the table rows."""
     rows = []
     for case in cases or CASES:
