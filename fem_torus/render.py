@@ -28,6 +28,7 @@ import numpy as np
 from .errors import InputError
 from .export import as_record, revolved_mesh, rim_half_height, rim_mesh
 from .results import StateRecord, load_states
+from .scene import load_scene
 
 log = logging.getLogger(__name__)
 
@@ -222,8 +223,6 @@ def render_folder(out_dir: str | Path, field: str = "T1", *, step: int | None = 
     **options
         Passed to :func:`render_state` (``n_phi``, ``cutaway``, ``window_size``, ``cmap``).
     """
-    from .scene import load_scene
-
     folder = Path(out_dir)
     if not folder.is_dir():
         raise InputError(f"render: no such output folder: {folder}")

@@ -27,7 +27,9 @@ import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any, get_args, get_origin
+from typing import Any, get_args, get_origin, get_type_hints
+
+import tomli_w
 
 from .errors import SceneError
 
@@ -371,9 +373,7 @@ _TYPE_CACHE: dict[type, dict[str, Any]] = {}
 
 def _resolve_types(cls: type) -> dict[str, Any]:
     if cls not in _TYPE_CACHE:
-        import typing
-
-        _TYPE_CACHE[cls] = typing.get_type_hints(cls)
+        _TYPE_CACHE[cls] = get_type_hints(cls)
     return _TYPE_CACHE[cls]
 
 
@@ -630,8 +630,6 @@ def scene_to_dict(scene: Scene) -> dict:
 
 def scene_to_toml(scene: Scene) -> str:
     """The resolved scene as TOML text (what ``scene.toml`` in an output folder holds)."""
-    import tomli_w
-
     return tomli_w.dumps(scene_to_dict(scene))
 
 

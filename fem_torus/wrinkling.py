@@ -64,7 +64,6 @@ __all__ = [
     "PointCheck",
     "WrinkleAnnotation",
     "annotate",
-    "annotate_state",
     "ROW_COLUMNS",
 ]
 
@@ -419,8 +418,3 @@ def annotate(fields: Mapping[str, np.ndarray], C2: float, *, order: int | None =
         log.debug("quadrature points not grouped into elements (node layout unknown)")
     return WrinkleAnnotation(points, nodes, element_code, element_margin)
 
-
-def annotate_state(state, C2: float, *, order: int | None = None,
-                   tol: float = 0.0) -> WrinkleAnnotation:
-    """:func:`annotate` applied to ``state.fields()`` (any state of either solver)."""
-    return annotate(state.fields(), C2, order=order, tol=tol)

@@ -184,11 +184,6 @@ class MultipleShooting:
             length.append(np.diff(tc) * C)
         return np.concatenate(theta_a), np.concatenate(length)
 
-    def node_angles(self, layout: Layout, C: float) -> np.ndarray:
-        """Angles of all lane starts and of the end (real)."""
-        a, L = self.regions(layout, C)
-        return np.concatenate([a, [a[-1] + L[-1]]]).real
-
     def _start_map(self, layout: Layout):
         """Per lane, where its start state comes from: 4 column indices of X or -1 (fixed)."""
         nz = self.nz

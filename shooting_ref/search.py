@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import minimize
 
+from .multiple import LinearSolver
 from .problems import Breakdown
 
 log = logging.getLogger(__name__)
@@ -316,8 +317,6 @@ def ms_newton(
     twelve times; a step into a slack membrane, or one whose integration needs more than
     ``max(_TRIAL_STEPS, 3 x`` the steps at the start point``)`` steps, counts as no reduction).
     """
-    from .multiple import LinearSolver
-
     X = np.array(X0, dtype=float)
     jacobians = 0
     try:

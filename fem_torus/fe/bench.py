@@ -15,6 +15,9 @@ import time
 
 import numpy as np
 
+from ..scene import load_scene
+from .path import trace_path
+
 __all__ = ["main", "run_case", "CASES"]
 
 # (label, scene, overrides)
@@ -30,8 +33,6 @@ MESHES = [(1, 128), (2, 32), (2, 64), (2, 128), (2, 256), (3, 32), (3, 64)]
 
 def run_case(scene, repeat: int = 3):
     """Best-of-``repeat`` run of ``trace_path``: (result, wall seconds)."""
-    from .path import trace_path
-
     best, result = np.inf, None
     for _ in range(repeat):
         t0 = time.perf_counter()
@@ -59,9 +60,6 @@ def _rho_error(result, reference) -> float:
 
 def main(argv=None) -> int:
     """Print the benchmark table."""
-    from ..scene import load_scene
-    from .path import trace_path
-
     parser = argparse.ArgumentParser(prog="fem-torus bench fe", description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3, help="runs per case (best time kept)")
     parser.add_argument("--quick", action="store_true", help="only the P2-128 rows")
