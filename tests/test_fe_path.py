@@ -274,7 +274,7 @@ def test_resume_from_a_checkpoint_of_another_mesh_or_garbage_is_refused():
 
 
 def test_step_cuts_count_the_halvings_of_a_rejected_step():
-    from fem_torus.fe.continuation import LegOptions, Target, trace_leg
+    from fem_torus.fe.continuation import EndP, LegOptions, trace_leg
     from fem_torus.fe.start import taut_start
 
     pb = Problem(MeridianSpace(mesh_from_points(uniform_points(32)), 2), 0.5, 0.3)
@@ -282,7 +282,7 @@ def test_step_cuts_count_the_halvings_of_a_rejected_step():
     start = taut_start(system, LegOptions(), 1.0)
     opts = LegOptions(max_iter=3, ds_max=100.0)
     items = []
-    out = trace_leg(system, start, [Target("end_P", 1e3, end=True)], opts, direction=1.0,
+    out = trace_leg(system, start, [EndP(1e3)], opts, direction=1.0,
                     ds=4.0, step_budget=[1], on_item=lambda *item: items.append(item))
     # one step, far too long for 3 iterations at first: it converged after halvings
     (state_item,) = [it for it in items if it[0] == "state"]

@@ -38,7 +38,8 @@ from .post import State
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Point", "Target", "LegOptions", "LegOutcome", "trace_leg", "solve_point"]
+__all__ = ["Point", "Target", "LinearTarget", "AtP", "AtRho0", "EndP", "EndRho0", "LimitPoint",
+           "WrinklingOnset", "TARGETS", "LegOptions", "LegOutcome", "trace_leg", "solve_point"]
 
 
 @dataclass
@@ -57,16 +58,241 @@ class Point:
 
 @dataclass
 class Target:
-    """Something located on the path.
+    """Something located on the path: a root of :meth:`f` along the leg.
 
-    kind : "at_P", "at_rho0" (requested states), "end_P", "end_rho0" (end of the leg),
-    "limit" (limit points), "wrinkling" (onset; ends the leg if ``end``).
+    Attributes
+    ----------
+    value : float
+        The target value (of P or rho(0) for the linear targets).
+    end : bool
+        Reaching it ends the leg.
+    done : bool
+        Already found (requested states and the onset are found once).
+
+    Notes
+    -----
+    The class attributes say what the driver does with a located target: ``kind`` names it
+    (in log lines and in the checkpoint's list of targets done), ``state_kind`` is the kind of
+    a state located on it, ``requested`` marks that state as requested.
     """
 
-    kind: str
     value: float = 0.0
     end: bool = False
     done: bool = False
+
+    kind = ""
+    state_kind = ""
+    requested = False
+
+    def f(self, x, system, state=None, tangent=None) -> float:
+        """Signed function of a point whose root is the target (positive before it)."""
+        raise NotImplementedError
+
+    def f_at(self, point: Point, system) -> float:
+        """:meth:`f` at a converged point of the path."""
+        return self.f(point.x, system, point.state, point.t)
+
+    def crossed(self, fa: float, fb: float, reverse: bool) -> bool:
+        """Whether the target lies between two points with values ``fa`` and ``fb``."""
+        return _crossed(fa, fb)
+
+    def done_when_found(self, reverse: bool) -> bool:
+        """Whether the target is found once only (then not looked for again on the leg)."""
+        return False
+
+    def cap(self, system, a: Point, ds: float) -> float:
+        """The step from ``a`` shortened so as not to run far past this target (ends only)."""
+        return ds
+
+    def land(self, system, a: Point, b: Point, ds: float, hi: float, opts, x_of):
+        """(s, State, tangent) of the target by a direct solve on it, or None (root-find)."""
+        return None
+
+    def located(self, state, a: Point) -> None:
+        """Mark what a root-find found (the limit point's kind of extremum)."""
+
+    def event(self, state) -> dict | None:
+        """The event dict of a state located on the target (None: no event)."""
+        return None
+
+
+@dataclass
+class LinearTarget(Target):
+    """P = value or rho(0) = value: landed on exactly, the equation as the constraint row."""
+
+    def index(self, system) -> int:
+        """Position of the constrained unknown in x = (u, P)."""
+        raise NotImplementedError
+
+    def constrain(self, system) -> None:
+        raise NotImplementedError
+
+    def f(self, x, system, state=None, tangent=None) -> float:
+        return float(x[self.index(system)]) - self.value
+
+    def land(self, system, a: Point, b: Point, ds: float, hi: float, opts, x_of):
+        idx = self.index(system)
+        # crossing of the Hermite interpolant (bisection on the scalar cubic)
+        lo, up = 0.0, hi
+        flo = x_of(lo)[idx] - self.value
+        for _ in range(60):
+            mid = 0.5 * (lo + up)
+            fm = x_of(mid)[idx] - self.value
+            if (fm > 0) == (flo > 0):
+                lo, flo = mid, fm
+            else:
+                up = mid
+        # first from the interpolated crossing, then from the nearer end of the segment
+        near = a if abs(a.x[idx] - self.value) <= abs(b.x[idx] - self.value) else b
+        for guess, active in ((x_of(0.5 * (lo + up)), a.active), (near.x.copy(), near.active)):
+            guess[idx] = self.value
+            self.constrain(system)
+            res = solve_point(system, guess, opts, active=active)
+            if not res.converged:
+                log.debug("landing on %s = %g failed: %s", self.kind, self.value, res.reason)
+                continue
+            s = system.wdot(a.t, res.x - a.x)
+            if -1e-6 * ds <= s <= hi + 1e-6 * ds:
+                t = system.tangent(res.J, previous=a.t)
+                return s, _make_state(system, res), t
+            log.debug("landing on %s = %g converged outside the segment (s = %g of %g)",
+                      self.kind, self.value, s, hi)
+        return None
+
+
+class _OnP:
+    def index(self, system) -> int:
+        return system.n
+
+    def constrain(self, system) -> None:
+        system.constrain_P(self.value)
+
+
+class _OnRho0:
+    def index(self, system) -> int:
+        return system.rho0_index
+
+    def constrain(self, system) -> None:
+        system.constrain_rho0(self.value)
+
+
+class _Requested:
+    """A requested state: found once, the state requested."""
+
+    requested = True
+
+    def done_when_found(self, reverse: bool) -> bool:
+        return True
+
+
+@dataclass
+class AtP(_Requested, _OnP, LinearTarget):
+    """A requested state at the pressure ``value`` (``output.at_P``)."""
+
+    kind = state_kind = "at_P"
+
+
+@dataclass
+class AtRho0(_Requested, _OnRho0, LinearTarget):
+    """A requested state at the outer-equator radius rho(0) = ``value`` (``output.at_rho0``)."""
+
+    kind = state_kind = "at_rho0"
+
+
+@dataclass
+class _End(LinearTarget):
+    end: bool = True
+    state_kind = "end"
+
+    #: a pressure end is overshot by at most this part of its value
+    overshoot: float | None = None
+
+    def cap(self, system, a: Point, ds: float) -> float:
+        """Shorten the step so that the predictor does not run far past the end of the leg.
+
+        A step that overshoots the end by much (e.g. the down-leg through P = 0, where the
+        contact changes and the membrane loses its tension) gives a poor predictor for the
+        landing; stopping 5 % past it does not. A pressure end is overshot by at most half
+        its value, so that the down-leg to a tiny ``P_first`` never predicts P <= 0.
+        """
+        if not self.end or self.done:
+            return ds
+        idx = self.index(system)
+        rate = a.t[idx]
+        gap = self.value - a.x[idx]
+        if rate != 0.0 and gap / rate > 0.0:
+            over = 0.05 * abs(gap)
+            if self.overshoot is not None:
+                over = min(over, self.overshoot * abs(self.value))
+            ds = min(ds, (abs(gap) + over) / abs(rate))
+        return ds
+
+
+@dataclass
+class EndP(_OnP, _End):
+    """The end of a leg at the pressure ``value`` (``path.P_max``, ``fe.P_first``)."""
+
+    overshoot: float | None = 0.5
+    kind = "end_P"
+
+
+@dataclass
+class EndRho0(_OnRho0, _End):
+    """The end of a leg at rho(0) = ``value`` (``path.rho0_max``)."""
+
+    kind = "end_rho0"
+
+
+@dataclass
+class LimitPoint(Target):
+    """A local extremum of P along the path: the tangent's P component t_P = 0."""
+
+    kind = "limit"
+    state_kind = "limit_point"
+
+    def f(self, x, system, state=None, tangent=None) -> float:
+        return float(tangent[-1])
+
+    def located(self, state, a: Point) -> None:
+        # P rises before the root along the leg: a maximum (whatever the leg's direction)
+        state.extremum = "maximum" if a.t[-1] > 0 else "minimum"
+
+    def event(self, state) -> dict:
+        return {"kind": "limit_point", "P": state.P, "rho0": state.row()["rho0"], "theta": None,
+                "detail": f"pressure {state.extremum or 'extremum'}"}
+
+
+@dataclass
+class WrinklingOnset(Target):
+    """The first state where T1 or T2 reaches 0 somewhere: min(T1, T2) = 0 (taut before)."""
+
+    kind = "wrinkling"
+    state_kind = "wrinkling_onset"
+    requested = True
+
+    def f(self, x, system, state=None, tangent=None) -> float:
+        return state.tension_margin()[0]
+
+    def crossed(self, fa: float, fb: float, reverse: bool) -> bool:
+        # onset in path order: positive -> non-positive (reversed on the down-leg)
+        before, after = (fb, fa) if reverse else (fa, fb)
+        return before > 0.0 >= after
+
+    def done_when_found(self, reverse: bool) -> bool:
+        return not reverse  # the down-leg keeps the onset of lowest P (see fe.path)
+
+    def event(self, state) -> dict:
+        margin, theta, which = state.tension_margin()
+        f = state.fields()
+        i = int(np.argmin(np.abs(f["theta"] - theta)))
+        return {"kind": "wrinkling_onset", "P": state.P, "rho0": state.row()["rho0"],
+                "theta": theta,
+                "detail": f"{which} = 0 at theta = {theta:.6g} (lam1 = {f['lam1'][i]:.6g},"
+                          f" lam2 = {f['lam2'][i]:.6g})"}
+
+
+#: the target classes by ``kind`` (the checkpoint names the targets done by kind)
+TARGETS = {cls.kind: cls for cls in (AtP, AtRho0, EndP, EndRho0, LimitPoint, WrinklingOnset)}
 
 
 @dataclass
@@ -135,29 +361,6 @@ def _hermite(a: Point, b: Point, ds: float, system):
     return x_of
 
 
-def _target_value(target: Target, point_x, system, state=None, tangent=None):
-    """Signed function whose root is the target (positive before, for the leg direction)."""
-    if target.kind in ("at_P", "end_P"):
-        return float(point_x[-1]) - target.value
-    if target.kind in ("at_rho0", "end_rho0"):
-        return float(point_x[system.rho0_index]) - target.value
-    if target.kind == "limit":
-        return float(tangent[-1])
-    if target.kind == "wrinkling":
-        return state.tension_margin()[0]
-    raise ValueError(target.kind)
-
-
-def _linear_constraint(system, target: Target):
-    if target.kind in ("at_P", "end_P"):
-        system.constrain_P(target.value)
-    else:
-        system.constrain_rho0(target.value)
-
-
-_LINEAR = ("at_P", "at_rho0", "end_P", "end_rho0")
-
-
 def _crossed(fa: float, fb: float) -> bool:
     return fa != 0.0 and (fb == 0.0 or (fa > 0.0) != (fb > 0.0))
 
@@ -205,7 +408,7 @@ def trace_leg(system, start: Point, targets: list[Target], opts: LegOptions, *,
     t0 = start.t if (not orient or start.t[-1] * direction > 0) else -start.t
     a = Point(start.x, t0, start.state, start.active)
     ds = opts.ds0 if ds is None else float(ds)
-    values_a = {id(tg): _value_at(tg, a, system) for tg in targets}
+    values_a = {id(tg): tg.f_at(a, system) for tg in targets}
     while True:
         if step_budget is not None and step_budget[0] <= 0:
             out.reason = (f"path.max_steps reached at P = {a.P:.6g}, rho0 = "
@@ -222,7 +425,7 @@ def trace_leg(system, start: Point, targets: list[Target], opts: LegOptions, *,
                               f"(step length below {opts.ds_min:g})")
                 out.end_state = a.state
                 return out
-            values_b = {id(tg): _value_at(tg, b, system) for tg in targets}
+            values_b = {id(tg): tg.f_at(b, system) for tg in targets}
             hits, missed = _segment_hits(system, targets, a, b, ds_used, values_a, values_b,
                                          opts)
             if not missed:
@@ -247,20 +450,19 @@ def trace_leg(system, start: Point, targets: list[Target], opts: LegOptions, *,
         items = []  # [kind, object, resume dict] in leg order
         end_hit = None
         for _s, tg, st, t_st in hits:
-            if tg.kind in ("at_P", "at_rho0") or (tg.kind == "wrinkling" and not opts.reverse):
+            if tg.done_when_found(opts.reverse):
                 tg.done = True
-            kind = {"at_P": "at_P", "at_rho0": "at_rho0", "end_P": "end", "end_rho0": "end",
-                    "limit": "limit_point", "wrinkling": "wrinkling_onset"}[tg.kind]
+            kind = tg.state_kind
             if kind == "end" and opts.reverse:
                 kind = "first"  # the down-leg ends where the reported path begins
             if st.kind == "step":
                 st.kind = kind
-            if tg.kind in ("at_P", "at_rho0", "wrinkling"):
+            if tg.requested:
                 st.requested = True
             if not st.emitted:  # the state first, then its event
                 st.emitted = True
                 items.append(["state", st, None])
-            ev = _event(tg, st)
+            ev = tg.event(st)
             if ev is not None:
                 items.append(["event", ev, None])
             if tg.end:
@@ -301,24 +503,9 @@ def _done(targets) -> list[tuple[str, float]]:
 
 
 def _cap_at_ends(system, a: Point, ds: float, targets) -> float:
-    """Shorten the step so that the predictor does not run far past an end of the leg.
-
-    A step that overshoots the end by much (e.g. the down-leg through P = 0, where the
-    contact changes and the membrane loses its tension) gives a poor predictor for the
-    landing; stopping 5 % past it does not. A pressure end is overshot by at most half its
-    value, so that the down-leg to a tiny ``P_first`` never predicts P <= 0.
-    """
+    """The step shortened so that the predictor does not run far past an end of the leg."""
     for tg in targets:
-        if not tg.end or tg.done or tg.kind not in ("end_P", "end_rho0"):
-            continue
-        idx = system.n if tg.kind == "end_P" else system.rho0_index
-        rate = a.t[idx]
-        gap = tg.value - a.x[idx]
-        if rate != 0.0 and gap / rate > 0.0:
-            over = 0.05 * abs(gap)
-            if tg.kind == "end_P":
-                over = min(over, 0.5 * abs(tg.value))
-            ds = min(ds, (abs(gap) + over) / abs(rate))
+        ds = tg.cap(system, a, ds)
     return ds
 
 
@@ -331,13 +518,7 @@ def _segment_hits(system, targets, a, b, ds, values_a, values_b, opts):
     End targets are located first; the others only before the earliest end.
     """
     def crossing(tg, fa, fb):
-        if tg.done:
-            return False
-        if tg.kind == "wrinkling":
-            # onset in path order: positive -> non-positive (reversed on the down-leg)
-            before, after = (fb, fa) if opts.reverse else (fa, fb)
-            return before > 0.0 >= after
-        return _crossed(fa, fb)
+        return not tg.done and tg.crossed(fa, fb, opts.reverse)
 
     hi, end_val, end = ds, values_b, None
     missed = []
@@ -357,7 +538,7 @@ def _segment_hits(system, targets, a, b, ds, values_a, values_b, opts):
             st_end, t_end = b.state, b.t  # the end is the step itself
         hi = s_end
         end_point = Point(np.append(st_end.u, st_end.P), t_end, st_end, st_end.active)
-        end_val = {id(tg): _value_at(tg, end_point, system) for tg in targets}
+        end_val = {id(tg): tg.f_at(end_point, system) for tg in targets}
         hits.append((s_end, tg_end, st_end, t_end))
     for tg in targets:
         if tg.end and end is not None and tg is end[1]:
@@ -365,7 +546,7 @@ def _segment_hits(system, targets, a, b, ds, values_a, values_b, opts):
         if tg.end and end is not None:
             continue  # a later end is never reached
         fa, fb = values_a[id(tg)], end_val[id(tg)]
-        if tg.kind in _LINEAR and abs(fb) <= 1e-12 * (1.0 + abs(tg.value)):
+        if isinstance(tg, LinearTarget) and abs(fb) <= 1e-12 * (1.0 + abs(tg.value)):
             if tg.done or fa == 0.0:
                 continue
             # the target is the segment's end point itself (e.g. at_P = P_max)
@@ -381,7 +562,7 @@ def _segment_hits(system, targets, a, b, ds, values_a, values_b, opts):
             missed.append(tg)
             continue
         s_hit, st, t = hit
-        if tg.kind in ("at_P", "at_rho0") and abs(s_hit - ds) <= 1e-9 * ds:
+        if isinstance(tg, LinearTarget) and tg.requested and abs(s_hit - ds) <= 1e-9 * ds:
             st, t = b.state, b.t
         hits.append((s_hit, tg, st, t))
     hits.sort(key=lambda h: h[0])
@@ -395,28 +576,6 @@ def _segment_hits(system, targets, a, b, ds, values_a, values_b, opts):
     merged.sort(key=lambda h: (h[0] if not (merged and abs(h[0] - hi) <= 1e-9 * ds) else hi,
                                1 if h[1].end else 0))
     return merged, missed
-
-
-def _value_at(tg, point, system):
-    if tg.kind == "limit":
-        return float(point.t[-1])
-    return _target_value(tg, point.x, system, point.state, point.t)
-
-
-def _event(tg, st):
-    """The event dict of a located target (None for requested states and ends)."""
-    row = st.row()
-    if tg.kind == "limit":
-        return {"kind": "limit_point", "P": st.P, "rho0": row["rho0"], "theta": None,
-                "detail": f"pressure {st.extremum or 'extremum'}"}
-    if tg.kind == "wrinkling":
-        margin, theta, which = st.tension_margin()
-        f = st.fields()
-        i = int(np.argmin(np.abs(f["theta"] - theta)))
-        return {"kind": "wrinkling_onset", "P": st.P, "rho0": row["rho0"], "theta": theta,
-                "detail": f"{which} = 0 at theta = {theta:.6g} (lam1 = {f['lam1'][i]:.6g},"
-                          f" lam2 = {f['lam2'][i]:.6g})"}
-    return None
 
 
 def _inadmissible(st) -> str:
@@ -483,34 +642,10 @@ def _locate(system, tg: Target, a: Point, b: Point, ds: float, hi: float, opts, 
 
 
 def _locate_any(system, tg, a, b, ds, hi, opts, fa, fb, x_of):
-    if tg.kind in ("at_P", "end_P", "at_rho0", "end_rho0"):
-        idx = system.n if tg.kind in ("at_P", "end_P") else system.rho0_index
-        # crossing of the Hermite interpolant (bisection on the scalar cubic)
-        lo, up = 0.0, hi
-        flo = x_of(lo)[idx] - tg.value
-        for _ in range(60):
-            mid = 0.5 * (lo + up)
-            fm = x_of(mid)[idx] - tg.value
-            if (fm > 0) == (flo > 0):
-                lo, flo = mid, fm
-            else:
-                up = mid
-        # first from the interpolated crossing, then from the nearer end of the segment
-        near = a if abs(a.x[idx] - tg.value) <= abs(b.x[idx] - tg.value) else b
-        for guess, active in ((x_of(0.5 * (lo + up)), a.active), (near.x.copy(), near.active)):
-            guess[idx] = tg.value
-            _linear_constraint(system, tg)
-            res = solve_point(system, guess, opts, active=active)
-            if not res.converged:
-                log.debug("landing on %s = %g failed: %s", tg.kind, tg.value, res.reason)
-                continue
-            s = system.wdot(a.t, res.x - a.x)
-            if -1e-6 * ds <= s <= hi + 1e-6 * ds:
-                t = system.tangent(res.J, previous=a.t)
-                return s, _make_state(system, res), t
-            log.debug("landing on %s = %g converged outside the segment (s = %g of %g)",
-                      tg.kind, tg.value, s, hi)
-        # fall back to a root-find in arc length
+    hit = tg.land(system, a, b, ds, hi, opts, x_of)
+    if hit is not None:
+        return hit
+    # a root-find in arc length (the linear targets' fall-back)
     return _root_find(system, tg, a, hi, opts, x_of, fa, fb)
 
 
@@ -535,7 +670,7 @@ def _root_find(system, tg, a, hi, opts, x_of, fa, fb):
         if s >= hi:
             return fb
         res, st, t = solve_at(s)
-        return _target_value(tg, res.x, system, st, t)
+        return tg.f(res.x, system, st, t)
 
     try:
         s_star = brentq(f, 0.0, hi, xtol=max(1e-14, 1e-12 * hi), rtol=1e-15, maxiter=100)
@@ -544,9 +679,7 @@ def _root_find(system, tg, a, hi, opts, x_of, fa, fb):
     except (_NoConvergence, ValueError) as exc:
         log.debug("root-find failed: %s", exc)
         return None
-    if tg.kind == "limit":
-        # P rises before the root along the leg: a maximum (whatever the leg's direction)
-        st.extremum = "maximum" if a.t[-1] > 0 else "minimum"
+    tg.located(st, a)
     return s_star, st, t
 
 

@@ -21,7 +21,7 @@ import numpy as np
 
 from ..errors import InputError, SceneError
 from .assembly import MeridianSpace, Problem
-from .continuation import LegOptions, Point, Target, trace_leg
+from .continuation import AtP, AtRho0, EndP, EndRho0, LegOptions, LimitPoint, Point, WrinklingOnset, trace_leg
 from .layer import default_refinement
 from .mesh import build_mesh
 from .post import State, undeformed_state
@@ -160,15 +160,15 @@ def trace_path(scene, on_state=None, on_event=None, *, resume=None) -> PathResul
     opts = LegOptions(tol=fe.tol, max_iter=fe.max_iter, ds_max=fe.ds_max,
                       ds0=min(0.05, fe.ds_max))
     budget = [path.max_steps]
-    requested = [Target("at_P", v) for v in sorted(set(out.at_P))]
-    requested += [Target("at_rho0", v) for v in sorted(set(out.at_rho0))]
-    limit = Target("limit")
-    wrinkle = Target("wrinkling", end=path.stop_at_wrinkling)
+    requested = [AtP(v) for v in sorted(set(out.at_P))]
+    requested += [AtRho0(v) for v in sorted(set(out.at_rho0))]
+    limit = LimitPoint()
+    wrinkle = WrinklingOnset(end=path.stop_at_wrinkling)
     ends = []
     if path.P_max is not None:
-        ends.append(Target("end_P", path.P_max, end=True))
+        ends.append(EndP(path.P_max))
     if path.rho0_max is not None:
-        ends.append(Target("end_rho0", path.rho0_max, end=True))
+        ends.append(EndRho0(path.rho0_max))
     info = {"P_start": math.nan, "wrinkled_start_P": 0.0}
     rep = _Reporter(result, on_state, on_event, info, step=0 if ck is None else ck["step"] + 1)
 
@@ -219,9 +219,8 @@ def trace_path(scene, on_state=None, on_event=None, *, resume=None) -> PathResul
             return _finish(result, system, wall0, info, rep)
         info["P_start"] = P_star = start.P
         for tg in requested:  # a requested state at the taut start itself (no crossing there)
-            value = start.P if tg.kind == "at_P" else float(start.x[system.rho0_index])
-            if abs(value - tg.value) <= 1e-12 * (1.0 + abs(tg.value)):
-                tg.done, start.state.kind, start.state.requested = True, tg.kind, True
+            if abs(tg.f(start.x, system)) <= 1e-12 * (1.0 + abs(tg.value)):
+                tg.done, start.state.kind, start.state.requested = True, tg.state_kind, True
 
         # down-leg: traced from the taut start toward P_first, reported afterwards in path
         # order (step 0 is item 0 of the reported sequence)
@@ -294,11 +293,11 @@ def _at_an_end(point, ends, wrinkle, system) -> bool:
     if wrinkle.end and wrinkle.done:
         return True
     for tg in ends:
-        value = point.P if tg.kind == "end_P" else float(point.x[system.rho0_index])
+        value = float(point.x[tg.index(system)])
         if value >= tg.value - 1e-12 * (1.0 + abs(tg.value)):
             if value > tg.value * (1 + 1e-9):
                 log.warning("the checkpoint (P = %.6g) lies beyond path.%s = %g: nothing to "
-                            "continue", point.P, "P_max" if tg.kind == "end_P" else "rho0_max",
+                            "continue", point.P, "P_max" if isinstance(tg, EndP) else "rho0_max",
                             tg.value)
             return True
     return False
@@ -379,7 +378,7 @@ def _down_leg(system, start, requested, limit, P_first, opts, budget):
     """States and events of the leg from the taut start down to P_first, in path order."""
     items = []
     down_opts = LegOptions(**{**opts.__dict__, "reverse": True, "P_floor": 0.0})
-    targets = [*requested, Target("end_P", P_first, end=True), limit, Target("wrinkling")]
+    targets = [*requested, EndP(P_first), limit, WrinklingOnset()]
     leg = trace_leg(system, start, targets, down_opts, direction=-1.0,
                     on_item=lambda *item: items.append(item), step_budget=budget)
     if not leg.completed:
