@@ -11,6 +11,7 @@ from fem_torus import load_scene
 from fem_torus.app import SOLVERS, BrokenPath, Solver, get_solver, trace_to_folder
 from fem_torus.cli import main
 from fem_torus.errors import InputError
+from fem_torus.fe.bench import run_case
 from fem_torus.scene import key_choices, scene_to_dict
 from fem_torus.sweep import run_point
 
@@ -82,3 +83,23 @@ def test_a_failure_in_the_solver_is_a_broken_path_with_a_stopped_event(tmp_path,
 def test_bench_names_come_from_the_registry(capsys):
     assert main(["bench", "fem"]) == 2
     assert "invalid choice: 'fem' (choose from 'fe', 'shooting')" in capsys.readouterr().err
+
+
+def test_fe_bench_keeps_the_best_of_its_runs():
+    result, wall = run_case(load_scene("paper-free-C0.3", SHORT), repeat=2)
+    assert result.completed
+    # the best of two timings of the whole call, which contains the solver's own timing
+    assert 0.0 < result.stats["wall_s"] <= wall
+
+
+def test_shooting_bench_through_the_registry(capsys):
+    args = ["--scenes", "paper-free-C0.3", "--methods", "newton", "--integrators", "compiled"]
+    assert SOLVERS["shooting"].run_bench(args) == 0
+    lines = capsys.readouterr().out.splitlines()
+    # the full path and a short one (P 1-1.1, the one Nelder-Mead would run too)
+    full, short = [ln.split() for ln in lines if ln.startswith("paper-free-C0.3")]
+    assert full[1:4] == ["newton", "compiled", "full"] and short[3:5] == ["P", "1-1.1"]
+    assert not any("stopped early" in ln for ln in lines)
+    cells = full
+    # every state of the paper's free path converged below the paper's e_max = 1e-10
+    assert int(cells[4]) > 10 and float(cells[-1]) < 1e-10
