@@ -215,8 +215,9 @@ def default_refinement(k: float | None, C2: float, h: float, order: int) -> int:
     delta = sqrt((1 + C2) / k) (the membrane's stiffness scale 1 + C2 over the rim's), h the
     largest base element. No refinement without a rim; for a soft rim (delta >=
     :data:`MAX_LAYER`, whatever the mesh: k = 20 keeps its discretisation); while the layer
-    spans half a base element or more (h <= 2 delta, i.e. up to 4 parts: k = 1e3 on 128
-    elements); or when it would take more than :data:`MAX_PARTS` parts (k >~ 1e7 on 128
+    spans a base element or more (h <= delta, i.e. up to 2 parts: k = 1e3 on 128 elements; a
+    layer of 0.6 h left alone cost 3.7e-5 on a random scene); or when it would take more
+    than :data:`MAX_PARTS` parts (k >~ 1e7 on 128
     elements): a layer that thin is left to the nodal rim rule, the rigid rim's constraint
     (:func:`fem_torus.fe.path.rim_rule`); the split rule on sub-elements with k h_sub^2 ~ 10
     converges, but in some 400 steps. The path
@@ -229,4 +230,4 @@ def default_refinement(k: float | None, C2: float, h: float, order: int) -> int:
     if delta >= MAX_LAYER:
         return 0
     m = math.ceil(h / (0.5 * delta))
-    return int(m) if 4 < m <= MAX_PARTS else 0
+    return int(m) if 2 < m <= MAX_PARTS else 0
