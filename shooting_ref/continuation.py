@@ -87,6 +87,65 @@ _KINDS = {None: 0.0, "compliant": 1.0, "rigid": 2.0}
 _NAMES = {0: "rho(0)", 1: "eta'(0)", 2: "P", 3: "C"}
 
 
+@dataclass(frozen=True)
+class _Hit:
+    """A target crossed between two accepted points ``a`` and ``b``, ``frac`` of the way."""
+
+    frac: float
+
+    def take(self, tracer: Tracer, a: _Point, b: _Point) -> bool:
+        """Locate the target, emit its state or event; True when the path ends there."""
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class _Requested(_Hit):
+    """A requested state: ``Z[idx] = value`` (P for ``output.at_P``, rho(0) for ``at_rho0``)."""
+
+    idx: int
+    value: float
+
+    def take(self, tracer, a, b) -> bool:
+        state = tracer._land(a, b, self.idx, self.value)
+        tracer.targets[self.idx].remove(self.value)
+        tracer._emit(state, requested=True)
+        return False
+
+
+@dataclass(frozen=True)
+class _End(_Hit):
+    """The end of the path, ``Z[idx] = value`` (``path.P_max``, ``path.rho0_max``)."""
+
+    idx: int
+    value: float
+
+    def take(self, tracer, a, b) -> bool:
+        state = tracer._land(a, b, self.idx, self.value)
+        tracer.finished = True
+        requested = self.value in tracer.targets.get(self.idx, [])  # requested too if a target
+        tracer._emit(state, requested=requested)
+        if requested:
+            tracer.targets[self.idx].remove(self.value)
+        return True
+
+
+@dataclass(frozen=True)
+class _Limit(_Hit):
+    """A limit point: dP/d(parameter) changes sign."""
+
+    def take(self, tracer, a, b) -> bool:
+        tracer._limit(a, b)
+        return False
+
+
+@dataclass(frozen=True)
+class _Onset(_Hit):
+    """The wrinkling onset: min(T1, T2) over the meridian reaches 0 (ends the path if asked)."""
+
+    def take(self, tracer, a, b) -> bool:
+        return tracer._wrinkling(a, b)
+
+
 @dataclass
 class _Point:
     """An accepted point of the path: its state, ``X`` on the current layout, the tangent
@@ -529,39 +588,25 @@ class Tracer:
     # -- what happens between two accepted points ---------------------------------------------
     def _advance(self, a: _Point, b: _Point) -> bool:
         """Land on every target between ``a`` and ``b`` and emit them; True at the end."""
-        todo = []
+        hits: list[_Hit] = []
         for idx, values in self.targets.items():
             qa, qb = a.X[idx], b.X[idx]
             for v in values:
                 if min(qa, qb) < v <= max(qa, qb) and self.ends.get(idx) != v:
-                    todo.append(((v - qa) / (qb - qa), "target", idx, v))
+                    hits.append(_Requested((v - qa) / (qb - qa), idx, v))
         for idx, v in self.ends.items():
             qa, qb = a.X[idx], b.X[idx]
             if min(qa, qb) < v <= max(qa, qb):
-                todo.append(((v - qa) / (qb - qa), "end", idx, v))
+                hits.append(_End((v - qa) / (qb - qa), idx, v))
         ma, mb = a.state.taut_margin, b.state.taut_margin
         if not self.wrinkled and ma > 0.0 >= mb:
-            todo.append((ma / (ma - mb), "wrinkling", None, 0.0))
+            hits.append(_Onset(ma / (ma - mb)))
         if a.tangent[2] * b.tangent[2] < 0:
             sa, sb = a.tangent[2], b.tangent[2]
-            todo.append((sa / (sa - sb), "limit", None, 0.0))
-        for _, kind, idx, v in sorted(todo, key=lambda x: x[0]):
-            if kind == "limit":
-                self._limit(a, b)
-            elif kind == "wrinkling":
-                if self._wrinkling(a, b):
-                    return True
-            else:
-                state = self._land(a, b, idx, v)
-                if kind == "target":
-                    self.targets[idx].remove(v)
-                    self._emit(state, requested=True)
-                else:  # the end (requested too if it is a target)
-                    self.finished = True
-                    self._emit(state, requested=v in self.targets.get(idx, []))
-                    if v in self.targets.get(idx, []):
-                        self.targets[idx].remove(v)
-                    return True
+            hits.append(_Limit(sa / (sa - sb)))
+        for hit in sorted(hits, key=lambda h: h.frac):  # stable: ties in the order above
+            if hit.take(self, a, b):
+                return True
         return False
 
     def _interp(self, a: _Point, b: _Point, frac: float) -> np.ndarray:
