@@ -20,7 +20,8 @@ polynomial through (x_a, t_a) and (x_b, t_b / t_a^T W t_b). Every quantity that 
 * **limit points** (t_P = 0) and the **wrinkling onset** (min(T1, T2) = 0) are located by a
   root-find (Brent) on s in (0, ds), each evaluation a corrector solve at arc length s.
 
-:func:`trace_leg` yields the converged states of one leg in order, with the events.
+:func:`leg_items` yields the converged states of one leg in order, with the events
+(:func:`trace_leg` hands them to a callback).
 """
 
 from __future__ import annotations
@@ -39,7 +40,8 @@ from .post import State
 log = logging.getLogger(__name__)
 
 __all__ = ["Point", "Target", "LinearTarget", "AtP", "AtRho0", "EndP", "EndRho0", "LimitPoint",
-           "WrinklingOnset", "TARGETS", "LegOptions", "LegOutcome", "trace_leg", "solve_point"]
+           "WrinklingOnset", "TARGETS", "LegOptions", "LegOutcome", "leg_items", "trace_leg",
+           "solve_point"]
 
 
 @dataclass
@@ -368,6 +370,20 @@ def _crossed(fa: float, fb: float) -> bool:
 def trace_leg(system, start: Point, targets: list[Target], opts: LegOptions, *,
               direction: float, on_item=None, step_budget=None, ds: float | None = None,
               orient: bool = True) -> LegOutcome:
+    """:func:`leg_items` with a callback: ``on_item(kind, obj, resume)`` for each item."""
+    items = leg_items(system, start, targets, opts, direction=direction,
+                      step_budget=step_budget, ds=ds, orient=orient)
+    while True:
+        try:
+            item = next(items)
+        except StopIteration as done:
+            return done.value
+        if on_item is not None:
+            on_item(*item)
+
+
+def leg_items(system, start: Point, targets: list[Target], opts: LegOptions, *,
+              direction: float, step_budget=None, ds: float | None = None, orient: bool = True):
     """Trace one leg of the path from ``start`` in the direction sign(dP) = ``direction``.
 
     Parameters
@@ -377,10 +393,6 @@ def trace_leg(system, start: Point, targets: list[Target], opts: LegOptions, *,
         Converged starting point.
     targets : list of Target
         What to land on / locate; ``end`` targets finish the leg.
-    on_item : callable, optional
-        Called with ``("state", State, resume)`` and ``("event", dict, None)`` in leg order;
-        ``resume`` is the dict that restarts the leg right after that state, for a state at an
-        accepted continuation point, else None (see Notes).
     step_budget : list of one int, optional
         Shared counter of remaining continuation steps (``path.max_steps``).
     ds : float, optional
@@ -389,22 +401,28 @@ def trace_leg(system, start: Point, targets: list[Target], opts: LegOptions, *,
         Turn the start tangent to ``direction`` (off when continuing a leg: past a limit
         point the tangent's P component has the other sign).
 
+    Yields
+    ------
+    ("state", State, resume) and ("event", dict, None)
+        In leg order; ``resume`` is the dict that restarts the leg right after that state,
+        for a state at an accepted continuation point, else None (see Notes).
+
     Returns
     -------
     LegOutcome
+        The generator's return value (``StopIteration.value``; ``yield from`` gives it).
 
     Notes
     -----
     The ``resume`` dict of the state at the end of an accepted step (and of the end of the
     leg) has ``x, t, active, ds, budget, done``: that point (its unknowns with P, unit tangent,
     rigid active set), the next step length, the step budget left and the (kind, value) of
-    the targets done. Calling :func:`trace_leg` from it (``orient=False``) gives what follows
+    the targets done. Calling :func:`leg_items` from it (``orient=False``) gives what follows
     exactly as the uninterrupted leg does -- every step is deterministic. States located
     inside a step (requested states, limit points, the onset) get ``resume`` None: they are
     found again from the step's start. Each event follows its state.
     """
     out = LegOutcome()
-    emit = on_item or (lambda *item: None)
     t0 = start.t if (not orient or start.t[-1] * direction > 0) else -start.t
     a = Point(start.x, t0, start.state, start.active)
     ds = opts.ds0 if ds is None else float(ds)
@@ -488,7 +506,7 @@ def trace_leg(system, start: Point, targets: list[Target], opts: LegOptions, *,
                 item[2] = {"x": clean[1], "t": clean[2], "active": item[1].active,
                            "ds": clean[3], "budget": budget_now, "done": _done(targets)}
         for item in items:
-            emit(*item)
+            yield tuple(item)
         if end_hit is not None:
             out.completed = True
             out.end_state = end_hit[0]

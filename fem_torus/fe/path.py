@@ -21,7 +21,18 @@ import numpy as np
 
 from ..errors import InputError, SceneError
 from .assembly import MeridianSpace, Problem
-from .continuation import AtP, AtRho0, EndP, EndRho0, LegOptions, LimitPoint, Point, WrinklingOnset, trace_leg
+from .continuation import (
+    AtP,
+    AtRho0,
+    EndP,
+    EndRho0,
+    LegOptions,
+    LimitPoint,
+    Point,
+    WrinklingOnset,
+    leg_items,
+    trace_leg,
+)
 from .layer import default_refinement
 from .mesh import build_mesh
 from .post import State, undeformed_state
@@ -154,125 +165,51 @@ def trace_path(scene, on_state=None, on_event=None, *, resume=None) -> PathResul
     """
     wall0 = time.perf_counter()
     problem, system = build_problem(scene)
-    fe, path, out = scene.fe, scene.path, scene.output
     ck = _read_checkpoint(resume, system)
     result = PathResult(scene=scene)
-    opts = LegOptions(tol=fe.tol, max_iter=fe.max_iter, ds_max=fe.ds_max,
-                      ds0=min(0.05, fe.ds_max))
-    budget = [path.max_steps]
-    requested = [AtP(v) for v in sorted(set(out.at_P))]
-    requested += [AtRho0(v) for v in sorted(set(out.at_rho0))]
-    limit = LimitPoint()
-    wrinkle = WrinklingOnset(end=path.stop_at_wrinkling)
-    ends = []
-    if path.P_max is not None:
-        ends.append(EndP(path.P_max))
-    if path.rho0_max is not None:
-        ends.append(EndRho0(path.rho0_max))
-    info = {"P_start": math.nan, "wrinkled_start_P": 0.0}
-    rep = _Reporter(result, on_state, on_event, info, step=0 if ck is None else ck["step"] + 1)
-
-    def up_resume(leg):
-        if leg is None:  # a state inside a step: no continuation point of its own
-            return None
-        done = set(leg["done"])
-        return {"x": leg["x"], "t": leg["t"],
-                "active": (np.zeros(0, bool) if leg["active"] is None else leg["active"]),
-                "ds": leg["ds"], "steps_used": path.max_steps - leg["budget"],
-                "done_at_P": np.array([v for k, v in done if k == "at_P"], dtype=float),
-                "done_at_rho0": np.array([v for k, v in done if k == "at_rho0"], dtype=float),
-                "done_wrinkling": ("wrinkling", 0.0) in done}
-
-    down = None
+    run = _PathRun(scene, system)
+    rep = _Reporter(result, on_state, on_event, run.info, step=0 if ck is None else ck["step"] + 1)
     if ck is not None:
         # continue the up-leg from the checkpoint's continuation point
-        info.update(P_start=ck["P_start"], wrinkled_start_P=ck["wrinkled_start_P"])
-        budget[0] = path.max_steps - ck["steps_used"]
-        for tg in requested:
-            tg.done = ck["done_" + tg.kind].size > 0 and bool(np.any(ck["done_" + tg.kind]
-                                                                      == tg.value))
-        wrinkle.done = ck["done_wrinkling"]
-        x, active = ck["x"], ck["active"]
-        start = Point(x, ck["t"], State(problem, x[:-1], x[-1], active=active), active)
-        ds, orient = ck["ds"], False
-        if _at_an_end(start, ends, wrinkle, system):
+        start, ds, orient = run.restart(ck)
+        if _at_an_end(start, run.ends, run.wrinkle, system):
             result.completed = True  # the checkpoint is the end of the path: nothing to add
-            return _finish(result, system, wall0, info, rep)
+            return _finish(result, system, wall0, run.info, rep)
     else:
         rep.state(undeformed_state(problem), None)
-        P_star = fe.P_start if fe.P_start is not None else default_P_start(
-            scene.torus.r, scene.material.C2, path.P_max)
-        if path.P_max is not None:
-            P_star = min(P_star, path.P_max)
         try:
-            start = taut_start(system, opts, P_star)
-            # the start must lie before the path's end: a low rho0_max may need a lower P*
-            for _ in range(8):
-                rho0 = float(start.x[system.rho0_index])
-                if path.rho0_max is None or rho0 < path.rho0_max:
-                    break
-                start = taut_start(system, opts, 0.5 * start.P)
+            start = run.taut_start()
         except (RuntimeError, ArithmeticError) as exc:
             result.reason = f"at P = 0, rho0 = {1 + scene.torus.r:.6g}: {exc}"
             rep.stopped({"kind": "stopped", "P": 0.0, "rho0": 1 + scene.torus.r,
                          "theta": None, "detail": result.reason})
-            return _finish(result, system, wall0, info, rep)
-        info["P_start"] = P_star = start.P
-        for tg in requested:  # a requested state at the taut start itself (no crossing there)
-            if abs(tg.f(start.x, system)) <= 1e-12 * (1.0 + abs(tg.value)):
-                tg.done, start.state.kind, start.state.requested = True, tg.state_kind, True
-
-        # down-leg: traced from the taut start toward P_first, reported afterwards in path
-        # order (step 0 is item 0 of the reported sequence)
-        # the path starts at fe.P_first, lower if a requested pressure lies below it
-        P_first = min([fe.P_first, 0.5 * P_star, *out.at_P])
-        down_states, down_events, down = _down_leg(system, start, requested, limit, P_first,
-                                                   opts, budget)
-        onset = _first_onset(down_states, down_events)
-        info["wrinkled_start_P"] = _wrinkled_start(down_states, start)
-        if not down.completed:
+            return _finish(result, system, wall0, run.info, rep)
+        items, stop_here = run.down_leg(start)
+        if not run.down.completed:
             # what the down-leg lacks may depend on the [path] table (path.max_steps), which a
             # resume may change: this path carries no checkpoint, a resume starts it afresh
             rep.checkpoints = False
-        if onset is not None:
-            wrinkle.done = True
-        seq, stop_here = [], False
-        for st in down_states:
-            seq.append(("state", st))
-            if path.stop_at_wrinkling and st is onset:
-                seq += [("event", ev) for ev in down_events if ev["P"] <= st.P]
-                stop_here = True
-                break
-        else:
-            seq += [("event", ev) for ev in down_events]
-        for kind, obj in seq:
+        for kind, obj in items:
             if kind == "event":
                 rep.event(obj)
             else:  # the down-leg is computed again on any resume before the taut start
                 rep.state(obj, None)
         if stop_here:
             result.completed = True
-            return _finish(result, system, wall0, info, rep, down)
-        # the up-leg's first tangent, turned to dP > 0 as trace_leg turns it
-        t_up = start.t if start.t[-1] > 0 else -start.t
-        rep.state(start.state, up_resume({"x": start.x, "t": t_up, "active": start.active,
-                                          "ds": opts.ds0, "budget": budget[0],
-                                          "done": [(tg.kind, tg.value) for tg in
-                                                   [*requested, wrinkle] if tg.done]}))
-        start = Point(start.x, t_up, start.state, start.active)
+            return _finish(result, system, wall0, run.info, rep, run.down)
+        start, first = run.up_start(start)
+        rep.state(start.state, run.up_resume(first))
         ds, orient = None, True
 
     # up-leg, reported as it goes
-    def on_item(kind, obj, leg=None):
+    for kind, obj, leg in run.up_leg(start, ds, orient):
         if kind == "state":
-            rep.state(obj, up_resume(leg))
+            rep.state(obj, run.up_resume(leg))
         else:
             rep.event(obj)
-
-    up = trace_leg(system, start, requested + ends + [limit, wrinkle], opts, direction=1.0,
-                   on_item=on_item, step_budget=budget, ds=ds, orient=orient)
+    up = run.up
     result.completed = up.completed
-    for tg in requested:
+    for tg in run.requested:
         if not tg.done:
             log.warning("output.%s = %g is not reached on the path", tg.kind, tg.value)
     if not up.completed:
@@ -280,7 +217,124 @@ def trace_path(scene, on_state=None, on_event=None, *, resume=None) -> PathResul
         last = up.end_state if up.end_state is not None else start.state
         rep.stopped({"kind": "stopped", "P": last.P, "rho0": last.row()["rho0"], "theta": None,
                      "detail": up.reason})
-    return _finish(result, system, wall0, info, rep, down, up)
+    return _finish(result, system, wall0, run.info, rep, run.down, up)
+
+
+class _PathRun:
+    """The steps of one path: the taut start, the down-leg, the up-leg, and its targets.
+
+    The legs are traced in that order: the taut start at P* (:mod:`.start`), the down-leg from
+    it to ``P_first`` (reported afterwards in path order), the up-leg from it to the end
+    (yielded as it goes) -- or, after a resume, the up-leg from the checkpoint.
+    """
+
+    def __init__(self, scene, system):
+        fe, path, out = scene.fe, scene.path, scene.output
+        self.scene, self.system = scene, system
+        self.opts = LegOptions(tol=fe.tol, max_iter=fe.max_iter, ds_max=fe.ds_max,
+                               ds0=min(0.05, fe.ds_max))
+        self.budget = [path.max_steps]
+        self.requested = [AtP(v) for v in sorted(set(out.at_P))]
+        self.requested += [AtRho0(v) for v in sorted(set(out.at_rho0))]
+        self.limit = LimitPoint()
+        self.wrinkle = WrinklingOnset(end=path.stop_at_wrinkling)
+        self.ends = []
+        if path.P_max is not None:
+            self.ends.append(EndP(path.P_max))
+        if path.rho0_max is not None:
+            self.ends.append(EndRho0(path.rho0_max))
+        self.info = {"P_start": math.nan, "wrinkled_start_P": 0.0}
+        self.down = self.up = None
+
+    def up_resume(self, leg):
+        """The checkpoint of an up-leg state from the leg's resume dict (None inside a step)."""
+        if leg is None:  # a state inside a step: no continuation point of its own
+            return None
+        done = set(leg["done"])
+        return {"x": leg["x"], "t": leg["t"],
+                "active": (np.zeros(0, bool) if leg["active"] is None else leg["active"]),
+                "ds": leg["ds"], "steps_used": self.scene.path.max_steps - leg["budget"],
+                "done_at_P": np.array([v for k, v in done if k == "at_P"], dtype=float),
+                "done_at_rho0": np.array([v for k, v in done if k == "at_rho0"], dtype=float),
+                "done_wrinkling": ("wrinkling", 0.0) in done}
+
+    def restart(self, ck):
+        """The continuation point of a checkpoint, its next step length and orientation."""
+        self.info.update(P_start=ck["P_start"], wrinkled_start_P=ck["wrinkled_start_P"])
+        self.budget[0] = self.scene.path.max_steps - ck["steps_used"]
+        for tg in self.requested:
+            tg.done = ck["done_" + tg.kind].size > 0 and bool(np.any(ck["done_" + tg.kind]
+                                                                      == tg.value))
+        self.wrinkle.done = ck["done_wrinkling"]
+        x, active = ck["x"], ck["active"]
+        state = State(self.system.problem, x[:-1], x[-1], active=active)
+        return Point(x, ck["t"], state, active), ck["ds"], False
+
+    def taut_start(self) -> Point:
+        """The taut start at P* (before the path's end), its requested states marked.
+
+        Raises
+        ------
+        RuntimeError, ArithmeticError
+            When no taut state is found.
+        """
+        scene, system, opts, path = self.scene, self.system, self.opts, self.scene.path
+        fe = scene.fe
+        P_star = fe.P_start if fe.P_start is not None else default_P_start(
+            scene.torus.r, scene.material.C2, path.P_max)
+        if path.P_max is not None:
+            P_star = min(P_star, path.P_max)
+        start = taut_start(system, opts, P_star)
+        # the start must lie before the path's end: a low rho0_max may need a lower P*
+        for _ in range(8):
+            rho0 = float(start.x[system.rho0_index])
+            if path.rho0_max is None or rho0 < path.rho0_max:
+                break
+            start = taut_start(system, opts, 0.5 * start.P)
+        self.info["P_start"] = start.P
+        for tg in self.requested:  # a requested state at the taut start itself (no crossing)
+            if abs(tg.f(start.x, system)) <= 1e-12 * (1.0 + abs(tg.value)):
+                tg.done, start.state.kind, start.state.requested = True, tg.state_kind, True
+        return start
+
+    def down_leg(self, start: Point):
+        """The down-leg's items in path order, and whether the path ends in it (the onset).
+
+        Traced from the taut start toward ``P_first`` (``fe.P_first``, lower if a requested
+        pressure lies below it); step 0 of the reported sequence is its lowest state.
+        """
+        scene, path = self.scene, self.scene.path
+        P_first = min([scene.fe.P_first, 0.5 * start.P, *scene.output.at_P])
+        down_states, down_events, self.down = _down_leg(self.system, start, self.requested,
+                                                        self.limit, P_first, self.opts,
+                                                        self.budget)
+        onset = _first_onset(down_states, down_events)
+        self.info["wrinkled_start_P"] = _wrinkled_start(down_states, start)
+        if onset is not None:
+            self.wrinkle.done = True
+        seq = []
+        for st in down_states:
+            seq.append(("state", st))
+            if path.stop_at_wrinkling and st is onset:
+                seq += [("event", ev) for ev in down_events if ev["P"] <= st.P]
+                return seq, True
+        seq += [("event", ev) for ev in down_events]
+        return seq, False
+
+    def up_start(self, start: Point):
+        """The taut start as the up-leg's first point, and its resume dict."""
+        # the up-leg's first tangent, turned to dP > 0 as the leg turns it
+        t_up = start.t if start.t[-1] > 0 else -start.t
+        first = {"x": start.x, "t": t_up, "active": start.active, "ds": self.opts.ds0,
+                 "budget": self.budget[0],
+                 "done": [(tg.kind, tg.value) for tg in [*self.requested, self.wrinkle] if tg.done]}
+        return Point(start.x, t_up, start.state, start.active), first
+
+    def up_leg(self, start: Point, ds, orient: bool):
+        """Yield the up-leg's items from ``start`` to the end (see :func:`.leg_items`)."""
+        targets = self.requested + self.ends + [self.limit, self.wrinkle]
+        self.up = yield from leg_items(self.system, start, targets, self.opts, direction=1.0,
+                                       step_budget=self.budget, ds=ds, orient=orient)
 
 
 def _at_an_end(point, ends, wrinkle, system) -> bool:
