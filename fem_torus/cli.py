@@ -203,9 +203,13 @@ def cmd_compare(args) -> int:
     scene = _load(args)
     out = args.out or Path(scene.name)
     live = {name: _progress(get_solver(name).command) for name in SOLVERS}
+    shown = [None]  # the solver whose line is on the terminal: a new one starts a new line
 
     def progress(name, state):
         if live[name] is not None:
+            if shown[0] not in (None, name):
+                print(file=sys.stderr)
+            shown[0] = name
             live[name](state)
 
     try:
