@@ -57,7 +57,6 @@ import numpy as np
 from .errors import InputError
 from .results import (
     EVENT_COLUMNS,
-    FIELD_NAMES,
     PATH_COLUMNS,
     STATES,
     STATES_PART,
@@ -75,9 +74,9 @@ from .wrinkling import annotate
 
 log = logging.getLogger(__name__)
 
-__all__ = ["PATH_COLUMNS", "EVENT_COLUMNS", "FIELD_NAMES", "PathWriter", "FolderBusy", "FolderDamaged",
-           "FolderLock", "prepare_out_dir", "read_checkpoint", "read_states", "atomic_write",
-           "remove_stale_temporaries"]
+# read_states is the results module's, named here too: the reader of the files this writes
+__all__ = ["PathWriter", "FolderBusy", "FolderDamaged", "FolderLock", "prepare_out_dir",
+           "read_checkpoint", "read_states", "atomic_write", "remove_stale_temporaries"]
 
 CHECKPOINT = "checkpoint.npz"
 LOCK = ".lock"
