@@ -69,19 +69,21 @@ def draw_scenes(n: int, seed: int, *, elements: int = 256) -> list:
 def tolerance(scene) -> float:
     """Expected largest relative FE-shooting difference of a scene's requested states.
 
-    Free and soft compliant rims: 1e-5 (P2 on 256 elements is ~1e-7 there). A stiff compliant
-    rim has a penalty boundary layer of width ``~ sqrt(T1 / k)`` at the contact junction that a
-    uniform mesh resolves only while ``k h^2`` is small; the FE error then grows like
-    ``k h^2`` (measured: 1.5e-5 at k = 1e3, 1.6e-2 at k = 1e5 on 128 elements), and the rigid
-    rim converges at first order in h (its active set is a set of nodes).
+    1e-5 (P2 on 256 elements: measured at most 4.3e-6) for free inflation, the rigid rim (the
+    moving junction vertex: at most 4.7e-8) and compliant rims whose penalty layer at the
+    contact junction the FE resolves (the split Gauss rule with the junction refinement). A
+    rim so stiff that the FE integrates it by the nodal rule (``k h^2 > 50 (1 + C2)``, the
+    ``fe.rim_quadrature = "auto"`` switch) leaves that layer, ``~ sqrt((1 + C2) / k)`` wide,
+    unresolved: its contact angle and length carry an error of up to a few per cent of the
+    layer's share (measured at most 1.5e-2, contact length at k = 3.6e6), hence 5e-2.
     """
     rim = scene.rim
-    if rim is None:
+    if rim is None or rim.kind == "rigid":
         return 1e-5
     h = math.pi / scene.fe.elements
-    if rim.kind == "rigid":
-        return 2e-2
-    return min(2e-1, max(1e-5, 2e-4 * rim.k * h * h))
+    if rim.k * h * h > 50.0 * (1.0 + scene.material.C2):
+        return 5e-2
+    return 1e-5
 
 
 @dataclass
