@@ -285,7 +285,11 @@ def _rim_state(model: Model, kind: str, e_max: float, budget: _Budget, free, lay
             res = budget.solve(rig, lay_r, X_r, e_max)
         except Breakdown:
             return False
-        if res.success and res.X[3] > 0.0 and abs(res.X[3] - X[3]) <= _JUMP * max(X[3], 0.1):
+        # the rigid state is unique: one that converged near the compliant meridian (its
+        # rho(0) and eta'(0)) with a contact angle in (0, pi) is it; its angle may differ much
+        # from the compliant one's (a stiff penalty solved at a loose tolerance places it badly)
+        jump = np.max(np.abs(res.X[:2] - X[:2]) / np.abs(X[:2]))
+        if res.success and 0.0 < res.X[3] < math.pi and jump <= _JUMP:
             rigid.update(problem=rig, layout=lay_r, X=res.X, k=10.0**logk)
             return True
         return False
