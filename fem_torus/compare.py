@@ -23,6 +23,7 @@ checked is never passed off as a compared one.
 from __future__ import annotations
 
 import csv
+import io
 import logging
 import math
 from dataclasses import dataclass
@@ -30,6 +31,7 @@ from functools import partial
 from pathlib import Path
 
 from .app import trace_or_resume
+from .output import atomic_write
 from .results import COMPARED
 
 log = logging.getLogger(__name__)
@@ -120,17 +122,19 @@ def write_compare_csv(rows: list[CompareRow], path: Path) -> None:
     """Write ``compare.csv``: state, quantity, fe, shooting, abs_diff, rel_diff, verified, note.
 
     Unverified rows (see the module notes) leave ``shooting``, ``abs_diff`` and ``rel_diff``
-    empty.
+    empty. The file is replaced whole (a temporary file and a rename): a reader never sees a
+    part of it.
     """
-    with open(path, "w", newline="", encoding="utf-8") as fh:
-        w = csv.writer(fh, lineterminator="\n")
-        w.writerow(["state", "quantity", "fe", "shooting", "abs_diff", "rel_diff", "verified", "note"])
-        for r in rows:
-            if r.verified:
-                w.writerow([r.state, r.quantity, repr(r.fe), repr(r.shooting),
-                            repr(r.abs_diff), repr(r.rel_diff), 1, ""])
-            else:
-                w.writerow([r.state, r.quantity, repr(r.fe), "", "", "", 0, r.note])
+    fh = io.StringIO(newline="")
+    w = csv.writer(fh, lineterminator="\n")
+    w.writerow(["state", "quantity", "fe", "shooting", "abs_diff", "rel_diff", "verified", "note"])
+    for r in rows:
+        if r.verified:
+            w.writerow([r.state, r.quantity, repr(r.fe), repr(r.shooting),
+                        repr(r.abs_diff), repr(r.rel_diff), 1, ""])
+        else:
+            w.writerow([r.state, r.quantity, repr(r.fe), "", "", "", 0, r.note])
+    atomic_write(path, fh.getvalue())
 
 
 def worst_by_state(rows: list[CompareRow]) -> dict[str, CompareRow]:
