@@ -59,6 +59,7 @@ def _rates(name, ref_rows, order, meshes, extra=()):
 @pytest.mark.parametrize("name", SCENES[:2])
 @pytest.mark.parametrize("order, meshes, expected, angle_rate",
                          [(1, (32, 64, 128, 256), 2.0, 1.4), (2, (16, 32, 64, 128), 4.0, 2.5)])
+@pytest.mark.slow
 def test_compliant_rim_converges_to_shooting(shooting, name, order, meshes, expected,
                                              angle_rate):
     rates, errs = _rates(name, shooting[name], order, meshes)
@@ -81,6 +82,7 @@ def test_compliant_rim_converges_to_shooting(shooting, name, order, meshes, expe
 @pytest.mark.parametrize("order, meshes, band, angle_rate",
                          [(1, (32, 64, 128, 256), (1.5, 2.4), 1.2),
                           (2, (32, 64, 128, 256), (1.2, 2.4), 1.5)])
+@pytest.mark.slow
 def test_rigid_rim_converges_to_shooting(shooting, name, order, meshes, band, angle_rate):
     rates, errs = _rates(name, shooting[name], order, meshes, ["fe.contact=active-set"])
     assert max(errs["l2_pi"]) == 0.0  # rho(pi) = 1 - r exactly: the inner equator is on the rim
