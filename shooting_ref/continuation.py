@@ -99,11 +99,15 @@ class _Hit:
 
 
 @dataclass(frozen=True)
-class _Requested(_Hit):
-    """A requested state: ``Z[idx] = value`` (P for ``output.at_P``, rho(0) for ``at_rho0``)."""
+class _Linear(_Hit):
+    """A target linear in ``Z``: ``Z[idx] = value`` (P or rho(0)), landed on exactly."""
 
     idx: int
     value: float
+
+
+class _Requested(_Linear):
+    """A requested state (``output.at_P``, ``output.at_rho0``)."""
 
     def take(self, tracer, a, b) -> bool:
         state = tracer._land(a, b, self.idx, self.value)
@@ -112,12 +116,8 @@ class _Requested(_Hit):
         return False
 
 
-@dataclass(frozen=True)
-class _End(_Hit):
-    """The end of the path, ``Z[idx] = value`` (``path.P_max``, ``path.rho0_max``)."""
-
-    idx: int
-    value: float
+class _End(_Linear):
+    """The end of the path (``path.P_max``, ``path.rho0_max``)."""
 
     def take(self, tracer, a, b) -> bool:
         state = tracer._land(a, b, self.idx, self.value)
