@@ -29,7 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..app import SOLVERS
 from ..compare import COMPARED, CompareRow, requested_rows
+from ..errors import InputError
 
 log = logging.getLogger(__name__)
 
@@ -119,23 +121,22 @@ def error_vs_time(
         FE variant is then named ``P<order> <method>`` (e.g. ``P2 moving-node``,
         ``P2 active-set``).
     """
-    from shooting_ref import trace_path as shoot
-
-    from ..fe import trace_path as solve
-
+    fe, shooting = SOLVERS["fe"], SOLVERS["shooting"]
     if not scene.output.at_P and not scene.output.at_rho0:
-        from ..errors import InputError
-
         raise InputError("output.at_P / output.at_rho0: the study needs requested states")
     rtol_ref = max(min(rtols) / 10.0, 1e-13)
     ref_scene = scene.replace(**{"shooting.method": "newton", "shooting.rtol": rtol_ref,
                                  "shooting.atol": rtol_ref / 10})
-    ref_result = shoot(ref_scene)
+    ref_result = shooting.trace_path(ref_scene)
     reference = requested_rows(ref_result, scene)
     study = StudyResult(reference=f"shooting newton rtol={rtol_ref:g}")
     log.info("reference: %s, %d requested states", study.reference, len(reference))
 
-    def record(solver, variant, resolution, fn):
+    def record(solver, variant, resolution, s):
+        """Run one variant (timed as ``repeats`` traces of scene ``s``) and keep its error."""
+        def fn():
+            return solver.trace_path(s)
+
         first_t0 = time.perf_counter()
         result = fn()
         first = time.perf_counter() - first_t0
@@ -143,7 +144,7 @@ def error_vs_time(
         if repeats > 1 and first < 5.0:
             wall = min(first, _timed(fn, repeats - 1)[0])
         err, where = run_error(result, reference, scene)
-        run = Run(solver, variant, resolution, wall, err, len(result.states), result.completed,
+        run = Run(solver.name, variant, resolution, wall, err, len(result.states), result.completed,
                   where)
         study.runs.append(run)
         if progress is not None:
@@ -161,13 +162,13 @@ def error_vs_time(
                     variant = f"P{order} {contact}"
                 elif extra:
                     variant = f"P{order} {scene.fe.contact}"
-                record("fe", variant, n, lambda s=s: solve(s))
+                record(fe, variant, n, s)
     for method in methods:
         for rtol in rtols:
             s = scene.replace(**{"shooting.method": method, "shooting.rtol": rtol,
                                  "shooting.atol": rtol / 10,
                                  "shooting.e_max": max(scene.shooting.e_max, 100 * rtol)})
-            record("shooting", method, rtol, lambda s=s: shoot(s))
+            record(shooting, method, rtol, s)
     return study
 
 
