@@ -144,7 +144,6 @@ class MeridianSpace:
             pos[sdofs[j]] = self.x0 + self.h * (j - 1) / p
         rank = np.empty(n_s, dtype=int)
         rank[np.argsort(pos, kind="stable")] = np.arange(n_s)
-        self.n_scalar = n_s
         first, last = int(np.argmin(pos)), int(np.argmax(pos))
         # full index 2*rank + comp; remove eta at the first and last position
         full_to_free = np.full(2 * n_s, -1, dtype=int)
@@ -181,7 +180,6 @@ class MeridianSpace:
 
         # banded pattern of the tangent
         gl = np.concatenate([self.e_rho, self.e_eta], axis=1)  # (E, 2a)
-        self.e_all = gl
         rows = np.broadcast_to(gl[:, :, None], (E, 2 * na, 2 * na))
         cols = np.broadcast_to(gl[:, None, :], (E, 2 * na, 2 * na))
         valid = (rows < self.n) & (cols < self.n)

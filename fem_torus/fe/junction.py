@@ -148,7 +148,6 @@ class MovingJunction:
         # where theta_c may lie, in element lengths from its vertex (see the module notes)
         self.band = (-0.8, 0.3)
         self._cache = None
-        self._terms = None
 
     # -- the contact set ----------------------------------------------------------------------
     @property

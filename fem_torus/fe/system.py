@@ -78,7 +78,6 @@ class PathSystem:
             j = i - np.arange(-ku, kl + 1)[None, :]
             ok = (j >= 0) & (j < n)
             self._row_slots = np.where(ok, (kl + ku + i - j) * n + np.clip(j, 0, n - 1), -1)
-        self._rk = 0.0 if problem.k is None else problem.k
         self._last_x = None
         self._last_R = None
         self._ones = np.ones(n)
