@@ -243,6 +243,30 @@ class MeridianSpace:
         deta = np.matmul(dphi, el[:, :, None])[..., 0]
         return np.stack([rho, drho, deta])
 
+    def element_values(self, u, elems, phi=None, dphi=None):
+        """y = (rho, rho', eta') on the elements ``elems``.
+
+        Parameters
+        ----------
+        u : ndarray
+            The unknowns.
+        elems : ndarray of int
+            The elements, shape (n,).
+        phi, dphi : ndarray, optional
+            Shape functions and their theta-derivatives at the points of each element, shape
+            (n, Q, a), e.g. from :meth:`sub_quadrature`; by default the element's own Gauss
+            points.
+
+        Returns
+        -------
+        ndarray
+            Shape (3, n, Q).
+        """
+        rl, el = self.local(u)
+        if phi is None:
+            phi, dphi = self.phi[elems], self.dphi[elems]
+        return self._y(phi, dphi, rl[elems], el[elems])
+
     def point_values(self, u):
         """(rho, eta, rho', eta') at the output points :attr:`theta`."""
         rl, el = self.local(u)
@@ -384,6 +408,37 @@ class Problem:
             ys = sp._y(phi, dphi, rl[cut], el[cut])
             parts.append((cut, phi, dphi, w, ys))
         return parts
+
+    def junction_breaks(self, u, elems):
+        """Break points 0 <= ... <= 1 of the elements ``elems`` at the roots of rho_h = 1 - r.
+
+        Parameters
+        ----------
+        u : ndarray
+            The unknowns.
+        elems : ndarray of int
+            The elements, shape (n,).
+
+        Returns
+        -------
+        ndarray
+            Shape (n, p + 2): 0, the p roots (1 where a root is complex or outside (0, 1)),
+            and 1, sorted; an element is cut where a break lies strictly inside (0, 1).
+        """
+        rl, _ = self.space.local(u)
+        return self._junction_breaks(rl[np.asarray(elems, dtype=int)])
+
+    def rim_energy(self, u) -> float:
+        """The compliant rim's energy per 2 pi h C1, int (k/2) <1 - r - rho>_+^2 rho s dtheta.
+
+        Integrated with the rim's own rule (split at the junction or nodal), as in
+        :meth:`evaluate`; 0 without a compliant rim.
+        """
+        if self.k is None:
+            return 0.0
+        y = self.space.qp_values(u)
+        return sum(float(np.sum(w * contact.compliant_density(ys, self.r, self.k, 0)[0]))
+                   for _e, _p, _d, w, ys in self._rim_parts(u, y))
 
     def _junction_breaks(self, rl):
         """Break points 0 <= ... <= 1 of each cut element at the roots of rho_h = 1 - r."""

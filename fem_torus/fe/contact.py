@@ -46,7 +46,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["compliant_density", "compliant_stress", "RigidActiveSet"]
+__all__ = ["compliant_density", "compliant_factor", "compliant_stress", "RigidActiveSet"]
 
 
 def compliant_density(y, r, k, order=2):
@@ -74,6 +74,14 @@ def compliant_density(y, r, k, order=2):
     fs = f / s
     hess = np.stack([d2f * s, df * t1, df * t2, fs * t2 * t2, -fs * t1 * t2, fs * t1 * t1])
     return value, grad, hess
+
+
+def compliant_factor(rho, r, k):
+    """f(rho) = (k/2) <1 - r - rho>_+^2 rho, the rim integrand per unit meridian length s.
+
+    The rim's share of the flux (dL_k/drho', dL_k/deta') is f t, t the unit tangent.
+    """
+    return 0.5 * k * np.maximum(1.0 - r - np.asarray(rho, dtype=float), 0.0) ** 2 * rho
 
 
 def compliant_stress(rho, r, k):

@@ -55,8 +55,7 @@ def junction_theta(problem, u) -> float | None:
     j = int(above[-1])
     e = int(sp.out_elem[j]) if sp.out_k[j] < sp.order else int(sp.out_elem[j]) + 1
     e = min(e, sp.n_elements - 1)
-    rl, _ = sp.local(u)
-    brk = problem._junction_breaks(rl[e:e + 1])[0]
+    brk = problem.junction_breaks(u, np.array([e]))[0]
     inner = brk[(brk > 0.0) & (brk < 1.0)]
     xi = float(inner[-1]) if inner.size else 0.0
     return float(sp.x0[e] + sp.h[e] * xi)

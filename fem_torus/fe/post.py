@@ -37,9 +37,10 @@ import math
 
 import numpy as np
 
-from . import membrane
+from . import contact, membrane, pressure
+from .assembly import Problem
 from .junction import stencils_of
-from .layer import FollowingRefinement
+from .layer import FollowingRefinement, junction_theta
 
 __all__ = ["State", "undeformed_state", "contact_geometry"]
 
@@ -137,7 +138,7 @@ class State:
         lam1_q = (np.hypot(y[1], y[2]) / r).ravel()
         lam2_q = (y[0] / pb.A_q).ravel()
         T1_q, T2_q = membrane.stress_resultants(lam1_q, lam2_q, C2)
-        volume = 2.0 * math.pi * float(np.sum(sp.wq * y[0] ** 2 * y[2]))
+        volume = pressure.enclosed_volume(y, sp.wq)
         sigma = self._contact_stress(rho, y, mu)
         angle, length = contact_geometry(self, rho, sigma, mu)
         tv = sp.theta[vtx]
@@ -171,7 +172,7 @@ class State:
         sign[sign == 0.0] = 1.0
         f = 0.0
         if pb.k is not None:
-            f = 0.5 * pb.k * np.maximum(pb.bound - rho, 0.0) ** 2 * rho
+            f = contact.compliant_factor(rho, pb.r, pb.k)
         W1 = (sign * mag - f) / A
         lam1 = membrane.lam1_from_W1(W1, lam2, pb.C2, guess=lam1_direct)
         # rho' = s t1 with the flux direction t = sign (q1, q2) / |q|
@@ -196,7 +197,7 @@ class State:
     def _contact_stress(self, rho, y, mu):
         pb = self.fe_problem
         if pb.k is not None:
-            return pb.k * np.maximum(pb.bound - rho, 0.0)
+            return contact.compliant_stress(rho, pb.r, pb.k)
         if mu is None:
             return np.zeros_like(rho)
         sp = pb.space
@@ -309,7 +310,6 @@ def contact_geometry(state, rho, sigma=None, mu=None):
     length is 2 int s dtheta over [theta_j, pi].
     """
     pb = state.fe_problem
-    sp = pb.space
     bound = pb.bound
     if pb.k is None and state.contact_set is None:
         return 0.0, 0.0
@@ -325,18 +325,7 @@ def contact_geometry(state, rho, sigma=None, mu=None):
         # the penalty layer is thinner than an element: the rim acts like the rigid one
         theta_j = _rigid_junction(state, sigma, _rim_forces(state), rho < bound)
     else:
-        above = np.flatnonzero(rho >= bound)
-        if above.size == 0:
-            theta_j = 0.0
-        else:
-            j = int(above[-1])  # last output point not in contact
-            e = int(sp.out_elem[j]) if sp.out_k[j] < sp.order else int(sp.out_elem[j]) + 1
-            e = min(e, sp.n_elements - 1)
-            rl, _ = sp.local(state.fe_u)
-            brk = pb._junction_breaks(rl[e:e + 1])[0]
-            inner = brk[(brk > 0.0) & (brk < 1.0)]
-            xi = float(inner[-1]) if inner.size else 0.0
-            theta_j = float(sp.x0[e] + sp.h[e] * xi)
+        theta_j = junction_theta(pb, state.fe_u)
     return math.pi - theta_j, 2.0 * _arc_length(state, theta_j)
 
 
@@ -349,8 +338,6 @@ def _thin_layer(pb) -> bool:
 
 def _rim_forces(state):
     """Compliant rim: its nodal forces on the membrane, -dPi_rim/drho_a, per output point."""
-    from .assembly import Problem
-
     pb = state.fe_problem
     free = Problem(pb.space, pb.r, pb.C2, None)
     R_rim = (pb.evaluate(state.fe_u, state.P, tangent=False).R
@@ -414,8 +401,7 @@ def _rigid_junction(state, sigma, mu, act=None):
 def _element_integrals(state, elems, coef):
     """int sigma_fit rho s dtheta over each of ``elems``."""
     sp = state.fe_problem.space
-    rl, el = sp.local(state.fe_u)
-    y = sp._y(sp.phi[elems], sp.dphi[elems], rl[elems], el[elems])
+    y = sp.element_values(state.fe_u, elems)
     f = np.polyval(coef, sp.theta_q[elems] - math.pi) * y[0] * np.hypot(y[1], y[2])
     return (sp.wq[elems] * f).sum(1)
 
@@ -423,10 +409,9 @@ def _element_integrals(state, elems, coef):
 def _partial_integral(state, e, xi, coef):
     """(int_xi^1 f, f(xi)) on element e for f = sigma_fit rho s."""
     sp = state.fe_problem.space
-    rl, el = sp.local(state.fe_u)
     elems = np.array([e])
     phi, dphi, w, th = sp.sub_quadrature(elems, np.array([[xi, 1.0]]))
-    y = sp._y(phi, dphi, rl[elems], el[elems])
+    y = sp.element_values(state.fe_u, elems, phi, dphi)
     val = float(np.sum(w * np.polyval(coef, th - math.pi) * y[0] * np.hypot(y[1], y[2])))
     t = sp.x0[e] + sp.h[e] * xi
     rho, _eta, drho, deta = sp.eval_at(state.fe_u, np.array([t]))
@@ -444,8 +429,7 @@ def _arc_length(state, theta_j):
     breaks[:, 1] = 1.0
     breaks[0, 0] = min(max(xi, 0.0), 1.0)
     phi, dphi, w, _ = sp.sub_quadrature(elems, breaks)
-    rl, el = sp.local(state.fe_u)
-    y = sp._y(phi, dphi, rl[elems], el[elems])
+    y = sp.element_values(state.fe_u, elems, phi, dphi)
     return float(np.sum(w * np.hypot(y[1], y[2])))
 
 

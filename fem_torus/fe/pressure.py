@@ -28,14 +28,29 @@ The enclosed volume of the whole torus (both halves) is V = 2 pi int_0^pi rho^2 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-__all__ = ["density", "load_gradient", "volume_density"]
+__all__ = ["density", "enclosed_volume", "load_gradient"]
 
 
-def volume_density(y):
-    """rho^2 eta': integrand of V / (2 pi) for the whole torus."""
-    return y[0] ** 2 * y[2]
+def enclosed_volume(y, w) -> float:
+    """Volume V = 2 pi int_0^pi rho^2 eta' dtheta enclosed by the whole torus.
+
+    Parameters
+    ----------
+    y : ndarray
+        (rho, rho', eta') at quadrature points, shape (3, ...).
+    w : ndarray
+        The quadrature weights of those points, shape (...).
+
+    Returns
+    -------
+    float
+        V (the radius of the rim's axis is the length unit).
+    """
+    return 2.0 * math.pi * float(np.sum(w * y[0] ** 2 * y[2]))
 
 
 def density(y, P, order=2):
