@@ -86,11 +86,23 @@ class MeridianSpace:
     def __init__(self, mesh, order: int):
         self.mesh = mesh
         self.order = int(order)
+        self._build_quadrature()
+        self._build_geometry()
+        self._build_reference_basis()
+        self._build_dof_maps()
+        self._build_output_points()
+        self._interior_stencils()
+        self._build_mass()
+        self._build_band_pattern()
+
+    # -- builders (called once, in this order, by __init__) ---------------------------------------
+    def _build_quadrature(self):
+        """scikit-fem bases; shape functions, weights and points of the Gauss rules."""
         elem = _scalar_element(self.order)
         nq = self.order + 1
         intorder = 2 * nq - 1
-        self.vbasis = CellBasis(mesh, ElementVector(elem, dim=2), intorder=intorder)
-        sbasis = CellBasis(mesh, elem, intorder=intorder, disable_doflocs=self.order == 3)
+        self.vbasis = CellBasis(self.mesh, ElementVector(elem, dim=2), intorder=intorder)
+        sbasis = CellBasis(self.mesh, elem, intorder=intorder, disable_doflocs=self.order == 3)
         self.sbasis = sbasis
         na = sbasis.Nbfun
         self.na = na
@@ -108,22 +120,25 @@ class MeridianSpace:
         # (trapezoid, Simpson, Simpson 3/8) for the nodal rim rule
         self.nc_weights = {1: np.array([1.0, 1.0]) / 2.0, 2: np.array([1.0, 4.0, 1.0]) / 6.0,
                            3: np.array([1.0, 3.0, 3.0, 1.0]) / 8.0}[self.order]
-        self.n_elements = E = mesh.t.shape[1]
+        self.n_elements = self.mesh.t.shape[1]
 
-        # element geometry (vertices sorted along the meridian)
-        x = mesh.p[0]
-        t = np.sort(mesh.t, axis=0)
+    def _build_geometry(self):
+        """Element ends x0, x1 and lengths h (vertices sorted along the meridian)."""
+        x = self.mesh.p[0]
+        t = np.sort(self.mesh.t, axis=0)
         self.x0, self.x1 = x[t[0]], x[t[1]]
         self.h = self.x1 - self.x0
         if np.any(self.h <= 0):
             raise ValueError("mesh elements must have positive length")
 
-        # local basis as polynomials in the reference coordinate xi in [0, 1] (from skfem; a
-        # fresh element instance, since ElementLinePp caches its values by array shape)
+    def _build_reference_basis(self):
+        """The local basis as polynomials in xi in [0, 1], and its values at the output points."""
+        # from skfem; a fresh element instance, since ElementLinePp caches its values by
+        # array shape
         p = self.order
         xi = np.linspace(0.0, 1.0, p + 1)
         ref = _scalar_element(self.order)
-        lb = [ref.lbasis(xi[None, :], a) for a in range(na)]
+        lb = [ref.lbasis(xi[None, :], a) for a in range(self.na)]
         vals = np.stack([v for v, _ in lb])  # (a, p+1)
         vander = np.vander(xi, p + 1, increasing=True)  # (p+1, p+1)
         self.poly = np.linalg.solve(vander, vals.T).T  # (a, p+1): phi_a = sum_k poly[a,k] xi^k
@@ -134,9 +149,11 @@ class MeridianSpace:
         self.out_vals = vals.T  # (p+1, a): shape functions at the output points of an element
         self.out_dvals = np.stack([d[0] for _, d in lb]).T
 
-        # DOF positions -> ordering along the meridian
-        sdofs = sbasis.element_dofs  # (a, E)
-        n_s = sbasis.N
+    def _build_dof_maps(self):
+        """Unknown numbering along the meridian: e_rho, e_eta, rho_index, n."""
+        p, na = self.order, self.na
+        sdofs = self.sbasis.element_dofs  # (a, E)
+        n_s = self.sbasis.N
         pos = np.empty(n_s)
         pos[sdofs[0]] = self.x0
         pos[sdofs[1]] = self.x1
@@ -162,7 +179,10 @@ class MeridianSpace:
         if not (np.array_equal(vd[0::2] // 2, sdofs) and np.all(vd[1::2] == vd[0::2] + 1)):
             raise RuntimeError("unexpected DOF layout of ElementVector")
 
-        # output points: per element the p+1 equally spaced points; shared vertices once
+    def _build_output_points(self):
+        """Output points: per element the p+1 equally spaced points, shared vertices once."""
+        p, E = self.order, self.n_elements
+        xi = np.linspace(0.0, 1.0, p + 1)
         self.theta = np.concatenate([(self.x0[:, None] + self.h[:, None] * xi[None, :-1]).ravel(),
                                      [self.x1[-1]]])
         self.out_elem = np.concatenate([np.repeat(np.arange(E), p), [E - 1]])
@@ -170,15 +190,16 @@ class MeridianSpace:
         self.is_vertex = self.out_k % p == 0 if p > 1 else np.ones(self.theta.size, bool)
         self.vertex_points = np.flatnonzero(self.is_vertex)
 
-        self._interior_stencils()
-
-        # arc-length / residual scaling: integral of |phi_a| per unknown
+    def _build_mass(self):
+        """Arc-length / residual scaling: the integral of |phi_a| per unknown."""
         absint = np.abs(self.phi) * self.wq[:, :, None]
         m = np.bincount(self.e_rho.ravel(), absint.sum(1).ravel(), minlength=self.n + 1)
         m += np.bincount(self.e_eta.ravel(), absint.sum(1).ravel(), minlength=self.n + 1)
         self.mass = m[: self.n]
 
-        # banded pattern of the tangent
+    def _build_band_pattern(self):
+        """Banded pattern of the tangent (LAPACK gbtrf storage) and each entry's slot."""
+        E, na = self.n_elements, self.na
         gl = np.concatenate([self.e_rho, self.e_eta], axis=1)  # (E, 2a)
         rows = np.broadcast_to(gl[:, :, None], (E, 2 * na, 2 * na))
         cols = np.broadcast_to(gl[:, None, :], (E, 2 * na, 2 * na))
