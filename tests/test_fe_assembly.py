@@ -15,7 +15,7 @@ from scipy.integrate import quad
 from scipy.optimize import brentq
 
 from fem_torus.fe.assembly import MeridianSpace, Problem
-from fem_torus.fe.contact import compliant_density
+from fem_torus.fe.contact import compliant_density, compliant_factor, compliant_stress
 from fem_torus.fe.mesh import mesh_from_points, uniform_points
 
 R_SEC, C2 = 0.5, 0.3
@@ -84,8 +84,7 @@ def test_compliant_rim_terms_match_finite_differences_across_the_junction(order,
     theta_j = sp.x0[-1] + xi_j * sp.h[-1]
     u = sp.interpolate(lambda t: 0.5 + 0.55 * (np.cos(t) - np.cos(theta_j)),
                        lambda t: 0.62 * np.sin(t))
-    rl, _ = sp.local(u)
-    brk = pb._junction_breaks(rl[-1:])[0]
+    brk = pb.junction_breaks(u, [sp.n_elements - 1])[0]
     xi = brk[(brk > 0) & (brk < 1)]
     assert xi.size == 1  # the last element is cut once, on the intended side
     assert (xi[0] < 0.5) == (side == "before")
@@ -103,10 +102,7 @@ def test_split_quadrature_integrates_the_rim_energy_exactly(order):
     k = 50.0
     pb = Problem(sp, R_SEC, C2, k)
     u = sp.interpolate(lambda t: 1.0 + 0.545 * np.cos(t), lambda t: 0.6 * np.sin(t))
-    y = sp.qp_values(u)
-    parts = pb._rim_parts(u, y)
-    fe_energy = sum(float(np.sum(w * compliant_density(ys, R_SEC, k, 0)[0]))
-                    for _e, _p, _d, w, ys in parts)
+    fe_energy = pb.rim_energy(u)
 
     def integrand(t):
         rho, _eta, drho, deta = sp.eval_at(u, np.array([t]))
@@ -138,3 +134,37 @@ def test_volume_of_the_interpolated_undeformed_torus_converges(order):
     # 4.00, 4.00); 0.2 allows for the pre-asymptotic range
     expected = {1: 2.0, 2: 4.0, 3: 4.0}[order]
     assert -rate == pytest.approx(expected, abs=0.2)
+
+
+@pytest.mark.parametrize("order", [1, 2, 3])
+def test_element_values_on_the_elements_own_rule_are_the_quadrature_point_values(order):
+    sp = _space(order, n=5)
+    u = sp.interpolate(lambda t: 1.0 + 0.4 * np.cos(t), lambda t: 0.55 * np.sin(t))
+    elems = np.array([1, 3])
+    y = sp.qp_values(u)[:, elems]
+    assert np.array_equal(sp.element_values(u, elems), y)
+    # the same Gauss rule rebuilt from the polynomial basis on the whole element [0, 1]:
+    # equal up to rounding (a few ulps of values of order 1)
+    phi, dphi, _w, _th = sp.sub_quadrature(elems, np.array([[0.0, 1.0], [0.0, 1.0]]))
+    assert np.abs(sp.element_values(u, elems, phi, dphi) - y).max() <= 1e-13
+
+
+def test_rim_factor_and_stress_are_the_density_per_length_and_its_gap_derivative():
+    k = 20.0
+    rho = np.linspace(0.31, 0.69, 20)  # both sides of 1 - r = 0.5, no point on the kink
+    s = 0.5
+    y = np.stack([rho, np.full_like(rho, 0.3), np.full_like(rho, 0.4)])  # s = 0.5
+    # the same products in another order: equal to rounding
+    assert np.allclose(compliant_factor(rho, R_SEC, k) * s, compliant_density(y, R_SEC, k, 0)[0],
+                       rtol=1e-14, atol=0.0)
+    # sigma_n = d/dg (k/2) g_+^2 with g = 1 - r - rho; a central difference of a quadratic is
+    # exact up to rounding (~1e-16 k g^2 / eps)
+    eps = 1e-6
+
+    def area_energy(r_):
+        return 0.5 * k * np.maximum(1.0 - R_SEC - r_, 0.0) ** 2
+
+    fd = (area_energy(rho - eps) - area_energy(rho + eps)) / (2 * eps)
+    sigma = compliant_stress(rho, R_SEC, k)
+    assert np.abs(sigma - fd).max() <= 1e-7
+    assert np.all(sigma[rho > 0.5] == 0.0) and np.all(sigma[rho < 0.5] > 0.0)
