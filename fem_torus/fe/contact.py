@@ -163,7 +163,3 @@ class RigidActiveSet:
                 self.guarded = True
             self._seen.add(key)
         return changed
-
-    def multipliers(self, R):
-        """Contact forces mu_a (zero off the active set) from the unconstrained residual."""
-        return np.where(self.active, R[self.dofs], 0.0)
