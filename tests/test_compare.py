@@ -37,7 +37,8 @@ def test_fe_agrees_with_shooting(name, tmp_path, capsys):
     scene = load_scene(name, CASES[name])
     with open(tmp_path / "compare.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
-    assert list(rows[0]) == ["state", "quantity", "fe", "shooting", "abs_diff", "rel_diff", "verified", "note"]
+    assert list(rows[0]) == ["state", "quantity", "fe", "shooting", "abs_diff", "rel_diff",
+                             "verified", "note"]
     assert all(r["verified"] == "1" for r in rows)  # both solvers reach every requested state
     states = {r["state"] for r in rows}
     assert len(states) == len(scene.output.at_P) + len(scene.output.at_rho0)

@@ -17,6 +17,7 @@ import math
 
 import numpy as np
 import pytest
+from newton_checks import central_differences, dense_newton_matrix
 
 from fem_torus import load_scene
 from fem_torus.fe import trace_path
@@ -31,20 +32,6 @@ COMPARED = ("rho0", "rho_pi", "eta_max", "l1_0", "l2_0", "l1_pi", "l2_pi", "T1_0
 def _at_P(states, values=(1.0, 2.0, 3.0, 4.0)):
     rows = [s.row() for s in states if s.requested]
     return [min(rows, key=lambda r, v=v: abs(r["P"] - v)) for v in values]
-
-
-def _dense(J, n):
-    """The bordered Newton matrix as a dense (n + 1) x (n + 1) array."""
-    b = J.bordered
-    A = np.zeros((n + 1, n + 1))
-    kl, ku = b.kl, b.ku
-    for j in range(n):
-        for i in range(max(0, j - ku), min(n, j + kl + 1)):
-            A[i, j] = b.ab[kl + ku + i - j, j]
-    A[:n, n] = b.b
-    A[n, :n] = b.c
-    A[n, n] = b.d
-    return A
 
 
 def _state(order, n=24, P=2.0):
@@ -72,14 +59,8 @@ def test_newton_matrix_matches_finite_differences(order):
     t = rng.standard_normal(n + 1)
     system.constrain_arc(t / system.wnorm(t), x, 0.01)
     F, J = system.evaluate(x)
-    A = _dense(J, n)
-    fd = np.zeros_like(A)
-    for j in range(n + 1):
-        e = 1e-6 * (1.0 + abs(x[j]))
-        xp, xm = x.copy(), x.copy()
-        xp[j] += e
-        xm[j] -= e
-        fd[:, j] = (system.evaluate(xp)[0] - system.evaluate(xm)[0]) / (2 * e)
+    A = dense_newton_matrix(J, n)
+    fd = central_differences(system, x)
     # central differences: truncation ~ e^2 |F'''|, rounding ~ 1e-16 |F| / e
     scale = np.max(np.abs(A))
     assert np.max(np.abs(A - fd)) <= 2e-7 * scale, np.unravel_index(np.argmax(np.abs(A - fd)),

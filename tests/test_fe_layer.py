@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 import pytest
+from newton_checks import central_differences, dense_newton_matrix
 
 from fem_torus import load_scene
 from fem_torus.fe import trace_path
@@ -87,19 +88,8 @@ def test_newton_matrix_on_a_refined_mesh_matches_finite_differences():
     x = x + 1e-7 * rng.standard_normal(x.size)
     system.constrain_P(st.P)
     F, J = system.evaluate(x)
-    b = J.bordered
-    A = np.zeros((n + 1, n + 1))
-    for j in range(n):
-        for i in range(max(0, j - b.ku), min(n, j + b.kl + 1)):
-            A[i, j] = b.ab[b.kl + b.ku + i - j, j]
-    A[:n, n], A[n, :n], A[n, n] = b.b, b.c, b.d
-    fd = np.zeros_like(A)
-    for j in range(n + 1):
-        e = 1e-6 * (1.0 + abs(x[j]))
-        xp, xm = x.copy(), x.copy()
-        xp[j] += e
-        xm[j] -= e
-        fd[:, j] = (system.evaluate(xp)[0] - system.evaluate(xm)[0]) / (2 * e)
+    A = dense_newton_matrix(J, n)
+    fd = central_differences(system, x)
     # the kink of the penalty at the junction is inside a split element: smooth on each side
     assert np.max(np.abs(A - fd)) <= 1e-6 * np.max(np.abs(A))
 

@@ -15,9 +15,9 @@ import pytest
 from fem_torus.compare import compare_results, write_compare_csv
 from fem_torus.scene import load_scene
 from fem_torus.studies.random_scenes import draw_scenes, run_scene, tolerance
+import shooting_ref
 from shooting_ref import kernel, lanes
 from shooting_ref.meridian import Model, accelerations
-from shooting_ref.multiple import MultipleShooting
 from shooting_ref.start import first_state
 from shooting_ref.state import build_state
 
@@ -103,7 +103,7 @@ def test_homotopy_start_reaches_the_first_state(case):
         assert 0.0 < state.values["contact_angle"] < 0.5
 
 
-def test_homotopy_start_is_the_continued_path(monkeypatch):
+def test_homotopy_start_is_the_continued_path():
     """The start's state at P_first equals the path's state traced up to that P from below.
 
     The stiff rim (k = 1e3) starts by the log-k homotopy; the same state reached by the path
@@ -116,8 +116,6 @@ def test_homotopy_start_is_the_continued_path(monkeypatch):
     # continue from the lower state up to P = 0.3 with the shooting path itself
     scene = load_scene("paper-compliant-k20-C0.3", ["rim.k=1000", "output.at_P=[0.3]", "path.P_max=0.31",
                                                      "shooting.P_first=0.05"])  # fmt: skip
-    import shooting_ref
-
     res = shooting_ref.trace_path(scene)
     b = next(s for s in res.states if s.requested)
     assert low[2][2] == 0.05
