@@ -12,10 +12,10 @@ import math
 import numpy as np
 import pytest
 
+import shooting_ref
 from fem_torus.compare import compare_results, write_compare_csv
 from fem_torus.scene import load_scene
 from fem_torus.studies.random_scenes import draw_scenes, run_scene, tolerance
-import shooting_ref
 from shooting_ref import kernel, lanes
 from shooting_ref.meridian import Model, accelerations
 from shooting_ref.start import first_state
