@@ -12,14 +12,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.polynomial import legendre
-from scipy.optimize import minimize_scalar
 
 from .material import energy, resultants
 from .meridian import first_integral
 
 __all__ = ["ShootingState", "PathResult", "build_state", "undeformed_state"]
 
-_EXTREME_XTOL = 1e-11  # angle tolerance when refining a meridian extremum between grid points
+_ZOOMS, _ZOOM_POINTS = 3, 17  # refining a meridian extremum between grid points (see _refine)
 
 
 @dataclass
@@ -186,20 +185,39 @@ def _kinematics(theta, y, r, C2):
 
 
 def _refine(fun, grid, values, sign):
-    """Extreme of ``values`` (min for sign=+1, max for -1), refined between grid points."""
+    """Extreme of ``values`` (min for sign=+1, max for -1), refined between grid points.
+
+    ``fun(t)`` evaluates the quantity at an array of angles. Around the best grid point the
+    bracket of its two neighbours is sampled at ``_ZOOM_POINTS`` angles and narrowed to the
+    best sample's neighbours, ``_ZOOMS`` times (each pass shrinks it eightfold: from 2/512 of
+    pi to ~2e-5 rad); a parabola through the last best sample and its neighbours then places
+    the extreme (location error ~ bracket^2 ~ 1e-10 rad, value error ~ bracket^4, far below
+    the integration error). Each pass is one vectorised evaluation of the dense meridian.
+    """
     i = int(np.argmin(sign * values))
-    best, where = float(values[i]), float(grid[i])
+    best, where = sign * float(values[i]), float(grid[i])  # best: the signed value, minimised
     if 0 < i < len(grid) - 1:
-        res = minimize_scalar(
-            lambda t: sign * fun(t),
-            bounds=(grid[i - 1], grid[i + 1]),
-            method="bounded",
-            options={"xatol": _EXTREME_XTOL},
-        )
-        value = sign * float(res.fun)
-        if sign * value < sign * best:
-            best, where = value, float(res.x)
-    return best, where
+        lo, hi = float(grid[i - 1]), float(grid[i + 1])
+        j = None
+        for _ in range(_ZOOMS):
+            t = np.linspace(lo, hi, _ZOOM_POINTS)
+            v = sign * np.asarray(fun(t), dtype=float)
+            j = int(np.argmin(v))
+            if v[j] < best:
+                best, where = float(v[j]), float(t[j])
+            if not 0 < j < _ZOOM_POINTS - 1:
+                j = None  # the extreme is at the bracket's end: a grid point is the best
+                break
+            lo, hi = float(t[j - 1]), float(t[j + 1])
+        if j is not None:  # the parabola through the last best sample and its neighbours
+            a, b, c = v[j - 1], v[j], v[j + 1]
+            curv = a - 2.0 * b + c
+            if curv > 0.0:
+                x = float(t[j]) + 0.5 * (t[1] - t[0]) * (a - c) / curv
+                vx = sign * float(np.asarray(fun(np.array([x])), dtype=float)[0])
+                if vx < best:
+                    best, where = vx, x
+    return sign * best, where
 
 
 def build_state(problem, layout, X, n_output: int) -> ShootingState:
@@ -287,7 +305,7 @@ def build_state(problem, layout, X, n_output: int) -> ShootingState:
         def f(t):
             yy = meridian(t)
             l1, l2, t1, t2 = _kinematics(t, yy, r, C2)
-            return float({"lam1": l1, "lam2": l2, "T1": t1, "T2": t2, "eta": yy[1]}[name][0])
+            return {"lam1": l1, "lam2": l2, "T1": t1, "T2": t2, "eta": yy[1]}[name]
 
         return f
 
