@@ -51,12 +51,11 @@ from fem_torus.errors import InputError
 
 from .meridian import Model, integrate
 from .multiple import (
-    SEGMENT_EXPONENT,
     Layout,
     LinearSolver,
     MultipleShooting,
+    better_layout,
     lane_exponents,
-    layout_from_growth,
 )
 from .problems import Breakdown, make_problem
 from .search import ms_newton, nelder_mead
@@ -76,8 +75,6 @@ _DEV_GROWTH = {0: 2.0, 1: 2.0, 2: 2.0, 3: 0.75}
 _GROW, _SHRINK, _CUT = 2.0, 0.5, 0.25
 _SWITCH = 0.02  # hand over when |t_param| < _SWITCH * max |t| and falling fast
 _ROOT_XTOL = 1e-12  # Brent tolerance on the continuation parameter
-_RELAYOUT = 0.25  # re-choose the layout when the segment count is off by this fraction
-_WORST_SEGMENT = 1.5 * SEGMENT_EXPONENT  # ... or when a segment grows by more than e^8.6
 _SINGLE_OK = math.log(1e5)  # Nelder-Mead (single shooting) where the map amplifies < 1e5
 _SUBDIVIDE = 6  # halvings of the interval when a state between two points is not found
 _JAC_REUSE = 1e-4  # a search's Jacobian this close to the solution serves its tangent
@@ -227,7 +224,6 @@ class Tracer:
         self._snapshot: dict | None = None
         self._nm_note = False
         self._last_failure = (np.zeros(self.nz), math.inf, "")
-        self._jacobian = None  # the latest search's (X_j, J, Phi), for _point
 
     # -- bookkeeping ---------------------------------------------------------------------------
     def _emit(self, state: ShootingState, requested: bool = False, checkpoint: dict | None = None):
@@ -301,7 +297,9 @@ class Tracer:
 
     def _search(self, X_guess, fixed: int, single: float = math.inf):
         """Newton (multiple shooting), or the paper's Nelder-Mead where single shooting is
-        well conditioned; returns the converged ``X`` or None (``_last_failure`` says why)."""
+        well conditioned; returns ``(X, jacobian)`` -- the converged ``X`` and Newton's
+        latest ``(X_j, J, Phi)`` (None after Nelder-Mead) -- or None (``_last_failure`` says
+        why)."""
         use_nm = self.method == "nelder-mead"
         if use_nm and single > _SINGLE_OK:
             use_nm = False
@@ -323,7 +321,7 @@ class Tracer:
                 self._last_failure = (res.Z, res.norm, res.message)
                 return None
             try:
-                return self._from_single(res.Z)
+                return self._from_single(res.Z), None
             except Breakdown as exc:
                 self._last_failure = (res.Z, res.norm, str(exc))
                 return None
@@ -336,8 +334,7 @@ class Tracer:
         if not res.success:
             self._last_failure = (res.X[: self.nz], res.norm, res.message)
             return None
-        self._jacobian = res.jacobian
-        return res.X
+        return res.X, res.jacobian
 
     def _from_single(self, Z) -> np.ndarray:
         """``X`` on the current layout from a single-shooting solution ``Z``."""
@@ -363,17 +360,17 @@ class Tracer:
 
         ``near`` is an accepted point close by: its conditioning decides where Nelder-Mead
         (single shooting) can be used."""
-        self._jacobian = None
-        X = self._search(X_guess, fixed, near.single if near is not None else math.inf)
-        if X is None:
+        found = self._search(X_guess, fixed, near.single if near is not None else math.inf)
+        if found is None:
             return None
+        X, jacobian = found
         jump = np.max(np.abs(X[: self.nz] - X_guess[: self.nz]) / np.maximum(np.abs(X[: self.nz]), 1.0))
         if jump > _JUMP or X[2] <= 0.0 or (self.nz == 4 and X[3] <= 0.0):
             # a far-off solution of the shooting equations (another branch), not the path
             self._last_failure = (X[: self.nz], 0.0, f"the search jumped by {jump:.2g}")
             return None
         try:
-            return self._point(X, self._jacobian)
+            return self._point(X, jacobian)
         except Breakdown as exc:
             self._last_failure = (X[: self.nz], math.inf, str(exc))
             return None
@@ -542,10 +539,8 @@ class Tracer:
         """Re-choose the segments from the last point's growth if the layout is off."""
         last = history[-1]
         C = float(last.X[3]) if self.nz == 4 else 0.0
-        new = layout_from_growth(self.problem, self.layout, C, last.exponents)
-        n_old, n_new = self.layout.n_lanes, new.n_lanes
-        worst = float(np.max(last.exponents))
-        if abs(n_new - n_old) <= _RELAYOUT * n_old and worst <= _WORST_SEGMENT:
+        new = better_layout(self.problem, self.layout, C, last.exponents)
+        if new is None:
             return
         try:
             moved = [self.problem.resample(self.layout, p.X, new) for p in history]

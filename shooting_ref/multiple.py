@@ -59,6 +59,7 @@ __all__ = [
     "layout_from_rates",
     "layout_from_growth",
     "lane_exponents",
+    "better_layout",
     "initial_layout",
 ]
 
@@ -616,6 +617,26 @@ def layout_from_growth(
         inc = scale * np.asarray(exponents)[idx] / SEGMENT_EXPONENT + _segments_per_radian() * L[idx]
         parts.append(_fractions(th, np.concatenate([[0.0], np.cumsum(inc)])))
     return Layout(parts[0], parts[1] if problem.kind == "compliant" else None)
+
+
+#: a layout is re-chosen when its segment count is off by this fraction of the count ...
+RELAYOUT_FRACTION = 0.25
+#: ... or when one of its segments grows by more than e^WORST_SEGMENT (about e^8.6)
+WORST_SEGMENT = 1.5 * SEGMENT_EXPONENT
+
+
+def better_layout(problem: MultipleShooting, layout: Layout, C: float, exponents) -> Layout | None:
+    """The layout from the segments' measured growth if ``layout`` is off, else None.
+
+    ``layout`` is off when :func:`layout_from_growth` would give a segment count different by
+    more than ``RELAYOUT_FRACTION`` of it, or when one of its segments grows by more than
+    ``e^WORST_SEGMENT``.
+    """
+    new = layout_from_growth(problem, layout, C, exponents)
+    off = abs(new.n_lanes - layout.n_lanes) > RELAYOUT_FRACTION * layout.n_lanes
+    if off or float(np.max(exponents)) > WORST_SEGMENT:
+        return new
+    return None
 
 
 def initial_layout(problem: MultipleShooting) -> Layout:

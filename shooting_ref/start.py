@@ -39,10 +39,10 @@ from scipy.optimize import brentq
 
 from .meridian import Model
 from .multiple import (
-    SEGMENT_EXPONENT,
     Layout,
     LinearSolver,
     MultipleShooting,
+    better_layout,
     growth_rates,
     lane_exponents,
     layout_from_growth,
@@ -123,11 +123,11 @@ def _free_top(model: Model, e_max: float, budget: _Budget):
 
 
 def _relayout(problem, layout, X, Phi):
-    """``(layout, X)`` re-chosen from the segments' growth, if the layout is off by a quarter."""
+    """``(layout, X)`` re-chosen from the segments' growth if the layout is off
+    (:func:`~shooting_ref.multiple.better_layout`)."""
     C = float(X[3]) if problem.nz == 4 else 0.0
-    exps = lane_exponents(Phi)
-    new = layout_from_growth(problem, layout, C, exps)
-    if abs(new.n_lanes - layout.n_lanes) <= 0.25 * layout.n_lanes and np.max(exps) <= 1.5 * SEGMENT_EXPONENT:
+    new = better_layout(problem, layout, C, lane_exponents(Phi))
+    if new is None:
         return layout, X
     try:
         return new, problem.resample(layout, X, new)
