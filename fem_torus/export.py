@@ -100,7 +100,7 @@ def as_record(state, scene=None) -> StateRecord:
         rec = StateRecord(int(state.step), float(state.P), bool(state.requested), fields, row)
     if scene is not None and "wrinkle" not in rec.fields:
         try:
-            check = annotate(rec.fields, scene.material.C2, order=scene.fe.order)
+            check = annotate(rec.fields, scene.material, order=scene.fe.order)
         except (KeyError, ValueError) as exc:
             log.warning("step %d: no tension-field check in the VTK data (%s)", rec.step, exc)
         else:

@@ -11,7 +11,10 @@ The writer adds the tension-field check of :mod:`fem_torus.wrinkling` to every s
 solver has to: the ``path.csv`` columns ``n_wrinkled, n_slack, wrinkle_margin_min`` (with
 ``wrinkle_theta, wrinkle_l1, wrinkle_l2``, the point of smallest margin) and the saved fields
 ``wrinkle, wrinkle_margin`` (plus ``wrinkle_q, wrinkle_margin_q, wrinkle_e, wrinkle_margin_e``
-for FE states with quadrature-point stretches).
+for FE states with quadrature-point stretches). A state with a point past a zero-stress
+boundary (margin below ``-UNRELAXED_MARGIN``) is the taut-membrane solution with compressive
+resultants, not relaxed by a tension field: its ``unrelaxed`` column is 1, and the first such
+state of a run is logged as a warning. Every file and column: ``docs/outputs.md``.
 
 What a folder guarantees
 ------------------------
@@ -78,6 +81,8 @@ log = logging.getLogger(__name__)
 __all__ = ["PathWriter", "FolderBusy", "FolderDamaged", "FolderLock", "prepare_out_dir",
            "read_checkpoint", "read_states", "atomic_write", "remove_stale_temporaries"]
 
+#: a margin (log-stretch) below minus this is compression, not the root-finders' tolerance
+UNRELAXED_MARGIN = 1e-8
 CHECKPOINT = "checkpoint.npz"
 LOCK = ".lock"
 #: the files a writer replaces through a temporary (whose leftovers it may remove)
@@ -331,11 +336,12 @@ class PathWriter:
         #: ``step, P, rho0`` of the last row in ``path.csv`` (None before the first)
         self.last_row: dict | None = None
         # the tension-field check (wrinkling.py) runs on every state, whichever solver made it
-        self._C2 = scene.material.C2
+        self._C2 = scene.material
         self._fe_order = scene.fe.order
         self._columns: list[str] | None = None
         self._n_saved, self._saved_crc = 0, 0
         self._closed = False
+        self._warned_unrelaxed = False
         self._files: list[_AppendFile] = []
         self._lock = FolderLock(self.out).acquire()
         try:
@@ -420,6 +426,14 @@ class PathWriter:
         fields = state.fields()
         check = annotate(fields, self._C2, order=self._fe_order)
         row = {**state.row(), **check.row()}
+        row["unrelaxed"] = int(float(row["P"]) > 0.0
+                               and float(row["wrinkle_margin_min"]) < -UNRELAXED_MARGIN)
+        if row["unrelaxed"] and not self._warned_unrelaxed:
+            self._warned_unrelaxed = True
+            log.warning("%s: from step %d (P = %.6g) the states have compressive stress resultants "
+                        "(wrinkled points): they are the taut-membrane solution, not relaxed by a "
+                        "tension field (path.csv: unrelaxed = 1)", self.out, int(row["step"]),
+                        float(row["P"]))
         missing = missing_columns(row)
         if missing:
             raise KeyError(f"state row lacks required columns {missing}")

@@ -32,6 +32,7 @@ from typing import Any, get_args, get_origin, get_type_hints
 import tomli_w
 
 from .errors import SceneError
+from .materials import MODEL_KEYS, from_spec
 
 log = logging.getLogger(__name__)
 
@@ -158,12 +159,61 @@ class TorusSpec:
     r: float = _key(0.5, "sectional radius / ring radius, 0 < r < 1", check=_open_unit)
 
 
+#: default of material.C2 when a Mooney-Rivlin scene omits it
+DEFAULT_C2 = 0.3
+
+
 @dataclass(frozen=True)
 class MaterialSpec:
-    """Mooney-Rivlin membrane, W = (I1 - 3) + C2 (I2 - 3) with C1 = 1."""
+    """Incompressible membrane law, constants in units of the stress unit S (S = C1 for
+    Mooney-Rivlin): P = p R / (S h), T = T / (S h). A scene gives only its model's keys
+    (:data:`fem_torus.materials.MODEL_KEYS`); the laws are in :mod:`fem_torus.materials`."""
 
-    model: str = _key("mooney-rivlin", "constitutive model", choices=("mooney-rivlin",))
-    C2: float = _key(0.3, "C2/C1 >= 0 (0 is neo-Hookean)", check=_nonnegative)
+    model: str = _key("mooney-rivlin", "constitutive model; each takes only its own keys below",
+                      choices=tuple(MODEL_KEYS))
+    C2: float | None = _key(None, f"mooney-rivlin: C2/C1 >= 0 (0 is neo-Hookean; default {DEFAULT_C2})",
+                            check=_nonnegative)
+    C10: float | None = _key(None, "yeoh: W = C10 x + C20 x^2 + C30 x^3, x = I1 - 3 (default 1: "
+                             "neo-Hookean)")
+    C20: float | None = _key(None, "yeoh: see C10 (default 0)")
+    C30: float | None = _key(None, "yeoh: see C10 (default 0)")
+    mu: float | list[float] | None = _key(None, "gent: shear modulus, W = -(mu Jm / 2) ln(1 - (I1 - 3)"
+                                          " / Jm) (2 is neo-Hookean at small strain); ogden: the "
+                                          "list mu_p, W = sum mu_p / alpha_p (lam1^alpha_p + "
+                                          "lam2^alpha_p + lam3^alpha_p - 3)")
+    Jm: float | None = _key(None, "gent: limit of I1 - 3 (the path stops before it)", check=_positive)
+    alpha: list[float] | None = _key(None, "ogden: the exponents alpha_p, as many as mu")
+
+    def __post_init__(self):
+        used = MODEL_KEYS[self.model]
+        for name in ("C2", "C10", "C20", "C30", "mu", "Jm", "alpha"):
+            if name not in used and getattr(self, name) is not None:
+                keys = ", ".join(used) if used else "no constants"
+                raise SceneError(f"material.{name}", f"not a key of material.model = "
+                                 f"'{self.model}' (it takes {keys})")
+        fill = {"mooney-rivlin": {"C2": DEFAULT_C2}, "yeoh": {"C10": 1.0, "C20": 0.0, "C30": 0.0}}
+        for name, value in fill.get(self.model, {}).items():
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, value)
+        if self.model == "gent":
+            for name in ("mu", "Jm"):
+                if getattr(self, name) is None:
+                    raise SceneError(f"material.{name}", "required for material.model = 'gent'")
+            if isinstance(self.mu, list):
+                raise SceneError("material.mu", f"must be a number for 'gent' (got {self.mu!r})")
+        if self.model == "ogden":
+            for name in ("mu", "alpha"):
+                if not isinstance(getattr(self, name), list):
+                    raise SceneError(f"material.{name}", "required for material.model = 'ogden': "
+                                     f"a list of numbers (got {getattr(self, name)!r})")
+        problem = from_spec(self).problem()
+        if problem:
+            key = {"yeoh": "C10", "gent": "mu", "ogden": "mu"}.get(self.model, "model")
+            for name in used:
+                if name in problem.split(":")[0].split():
+                    key = name
+                    break
+            raise SceneError(f"material.{key}", problem)
 
 
 @dataclass(frozen=True)
@@ -316,6 +366,10 @@ def _coerce(key: str, value: Any, tp):
         if not isinstance(value, list):
             raise SceneError(key, f"must be {_type_name(tp)} (got {value!r})")
         return [_coerce(f"{key}[{i}]", v, args[0]) for i, v in enumerate(value)]
+    lists = [a for a in args if get_origin(a) is list]
+    if lists:  # list[X] | None, or X | list[X] (a number or a list of numbers)
+        others = [a for a in args if get_origin(a) is not list]
+        return _coerce(key, value, lists[0] if isinstance(value, list) or not others else others[0])
     if args:  # Optional[X]
         tp = args[0]
     if tp is float:

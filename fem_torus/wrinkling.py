@@ -2,9 +2,10 @@
 
 A membrane carries no compression. A point whose two principal Cauchy stress resultants are
 positive is **taut**; one resultant <= 0 means the taut-membrane solution is no longer physical
-there and the membrane **wrinkles**; both <= 0 means it is **slack**. For the Mooney-Rivlin
-membrane the zero-stress boundaries on the (lam1, lam2) plane are curves that depend on the
-stretches only (formulation.md, "Wrinkling"):
+there and the membrane **wrinkles**; both <= 0 means it is **slack**. For every law of
+:mod:`fem_torus.materials` within its stability range (a monotone response: dW/dI1 > 0 for the
+I1 laws, mu_p alpha_p >= 0 for Ogden) the zero-stress boundaries on the (lam1, lam2) plane are
+curves that depend on the stretches only, not on the constants (formulation.md, "Wrinkling"):
 
 * T2 = 0  <=>  lam2 = lam1**(-1/2)
 * T1 = 0  <=>  lam1 = lam2**(-1/2)
@@ -47,6 +48,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
+
+from .materials import Material, as_material
 
 log = logging.getLogger(__name__)
 
@@ -107,22 +110,24 @@ def _stretches(lam1, lam2) -> tuple[np.ndarray, np.ndarray]:
     return lam1, lam2
 
 
-def _check_C2(C2: float) -> float:
-    C2 = float(C2)
-    if not C2 >= 0:
-        raise ValueError(f"C2 must be >= 0 (got {C2!r})")
-    return C2
+def _check_C2(material) -> Material:
+    """The law to check with: a Material, a scene's material table or a Mooney-Rivlin C2."""
+    law = as_material(material)
+    problem = law.problem()
+    if problem:
+        raise ValueError(problem)
+    return law
 
 
-def stress_resultants(lam1, lam2, C2: float) -> tuple[np.ndarray, np.ndarray]:
-    """Cauchy stress resultants of the Mooney-Rivlin membrane (non-dimensional, per C1 h).
+def stress_resultants(lam1, lam2, C2) -> tuple[np.ndarray, np.ndarray]:
+    """Cauchy stress resultants T1 = W_1 / lam2, T2 = W_2 / lam1 (per S h).
 
     Parameters
     ----------
     lam1, lam2 : array_like
         Meridional and circumferential stretches (> 0), same shape.
-    C2 : float
-        C2 / C1 >= 0.
+    C2 : Material or float
+        The law (:mod:`fem_torus.materials`), or the Mooney-Rivlin C2 / C1 >= 0.
 
     Returns
     -------
@@ -138,11 +143,7 @@ def stress_resultants(lam1, lam2, C2: float) -> tuple[np.ndarray, np.ndarray]:
               (1 + C_2\\lambda_1^2)
     """
     lam1, lam2 = _stretches(lam1, lam2)
-    C2 = _check_C2(C2)
-    inv = 1.0 / (lam1 * lam2) ** 3
-    T1 = 2.0 * (lam1 / lam2 - inv) * (1.0 + C2 * lam2**2)
-    T2 = 2.0 * (lam2 / lam1 - inv) * (1.0 + C2 * lam1**2)
-    return T1, T2
+    return _check_C2(C2).stress_resultants(lam1, lam2)
 
 
 def margins(lam1, lam2) -> tuple[np.ndarray, np.ndarray]:
@@ -175,7 +176,11 @@ def margins(lam1, lam2) -> tuple[np.ndarray, np.ndarray]:
 
     The signs follow from the resultants: with :math:`J = \\lambda_1^4\\lambda_2^2`,
     :math:`T_1 = 2\\,(\\lambda_1/\\lambda_2)(1 - 1/J)(1 + C_2\\lambda_2^2)`; the last factor is
-    positive for C2 >= 0, so sign(T1) = sign(ln J) = sign(m1), and likewise for T2.
+    positive for C2 >= 0, so sign(T1) = sign(ln J) = sign(m1), and likewise for T2. The same
+    holds for the other laws: for W(I1), :math:`W_{,1} = W'(I_1)\\, 2 \\lambda_1 (1 - 1/J)` with
+    W' > 0; for Ogden, :math:`\\lambda_1 W_{,1} = \\sum_p \\mu_p (\\lambda_1^{\\alpha_p} -
+    \\lambda_3^{\\alpha_p})`, each term of the sign of :math:`\\mu_p\\alpha_p \\ln(\\lambda_1 /
+    \\lambda_3) = \\mu_p\\alpha_p \\ln J / 2`.
     """
     lam1, lam2 = _stretches(lam1, lam2)
     ln1, ln2 = np.log(lam1), np.log(lam2)
@@ -195,8 +200,8 @@ def classify(lam1, lam2, C2: float, *, tol: float = 0.0) -> np.ndarray:
     ----------
     lam1, lam2 : array_like
         Meridional and circumferential stretches (> 0), same shape.
-    C2 : float
-        C2 / C1 >= 0 of the Mooney-Rivlin membrane.
+    C2 : Material or float
+        The law, or the Mooney-Rivlin C2 / C1 >= 0 (checked to lie in its stable range).
     tol : float, optional
         A point counts as having lost a resultant when its margin is <= ``tol`` (default 0:
         the exact criterion T <= 0).
@@ -210,8 +215,8 @@ def classify(lam1, lam2, C2: float, *, tol: float = 0.0) -> np.ndarray:
     -----
     T1 <= 0 <=> lam1 <= lam2^(-1/2) and T2 <= 0 <=> lam2 <= lam1^(-1/2) (:func:`margins`).
     For C2 >= 0 the boundaries do not depend on C2: the factors (1 + C2 lam^2) only scale the
-    resultants. C2 is checked so that a negative value (outside the model) is not silently
-    classified.
+    resultants; nor, within their stable ranges, on the law (:func:`margins`). The law is
+    checked so that constants outside that range are not silently classified.
     """
     _check_C2(C2)
     m1, m2 = margins(lam1, lam2)
@@ -380,7 +385,7 @@ def _element_summary(code, margin, index, n_elements):
     return element_code, element_margin
 
 
-def annotate(fields: Mapping[str, np.ndarray], C2: float, *, order: int | None = None,
+def annotate(fields: Mapping[str, np.ndarray], C2, *, order: int | None = None,
              tol: float = 0.0) -> WrinkleAnnotation:
     """Run the tension-field check on one state's fields.
 
@@ -391,8 +396,8 @@ def annotate(fields: Mapping[str, np.ndarray], C2: float, *, order: int | None =
         state also has ``theta_q, lam1_q, lam2_q`` at its quadrature points, which are then the
         checked points (the stretches the elements compute with; ``T1_min`` and ``T2_min`` of
         ``path.csv`` are taken over the same points).
-    C2 : float
-        C2 / C1 >= 0.
+    C2 : Material or float
+        The law (:mod:`fem_torus.materials`), or the Mooney-Rivlin C2 / C1 >= 0.
     order : int, optional
         FE element order. With it, and node fields sorted by theta with ``order - 1`` interior
         nodes per element, the quadrature points are grouped into elements for the per-element

@@ -85,7 +85,7 @@ def test_complex_step_element_derivatives_match_finite_differences():
             vals = vals + dv
         x0 = sp.x0[e] if e == mj.J - 1 else t
         x1 = t if e == mj.J - 1 else sp.x1[e]
-        return local_residual(sp, pb.r, pb.C2, vals[None, :], np.array([x0], complex),
+        return local_residual(sp, pb.r, pb.material, vals[None, :], np.array([x0], complex),
                               np.array([x1 - x0], complex), x[-1])[0].real
 
     e = 1e-6

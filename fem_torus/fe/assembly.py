@@ -43,6 +43,7 @@ from skfem import CellBasis, ElementLineP1, ElementLineP2, ElementVector
 from skfem.element import ElementLinePp
 from skfem.quadrature import get_quadrature_line
 
+from ..materials import as_material
 from . import contact, membrane, pressure
 
 __all__ = ["MeridianSpace", "Problem", "Evaluation"]
@@ -353,7 +354,7 @@ class Evaluation:
 
     def __init__(self, R, R_P, band, energy=None, valid=True):
         self.R, self.R_P, self.band, self.energy = R, R_P, band, energy
-        self.valid = valid  # rho > 0 and s > 0 at every quadrature point
+        self.valid = valid  # rho > 0, s > 0 (and inside a limit of the law) at every quadrature point
 
 
 class Problem:
@@ -362,17 +363,20 @@ class Problem:
     Parameters
     ----------
     space : MeridianSpace
-    r, C2 : float
-        Section radius and Mooney-Rivlin ratio.
+    r : float
+        Section radius.
+    material : Material or float
+        The membrane law (:mod:`fem_torus.materials`; a float is the Mooney-Rivlin C2).
     k : float or None
         Compliant-rim stiffness (None: no compliant rim; the rigid rim is a constraint handled
         by the path driver with :class:`fem_torus.fe.contact.RigidActiveSet`).
     """
 
-    def __init__(self, space: MeridianSpace, r: float, C2: float, k: float | None = None,
+    def __init__(self, space: MeridianSpace, r: float, material, k: float | None = None,
                  rim_rule: str = "split"):
         self.space = space
-        self.r, self.C2, self.k = float(r), float(C2), (None if k is None else float(k))
+        self.r, self.k = float(r), (None if k is None else float(k))
+        self.material = as_material(material)
         if rim_rule not in ("split", "nodal"):
             raise ValueError(f"rim_rule must be 'split' or 'nodal' (got {rim_rule!r})")
         self.rim_rule = rim_rule
@@ -391,7 +395,7 @@ class Problem:
 
     # -- integrand --------------------------------------------------------------------------------
     def _density(self, y, A, P, order):
-        out = membrane.density(y, A, self.r, self.C2, order)
+        out = membrane.density(y, A, self.r, self.material, order)
         pr = pressure.density(y, P, order)
         return [a + b for a, b in zip(out, pr, strict=True)]
 
@@ -522,6 +526,10 @@ class Problem:
         if tangent:
             band = band[:-1].reshape(sp.band_rows, n)
         valid = bool(np.all(y[0] > 0.0) and np.all(np.abs(y[1]) + np.abs(y[2]) > 0.0))
+        if valid and self.material.limited:
+            # a law with a limit (Gent): a trial state at or past it is no membrane state
+            valid = bool(np.all(self.material.admissible(np.hypot(y[1], y[2]) / self.r,
+                                                         y[0] / self.A_q)))
         return Evaluation(R[:n], R_P[:n], band, value, valid)
 
     def energy(self, u, P) -> float:

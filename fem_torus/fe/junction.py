@@ -197,7 +197,7 @@ class MovingJunction:
             pb = self._cache[1]
         else:
             sp = moved_space(problem.space, J, theta_c)
-            pb = Problem(sp, problem.r, problem.C2, None)
+            pb = Problem(sp, problem.r, problem.material, None)
             self._cache = (key, pb)
         u_eff = np.array(u, dtype=float, copy=True)
         u_eff[slot] = self.bound
@@ -282,10 +282,10 @@ class MovingJunction:
         h[nd] += 1j * _EPS  # x1 of element J-1 is theta_c
         vals[nd + 1] = loc_p
         x0[nd + 1], h[nd + 1] = sp.x0[ep] + 1j * _EPS, sp.h[ep] - 1j * _EPS
-        res = local_residual(sp, pb_moved.r, pb_moved.C2, vals, x0, h, P)
+        res = local_residual(sp, pb_moved.r, pb_moved.material, vals, x0, h, P)
         d = res.imag / _EPS
         G_index = 1  # local rho DOF of the element's right vertex
-        load = local_residual(sp, pb_moved.r, pb_moved.C2, loc_m[None, :].astype(complex),
+        load = local_residual(sp, pb_moved.r, pb_moved.material, loc_m[None, :].astype(complex),
                               np.array([sp.x0[em]], dtype=complex),
                               np.array([sp.h[em]], dtype=complex), 1.0, membrane_part=False)
         return {

@@ -123,7 +123,7 @@ class FollowingRefinement:
 
             space = self._space_cls(mesh_from_points(self.points(J)), self.order)
             b = self.base
-            pb = self._problem_cls(space, b.r, b.C2, b.k, rim_rule=b.rim_rule)
+            pb = self._problem_cls(space, b.r, b.material, b.k, rim_rule=b.rim_rule)
             pb.junction = self
             self._problems[J] = pb
         return pb

@@ -20,6 +20,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from ..errors import InputError, SceneError
+from ..materials import from_spec
 from .assembly import MeridianSpace, Problem
 from .continuation import (
     AtP,
@@ -78,6 +79,15 @@ class PathResult:
         """path.csv rows of all states."""
         return [s.row() for s in self.states]
 
+    def at(self, P: float | None = None, rho0: float | None = None):
+        """The state at pressure ``P`` or outer-equator radius ``rho0`` (``result.at(P=2.0)``).
+
+        See :func:`fem_torus.results.state_at`; raises ``NotOnPath`` when there is none.
+        """
+        from ..results import state_at
+
+        return state_at(self.states, P=P, rho0=rho0)
+
 
 def build_problem(scene):
     """Mesh, space, discrete problem and path system of a scene."""
@@ -89,29 +99,32 @@ def build_problem(scene):
     mesh = build_mesh(fe)
     space = MeridianSpace(mesh, fe.order)
     k = rim.k if rim is not None and rim.kind == "compliant" else None
-    problem = Problem(space, scene.torus.r, scene.material.C2, k,
-                      rim_rule=rim_rule(fe.rim_quadrature, k, scene.material.C2, space))
+    law = from_spec(scene.material)
+    problem = Problem(space, scene.torus.r, law, k,
+                      rim_rule=rim_rule(fe.rim_quadrature, k, law.modulus, space))
     refine = fe.junction_refinement
     if refine < 0:
+        # the layer width sqrt((1 + C2) / k) of Mooney-Rivlin is sqrt(modulus / k) for any law
         refine = (0 if problem.rim_rule == "nodal" else
-                  default_refinement(k, scene.material.C2, float(np.max(space.h)), fe.order))
+                  default_refinement(k, law.modulus - 1.0, float(np.max(space.h)), fe.order))
     if refine > 1 and k is not None:
         # the rim rule of the refined elements at the junction, where the rim acts
         fine = SimpleNamespace(h=np.asarray(space.h) / refine)
-        problem.rim_rule = rim_rule(fe.rim_quadrature, k, scene.material.C2, fine)
+        problem.rim_rule = rim_rule(fe.rim_quadrature, k, law.modulus, fine)
     system = PathSystem(problem, rigid=rim is not None and rim.kind == "rigid",
                         contact=fe.contact, refine=refine)
     return problem, system
 
 
-def rim_rule(choice: str, k: float | None, C2: float, space) -> str:
+def rim_rule(choice: str, k: float | None, modulus: float, space) -> str:
     """The compliant-rim quadrature: ``fe.rim_quadrature``, with "auto" resolved.
 
     Notes
     -----
     The Gauss rule split at the junction keeps the element order's accuracy for a rim of
     membrane-like stiffness. When the rim is much stiffer than the membrane at the element
-    scale, k h^2 > 50 (1 + C2) (h the smallest element), the penalty acts as a constraint at
+    scale, k h^2 > 50 m (h the smallest element; m the material's small-strain modulus
+    mu0 / 2, 1 + C2 for Mooney-Rivlin), the penalty acts as a constraint at
     every quadrature point of the junction element, which a polynomial cannot meet: the
     solution oscillates there and the semi-smooth Newton method cycles. The nodal rule then
     samples the gap at the nodes only -- the rigid rim's constraint, which is its k -> inf
@@ -119,7 +132,7 @@ def rim_rule(choice: str, k: float | None, C2: float, space) -> str:
     """
     if choice != "auto" or k is None:
         return "split" if choice == "auto" else choice
-    return "nodal" if k * float(np.min(space.h)) ** 2 > 50.0 * (1.0 + C2) else "split"
+    return "nodal" if k * float(np.min(space.h)) ** 2 > 50.0 * modulus else "split"
 
 
 def trace_path(scene, on_state=None, on_event=None, *, resume=None) -> PathResult:
@@ -211,7 +224,7 @@ def trace_path(scene, on_state=None, on_event=None, *, resume=None) -> PathResul
     result.completed = up.completed
     for tg in run.requested:
         if not tg.done:
-            log.warning("output.%s = %g is not reached on the path", tg.kind, tg.value)
+            log.info("output.%s = %g is not reached on the path", tg.kind, tg.value)
     if not up.completed:
         result.reason = up.reason
         last = up.end_state if up.end_state is not None else start.state
@@ -281,7 +294,7 @@ class _PathRun:
         scene, system, opts, path = self.scene, self.system, self.opts, self.scene.path
         fe = scene.fe
         P_star = fe.P_start if fe.P_start is not None else default_P_start(
-            scene.torus.r, scene.material.C2, path.P_max)
+            scene.torus.r, self.system.problem.material.modulus, path.P_max)
         if path.P_max is not None:
             P_star = min(P_star, path.P_max)
         start = taut_start(system, opts, P_star)

@@ -37,7 +37,7 @@ import math
 
 import numpy as np
 
-from . import contact, membrane, pressure
+from . import contact, pressure
 from .assembly import Problem
 from .junction import stencils_of
 from .layer import FollowingRefinement, junction_theta
@@ -119,7 +119,7 @@ class State:
             return self._cache
         pb = self.fe_problem
         sp = pb.space
-        r, C2 = pb.r, pb.C2
+        r, law = pb.r, pb.material
         u = self.fe_u
         rho, eta, drho, deta = sp.point_values(u)
         A = 1.0 + r * np.cos(sp.theta)
@@ -132,12 +132,12 @@ class State:
         if sp.interior_points.size:
             lam1[sp.interior_points] = (sp.interior_weights
                                         * lam1[vtx][sp.interior_stencil]).sum(1)
-        T1, T2 = membrane.stress_resultants(lam1, lam2, C2)
+        T1, T2 = law.stress_resultants(lam1, lam2)
         # quadrature points (direct evaluation of the FE fields)
         y = sp.qp_values(u)
         lam1_q = (np.hypot(y[1], y[2]) / r).ravel()
         lam2_q = (y[0] / pb.A_q).ravel()
-        T1_q, T2_q = membrane.stress_resultants(lam1_q, lam2_q, C2)
+        T1_q, T2_q = law.stress_resultants(lam1_q, lam2_q)
         volume = pressure.enclosed_volume(y, sp.wq)
         sigma = self._contact_stress(rho, y, mu)
         angle, length = contact_geometry(self, rho, sigma, mu)
@@ -174,7 +174,7 @@ class State:
         if pb.k is not None:
             f = contact.compliant_factor(rho, pb.r, pb.k)
         W1 = (sign * mag - f) / A
-        lam1 = membrane.lam1_from_W1(W1, lam2, pb.C2, guess=lam1_direct)
+        lam1 = pb.material.lam1_from_W1(W1, lam2, guess=lam1_direct)
         # rho' = s t1 with the flux direction t = sign (q1, q2) / |q|
         safe = np.where(mag > 0.0, mag, 1.0)
         drho_rec = np.where(mag > 0.0, pb.r * lam1 * sign * q1 / safe, drho)
@@ -339,7 +339,7 @@ def _thin_layer(pb) -> bool:
 def _rim_forces(state):
     """Compliant rim: its nodal forces on the membrane, -dPi_rim/drho_a, per output point."""
     pb = state.fe_problem
-    free = Problem(pb.space, pb.r, pb.C2, None)
+    free = Problem(pb.space, pb.r, pb.material, None)
     R_rim = (pb.evaluate(state.fe_u, state.P, tangent=False).R
              - free.evaluate(state.fe_u, state.P, tangent=False).R)
     return -R_rim[np.sort(pb.space.rho_index)]

@@ -57,15 +57,16 @@ __all__ = ["default_P_start", "taut_start"]
 COARSE_ELEMENTS = 16
 
 
-def default_P_start(r: float, C2: float, P_max: float | None) -> float:
+def default_P_start(r: float, modulus: float, P_max: float | None) -> float:
     """Pressure of the taut start: strains of about 5 % in the linear theory, <= P_max / 2.
 
     Notes
     -----
-    Linear membrane theory of the torus gives T2 = P r / 2 and, with E h = 6 (1 + C2),
-    strains ~ P r / (12 (1 + C2)); 5 % gives P* = 0.6 (1 + C2) / r.
+    Linear membrane theory of the torus gives T2 = P r / 2 and, with E h = 6 m (m the
+    material's small-strain modulus mu0 / 2, 1 + C2 for Mooney-Rivlin), strains
+    ~ P r / (12 m); 5 % gives P* = 0.6 m / r.
     """
-    P = 0.6 * (1.0 + C2) / r
+    P = 0.6 * modulus / r
     if P_max is not None:
         P = min(P, 0.5 * P_max)
     return P
@@ -99,7 +100,7 @@ def _solve_moving(system, x0, P, opts):
     node, half an element back toward the free side, is the first guess of theta_c.
     """
     pb = system.problem
-    nodal = PathSystem(Problem(pb.space, pb.r, pb.C2, None), rigid=True)
+    nodal = PathSystem(Problem(pb.space, pb.r, pb.material, None), rigid=True)
     nodal.constrain_P(P)
     res = solve_point(nodal, x0, opts, active=np.zeros(nodal.rigid.dofs.size, dtype=bool))
     if not res.converged or not nodal.rigid.active[-1]:
@@ -126,7 +127,7 @@ def _coarse_guess(system, P, opts):
     pb = system.problem
     sp = pb.space
     coarse = MeridianSpace(mesh_from_points(uniform_points(COARSE_ELEMENTS)), sp.order)
-    cpb = Problem(coarse, pb.r, pb.C2, pb.k, rim_rule=pb.rim_rule)
+    cpb = Problem(coarse, pb.r, pb.material, pb.k, rim_rule=pb.rim_rule)
     csys = PathSystem(cpb, rigid=system.rigid is not None)  # the node-based rim
     res = _solve_at(csys, np.append(cpb.undeformed(), P), P, opts)
     if not res.converged:
@@ -161,7 +162,7 @@ def _stiffness_ladder(system, P, opts, k_soft: float = 100.0):
     x = np.append(pb.undeformed(), P)
     k = k_soft
     while k < pb.k:
-        rung = PathSystem(Problem(pb.space, pb.r, pb.C2, k, rim_rule=pb.rim_rule))
+        rung = PathSystem(Problem(pb.space, pb.r, pb.material, k, rim_rule=pb.rim_rule))
         res = _solve_at(rung, x, P, opts)
         if not res.converged:
             log.info("stiffness ladder: no taut state at k = %.3g: %s", k, res.reason)

@@ -67,7 +67,7 @@ class PathSystem:
         kl, ku = sp.kl, sp.ku
         if rigid:
             dofs = np.sort(sp.rho_index)
-            stiffness = 8.0 * (1.0 + problem.C2) / problem.r**2
+            stiffness = 8.0 * problem.material.modulus / problem.r**2
             if contact == "moving-node":
                 self.rigid = MovingJunction(sp, problem.bound)
                 problem.junction = self.rigid

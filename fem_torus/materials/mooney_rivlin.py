@@ -1,0 +1,105 @@
+"""Mooney-Rivlin and neo-Hookean membranes (S = C1, so C1 = 1 and ``C2`` is C2 / C1).
+
+Notes
+-----
+.. math::
+
+    W = I_1 - 3 + C_2 (I_2 - 3), \\quad
+    I_1 = \\lambda_1^2 + \\lambda_2^2 + \\lambda_1^{-2}\\lambda_2^{-2}, \\quad
+    I_2 = \\lambda_1^{-2} + \\lambda_2^{-2} + \\lambda_1^2 \\lambda_2^2
+
+with the derivatives (and 1 <-> 2 by symmetry)
+
+.. math::
+
+    W_{,1} = 2 \\lambda_1 (1 - \\lambda_1^{-4}\\lambda_2^{-2})(1 + C_2 \\lambda_2^2), \\quad
+    W_{,11} = 2 + 6 \\lambda_1^{-4}\\lambda_2^{-2} + C_2 (6 \\lambda_1^{-4} + 2 \\lambda_2^2),
+    \\quad
+    W_{,12} = 4 \\lambda_1^{-3}\\lambda_2^{-3} + 4 C_2 \\lambda_1 \\lambda_2 .
+
+Initial shear modulus :math:`\\mu_0 = 2 (1 + C_2)`; stable (Drucker) for C2 >= 0. The
+neo-Hookean law is C2 = 0 (W = I1 - 3, mu0 = 2), evaluated by the same expressions.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._base import Material
+
+__all__ = ["MooneyRivlin", "NeoHookean"]
+
+
+class MooneyRivlin(Material):
+    """W = (I1 - 3) + C2 (I2 - 3) in units of C1."""
+
+    name = "mooney-rivlin"
+
+    def __init__(self, C2: float):
+        self.C2 = float(C2)
+
+    @property
+    def modulus(self) -> float:
+        return 1.0 + self.C2
+
+    def problem(self):
+        return None if self.C2 >= 0 else f"C2 must be >= 0 (got {self.C2!r})"
+
+    def energy(self, lam1, lam2):
+        inv = 1.0 / (lam1 * lam2) ** 2
+        I1 = lam1**2 + lam2**2 + inv
+        I2 = lam1**-2 + lam2**-2 + 1.0 / inv
+        return I1 - 3.0 + self.C2 * (I2 - 3.0)
+
+    def dW(self, lam1, lam2):
+        C2 = self.C2
+        inv = 1.0 / (lam1 * lam2) ** 2
+        W1 = 2.0 * lam1 * (1.0 - inv / lam1**2) * (1.0 + C2 * lam2**2)
+        W2 = 2.0 * lam2 * (1.0 - inv / lam2**2) * (1.0 + C2 * lam1**2)
+        return W1, W2
+
+    def d2W(self, lam1, lam2):
+        C2 = self.C2
+        inv = 1.0 / (lam1 * lam2) ** 2
+        W11 = 2.0 + 6.0 * inv / lam1**2 + C2 * (6.0 / lam1**4 + 2.0 * lam2**2)
+        W22 = 2.0 + 6.0 * inv / lam2**2 + C2 * (6.0 / lam2**4 + 2.0 * lam1**2)
+        W12 = 4.0 * inv / (lam1 * lam2) + 4.0 * C2 * lam1 * lam2
+        return W11, W12, W22
+
+    def lam1_from_W1(self, W1, lam2, guess, iterations=30):
+        """Solve W_1(lam1, lam2) = W1 for lam1 > 0 (safeguarded Newton, vectorised).
+
+        Notes
+        -----
+        With f(lam1) = lam1 - lam1^-3 lam2^-2, W_1 = 2 (1 + C2 lam2^2) f(lam1), and
+        f'(lam1) = 1 + 3 lam1^-4 lam2^-2 > 0, so the root is unique.
+        """
+        target = np.asarray(W1, dtype=float) / (2.0 * (1.0 + self.C2 * lam2**2))
+        lam = np.array(guess, dtype=float, copy=True)
+        lam = np.where(np.isfinite(lam) & (lam > 0), lam, 1.0)
+        c = 1.0 / lam2**2
+        for _ in range(iterations):
+            f = lam - c / lam**3 - target
+            step = f / (1.0 + 3.0 * c / lam**4)
+            new = lam - step
+            new = np.where(new > 0, new, 0.5 * lam)
+            done = np.abs(new - lam) <= 1e-15 * new
+            lam = new
+            if np.all(done):
+                break
+        return lam
+
+    def __repr__(self) -> str:
+        return f"MooneyRivlin(C2={self.C2!r})"
+
+
+class NeoHookean(MooneyRivlin):
+    """W = I1 - 3 (Mooney-Rivlin with C2 = 0)."""
+
+    name = "neo-hookean"
+
+    def __init__(self):
+        super().__init__(0.0)
+
+    def __repr__(self) -> str:
+        return "NeoHookean()"
