@@ -49,6 +49,7 @@ from scipy.optimize import brentq
 
 from fem_torus.errors import InputError
 
+from .material import CHAIN_STOP, GENT, chain_limit, law_of
 from .meridian import Model, integrate
 from .multiple import (
     Layout,
@@ -143,6 +144,22 @@ class _Onset(_Hit):
         return tracer._wrinkling(a, b)
 
 
+@dataclass(frozen=True)
+class _Chain(_Hit):
+    """The Gent law's limit used up to ``CHAIN_STOP`` somewhere: the path stops there."""
+
+    def take(self, tracer, a, b) -> bool:
+        return tracer._chain(a, b)
+
+
+def _chain_use(state, law) -> tuple[float, float]:
+    """Largest (I1 - 3) / Jm of a state on its meridian points, and the angle there."""
+    f = state.arrays
+    use = chain_limit(f["lam1"], f["lam2"], law)
+    i = int(np.argmax(use))
+    return float(use[i]), float(f["theta"][i])
+
+
 @dataclass
 class _Point:
     """An accepted point of the path: its state, ``X`` on the current layout, the tangent
@@ -196,7 +213,8 @@ class Tracer:
         self.n_output = sh.n_output
         self.kind = None if rim is None else rim.kind
         k = rim.k if self.kind == "compliant" else 0.0
-        self.model = Model(scene.torus.r, scene.material.C2, k or 0.0, sh.rtol, sh.atol)
+        self.model = Model(scene.torus.r, scene.material.C2 or 0.0, k or 0.0, sh.rtol, sh.atol,
+                           law=tuple(law_of(scene.material)))
         self.problem = MultipleShooting(self.model, self.kind)
         self.single = make_problem(self.model, self.kind) if self.method == "nelder-mead" else None
         self.nz = self.problem.nz
@@ -224,6 +242,7 @@ class Tracer:
         self._snapshot: dict | None = None
         self._nm_note = False
         self._last_failure = (np.zeros(self.nz), math.inf, "")
+        self._method_used = "newton"
 
     # -- bookkeeping ---------------------------------------------------------------------------
     def _emit(self, state: ShootingState, requested: bool = False, checkpoint: dict | None = None):
@@ -251,9 +270,9 @@ class Tracer:
         if self.on_event is not None:
             self.on_event(ev)
 
-    def _note(self, text: str) -> None:
+    def _note(self, text: str, warn: bool = False) -> None:
         self.notes.append(text)
-        log.info("%s", text)
+        (log.warning if warn else log.info)("%s", text)
 
     def _count(self, res) -> None:
         self.stats["newton_iterations"] += getattr(res, "iterations", 0)
@@ -268,6 +287,7 @@ class Tracer:
         computed afresh at ``X`` otherwise.
         """
         state = build_state(self.problem, self.layout, X, self.n_output)
+        state.method = self._method_used  # the search that found X (Newton for the start)
         if not (state.residual <= self.e_max and all(map(math.isfinite, state.values.values()))):
             raise Breakdown(f"dense re-integration: residual {state.residual:.3g}", math.nan)
         if jacobian is not None and (
@@ -301,16 +321,19 @@ class Tracer:
         latest ``(X_j, J, Phi)`` (None after Nelder-Mead) -- or None (``_last_failure`` says
         why)."""
         use_nm = self.method == "nelder-mead"
+        self._method_used = "newton"
         if use_nm and single > _SINGLE_OK:
             use_nm = False
             if not self._nm_note:
                 self._nm_note = True
                 self._note(
-                    "nelder-mead: single shooting amplifies perturbations by more than 1e5 "
+                    warn=True,
+                    text="nelder-mead: single shooting amplifies perturbations by more than 1e5 "
                     f"near P = {X_guess[2]:.3g}; states there are solved by multiple-shooting "
-                    "Newton (a derivative-free search cannot converge on that map)"
+                    "Newton (a derivative-free search cannot converge on that map; path.csv: method)"
                 )
         if use_nm:
+            self._method_used = "nelder-mead"
             Z0 = np.array(X_guess[: self.nz], dtype=float)
             if self.kind is None:
                 Z0 = Z0[:3]
@@ -386,7 +409,9 @@ class Tracer:
         completed, reason = True, ""
         try:
             if resume is None:
-                self._emit(undeformed_state(self.problem, self.n_output), checkpoint=None)
+                undeformed = undeformed_state(self.problem, self.n_output)
+                undeformed.method = "none"
+                self._emit(undeformed, checkpoint=None)
                 history = self._start()
             else:
                 try:
@@ -599,6 +624,10 @@ class Tracer:
         if a.tangent[2] * b.tangent[2] < 0:
             sa, sb = a.tangent[2], b.tangent[2]
             hits.append(_Limit(sa / (sa - sb)))
+        if self.model.law[0] == GENT:
+            ca, cb = _chain_use(a.state, self.model.law)[0], _chain_use(b.state, self.model.law)[0]
+            if ca < CHAIN_STOP <= cb:
+                hits.append(_Chain((CHAIN_STOP - ca) / (cb - ca)))
         for hit in sorted(hits, key=lambda h: h.frac):  # stable: ties in the order above
             if hit.take(self, a, b):
                 return True
@@ -684,6 +713,19 @@ class Tracer:
             f"(l1_pi = {p.state.values['l1_pi']:.6g})",
         )
 
+    def _chain(self, a: _Point, b: _Point) -> bool:
+        """Locate the state where (I1 - 3) / Jm reaches ``CHAIN_STOP``, emit it and stop."""
+        p = self._root(a, b, lambda q: CHAIN_STOP - _chain_use(q.state, self.model.law)[0])
+        st = p.state
+        use, theta = _chain_use(st, self.model.law)
+        self._emit(st)
+        self._event("chain_limit", st, theta=theta,
+                    detail=f"I1 - 3 = {use:.4g} Jm at theta = {theta:.6g}: the path stops before "
+                    "the limiting chain extensibility of the Gent law")
+        self.finished = True
+        raise _Stop(f"I1 - 3 reached {CHAIN_STOP:g} Jm (the Gent law's limiting chain extensibility) "
+                    f"at P = {st.P:.6g}, rho0 = {st.Z[0]:.6g}")
+
     def _wrinkling(self, a: _Point, b: _Point) -> bool:
         p = self._root(a, b, lambda q: q.state.taut_margin)
         st = p.state
@@ -715,6 +757,7 @@ class Tracer:
             "kind": _KINDS[self.kind],
             "r": m.r,
             "C2": m.C2,
+            "law": np.array(m.law),
             "k": m.k,
             "rtol": m.rtol,
             "atol": m.atol,
@@ -760,6 +803,8 @@ class Tracer:
         for key, v in mine.items():
             if float(cp[key]) != v:
                 raise InputError(f"resume: {names[key]} differs from the checkpointed path")
+        if "law" in cp and tuple(float(v) for v in cp["law"]) != m.law:
+            raise InputError("resume: the [material] table differs from the checkpointed path")
         self.P_first = float(cp["P_first"])
         self.param = int(cp["param"])
         self.h = float(cp["h"])

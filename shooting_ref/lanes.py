@@ -24,8 +24,8 @@ from scipy.integrate import DOP853
 from scipy.integrate._ivp.common import OdeSolution
 
 from . import kernel
-from .material import derivatives
-from .meridian import accelerations
+from .material import chain_limit, derivatives
+from .meridian import CHAIN_LIMIT, accelerations
 
 __all__ = ["LaneSet", "LaneResult", "integrate_lanes", "CS_STEP"]
 
@@ -117,7 +117,7 @@ class LaneResult:
 
 
 def _rhs(lanes: LaneSet, model):
-    r, C2 = model.r, model.C2
+    r, law = model.r, model.material
     theta_a, length, P, k = lanes.theta_a, lanes.length, lanes.P, lanes.k
     m = lanes.y0.shape[1]
     if np.isscalar(k) or not np.any(k):
@@ -126,7 +126,7 @@ def _rhs(lanes: LaneSet, model):
     def fun(tau, y):
         Y = y.reshape(4, m)
         theta = theta_a + tau * length
-        a, b = accelerations(np.cos(theta), np.sin(theta), Y[0], Y[2], Y[3], P, r, C2, k)
+        a, b = accelerations(np.cos(theta), np.sin(theta), Y[0], Y[2], Y[3], P, r, law, k)
         out = np.empty_like(Y)
         out[0] = Y[2] * length
         out[1] = Y[3] * length
@@ -149,7 +149,9 @@ def _taut(tau: float, y: np.ndarray, model, lanes: LaneSet) -> str:
     if np.any(s > 200.0 * r):
         return "meridional stretch beyond 200"
     rho0 = 1.0 + r * np.cos((lanes.theta_a + tau * lanes.length).real)
-    Fs = rho0 * derivatives(s / r, Yr[0] / rho0, model.C2)[0]
+    if np.any(chain_limit(s / r, Yr[0] / rho0, model.law) >= 1.0):
+        return CHAIN_LIMIT
+    Fs = rho0 * derivatives(s / r, Yr[0] / rho0, model.material)[0]
     k = np.real(lanes.k)
     if np.any(k):
         gap = 1.0 - r - Yr[0]

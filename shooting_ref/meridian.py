@@ -18,17 +18,20 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from .material import derivatives
+from .material import GENT, chain_limit, derivatives
 
 __all__ = ["Model", "Trajectory", "accelerations", "integrate", "first_integral"]
 
 #: terminal events that mean "no taut membrane along this trajectory"
 _RHO_FLOOR = 1e-3  # rho below this is treated as reaching the axis
 _LAM1_CEILING = 200.0  # meridional stretch beyond anything physical on these paths
+#: why a Gent trajectory stopped
+CHAIN_LIMIT = "I1 - 3 reaches Jm (the Gent law's limiting chain extensibility)"
 
 
 @dataclass(frozen=True)
@@ -40,12 +43,15 @@ class Model:
     r : float
         Sectional radius / ring radius.
     C2 : float
-        Mooney-Rivlin ratio C2/C1.
+        Mooney-Rivlin ratio C2/C1 (the law when ``law`` is not given).
     k : float
         Compliant-rim stiffness (0 for free inflation and for the rigid rim, whose contact
         region is not integrated by this system).
     rtol, atol : float
         DOP853 tolerances.
+    law : tuple of float
+        The membrane law ``(code, constants...)`` of :mod:`shooting_ref.material`
+        (:func:`~shooting_ref.material.law_of`); empty: Mooney-Rivlin with ``C2``.
     """
 
     r: float
@@ -53,6 +59,17 @@ class Model:
     k: float = 0.0
     rtol: float = 1e-12
     atol: float = 1e-13
+    law: tuple = ()
+
+    def __post_init__(self):
+        if not self.law:
+            object.__setattr__(self, "law", (1.0, float(self.C2)))
+        object.__setattr__(self, "law", tuple(float(v) for v in self.law))
+
+    @cached_property
+    def material(self) -> np.ndarray:
+        """The law as the float64 array the equations take."""
+        return np.array(self.law, dtype=float)
 
     @property
     def rim_radius(self) -> float:
@@ -60,7 +77,7 @@ class Model:
         return 1.0 - self.r
 
 
-def accelerations(cos_t, sin_t, rho, drho, deta, P, r, C2, k):
+def accelerations(cos_t, sin_t, rho, drho, deta, P, r, law, k):
     r"""Second derivatives ``(rho'', eta'')`` from the Euler-Lagrange equations.
 
     Works on floats or on numpy arrays of one shape, real or complex (every operation is
@@ -69,6 +86,7 @@ def accelerations(cos_t, sin_t, rho, drho, deta, P, r, C2, k):
     *on the branch in use*: the caller passes ``k`` where the meridian is in contact
     (``rho < 1 - r``) and 0 elsewhere, so that the right-hand side is smooth on each branch
     and the switch between them is placed by the caller (an event or a shooting node).
+    ``law`` is the membrane law array (:mod:`shooting_ref.material`, ``Model.material``).
 
     Notes
     -----
@@ -107,7 +125,7 @@ def accelerations(cos_t, sin_t, rho, drho, deta, P, r, C2, k):
     s = (drho * drho + deta * deta) ** 0.5
     lam1 = s / r
     lam2 = rho / rho0
-    W1, W2, W11, W12 = derivatives(lam1, lam2, C2)
+    W1, W2, W11, W12 = derivatives(lam1, lam2, law)
     # the rim terms vanish exactly for k = 0 (x + 0.0 is x), so they are always added: one
     # statement for numpy arrays and for the compiled scalar kernel (shooting_ref.kernel)
     gap = 1.0 - r - rho
@@ -122,7 +140,7 @@ def accelerations(cos_t, sin_t, rho, drho, deta, P, r, C2, k):
     return (a_t * drho - a_n * deta) / s, (a_t * deta + a_n * drho) / s
 
 
-def first_integral(cos_t, rho, drho, deta, P, r, C2, k=0.0):
+def first_integral(cos_t, rho, drho, deta, P, r, law, k=0.0):
     r"""The first integral L of the eta-equation (constant along a solution).
 
     ``k`` is the stiffness on the branch in use (see :func:`accelerations`); the gap is
@@ -133,12 +151,14 @@ def first_integral(cos_t, rho, drho, deta, P, r, C2, k=0.0):
     .. math::
 
         L = \tfrac12\left(F\eta' - \tfrac{P}{2}\rho^2\right)
-          = \frac{\eta'}{r}(1 + C_2\lambda_2^2)\Bigl(1 - \frac{1}{\lambda_1^4\lambda_2^2}\Bigr)
-            (1 + r\cos\theta) + \frac{k}{4} g^2 \rho \frac{\eta'}{s} - \frac{P\rho^2}{4}
+          = \frac{\eta'}{2 s}\Bigl(\rho_0 W_1 + \frac{k}{2} g^2 \rho\Bigr) - \frac{P\rho^2}{4},
+
+    for Mooney-Rivlin :math:`\rho_0 W_1 \eta' / (2 s) = (\eta'/r)(1 + C_2\lambda_2^2)
+    (1 - \lambda_1^{-4}\lambda_2^{-2})(1 + r\cos\theta)` (paper eqs. 14, 19, 21).
     """
     rho0 = 1.0 + r * cos_t
     s = (drho * drho + deta * deta) ** 0.5
-    W1 = derivatives(s / r, rho / rho0, C2)[0]
+    W1 = derivatives(s / r, rho / rho0, law)[0]
     Fs = rho0 * W1
     if not (np.isscalar(k) and k == 0.0):
         gap = 1.0 - r - rho
@@ -176,7 +196,7 @@ class Trajectory:
 
 
 def _make_rhs(model: Model, P: list[float]):
-    r, C2, k = model.r, model.C2, model.k
+    r, law, k = model.r, model.material, model.k
     rim = model.rim_radius
     m = len(P)
 
@@ -188,7 +208,7 @@ def _make_rhs(model: Model, P: list[float]):
             i = 4 * j
             rho, drho, deta = v[i], v[i + 2], v[i + 3]
             kj = k if rho < rim else 0.0  # the branch; the switch itself is an event
-            a, b = accelerations(c, sn, rho, drho, deta, P[j], r, C2, kj)
+            a, b = accelerations(c, sn, rho, drho, deta, P[j], r, law, kj)
             out[i], out[i + 1], out[i + 2], out[i + 3] = drho, deta, a, b
         return out
 
@@ -196,12 +216,12 @@ def _make_rhs(model: Model, P: list[float]):
 
 
 def _breakdown_events(model: Model):
-    r, C2, k = model.r, model.C2, model.k
+    r, law, k = model.r, model.material, model.k
 
     def slack(theta, y):  # F s = rho0 W1 + k/2 g^2 rho reaches 0: meridian not taut
         rho0 = 1.0 + r * math.cos(theta)
         s = math.hypot(y[2], y[3])
-        W1 = derivatives(s / r, y[0] / rho0, C2)[0]
+        W1 = derivatives(s / r, y[0] / rho0, law)[0]
         gap = max(1.0 - r - y[0], 0.0) if k else 0.0
         return rho0 * W1 + 0.5 * k * gap * gap * y[0]
 
@@ -211,13 +231,19 @@ def _breakdown_events(model: Model):
     def runaway(theta, y):
         return _LAM1_CEILING * r - math.hypot(y[2], y[3])
 
-    for ev in (slack, axis, runaway):
+    def chain(theta, y):  # Gent: I1 - 3 reaches Jm (limiting chain extensibility)
+        rho0 = 1.0 + r * math.cos(theta)
+        return 1.0 - float(chain_limit(math.hypot(y[2], y[3]) / r, y[0] / rho0, law))
+
+    events = [slack, axis, runaway] + ([chain] if law[0] == GENT else [])
+    for ev in events:
         ev.terminal = True
         ev.direction = -1
-    return [slack, axis, runaway], (
+    return events, (
         "meridian slack (T1 <= 0)",
         "meridian reaches the axis",
         f"meridional stretch beyond {_LAM1_CEILING:g}",
+        CHAIN_LIMIT,
     )
 
 

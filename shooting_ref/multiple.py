@@ -263,7 +263,7 @@ class MultipleShooting:
         P, C = X[2], X[3]
         theta_j = math.pi - C
         m = self.model
-        L = float(first_integral(math.cos(theta_j), y_end[0], y_end[2], y_end[3], P, m.r, m.C2))
+        L = float(first_integral(math.cos(theta_j), y_end[0], y_end[2], y_end[3], P, m.r, m.material))
         region = ContactRegion(m, theta_j, L, P)
         return np.array([y_end[0] - m.rim_radius, y_end[2], y_end[1] + region.rise()]), region
 
@@ -374,7 +374,7 @@ class MultipleShooting:
             Cc[5] += 1j * h
         theta_j = math.pi - Cc
         y = Yc_last
-        L = first_integral(np.cos(theta_j), y[0], y[2], y[3], Pc, m.r, m.C2, 0.0)
+        L = first_integral(np.cos(theta_j), y[0], y[2], y[3], Pc, m.r, m.material, 0.0)
         region = ContactRegion(m, math.pi - C, float(L[0].real), P)
         dL, dP, dth = region.rise_gradient()
         out = dL * L.imag / h
@@ -522,7 +522,7 @@ def growth_rates(model: Model, theta, y, P, k) -> np.ndarray:
     for j in (0, 2, 3):  # eta does not enter the right-hand side
         yy = [v.astype(complex) for v in y]
         yy[j] = yy[j] + 1j * h
-        a, b = accelerations(c, s, yy[0], yy[2], yy[3], P, model.r, model.C2, k)
+        a, b = accelerations(c, s, yy[0], yy[2], yy[3], P, model.r, model.material, k)
         A[:, 2, j] = a.imag / h
         A[:, 3, j] = b.imag / h
     with np.errstate(all="ignore"):

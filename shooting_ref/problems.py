@@ -155,12 +155,12 @@ class ContactRegion:
         self._cheb = None
 
     def eta_prime(self, theta):
-        r, C2 = self.model.r, self.model.C2
+        r, law = self.model.r, self.model.material
         rho0 = 1.0 + r * np.cos(theta)
         lam2 = (1.0 - r) / rho0
         A = (2.0 * self.L + 0.5 * self.P * (1.0 - r) ** 2) / rho0
         sign = np.where(A > 0.0, 1.0, -1.0)
-        return sign * r * lam1_from_dW1(np.abs(A), lam2, C2)
+        return sign * r * lam1_from_dW1(np.abs(A), lam2, law)
 
     def _nodes(self):
         x, w = _GAUSS
@@ -181,12 +181,12 @@ class ContactRegion:
         :math:`\eta' = \mathrm{sign}(A)\, r\lambda_1`, so
         :math:`\partial\eta'/\partial A = r / W_{11}`; the end ``theta_j`` moves the lower limit.
         """
-        r, C2 = self.model.r, self.model.C2
+        r, law = self.model.r, self.model.material
         t, w = self._nodes()
         rho0 = 1.0 + r * np.cos(t)
         lam2 = (1.0 - r) / rho0
         deta = self.eta_prime(t)
-        W11 = derivatives(np.abs(deta) / r, lam2, C2)[2]
+        W11 = derivatives(np.abs(deta) / r, lam2, law)[2]
         dA = r / (W11 * rho0)  # d eta' / d (rho0 A)
         dL = float(w @ (2.0 * dA))
         dP = float(w @ (0.5 * (1.0 - r) ** 2 * dA))
@@ -195,11 +195,11 @@ class ContactRegion:
 
     def integrals(self):
         """``(energy, rho^2 eta')`` integrals over the region (see ``meridian``)."""
-        r, C2, P = self.model.r, self.model.C2, self.P
+        r, law, P = self.model.r, self.model.material, self.P
         t, w = self._nodes()
         rho0 = 1.0 + r * np.cos(t)
         deta = self.eta_prime(t)
-        dens = r * rho0 * energy(np.abs(deta) / r, (1.0 - r) / rho0, C2)
+        dens = r * rho0 * energy(np.abs(deta) / r, (1.0 - r) / rho0, law)
         vol = (1.0 - r) ** 2 * float(w @ deta)
         return float(w @ dens) - 0.5 * P * vol, vol
 
@@ -238,7 +238,7 @@ class RigidProblem:
     def junction_L(self, theta_j, y, P):
         """First integral ``L`` from the free-region state ``y`` at the junction."""
         m = self.model
-        return float(first_integral(math.cos(theta_j), y[0], y[2], y[3], P, m.r, m.C2))
+        return float(first_integral(math.cos(theta_j), y[0], y[2], y[3], P, m.r, m.material))
 
     def _res(self, theta_j, y, P):
         region = ContactRegion(self.model, theta_j, self.junction_L(theta_j, y, P), P)
@@ -274,7 +274,7 @@ class RigidProblem:
             m = self.model
             rho, _, drho, deta = y[0]
             dd_rho = accelerations(
-                math.cos(theta_j), math.sin(theta_j), rho, drho, deta, Z[2], m.r, m.C2, 0.0
+                math.cos(theta_j), math.sin(theta_j), rho, drho, deta, Z[2], m.r, m.material, 0.0
             )[0]
             deta_c = float(region.eta_prime(theta_j))
             J[:, 3] = -np.array([drho, dd_rho, deta - deta_c])

@@ -8,7 +8,8 @@ shooting. A stiff rim adds its own stiff modes, and a guess for its contact regi
 a free meridian is poor. The first state is therefore reached by a path of solved states, each
 a Newton solve of the multiple-shooting equations from the one before, with step control:
 
-1. **A taut free state at a moderate pressure** ``P_top(r, C2) = 0.12 (1 + C2) / r`` (strains
+1. **A taut free state at a moderate pressure** ``P_top = 0.12 m / r`` (``m = 1 + C2`` for
+   Mooney-Rivlin, the law's small-strain modulus; strains
    of about 1 %), from the uniformly dilated torus. Where that guess does not converge (a very
    thick torus, ``r`` near 1, where the hole is small), the free state is solved at
    ``r = 1/2`` and followed in ``r`` to the scene's value, ``P`` following ``P_top(r)``.
@@ -37,6 +38,7 @@ import math
 import numpy as np
 from scipy.optimize import brentq
 
+from .material import modulus
 from .meridian import Model
 from .multiple import (
     Layout,
@@ -74,13 +76,15 @@ def p_top(model: Model) -> float:
     Notes
     -----
     Linear membrane theory of the torus: hoop resultant ``T2 = P r / 2`` and an in-plane
-    modulus ``6 (1 + C2)``, so strains ``~ P r / (12 (1 + C2))``.
+    modulus ``6 m`` (``m`` the law's :func:`~shooting_ref.material.modulus`, ``1 + C2`` for
+    Mooney-Rivlin), so strains ``~ P r / (12 m)``.
     """
-    return 0.12 * (1.0 + model.C2) / model.r
+    return 0.12 * modulus(model.law) / model.r
 
 
 def _with(model: Model, **changes) -> Model:
-    values = {"r": model.r, "C2": model.C2, "k": model.k, "rtol": model.rtol, "atol": model.atol}
+    values = {"r": model.r, "C2": model.C2, "k": model.k, "rtol": model.rtol, "atol": model.atol,
+              "law": model.law}
     values.update(changes)
     return Model(**values)
 
@@ -110,8 +114,8 @@ def _free_top(model: Model, e_max: float, budget: _Budget):
     r = model.r
     free = MultipleShooting(_with(model, k=0.0), None)
     P = p_top(model)
-    # uniform biaxial stretch 1 + eps: T = 12 (1 + C2) eps balances P at the outer equator
-    eps = P / (12.0 * (1.0 + model.C2) * (1.0 / r + 1.0 / (1.0 + r)))
+    # uniform biaxial stretch 1 + eps: T = 12 m eps balances P at the outer equator
+    eps = P / (12.0 * modulus(model.law) * (1.0 / r + 1.0 / (1.0 + r)))
     y = _dilated(r, eps, _FINE)
     layout = layout_from_rates(free, _FINE, growth_rates(free.model, _FINE, y, P, 0.0), 0.0)
     Z = np.array([(1.0 + eps) * (1.0 + r), (1.0 + eps) * r, P])

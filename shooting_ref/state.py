@@ -57,6 +57,8 @@ class ShootingState:
     requested: bool = False
     X: np.ndarray | None = None
     layout: object = None
+    #: the search that solved it: "newton", "nelder-mead" or "none" (the undeformed state)
+    method: str = "newton"
     _checkpoint: dict | None = field(default=None, repr=False)
 
     def checkpoint(self) -> dict:
@@ -122,6 +124,7 @@ class ShootingState:
             "segments",
         ):
             out[key] = float(v[key])
+        out["method"] = self.method
         return out
 
     def fields(self) -> dict:
@@ -166,6 +169,16 @@ class PathResult:
     evaluations: int = 0
     wall_s: float = 0.0
     stats: dict = field(default_factory=dict)
+
+    def at(self, P: float | None = None, rho0: float | None = None):
+        """The state at pressure ``P`` or outer-equator radius ``rho0`` (``result.at(P=2.0)``).
+
+        The results contract's lookup (``fem_torus.results.state_at``); raises ``NotOnPath``
+        when there is none.
+        """
+        from fem_torus.results import state_at
+
+        return state_at(self.states, P=P, rho0=rho0)
 
     def column(self, name: str) -> np.ndarray:
         """One path.csv column over all states."""
@@ -250,7 +263,7 @@ def build_state(problem, layout, X, n_output: int) -> ShootingState:
       of the integrated region, a measure of the integration and matching error.
     """
     model = problem.model
-    r, C2, k, rim = model.r, model.C2, model.k, model.rim_radius
+    r, C2, k, rim = model.r, model.material, model.k, model.rim_radius
     X = np.asarray(X, dtype=float)
     nz = problem.nz
     Z = X[:nz].copy()
@@ -384,7 +397,7 @@ def _quadratures(problem, layout, X, res):
     far below the integration error.
     """
     model = problem.model
-    r, C2 = model.r, model.C2
+    r, C2 = model.r, model.material
     P = float(X[2])
     C = float(X[3]) if problem.nz == 4 else 0.0
     a, Lk = (v.real for v in problem.regions(layout, C))

@@ -208,6 +208,8 @@ def test_every_bundled_scene_with_every_table_round_trips(name, tmp_path):
         base = load_scene(name)
         extra = [s for s in sets if not (s.startswith("output.at_P") and base.path.P_max
                                           is not None and base.path.P_max < 0.5)]
+        if base.material.model != "mooney-rivlin":  # C2 is a key of Mooney-Rivlin only
+            extra = [s for s in extra if not s.startswith("material.")]
         scene = load_scene(name, extra)
         file = tmp_path / "scene.toml"
         file.write_text(scene_to_toml(scene))

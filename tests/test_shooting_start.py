@@ -28,9 +28,20 @@ def _stats():
     return {"steps": 0, "newton_iterations": 0, "step_cuts": 0, "residual_evaluations": 0}
 
 
+#: one law of each kind (shooting_ref.material): Mooney-Rivlin C2 = 0.7, Yeoh, Gent, Ogden
+LAWS = {
+    "mooney-rivlin": np.array([1.0, 0.7]),
+    "yeoh": np.array([2.0, 1.0, -0.02, 0.001]),
+    "gent": np.array([3.0, 2.0, 50.0]),
+    "ogden": np.array([4.0, 3.15, 1.3, 0.006, 5.0, -0.05, -2.0]),
+}
+
+
 @needs_kernel
+@pytest.mark.parametrize("law", list(LAWS))
 @pytest.mark.parametrize("complex_step", [False, True])
-def test_compiled_right_hand_side_is_the_numpy_one(complex_step):
+def test_compiled_right_hand_side_is_the_numpy_one(complex_step, law):
+    law = LAWS[law]
     rng = np.random.default_rng(3)
     n = 200
     theta = rng.uniform(0.0, math.pi, n)
@@ -40,9 +51,9 @@ def test_compiled_right_hand_side_is_the_numpy_one(complex_step):
     if complex_step:  # the Jacobian's copies: derivatives ride in the imaginary part
         rho = rho + 1j * 1e-20
         theta = theta + 1j * 1e-20
-    ref = accelerations(np.cos(theta), np.sin(theta), rho, drho, deta, P, 0.4, 0.7, k)
+    ref = accelerations(np.cos(theta), np.sin(theta), rho, drho, deta, P, 0.4, law, k)
     got = np.array(
-        [kernel.accelerations_one(np.cos(t), np.sin(t), a, b, c, p, 0.4, 0.7, kk)
+        [kernel.accelerations_one(np.cos(t), np.sin(t), a, b, c, p, 0.4, law, kk)
          for t, a, b, c, p, kk in zip(theta, rho, drho, deta, P, k, strict=True)]  # fmt: skip
     ).T
     for want, have in zip(ref, got, strict=True):

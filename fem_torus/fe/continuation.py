@@ -40,8 +40,8 @@ from .post import State
 log = logging.getLogger(__name__)
 
 __all__ = ["Point", "Target", "LinearTarget", "AtP", "AtRho0", "EndP", "EndRho0", "LimitPoint",
-           "WrinklingOnset", "TARGETS", "LegOptions", "LegOutcome", "leg_items", "trace_leg",
-           "solve_point"]
+           "WrinklingOnset", "ChainLimit", "CHAIN_STOP", "TARGETS", "LegOptions", "LegOutcome",
+           "leg_items", "trace_leg", "solve_point"]
 
 
 @dataclass
@@ -293,8 +293,47 @@ class WrinklingOnset(Target):
                           f" lam2 = {f['lam2'][i]:.6g})"}
 
 
+#: a law with a limit (Gent) ends the path where (I1 - 3) / Jm reaches this at some point: its
+#: stiffness dW/dI1 is then 20 times the initial one, and rises without bound beyond
+CHAIN_STOP = 0.95
+
+
+@dataclass
+class ChainLimit(Target):
+    """The first state where a law's limit is used up to :data:`CHAIN_STOP` somewhere (Gent:
+    (I1 - 3) / Jm at the nodes); it ends the path. Trial states past the limit itself are
+    rejected by the Newton solver (``Evaluation.valid``), which shortens the step."""
+
+    value: float = CHAIN_STOP
+    end: bool = True
+    kind = "chain_limit"
+    state_kind = "end"
+
+    def f(self, x, system, state=None, tangent=None) -> float:
+        return self.value - _chain_use(state)[0]
+
+    def done_when_found(self, reverse: bool) -> bool:
+        return True
+
+    def event(self, state) -> dict:
+        use, theta = _chain_use(state)
+        return {"kind": "chain_limit", "P": state.P, "rho0": state.row()["rho0"], "theta": theta,
+                "detail": f"I1 - 3 = {use:.4g} Jm at theta = {theta:.6g}: the path stops before the "
+                          "limiting chain extensibility of the Gent law"}
+
+
+def _chain_use(state) -> tuple[float, float]:
+    """Largest (I1 - 3) / Jm over the nodes of a state (the ends theta = 0, pi included, where
+    the largest stretches are) and the angle there."""
+    f = state.fields()
+    use = state.problem.material.limit(f["lam1"], f["lam2"])
+    i = int(np.argmax(use))
+    return float(use[i]), float(f["theta"][i])
+
+
 #: the target classes by ``kind`` (the checkpoint names the targets done by kind)
-TARGETS = {cls.kind: cls for cls in (AtP, AtRho0, EndP, EndRho0, LimitPoint, WrinklingOnset)}
+TARGETS = {cls.kind: cls for cls in (AtP, AtRho0, EndP, EndRho0, LimitPoint, WrinklingOnset,
+                                     ChainLimit)}
 
 
 @dataclass

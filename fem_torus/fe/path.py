@@ -25,6 +25,7 @@ from .assembly import MeridianSpace, Problem
 from .continuation import (
     AtP,
     AtRho0,
+    ChainLimit,
     EndP,
     EndRho0,
     LegOptions,
@@ -222,6 +223,12 @@ def trace_path(scene, on_state=None, on_event=None, *, resume=None) -> PathResul
             rep.event(obj)
     up = run.up
     result.completed = up.completed
+    if run.chain is not None and run.chain.done:
+        last = up.end_state
+        result.completed = False
+        result.reason = (f"I1 - 3 reached {run.chain.value:g} Jm (the Gent law's limiting chain "
+                         f"extensibility) at P = {last.P:.6g}, rho0 = {last.row()['rho0']:.6g}")
+        log.warning("%s", result.reason)
     for tg in run.requested:
         if not tg.done:
             log.info("output.%s = %g is not reached on the path", tg.kind, tg.value)
@@ -251,6 +258,8 @@ class _PathRun:
         self.requested += [AtRho0(v) for v in sorted(set(out.at_rho0))]
         self.limit = LimitPoint()
         self.wrinkle = WrinklingOnset(end=path.stop_at_wrinkling)
+        # a law with a limit (Gent): the path ends before it (trial states past it are rejected)
+        self.chain = ChainLimit() if system.problem.material.limited else None
         self.ends = []
         if path.P_max is not None:
             self.ends.append(EndP(path.P_max))
@@ -346,6 +355,8 @@ class _PathRun:
     def up_leg(self, start: Point, ds, orient: bool):
         """Yield the up-leg's items from ``start`` to the end (see :func:`.leg_items`)."""
         targets = self.requested + self.ends + [self.limit, self.wrinkle]
+        if self.chain is not None:
+            targets.append(self.chain)
         self.up = yield from leg_items(self.system, start, targets, self.opts, direction=1.0,
                                        step_budget=self.budget, ds=ds, orient=orient)
 
