@@ -16,10 +16,17 @@ checked against the folder's scene. It logs; the caller decides what to print (`
 
 A solver's package is imported when it is first used (:meth:`Solver.trace_path`), so a run of
 one solver -- a sweep worker, say -- never loads the other.
+
+Threads: the solvers' linear algebra is small (banded FE systems of a few hundred unknowns,
+dense shooting Jacobians of a few dozen), where BLAS and OpenMP threads only cost CPU time and,
+on a busy machine, wall time too. :meth:`Solver.trace_path` and :meth:`Solver.run_bench` run
+inside :func:`solver_threads` (one thread per pool, by ``threadpoolctl``); parallel work --
+sweeps, the stability study -- uses processes instead.
 """
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import logging
 from dataclasses import dataclass
@@ -28,13 +35,26 @@ from pathlib import Path
 from .errors import InputError, SceneError
 from .export import export_folder_vtk, write_path_vtk
 from .output import PathWriter
-from .results import read_path_rows
+from .results import read_path_rows, state_at
 from .scene import key_choices, load_scene, scene_to_dict
 
 log = logging.getLogger(__name__)
 
 __all__ = ["Solver", "SOLVERS", "get_solver", "trace_to_folder", "trace_or_resume", "BrokenPath",
-           "FolderResult", "describe_failure", "check_resumable"]
+           "FolderResult", "describe_failure", "check_resumable", "solver_threads",
+           "unreached_targets", "path_end"]
+
+#: threads per BLAS / OpenMP pool inside a solver call
+SOLVER_THREADS = 1
+
+
+def solver_threads(limit: int | None = SOLVER_THREADS):
+    """A context in which BLAS and OpenMP pools use at most ``limit`` threads (None: no limit)."""
+    if limit is None:
+        return contextlib.nullcontext()
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=limit)
 
 
 @dataclass(frozen=True)
@@ -75,11 +95,17 @@ class Solver:
         """Trace the scene's path (a :class:`~fem_torus.results.PathResult`)."""
         trace = importlib.import_module(self.package).trace_path
         extra = {"resume": resume} if resume is not None else {}
-        return trace(scene, on_state=on_state, on_event=on_event, **extra)
+        with solver_threads():
+            return trace(scene, on_state=on_state, on_event=on_event, **extra)
 
-    def run_bench(self, argv: list[str]) -> int:
-        """Run the benchmark with command-line options ``argv``; its exit status."""
-        return importlib.import_module(self.bench).main(argv) or 0
+    def run_bench(self, argv: list[str], progress=None) -> int:
+        """Run the benchmark with command-line options ``argv``; its exit status.
+
+        ``progress(label, total)``, when given, is called after each row of the table.
+        """
+        main = importlib.import_module(self.bench).main
+        with solver_threads():
+            return main(argv, progress=progress, prog=f"fem-torus bench {self.name}") or 0
 
 
 SOLVERS: dict[str, Solver] = {
@@ -114,6 +140,10 @@ class BrokenPath:
     def rows(self) -> list[dict]:
         return [s.row() for s in self.states]
 
+    def at(self, P: float | None = None, rho0: float | None = None):
+        """The converged state at ``P`` or ``rho0`` (:func:`fem_torus.results.state_at`)."""
+        return state_at(self.states, P=P, rho0=rho0)
+
 
 class _RowState:
     """A state as ``path.csv`` holds it (no fields): what comparing requested states needs."""
@@ -140,6 +170,10 @@ class FolderResult:
 
     def rows(self) -> list[dict]:
         return [s.row() for s in self.states]
+
+    def at(self, P: float | None = None, rho0: float | None = None):
+        """The state (its ``path.csv`` row) at ``P`` or ``rho0`` (:func:`fem_torus.results.state_at`)."""
+        return state_at(self.states, P=P, rho0=rho0)
 
 
 def describe_failure(exc: BaseException) -> str:
@@ -183,6 +217,47 @@ def check_resumable(scene, out_dir: Path) -> str:
 
 def _log_note(text: str) -> None:
     log.warning("%s", text)
+
+
+def _where(row: dict) -> str:
+    return f"P = {row['P']:.6g}, rho(0) = {row['rho0']:.6g}"
+
+
+def unreached_targets(result, scene) -> list[str]:
+    """One line for each requested state (``output.at_P``, ``output.at_rho0``) a path did not
+    reach, saying why: where the path ended and what ended it."""
+    rows = [s.row() for s in result.states]
+    wanted = [("P", "at_P", v) for v in scene.output.at_P]
+    wanted += [("rho0", "at_rho0", v) for v in scene.output.at_rho0]
+    missing = []
+    for column, key, value in wanted:
+        tol = 1e-9 * max(1.0, abs(value))
+        if not any(r["requested"] and abs(r[column] - value) <= tol for r in rows):
+            missing.append((key, value))
+    if not missing:
+        return []
+    why = path_end(result, scene)
+    return [f"output.{key} = {value:g} is not reached: {why}" for key, value in missing]
+
+
+def path_end(result, scene) -> str:
+    """Where and why a path ended, in words (why a requested state beyond it is missing)."""
+    last = result.states[-1].row() if result.states else None
+    kinds = [e.get("kind") for e in result.events]
+    if last is None:
+        return "the path has no state"
+    if not result.completed:
+        return f"the path stopped early at {_where(last)} ({result.reason})"
+    if "wrinkling_onset" in kinds and scene.path.stop_at_wrinkling:
+        return (f"the path stopped at the wrinkling onset at {_where(last)} "
+                "(path.stop_at_wrinkling = true)")
+    ends = [(k, v, last[c]) for k, v, c in (("P_max", scene.path.P_max, "P"),
+                                            ("rho0_max", scene.path.rho0_max, "rho0")) if v is not None]
+    hit = [f"path.{k} = {v:g}" for k, v, now in ends if abs(now - v) <= 1e-6 * max(1.0, abs(v))]
+    end = hit[0] if hit else " or ".join(f"path.{k} = {v:g}" for k, v, _ in ends) or "its end"
+    limit = [e for e in result.events if e.get("kind") == "limit_point"]
+    extra = f"; P has a maximum of {limit[0]['P']:.6g} on it" if limit else ""
+    return f"the path ended at {_where(last)} (its end, {end}{extra})"
 
 
 def trace_to_folder(scene, solver, out_dir: Path, *, resume: bool = False, on_state=None,
@@ -273,6 +348,9 @@ def trace_to_folder(scene, solver, out_dir: Path, *, resume: bool = False, on_st
                 result = BrokenPath(scene, states, events, text)
             else:
                 log.warning("%s", text)
+    if not resume and not isinstance(result, BrokenPath):
+        for line in unreached_targets(result, scene):
+            note(line)
     if scene.output.vtk and not isinstance(result, BrokenPath):
         if resume:  # the earlier states are on disk only
             export_folder_vtk(out_dir)

@@ -1,7 +1,11 @@
 """The ``fem-torus`` command line: parse, call the Python API, write files, print a summary.
 
 Exit status: 0 done; 2 bad input (one line on stderr, no traceback); 3 the path stopped early
-(every converged state is in ``path.csv`` and ``events.csv`` says where and why).
+(every converged state is in ``path.csv`` and ``events.csv`` says where and why), or a run of a
+study or sweep did not finish; 130 interrupted. What each command writes: ``docs/outputs.md``.
+
+Long work reports its progress on stderr (:mod:`fem_torus.progress`): a bar on a terminal, a
+line every few seconds in a pipe or log; ``-q`` silences it with the warnings.
 
 One handler maps what can go wrong outside the program's control to these codes with one line:
 while a path runs, any failure of the solver or of the disk (a numerical breakdown, a full
@@ -21,8 +25,10 @@ from .app import SOLVERS, describe_failure, get_solver, trace_to_folder
 from .compare import run_compare, worst_by_state
 from .errors import InputError
 from .output import FolderLock, prepare_out_dir
-from .plots import plot_folder
-from .render import render_folder
+from .plots import FORMATS, plot_folder
+from .progress import Progress, StderrHandler, path_fraction
+from .progress import log as progress_log
+from .render import FIELDS, render_folder
 from .scene import bundled_scenes, describe_keys, load_scene
 from .studies import error_vs_time as study_mod
 from .studies import stability
@@ -32,6 +38,17 @@ log = logging.getLogger("fem_torus")
 
 EXIT_OK, EXIT_INPUT, EXIT_STOPPED = 0, 2, 3
 
+OUTPUTS_DOC = "docs/outputs.md"
+EXIT_CODES = ("exit status: 0 done; 2 bad input (one line on stderr, no traceback); 3 the path "
+              "stopped early (converged states kept; events.csv says where and why), or a run of "
+              "a study or sweep did not finish; 130 interrupted.")
+
+
+def _epilog(files: str = "") -> str:
+    lines = [f"writes: {files}" if files else "", EXIT_CODES,
+             f"Every file and column, with meanings and units: {OUTPUTS_DOC} (in the repository)."]
+    return "\n".join(line for line in lines if line)
+
 
 class _Parser(argparse.ArgumentParser):
     """argparse with exit status 2 and a one-line message on bad options."""
@@ -40,47 +57,60 @@ class _Parser(argparse.ArgumentParser):
         raise InputError(message)
 
 
-def _add_scene_args(p: argparse.ArgumentParser, out=True) -> None:
+def _add_scene_args(p: argparse.ArgumentParser, out: str | None = None) -> None:
     p.add_argument("scene", help="a scene .toml file or the name of a bundled scene")
     p.add_argument(
         "--set", dest="overrides", action="append", default=[], metavar="TABLE.KEY=VALUE",
         help="override one scene key (repeatable), e.g. --set rim.k=2500",
     )
-    if out:
-        p.add_argument("--out", type=Path, default=None,
-                       help="output folder (default: a folder named after the scene)")
+    if out is not None:
+        p.add_argument("--out", type=Path, default=None, help=f"output folder (default: {out})")
+
+
+_PATH_FILES = ("path.csv, events.csv, states.npz, scene.toml, checkpoint.npz in --out "
+               "(and vtk/ with --vtk)")
+
+
+def _sub(sub, name: str, helptext: str, files: str = "", description: str = ""):
+    return sub.add_parser(name, help=helptext, description=description or helptext,
+                          epilog=_epilog(files), formatter_class=argparse.RawDescriptionHelpFormatter)
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="fem-torus", description="Finite inflation of a Mooney-Rivlin torus on a rim: "
-                     "FE solver, shooting reference, comparisons and studies.")
-    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
-    parser.add_argument("-q", "--quiet", action="store_true", help="only errors")
+                     "FE solver, shooting reference, comparisons and studies.", epilog=_epilog(),
+                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("-v", "--verbose", action="count", default=0,
+                        help="more log output (-v: info, -vv: debug with tracebacks)")
+    parser.add_argument("-q", "--quiet", action="store_true",
+                        help="errors only: no progress, no warnings or notes")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    p = sub.add_parser("scenes", help="list the bundled scenes")
+    p = _sub(sub, "scenes", "list the bundled scenes")
     p.add_argument("--keys", action="store_true", help="list every scene key and its default")
     p.set_defaults(func=cmd_scenes)
 
     for name, helptext in (("solve", "trace the FE inflation path"),
                            ("shoot", "trace the shooting-reference path")):
-        p = sub.add_parser(name, help=helptext)
-        _add_scene_args(p)
+        p = _sub(sub, name, helptext, _PATH_FILES)
+        _add_scene_args(p, out="./<scene name>")
         p.add_argument("--vtk", action="store_true", help="also write VTK files (output.vtk)")
         p.add_argument("--resume", action="store_true",
                        help="continue a stopped or killed path in --out from its last state")
         p.set_defaults(func=cmd_path, solver=name)
 
-    p = sub.add_parser("compare", help="FE and shooting on the same scene, side by side")
-    _add_scene_args(p)
+    p = _sub(sub, "compare", "FE and shooting on the same scene, side by side",
+             "fe/ and shooting/ (each as solve / shoot writes it) and compare.csv in --out")
+    _add_scene_args(p, out="./<scene name>")
     p.add_argument("--resume", action="store_true",
                    help="continue a stopped or killed comparison in --out (each solver's folder)")
     p.set_defaults(func=cmd_compare)
 
-    p = sub.add_parser("study", help="studies over many runs")
+    p = _sub(sub, "study", "studies over many runs")
     studies = p.add_subparsers(dest="study", required=True, parser_class=_Parser)
-    q = studies.add_parser("error-vs-time", help="work-precision diagram: error against run time")
-    _add_scene_args(q)
+    q = _sub(studies, "error-vs-time", "work-precision diagram: error against run time",
+             "error_vs_time.csv, error_vs_time.png in --out")
+    _add_scene_args(q, out="./<scene name>-error-vs-time")
     q.add_argument("--orders", default="1,2", help="FE element orders (comma list)")
     q.add_argument("--elements", default="8,16,32,64,128,256,512,1024",
                    help="FE mesh sizes (comma list)")
@@ -89,43 +119,55 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--methods", default="newton,nelder-mead", help="shooting searches")
     q.add_argument("--repeats", type=int, default=3, help="timing repeats (best kept)")
     q.set_defaults(func=cmd_error_vs_time)
-    q = studies.add_parser("stability", help="hard scenes with both solvers: one table")
-    q.add_argument("--cases", default=None, help="comma list of case names (default: all)")
+    q = _sub(studies, "stability", "hard scenes with both solvers: one table",
+             "stability.csv in --out")
+    q.add_argument("--cases", default=None,
+                   help="comma list of case names (default: all: "
+                   f"{', '.join(c.name for c in stability.CASES)})")
     q.add_argument("--limit", type=float, default=900.0,
                    help="wall-clock limit per run [s] (default 900: a k = 1e8 rim takes minutes in shooting)")
-    q.add_argument("--out", type=Path, default=Path("stability"), help="output folder")
+    q.add_argument("--out", type=Path, default=Path("stability"),
+                   help="output folder (default: ./stability)")
     q.set_defaults(func=cmd_stability)
 
-    p = sub.add_parser("sweep", help="run a parameter grid of scenes in parallel")
-    _add_scene_args(p)
+    p = _sub(sub, "sweep", "run a parameter grid of scenes in parallel",
+             "sweep.csv and sweep_map.png (with matplotlib) in --out")
+    _add_scene_args(p, out="./<scene name>-sweep")
     p.add_argument("--grid", action="append", default=[], metavar="TABLE.KEY=VALUES",
                    help="v1,v2,... or start:stop:count (repeatable; the product is swept)")
-    p.add_argument("--solver", default="fe", help="fe (default) or shooting")
+    p.add_argument("--solver", default="fe", choices=tuple(SOLVERS), help="fe (default) or shooting")
     p.add_argument("--scheduler", default=None,
                    help="Dask scheduler address (tcp://...); default: local processes")
     p.add_argument("--workers", type=int, default=None, help="local processes (default: cores)")
     p.set_defaults(func=cmd_sweep)
 
-    p = sub.add_parser("bench", help="print a benchmark table of one solver")
+    p = _sub(sub, "bench", "print a benchmark table of one solver", "nothing (a table on stdout)",
+             description="print a benchmark table of one solver; `fem-torus bench SOLVER --help` "
+             "lists the benchmark's own options")
     p.add_argument("solver", choices=tuple(SOLVERS), help="which solver to time")
     p.add_argument("rest", nargs=argparse.REMAINDER, help="options passed to the benchmark")
     p.set_defaults(func=cmd_bench)
 
-    p = sub.add_parser("render", help="PNG of a saved state in 3-D, coloured by a field (pyvista)")
-    p.add_argument("dir", type=Path, help="an output folder of solve / shoot")
-    p.add_argument("--field", default="T1", help="field to colour by (default T1)")
+    p = _sub(sub, "render", "PNG of a saved state in 3-D, coloured by a field (pyvista)",
+             "one PNG (300 dpi)")
+    p.add_argument("dir", type=Path, help="an output folder of solve / shoot (of a compare folder: its fe/)")
+    p.add_argument("--field", default="T1", metavar="FIELD",
+                   help=f"field to colour by (default T1): {', '.join(FIELDS)}")
     which = p.add_mutually_exclusive_group()
     which.add_argument("--state", type=int, default=None, metavar="N", help="the saved step N")
     which.add_argument("--P", type=float, default=None, help="the saved state nearest this P")
     p.add_argument("--out", type=Path, default=None,
-                   help="PNG file (default: DIR/render_<field>_<step>.png)")
+                   help="PNG file (default: DIR/render_<field>_<step, 5 digits>.png)")
     p.add_argument("--full", action="store_true", help="the closed torus, no cut-away")
     p.set_defaults(func=cmd_render)
 
-    p = sub.add_parser("plot", help="the paper's figures (Figs. 2-4, 6-8) from an output folder")
+    p = _sub(sub, "plot", "the paper's figures (Figs. 2-4, 6-8) from an output folder",
+             "fig2_pressure_stretch, fig3_meridian, fig4_stretch_domain, fig6_cross_sections, "
+             "fig7_contact_length, fig8_contact_stress (.png, .pdf or .svg; Figs. 7-8 with a rim) "
+             "in --out")
     p.add_argument("dir", type=Path, help="an output folder of solve / shoot / compare")
-    p.add_argument("--format", dest="fmt", default="png", choices=("png", "pdf", "svg"),
-                   help="image format (default png)")
+    p.add_argument("--format", dest="fmt", default="png", choices=FORMATS,
+                   help="png (300 dpi, default), pdf or svg (vector)")
     p.add_argument("--out", type=Path, default=None, help="folder for the figures (default: DIR)")
     p.set_defaults(func=cmd_plot)
     return parser
@@ -153,31 +195,46 @@ def _load(args):
     return scene
 
 
-def _progress(label: str):
-    """A per-state progress line on a terminal (nothing in pipes); None when not shown."""
-    if not sys.stderr.isatty():
-        return None
+class _PathProgress:
+    """The progress of one or more paths traced one after the other (``compare``: FE, then shooting)."""
 
-    def show(state):
-        row = state.row()
-        print(f"\r  {label}: step {row['step']:4d}  P = {row['P']:.6f}  rho0 = {row['rho0']:.6f}",
-              end="", file=sys.stderr, flush=True)
+    def __init__(self, scene):
+        self.scene = scene
+        self.current: tuple[str, Progress] | None = None
 
-    return show
+    def __call__(self, solver: str, state) -> None:
+        if self.current is None or self.current[0] != solver:
+            self.close()
+            label = f"{get_solver(solver).command} {self.scene.name}"
+            self.current = (solver, Progress(label, fraction=path_fraction(self.scene)))
+        self.current[1].state(state)
+
+    def close(self, note: str = "") -> None:
+        if self.current is not None:
+            self.current[1].close(note)
+            self.current = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, *exc):
+        if self.current is not None:
+            self.current[1].__exit__(exc_type, *exc)
+            self.current = None
+        return False
 
 
 def _note(text: str) -> None:
+    if not progress_log.isEnabledFor(logging.WARNING):
+        return  # -q
     print(f"fem-torus: {text}", file=sys.stderr)
 
 
 def trace(scene, solver: str, out_dir: Path, progress: bool = True, resume: bool = False):
-    """:func:`fem_torus.app.trace_to_folder` with the CLI's progress line and notes on stderr."""
-    show = _progress(solver) if progress else None
-    try:
-        return trace_to_folder(scene, solver, out_dir, resume=resume, on_state=show, on_note=_note)
-    finally:
-        if show is not None:
-            print(file=sys.stderr)
+    """:func:`fem_torus.app.trace_to_folder` with the CLI's progress and notes on stderr."""
+    with _PathProgress(scene) as show:
+        on_state = (lambda state: show(solver, state)) if progress else None
+        return trace_to_folder(scene, solver, out_dir, resume=resume, on_state=on_state, on_note=_note)
 
 
 def cmd_path(args) -> int:
@@ -202,23 +259,9 @@ def cmd_path(args) -> int:
 def cmd_compare(args) -> int:
     scene = _load(args)
     out = args.out or Path(scene.name)
-    live = {name: _progress(get_solver(name).command) for name in SOLVERS}
-    shown = [None]  # the solver whose line is on the terminal: a new one starts a new line
-
-    def progress(name, state):
-        if live[name] is not None:
-            if shown[0] not in (None, name):
-                print(file=sys.stderr)
-            shown[0] = name
-            live[name](state)
-
-    try:
-        with FolderLock(prepare_out_dir(out)):
-            rows, fe_result, sh_result = run_compare(scene, out, resume=args.resume,
-                                                     progress=progress, on_note=_note)
-    finally:
-        if any(live.values()):
-            print(file=sys.stderr)
+    with FolderLock(prepare_out_dir(out)), _PathProgress(scene) as progress:
+        rows, fe_result, sh_result = run_compare(scene, out, resume=args.resume,
+                                                 progress=progress, on_note=_note)
     worst = worst_by_state(rows)
     print(f"{scene.name}: FE {len(fe_result.states)} states, shooting "
           f"{len(sh_result.states)} states -> {out}/compare.csv")
@@ -265,17 +308,17 @@ def cmd_error_vs_time(args) -> int:
         raise InputError(f"--methods: allowed {', '.join(allowed)} (got {bad[0]!r})")
     out = args.out or Path(f"{scene.name}-error-vs-time")
     prepare_out_dir(out)
-    live = sys.stdout.isatty()
+    total = len(orders) * len(elements) + len(methods) * len(rtols)
+    with Progress(f"study error-vs-time {scene.name}", total=total, unit="runs") as bar:
 
-    def progress(run):
-        if live:
-            print(f"  {run.solver:<8} {run.variant:<12} {run.resolution:<8g} "
-                  f"{run.wall_s:9.4f} s  error {run.error:.3e}", flush=True)
+        def progress(run):
+            bar.update(run=f"{run.solver} {run.variant} {run.resolution:g}",
+                       error=float(run.error))
 
-    result = study_mod.error_vs_time(scene, orders, elements, rtols, methods,
-                                     repeats=args.repeats, progress=progress)
+        result = study_mod.error_vs_time(scene, orders, elements, rtols, methods,
+                                         repeats=args.repeats, progress=progress)
     study_mod.write_csv(result, out / "error_vs_time.csv")
-    study_mod.plot(result, out / "error_vs_time.png", title=f"{scene.name}: error vs run time")
+    study_mod.plot(result, out / "error_vs_time.png")
     print(f"reference: {result.reference}")
     print(f"{'solver':<9}{'variant':<13}{'resolution':>11}{'wall_s':>11}{'error':>11}")
     for r in result.runs:
@@ -294,16 +337,15 @@ def cmd_sweep(args) -> int:
     if args.workers is not None and args.workers < 1:
         raise InputError("--workers: must be >= 1")
     grids = [parse_grid(g) for g in args.grid]
-    grid_points(scene, grids)  # every point valid before a folder is made
-    out = prepare_out_dir(args.out or Path(f"{scene.name}-sweep"))
-    live = sys.stdout.isatty()
+    points = grid_points(scene, grids)  # every point valid before a folder is made
+    out = args.out or Path(f"{scene.name}-sweep")
+    with Progress(f"sweep {scene.name}", total=len(points), unit="points") as bar:
 
-    def progress(row):
-        if live:
-            print(f"  done {row['id']}  converged={row['converged']}", flush=True)
+        def progress(row):
+            bar.update(last=row["id"], status=row.get("status", ""))
 
-    rows = run_sweep(scene, grids, out, solver=args.solver, scheduler=args.scheduler,
-                     workers=args.workers, progress=progress)
+        rows = run_sweep(scene, grids, out, solver=args.solver, scheduler=args.scheduler,
+                         workers=args.workers, progress=progress)
     failed = [r for r in rows if r["converged"] != "1"]
     print(f"{scene.name}: {len(rows)} scenes, {len(rows) - len(failed)} converged "
           f"-> {out}/sweep.csv")
@@ -338,14 +380,41 @@ def cmd_stability(args) -> int:
               f"{num(r['max_lam1'], '.3f'):>10}{num(r['fe_shooting_diff'], '.2e'):>11}"
               f"{r['wall_s']:>9.2f}  {r['reason']}", flush=True)
 
-    rows = stability.run_stability(cases, limit_s=args.limit, progress=progress)
+    with Progress("study stability", total=len(cases) * len(SOLVERS), unit="runs") as bar:
+
+        def show(r):
+            bar.update(case=f"{r['case']} {r['solver']}", status=r.get("status", ""))
+            progress(r)
+
+        rows = stability.run_stability(cases, limit_s=args.limit, progress=show)
     stability.write_csv(rows, out / "stability.csv")
     print(f"-> {out}/stability.csv")
+    bad = [r for r in rows if r.get("status") != "ok"]
+    for r in bad:
+        print(f"fem-torus: stability case {r['case']} ({r['solver']}): {r.get('status')}: "
+              f"{r['reason']}", file=sys.stderr)
+    if bad:
+        errors = sum(r.get("status") == "error" for r in bad)
+        print(f"fem-torus: {len(bad)} of {len(rows)} runs did not finish ({errors} failed to run)",
+              file=sys.stderr)
+        return EXIT_STOPPED
     return EXIT_OK
 
 
 def cmd_bench(args) -> int:
-    return get_solver(args.solver).run_bench(args.rest) or EXIT_OK
+    bar = None
+
+    def progress(label, total):
+        nonlocal bar
+        if bar is None:
+            bar = Progress(f"bench {args.solver}", total=total, unit="runs")
+        bar.update(last=label)
+
+    try:
+        return get_solver(args.solver).run_bench(args.rest, progress=progress) or EXIT_OK
+    finally:
+        if bar is not None:
+            bar.close()
 
 
 def cmd_render(args) -> int:
@@ -361,6 +430,18 @@ def cmd_plot(args) -> int:
     return EXIT_OK
 
 
+_PROGRESS_HANDLER = StderrHandler()
+_PROGRESS_HANDLER.setFormatter(logging.Formatter("%(message)s"))
+
+
+def _progress_output(quiet: bool) -> None:
+    """Progress lines on stderr (their own handler, plain text), or none with ``-q``."""
+    progress_log.propagate = False
+    if _PROGRESS_HANDLER not in progress_log.handlers:
+        progress_log.addHandler(_PROGRESS_HANDLER)
+    progress_log.setLevel(logging.ERROR if quiet else logging.INFO)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     try:
@@ -370,7 +451,9 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INPUT
     level = logging.ERROR if args.quiet else (logging.WARNING, logging.INFO, logging.DEBUG)[
         min(args.verbose, 2)]
-    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s",
+                        handlers=[StderrHandler()])
+    _progress_output(quiet=args.quiet)
     try:
         return args.func(args)
     except InputError as exc:

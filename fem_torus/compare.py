@@ -17,7 +17,10 @@ and contact quantities, a floor of ``1e-8`` so that a quantity that vanishes in 
 A requested state that the FE path reached and the shooting path did not (the reference
 stopped first: it says where and why in its ``events.csv``) is still listed, with an empty
 ``shooting`` value, ``verified = 0`` and the reason in ``note``: an FE result that nothing
-checked is never passed off as a compared one.
+checked is never passed off as a compared one. A state the FE path did not reach is listed the
+same way (empty ``fe``), and a state neither reached is one row with an empty ``quantity``:
+``compare.csv`` names every requested state, and says why each one it could not compare was
+not compared. The columns are described in ``docs/outputs.md``.
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 
-from .app import trace_or_resume
+from .app import path_end, trace_or_resume
 from .output import atomic_write
 from .results import COMPARED
 
@@ -56,7 +59,7 @@ class CompareRow:
     @property
     def verified(self) -> bool:
         """True if both solvers reached the state (the row is a comparison)."""
-        return not math.isnan(self.shooting)
+        return not (math.isnan(self.shooting) or math.isnan(self.fe))
 
     @property
     def abs_diff(self) -> float:
@@ -95,22 +98,30 @@ def requested_rows(result, scene) -> dict[str, dict]:
 def compare_results(fe_result, shooting_result, scene) -> list[CompareRow]:
     """Compare the requested states of two path results of the same scene.
 
-    A requested state that one solver did not reach (its path stopped before) is skipped with a
-    warning; the caller sees it as missing rows.
+    A requested state that one solver did not reach (its path ended before) gives rows with the
+    other solver's values, ``verified = 0`` and why in ``note``; a state neither reached, one
+    row with an empty ``quantity``. Each is logged as a warning.
     """
     rows: list[CompareRow] = []
     for label, column, value in _targets(scene):
         fe_row = _find(fe_result.states, column, value)
         sh_row = _find(shooting_result.states, column, value)
         if fe_row is not None and sh_row is None:
-            why = shooting_result.reason or "its path ended before this state"
-            note = f"unverified: the shooting reference did not reach this state ({why})"
+            note = ("unverified: the shooting reference did not reach this state "
+                    f"({path_end(shooting_result, scene)})")
             log.warning("state %s: FE result %s", label, note)
             rows += [CompareRow(label, q, float(fe_row[q]), math.nan, note) for q in COMPARED if q in fe_row]
             continue
+        if fe_row is None and sh_row is not None:
+            note = f"not compared: the FE path did not reach this state ({path_end(fe_result, scene)})"
+            log.warning("state %s: %s", label, note)
+            rows += [CompareRow(label, q, math.nan, float(sh_row[q]), note) for q in COMPARED if q in sh_row]
+            continue
         if fe_row is None or sh_row is None:
-            which = "FE" if fe_row is None else "shooting"
-            log.warning("state %s was not reached by the %s path; not compared", label, which)
+            note = (f"not compared: neither path reached this state (FE: {path_end(fe_result, scene)};"
+                    f" shooting: {path_end(shooting_result, scene)})")
+            log.warning("state %s: %s", label, note)
+            rows.append(CompareRow(label, "", math.nan, math.nan, note))
             continue
         for q in COMPARED:
             if q in fe_row and q in sh_row:
@@ -121,9 +132,9 @@ def compare_results(fe_result, shooting_result, scene) -> list[CompareRow]:
 def write_compare_csv(rows: list[CompareRow], path: Path) -> None:
     """Write ``compare.csv``: state, quantity, fe, shooting, abs_diff, rel_diff, verified, note.
 
-    Unverified rows (see the module notes) leave ``shooting``, ``abs_diff`` and ``rel_diff``
-    empty. The file is replaced whole (a temporary file and a rename): a reader never sees a
-    part of it.
+    Unverified rows (see the module notes) leave the missing value, ``abs_diff`` and
+    ``rel_diff`` empty. The file is replaced whole (a temporary file and a rename): a reader
+    never sees a part of it.
     """
     fh = io.StringIO(newline="")
     w = csv.writer(fh, lineterminator="\n")
@@ -133,7 +144,9 @@ def write_compare_csv(rows: list[CompareRow], path: Path) -> None:
             w.writerow([r.state, r.quantity, repr(r.fe), repr(r.shooting),
                         repr(r.abs_diff), repr(r.rel_diff), 1, ""])
         else:
-            w.writerow([r.state, r.quantity, repr(r.fe), "", "", "", 0, r.note])
+            fe = "" if math.isnan(r.fe) else repr(r.fe)
+            sh = "" if math.isnan(r.shooting) else repr(r.shooting)
+            w.writerow([r.state, r.quantity, fe, sh, "", "", 0, r.note])
     atomic_write(path, fh.getvalue())
 
 

@@ -21,6 +21,13 @@ Fig. 8     contact stress sigma_n along the contact region (rim only)
 matplotlib is imported only here and only when a figure is made; figures are drawn on
 :class:`matplotlib.figure.Figure` objects (Agg canvas), so no GUI backend is ever touched.
 
+Figures are made for print: PNG at 300 dpi, or vector PDF / SVG (``fmt``); no title on the
+picture -- the scene and the paper's figure number are in the file name's folder and stem and
+in the file's metadata (``Title``, ``Description`` / ``Subject``); legends sit beside the axes,
+not over the curves. A path curve (P against a stretch, the contact length) of the reference
+is drawn through every state of ``path.csv`` by a monotone cubic in arc length
+(:func:`_dense`), so that the line has no corners between states; the FE states are markers.
+
 Examples
 --------
 >>> from fem_torus.plots import plot_folder          # doctest: +SKIP
@@ -213,21 +220,54 @@ def _matplotlib():
     return Figure
 
 
+#: dots per inch of a PNG (and of the figure's canvas)
+DPI = 300
+
+
 def _new_figure(ncols: int = 1, nrows: int = 1, size=(6.0, 4.2)):
     Figure = _matplotlib()
-    fig = Figure(figsize=size, dpi=110, layout="constrained")
+    fig = Figure(figsize=size, dpi=DPI, layout="constrained")
     axes = fig.subplots(nrows, ncols, squeeze=False)
     return fig, list(axes.ravel())
+
+
+def _dense(x, y, per_interval: int = 12):
+    """Points of a smooth curve through the states ``(x_i, y_i)``, every state among them.
+
+    A monotone cubic (PCHIP, no overshoot) of each coordinate in the normalised arc length of
+    the polyline: between two states the curve follows the path's bend instead of a chord.
+    """
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    if x.size < 3:
+        return x, y
+    span_x = float(np.ptp(x)) or 1.0
+    span_y = float(np.ptp(y)) or 1.0
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x) / span_x, np.diff(y) / span_y))])
+    keep = np.concatenate([[True], np.diff(s) > 0])  # repeated states would stall the parameter
+    x, y, s = x[keep], y[keep], s[keep]
+    if x.size < 3:
+        return x, y
+    from scipy.interpolate import PchipInterpolator
+
+    fine = np.linspace(0.0, 1.0, per_interval + 1)[:-1]
+    t = np.concatenate([a + fine * (b - a) for a, b in zip(s[:-1], s[1:], strict=True)] + [s[-1:]])
+    return PchipInterpolator(s, x)(t), PchipInterpolator(s, y)(t)
 
 
 def _is_reference(run: Run, runs: list[Run]) -> bool:
     return len(runs) == 1 or run.label in _REFERENCE_LABELS
 
 
-def _draw(ax, run: Run, runs: list[Run], x, y, color, label=None, style="-", n_markers=28):
-    """Reference runs as lines, the others as open markers (at most ``n_markers`` of them)."""
+def _draw(ax, run: Run, runs: list[Run], x, y, color, label=None, style="-", n_markers=28,
+          smooth=False):
+    """Reference runs as lines, the others as open markers (at most ``n_markers`` of them).
+
+    ``smooth``: the points are states of a path, joined by :func:`_dense` (not by chords).
+    """
     x, y = np.asarray(x), np.asarray(y)
     if _is_reference(run, runs):
+        if smooth:
+            x, y = _dense(x, y)
         ax.plot(x, y, style, color=color, lw=1.4, label=label)
     else:
         every = max(1, int(math.ceil(x.size / n_markers)))
@@ -256,19 +296,30 @@ def _solver_handles(runs: list[Run]) -> list:
     return handles
 
 
-def _solver_legend(ax, runs: list[Run], loc="best"):
-    """A second legend saying which style is which solver (compare folders only)."""
-    if len(runs) < 2:
-        return
-    handles = _solver_handles(runs)
-    first = ax.get_legend()
-    ax.legend(handles=handles, loc=loc, title="solver")
-    if first is not None:
-        ax.add_artist(first)
+def _outside_legend(fig, axes, runs: list[Run], ncols: int = 4, extra=()):
+    """One legend below the axes: the curves of ``axes`` (each label once) and the solvers."""
+    handles, labels = [], []
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            if lab not in labels and not lab.startswith("_"):
+                handles.append(h)
+                labels.append(lab)
+    for h, lab in extra:
+        handles.append(h)
+        labels.append(lab)
+    for h in _solver_handles(runs):
+        handles.append(h)
+        labels.append(h.get_label())
+    if handles:
+        fig.legend(handles, labels, loc="outside lower center", ncols=min(ncols, len(handles)))
 
 
-def _title(fig, runs: list[Run], what: str):
-    fig.suptitle(f"{runs[0].name}: {what}", fontsize=11)
+def _title(fig, runs: list[Run], what: str, number: str):
+    """What the figure shows, for the file's metadata (no title is drawn on the picture)."""
+    fig.fem_torus_meta = {"Title": f"{runs[0].name}: {what} (Fig. {number} of Tamadapu & "
+                                   "DasGupta 2014)",
+                          "Description": f"scene {runs[0].name}; solvers: "
+                                         + ", ".join(_solver_name(r) or "one" for r in runs)}
 
 
 def _theta_axis(ax):
@@ -384,7 +435,7 @@ def _theta_text(theta) -> str:
 
 def fig2_pressure_stretch(runs: list[Run]):
     """Fig. 2: P against lam1 (left) and lam2 (right) at the equators (and the junction)."""
-    fig, (ax1, ax2) = _new_figure(2, size=(9.0, 4.2))
+    fig, (ax1, ax2) = _new_figure(2, size=(7.5, 3.9))
     where = [("0", r"$\theta = 0$", "C0"), ("pi", r"$\theta = \pi$", "C3")]
     for run in runs:
         pairs = [(f"l1_{k}", f"l2_{k}", lab, c) for k, lab, c in where]
@@ -396,8 +447,8 @@ def fig2_pressure_stretch(runs: list[Run]):
         for c1, c2, lab, color in pairs:
             if not run.has(c1, c2):
                 continue
-            _draw(ax1, run, runs, run.path[c1], run.path["P"], color, lab if ref else None)
-            _draw(ax2, run, runs, run.path[c2], run.path["P"], color, lab if ref else None)
+            _draw(ax1, run, runs, run.path[c1], run.path["P"], color, lab if ref else None, smooth=True)
+            _draw(ax2, run, runs, run.path[c2], run.path["P"], color, lab if ref else None, smooth=True)
     onset = _onset(runs[0])
     for ax in (ax1, ax2):
         for e in runs[0].events_of("limit_point"):
@@ -412,10 +463,9 @@ def fig2_pressure_stretch(runs: list[Run]):
     ax2.set_xlabel(r"circumferential stretch $\lambda_2$")
     ax1.set_title("(a)", fontsize=10, loc="left")
     ax2.set_title("(b)", fontsize=10, loc="left")
-    ax1.legend(loc="lower right")
-    ax2.legend(loc="best")
-    _solver_legend(ax1, runs, loc="center right")
-    _title(fig, runs, "pressure against principal stretches (Fig. 2)")
+    ax2.set_ylabel("")
+    _outside_legend(fig, (ax1, ax2), runs, ncols=6)
+    _title(fig, runs, "pressure against principal stretches", "2")
     return fig
 
 
@@ -453,17 +503,14 @@ def fig3_meridian(runs: list[Run]):
             ax.set_xlabel(r"$\theta$")
     top[0].set_ylabel(r"principal stretches $\lambda_1, \lambda_2$")
     bottom[0].set_ylabel(r"stress resultants $T_1, T_2$ (per $C_1 h$)")
-    for ax in (top[0], bottom[0]):
-        handles, labels = ax.get_legend_handles_labels()
-        if runs[0].rim is not None:
-            from matplotlib.lines import Line2D
+    extra = []
+    if runs[0].rim is not None:
+        from matplotlib.lines import Line2D
 
-            handles.append(Line2D([], [], color="0.3", ls="-.", lw=0.9))
-            labels.append(r"junction $\pi - C$")
-        ax.legend(handles, labels, loc="upper left")
-    _solver_legend(bottom[-1], runs, loc="center left")
-    _title(fig, runs, r"stretches and stress resultants along the meridian "
-           r"($\theta = 0$ outer, $\pi$ inner equator; Fig. 3)")
+        extra.append((Line2D([], [], color="0.3", ls="-.", lw=0.9), r"junction $\pi - C$"))
+    _outside_legend(fig, (top[0], bottom[0]), runs, ncols=7, extra=extra)
+    _title(fig, runs, "stretches and stress resultants along the meridian (theta = 0 outer, "
+           "pi inner equator)", "3")
     return fig
 
 
@@ -493,7 +540,7 @@ def _domain_polygon(run: Run):
 
 def fig4_stretch_domain(runs: list[Run]):
     """Fig. 4: the path's stretch domain on the lam1-lam2 plane and the wrinkling boundaries."""
-    fig, (ax,) = _new_figure(1, size=(6.4, 5.0))
+    fig, (ax,) = _new_figure(1, size=(6.0, 5.6))
     ref = runs[0]
     xs, ys = [1.0], [1.0]
     poly = _domain_polygon(ref)
@@ -510,14 +557,14 @@ def fig4_stretch_domain(runs: list[Run]):
                 keep = run.path["step"] > 0  # the stress-free state has no least-margin point
                 style = ":" if c1 == "wrinkle_l1" else "-"
                 _draw(ax, run, runs, run.path[c1][keep], run.path[c2][keep], color,
-                      lab if is_ref else None, style=style)
+                      lab if is_ref else None, style=style, smooth=True)
                 xs += [run.path[c1].min(), run.path[c1].max()]
                 ys += [run.path[c2].min(), run.path[c2].max()]
+    labelled = []
     for step in _pick_steps(ref, max_states=8):
         f = ref.state(step)
         ax.plot(f["lam1"], f["lam2"], color="0.55", lw=0.6)
-        ax.annotate(f"$P = {_state_P(ref, step):.3g}$", (f["lam1"][0], f["lam2"][0]),
-                    fontsize=7, color="0.35", xytext=(5, -2), textcoords="offset points")
+        labelled.append((_state_P(ref, step), f["lam1"][0], f["lam2"][0]))
     x_lo, x_hi = min(0.9, 0.95 * min(xs)), 1.06 * max(xs)
     y_lo = 0.9 * min(min(ys), x_hi**-0.5)
     y_hi = 1.06 * max(ys)
@@ -534,13 +581,24 @@ def fig4_stretch_domain(runs: list[Run]):
                 label=f"wrinkling onset $P = {P:.5g}$, $\\theta = {_theta_text(theta)}$")
     ax.set_xlim(x_lo, x_hi)
     ax.set_ylim(y_lo, y_hi)
+    # the meridians' labels at their outer-equator ends, left of the theta = 0 curve, where
+    # they do not crowd each other: a label within 7 % of the axes of an earlier one, or of
+    # the undeformed point (where every curve starts), is left out
+    u0, v0 = (1.0 - x_lo) / (x_hi - x_lo), (1.0 - y_lo) / (y_hi - y_lo)
+    placed = [(u0, v0)]
+    for P, x, y in sorted(labelled, reverse=True):
+        u, v = (x - x_lo) / (x_hi - x_lo), (y - y_lo) / (y_hi - y_lo)
+        if any(math.hypot(u - a, v - b) < 0.07 for a, b in placed) or not (0.08 <= u <= 1):
+            continue
+        placed.append((u, v))
+        ax.annotate(f"$P = {P:.3g}$", (x, y), fontsize=7, color="0.3", xytext=(-5, 1),
+                    textcoords="offset points", ha="right", va="bottom")
     ax.set_xlabel(r"meridional stretch $\lambda_1$")
     ax.set_ylabel(r"circumferential stretch $\lambda_2$")
     ax.text(0.5, 0.02, r"wrinkled: $T_2 \leq 0$", transform=ax.transAxes, ha="center",
             va="bottom", color="C3", fontsize=8)
-    ax.legend(loc="upper right")
-    _solver_legend(ax, runs, loc="center right")
-    _title(fig, runs, "stretch domain and zero-stress boundaries (Fig. 4)")
+    _outside_legend(fig, (ax,), runs, ncols=3)
+    _title(fig, runs, "stretch domain and zero-stress boundaries", "4")
     return fig
 
 
@@ -567,7 +625,7 @@ def fig6_cross_sections(runs: list[Run]):
     ax.plot(1 + r * np.cos(th), r * np.sin(th), "k--", lw=1.0, label="undeformed")
     colors = _state_colors(len(sets))
     height = r
-    rho_max = 1 + r
+    rho_max, rho_min = 1 + r, 1 - r
     for (P, steps), color in zip(sets, colors, strict=True):
         for i, step in steps.items():
             run = runs[i]
@@ -579,6 +637,7 @@ def fig6_cross_sections(runs: list[Run]):
                   n_markers=36)
             height = max(height, float(np.max(f["eta"])))
             rho_max = max(rho_max, float(np.max(f["rho"])))
+            rho_min = min(rho_min, float(np.min(f["rho"])))
     # material points: positions at the undeformed state and every saved state, in path order
     theta_pts = np.linspace(0, math.pi, 9)
     track_rho = [1 + r * np.cos(theta_pts)]
@@ -597,18 +656,24 @@ def fig6_cross_sections(runs: list[Run]):
                     label=label if sign == 1 else None)
             ax.plot(track_rho[drawn, j], sign * track_eta[drawn, j], ".", color="0.25", ms=4)
     _rim_patch(ax, ref, 1.1 * height)
-    ax.axvline(0.0, color="k", lw=0.6)
+    # frame the membrane (and the rim): from the axis of revolution only when the membrane
+    # comes near it, else from a margin inside the innermost point
+    span = rho_max - rho_min
+    x_lo = max(0.0, rho_min - 0.12 * span)
+    if x_lo < 0.25 * span:
+        x_lo = 0.0
+        ax.axvline(0.0, color="k", lw=0.6)
+    x_hi = rho_max + 0.06 * span
+    y_hi = 1.08 * height
     ax.set_aspect("equal")
-    ax.set_xlim(0.0, 1.05 * rho_max)  # from the axis of revolution
-    ax.set_ylim(-1.1 * height, 1.1 * height)
+    ax.set_xlim(x_lo, x_hi)
+    ax.set_ylim(-y_hi, y_hi)
     ax.set_xlabel(r"distance from the axis $\rho$ (per $R$)")
     ax.set_ylabel(r"height $\eta$ (per $R$)")
-    handles, labels = ax.get_legend_handles_labels()
-    for h in _solver_handles(runs):
-        handles.append(h)
-        labels.append(h.get_label())
-    fig.legend(handles, labels, loc="outside lower center", ncols=4)
-    _title(fig, runs, "deformed cross-sections (Fig. 6)")
+    width = 6.4  # inches; the height follows the frame's aspect (equal scales), plus the legend
+    fig.set_size_inches(width, min(9.0, max(3.6, 0.82 * width * 2 * y_hi / (x_hi - x_lo) + 1.5)))
+    _outside_legend(fig, (ax,), runs, ncols=4)
+    _title(fig, runs, "deformed cross-sections", "6")
     return fig
 
 
@@ -619,14 +684,14 @@ def fig7_contact_length(runs: list[Run]):
     fig, (ax,) = _new_figure(1, size=(6.0, 4.2))
     for run in runs:
         _draw(ax, run, runs, run.path["P"], run.path["contact_length"], "C0",
-              _solver_name(run) if len(runs) > 1 else None)
+              _solver_name(run) if len(runs) > 1 else None, smooth=True)
     ax.set_xlabel(r"pressure $P = pR/(C_1 h)$")
     ax.set_ylabel(r"contact length $l_c$ (per $R$, both halves)")
     ax.set_xlim(left=0)
     ax.set_ylim(bottom=0)
     if len(runs) > 1:
-        ax.legend(loc="best")
-    _title(fig, runs, "contact length against pressure (Fig. 7)")
+        ax.legend(loc="upper left")
+    _title(fig, runs, "contact length against pressure", "7")
     return fig
 
 
@@ -637,7 +702,7 @@ def fig8_contact_stress(runs: list[Run]):
     sets = _state_sets(runs)
     if not sets:
         return None
-    fig, (ax,) = _new_figure(1, size=(6.4, 4.4))
+    fig, (ax,) = _new_figure(1, size=(6.4, 4.0))
     colors = _state_colors(len(sets))
     theta_lo = math.pi
     for _, steps in sets:
@@ -664,10 +729,12 @@ def fig8_contact_stress(runs: list[Run]):
     rim = runs[0].rim or {}
     what = f"compliant rim, $k = {rim['k']:g}$" if "k" in rim else "rigid rim"
     ax.set_ylabel(r"contact stress $\sigma_n$ (per $C_1 h / R$)")
-    ax.set_title(what, fontsize=9)
-    ax.legend(loc="best")
-    _solver_legend(ax, runs, loc="lower left")
-    _title(fig, runs, "contact stress on the rim (Fig. 8)")
+    ax.set_title(what, fontsize=9, loc="left")
+    handles, labels = ax.get_legend_handles_labels()
+    handles += _solver_handles(runs)
+    labels += [h.get_label() for h in _solver_handles(runs)]
+    fig.legend(handles, labels, loc="outside right upper")  # beside the axes, off the curves
+    _title(fig, runs, "contact stress on the rim", "8")
     return fig
 
 
@@ -709,6 +776,7 @@ def plot_folder(folder: str | Path, out_dir: str | Path | None = None,
     out_dir : path-like, optional
         Where the figures go (default: ``folder``).
     fmt : {"png", "pdf", "svg"}
+        PNG at :data:`DPI` dots per inch, or vector PDF / SVG.
 
     Returns
     -------
@@ -722,7 +790,18 @@ def plot_folder(folder: str | Path, out_dir: str | Path | None = None,
     written = []
     for stem, fig in make_figures(runs).items():
         target = out / f"{stem}.{fmt}"
-        fig.savefig(target, format=fmt)
+        fig.savefig(target, format=fmt, dpi=DPI, metadata=_metadata(fig, fmt))
         written.append(target)
         log.info("wrote %s", target)
     return written
+
+
+def _metadata(fig, fmt: str) -> dict:
+    """The figure's title and description under the keys of the file format."""
+    meta = dict(getattr(fig, "fem_torus_meta", {}))
+    text = meta.pop("Description", "")
+    if fmt == "pdf":
+        return {**meta, "Subject": text, "Creator": "fem-torus plot"}
+    if fmt == "svg":
+        return {**meta, "Description": text, "Creator": "fem-torus plot"}
+    return {**meta, "Description": text, "Software": "fem-torus plot"}

@@ -32,18 +32,25 @@ from .scene import load_scene
 
 log = logging.getLogger(__name__)
 
-__all__ = ["FIELD_TITLES", "offscreen_backend", "select_state", "render_state", "render_folder"]
+__all__ = ["FIELD_TITLES", "FIELDS", "point_fields", "offscreen_backend", "select_state",
+           "render_state", "render_folder", "DPI"]
 
 FIELD_TITLES = {
-    "rho": "rho (radius)",
-    "eta": "eta (height)",
+    "rho": "rho (radius, per R)",
+    "eta": "eta (height, per R)",
     "lam1": "lam1 (meridional stretch)",
     "lam2": "lam2 (circumferential stretch)",
-    "T1": "T1 (meridional stress resultant)",
-    "T2": "T2 (circumferential stress resultant)",
-    "sigma_n": "sigma_n (contact stress)",
-    "theta": "theta (material angle)",
+    "T1": "T1 (meridional stress resultant, per C1 h)",
+    "T2": "T2 (circumferential stress resultant, per C1 h)",
+    "sigma_n": "sigma_n (contact stress, per C1 h / R)",
+    "theta": "theta (material angle, rad)",
+    "wrinkle": "tension-field code (0 taut, 1, 2 wrinkled, 3 slack)",
+    "wrinkle_margin": "margin to the zero-stress boundary (log-stretch)",
 }
+#: the fields every saved state of either solver can be coloured by (on the meridian points)
+FIELDS = tuple(FIELD_TITLES)
+#: resolution written into the PNG (the picture is ``window_size`` pixels)
+DPI = 300
 
 INSTALL_HINT = ("off-screen rendering needs an EGL or OSMesa library: on Debian/Ubuntu "
                 "apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri (or libosmesa6)")
@@ -115,6 +122,38 @@ def select_state(records: list[StateRecord], step: int | None = None,
     return records[-1]
 
 
+def point_fields(fields: dict) -> list[str]:
+    """The fields of a state that a picture can be coloured by: numeric, on the meridian points.
+
+    Fields at the quadrature points (``*_q``) or per element (``*_e``) of an FE state are not
+    among them (they are not point data of the surface).
+    """
+    n = len(fields["rho"])
+    return [k for k, v in fields.items()
+            if np.ndim(v) == 1 and len(v) == n and np.issubdtype(np.asarray(v).dtype, np.number)]
+
+
+def check_field(field: str, fields: dict | None = None) -> None:
+    """Raise InputError (one line: the allowed fields) when ``field`` cannot colour a picture."""
+    allowed = point_fields(fields) if fields is not None else list(FIELDS)
+    if field not in allowed:
+        raise InputError(f"--field: {field!r} is not a field on the meridian points (choose from "
+                         f"{', '.join(allowed)})")
+
+
+def _colour_range(values: np.ndarray) -> tuple[float, float]:
+    """The colour bar's range: round-off around zero (a -8e-16 minimum) shown as 0."""
+    lo, hi = float(np.min(values)), float(np.max(values))
+    size = max(abs(lo), abs(hi), 1e-300)
+    if abs(lo) <= 1e-9 * size:
+        lo = 0.0
+    if abs(hi) <= 1e-9 * size:
+        hi = 0.0
+    if hi <= lo:
+        hi = lo + max(1e-12, 1e-9 * size)
+    return lo, hi
+
+
 def _grid(pv, mesh):
     """A pyvista grid from a meshio mesh of one cell block (quads or lines)."""
     block = mesh.cells[0]
@@ -163,9 +202,7 @@ def render_state(state, scene, field: str = "T1", out: str | Path = "render.png"
         Unknown field, pyvista missing, or no off-screen OpenGL.
     """
     rec = as_record(state, scene)
-    if field not in rec.fields:
-        raise InputError(f"--field: {field!r} is not a field of this state "
-                         f"(available: {', '.join(rec.fields)})")
+    check_field(field, rec.fields)
     pv = _import_pyvista()
     n_phi = n_phi or max(scene.output.vtk_n_phi, 96)
     phi_max = 1.5 * math.pi if cutaway else 2 * math.pi
@@ -177,10 +214,11 @@ def render_state(state, scene, field: str = "T1", out: str | Path = "render.png"
     title = FIELD_TITLES.get(field, field)
     font = max(8, round(window_size[1] / 45))  # text in proportion to the picture
     plotter.add_mesh(torus, scalars=field, cmap=cmap, smooth_shading=True,
+                     clim=_colour_range(np.asarray(rec.fields[field], dtype=float)),
                      scalar_bar_args={"title": title, "color": "black", "vertical": False,
-                                      "position_x": 0.25, "position_y": 0.04, "width": 0.5,
+                                      "position_x": 0.2, "position_y": 0.04, "width": 0.6,
                                       "title_font_size": font, "label_font_size": font,
-                                      "fmt": "%.3g"})
+                                      "n_labels": 5, "fmt": "%.3g"})
     if cutaway:  # outline the section at both cut faces
         rho, eta = rec.fields["rho"], rec.fields["eta"]
         rho = np.concatenate([rho, rho[-2::-1]])  # closed section: back along the lower half
@@ -192,16 +230,29 @@ def render_state(state, scene, field: str = "T1", out: str | Path = "render.png"
         r = scene.torus.r
         rim = _grid(pv, rim_mesh(r, rim_half_height([rec], r), n_phi, phi_max=phi_max))
         plotter.add_mesh(rim, color="#b0b0b0", smooth_shading=True, show_scalar_bar=False)
-    plotter.add_text(f"{scene.name}   P = {rec.P:.4g}   (step {rec.step})", font_size=max(6, font // 2),
-                     color="black", position="upper_left")
+    plotter.add_text(f"P = {rec.P:.4g}", font_size=max(6, font // 2), color="black",
+                     position="upper_left")
     plotter.camera_position = [(2.6 * scale, -3.4 * scale, 2.4 * scale), (0, 0, 0), (0, 0, 1)]
     plotter.camera.zoom(1.1)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    plotter.screenshot(str(out))
+    image = plotter.screenshot(None, return_img=True)
     plotter.close()
+    _save_png(image, out, {"Title": f"{scene.name}: {title}, P = {rec.P:.6g} (step {rec.step})",
+                           "Software": "fem-torus render"})
     log.info("rendered step %d (P = %g), field %s -> %s", rec.step, rec.P, field, out)
     return out
+
+
+def _save_png(image: np.ndarray, out: Path, text: dict) -> None:
+    """The picture as a PNG of :data:`DPI` dots per inch with ``text`` as its metadata."""
+    from PIL import Image, PngImagePlugin
+
+    info = PngImagePlugin.PngInfo()
+    for key, value in text.items():
+        info.add_text(key, value)
+    Image.fromarray(np.asarray(image, dtype=np.uint8)).save(out, format="png", dpi=(DPI, DPI),
+                                                              pnginfo=info)
 
 
 def render_folder(out_dir: str | Path, field: str = "T1", *, step: int | None = None,
@@ -219,13 +270,18 @@ def render_folder(out_dir: str | Path, field: str = "T1", *, step: int | None = 
         Which state: by step number, or the saved one with the nearest pressure; default the
         last saved state.
     out : path-like, optional
-        The PNG; default ``<out_dir>/render_<field>_<step>.png``.
+        The PNG; default ``<out_dir>/render_<field>_<step>.png`` (step with five digits).
     **options
         Passed to :func:`render_state` (``n_phi``, ``cutaway``, ``window_size``, ``cmap``).
+
+    A ``compare`` folder (with ``fe/`` and ``shooting/``) renders its FE result.
     """
     folder = Path(out_dir)
     if not folder.is_dir():
         raise InputError(f"render: no such output folder: {folder}")
+    if not (folder / "scene.toml").is_file() and (folder / "fe" / "scene.toml").is_file():
+        log.info("%s is a compare folder: rendering its FE result (%s)", folder, folder / "fe")
+        folder = folder / "fe"
     if not (folder / "scene.toml").is_file():
         raise InputError(f"{folder}: no scene.toml (is this an output folder of solve/shoot?)")
     scene = load_scene(folder / "scene.toml")

@@ -20,8 +20,12 @@ names defined here, and nowhere else:
   per state, joined with its ``path.csv`` row, and :func:`unstack` turns the stacked layout
   back into one dict per state.
 
-``shooting_ref`` may not import ``fem_torus`` (it is the independent reference), so its state
-builds its own row; the test suite checks it against this contract.
+* :func:`state_at` -- the state of a path at a given ``P`` or ``rho(0)`` (what
+  ``result.at(P=2.0)`` of either solver's result returns).
+
+``shooting_ref`` computes nothing with ``fem_torus`` (it is the independent reference), so its
+state builds its own row; the test suite checks it against this contract. The one lookup of
+:func:`state_at` it shares. Every file and column is described in ``docs/outputs.md``.
 
 The stacked layout of ``states.npz``
 ------------------------------------
@@ -55,10 +59,10 @@ __all__ = [
     "State", "PathResult", "StateRecord", "missing_columns",
     "encode_record", "read_records", "encode_states_npz", "read_npz_records", "stack", "unstack",
     "read_state_records", "read_states", "read_path_rows", "load_states",
-    "STATES", "STATES_PART", "UNREADABLE",
+    "state_at", "NotOnPath", "STATES", "STATES_PART", "UNREADABLE",
 ]  # fmt: skip
 
-#: required ``path.csv`` columns, in order (interfaces.md)
+#: required ``path.csv`` columns, in order (meanings and units: docs/outputs.md)
 PATH_COLUMNS = [
     "step", "P", "rho0", "rho_pi", "eta_max",
     "l1_0", "l2_0", "l1_pi", "l2_pi",
@@ -113,6 +117,58 @@ class PathResult(Protocol):
     completed: bool
     reason: str
     scene: Any
+
+
+class NotOnPath(LookupError):
+    """No state of a path is at the asked ``P`` or ``rho(0)`` (the message says what there is)."""
+
+
+def state_at(states: Sequence, *, P: float | None = None, rho0: float | None = None,
+             rtol: float = 1e-9):
+    """The state of a path at pressure ``P`` or outer-equator radius ``rho0``.
+
+    Parameters
+    ----------
+    states : sequence of State
+        A path's states (``result.states``) in path order.
+    P, rho0 : float
+        Exactly one: the value looked for. A requested state (``output.at_P``,
+        ``output.at_rho0``) is landed on it exactly; any other state matches when its value
+        is within ``rtol`` (relative, at least absolute for values below 1).
+    rtol : float
+        The match tolerance.
+
+    Returns
+    -------
+    State
+        The first state (in path order) at that value, a requested one if there is one: on a
+        path through a limit point a pressure can be met more than once.
+
+    Raises
+    ------
+    NotOnPath
+        When no state is at that value: the message names the path's range and the scene key
+        that lands a state there.
+    """
+    if (P is None) == (rho0 is None):
+        raise TypeError("give exactly one of P= or rho0=")
+    name, target = ("P", float(P)) if P is not None else ("rho0", float(rho0))
+
+    def value(state):
+        return float(state.P) if name == "P" else float(state.row()["rho0"])
+
+    tol = rtol * max(1.0, abs(target))
+    hits = [s for s in states if abs(value(s) - target) <= tol]
+    if hits:
+        return next((s for s in hits if s.requested), hits[0])
+    key = "output.at_P" if name == "P" else "output.at_rho0"
+    if not states:
+        raise NotOnPath(f"no state at {name} = {target:g}: the path has no states")
+    values = [value(s) for s in states]
+    nearest = min(states, key=lambda s: abs(value(s) - target))
+    raise NotOnPath(f"no state at {name} = {target:g} on this path (its states span {name} = "
+                    f"{min(values):.6g} ... {max(values):.6g}; the nearest is step {nearest.step} at "
+                    f"{name} = {value(nearest):.6g}); add {target:g} to {key} to land one there")
 
 
 def missing_columns(row: dict) -> list[str]:

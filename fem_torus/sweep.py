@@ -43,7 +43,7 @@ import numpy as np
 from .app import get_solver
 from .compare import requested_rows
 from .errors import InputError
-from .output import FolderLock, atomic_write, prepare_out_dir, remove_stale_temporaries
+from .output import LOCK, FolderLock, atomic_write, prepare_out_dir, remove_stale_temporaries
 from .scene import Scene, scene_from_dict, scene_to_dict
 
 log = logging.getLogger(__name__)
@@ -51,7 +51,7 @@ log = logging.getLogger(__name__)
 __all__ = ["parse_grid", "grid_points", "run_point", "run_sweep", "plot_map"]
 
 #: per-requested-pressure quantities in the summary table
-AT_P_COLUMNS = ["contact_angle", "l1_0", "l2_0", "l1_pi", "l2_pi", "T2_min"]
+AT_P_COLUMNS = ["rho0", "contact_angle", "l1_0", "l2_0", "l1_pi", "l2_pi", "T2_min"]
 
 
 def parse_grid(spec: str) -> tuple[str, list]:
@@ -139,6 +139,7 @@ def run_point(scene_dict: dict, point: dict, solver: str) -> dict:
     row["reason"] = result.reason or ""
     row["n_states"] = len(result.states)
     row["P_end"] = result.states[-1].P if result.states else float("nan")
+    row["rho0_end"] = float(result.states[-1].row()["rho0"]) if result.states else float("nan")
     row["wrinkling_P"] = onset["P"] if onset else float("nan")
     row["wrinkling_theta"] = onset["theta"] if onset else float("nan")
     reached = requested_rows(result, scene)
@@ -229,11 +230,28 @@ def run_sweep(
     solver = get_solver(solver).name
 
     points = grid_points(scene, grids)
+    out_dir = Path(out_dir)
+    made = not out_dir.exists()
     out_dir = prepare_out_dir(out_dir)
-    with FolderLock(out_dir):
-        remove_stale_temporaries(out_dir)
-        return _run_locked(scene, grids, points, out_dir, solver, scheduler, workers, progress,
-                           no_worker_timeout)
+    try:
+        with FolderLock(out_dir):
+            remove_stale_temporaries(out_dir)
+            return _run_locked(scene, grids, points, out_dir, solver, scheduler, workers, progress,
+                               no_worker_timeout)
+    except InputError:
+        if made:  # a rejected sweep (an unreachable scheduler, say) leaves no empty folder
+            _remove_if_empty(out_dir)
+        raise
+
+
+def _remove_if_empty(folder: Path) -> None:
+    """Remove ``folder`` when it holds nothing but its lock file."""
+    try:
+        if all(p.name == LOCK for p in folder.iterdir()):
+            (folder / LOCK).unlink(missing_ok=True)
+            folder.rmdir()
+    except OSError:
+        pass
 
 
 def _run_locked(scene, grids, points, out_dir, solver, scheduler, workers, progress,
@@ -278,7 +296,8 @@ def _run_locked(scene, grids, points, out_dir, solver, scheduler, workers, progr
     ordered = [_normalise(results[_point_id(p)]) for p in points]
     _write_table(table, ordered)
     try:
-        plot_map(ordered, [k for k, _ in grids], out_dir / "sweep_map.png")
+        plot_map(ordered, [k for k, _ in grids], out_dir / "sweep_map.png",
+                 title=f"sweep of {scene.name}: wrinkling onset pressure")
     except ImportError:
         log.warning("matplotlib not installed: no sweep_map.png")
     return ordered
@@ -333,12 +352,26 @@ def _normalise(row: dict) -> dict:
     return {k: _fmt(v) if not isinstance(v, str) else v for k, v in row.items()}
 
 
-def plot_map(rows: list[dict], keys: list[str], path: Path, quantity: str = "wrinkling_P") -> None:
-    """A map of ``quantity`` over the grid: a line for one key, a coloured grid for two."""
-    import matplotlib
+def _log_axis(values) -> bool:
+    """A log axis for a swept key whose values are positive and span more than 20x (rim.k)."""
+    v = np.asarray([x for x in values if np.isfinite(x)])
+    return len(np.unique(v)) > 2 and bool(np.all(v > 0)) and v.max() / v.min() > 20
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+
+_QUANTITY_LABELS = {"wrinkling_P": "wrinkling onset pressure $P$", "P_end": "pressure at the end $P$",
+                    "rho0_end": r"$\rho(0)$ at the end"}
+
+
+def plot_map(rows: list[dict], keys: list[str], path: Path, quantity: str = "wrinkling_P",
+             title: str = ""):
+    """A map of ``quantity`` over the grid: a line for one key, a coloured grid for two.
+
+    Points without a value are drawn apart by why: the path reached its end without the event
+    ("no onset before the path's end") or it stopped or failed first ("path ended first").
+    Keys whose values span more than 20x (``rim.k``) get a log axis. 300 dpi; ``title`` and
+    the swept keys go into the file's metadata, not onto the picture. Returns the figure.
+    """
+    from matplotlib.figure import Figure
 
     def num(v):
         try:
@@ -346,24 +379,45 @@ def plot_map(rows: list[dict], keys: list[str], path: Path, quantity: str = "wri
         except (TypeError, ValueError):
             return float("nan")
 
-    fig, ax = plt.subplots(figsize=(6, 4.5))
+    fig = Figure(figsize=(6.4, 4.6), layout="constrained")
+    ax = fig.subplots()
     z = np.array([num(r.get(quantity)) for r in rows])
+    ok = np.array([str(r.get("status", "ok")) == "ok" for r in rows])
+    has = np.isfinite(z)
+    never, ended = ~has & ok, ~has & ~ok
+    label = _QUANTITY_LABELS.get(quantity, quantity)
+    x = np.array([num(r[keys[0]]) for r in rows])
     if len(keys) == 1:
-        x = np.array([num(r[keys[0]]) for r in rows])
-        ax.plot(x, z, "o-")
-        ax.set_xlabel(keys[0])
-        ax.set_ylabel(quantity)
+        order = np.argsort(x)
+        xs, zs, hs = x[order], z[order], has[order]
+        ax.plot(xs[hs], zs[hs], "o-", color="C0", label=label)
+        base = np.nanmin(z) if has.any() else 0.0
+        if never.any():
+            ax.plot(x[never], np.full(never.sum(), base), "o", mfc="none", color="0.35",
+                    label="no onset before the path's end")
+        if ended.any():
+            ax.plot(x[ended], np.full(ended.sum(), base), "x", color="C3", label="path ended first")
+        ax.set_ylabel(label)
+        ax.legend(loc="best")
     else:
-        x = [num(r[keys[0]]) for r in rows]
-        y = [num(r[keys[1]]) for r in rows]
-        sc = ax.scatter(x, y, c=z, s=120, cmap="viridis", marker="s")
-        fig.colorbar(sc, ax=ax, label=quantity + " (blank: none on the path)")
-        ax.set_xlabel(keys[0])
+        y = np.array([num(r[keys[1]]) for r in rows])
+        if has.any():
+            sc = ax.scatter(x[has], y[has], c=z[has], s=140, cmap="viridis", marker="s")
+            fig.colorbar(sc, ax=ax, label=label)
+        if never.any():
+            ax.scatter(x[never], y[never], s=140, marker="s", facecolors="none", edgecolors="0.35",
+                       label="no onset before the path's end")
+        if ended.any():
+            ax.scatter(x[ended], y[ended], s=90, marker="x", color="C3", label="path ended first")
         ax.set_ylabel(keys[1])
-        if len({v for v in x if v > 0}) > 2 and max(x) / max(min(x), 1e-300) > 50:
-            ax.set_xscale("log")
-    ax.set_title(f"sweep: {quantity}")
+        if _log_axis(y):
+            ax.set_yscale("log")
+        if never.any() or ended.any():
+            fig.legend(loc="outside lower center", ncols=2, fontsize=8)
+    ax.set_xlabel(keys[0])
+    if _log_axis(x):
+        ax.set_xscale("log")
     ax.grid(True, alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    meta = {"Title": title or f"sweep over {', '.join(keys)}: {quantity}"}
+    fig.savefig(path, dpi=300, metadata=meta)
+    return fig

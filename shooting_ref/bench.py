@@ -71,8 +71,12 @@ def run(
     nm_start: float = 1.0,
     nm_scenes=NM_SCENES,
     integrators=None,
+    progress=None,
 ):
     """Trace the scenes and return one dict per (scene, method, integrator, path).
+
+    ``progress(label, total)``, when given, is called after each traced path (``total``: how
+    many there are).
 
     ``integrators`` defaults to both where numba is installed (the full Newton paths are
     then traced with each, side by side), else scipy's alone. Nelder-Mead runs with the
@@ -83,6 +87,8 @@ def run(
     if "compiled" in integrators:  # load the compiled code before any timing
         _trace(_short(load_scene(names[0]), 1.0, 1.01), "newton", "compiled")
     rows = []
+    total = sum(len(integrators) * ("newton" in methods)
+                + len(methods) * (name in nm_scenes or "nelder-mead" not in methods) for name in names)
     for name in names:
         scene = load_scene(name)
         runs = [("newton", scene, i) for i in integrators] if "newton" in methods else []
@@ -90,6 +96,8 @@ def run(
             runs += [(m, _short(scene, nm_start, nm_P), integrators[0]) for m in methods]
         for method, sc, integrator in runs:
             result, wall = _trace(sc, method, integrator)
+            if progress is not None:
+                progress(f"{name} {method} {integrator}", total)
             n = max(len(result.states) - 1, 1)  # step 0 is not solved
             stats = result.stats
             rows.append(
@@ -111,9 +119,9 @@ def run(
     return rows
 
 
-def main(argv=None) -> int:
-    """Print the benchmark table; returns the exit status."""
-    parser = argparse.ArgumentParser(prog="python -m shooting_ref.bench", description=__doc__)
+def main(argv=None, progress=None, prog="python -m shooting_ref.bench") -> int:
+    """Print the benchmark table; returns the exit status (``progress``: see :func:`run`)."""
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__)
     parser.add_argument("--scenes", nargs="+", default=list(SCENES), help="bundled scene names")
     parser.add_argument(
         "--nm-P", type=float, default=1.1, help="the short paths end at this pressure (default 1.1)"
@@ -134,7 +142,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.integrators and "compiled" in args.integrators and not lanes.kernel.available():
         parser.error("--integrators compiled: numba is not installed (pip install 'fem-torus[fast]')")
-    rows = run(args.scenes, args.nm_P, args.methods, nm_scenes=args.nm_scenes, integrators=args.integrators)
+    rows = run(args.scenes, args.nm_P, args.methods, nm_scenes=args.nm_scenes, integrators=args.integrators,
+               progress=progress)
     head = (
         f"{'scene':<26} {'method':<12} {'integrator':<10} {'path':<11} {'states':>6} {'wall s':>7} "
         f"{'states/s':>9} {'ms/state':>9} {'evals/state':>11} {'iters/state':>11} {'max resid':>9}"

@@ -392,7 +392,7 @@ def solved_runs(tmp_path_factory):
 def test_real_path_vtk_agrees_with_the_solver(solved_runs, command):
     folder = solved_runs[command]
     with open(folder / "path.csv", encoding="utf-8") as fh:
-        rows = {int(float(r["step"])): {k: float(v) for k, v in r.items() if v}
+        rows = {int(float(r["step"])): {k: float(v) for k, v in r.items() if v and k != "method"}
                 for r in csv.DictReader(fh)}
     records = {r.step: r for r in load_states(folder)}
     frames = read_pvd(folder / "vtk" / "torus.pvd")

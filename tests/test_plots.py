@@ -77,8 +77,10 @@ def assert_real_png(path):
     """A figure, not an empty canvas: a sensible size and enough non-background pixels."""
     img = imread(path)[..., :3]
     assert img.shape[0] > 300 and img.shape[1] > 500
-    ink = np.any(img < 0.9, axis=-1).mean()  # fraction of pixels that are not (near) white
-    assert 0.03 < ink < 0.6
+    # fraction of pixels that are not (near) white: a blank canvas has none; lines of a given
+    # width in points cover the same share at any dpi, a few per cent with the text
+    ink = np.any(img < 0.9, axis=-1).mean()
+    assert 0.015 < ink < 0.6
     assert img.std() > 0.05  # a blank or uniformly grey image has std ~ 0
 
 
@@ -171,10 +173,15 @@ def test_compare_overlays_both_solvers(folders):
     lines = [ln for ln in ax.get_lines() if np.size(ln.get_xdata()) > 2]
     drawn = [ln for ln in lines if ln.get_linestyle() == "-" and ln.get_marker() in ("None", "")]
     marked = [ln for ln in lines if ln.get_linestyle() == "None" and ln.get_marker() == "o"]
-    # theta = 0 and theta = pi: shooting as two lines, FE as two marker series on the same data
+    # theta = 0 and theta = pi: shooting as two lines, FE as two marker series on the same data;
+    # each line is drawn densely through every state (the states are among its vertices)
     assert len(drawn) == 2 and len(marked) == 2
     for a, b in zip(drawn, marked, strict=True):
-        np.testing.assert_array_equal(a.get_xdata(), b.get_xdata())
+        line = np.column_stack([a.get_xdata(), a.get_ydata()])
+        states = np.column_stack([b.get_xdata(), b.get_ydata()])
+        assert len(line) > 5 * len(states)
+        for p in states:
+            assert np.min(np.abs(line - p).sum(axis=1)) < 1e-12
 
 
 def test_fig4_marks_the_onset_state(folders):
@@ -239,3 +246,27 @@ def test_real_onset_marked_where_the_solver_put_it(real_folders):
     assert (star.get_xdata()[0], star.get_ydata()[0]) == (row["wrinkle_l1"], row["wrinkle_l2"])
     # at the inner equator, T2 = 0 <=> lam2 = lam1^(-1/2) (to the solver's tolerance)
     assert row["wrinkle_l2"] == pytest.approx(row["wrinkle_l1"] ** -0.5, rel=1e-8)
+
+
+def test_png_at_300_dpi_with_the_scene_in_its_metadata_not_on_the_picture(folders, tmp_path):
+    from PIL import Image
+
+    runs = load_runs(folders["rim"])
+    assert all(fig.get_suptitle() == "" for fig in make_figures(runs).values())  # no title drawn
+    for path in plot_folder(folders["rim"], tmp_path):
+        info = Image.open(path).info
+        assert info["dpi"] == pytest.approx((300, 300), abs=0.01), path.name
+        number = path.stem[3]  # fig2_... -> "2"
+        assert info["Title"].startswith(f"{runs[0].name}: ") and f"(Fig. {number} " in info["Title"]
+
+
+@pytest.mark.parametrize("fmt,magic", [("pdf", b"%PDF"), ("svg", b"<?xml")])
+def test_pdf_and_svg_are_vector_files(folders, tmp_path, fmt, magic):
+    (path,) = [p for p in plot_folder(folders["rim"], tmp_path, fmt=fmt) if p.stem == "fig7_contact_length"]
+    data = path.read_bytes()
+    assert data.startswith(magic)
+    # curves as paths, no embedded raster image
+    if fmt == "svg":
+        assert b"<path" in data and b"<image" not in data
+    else:
+        assert b"/Subtype /Image" not in data

@@ -58,9 +58,12 @@ def _rho_error(result, reference) -> float:
     return err
 
 
-def main(argv=None) -> int:
-    """Print the benchmark table."""
-    parser = argparse.ArgumentParser(prog="fem-torus bench fe", description=__doc__.splitlines()[0])
+def main(argv=None, progress=None, prog="fem-torus bench fe") -> int:
+    """Print the benchmark table.
+
+    ``progress(label, total)``, when given, is called after each row (``total``: how many).
+    """
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3, help="runs per case (best time kept)")
     parser.add_argument("--quick", action="store_true", help="only the P2-128 rows")
     args = parser.parse_args(argv)
@@ -68,8 +71,13 @@ def main(argv=None) -> int:
               f"{'newton':>6s} {'wall_s':>8s} {'assembly':>8s} {'err_rho':>9s}  done")
     print(header)
     print("-" * len(header))
+
+    def meshes_of(label):
+        return MESHES if label.startswith("free to") and not args.quick else [(2, 128)]
+
+    total = sum(len(meshes_of(label)) for label, _, _ in CASES)
     for label, name, over in CASES:
-        meshes = MESHES if label.startswith("free to") and not args.quick else [(2, 128)]
+        meshes = meshes_of(label)
         base = load_scene(name, over)
         if base.rim is not None and base.rim.kind == "rigid":  # P3 has no nodal active set
             ref_scene = base.replace(**{"fe.order": 2, "fe.elements": 1024})
@@ -83,7 +91,9 @@ def main(argv=None) -> int:
             share = st["assembly_s"] / st["wall_s"] if st["wall_s"] > 0 else float("nan")
             print(f"{label:16s} {n:6d} {order:5d} {len(res.states):6d} {st['steps']:5d} "
                   f"{st['newton_iterations']:6d} {wall:8.4f} {share:8.0%} "
-                  f"{_rho_error(res, reference):9.2e}  {'yes' if res.completed else 'NO'}")
+                  f"{_rho_error(res, reference):9.2e}  {'yes' if res.completed else 'NO'}", flush=True)
+            if progress is not None:
+                progress(f"{label} P{order}-{n}", total)
     return 0
 
 

@@ -4,9 +4,12 @@ Each run happens in its own process with a wall-clock limit, so a run that hangs
 such instead of stopping the study. Every row is either converged -- and then checked against
 the other solver on the requested states -- or failed with the solver's reason.
 
-Columns: ``case, solver, converged, reason, steps, newton_iters, step_cuts, max_lam1,
-fe_shooting_diff, wall_s``. ``fe_shooting_diff`` is the largest relative difference over the
-requested states and :data:`fem_torus.compare.COMPARED` (on both rows of a case).
+Columns: ``case, solver, status, converged, reason, steps, newton_iters, step_cuts, max_lam1,
+fe_shooting_diff, wall_s``. ``status`` is ``ok`` (the path finished), ``stopped`` (it ended
+early: ``reason`` says where and why) or ``error`` (the run raised, or gave no answer within
+the time limit). ``fe_shooting_diff`` is the largest relative difference over the requested
+states and :data:`fem_torus.compare.COMPARED` (on both rows of a case). ``fem-torus study
+stability`` exits 3 when any row is not ``ok``.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ log = logging.getLogger(__name__)
 
 __all__ = ["CASES", "Case", "run_stability", "fe_shooting_diff", "write_csv", "COLUMNS"]
 
-COLUMNS = ["case", "solver", "converged", "reason", "steps", "newton_iters", "step_cuts",
+COLUMNS = ["case", "solver", "status", "converged", "reason", "steps", "newton_iters", "step_cuts",
            "max_lam1", "fe_shooting_diff", "wall_s"]
 
 
@@ -93,6 +96,7 @@ def _worker(case: Case, solver: str, queue) -> None:
         finite = all(np.isfinite(float(v)) for r in rows for v in r.values()
                      if isinstance(v, float))
         out = {
+            "status": "ok" if result.completed and finite else "stopped",
             "converged": int(result.completed and finite),
             "reason": result.reason if finite else "non-finite value in a state",
             "steps": len(rows),
@@ -102,7 +106,7 @@ def _worker(case: Case, solver: str, queue) -> None:
             "requested": [r for r in rows if r["requested"]],
         }
     except Exception as exc:  # reported in the table, never raised through the study
-        out = {"converged": 0, "reason": f"{type(exc).__name__}: {exc}", "steps": 0}
+        out = {"status": "error", "converged": 0, "reason": f"{type(exc).__name__}: {exc}", "steps": 0}
     out["wall_s"] = time.perf_counter() - t0
     queue.put(out)
 
@@ -112,11 +116,24 @@ def _run_limited(case: Case, solver: str, limit_s: float) -> dict:
     queue = ctx.Queue()
     proc = ctx.Process(target=_worker, args=(case, solver, queue), daemon=True)
     proc.start()
+    t0 = time.monotonic()
     try:
-        return queue.get(timeout=limit_s)
-    except Exception:
-        return {"converged": 0, "reason": f"no answer within {limit_s:g} s (stopped)",
-                "steps": 0, "wall_s": limit_s}
+        while True:
+            try:
+                return queue.get(timeout=min(1.0, max(limit_s - (time.monotonic() - t0), 0.01)))
+            except Exception:  # queue.Empty: still running, or the process died
+                if not proc.is_alive():
+                    try:
+                        return queue.get(timeout=1.0)
+                    except Exception:
+                        code = proc.exitcode
+                        return {"status": "error", "converged": 0, "steps": 0,
+                                "reason": f"the run's process died (exit code {code})",
+                                "wall_s": time.monotonic() - t0}
+                if time.monotonic() - t0 >= limit_s:
+                    return {"status": "error", "converged": 0,
+                            "reason": f"no answer within {limit_s:g} s (stopped)", "steps": 0,
+                            "wall_s": limit_s}
     finally:
         proc.join(timeout=5)
         if proc.is_alive():
