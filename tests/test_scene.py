@@ -97,7 +97,7 @@ BAD_INPUT = [
     ("r_one", _VALID.replace("r = 0.5", "r = 1.0"), [], "torus.r"),
     ("r_string", _VALID.replace("r = 0.5", 'r = "half"'), [], "torus.r: must be a number"),
     ("C2_negative", _VALID.replace("C2 = 0.3", "C2 = -0.1"), [], "material.C2: must be >= 0"),
-    ("unknown_model", _VALID + '', ["--set", "material.model=ogden"], "material.model"),
+    ("unknown_model", _VALID, ["--set", "material.model=arruda-boyce"], "material.model: must be one of"),
     ("unknown_key_near_miss", _VALID.replace("C2 = 0.3", "c2 = 0.3"), [], "did you mean 'C2'"),
     ("unknown_table", _VALID + "\n[solver]\nx = 1\n", [], "solver: unknown key"),
     ("unknown_rim_kind", _VALID + '\n[rim]\nkind = "soft"\n', [], "rim.kind: must be one of"),
