@@ -168,7 +168,7 @@ def _grid(pv, mesh):
 
 def render_state(state, scene, field: str = "T1", out: str | Path = "render.png", *,
                  n_phi: int | None = None, cutaway: bool = True,
-                 window_size: tuple[int, int] = (1000, 750), cmap: str = "viridis") -> Path:
+                 window_size: tuple[int, int] = (1600, 1200), cmap: str = "viridis") -> Path:
     """Render one state off-screen to a PNG, coloured by ``field``, with the rim when there is one.
 
     Parameters
@@ -230,10 +230,10 @@ def render_state(state, scene, field: str = "T1", out: str | Path = "render.png"
         r = scene.torus.r
         rim = _grid(pv, rim_mesh(r, rim_half_height([rec], r), n_phi, phi_max=phi_max))
         plotter.add_mesh(rim, color="#b0b0b0", smooth_shading=True, show_scalar_bar=False)
-    plotter.add_text(f"P = {rec.P:.4g}", font_size=max(6, font // 2), color="black",
+    plotter.add_text(f"P = {rec.P:.4g}", font_size=max(8, round(0.7 * font)), color="black",
                      position="upper_left")
     plotter.camera_position = [(2.6 * scale, -3.4 * scale, 2.4 * scale), (0, 0, 0), (0, 0, 1)]
-    plotter.camera.zoom(1.1)
+    plotter.camera.zoom(1.3)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     image = plotter.screenshot(None, return_img=True)

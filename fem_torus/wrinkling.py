@@ -5,7 +5,7 @@ positive is **taut**; one resultant <= 0 means the taut-membrane solution is no 
 there and the membrane **wrinkles**; both <= 0 means it is **slack**. For every law of
 :mod:`fem_torus.materials` within its stability range (a monotone response: dW/dI1 > 0 for the
 I1 laws, mu_p alpha_p >= 0 for Ogden) the zero-stress boundaries on the (lam1, lam2) plane are
-curves that depend on the stretches only, not on the constants (formulation.md, "Wrinkling"):
+curves that depend on the stretches only, not on the constants (README, "The model"):
 
 * T2 = 0  <=>  lam2 = lam1**(-1/2)
 * T1 = 0  <=>  lam1 = lam2**(-1/2)

@@ -267,12 +267,12 @@ def test_stiff_compliant_rim_approaches_rigid(rigid03, stiff_rims):
     for key in ("rho0", "l1_pi"):
         diff = np.array([abs(stiff_rims[k].values[key] - rigid.values[key]) for k in ks])
         slope = np.polyfit(np.log(ks), np.log(diff), 1)[0]
-        # the penalty solution converges to the rigid one as O(1/k) (formulation.md): the
+        # the penalty solution converges to the rigid one as O(1/k) (README, the model): the
         # fitted order over k = 1e2..1e5 is -1 (to 0.1: the k = 1e2 point is pre-asymptotic)
         assert slope == pytest.approx(-1.0, abs=0.1), (key, diff)
         # ... and k = 1e5 is within 1e-4 of the rigid rim
         assert diff[-1] < 1e-4, key
-    # the contact angle converges too, more slowly (formulation.md)
+    # the contact angle converges too, more slowly (README, the model)
     C = [abs(stiff_rims[k].values["contact_angle"] - rigid.values["contact_angle"]) for k in ks]
     assert C[-1] < C[0] / 10.0
 

@@ -58,8 +58,8 @@ def test_cli_writes_csv_and_png(tmp_path):
     assert float(rows[1]["error"]) < float(rows[0]["error"])
     # the diagram has one series per (solver, variant): FE P2 and shooting newton
     img = imread(tmp_path / "error_vs_time.png")[..., :3]
-    ink = np.any(img < 0.9, axis=-1).mean()  # an empty axes frame with labels is ~3 %
-    assert 0.03 < ink < 0.6 and img.std() > 0.05
+    ink = np.any(img < 0.9, axis=-1).mean()  # an empty axes frame with labels is 1.9 % (300 dpi)
+    assert 0.022 < ink < 0.6 and img.std() > 0.05
 
 
 def test_cli_rejects_bad_ladders(capsys):

@@ -25,7 +25,7 @@ C2_VALUES = [0.0, 0.3, 0.5, 2.0]
 
 
 def resultants(lam1, lam2, C2):
-    """T1, T2 written out again from formulation.md (independent of the module under test)."""
+    """T1, T2 written out again from the README's model (independent of the module under test)."""
     T1 = 2 * (lam1 / lam2 - 1 / (lam1**3 * lam2**3)) * (1 + C2 * lam2**2)
     T2 = 2 * (lam2 / lam1 - 1 / (lam1**3 * lam2**3)) * (1 + C2 * lam1**2)
     return T1, T2
@@ -84,7 +84,7 @@ def test_codes_agree_with_resultant_signs(C2):
     np.testing.assert_array_equal(codes[clear], expected[clear])
     # the sample covers all four states, so the comparison above means something
     assert set(np.unique(codes[clear])) == {0, 1, 2, 3}
-    # the module's own resultants are the formulas of formulation.md (round-off level)
+    # the module's own resultants are the formulas of the README's model (round-off level)
     S1, S2 = stress_resultants(lam1, lam2, C2)
     np.testing.assert_allclose(S1, T1, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(S2, T2, rtol=1e-12, atol=1e-12)
@@ -322,7 +322,7 @@ def test_path_writer_adds_counts_and_fields(tmp_path, fe):
 
 
 # --------------------------------------------------------------------------------------------
-# the real solvers: onset agreement and the paper's findings (formulation.md, last section)
+# the real solvers: onset agreement and the paper's findings (README, "Where this differs")
 # --------------------------------------------------------------------------------------------
 
 COMPLIANT = ["paper-compliant-k20-C0.3", "paper-compliant-k20-C0.5"]

@@ -215,7 +215,7 @@ class State:
         return {k: np.asarray(c[k], dtype=float).copy() for k in keys}
 
     def row(self) -> dict:
-        """One path.csv row (interfaces.md columns plus extras)."""
+        """One path.csv row (the contract columns of fem_torus.results plus extras; docs/outputs.md)."""
         if self._row is None:
             c = self._compute()
             ext = c["extremes"]
