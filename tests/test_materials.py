@@ -220,10 +220,9 @@ def _requested(result):
 
 
 def _max_rel(rows_a, rows_b, names=_FIELDS):
+    """Largest relative difference of the field quantities (all of them O(0.1) or larger)."""
     assert len(rows_a) == len(rows_b) > 0
-    return max(
-        abs(a[q] - b[q]) / max(abs(b[q]), 1.0) for a, b in zip(rows_a, rows_b, strict=True) for q in names
-    )
+    return max(abs(a[q] - b[q]) / abs(b[q]) for a, b in zip(rows_a, rows_b, strict=True) for q in names)
 
 
 def test_fe_ogden_as_mooney_rivlin_reproduces_its_path():
@@ -234,7 +233,8 @@ def test_fe_ogden_as_mooney_rivlin_reproduces_its_path():
     )
     a, b = _requested(fe_trace(og)), _requested(fe_trace(mr))
     # the same equations to rounding (1e-16 relative): the Newton-converged states agree to
-    # the solver's tolerance (fe.tol = 1e-10 on the scaled increment) at the worst
+    # the solver's tolerance (fe.tol = 1e-10 on the scaled increment) at the worst; measured
+    # 1e-14 (and 2e-13 for the shooting reference)
     assert _max_rel(a, b) < 1e-10
 
 
@@ -292,10 +292,10 @@ def test_fe_and_shooting_agree_for_every_law(model, rim):
     )
     fe, sh = _requested(fe_trace(scene)), _requested(shooting_ref.trace_path(scene))
     # 128 P2 elements: the FE discretisation error of the field quantities is ~5e-7 at P = 1
-    # (T2 at the inner equator, the steepest field), smaller further up
+    # (T2 at the inner equator; measured at most 5.5e-7, Ogden free), ~1e-8 further up
     assert _max_rel(fe, sh) < 1e-6
     if rim == "compliant":
-        # the junction is located inside its element: measured <= 1.3e-5 relative on these paths
+        # the junction is located inside its element: measured at most 2.7e-6 relative here
         for a, b in zip(fe, sh, strict=True):
             assert abs(a["contact_angle"] - b["contact_angle"]) <= 5e-5 * b["contact_angle"]
 
