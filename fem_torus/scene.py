@@ -87,6 +87,10 @@ def _nonnegative(x):
     return None if x >= 0 else "must be >= 0"
 
 
+def _grading(x):
+    return None if x == -1 or 0 <= x < 1 else "must be -1 (auto) or in [0, 1)"
+
+
 def _open_unit(x):
     return None if 0 < x < 1 else "must be in the open interval (0, 1)"
 
@@ -255,10 +259,13 @@ class FESpec:
     """Finite-element discretisation and path-following controls (read by the FE solver only)."""
 
     order: int = _key(2, "Lagrange element order", choices=(1, 2, 3))
-    elements: int = _key(128, "elements of the uniform meridian mesh (at most "
+    elements: int = _key(128, "elements of the generated meridian mesh (see fe.grading; at most "
                          f"{MAX_FE_UNKNOWNS // 6} for order 3)", check=_at_least(2))
     mesh: str | None = _key(None, "name of a bundled mesh (package data fem_torus/meshes/) or a "
                             "meshio-readable file")
+    grading: float = _key(-1.0, "grading of the generated mesh toward theta = pi: element sizes "
+                          "in the ratio (1 + g)/(1 - g) (0: uniform; -1: auto, 0.2 for the rigid "
+                          "rim, finer at its contact junction, 0 otherwise)", check=_grading)
     tol: float = _key(1e-10, "Newton tolerance on the scaled residual and increment", check=_positive)
     max_iter: int = _key(30, "Newton iterations per step", check=_at_least(1))
     ds_max: float = _key(0.2, "largest arc-length step (rms change of rho, eta and P)",
@@ -279,7 +286,7 @@ class FESpec:
                                     "following the junction along the path (0: none; -1: "
                                     "auto, 2 parts per layer width sqrt((1 + C2) / k); none "
                                     "for k <= 400 (1 + C2), when the mesh resolves the layer"
-                                    ", it needs > 64 or the rim takes the nodal rule)",
+                                    ", it needs > 512: the rim then takes the nodal rule)",
                                     check=_at_least(-1))
 
 
@@ -331,6 +338,8 @@ class Scene:
         # fe.mesh and fe.elements are alternatives: the one changed replaces the other
         if "fe.mesh" in changes and "fe.elements" not in changes:
             raw["fe"].pop("elements", None)
+            if "fe.grading" not in changes:
+                raw["fe"].pop("grading", None)
         if "fe.elements" in changes and "fe.mesh" not in changes:
             raw["fe"].pop("mesh", None)
         for dotted, value in changes.items():
@@ -522,6 +531,9 @@ def _check_consistency(scene: Scene, raw: dict) -> None:
     fe_raw = raw.get("fe", {})
     if "mesh" in fe_raw and "elements" in fe_raw:
         raise SceneError("fe.mesh", "give fe.mesh or fe.elements, not both")
+    if "mesh" in fe_raw and "grading" in fe_raw:
+        raise SceneError("fe.grading", "grades the generated mesh (fe.elements); fe.mesh names a "
+                         "mesh of its own: give one of them")
     if out.vtk:
         # the revolved surface: one vertex per meridian point and division, per state written
         points = max(scene.shooting.n_output,
@@ -679,6 +691,7 @@ def scene_to_dict(scene: Scene) -> dict:
         out[table] = {k: v for k, v in dataclasses.asdict(spec).items() if v is not None}
     if scene.fe.mesh is not None:  # the mesh sets the elements: writing both would not load
         out["fe"].pop("elements", None)
+        out["fe"].pop("grading", None)
     return out
 
 

@@ -108,8 +108,9 @@ def test_penalty_converges_to_the_rigid_rim_like_one_over_k():
     """
     common = ["fe.elements=128", "path.P_max=3.0", "path.rho0_max=4.0",
               "path.stop_at_wrinkling=false", "output.at_P=[2.0, 3.0]"]
-    rigid = _at_P(trace_path(load_scene("paper-rigid-C0.3",
-                                        [*common, "fe.contact=active-set"])).states, (2.0, 3.0))
+    rigid = _at_P(trace_path(load_scene("paper-rigid-C0.3",  # on the compliant rim's mesh
+                                        [*common, "fe.contact=active-set", "fe.grading=0"])
+                             ).states, (2.0, 3.0))
     ks = 10.0 ** np.arange(2, 9)
     d_rho0, d_l1 = [], []
     for k in ks:

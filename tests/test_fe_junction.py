@@ -34,9 +34,10 @@ def _at_P(states, values=(1.0, 2.0, 3.0, 4.0)):
     return [min(rows, key=lambda r, v=v: abs(r["P"] - v)) for v in values]
 
 
-def _state(order, n=24, P=2.0):
+def _state(order, n=24, P=2.0, grading=-1):
     scene = load_scene("paper-rigid-C0.3", [f"fe.order={order}", f"fe.elements={n}",
-                                            "path.P_max=3.0", f"output.at_P=[{P}]"])
+                                            f"fe.grading={grading}", "path.P_max=3.0",
+                                            f"output.at_P=[{P}]"])
     res = trace_path(scene)
     assert res.completed, res.reason
     st = next(s for s in res.states if s.requested)
@@ -108,7 +109,9 @@ def test_complex_step_element_derivatives_match_finite_differences():
 
 
 def test_junction_passes_to_a_neighbour_and_back_without_cycling():
-    system, x = _state(2, n=32)
+    # uniform mesh: the push below (0.9 of an element, far beyond any Newton step) and the way
+    # back are then the same distance on both sides of the vertex
+    system, x = _state(2, n=32, grading=0)
     mj = system.rigid
     pb = system.problem
     J0 = mj.J

@@ -35,8 +35,9 @@ def test_auto_rule_refines_only_stiff_rims():
     m = default_refinement(1e5, 0.3, h, 2)
     delta = math.sqrt(1.3 / 1e5)
     assert m == 14 and h / m <= 0.5 * delta < h / (m - 1)
-    assert default_refinement(1e8, 0.3, h, 2) == 0  # would need > 64 parts: nodal rule
-    for k, refined in ((20.0, False), (1e5, True), (1e6, False)):
+    assert default_refinement(1e8, 0.3, h, 2) == 431  # the layer 2 parts wide, whatever k h^2
+    assert default_refinement(1e9, 0.3, h, 2) == 0  # would need > 512 parts: nodal rule
+    for k, refined in ((20.0, False), (1e5, True), (1e6, True), (1e9, False)):
         _, system = build_problem(load_scene("paper-compliant-k20-C0.3", [f"rim.k={k}"]))
         assert isinstance(system.rigid, FollowingRefinement) == refined, k
     _, system = build_problem(load_scene("paper-compliant-k20-C0.3",
@@ -158,3 +159,20 @@ def test_resume_continues_on_the_checkpoint_s_mesh():
         for a, b in zip(got, rest, strict=True):
             for q in ("P", "rho0", "l1_pi", "contact_angle", "contact_length"):
                 assert a[q] == pytest.approx(b[q], rel=1e-12, abs=1e-14), (q, a["step"])
+
+
+# k = 1e6 on 128 P2 base elements: the base mesh alone would take the nodal rim rule (k h^2 =
+# 600 > 50 (1 + C2)) and miss by 2e-2; the automatic refinement (44 parts per element, 300
+# elements) resolves the layer. Measured 1.5e-6 (P = 2, the contact length); bound 5e-6.
+@pytest.mark.slow
+def test_k_1e6_resolved_by_the_automatic_refinement():
+    import shooting_ref
+
+    sets = ["rim.k=1e6", "path.P_max=4.0", "output.at_P=[1.0, 2.0, 4.0]"]
+    ref = shooting_ref.trace_path(load_scene("paper-compliant-k20-C0.3", sets))
+    assert ref.completed
+    res = trace_path(load_scene("paper-compliant-k20-C0.3", sets))
+    assert res.completed
+    assert res.states[-1].fe_problem.space.n_elements == 128 + 4 * 43
+    worst = _worst(res, {round(s.P, 9): s.row() for s in ref.states if s.requested})
+    assert worst < 5e-6

@@ -40,7 +40,8 @@ RIGID_CONTACT_LENGTH_P4 = 0.33956768
 
 
 def test_penalty_at_the_rigid_limit_k_1e8():
-    res = trace_path(_case("k=1e8"))
+    # the base mesh alone (no junction refinement): the nodal rim rule, the rigid rim's limit
+    res = trace_path(_case("k=1e8", "fe.junction_refinement=0"))
     assert res.completed and res.reason == ""
     # no penetration beyond the penalty's own sigma_n / k (measured 7e-8 at P = 4)
     gap = max(float(np.max(0.5 - s.fields()["rho"])) for s in res.states)
@@ -57,7 +58,7 @@ def test_penalty_at_the_rigid_limit_k_1e8():
 def test_k_1e8_starts_on_2048_elements_and_converges_to_the_rigid_rim():
     # the first Newton step into a rim this stiff overshoots; the start stiffens the rim
     # step by step (fem_torus.fe.start) instead of failing at P = 0
-    res = trace_path(_case("k=1e8", "fe.elements=2048"))
+    res = trace_path(_case("k=1e8", "fe.elements=2048", "fe.junction_refinement=0"))
     assert res.completed
     (at4,) = [r for r in _by(res, "at_P") if r["P"] == 4.0]
     assert at4["rho0"] == pytest.approx(RIGID_RHO0_P4, rel=1e-7)  # measured 1e-8

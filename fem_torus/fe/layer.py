@@ -203,7 +203,8 @@ class FollowingRefinement:
         return self.anchor_of(active)
 
 
-MAX_PARTS = 64
+#: most parts per base element of the automatic refinement (k ~ 1.4e8 on 128 elements)
+MAX_PARTS = 512
 #: a layer at least this wide (k <= 400 (1 + C2)) is a soft rim's: never refined by "auto"
 MAX_LAYER = 0.05
 
@@ -216,12 +217,15 @@ def default_refinement(k: float | None, C2: float, h: float, order: int) -> int:
     :data:`MAX_LAYER`, whatever the mesh: k = 20 keeps its discretisation); while the layer
     spans a base element or more (h <= delta, i.e. up to 2 parts: k = 1e3 on 128 elements; a
     layer of 0.6 h left alone cost 3.7e-5 on a random scene); or when it would take more
-    than :data:`MAX_PARTS` parts (k >~ 1e7 on 128
-    elements): a layer that thin is left to the nodal rim rule, the rigid rim's constraint
-    (:func:`fem_torus.fe.path.rim_rule`); the split rule on sub-elements with k h_sub^2 ~ 10
-    converges, but in some 400 steps. The path
-    driver also leaves a rim alone whose base mesh already takes the nodal rule
-    (k h^2 > 50 (1 + C2)); an explicit ``fe.junction_refinement`` refines any rim.
+    than :data:`MAX_PARTS` parts (k >~ 1.4e8 on 128 elements). A layer that thin is left
+    to the nodal rim rule, the rigid rim's constraint (:func:`fem_torus.fe.path.rim_rule`):
+    the fields are then within O(1/k) of the rigid rim's but the junction is first order in
+    h (measured 5e-4 in the contact length at k = 1e8 on 128 elements without refinement).
+    The refined elements take the rim rule of their own size, the split Gauss rule while
+    k h_sub^2 <= 50 (1 + C2). Measured on the paper's compliant scene, 128 P2 base elements,
+    P = 1, 2, 4, against the shooting reference (largest relative difference of the path
+    quantities): k = 1e6 (44 parts) 1.5e-6, k = 1e7 (137 parts) ~5e-7 where the base mesh
+    alone gives 2e-2 and 7e-3. An explicit ``fe.junction_refinement`` refines any rim.
     """
     if k is None:
         return 0

@@ -180,16 +180,20 @@ def read_bundled_mesh(name: str) -> MeshLine:
         return read_mesh(path)
 
 
-def build_mesh(fe) -> MeshLine:
+def build_mesh(fe, grading: float = 0.0) -> MeshLine:
     """The meridian mesh an FE spec asks for (``fe.mesh`` if given, else ``fe.elements``).
 
     Parameters
     ----------
     fe : FESpec
         ``fe.mesh`` is a bundled name (see :func:`bundled_meshes`) or a file path.
+    grading : float
+        Of the generated mesh (``fe.mesh`` not given): 0 uniform, else :func:`graded_points`
+        with this g.
     """
     if fe.mesh is None:
-        return mesh_from_points(uniform_points(fe.elements), "fe.elements")
+        x = graded_points(fe.elements, grading) if grading > 0 else uniform_points(fe.elements)
+        return mesh_from_points(x, "fe.elements")
     name = str(fe.mesh)
     if "/" not in name and "\\" not in name and name in bundled_meshes():
         return read_bundled_mesh(name)

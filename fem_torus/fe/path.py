@@ -97,7 +97,7 @@ def build_problem(scene):
     if rim is not None and rim.kind == "rigid" and fe.order == 3:
         raise SceneError("fe.order", "the rigid rim needs a Lagrange element: order 1 or 2 "
                          "(order 3 is hierarchical)")
-    mesh = build_mesh(fe)
+    mesh = build_mesh(fe, mesh_grading(fe, rim))
     space = MeridianSpace(mesh, fe.order)
     k = rim.k if rim is not None and rim.kind == "compliant" else None
     law = from_spec(scene.material)
@@ -106,8 +106,7 @@ def build_problem(scene):
     refine = fe.junction_refinement
     if refine < 0:
         # the layer width sqrt((1 + C2) / k) of Mooney-Rivlin is sqrt(modulus / k) for any law
-        refine = (0 if problem.rim_rule == "nodal" else
-                  default_refinement(k, law.modulus - 1.0, float(np.max(space.h)), fe.order))
+        refine = default_refinement(k, law.modulus - 1.0, float(np.max(space.h)), fe.order)
     if refine > 1 and k is not None:
         # the rim rule of the refined elements at the junction, where the rim acts
         fine = SimpleNamespace(h=np.asarray(space.h) / refine)
@@ -115,6 +114,27 @@ def build_problem(scene):
     system = PathSystem(problem, rigid=rim is not None and rim.kind == "rigid",
                         contact=fe.contact, refine=refine)
     return problem, system
+
+
+#: ``fe.grading = -1`` (auto) for the rigid rim: element sizes 1.5 : 1 from theta = 0 to pi
+RIGID_GRADING = 0.2
+
+
+def mesh_grading(fe, rim) -> float:
+    """The grading g of the generated mesh: ``fe.grading``, with auto (-1) resolved.
+
+    Notes
+    -----
+    The rigid rim's error on a uniform mesh is led by the contact angle: the free side's
+    solution changes fastest near the junction, at the inner equator. Elements graded toward
+    theta = pi in the ratio 1.5 : 1 (g = 0.2) halve the largest relative error of the paper's
+    rigid scenes on 128 P2 elements (C2 = 0.5, P = 1: 1.06e-6 uniform, 5.0e-7 graded); a
+    stronger grading (g >= 0.3) makes the outer equator the weakest place again (T2(0) leads).
+    The free and compliant problems keep the uniform mesh.
+    """
+    if fe.grading >= 0:
+        return float(fe.grading)
+    return RIGID_GRADING if rim is not None and rim.kind == "rigid" else 0.0
 
 
 def rim_rule(choice: str, k: float | None, modulus: float, space) -> str:

@@ -142,11 +142,12 @@ class State:
         sigma = self._contact_stress(rho, y, mu)
         angle, length = contact_geometry(self, rho, sigma, mu)
         tv = sp.theta[vtx]
+        junction = getattr(sp, "junction_vertex", None)  # the rigid rim's moving vertex
         ext = {}
         for key, arr, sign in (("eta_max", eta, -1), ("T1_min", T1, 1), ("T2_min", T2, 1),
                                ("l1_min", lam1, 1), ("l1_max", lam1, -1),
                                ("l2_min", lam2, 1), ("l2_max", lam2, -1)):
-            ext[key] = refined_extreme(tv, arr[vtx], sign)
+            ext[key] = refined_extreme(tv, arr[vtx], sign, junction)
         self._cache = dict(
             theta=sp.theta.copy(), rho=rho, eta=eta, lam1=lam1, lam2=lam2, T1=T1, T2=T2,
             sigma_n=sigma, theta_q=sp.theta_q.ravel().copy(), lam1_q=lam1_q, lam2_q=lam2_q,
@@ -272,25 +273,31 @@ class State:
             np.all(np.isfinite(a)) for a in self.fields().values())
 
 
-def refined_extreme(x, v, sign):
+def refined_extreme(x, v, sign, split=None):
     """Extreme of a field known at the vertices x: (value, location).
 
     ``sign`` = 1 for a minimum, -1 for a maximum. The discrete extreme is refined by the
     extreme of the degree-4 polynomial through the 5 nearest vertices on the two adjacent
-    intervals, so that superconvergent vertex values keep their accuracy.
+    intervals, so that superconvergent vertex values keep their accuracy. ``split`` (a vertex
+    index, the rigid rim's junction vertex) bounds the stencil: the fields are smooth on
+    either side of it but not across (rho'' jumps there), and a polynomial through the kink
+    misplaces an extreme next to it (l2_min at r = 0.7 by 2e-4).
     """
     w = sign * np.asarray(v, dtype=float)
     n = w.size
     j = int(np.argmin(w))
     best, where = w[j], x[j]
-    m = min(5, n)
+    first, last = 0, n  # the stencil's vertices lie in [first, last)
+    if split is not None:
+        first, last = (0, split + 1) if j <= split else (split, n)
+    m = min(5, last - first)
     if m >= 3:
-        lo = min(max(j - m // 2, 0), n - m)
+        lo = min(max(j - m // 2, first), last - m)
         idx = np.arange(lo, lo + m)
         xs = x[idx] - x[j]
         coef = np.linalg.solve(np.vander(xs, m), w[idx])  # interpolating polynomial
-        a = x[max(j - 1, 0)] - x[j]
-        b = x[min(j + 1, n - 1)] - x[j]
+        a = x[max(j - 1, first)] - x[j]
+        b = x[min(j + 1, last - 1)] - x[j]
         for root in np.roots(np.polyder(coef)):
             if abs(root.imag) < 1e-12 and a < root.real < b:
                 val = float(np.polyval(coef, root.real))
