@@ -182,22 +182,23 @@ def shooting():
     return out
 
 
-# 128 P2 elements, every compared path.csv quantity against shooting (rtol 1e-12), relative
-# with compare.py's floors. Measured: C2 = 0.3 largest 7.9e-7 (contact angle and length at
-# P = 1), contact angle within 6.8e-8 rad; C2 = 0.5 largest 1.06e-6 (the contact angle, 0.07 at
-# P = 1, and the contact length; 8.3e-8 rad), everything else below 6.7e-7.
+# 128 P2 elements (the default mesh, graded toward the rim), every compared path.csv quantity
+# against shooting (rtol 1e-12), relative with compare.py's floors: the target 1e-6.
+# Measured: C2 = 0.3 largest 3.6e-7, C2 = 0.5 5.0e-7 (both the contact angle and length at
+# P = 1), contact angle within 3.9e-8 rad. The uniform mesh (fe.grading = 0) gives 7.9e-7 and
+# 1.06e-6.
 @pytest.mark.slow
-@pytest.mark.parametrize("name, bound, bound_contact", [("paper-rigid-C0.3", 1e-6, 1e-6),
-                                                         ("paper-rigid-C0.5", 1e-6, 1.2e-6)])
-def test_rigid_rim_128_p2_against_shooting(shooting, name, bound, bound_contact):
+@pytest.mark.parametrize("name", ["paper-rigid-C0.3", "paper-rigid-C0.5"])
+def test_rigid_rim_128_p2_against_shooting(shooting, name):
     fe = trace_path(load_scene(name, TO_P4))
     assert fe.completed
+    assert fe.states[-1].fe_problem.space.n_elements == 128
     for f, r in zip(_at_P(fe.states), shooting[name], strict=True):
         assert abs(f["contact_angle"] - r["contact_angle"]) < 1e-6  # radians
         for q in COMPARED:
             floor = 1e-12 if q[0] in "rel" else 1e-8
             rel = abs(f[q] - r[q]) / max(abs(r[q]), floor)
-            assert rel < (bound_contact if q.startswith("contact") else bound), (q, f["P"], rel)
+            assert rel < 1e-6, (q, f["P"], rel)
 
 
 def _errors(name, ref_rows, order, meshes, quantities):

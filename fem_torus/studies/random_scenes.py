@@ -19,6 +19,7 @@ import numpy as np
 
 from ..app import SOLVERS
 from ..compare import compare_results, requested_rows
+from ..fe.layer import default_refinement
 from ..scene import scene_from_dict
 
 log = logging.getLogger(__name__)
@@ -69,19 +70,21 @@ def draw_scenes(n: int, seed: int, *, elements: int = 256) -> list:
 def tolerance(scene) -> float:
     """Expected largest relative FE-shooting difference of a scene's requested states.
 
-    1e-5 (P2 on 256 elements: measured at most 4.3e-6) for free inflation, the rigid rim (the
-    moving junction vertex: at most 4.7e-8) and compliant rims whose penalty layer at the
-    contact junction the FE resolves (the split Gauss rule with the junction refinement). A
-    rim so stiff that the FE integrates it by the nodal rule (``k h^2 > 50 (1 + C2)``, the
-    ``fe.rim_quadrature = "auto"`` switch) leaves that layer, ``~ sqrt((1 + C2) / k)`` wide,
-    unresolved: its contact angle and length carry an error of up to a few per cent of the
-    layer's share (measured at most 1.5e-2, contact length at k = 3.6e6), hence 5e-2.
+    1e-5 (P2 on 256 elements) for free inflation, the rigid rim (the moving junction vertex)
+    and compliant rims whose penalty layer at the contact junction the FE resolves: the split
+    Gauss rule, with the automatic junction refinement once the layer is thinner than an
+    element (:func:`fem_torus.fe.layer.default_refinement`). A rim so stiff that even the
+    refinement would need more than :data:`~fem_torus.fe.layer.MAX_PARTS` parts is left to
+    the nodal rule, which leaves that layer, ``~ sqrt((1 + C2) / k)`` wide, unresolved: its
+    contact angle and length carry an error of up to a few per cent of the layer's share,
+    hence 5e-2 (no such rim in the domain of :func:`draw_scenes` on 256 elements).
     """
     rim = scene.rim
     if rim is None or rim.kind == "rigid":
         return 1e-5
     h = math.pi / scene.fe.elements
-    if rim.k * h * h > 50.0 * (1.0 + scene.material.C2):
+    delta = math.sqrt((1.0 + scene.material.C2) / rim.k)
+    if h > delta and default_refinement(rim.k, scene.material.C2, h, scene.fe.order) == 0:
         return 5e-2
     return 1e-5
 
