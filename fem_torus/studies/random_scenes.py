@@ -20,6 +20,7 @@ import numpy as np
 from ..app import SOLVERS
 from ..compare import compare_results, requested_rows
 from ..fe.layer import default_refinement
+from ..materials import from_spec
 from ..scene import scene_from_dict
 
 log = logging.getLogger(__name__)
@@ -83,8 +84,9 @@ def tolerance(scene) -> float:
     if rim is None or rim.kind == "rigid":
         return 1e-5
     h = math.pi / scene.fe.elements
-    delta = math.sqrt((1.0 + scene.material.C2) / rim.k)
-    if h > delta and default_refinement(rim.k, scene.material.C2, h, scene.fe.order) == 0:
+    modulus = from_spec(scene.material).modulus  # 1 + C2 for Mooney-Rivlin
+    delta = math.sqrt(modulus / rim.k)
+    if h > delta and default_refinement(rim.k, modulus - 1.0, h, scene.fe.order) == 0:
         return 5e-2
     return 1e-5
 
