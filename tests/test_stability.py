@@ -54,6 +54,26 @@ def test_penalty_at_the_rigid_limit_k_1e8():
     assert at4["contact_length"] == pytest.approx(RIGID_CONTACT_LENGTH_P4, rel=2e-3)
 
 
+# shooting_ref, the compliant rim k = 1e8 (C2 = 0.3, r = 0.5) at P = 4: its contact length lies
+# 1.1e-3 above the rigid rim's (the penalty layer, ~sqrt(1.3 / k) = 1.1e-4 rad wide)
+K1E8_RHO0_P4 = 1.7511010943
+K1E8_CONTACT_LENGTH_P4 = 0.339942947
+K1E8_CONTACT_ANGLE_P4 = 0.2127521925
+
+
+@pytest.mark.slow
+def test_k_1e8_resolved_by_the_automatic_junction_refinement():
+    # 128 base elements, the four at the junction in 431 parts each (2 per layer width)
+    res = trace_path(_case("k=1e8"))
+    assert res.completed
+    assert res.states[-1].fe_problem.space.n_elements == 128 + 4 * 430
+    (at4,) = [r for r in _by(res, "at_P") if r["P"] == 4.0]
+    # measured 8e-10, 3.7e-8 and 7.7e-9 rad (the largest over P = 1, 2, 4: 4.8e-7, T2_min)
+    assert at4["rho0"] == pytest.approx(K1E8_RHO0_P4, rel=1e-8)
+    assert at4["contact_length"] == pytest.approx(K1E8_CONTACT_LENGTH_P4, rel=5e-7)
+    assert abs(at4["contact_angle"] - K1E8_CONTACT_ANGLE_P4) < 5e-7
+
+
 @pytest.mark.slow
 def test_k_1e8_starts_on_2048_elements_and_converges_to_the_rigid_rim():
     # the first Newton step into a rim this stiff overshoots; the start stiffens the rim

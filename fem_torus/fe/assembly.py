@@ -482,6 +482,9 @@ class Problem:
             comp[:, :, -1] = -coef[:, :-1] / safe[:, None]
             roots = np.linalg.eigvals(comp)
             real = np.abs(roots.imag) <= 1e-9 * (1.0 + np.abs(roots.real))
+            # only roots in (0, 1) are breaks; far ones (a nearly linear gap on a tiny
+            # element) would overflow in the polish below
+            real &= np.abs(roots.real) <= 2.0
             roots = np.where(real, roots.real, -1.0)
             # polish (Newton on the polynomial) to full precision
             k = np.arange(p + 1)
