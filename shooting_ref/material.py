@@ -25,8 +25,6 @@ independent.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 __all__ = [
@@ -284,10 +282,3 @@ def lam1_from_dW1(W1, lam2, law, *, iterations: int = 60, rtol: float = 1e-15):
         if np.all(done):
             break
     return lam
-
-
-def _check(law) -> None:  # pragma: no cover - a guard for hand-made laws
-    if law[0] not in (MOONEY_RIVLIN, YEOH, GENT, OGDEN) or (law[0] == OGDEN and len(law) % 2 != 1):
-        raise ValueError(f"not a material law array: {law!r}")
-    if not math.isfinite(modulus(law)) or modulus(law) <= 0:
-        raise ValueError(f"the law's initial modulus must be > 0 (law {law!r})")
