@@ -22,6 +22,7 @@ import difflib
 import logging
 import math
 import os
+import re
 import stat
 import tomllib
 from dataclasses import dataclass, field
@@ -211,12 +212,9 @@ class MaterialSpec:
                     raise SceneError(f"material.{name}", "required for material.model = 'ogden': "
                                      f"a list of numbers (got {getattr(self, name)!r})")
         problem = from_spec(self).problem()
-        if problem:
-            key = {"yeoh": "C10", "gent": "mu", "ogden": "mu"}.get(self.model, "model")
-            for name in used:
-                if name in problem.split(":")[0].split():
-                    key = name
-                    break
+        if problem:  # named by the first of the model's keys the message names
+            found = [(m.start(), name) for name in used if (m := re.search(rf"\b{name}\b", problem))]
+            key = min(found)[1] if found else (used[0] if used else "model")
             raise SceneError(f"material.{key}", problem)
 
 
