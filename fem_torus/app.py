@@ -243,11 +243,13 @@ def unreached_targets(result, scene) -> list[str]:
 def path_end(result, scene) -> str:
     """Where and why a path ended, in words (why a requested state beyond it is missing)."""
     last = result.states[-1].row() if result.states else None
-    kinds = [e.get("kind") for e in result.events]
+    events = getattr(result, "events", None) or []
+    kinds = [e.get("kind") for e in events]
+    reason = getattr(result, "reason", "") or ""
     if last is None:
-        return "the path has no state"
-    if not result.completed:
-        return f"the path stopped early at {_where(last)} ({result.reason})"
+        return f"the path has no state ({reason})" if reason else "the path has no state"
+    if not getattr(result, "completed", not reason):
+        return f"the path stopped early at {_where(last)} ({reason})"
     if "wrinkling_onset" in kinds and scene.path.stop_at_wrinkling:
         return (f"the path stopped at the wrinkling onset at {_where(last)} "
                 "(path.stop_at_wrinkling = true)")
@@ -255,7 +257,7 @@ def path_end(result, scene) -> str:
                                             ("rho0_max", scene.path.rho0_max, "rho0")) if v is not None]
     hit = [f"path.{k} = {v:g}" for k, v, now in ends if abs(now - v) <= 1e-6 * max(1.0, abs(v))]
     end = hit[0] if hit else " or ".join(f"path.{k} = {v:g}" for k, v, _ in ends) or "its end"
-    limit = [e for e in result.events if e.get("kind") == "limit_point"]
+    limit = [e for e in events if e.get("kind") == "limit_point"]
     extra = f"; P has a maximum of {limit[0]['P']:.6g} on it" if limit else ""
     return f"the path ended at {_where(last)} (its end, {end}{extra})"
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import time
 from pathlib import Path
 
 from .app import SOLVERS, describe_failure, get_solver, trace_to_folder
@@ -201,18 +202,20 @@ class _PathProgress:
     def __init__(self, scene):
         self.scene = scene
         self.current: tuple[str, Progress] | None = None
+        self.t0 = time.perf_counter()  # a path's time runs from the end of the one before
 
     def __call__(self, solver: str, state) -> None:
         if self.current is None or self.current[0] != solver:
             self.close()
             label = f"{get_solver(solver).command} {self.scene.name}"
-            self.current = (solver, Progress(label, fraction=path_fraction(self.scene)))
+            self.current = (solver, Progress(label, fraction=path_fraction(self.scene), t0=self.t0))
         self.current[1].state(state)
 
     def close(self, note: str = "") -> None:
         if self.current is not None:
             self.current[1].close(note)
             self.current = None
+            self.t0 = time.perf_counter()
 
     def __enter__(self):
         return self

@@ -7,7 +7,7 @@ pipe, a log file, a CI job -- it logs a line through the ``fem_torus.progress`` 
 runs), the latest ``P`` and ``rho(0)`` where there are any, the rate and, where it can be
 estimated, the time left::
 
-    solve paper-free-C0.3: 31 states, P = 2.41, rho0 = 2.106, 15.2 states/s, 2.0 s, ~1.1 s left
+    solve paper-free-C0.3: 31 states, P = 2.41, rho0 = 2.106, 2.0 s, ~1.1 s left, 15.2 states/s
 
 Whether anything is shown is the ``fem_torus.progress`` logger's business: the command line
 gives it its own handler on stderr (``-q`` raises its level to silence it); a library user who
@@ -28,7 +28,7 @@ __all__ = ["Progress", "INTERVAL_S", "path_fraction", "StderrHandler", "clear_ba
 #: seconds between two progress lines when the stream is not a terminal
 INTERVAL_S = 5.0
 _REDRAW_S = 0.1  # at most ten redraws of a terminal bar a second
-_BAR = 24  # characters of the bar
+_BAR = 16  # characters of the bar
 
 _active: Progress | None = None  # the bar on the terminal, cleared before a log record
 
@@ -84,10 +84,19 @@ class Progress:
         a time left when the number of items is not known.
     stream : file, optional
         Where a terminal bar goes (default ``sys.stderr``).
+    t0 : float, optional
+        When the work began (``time.perf_counter()``; default: now).
     """
 
     def __init__(
-        self, label: str, *, total: int | None = None, unit: str = "states", fraction=None, stream=None
+        self,
+        label: str,
+        *,
+        total: int | None = None,
+        unit: str = "states",
+        fraction=None,
+        stream=None,
+        t0: float | None = None,
     ):
         self.label, self.total, self.unit, self.fraction = label, total, unit, fraction
         self.stream = stream if stream is not None else sys.stderr
@@ -98,7 +107,7 @@ class Progress:
             self.tty = False
         self.done = 0
         self.values: dict = {}
-        self.t0 = time.perf_counter()
+        self.t0 = time.perf_counter() if t0 is None else t0  # when the work began
         self._last_line = self.t0
         self._last_draw = 0.0
         self._drawn = 0
@@ -157,12 +166,12 @@ class Progress:
     # -- text ------------------------------------------------------------------------------------
     def _left(self, elapsed: float) -> float | None:
         if self.total:
-            if not self.done:
+            if not self.done or self.done >= self.total:
                 return None
             return elapsed * (self.total - self.done) / self.done
         if self.fraction is not None:
             f = self.fraction(**self.values)
-            if 0.02 <= f < 1.0 and elapsed > 0.05:
+            if 0.02 <= f < 1.0 and elapsed > 0:
                 return elapsed * (1.0 - f) / f
         return None
 
@@ -173,12 +182,12 @@ class Progress:
         count = f"{self.done}/{self.total}" if self.total else f"{self.done}"
         parts = [f"{count} {self.unit}"]
         parts += [f"{k} = {_number(v)}" for k, v in self.values.items()]
-        if elapsed >= 0.05 and self.done:  # a rate over less is noise
-            parts.append(f"{self.done / elapsed:.3g} {self.unit}/s")
         parts.append(_duration(elapsed))
         left = None if final else self._left(elapsed)
         if left is not None and math.isfinite(left):
             parts.append(f"~{_duration(left)} left")
+        if elapsed >= 0.05 and self.done:  # a rate over less is noise
+            parts.append(f"{self.done / elapsed:.3g} {self.unit}/s")
         return f"{self.label}: " + ", ".join(parts)
 
     def _draw(self, now: float) -> None:

@@ -139,7 +139,8 @@ def test_unverified_states_are_marked(tmp_path):
     """An FE state the reference did not reach is listed as unverified, never as compared."""
     from types import SimpleNamespace
 
-    scene = load_scene("paper-free-C0.3", ["output.at_P=[1.0, 2.0]", "path.P_max=2.0"])
+    scene = load_scene("paper-free-C0.3", ["output.at_P=[1.0, 2.0]", "output.at_rho0=[]",
+                                           "path.P_max=2.0"])
     row = {"requested": 1, "P": 1.0, "rho0": 1.7, "l1_0": 1.1}
 
     def state(P):
