@@ -1,4 +1,5 @@
-"""Shooting reference solver for the inflation of a Mooney-Rivlin torus on a rim.
+"""Shooting reference solver for the inflation of a hyperelastic torus on a rim (Mooney-Rivlin,
+Yeoh, Gent, Ogden: ``shooting_ref.material``).
 
 The method of Tamadapu & DasGupta (2014): the meridian equations are integrated as
 initial-value problems (scipy DOP853 at tight tolerance) and the unknown initial values and
