@@ -6,8 +6,7 @@ one concept per module:
 * :mod:`.mesh` -- meridian meshes (uniform, graded, bundled, from files) and their checks;
 * :mod:`.membrane`, :mod:`.pressure`, :mod:`.contact` -- the integrands of the potential
   (the membrane of any law of :mod:`fem_torus.materials`, follower pressure as a volume
-  potential, rim) with exact first
-  and second derivatives;
+  potential, rim) with exact first and second derivatives;
 * :mod:`.assembly` -- the FE space on scikit-fem data and the vectorised assembly;
 * :mod:`.linear`, :mod:`.newton`, :mod:`.system` -- bordered band solves, Newton with line
   search, the extended system (u, P) with one constraint;
