@@ -188,6 +188,11 @@ class MaterialSpec:
                                           "lam2^alpha_p + lam3^alpha_p - 3)")
     Jm: float | None = _key(None, "gent: limit of I1 - 3 (the path stops before it)", check=_positive)
     alpha: list[float] | None = _key(None, "ogden: the exponents alpha_p, as many as mu")
+    wrinkling: str = _key("relaxed", "past the wrinkling onset (path.stop_at_wrinkling = false): "
+                          "relaxed (tension field: a wrinkled point carries no hoop or no "
+                          "meridional stress, a slack one none) or none (the unrelaxed "
+                          "energy, compressive stresses: not physical, flagged)",
+                          choices=("relaxed", "none"))
 
     def __post_init__(self):
         used = MODEL_KEYS[self.model]
