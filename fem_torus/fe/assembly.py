@@ -481,17 +481,18 @@ class Problem:
             comp[:, 1:, :-1] = np.eye(p - 1)
             comp[:, :, -1] = -coef[:, :-1] / safe[:, None]
             roots = np.linalg.eigvals(comp)
-            real = np.abs(roots.imag) <= 1e-9 * (1.0 + np.abs(roots.real))
-            # only roots in (0, 1) are breaks; far ones (a nearly linear gap on a tiny
-            # element) would overflow in the polish below
-            real &= np.abs(roots.real) <= 2.0
-            roots = np.where(real, roots.real, -1.0)
+            # only real roots near [0, 1] can be breaks: they alone are polished (a far one,
+            # from a nearly linear gap on a tiny element, would overflow; a placeholder could
+            # converge onto a real root and double it)
+            near = (np.abs(roots.imag) <= 1e-9 * (1.0 + np.abs(roots.real))) & (np.abs(roots.real) <= 2.0)
+            roots = np.where(near, roots.real, 0.5)
             # polish (Newton on the polynomial) to full precision
             k = np.arange(p + 1)
             for _ in range(3):
                 val = (roots[..., None] ** k * coef[:, None, :]).sum(-1)
                 der = (k[1:] * roots[..., None] ** k[:-1] * coef[:, None, 1:]).sum(-1)
                 roots = roots - np.where(np.abs(der) > 0, val / np.where(der == 0, 1, der), 0)
+            roots = np.where(near, roots, -1.0)
         roots = np.where((roots > 0.0) & (roots < 1.0), roots, 1.0)
         return np.sort(np.concatenate([np.zeros((n, 1)), roots, np.ones((n, 1))], axis=1), axis=1)
 
