@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import textwrap
 import time
 from pathlib import Path
 
@@ -48,7 +49,7 @@ EXIT_CODES = ("exit status: 0 done; 2 bad input (one line on stderr, no tracebac
 def _epilog(files: str = "") -> str:
     lines = [f"writes: {files}" if files else "", EXIT_CODES,
              f"Every file and column, with meanings and units: {OUTPUTS_DOC} (in the repository)."]
-    return "\n".join(line for line in lines if line)
+    return "\n".join(textwrap.fill(line, width=79) for line in lines if line)
 
 
 class _Parser(argparse.ArgumentParser):

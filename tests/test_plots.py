@@ -106,10 +106,17 @@ def folders(tmp_path_factory):
     pytest.param("compare", ALL, marks=pytest.mark.slow),
 ])
 def test_figures_written_and_not_blank(folders, tmp_path, kind, expected):
+    from PIL import Image
+
     written = plot_folder(folders[kind], tmp_path)
     assert [p.name for p in written] == [f"{stem}.png" for stem in expected]
+    name = load_runs(folders[kind])[0].name
     for path in written:
         assert_real_png(path)
+        # 300 dpi, and the scene and figure number in the metadata (no title on the picture)
+        info = Image.open(path).info
+        assert info["dpi"] == pytest.approx((300, 300), abs=0.01), path.name
+        assert info["Title"].startswith(f"{name}: ") and f"(Fig. {path.stem[3]} " in info["Title"]
 
 
 def _pixels_near(img, points, rgb, radius=2, tol=0.15):
@@ -248,21 +255,15 @@ def test_real_onset_marked_where_the_solver_put_it(real_folders):
     assert row["wrinkle_l2"] == pytest.approx(row["wrinkle_l1"] ** -0.5, rel=1e-8)
 
 
-def test_png_at_300_dpi_with_the_scene_in_its_metadata_not_on_the_picture(folders, tmp_path):
-    from PIL import Image
-
-    runs = load_runs(folders["rim"])
-    assert all(fig.get_suptitle() == "" for fig in make_figures(runs).values())  # no title drawn
-    for path in plot_folder(folders["rim"], tmp_path):
-        info = Image.open(path).info
-        assert info["dpi"] == pytest.approx((300, 300), abs=0.01), path.name
-        number = path.stem[3]  # fig2_... -> "2"
-        assert info["Title"].startswith(f"{runs[0].name}: ") and f"(Fig. {number} " in info["Title"]
+def test_no_title_is_drawn(folders):
+    figs = make_figures(load_runs(folders["bare"]))
+    assert figs and all(fig.get_suptitle() == "" for fig in figs.values())
 
 
 @pytest.mark.parametrize("fmt,magic", [("pdf", b"%PDF"), ("svg", b"<?xml")])
 def test_pdf_and_svg_are_vector_files(folders, tmp_path, fmt, magic):
-    (path,) = [p for p in plot_folder(folders["rim"], tmp_path, fmt=fmt) if p.stem == "fig7_contact_length"]
+    # the folder without saved states: Figs. 2, 4 and 7 only (quick to draw)
+    (path,) = [p for p in plot_folder(folders["bare"], tmp_path, fmt=fmt) if p.stem == "fig7_contact_length"]
     data = path.read_bytes()
     assert data.startswith(magic)
     # curves as paths, no embedded raster image
