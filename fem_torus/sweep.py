@@ -391,12 +391,14 @@ def plot_map(rows: list[dict], keys: list[str], path: Path, quantity: str = "wri
         order = np.argsort(x)
         xs, zs, hs = x[order], z[order], has[order]
         ax.plot(xs[hs], zs[hs], "o-", color="C0", label=label)
-        base = np.nanmin(z) if has.any() else 0.0
+        # points without a value along the bottom of the axes (not at a value they lack)
+        edge = ax.get_xaxis_transform()
         if never.any():
-            ax.plot(x[never], np.full(never.sum(), base), "o", mfc="none", color="0.35",
-                    label="no onset before the path's end")
+            ax.plot(x[never], np.full(never.sum(), 0.04), "o", mfc="none", color="0.35",
+                    transform=edge, clip_on=False, label="no onset before the path's end")
         if ended.any():
-            ax.plot(x[ended], np.full(ended.sum(), base), "x", color="C3", label="path ended first")
+            ax.plot(x[ended], np.full(ended.sum(), 0.04), "x", color="C3", transform=edge,
+                    clip_on=False, label="path ended first")
         ax.set_ylabel(label)
         ax.legend(loc="best")
     else:
@@ -417,6 +419,7 @@ def plot_map(rows: list[dict], keys: list[str], path: Path, quantity: str = "wri
     ax.set_xlabel(keys[0])
     if _log_axis(x):
         ax.set_xscale("log")
+    ax.margins(0.08, 0.12)  # markers clear of the frame
     ax.grid(True, alpha=0.3)
     meta = {"Title": title or f"sweep over {', '.join(keys)}: {quantity}"}
     fig.savefig(path, dpi=300, metadata=meta)
