@@ -3,7 +3,8 @@
 One :class:`Progress` per piece of long work (a path, a study, a sweep, a benchmark). Where
 its stream (stderr) is a terminal it redraws one status line in place; anywhere else -- a
 pipe, a log file, a CI job -- it logs a line through the ``fem_torus.progress`` logger every
-:data:`INTERVAL_S` seconds and one when the work ends. Each line says what is done (states or
+:data:`INTERVAL_S` seconds (also while one long item runs: a thread keeps the time) and one
+when the work ends. Each line says what is done (states or
 runs), the latest ``P`` and ``rho(0)`` where there are any, the rate and, where it can be
 estimated, the time left::
 
@@ -19,6 +20,7 @@ from __future__ import annotations
 import logging
 import math
 import sys
+import threading
 import time
 
 log = logging.getLogger("fem_torus.progress")
@@ -112,6 +114,20 @@ class Progress:
         self._last_draw = 0.0
         self._drawn = 0
         self._closed = False
+        self._stop = threading.Event()
+        self._ticker = None
+        if self.enabled:  # lines (or a redrawn bar) also while nothing is reported: a long run
+            self._ticker = threading.Thread(target=self._tick, name="progress", daemon=True)
+            self._ticker.start()
+
+    def _tick(self) -> None:
+        while not self._stop.wait(max(INTERVAL_S, 1.0) if not self.tty else 1.0):
+            now = time.perf_counter()
+            if self.tty:
+                self._draw(now)
+            elif now - self._last_line >= INTERVAL_S:
+                self._last_line = now
+                log.info("%s", self.line(now))
 
     # -- reporting ----------------------------------------------------------------------------
     def update(self, n: int = 1, **values) -> None:
@@ -138,6 +154,7 @@ class Progress:
         if self._closed:
             return
         self._closed = True
+        self._halt()
         if not self.enabled:
             return
         now = time.perf_counter()
@@ -155,6 +172,7 @@ class Progress:
     def __exit__(self, exc_type, *exc):
         if exc_type is not None and not self.done:  # nothing done: the error speaks alone
             self._closed = True
+            self._halt()
             if self.tty:
                 self._erase()
             return False
@@ -162,6 +180,11 @@ class Progress:
             "interrupted" if exc_type is KeyboardInterrupt else "failed" if exc_type is not None else ""
         )
         return False
+
+    def _halt(self) -> None:
+        self._stop.set()
+        if self._ticker is not None and self._ticker is not threading.current_thread():
+            self._ticker.join()
 
     # -- text ------------------------------------------------------------------------------------
     def _left(self, elapsed: float) -> float | None:
