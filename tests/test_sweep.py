@@ -57,12 +57,17 @@ def test_local_processes_and_dask_give_identical_tables(tmp_path):
     for C2 in (0.3, 0.5):
         soft, stiff = by_key[(20.0, C2)], by_key[(200.0, C2)]
         assert abs(float(stiff["l2_pi@P=1"]) - 1.0) < abs(float(soft["l2_pi@P=1"]) - 1.0)
-    # the map of a 2-key grid: one viridis square per point (saturated colour; axes, text
-    # and grid are grey), so a blank or failed map has none
+    # the map of a 2-key grid: no point reaches the onset by P = 1, so each is a hollow square
+    # "no onset before the path's end" (a coloured one would claim an onset pressure)
     from matplotlib.image import imread
 
+    from fem_torus.sweep import plot_map
+
+    fig = plot_map(local, ["rim.k", "material.C2"], tmp_path / "map.png")
+    (squares,) = fig.axes[0].collections
+    assert len(squares.get_offsets()) == 4 and squares.get_label() == "no onset before the path's end"
     rgb = imread(tmp_path / "local" / "sweep_map.png")[..., :3]
-    assert ((rgb.max(axis=-1) - rgb.min(axis=-1)) > 0.25).mean() > 0.01
+    assert (rgb == imread(tmp_path / "map.png")[..., :3]).all()  # the map the sweep wrote
 
 
 def test_rerun_skips_done_points(tmp_path, monkeypatch):
