@@ -407,11 +407,12 @@ def cmd_stability(args) -> int:
 
 def cmd_bench(args) -> int:
     bar = None
+    t0 = time.perf_counter()
 
-    def progress(label, total):
+    def progress(label, total):  # the benchmark says how many runs it has with the first
         nonlocal bar
         if bar is None:
-            bar = Progress(f"bench {args.solver}", total=total, unit="runs")
+            bar = Progress(f"bench {args.solver}", total=total, unit="runs", t0=t0)
         bar.update(last=label)
 
     try:
