@@ -28,7 +28,7 @@ from .compare import run_compare, worst_by_state
 from .errors import InputError
 from .output import FolderLock, prepare_out_dir
 from .plots import FORMATS, plot_folder
-from .progress import Progress, StderrHandler, path_fraction
+from .progress import BarAwareStream, Progress, StderrHandler, path_fraction
 from .progress import log as progress_log
 from .render import FIELDS, render_folder
 from .scene import bundled_scenes, describe_keys, load_scene
@@ -445,6 +445,11 @@ def _progress_output(quiet: bool) -> None:
     if _PROGRESS_HANDLER not in progress_log.handlers:
         progress_log.addHandler(_PROGRESS_HANDLER)
     progress_log.setLevel(logging.ERROR if quiet else logging.INFO)
+    try:  # stdout on the bar's terminal: a printed line first erases the bar
+        if sys.stdout.isatty() and sys.stderr.isatty() and not isinstance(sys.stdout, BarAwareStream):
+            sys.stdout = BarAwareStream(sys.stdout)
+    except (AttributeError, ValueError):
+        pass
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -25,7 +25,7 @@ import time
 
 log = logging.getLogger("fem_torus.progress")
 
-__all__ = ["Progress", "INTERVAL_S", "path_fraction", "StderrHandler", "clear_bar"]
+__all__ = ["Progress", "INTERVAL_S", "path_fraction", "StderrHandler", "clear_bar", "BarAwareStream"]
 
 #: seconds between two progress lines when the stream is not a terminal
 INTERVAL_S = 5.0
@@ -270,3 +270,21 @@ class StderrHandler(logging.StreamHandler):
     def emit(self, record):
         clear_bar()
         super().emit(record)
+
+
+class BarAwareStream:
+    """A text stream (stdout on the terminal of the bar) that erases the bar before it writes.
+
+    A table printed row by row while a bar runs (``study stability``, ``bench``) then keeps its
+    rows whole; the bar is drawn again below them.
+    """
+
+    def __init__(self, stream):
+        self._stream = stream
+
+    def write(self, text):
+        clear_bar()
+        return self._stream.write(text)
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
