@@ -59,6 +59,7 @@ from .multiple import (
     lane_exponents,
 )
 from .problems import Breakdown, make_problem
+from .relaxed import RelaxedLayout, RelaxedShooting
 from .search import ms_newton, nelder_mead
 from .start import StartError, first_state
 from .state import PathResult, ShootingState, build_state, undeformed_state
@@ -81,6 +82,10 @@ _SUBDIVIDE = 6  # halvings of the interval when a state between two points is no
 _JAC_REUSE = 1e-4  # a search's Jacobian this close to the solution serves its tangent
 _CHECKPOINT_VERSION = 2  # 1 replayed up to states inside a step; no longer read
 _KINDS = {None: 0.0, "compliant": 1.0, "rigid": 2.0}
+#: extent pi - theta_w of the wrinkled region of the first relaxed state past the onset
+_FIRST_EXTENT = 0.05
+#: the onset must be this close to the inner equator for the relaxed states of ``relaxed``
+_ONSET_AT_PI = 1e-6
 
 _NAMES = {0: "rho(0)", 1: "eta'(0)", 2: "P", 3: "C"}
 
@@ -243,6 +248,12 @@ class Tracer:
         self._nm_note = False
         self._last_failure = (np.zeros(self.nz), math.inf, "")
         self._method_used = "newton"
+        self._onset: _Point | None = None  # the onset, when the path goes on relaxed from it
+
+    @property
+    def relaxed(self) -> bool:
+        """True once the path follows relaxed (tension-field) states."""
+        return isinstance(self.problem, RelaxedShooting)
 
     # -- bookkeeping ---------------------------------------------------------------------------
     def _emit(self, state: ShootingState, requested: bool = False, checkpoint: dict | None = None):
@@ -288,7 +299,8 @@ class Tracer:
         """
         state = build_state(self.problem, self.layout, X, self.n_output)
         state.method = self._method_used  # the search that found X (Newton for the start)
-        if not (state.residual <= self.e_max and all(map(math.isfinite, state.values.values()))):
+        finite = all(math.isfinite(v) for key, v in state.values.items() if not key.startswith("wrinkled_"))
+        if not (state.residual <= self.e_max and finite):  # (a taut state has NaN wrinkled_from/to)
             raise Breakdown(f"dense re-integration: residual {state.residual:.3g}", math.nan)
         if jacobian is not None and (
             np.max(np.abs(jacobian[0] - X) / np.maximum(np.abs(X), 1.0)) <= _JAC_REUSE
@@ -320,7 +332,7 @@ class Tracer:
         well conditioned; returns ``(X, jacobian)`` -- the converged ``X`` and Newton's
         latest ``(X_j, J, Phi)`` (None after Nelder-Mead) -- or None (``_last_failure`` says
         why)."""
-        use_nm = self.method == "nelder-mead"
+        use_nm = self.method == "nelder-mead" and not self.relaxed  # single shooting is taut only
         self._method_used = "newton"
         if use_nm and single > _SINGLE_OK:
             use_nm = False
@@ -553,7 +565,12 @@ class Tracer:
             history.append(point)
             del history[:-6]
             if self._advance(prev, point):
-                break
+                if self._onset is None:
+                    break
+                history = self._go_relaxed(self._onset)  # on past the onset, relaxed
+                self._onset = None
+                h = self.h
+                continue
             h = self._maybe_switch(prev, point, h)
             self._relayout(history)
             self.h = h
@@ -562,6 +579,8 @@ class Tracer:
 
     def _relayout(self, history: list[_Point]) -> None:
         """Re-choose the segments from the last point's growth if the layout is off."""
+        if self.relaxed:
+            return  # the layout is kept past the onset (shooting_ref.relaxed)
         last = history[-1]
         C = float(last.X[3]) if self.nz == 4 else 0.0
         new = better_layout(self.problem, self.layout, C, last.exponents)
@@ -736,6 +755,7 @@ class Tracer:
         lam2 = float(np.interp(theta, fields["theta"], fields["lam2"]))
         self.wrinkled = True
         stop = self.scene.path.stop_at_wrinkling
+        relax = not stop and getattr(self.scene.material, "wrinkling", "relaxed") == "relaxed"
         if stop:
             self.finished = True
         self._emit(st, requested=True)
@@ -745,7 +765,77 @@ class Tracer:
             theta=theta,
             detail=f"{which[:2]} = 0 at theta = {theta:.8g} (lam1 = {lam1:.8g}, lam2 = {lam2:.8g})",
         )
+        if relax:
+            why = ""
+            if self.kind == "rigid":
+                why = "the rigid rim"
+            elif which != "T2_min" or abs(theta - math.pi) > _ONSET_AT_PI:
+                why = f"an onset with {which[:2]} = 0 at theta = {theta:.6g}"
+            if why:
+                self.finished = True
+                raise _Stop(
+                    f"wrinkling onset at P = {st.P:.8g}: relaxed states are built for T2 = 0 first "
+                    f"at the inner equator of the free or compliant rim, not for {why}; the path "
+                    "stops at the onset (material.wrinkling = none continues unrelaxed)"
+                )
+            self._onset = p
+            return True
         return stop
+
+    def _go_relaxed(self, onset: _Point) -> list[_Point]:
+        """Switch to relaxed states at the onset; the history to go on from.
+
+        The onset is a (degenerate) relaxed state with ``theta_w = pi``; the first relaxed
+        state is solved with ``theta_w = pi - _FIRST_EXTENT`` held, from the onset's meridian,
+        and the path then goes on in its parameter through the two.
+        """
+        old, old_layout = self.problem, self.layout
+        problem = RelaxedShooting(self.model, self.kind)
+        layout = RelaxedLayout(old_layout.free, old_layout.contact)
+        try:
+            res = old.integrate(old_layout, onset.X, dense=True)
+        except Breakdown as exc:
+            raise _Stop(f"no relaxed state past the wrinkling onset at P = {onset.state.P:.8g}: "
+                        f"{exc}") from None
+
+        def at(theta):
+            return old.evaluate(old_layout, onset.X, res, theta)
+
+        Z = onset.X[: self.nz]
+        self.problem, self.layout = problem, layout
+        direction = math.copysign(1.0, self.h)
+        embedded = _Point(onset.state, problem.from_meridian(Z, at, layout, math.pi), onset.tangent, None,
+                          onset.single)  # fmt: skip
+        self._orient(embedded, direction)
+        guess = problem.from_meridian(Z, at, layout, math.pi - _FIRST_EXTENT)
+        found = self._search(guess, problem.tw_index(layout))
+        first = None
+        if found is not None:
+            try:
+                first = self._point(*found)
+            except Breakdown as exc:
+                self._last_failure = (found[0][: self.nz], math.inf, str(exc))
+        if first is None:
+            _, norm, msg = self._last_failure
+            raise _Stop(
+                f"no relaxed state past the wrinkling onset at P = {onset.state.P:.8g} "
+                f"({msg}; residual {norm:.3g})"
+            )
+        self._orient(first, direction)
+        self._note(
+            f"past the wrinkling onset (P = {onset.state.P:.8g}) the path continues with relaxed "
+            "(tension-field) states, hoop-wrinkled on [theta_w, pi] (material.wrinkling = relaxed)"
+        )
+        change = first.X[self.param] - onset.X[self.param]
+        if change * direction > 0:
+            self.h = math.copysign(min(abs(change), abs(self.h)), direction)
+        self.steps += 1
+        history = [embedded, first]
+        if self._advance(embedded, first):
+            return history
+        self._take_snapshot(history)
+        self._emit(first.state, checkpoint=self._snapshot_for_point())
+        return history
 
     # -- checkpoints -------------------------------------------------------------------------------
     def _take_snapshot(self, history: list[_Point]) -> None:
@@ -779,6 +869,8 @@ class Tracer:
             "targets_P": np.array(self.targets[2], dtype=float),
             "targets_rho0": np.array(self.targets[0], dtype=float),
             "wrinkled": float(self.wrinkled),
+            "relaxed": float(self.relaxed),
+            "layout_wrinkled": np.array(getattr(self.layout, "wrinkled", ()), dtype=float),
             "nm_note": float(self._nm_note),
             **{f"stats_{k}": float(v) for k, v in self.stats.items()},
         }
@@ -813,6 +905,13 @@ class Tracer:
         self.n_events = int(cp["n_events"])
         contact = tuple(float(v) for v in cp["layout_contact"]) if self.kind == "compliant" else None
         self.layout = Layout(tuple(float(v) for v in cp["layout_free"]), contact)
+        if float(cp.get("relaxed", 0.0)):
+            if getattr(self.scene.material, "wrinkling", "relaxed") != "relaxed" or self.kind == "rigid":
+                raise InputError("resume: the checkpoint is a relaxed state past the wrinkling onset, "
+                                 "and this scene does not continue relaxed (material.wrinkling)")
+            self.problem = RelaxedShooting(self.model, self.kind)
+            self.layout = RelaxedLayout(self.layout.free, contact,
+                                        tuple(float(v) for v in cp["layout_wrinkled"]))
         self.targets = {2: [float(v) for v in cp["targets_P"]], 0: [float(v) for v in cp["targets_rho0"]]}
         self.wrinkled = bool(cp["wrinkled"])
         self._nm_note = bool(cp["nm_note"])

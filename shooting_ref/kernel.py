@@ -68,7 +68,7 @@ def available() -> bool:
     return numba is not None
 
 
-def _rhs(tau, Y, out, theta_a, length, P, k, r, law):
+def _rhs(tau, Y, out, theta_a, length, P, k, wr, r, law):
     m = Y.shape[1]
     for j in range(m):
         theta = theta_a[j] + tau * length[j]
@@ -79,7 +79,7 @@ def _rhs(tau, Y, out, theta_a, length, P, k, r, law):
         else:
             c = np.cos(theta)
             sn = np.sin(theta)
-        a, b = _accelerations(c, sn, Y[0, j], Y[2, j], Y[3, j], P[j], r, law, k[j])
+        a, b = _accelerations(c, sn, Y[0, j], Y[2, j], Y[3, j], P[j], r, law, k[j], wr[j])
         out[0, j] = Y[2, j] * L
         out[1, j] = Y[3, j] * L
         out[2, j] = a * L
@@ -95,7 +95,7 @@ def _rms(x, scale):
     return math.sqrt(total / x.size)
 
 
-def _taut(Y, theta_a, length, tau, k, r, law):
+def _taut(Y, theta_a, length, tau, k, wr, r, law):
     """0 if every column is a finite, taut meridian, else the code of :data:`WHY`."""
     m = Y.shape[1]
     for j in range(m):
@@ -116,7 +116,7 @@ def _taut(Y, theta_a, length, tau, k, r, law):
         lam1, lam2 = s / r, rho / rho0
         if law[0] == 3.0 and lam1 * lam1 + lam2 * lam2 + 1.0 / (lam1 * lam1 * lam2 * lam2) - 3.0 >= law[2]:
             return 6  # Gent: I1 - 3 reaches Jm
-        W1 = _derivatives(lam1, lam2, law)[0]
+        W1 = _branch_derivatives(lam1, lam2, law, wr[j])[0]
         Fs = rho0 * W1
         kj = k[j].real
         if kj != 0.0:
@@ -176,7 +176,7 @@ def _error_norm(K, E5, E3, y, y_new, h_abs, rtol, atol, n_lanes, err5, err3):
     return norm
 
 
-def _integrate(y0, theta_a, length, P, k, n_lanes, r, law, rtol, atol, max_steps, dense,
+def _integrate(y0, theta_a, length, P, k, wr, n_lanes, r, law, rtol, atol, max_steps, dense,
                A, B, Cn, E3, E5, D, AX, CX):  # fmt: skip
     m = y0.shape[1]
     n_stages = B.shape[0]
@@ -186,7 +186,7 @@ def _integrate(y0, theta_a, length, P, k, n_lanes, r, law, rtol, atol, max_steps
     f = np.empty_like(y)
     stage = np.empty_like(y)
     y_new = np.empty_like(y)
-    _rhs(0.0, y, f, theta_a, length, P, k, r, law)
+    _rhs(0.0, y, f, theta_a, length, P, k, wr, r, law)
     nfev = 1
     # initial step, as scipy's select_initial_step (error estimator of order 7)
     scale = np.empty((4, m))
@@ -200,7 +200,7 @@ def _integrate(y0, theta_a, length, P, k, n_lanes, r, law, rtol, atol, max_steps
     for c in range(4):
         for j in range(m):
             stage[c, j] = y[c, j] + h0 * f[c, j]
-    _rhs(h0, stage, y_new, theta_a, length, P, k, r, law)
+    _rhs(h0, stage, y_new, theta_a, length, P, k, wr, r, law)
     nfev += 1
     for c in range(4):
         for j in range(m):
@@ -239,9 +239,9 @@ def _integrate(y0, theta_a, length, P, k, n_lanes, r, law, rtol, atol, max_steps
             K[0] = f
             for s in range(1, n_stages):
                 _combine(stage, y, h, A[s], K, s)
-                _rhs(t + Cn[s] * h, stage, K[s], theta_a, length, P, k, r, law)
+                _rhs(t + Cn[s] * h, stage, K[s], theta_a, length, P, k, wr, r, law)
             _combine(y_new, y, h, B, K, n_stages)
-            _rhs(t + h, y_new, K[n_stages], theta_a, length, P, k, r, law)
+            _rhs(t + h, y_new, K[n_stages], theta_a, length, P, k, wr, r, law)
             nfev += n_stages
             error_norm = _error_norm(K, E5, E3, y, y_new, h_abs, rtol, atol, n_lanes, err5, err3)
             if error_norm < 1.0:
@@ -269,7 +269,7 @@ def _integrate(y0, theta_a, length, P, k, n_lanes, r, law, rtol, atol, max_steps
             for e in range(n_ext):
                 s = n_stages + 1 + e
                 _combine(stage, y, h, AX[e], K, s)
-                _rhs(t + CX[e] * h, stage, K[s], theta_a, length, P, k, r, law)
+                _rhs(t + CX[e] * h, stage, K[s], theta_a, length, P, k, wr, r, law)
             nfev += n_ext
             for c in range(4):
                 for j in range(m):
@@ -296,7 +296,7 @@ def _integrate(y0, theta_a, length, P, k, n_lanes, r, law, rtol, atol, max_steps
             ts2[:n] = ts[:n]
             ts = ts2
         ts[n] = t
-        code = _taut(y, theta_a, length, t, k, r, law)
+        code = _taut(y, theta_a, length, t, k, wr, r, law)
         if code != 0:
             status = code
             break
@@ -329,20 +329,25 @@ def _evaluate(ts, F, Yold, tau):
     return out
 
 
-def _compiled_accelerations():
-    """:func:`meridian.accelerations` compiled, its call of ``derivatives`` bound to the
-    compiled :func:`material.derivatives` (the same source, one statement of the equations)."""
-    fun = meridian.accelerations
-    scope = {**fun.__globals__, "derivatives": _derivatives}
+def _compiled(fun, **names):
+    """``fun`` compiled, the module functions it calls (``names``) bound to their compiled
+    versions (the same source, one statement of the equations)."""
+    scope = {**fun.__globals__, **names}
     bound = types.FunctionType(fun.__code__, scope, fun.__name__, fun.__defaults__, fun.__closure__)
     return numba.njit(cache=True)(bound)
 
 
 _accelerations = meridian.accelerations
 _derivatives = material.derivatives
+_branch_derivatives = material.branch_derivatives
 if numba is not None:
     _derivatives = numba.njit(cache=True)(material.derivatives)
-    _accelerations = _compiled_accelerations()
+    _relaxed = _compiled(material.relaxed_derivatives, derivatives=_derivatives)
+    _branch_derivatives = _compiled(
+        material.branch_derivatives, derivatives=_derivatives, relaxed_derivatives=_relaxed
+    )
+    # meridian.accelerations compiled, its call of branch_derivatives bound to the compiled one
+    _accelerations = _compiled(meridian.accelerations, branch_derivatives=_branch_derivatives)
     _rhs = numba.njit(cache=True)(_rhs)
     _rms = numba.njit(cache=True)(_rms)
     _taut = numba.njit(cache=True)(_taut)
@@ -355,8 +360,11 @@ if numba is not None:
 accelerations_one = _accelerations
 
 
-def integrate(model, y0, theta_a, length, P, k, n_lanes: int, *, dense: bool, max_steps: int):
+def integrate(model, y0, theta_a, length, P, k, n_lanes: int, *, dense: bool, max_steps: int, wrinkled=0.0):
     """Integrate the columns of a lane set over ``tau in [0, 1]`` (see ``lanes``).
+
+    ``wrinkled`` is the per-column branch flag of the relaxed (hoop-wrinkled) equations (0:
+    taut), like ``k``.
 
     Returns
     -------
@@ -373,9 +381,10 @@ def integrate(model, y0, theta_a, length, P, k, n_lanes: int, *, dense: bool, ma
     dtype = complex if complex_ else float
     m = y0.shape[1]
     kk = np.broadcast_to(np.asarray(np.real(k), dtype=float), (m,)).astype(dtype)
+    wr = np.ascontiguousarray(np.broadcast_to(np.asarray(np.real(wrinkled), dtype=float), (m,)))
     args = [np.ascontiguousarray(np.broadcast_to(v, (m,)), dtype=dtype) for v in (theta_a, length, P)]
     status, y, ts, F, Yold, nfev = _integrate(
-        np.ascontiguousarray(y0, dtype=dtype), *args, kk, int(n_lanes), float(model.r), model.material,
+        np.ascontiguousarray(y0, dtype=dtype), *args, kk, wr, int(n_lanes), float(model.r), model.material,
         float(model.rtol), float(model.atol), int(max_steps), bool(dense),
         _A, _B, _C, _E3, _E5, _D, _AX, _CX,
     )  # fmt: skip

@@ -24,7 +24,7 @@ from scipy.integrate import DOP853
 from scipy.integrate._ivp.common import OdeSolution
 
 from . import kernel
-from .material import chain_limit, derivatives
+from .material import chain_limit, derivatives, relaxed_derivatives
 from .meridian import CHAIN_LIMIT, accelerations
 
 __all__ = ["LaneSet", "LaneResult", "integrate_lanes", "CS_STEP"]
@@ -71,6 +71,9 @@ class LaneSet:
         Rim stiffness on each column's branch (0 off the rim).
     n : int
         Number of lanes (``m`` is a multiple of it).
+    wrinkled : ndarray, shape (m,) or float
+        1 on a column integrated with the relaxed (hoop-wrinkled) equations, 0 on a taut one
+        (:func:`~shooting_ref.meridian.accelerations`).
     """
 
     y0: np.ndarray
@@ -79,6 +82,7 @@ class LaneSet:
     P: np.ndarray
     k: np.ndarray | float
     n: int
+    wrinkled: np.ndarray | float = 0.0
 
 
 @dataclass
@@ -122,11 +126,18 @@ def _rhs(lanes: LaneSet, model):
     m = lanes.y0.shape[1]
     if np.isscalar(k) or not np.any(k):
         k = 0.0
+    wr = np.broadcast_to(np.real(lanes.wrinkled), (m,)) != 0.0
+    relaxed = np.flatnonzero(wr) if np.any(wr) else None
 
     def fun(tau, y):
         Y = y.reshape(4, m)
         theta = theta_a + tau * length
         a, b = accelerations(np.cos(theta), np.sin(theta), Y[0], Y[2], Y[3], P, r, law, k)
+        if relaxed is not None:  # the wrinkled columns on their own branch
+            j = relaxed
+            kj = k if np.isscalar(k) else k[j]
+            a[j], b[j] = accelerations(np.cos(theta[j]), np.sin(theta[j]), Y[0, j], Y[2, j], Y[3, j],
+                                       P[j], r, law, kj, 1.0)
         out = np.empty_like(Y)
         out[0] = Y[2] * length
         out[1] = Y[3] * length
@@ -152,6 +163,9 @@ def _taut(tau: float, y: np.ndarray, model, lanes: LaneSet) -> str:
     if np.any(chain_limit(s / r, Yr[0] / rho0, model.law) >= 1.0):
         return CHAIN_LIMIT
     Fs = rho0 * derivatives(s / r, Yr[0] / rho0, model.material)[0]
+    wr = np.broadcast_to(np.real(lanes.wrinkled), Fs.shape) != 0.0
+    if np.any(wr):
+        Fs = np.where(wr, rho0 * relaxed_derivatives(s / r, model.material)[0], Fs)
     k = np.real(lanes.k)
     if np.any(k):
         gap = 1.0 - r - Yr[0]
@@ -191,7 +205,7 @@ def integrate_lanes(model, lanes: LaneSet, *, dense: bool = False, max_steps: in
     if USE_KERNEL:
         status, y, ts, compiled, nfev = kernel.integrate(
             model, np.asarray(lanes.y0), lanes.theta_a, lanes.length, lanes.P, lanes.k, lanes.n,
-            dense=dense, max_steps=max_steps,
+            dense=dense, max_steps=max_steps, wrinkled=lanes.wrinkled,
         )  # fmt: skip
         if status == 0:
             return LaneResult(True, y, None, ts, nfev, compiled=compiled)

@@ -38,6 +38,9 @@ __all__ = [
     "chain_limit",
     "energy",
     "derivatives",
+    "relaxed_energy",
+    "relaxed_derivatives",
+    "branch_derivatives",
     "resultants",
     "lam1_from_dW1",
 ]
@@ -197,6 +200,54 @@ def derivatives(lam1, lam2, law):
     W11 = f2 * x1 * x1 + f1 * (2.0 + 6.0 * q / lam1)
     W12 = f2 * x1 * x2 + f1 * 4.0 * q / lam2
     return f1 * x1, f1 * x2, W11, W12
+
+
+def relaxed_energy(lam1, law):
+    r"""Energy of uniaxial tension at the natural width, :math:`w(\lambda_1) = W(\lambda_1,
+    \lambda_1^{-1/2})` (the relaxed energy of a hoop-wrinkled point)."""
+    return energy(lam1, lam1**-0.5, law)
+
+
+def relaxed_derivatives(lam1, law):
+    r"""Derivatives of the relaxed energy of a hoop-wrinkled point: ``(w', 0, w'', 0)``.
+
+    In the order of :func:`derivatives` (``W1, W2, W11, W12``): the relaxed energy
+    :math:`w(\lambda_1) = W(\lambda_1, \lambda_1^{-1/2})` does not depend on the
+    circumferential stretch, so ``W2 = W12 = 0`` (T2 = 0). Compiles with numba like
+    :func:`derivatives`.
+
+    Notes
+    -----
+    With the natural width :math:`b(\lambda) = \lambda^{-1/2}`, :math:`d = b' =
+    -\tfrac12\lambda^{-3/2}`, :math:`b'' = \tfrac34\lambda^{-5/2}`, and all derivatives of W
+    at :math:`(\lambda_1, b)`:
+
+    .. math::
+
+        w' = W_1 + d\,W_2, \qquad
+        w'' = W_{11} + 2 d\,W_{12} + d^2 W_{22} + \tfrac34\lambda_1^{-5/2} W_2 ,
+
+    where :math:`W_2 = 0` at the natural width for every law here (T2 = 0 there), and
+    :math:`W_{22}(a, b) = W_{11}(b, a)` by isotropy. So :math:`w' = W_1` on the boundary
+    :math:`\lambda_2 = \lambda_1^{-1/2}`: the relaxed energy is C¹ there, its second
+    derivatives jump.
+    """
+    b = lam1**-0.5
+    d = -0.5 * b / lam1
+    W1, W2, W11, W12 = derivatives(lam1, b, law)
+    W22 = derivatives(b, lam1, law)[2]
+    w1 = W1 + d * W2
+    w11 = W11 + 2.0 * d * W12 + d * d * W22 + 0.75 * b / (lam1 * lam1) * W2
+    zero = 0.0 * lam1
+    return w1, zero, w11, zero
+
+
+def branch_derivatives(lam1, lam2, law, wrinkled):
+    """:func:`derivatives` on a taut branch (``wrinkled == 0``), :func:`relaxed_derivatives`
+    on a hoop-wrinkled one (``wrinkled`` a scalar flag, as the rim's ``k`` of a branch)."""
+    if wrinkled != 0.0:
+        return relaxed_derivatives(lam1, law)
+    return derivatives(lam1, lam2, law)
 
 
 def resultants(lam1, lam2, law):

@@ -23,7 +23,7 @@ from functools import cached_property
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from .material import GENT, chain_limit, derivatives
+from .material import GENT, branch_derivatives, chain_limit, derivatives
 
 __all__ = ["Model", "Trajectory", "accelerations", "integrate", "first_integral"]
 
@@ -77,7 +77,7 @@ class Model:
         return 1.0 - self.r
 
 
-def accelerations(cos_t, sin_t, rho, drho, deta, P, r, law, k):
+def accelerations(cos_t, sin_t, rho, drho, deta, P, r, law, k, wrinkled=0.0):
     r"""Second derivatives ``(rho'', eta'')`` from the Euler-Lagrange equations.
 
     Works on floats or on numpy arrays of one shape, real or complex (every operation is
@@ -87,6 +87,10 @@ def accelerations(cos_t, sin_t, rho, drho, deta, P, r, law, k):
     (``rho < 1 - r``) and 0 elsewhere, so that the right-hand side is smooth on each branch
     and the switch between them is placed by the caller (an event or a shooting node).
     ``law`` is the membrane law array (:mod:`shooting_ref.material`, ``Model.material``).
+    ``wrinkled`` (a scalar flag, like ``k`` the branch in use) selects the relaxed energy of a
+    hoop-wrinkled region, :math:`w(\lambda_1) = W(\lambda_1, \lambda_1^{-1/2})`: there
+    ``W1 -> w'``, ``W11 -> w''`` and ``W2 = W12 = 0`` (T2 = 0), the equations below unchanged
+    (:func:`~shooting_ref.material.relaxed_derivatives`).
 
     Notes
     -----
@@ -125,7 +129,7 @@ def accelerations(cos_t, sin_t, rho, drho, deta, P, r, law, k):
     s = (drho * drho + deta * deta) ** 0.5
     lam1 = s / r
     lam2 = rho / rho0
-    W1, W2, W11, W12 = derivatives(lam1, lam2, law)
+    W1, W2, W11, W12 = branch_derivatives(lam1, lam2, law, wrinkled)
     # the rim terms vanish exactly for k = 0 (x + 0.0 is x), so they are always added: one
     # statement for numpy arrays and for the compiled scalar kernel (shooting_ref.kernel)
     gap = 1.0 - r - rho
@@ -140,11 +144,13 @@ def accelerations(cos_t, sin_t, rho, drho, deta, P, r, law, k):
     return (a_t * drho - a_n * deta) / s, (a_t * deta + a_n * drho) / s
 
 
-def first_integral(cos_t, rho, drho, deta, P, r, law, k=0.0):
+def first_integral(cos_t, rho, drho, deta, P, r, law, k=0.0, wrinkled=None):
     r"""The first integral L of the eta-equation (constant along a solution).
 
     ``k`` is the stiffness on the branch in use (see :func:`accelerations`); the gap is
     clipped at 0 for real arguments, so a whole meridian may be passed with the rim's ``k``.
+    ``wrinkled`` (a boolean array like ``rho``, or None) marks hoop-wrinkled points, where
+    ``W1`` is the relaxed :math:`w'(\lambda_1)`.
 
     Notes
     -----
@@ -159,6 +165,8 @@ def first_integral(cos_t, rho, drho, deta, P, r, law, k=0.0):
     rho0 = 1.0 + r * cos_t
     s = (drho * drho + deta * deta) ** 0.5
     W1 = derivatives(s / r, rho / rho0, law)[0]
+    if wrinkled is not None and np.any(wrinkled):
+        W1 = np.where(wrinkled, branch_derivatives(s / r, rho / rho0, law, 1.0)[0], W1)
     Fs = rho0 * W1
     if not (np.isscalar(k) and k == 0.0):
         gap = 1.0 - r - rho

@@ -185,6 +185,18 @@ class MultipleShooting:
             length.append(np.diff(tc) * C)
         return np.concatenate(theta_a), np.concatenate(length)
 
+    def regions_of(self, layout: Layout, X):
+        """:meth:`regions` of the lanes of ``X`` (the node angles it places)."""
+        return self.regions(layout, X[3] if self.nz == 4 else 0.0)
+
+    def wrinkled_region(self, X) -> tuple[float, float] | None:
+        """``(theta_from, theta_to)`` of the hoop-wrinkled region of ``X`` (None: all taut)."""
+        return None
+
+    def branch_w(self, layout: Layout) -> np.ndarray:
+        """Per lane: 1 where the relaxed (hoop-wrinkled) equations hold, 0 where taut."""
+        return np.zeros(layout.n_lanes)
+
     def _start_map(self, layout: Layout):
         """Per lane, where its start state comes from: 4 column indices of X or -1 (fixed)."""
         nz = self.nz
@@ -389,8 +401,7 @@ class MultipleShooting:
         Points beyond the integrated part (the rigid contact region) get the last lane's end.
         """
         theta = np.atleast_1d(np.asarray(theta, dtype=float))
-        C = X[3] if self.nz == 4 else 0.0
-        a, L = (v.real for v in self.regions(layout, C))
+        a, L = (v.real for v in self.regions_of(layout, X))
         n = len(a)
         j = np.clip(np.searchsorted(a, theta, side="right") - 1, 0, n - 1)
         tau = np.clip((theta - a[j]) / L[j], 0.0, 1.0)

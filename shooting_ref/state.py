@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.polynomial import legendre
 
-from .material import energy, resultants
+from .material import energy, relaxed_derivatives, relaxed_energy, resultants
 from .meridian import first_integral
 
 __all__ = ["ShootingState", "PathResult", "build_state", "undeformed_state"]
@@ -124,6 +124,9 @@ class ShootingState:
             "segments",
         ):
             out[key] = float(v[key])
+        # the wrinkled region [wrinkled_from, wrinkled_to] (NaN when taut) is in ``values``;
+        # its columns join the row once the writer takes NaN cells
+        out["n_wrinkled_regions"] = int(v["n_wrinkled_regions"])
         out["method"] = self.method
         return out
 
@@ -189,11 +192,17 @@ def _grid(n: int) -> np.ndarray:
     return np.linspace(0.0, math.pi, n)
 
 
-def _kinematics(theta, y, r, C2):
+def _kinematics(theta, y, r, C2, theta_w=math.nan):
+    """Stretches and resultants; hoop-wrinkled (relaxed) at ``theta >= theta_w``: ``T2 = 0``,
+    ``T1 = w'(lam1) / lam2`` with the geometric ``lam2 = rho / (1 + r cos theta)``."""
     rho0 = 1.0 + r * np.cos(theta)
     lam1 = np.hypot(y[2], y[3]) / r
     lam2 = y[0] / rho0
     T1, T2 = resultants(lam1, lam2, C2)
+    wrinkled = theta >= theta_w
+    if np.any(wrinkled):
+        T1 = np.where(wrinkled, relaxed_derivatives(lam1, C2)[0] / lam2, T1)
+        T2 = np.where(wrinkled, 0.0, T2)
     return lam1, lam2, T1, T2
 
 
@@ -261,6 +270,10 @@ def build_state(problem, layout, X, n_output: int) -> ShootingState:
       enclosed by the whole torus, ``2 pi int rho^2 eta' dtheta``.
     * ``L`` is the first integral at ``theta = 0``; ``L_spread`` its range over the grid points
       of the integrated region, a measure of the integration and matching error.
+    * A relaxed state (:mod:`shooting_ref.relaxed`) is hoop-wrinkled on ``[wrinkled_from,
+      wrinkled_to] = [theta_w, pi]``: there ``T2 = 0``, ``T1 = w'(lam1) / lam2`` (``lam2`` the
+      geometric ``rho / (1 + r cos theta)``), the energy density is ``w(lam1)`` and ``L`` uses
+      ``w'``. Taut states have ``wrinkled_from = wrinkled_to = NaN``, ``n_wrinkled_regions = 0``.
     """
     model = problem.model
     r, C2, k, rim = model.r, model.material, model.k, model.rim_radius
@@ -282,6 +295,8 @@ def build_state(problem, layout, X, n_output: int) -> ShootingState:
         energy_half += e_c
         vol_half += v_c
     eta_j = float(y_end[1])
+    wrinkled = problem.wrinkled_region(X)
+    theta_w = wrinkled[0] if wrinkled is not None else math.nan
 
     def meridian(theta):
         theta = np.atleast_1d(np.asarray(theta, dtype=float))
@@ -300,7 +315,7 @@ def build_state(problem, layout, X, n_output: int) -> ShootingState:
 
     theta = _grid(n_output)
     y = meridian(theta)
-    lam1, lam2, T1, T2 = _kinematics(theta, y, r, C2)
+    lam1, lam2, T1, T2 = _kinematics(theta, y, r, C2, theta_w)
     sigma_n = np.zeros_like(theta)
     if kind == "rigid":
         contact = theta > theta_F
@@ -309,7 +324,7 @@ def build_state(problem, layout, X, n_output: int) -> ShootingState:
     elif k:
         sigma_n = k * np.maximum(rim - y[0], 0.0)
     free_pts = theta <= theta_F
-    L = first_integral(np.cos(theta), y[0], y[2], y[3], P, r, C2, k)
+    L = first_integral(np.cos(theta), y[0], y[2], y[3], P, r, C2, k, wrinkled=theta >= theta_w)
     if kind == "rigid":
         L[~free_pts] = region.L
     values = {"rho0": Z[0], "eta1": Z[1], "rho_pi": y[0, -1]}
@@ -317,7 +332,7 @@ def build_state(problem, layout, X, n_output: int) -> ShootingState:
     def quantity(name):
         def f(t):
             yy = meridian(t)
-            l1, l2, t1, t2 = _kinematics(t, yy, r, C2)
+            l1, l2, t1, t2 = _kinematics(t, yy, r, C2, theta_w)
             return {"lam1": l1, "lam2": l2, "T1": t1, "T2": t2, "eta": yy[1]}[name]
 
         return f
@@ -363,6 +378,9 @@ def build_state(problem, layout, X, n_output: int) -> ShootingState:
         L_spread=float(np.ptp(L[free_pts] if kind == "rigid" else L)),
         sigma_n_max=float(sigma_n.max()),
         segments=float(layout.n_lanes),
+        wrinkled_from=theta_w,
+        wrinkled_to=wrinkled[1] if wrinkled is not None else math.nan,
+        n_wrinkled_regions=0 if wrinkled is None else 1,
     )
     arrays = {
         "theta": theta,
@@ -399,9 +417,9 @@ def _quadratures(problem, layout, X, res):
     model = problem.model
     r, C2 = model.r, model.material
     P = float(X[2])
-    C = float(X[3]) if problem.nz == 4 else 0.0
-    a, Lk = (v.real for v in problem.regions(layout, C))
+    a, Lk = (v.real for v in problem.regions_of(layout, X))
     kb = problem.branch_k(layout)
+    wb = problem.branch_w(layout)
     x, w = legendre.leggauss(8)
     ts = res.ts
     half = 0.5 * np.diff(ts)
@@ -413,7 +431,10 @@ def _quadratures(problem, layout, X, res):
     rho0 = 1.0 + r * np.cos(theta)
     s = np.hypot(drho, deta)
     vol = rho * rho * deta
-    dens = r * rho0 * energy(s / r, rho / rho0, C2) - 0.5 * P * vol
+    W = energy(s / r, rho / rho0, C2)
+    if np.any(wb):  # hoop-wrinkled lanes: the relaxed energy w(lam1)
+        W = np.where(wb[:, None] != 0.0, relaxed_energy(s / r, C2), W)
+    dens = r * rho0 * W - 0.5 * P * vol
     gap = np.maximum(1.0 - r - rho, 0.0)
     dens = dens + 0.5 * kb[:, None] * gap * gap * rho * s
     weights = wt[None, :] * Lk[:, None]
@@ -468,6 +489,9 @@ def undeformed_state(problem, n_output: int) -> ShootingState:
         L_spread=0.0,
         sigma_n_max=0.0,
         segments=0.0,
+        wrinkled_from=math.nan,
+        wrinkled_to=math.nan,
+        n_wrinkled_regions=0,
     )
     return ShootingState(
         P=0.0,

@@ -310,7 +310,8 @@ def test_gent_path_stops_at_the_limiting_chain_in_both_solvers():
         ev = [e for e in res.events if e["kind"] == "chain_limit"]
         assert len(ev) == 1 and ev[0]["theta"] == pytest.approx(np.pi)  # at the inner equator
         last = res.states[-1].row()
-        assert all(np.isfinite(v) for v in last.values() if isinstance(v, float))
+        assert all(np.isfinite(v) for k, v in last.items()
+                   if isinstance(v, float) and not k.startswith("wrinkled_"))  # NaN when taut
         # located: (I1 - 3) / Jm = 0.95 at the inner equator of the last state
         lam1, lam2 = last["l1_pi"], last["l2_pi"]
         assert (lam1**2 + lam2**2 + (lam1 * lam2) ** -2 - 3) / 10.0 == pytest.approx(0.95, abs=1e-8)

@@ -80,7 +80,9 @@ def test_residual_below_e_max_at_every_state(name, request):
     # every reported state is a converged shooting solution to the paper's e_max
     assert res.max() < E_MAX
     rows = [s.row() for s in result.states]
-    assert all(math.isfinite(v) for r in rows for v in r.values() if not isinstance(v, str))
+    # (wrinkled_from / wrinkled_to are NaN on a taut state)
+    assert all(math.isfinite(v) for r in rows for k, v in r.items()
+               if not isinstance(v, str) and not k.startswith("wrinkled_"))
     assert [r["step"] for r in rows] == list(range(len(rows)))
 
 
