@@ -434,6 +434,86 @@ class Problem:
             parts.append((cut, phi, dphi, w, ys))
         return parts
 
+    def _wrinkle_parts(self, u, y):
+        """Relaxed energy: the elements holding a region boundary, with their split rule.
+
+        Returns None for a taut-membrane law or when no element is cut; else ``(elems, phi,
+        dphi, w, ys, A)``: the Gauss rule of :meth:`MeridianSpace.sub_quadrature` (rich) on the
+        pieces between the boundaries. The relaxed integrand is C^1 with a kink in its second
+        derivative at a boundary (:mod:`fem_torus.materials.relaxed`): the element's own rule
+        across it would lose the order, as would the rim's penalty at the contact junction.
+        A boundary is where the region code changes between two of the element's sample
+        points (its nodes and quadrature points, in order); it is the root between them,
+        by bisection, of the condition of that boundary on the element's polynomials
+        (lam2 sqrt(lam1) = 1 between taut and wrinkled along the meridian, lam1 sqrt(lam2) = 1
+        around it, lam1 = 1 or lam2 = 1 at a slack region). The gradient of the integrand is
+        continuous at a boundary, so its motion with u adds nothing to the residual or the
+        Newton matrix.
+        """
+        if not getattr(self.material, "relaxed", False):
+            return None
+        from ..materials.relaxed import SLACK, TAUT, WRINKLED_CIRCUMFERENTIAL, WRINKLED_MERIDIONAL, regions
+
+        sp = self.space
+        r = self.r
+        rl, el = sp.local(u)
+        code_q = regions(np.hypot(y[1], y[2]) / r, y[0] / self.A_q)  # (E, Q)
+        # element ends too: a boundary between an end and the nearest Gauss point
+        ends = np.array([0, sp.order])
+        rho_n = rl @ sp.out_vals[ends].T
+        dV = sp.out_dvals[ends] / sp.h[:, None, None]  # (E, 2, a)
+        s_n = np.hypot((dV * rl[:, None, :]).sum(2), (dV * el[:, None, :]).sum(2))
+        th_n = np.stack([sp.x0, sp.x1], axis=1)
+        code_n = regions(s_n / r, rho_n / (1.0 + r * np.cos(th_n)))
+        codes = np.concatenate([code_n[:, :1], code_q, code_n[:, 1:]], axis=1)  # in xi order
+        cut = np.flatnonzero((codes != codes[:, :1]).any(1))
+        if cut.size == 0:
+            return None
+        xi = np.concatenate([[0.0], sp.xg, [1.0]])
+        cr, ce = rl[cut] @ sp.poly, el[cut] @ sp.poly  # increasing powers of xi
+        k = np.arange(sp.order + 1)
+        h = sp.h[cut]
+
+        def stretches(i, t):
+            pw = t[:, None] ** k
+            dpw = np.zeros_like(pw)
+            dpw[:, 1:] = k[1:] * t[:, None] ** k[:-1]
+            rho = (pw * cr[i]).sum(1)
+            s = np.hypot((dpw * cr[i]).sum(1), (dpw * ce[i]).sum(1)) / h[i]
+            theta = sp.x0[cut[i]] + h[i] * t
+            return s / r, rho / (1.0 + r * np.cos(theta))
+
+        def condition(pair, l1, l2):
+            if pair == {TAUT, WRINKLED_MERIDIONAL}:
+                return l2 * np.sqrt(l1) - 1.0
+            if pair == {TAUT, WRINKLED_CIRCUMFERENTIAL}:
+                return l1 * np.sqrt(l2) - 1.0
+            if pair == {SLACK, WRINKLED_MERIDIONAL}:
+                return l1 - 1.0
+            return l2 - 1.0  # slack and wrinkled around the circumference
+
+        c = codes[cut]
+        change = c[:, 1:] != c[:, :-1]  # (n, Q + 1)
+        m = int(change.sum(1).max())
+        breaks = np.ones((cut.size, m + 2))
+        breaks[:, 0] = 0.0
+        for i in range(cut.size):
+            for j, pos in enumerate(np.flatnonzero(change[i])):
+                pair = {int(c[i, pos]), int(c[i, pos + 1])}
+                lo, hi = np.array([xi[pos]]), np.array([xi[pos + 1]])
+                f_lo = condition(pair, *stretches(i, lo))
+                for _ in range(60):
+                    mid = 0.5 * (lo + hi)
+                    f_mid = condition(pair, *stretches(i, mid))
+                    left = np.sign(f_mid) == np.sign(f_lo)
+                    lo, f_lo = np.where(left, mid, lo), np.where(left, f_mid, f_lo)
+                    hi = np.where(left, hi, mid)
+                breaks[i, 1 + j] = 0.5 * (lo + hi)[0]
+        breaks = np.sort(breaks, axis=1)
+        phi, dphi, w, theta = sp.sub_quadrature(cut, breaks, rich=True)
+        ys = sp._y(phi, dphi, rl[cut], el[cut])
+        return cut, phi, dphi, w, ys, 1.0 + r * np.cos(theta)
+
     def junction_breaks(self, u, elems):
         """Break points 0 <= ... <= 1 of the elements ``elems`` at the roots of rho_h = 1 - r.
 
@@ -516,10 +596,22 @@ class Problem:
         R = np.zeros(n + 1)
         R_P = np.zeros(n + 1)
         band = np.zeros(sp.dump + 1) if tangent else None
-        self._scatter(R, band, sp.e_rho, sp.e_eta, sp.phi, sp.dphi, sp.wq, out[1],
+        wq = sp.wq
+        split = self._wrinkle_parts(u, y)
+        if split is not None:  # the elements cut by a region boundary take their split rule
+            wq = wq.copy()
+            wq[split[0]] = 0.0
+        self._scatter(R, band, sp.e_rho, sp.e_eta, sp.phi, sp.dphi, wq, out[1],
                       out[2] if tangent else None, sp.band_index)
         self._scatter(R_P, None, sp.e_rho, sp.e_eta, sp.phi, sp.dphi, sp.wq, gP, None, None)
-        value = float(np.sum(sp.wq * out[0])) if energy else None
+        value = float(np.sum(wq * out[0])) if energy else None
+        if split is not None:
+            elems, phi, dphi, w, ys, A = split
+            part = self._density(ys, A, P, order)
+            self._scatter(R, band, sp.e_rho[elems], sp.e_eta[elems], phi, dphi, w, part[1],
+                          part[2] if tangent else None, sp.band_index[elems])
+            if energy:
+                value += float(np.sum(w * part[0]))
         if self.k is not None:
             for elems, phi, dphi, w, ys in self._rim_parts(u, y):
                 rim = contact.compliant_density(ys, self.r, self.k, order)
@@ -572,6 +664,10 @@ class Problem:
         y = sp.qp_values(u)
         g = self._density(y, self.A_q, P, 1)[1]
         per_elem = (sp.wq * g[0]).sum(1)
+        split = self._wrinkle_parts(u, y)
+        if split is not None:
+            elems, _phi, _dphi, w, ys, A = split
+            per_elem[elems] = (w * self._density(ys, A, P, 1)[1][0]).sum(1)
         # eta reaction at theta = 0 (local vertex 0 of element 0) and at pi (vertex 1 of last)
         L0 = -float((sp.wq[0] * g[2][0] * sp.dphi[0, :, 0]).sum())
         L1 = float((sp.wq[-1] * g[2][-1] * sp.dphi[-1, :, 1]).sum())

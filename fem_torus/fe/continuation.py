@@ -671,8 +671,11 @@ def _step(system, a: Point, ds: float, opts: LegOptions):
             except SingularMatrix as exc:
                 res.reason = f"singular tangent at the new point ({exc})"
         if t_b is not None:
-            changed_set = (system.rigid is not None
-                           and not np.array_equal(system.rigid.active, a.active))
+            # a new contact set or a new set of wrinkled points is a corner of the discrete
+            # path: its tangent may turn there by any angle
+            changed_set = ((system.rigid is not None
+                            and not np.array_equal(system.rigid.active, a.active))
+                           or not np.array_equal(system.regions(res.x), system.regions(a.x)))
             turn = math.acos(min(1.0, max(-1.0, system.wdot(a.t, t_b))))
             if opts.P_floor is not None and res.x[-1] <= opts.P_floor:
                 res.reason = f"step to P = {res.x[-1]:.3g} <= {opts.P_floor:g}"

@@ -239,6 +239,14 @@ def trace_path(scene, on_state=None, on_event=None, *, resume=None) -> PathResul
     for kind, obj, leg in run.up_leg(start, ds, orient):
         if kind == "state":
             rep.state(obj, run.up_resume(leg))
+        elif kind == "relax":
+            # the states so far are the taut membrane's: fix their lazily computed values
+            for st in result.states:
+                st.row()
+            system.relax()
+            log.info("past the wrinkling onset at P = %.6g the path goes on with the relaxed "
+                     "(tension-field) energy: wrinkled points carry no hoop stress "
+                     "(material.wrinkling = relaxed)", obj.P)
         else:
             rep.event(obj)
     up = run.up
@@ -278,6 +286,10 @@ class _PathRun:
         self.requested += [AtRho0(v) for v in sorted(set(out.at_rho0))]
         self.limit = LimitPoint()
         self.wrinkle = WrinklingOnset(end=path.stop_at_wrinkling)
+        # past the onset the path goes on with the relaxed energy (material.wrinkling)
+        self.relax_at_onset = (not path.stop_at_wrinkling
+                               and scene.material.wrinkling == "relaxed")
+        self.onset_below_start = False  # the down-leg found the onset: the start is past it
         # a law with a limit (Gent): the path ends before it (trial states past it are rejected)
         self.chain = ChainLimit() if system.problem.material.limited else None
         self.ends = []
@@ -298,7 +310,13 @@ class _PathRun:
                 "ds": leg["ds"], "steps_used": self.scene.path.max_steps - leg["budget"],
                 "done_at_P": np.array([v for k, v in done if k == "at_P"], dtype=float),
                 "done_at_rho0": np.array([v for k, v in done if k == "at_rho0"], dtype=float),
-                "done_wrinkling": ("wrinkling", 0.0) in done}
+                "done_wrinkling": ("wrinkling", 0.0) in done,
+                "relaxed": self.relaxed_after(done)}
+
+    def relaxed_after(self, done) -> bool:
+        """Whether the path goes on relaxed after a point whose done targets are ``done``."""
+        return (self.relax_at_onset and not self.onset_below_start
+                and ("wrinkling", 0.0) in set(done))
 
     def restart(self, ck):
         """The continuation point of a checkpoint, its next step length and orientation."""
@@ -308,6 +326,10 @@ class _PathRun:
             tg.done = ck["done_" + tg.kind].size > 0 and bool(np.any(ck["done_" + tg.kind]
                                                                       == tg.value))
         self.wrinkle.done = ck["done_wrinkling"]
+        if ck["relaxed"]:
+            self.system.relax()
+        elif self.wrinkle.done:
+            self.onset_below_start = True  # an onset that did not relax the path
         x, active = ck["x"], ck["active"]
         state = State(self.system.problem, x[:-1], x[-1], active=active)
         return Point(x, ck["t"], state, active), ck["ds"], False
@@ -354,6 +376,11 @@ class _PathRun:
         self.info["wrinkled_start_P"] = _wrinkled_start(down_states, start)
         if onset is not None:
             self.wrinkle.done = True
+            self.onset_below_start = True
+            if self.relax_at_onset:
+                log.warning("the taut start (P = %.6g) lies past the wrinkling onset (P = %.6g): "
+                            "the path is not relaxed (lower fe.P_start below the onset)",
+                            start.P, onset.P)
         seq = []
         for st in down_states:
             seq.append(("state", st))
@@ -373,12 +400,43 @@ class _PathRun:
         return Point(start.x, t_up, start.state, start.active), first
 
     def up_leg(self, start: Point, ds, orient: bool):
-        """Yield the up-leg's items from ``start`` to the end (see :func:`.leg_items`)."""
+        """Yield the up-leg's items from ``start`` to the end (see :func:`.leg_items`).
+
+        With ``material.wrinkling = "relaxed"`` the leg is traced in two parts: to the
+        wrinkling onset with the taut-membrane energy (the two energies agree up to there),
+        then, after the item ``("relax", onset_state, None)`` on which the caller relaxes the
+        system (:meth:`~.system.PathSystem.relax`), from the onset on with the relaxed one.
+        The onset state is exact for both (no point is past a boundary), and so is its tangent
+        (no point is strictly inside a wrinkled region, so the two Hessians agree).
+        """
         targets = self.requested + self.ends + [self.limit, self.wrinkle]
         if self.chain is not None:
             targets.append(self.chain)
-        self.up = yield from leg_items(self.system, start, targets, self.opts, direction=1.0,
-                                       step_budget=self.budget, ds=ds, orient=orient)
+        split = self.relax_at_onset and not self.wrinkle.done
+        self.wrinkle.end = self.scene.path.stop_at_wrinkling or split
+        leg = leg_items(self.system, start, targets, self.opts, direction=1.0,
+                        step_budget=self.budget, ds=ds, orient=orient)
+        resume = None
+        while True:
+            try:
+                item = next(leg)
+            except StopIteration as stop:
+                out = stop.value
+                break
+            if item[0] == "state" and item[2] is not None:
+                resume = item[2]
+            yield item
+        self.wrinkle.end = self.scene.path.stop_at_wrinkling
+        onset = out.end_state
+        if split and out.completed and onset is not None and onset.kind == "wrinkling_onset":
+            yield ("relax", onset, None)
+            point = Point(resume["x"], resume["t"], onset, resume["active"])
+            rest = yield from leg_items(self.system, point, targets, self.opts, direction=1.0,
+                                        step_budget=self.budget, ds=resume["ds"], orient=False)
+            rest.steps += out.steps
+            rest.iterations += out.iterations
+            out = rest
+        self.up = out
 
 
 def _at_an_end(point, ends, wrinkle, system) -> bool:
@@ -455,6 +513,8 @@ def _read_checkpoint(resume, system) -> dict | None:
         for key in ("u", "x", "t", "done_at_P", "done_at_rho0"):
             ck[key] = np.array(resume[key], dtype=float).ravel()
         ck["done_wrinkling"] = bool(np.asarray(resume["done_wrinkling"]))
+        # relaxed past the onset (absent from checkpoints of paths that never relaxed)
+        ck["relaxed"] = bool(np.asarray(resume["relaxed"])) if "relaxed" in resume else False
         act = np.array(resume["active"], dtype=bool).ravel()
         ck["active"] = act if act.size else None
         values = [ck[k] for k in ("P", "ds")] + [ck[k] for k in ("u", "x", "t")]

@@ -148,11 +148,19 @@ class State:
                                ("l1_min", lam1, 1), ("l1_max", lam1, -1),
                                ("l2_min", lam2, 1), ("l2_max", lam2, -1)):
             ext[key] = refined_extreme(tv, arr[vtx], sign, junction)
+        relaxed = getattr(law, "relaxed", False)
+        bands = []
+        if relaxed:
+            # relaxed resultants are >= 0 by construction: an interpolant dipping below 0
+            # next to a region boundary (where they have a kink) is not a compression
+            for key in ("T1_min", "T2_min"):
+                ext[key] = (max(ext[key][0], 0.0), ext[key][1])
+            bands = wrinkled_bands(sp, u, pb.r, tv, lam1[vtx], lam2[vtx])
         self._cache = dict(
             theta=sp.theta.copy(), rho=rho, eta=eta, lam1=lam1, lam2=lam2, T1=T1, T2=T2,
             sigma_n=sigma, theta_q=sp.theta_q.ravel().copy(), lam1_q=lam1_q, lam2_q=lam2_q,
             T1_q=T1_q, T2_q=T2_q, volume=volume, contact_angle=angle, contact_length=length,
-            extremes=ext,
+            extremes=ext, relaxed=relaxed, bands=bands,
         )
         return self._cache
 
@@ -238,6 +246,7 @@ class State:
                 "T1_min_q": float(c["T1_q"].min()), "T2_min_q": float(c["T2_q"].min()),
                 "l2_min_q": float(c["lam2_q"].min()),
                 "iterations": self.iterations,
+                **band_columns(c["bands"], c["relaxed"]),
             }
         out = dict(self._row)
         out["step"], out["requested"] = self.step, int(self.requested)
@@ -268,9 +277,95 @@ class State:
 
     def finite(self) -> bool:
         """True when every row value and field is finite."""
-        vals = [v for v in self.row().values() if isinstance(v, float)]
+        vals = [v for k, v in self.row().items()
+                if isinstance(v, float) and k not in _NAN_WHEN_TAUT]
         return bool(np.all(np.isfinite(vals))) and all(
             np.all(np.isfinite(a)) for a in self.fields().values())
+
+
+#: row columns that are NaN by design when a state has no wrinkled region
+_NAN_WHEN_TAUT = ("wrinkled_from", "wrinkled_to")
+
+
+def band_columns(bands, relaxed: bool) -> dict:
+    """The ``path.csv`` columns of a state's wrinkled regions (docs/outputs.md).
+
+    ``relaxed`` (1 for a state of the relaxed energy), ``n_wrinkled_regions``,
+    ``wrinkled_from`` and ``wrinkled_to`` (theta of the first region's start and the last
+    region's end, radians; NaN when none) and ``wrinkled_bands`` (every region as
+    ``from:to``, ``;``-separated; empty when none).
+    """
+    nan = float("nan")
+    return {"relaxed": int(relaxed), "n_wrinkled_regions": len(bands),
+            "wrinkled_from": bands[0][0] if bands else nan,
+            "wrinkled_to": bands[-1][1] if bands else nan,
+            "wrinkled_bands": ";".join(f"{a:.10g}:{b:.10g}" for a, b in bands)}
+
+
+def wrinkled_bands(space, u, r, theta, lam1, lam2) -> list[tuple[float, float]]:
+    """The wrinkled (or slack) regions of a relaxed state as (theta from, theta to) pairs.
+
+    A vertex is wrinkled when its stretches lie past a natural width
+    (:func:`fem_torus.materials.relaxed.regions` on the recovered lam1 and lam2 = rho / A);
+    a run of such vertices is one region. Each end inside the meridian is the root, in the
+    element between a taut and a wrinkled vertex, of the natural-width condition on the FE
+    fields, ``lam2 sqrt(lam1) = 1`` (``lam1 sqrt(lam2) = 1`` for a circumferential one):
+    the boundary is not a mesh node, so it is found to the fields' accuracy there.
+    """
+    from scipy.optimize import brentq
+
+    from ..materials.relaxed import TAUT, WRINKLED_CIRCUMFERENTIAL, regions
+
+    code = regions(lam1, lam2)
+    off = code != TAUT
+    if not off.any():
+        return []
+
+    def condition(t, which):
+        rho, _eta, drho, deta = (v[0] for v in space.eval_at(u, np.array([t])))
+        l1 = math.hypot(drho, deta) / r
+        l2 = rho / (1.0 + r * math.cos(t))
+        return (l1 * math.sqrt(l2) if which == WRINKLED_CIRCUMFERENTIAL else l2 * math.sqrt(l1)) - 1.0
+
+    def nodal(k, which):
+        l1, l2 = lam1[k], lam2[k]
+        return (l1 * np.sqrt(l2) if which == WRINKLED_CIRCUMFERENTIAL else l2 * np.sqrt(l1)) - 1.0
+
+    def edge(i, j):
+        """The boundary between taut vertex i and wrinkled vertex j (adjacent)."""
+        which = int(code[j])
+        a, b = sorted((float(theta[i]), float(theta[j])))
+        # the condition is smooth on the taut side, and its vertex values (recovered lam1)
+        # keep the nodes' accuracy: the cubic through four of them, continued to its root
+        step = -1 if i < j else 1
+        side = np.arange(i, i + 4 * step, step)
+        if side.min() >= 0 and side.max() < len(theta) and not off[side].any():
+            coef = np.polyfit(theta[side] - theta[i], nodal(side, which), 3)
+            roots = np.roots(coef)
+            real = roots[np.abs(roots.imag) < 1e-12].real + theta[i]
+            inside = real[(real >= a) & (real <= b)]
+            if inside.size:
+                return float(inside[np.argmin(np.abs(inside - theta[i]))])
+        fa, fb = condition(a, which), condition(b, which)
+        if fa * fb < 0.0:
+            return brentq(condition, a, b, args=(which,), xtol=1e-14, rtol=1e-14)
+        return float(theta[j])  # the direct fields do not change sign: the vertex itself
+
+    bands = []
+    n = len(off)
+    i = 0
+    while i < n:
+        if not off[i]:
+            i += 1
+            continue
+        j = i
+        while j + 1 < n and off[j + 1]:
+            j += 1
+        start = float(theta[0]) if i == 0 else edge(i - 1, i)
+        end = float(theta[-1]) if j == n - 1 else edge(j + 1, j)
+        bands.append((start, end))
+        i = j + 1
+    return bands
 
 
 def refined_extreme(x, v, sign, split=None):
@@ -457,6 +552,6 @@ def undeformed_state(problem) -> State:
         theta=th.copy(), rho=1.0 + r * np.cos(th), eta=r * np.sin(th), lam1=ones, lam2=ones,
         T1=zeros, T2=zeros, sigma_n=zeros, theta_q=thq.copy(), lam1_q=oq, lam2_q=oq,
         T1_q=zq, T2_q=zq, volume=2.0 * math.pi**2 * r**2, contact_angle=0.0,
-        contact_length=0.0, extremes=ext,
+        contact_length=0.0, extremes=ext, relaxed=False, bands=[],
     )
     return st

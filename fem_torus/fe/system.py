@@ -21,6 +21,8 @@ import time
 
 import numpy as np
 
+from ..materials import Relaxed
+from ..materials.relaxed import regions
 from .contact import RigidActiveSet
 from .junction import MovingJunction
 from .layer import FollowingRefinement
@@ -84,6 +86,35 @@ class PathSystem:
         self.newton_iterations = 0  # all Newton steps of all solves (for the benchmark)
         self.line_search_cuts = 0  # halvings of Newton steps by the line search
         self.step_cuts = 0  # rejected (halved) continuation steps
+
+    def relax(self) -> bool:
+        """Give every problem of this system the relaxed (tension-field) energy of its law.
+
+        The path driver calls it at the wrinkling onset (``material.wrinkling = "relaxed"``);
+        the problems of the refinement's other anchors and the rigid rim's moved meshes get
+        it too. False if the law was relaxed already.
+        """
+        law = self._problem.material
+        if getattr(law, "relaxed", False):
+            return False
+        relaxed = Relaxed(law)
+        problems = [self._problem]
+        if isinstance(self.rigid, FollowingRefinement):
+            problems += [self.rigid.base, *self.rigid._problems.values()]
+        for pb in problems:
+            pb.material = relaxed
+        if isinstance(self.rigid, MovingJunction):
+            self.rigid._cache = None  # its moved problem is made again from the relaxed one
+        return True
+
+    def regions(self, x) -> np.ndarray:
+        """Relaxed energy: the region code of every quadrature point at x (taut, wrinkled,
+        slack: :func:`fem_torus.materials.relaxed.regions`); an empty array otherwise."""
+        pb = self.problem
+        if not getattr(pb.material, "relaxed", False):
+            return np.zeros(0, dtype=np.int8)
+        y = pb.space.qp_values(x[: self.n])
+        return regions(np.hypot(y[1], y[2]) / pb.r, y[0] / pb.A_q)
 
     @property
     def problem(self):

@@ -31,6 +31,7 @@ from ._base import Material, i1_terms
 from .gent import Gent
 from .mooney_rivlin import MooneyRivlin, NeoHookean
 from .ogden import Ogden
+from .relaxed import Relaxed
 from .yeoh import Yeoh
 
 __all__ = [
@@ -40,6 +41,7 @@ __all__ = [
     "Yeoh",
     "Gent",
     "Ogden",
+    "Relaxed",
     "MODEL_KEYS",
     "from_spec",
     "as_material",
