@@ -59,6 +59,7 @@ import numpy as np
 
 from .errors import InputError
 from .results import (
+    EMPTY_WHEN_TAUT,
     EVENT_COLUMNS,
     PATH_COLUMNS,
     STATES,
@@ -225,6 +226,13 @@ class FolderLock:
     def __exit__(self, *exc):
         self.release()
         return False
+
+
+def _empty_when_taut(column: str, value):
+    """NaN of a column that has no value on a taut state is written as an empty field."""
+    if column in EMPTY_WHEN_TAUT and isinstance(value, float) and math.isnan(value):
+        return ""
+    return value
 
 
 def _fmt(value) -> str:
@@ -441,7 +449,7 @@ class PathWriter:
         if self._columns is None:
             self._columns = PATH_COLUMNS + [c for c in row if c not in PATH_COLUMNS]
             text = ",".join(self._columns) + "\n"
-        text += ",".join(_fmt(row.get(c, "")) for c in self._columns) + "\n"
+        text += ",".join(_fmt(_empty_when_taut(c, row.get(c, ""))) for c in self._columns) + "\n"
         self._path.append(text.encode("utf-8"))
         self.last_row = {"step": int(row["step"]), "P": float(row["P"]), "rho0": float(row["rho0"])}
         if self.save == "all" or bool(state.requested):

@@ -55,7 +55,7 @@ from .errors import InputError
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "PATH_COLUMNS", "EVENT_COLUMNS", "FIELD_NAMES", "COMPARED",
+    "PATH_COLUMNS", "EVENT_COLUMNS", "FIELD_NAMES", "COMPARED", "EMPTY_WHEN_TAUT",
     "State", "PathResult", "StateRecord", "missing_columns",
     "encode_record", "read_records", "encode_states_npz", "read_npz_records", "stack", "unstack",
     "read_state_records", "read_states", "read_path_rows", "load_states",
@@ -70,6 +70,8 @@ PATH_COLUMNS = [
     "T1_min", "T2_min", "l2_min",
     "contact_angle", "contact_length", "requested",
 ]  # fmt: skip
+#: ``path.csv`` columns that are empty (NaN in a row) when the state has no wrinkled region
+EMPTY_WHEN_TAUT = ("wrinkled_from", "wrinkled_to")
 #: ``events.csv`` columns
 EVENT_COLUMNS = ["kind", "P", "rho0", "theta", "detail"]
 #: the fields every saved state has, ``theta`` first

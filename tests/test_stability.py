@@ -14,6 +14,7 @@ import pytest
 
 from fem_torus import load_scene
 from fem_torus.fe import trace_path
+from fem_torus.results import EMPTY_WHEN_TAUT
 from fem_torus.studies.stability import CASES, fe_shooting_diff
 
 
@@ -95,8 +96,14 @@ def test_stiff_rim_k_1e5_resolved_on_2048_elements():
     assert at1["contact_length"] == pytest.approx(0.0982800881, rel=2e-5)
 
 
+# The cases below run past the wrinkling onset; their numbers are those of the taut-membrane
+# (unrelaxed) path of both solvers, which tests the solvers' reach at large stretches. The
+# relaxed paths past the onset are tested in tests/test_relaxed.py.
+UNRELAXED = ("material.wrinkling=none",)
+
+
 def test_strongly_stiffening_material_C2_5():
-    res = trace_path(_case("C2=5"))
+    res = trace_path(_case("C2=5", *UNRELAXED))
     assert res.completed
     (onset,) = [e for e in res.events if e["kind"] == "wrinkling_onset"]
     # shooting: onset P = 16.9373452 at the inner equator, P = 28.2634627 at rho(0) = 2,
@@ -110,7 +117,7 @@ def test_strongly_stiffening_material_C2_5():
 
 
 def test_fat_torus_r_0_95_on_the_graded_mesh():
-    res = trace_path(_case("r=0.95"))
+    res = trace_path(_case("r=0.95", *UNRELAXED))
     assert res.completed
     (onset,) = [e for e in res.events if e["kind"] == "wrinkling_onset"]
     # no shooting answer here yet: FE references 1.18224606 (2048 P2) and 1.18224609
@@ -122,7 +129,7 @@ def test_fat_torus_r_0_95_on_the_graded_mesh():
 
 
 def test_huge_stretches_lam1_10():
-    res = trace_path(_case("lam1~10"))
+    res = trace_path(_case("lam1~10", *UNRELAXED))
     assert res.completed
     (onset,) = [e for e in res.events if e["kind"] == "wrinkling_onset"]
     assert onset["P"] == pytest.approx(4.9963007, rel=5e-7)  # shooting; measured 1.5e-7
@@ -158,7 +165,8 @@ def test_coarsest_mesh_4_elements_is_coarse_but_honest():
     res = trace_path(_case("4 elements"))
     assert res.completed
     rows = res.rows()
-    assert all(np.all(np.isfinite([v for v in r.values() if isinstance(v, float)]))
+    assert all(np.all(np.isfinite([v for k, v in r.items()
+                                    if isinstance(v, float) and k not in EMPTY_WHEN_TAUT]))
                for r in rows)
     # its first states are wrinkled by the discretisation: reported, not an onset ...
     assert rows[1]["T2_min"] < 0.0 and res.stats["wrinkled_start_P"] > 0.5

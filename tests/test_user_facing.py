@@ -17,7 +17,7 @@ from fem_torus import load_scene
 from fem_torus.app import SOLVERS, trace_to_folder, unreached_targets
 from fem_torus.cli import main
 from fem_torus.compare import compare_results, write_compare_csv
-from fem_torus.results import NotOnPath, read_path_rows
+from fem_torus.results import EMPTY_WHEN_TAUT, NotOnPath, read_path_rows
 
 SMALL = [
     "--set",
@@ -177,6 +177,12 @@ def test_result_at_returns_the_landed_state(tmp_path):
     assert state.requested and state.P == 1.0
     (row,) = [r for r in read_path_rows(tmp_path / "fe" / "path.csv") if r["step"] == state.step]
     for key, value in state.row().items():
+        if isinstance(value, str):  # text columns (wrinkled_bands) are read back as text
+            assert row[key] == value, key
+            continue
+        if key in EMPTY_WHEN_TAUT and math.isnan(value):
+            assert row[key] == "", key  # no wrinkled region: an empty field
+            continue
         assert row[key] == pytest.approx(value, rel=1e-15, abs=0), key  # repr() round-trips
     assert result.at(rho0=state.row()["rho0"]) is state
     with pytest.raises(NotOnPath, match=r"no state at P = 1.234 .*output\.at_P"):
