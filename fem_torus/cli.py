@@ -273,7 +273,7 @@ def cmd_compare(args) -> int:
     for state, r in worst.items():
         print(f"{state:<12} {r.rel_diff:>18.3e}  {r.quantity} (fe {r.fe:.10g}, "
               f"shooting {r.shooting:.10g})")
-    for state, note in {r.state: r.note for r in rows if not r.verified}.items():
+    for state, note in {r.state: r.note for r in rows if r.note}.items():
         print(f"{state:<12} {'-':>18}  {note}")
     stopped = [name for name, res in (("FE", fe_result), ("shooting", sh_result))
                if not res.completed]

@@ -14,6 +14,13 @@ with q_floor = 1e-12 for radii and stretches (never near zero here) and, for str
 and contact quantities, a floor of ``1e-8`` so that a quantity that vanishes in both solutions
 (no contact, T2 at the onset) does not produce a meaningless ratio.
 
+Past the wrinkling onset both solvers give relaxed states (``material.wrinkling =
+"relaxed"``) and their wrinkled region is compared too (``wrinkled_from``; a region found by
+one solver only is listed with the note "wrinkled in one solver only"). A state with a
+negative stress resultant in either solver -- the taut-membrane energy past the onset
+(``material.wrinkling = "none"``) -- is compared but every row of it carries the note
+"unrelaxed: ...", and a warning is logged: such a state is not a membrane state.
+
 A requested state that the FE path reached and the shooting path did not (the reference
 stopped first: it says where and why in its ``events.csv``) is still listed, with an empty
 ``shooting`` value, ``verified = 0`` and the reason in ``note``: an FE result that nothing
@@ -35,7 +42,7 @@ from pathlib import Path
 
 from .app import path_end, trace_or_resume
 from .output import atomic_write
-from .results import COMPARED
+from .results import COMPARED, EMPTY_WHEN_TAUT
 
 log = logging.getLogger(__name__)
 
@@ -123,10 +130,33 @@ def compare_results(fe_result, shooting_result, scene) -> list[CompareRow]:
             log.warning("state %s: %s", label, note)
             rows.append(CompareRow(label, "", math.nan, math.nan, note))
             continue
+        flag = _unrelaxed(fe_row, sh_row)
+        if flag:
+            log.warning("state %s: %s", label, flag)
         for q in COMPARED:
             if q in fe_row and q in sh_row:
-                rows.append(CompareRow(label, q, float(fe_row[q]), float(sh_row[q])))
+                a, b = _number(fe_row[q]), _number(sh_row[q])
+                if q in EMPTY_WHEN_TAUT and (math.isnan(a) or math.isnan(b)):
+                    if not (math.isnan(a) and math.isnan(b)):  # a region in one solver only
+                        rows.append(CompareRow(label, q, a, b, "wrinkled in one solver only"))
+                    continue
+                rows.append(CompareRow(label, q, a, b, flag))
     return rows
+
+
+def _number(value) -> float:
+    """A row value as a float; an empty field (no wrinkled region) is NaN."""
+    return math.nan if value == "" else float(value)
+
+
+def _unrelaxed(*rows) -> str:
+    """The note for a state with compressive stress resultants in either solver, or ''."""
+    lowest = min((_number(r[q]) for r in rows for q in ("T1_min", "T2_min") if q in r),
+                 default=0.0)
+    if lowest >= -1e-8:
+        return ""
+    return (f"unrelaxed: a stress resultant is negative ({lowest:.3g}): the taut-membrane "
+            "energy past the wrinkling onset (material.wrinkling = none), not a membrane state")
 
 
 def write_compare_csv(rows: list[CompareRow], path: Path) -> None:
@@ -142,7 +172,7 @@ def write_compare_csv(rows: list[CompareRow], path: Path) -> None:
     for r in rows:
         if r.verified:
             w.writerow([r.state, r.quantity, repr(r.fe), repr(r.shooting),
-                        repr(r.abs_diff), repr(r.rel_diff), 1, ""])
+                        repr(r.abs_diff), repr(r.rel_diff), 1, r.note])
         else:
             fe = "" if math.isnan(r.fe) else repr(r.fe)
             sh = "" if math.isnan(r.shooting) else repr(r.shooting)

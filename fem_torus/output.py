@@ -12,9 +12,12 @@ solver has to: the ``path.csv`` columns ``n_wrinkled, n_slack, wrinkle_margin_mi
 ``wrinkle_theta, wrinkle_l1, wrinkle_l2``, the point of smallest margin) and the saved fields
 ``wrinkle, wrinkle_margin`` (plus ``wrinkle_q, wrinkle_margin_q, wrinkle_e, wrinkle_margin_e``
 for FE states with quadrature-point stretches). A state with a point past a zero-stress
-boundary (margin below ``-UNRELAXED_MARGIN``) is the taut-membrane solution with compressive
-resultants, not relaxed by a tension field: its ``unrelaxed`` column is 1, and the first such
-state of a run is logged as a warning. Every file and column: ``docs/outputs.md``.
+boundary (margin below ``-UNRELAXED_MARGIN``) and a negative resultant is the taut-membrane
+solution with compressive resultants, not relaxed by a tension field (``material.wrinkling =
+"none"``, or a coarse mesh's lowest states): its ``unrelaxed`` column is 1, and the first
+such state of a run is logged as a warning. A relaxed state's wrinkled points are past a
+natural width too (``n_wrinkled``) but carry no stress across the wrinkles: not flagged.
+Every file and column: ``docs/outputs.md``.
 
 What a folder guarantees
 ------------------------
@@ -434,8 +437,11 @@ class PathWriter:
         fields = state.fields()
         check = annotate(fields, self._C2, order=self._fe_order)
         row = {**state.row(), **check.row()}
+        # past a natural width and compressed: a relaxed state's wrinkled points carry no
+        # stress across the wrinkles (T = 0), an unrelaxed one's a negative resultant
         row["unrelaxed"] = int(float(row["P"]) > 0.0
-                               and float(row["wrinkle_margin_min"]) < -UNRELAXED_MARGIN)
+                               and float(row["wrinkle_margin_min"]) < -UNRELAXED_MARGIN
+                               and min(float(row["T1_min"]), float(row["T2_min"])) < -UNRELAXED_MARGIN)
         if row["unrelaxed"] and not self._warned_unrelaxed:
             self._warned_unrelaxed = True
             log.warning("%s: from step %d (P = %.6g) the states have compressive stress resultants "

@@ -82,7 +82,7 @@ COMPARED = [
     "P", "rho0", "rho_pi", "eta_max",
     "l1_0", "l2_0", "l1_pi", "l2_pi",
     "T1_0", "T2_0", "T1_pi", "T2_pi",
-    "l2_min", "volume", "contact_angle", "contact_length",
+    "l2_min", "volume", "contact_angle", "contact_length", "wrinkled_from",
 ]  # fmt: skip
 
 STATES = "states.npz"
