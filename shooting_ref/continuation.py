@@ -27,6 +27,15 @@ target (exact, not the nearest step); limit points of P (roots of ``dP/dparamete
 the tangent) and the impending-wrinkling state (root of ``min(T1, T2)`` over the meridian)
 are located by Brent's method on the continuation parameter.
 
+**Past the wrinkling onset** (``path.stop_at_wrinkling = false``), with ``material.wrinkling =
+"relaxed"`` (the default) the path switches at the onset to relaxed (tension-field) states
+(:mod:`shooting_ref.relaxed`): the onset is the relaxed state with a wrinkled region of zero
+length, ``theta_w = pi``; the first relaxed state is solved with ``theta_w = pi - 0.05`` held,
+and the path goes on in ``theta_w`` (decreasing; P and rho(0) may turn, ``X`` is smooth in
+``theta_w`` near the onset, where ``pi - theta_w ~ sqrt(P - P_onset)``). Relaxed states are
+built for T2 = 0 first at the inner equator of the free or compliant rim; any other onset
+stops the path there with the reason. ``material.wrinkling = "none"`` carries on unrelaxed.
+
 **Resume.** The state of every accepted path point has a
 :meth:`~shooting_ref.state.ShootingState.checkpoint`: the continuation data at that point
 (parameter, step, direction, the points of the extrapolation, layout, remaining targets,
@@ -87,7 +96,12 @@ _FIRST_EXTENT = 0.05
 #: the onset must be this close to the inner equator for the relaxed states of ``relaxed``
 _ONSET_AT_PI = 1e-6
 
-_NAMES = {0: "rho(0)", 1: "eta'(0)", 2: "P", 3: "C"}
+_NAMES = {0: "rho(0)", 1: "eta'(0)", 2: "P", 3: "C", -1: "theta_w"}
+# relaxed states are followed in theta_w (X[-1]; the last entry of their tangents): it moves
+# monotonically from pi while P and rho(0) may turn, and X is smooth in it near the onset
+# (pi - theta_w ~ sqrt(P - P_onset), as C ~ sqrt(P) at the start)
+_H_MAX[-1] = 0.05
+_DEV_GROWTH[-1] = 1.0  # pi - theta_w at most doubles per step
 
 
 @dataclass(frozen=True)
@@ -308,7 +322,8 @@ class Tracer:
             J, Phi = jacobian[1], jacobian[2]
         else:
             _, J, Phi = self.problem.jacobian(self.layout, X)
-        t = LinearSolver(J, self.param).tangent()[: self.nz]
+        full = LinearSolver(J, self.param % len(X)).tangent()
+        t = np.append(full[: self.nz], full[-1]) if self.relaxed else full[: self.nz]
         # what single shooting would see: the product of the segments' sensitivities, kept
         # normalised (near P = 0 it reaches e^6700) with its log-norm summed aside
         chain, single = np.eye(4), 0.0
@@ -332,6 +347,7 @@ class Tracer:
         well conditioned; returns ``(X, jacobian)`` -- the converged ``X`` and Newton's
         latest ``(X_j, J, Phi)`` (None after Nelder-Mead) -- or None (``_last_failure`` says
         why)."""
+        fixed = fixed % len(X_guess)  # (-1: theta_w of a relaxed state)
         use_nm = self.method == "nelder-mead" and not self.relaxed  # single shooting is taut only
         self._method_used = "newton"
         if use_nm and single > _SINGLE_OK:
@@ -413,7 +429,7 @@ class Tracer:
     def _fresh_slope(self, X) -> float:
         """dP/d(parameter) from a fresh Jacobian at ``X``."""
         J = self.problem.jacobian(self.layout, X)[1]
-        return float(LinearSolver(J, self.param).tangent()[2])
+        return float(LinearSolver(J, self.param % len(X)).tangent()[2])
 
     # -- the path --------------------------------------------------------------------------------
     def run(self, resume: dict | None = None) -> PathResult:
@@ -519,7 +535,9 @@ class Tracer:
 
     def _limit_h(self, h: float, point: _Point) -> float:
         i = self.param
-        dev = abs(point.X[i] - self.problem.undeformed[i]) if i != 1 else math.inf
+        dev = abs(point.X[i] - self.problem.undeformed[i]) if i not in (1, -1) else math.inf
+        if i == -1:
+            dev = math.pi - point.X[-1]  # the extent of the wrinkled region
         return math.copysign(min(abs(h), _H_MAX[i], _DEV_GROWTH[i] * dev if dev > 0 else math.inf), h)
 
     def _step(self, history: list[_Point], h: float):
@@ -603,6 +621,8 @@ class Tracer:
     def _maybe_switch(self, prev: _Point, point: _Point, h: float) -> float:
         t = point.tangent
         i = self.param
+        if self.relaxed:
+            return h  # theta_w throughout
         if self.kind == "compliant" and i == 3 and abs(t[0]) > abs(t[3]):
             j = 0
             self._note(
@@ -787,7 +807,7 @@ class Tracer:
 
         The onset is a (degenerate) relaxed state with ``theta_w = pi``; the first relaxed
         state is solved with ``theta_w = pi - _FIRST_EXTENT`` held, from the onset's meridian,
-        and the path then goes on in its parameter through the two.
+        and the path then goes on in ``theta_w`` (decreasing) through the two.
         """
         old, old_layout = self.problem, self.layout
         problem = RelaxedShooting(self.model, self.kind)
@@ -803,10 +823,12 @@ class Tracer:
 
         Z = onset.X[: self.nz]
         self.problem, self.layout = problem, layout
-        direction = math.copysign(1.0, self.h)
-        embedded = _Point(onset.state, problem.from_meridian(Z, at, layout, math.pi), onset.tangent, None,
+        self.param, direction = -1, -1.0
+        # at the onset d theta_w / dP is infinite: the unit tangent is along theta_w alone
+        tangent = np.zeros(self.nz + 1)
+        tangent[-1] = direction
+        embedded = _Point(onset.state, problem.from_meridian(Z, at, layout, math.pi), tangent, None,
                           onset.single)  # fmt: skip
-        self._orient(embedded, direction)
         guess = problem.from_meridian(Z, at, layout, math.pi - _FIRST_EXTENT)
         found = self._search(guess, problem.tw_index(layout))
         first = None
@@ -826,9 +848,7 @@ class Tracer:
             f"past the wrinkling onset (P = {onset.state.P:.8g}) the path continues with relaxed "
             "(tension-field) states, hoop-wrinkled on [theta_w, pi] (material.wrinkling = relaxed)"
         )
-        change = first.X[self.param] - onset.X[self.param]
-        if change * direction > 0:
-            self.h = math.copysign(min(abs(change), abs(self.h)), direction)
+        self.h = -_FIRST_EXTENT
         self.steps += 1
         history = [embedded, first]
         if self._advance(embedded, first):

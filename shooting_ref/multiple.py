@@ -404,7 +404,8 @@ class MultipleShooting:
         a, L = (v.real for v in self.regions_of(layout, X))
         n = len(a)
         j = np.clip(np.searchsorted(a, theta, side="right") - 1, 0, n - 1)
-        tau = np.clip((theta - a[j]) / L[j], 0.0, 1.0)
+        # (a zero-length lane -- the wrinkled region of the onset, theta_w = pi -- is its start)
+        tau = np.clip(np.divide(theta - a[j], L[j], out=np.zeros_like(theta), where=L[j] != 0.0), 0.0, 1.0)
         out = np.empty((4, theta.size))
         # evaluate lane by lane at its own points (the dense output holds all lanes)
         for lane in np.unique(j):

@@ -40,7 +40,9 @@ LAM1 = np.array([1.05, 1.7, 3.0, 9.0, 17.0])  # up to the stretches past the ons
 
 #: the onsets on the two paper scenes (T2 = 0 at the inner equator; tests/test_shooting.py)
 ONSET = {"paper-free-C0.3": 4.9963, "paper-compliant-k20-C0.3": 5.1904}
-PAST = (0.2, 0.5, 1.0)  # requested pressures past the onset
+#: requested pressures past the onset; on the compliant rim the relaxed path has a pressure
+#: maximum at P = 5.46837 (see test_compliant_relaxed_path_has_a_pressure_maximum)
+PAST = {"paper-free-C0.3": (0.2, 0.5, 1.0), "paper-compliant-k20-C0.3": (0.1, 0.2, 0.25)}
 
 
 @pytest.mark.parametrize("law", list(LAWS))
@@ -123,9 +125,9 @@ def test_no_relaxed_rigid_rim():
 
 
 # -- the paper scenes past the onset -----------------------------------------------------------
-def _scene(name, wrinkling="relaxed"):
-    at = [round(ONSET[name] + d, 4) for d in PAST]
-    over = ["path.stop_at_wrinkling=false", f"path.P_max={at[-1]}", "path.rho0_max=20.0",
+def _scene(name, wrinkling="relaxed", P_max=None):
+    at = [round(ONSET[name] + d, 4) for d in PAST[name]]
+    over = ["path.stop_at_wrinkling=false", f"path.P_max={P_max or at[-1]}", "path.rho0_max=20.0",
             f"output.at_P=[{', '.join(map(str, at))}]", "output.at_rho0=[]",
             f"material.wrinkling={wrinkling}"]
     return load_scene(name, over)
@@ -217,6 +219,22 @@ def test_none_keeps_the_unrelaxed_path(relaxed_paths, name):
     past = plain.states[n_taut:]
     assert past and all(s.values["n_wrinkled_regions"] == 0 for s in past)
     assert min(s.values["T2_min"] for s in past) < -1e-3
+
+
+@pytest.mark.slow
+def test_compliant_relaxed_path_has_a_pressure_maximum():
+    result = trace_path(_scene("paper-compliant-k20-C0.3", P_max=5.6904))
+    limits = [e for e in result.events if e["kind"] == "limit_point"]
+    # past the onset the wrinkled contact region has no hoop stiffness, and the rim energy
+    # (k/2) g^2 per deformed area falls as rho drops below (1 - r)/3 (rho(pi) = 0.163 at the
+    # onset): P has a maximum, located by a root of dP/dtheta_w (reference value, 1e-6)
+    assert len(limits) == 1 and "P maximum" in limits[0]["detail"]
+    assert limits[0]["P"] == pytest.approx(5.468372, abs=1e-6)
+    assert limits[0]["P"] >= max(s.P for s in result.states) - 1e-12
+    # beyond it the inner equator is drawn to the axis: the path stops there, P_max unreached
+    assert not result.completed and "axis" in result.reason
+    rho_pi = [s.values["rho_pi"] for s in _relaxed_states(result)]
+    assert rho_pi[-1] < 0.01 < rho_pi[0]
 
 
 @pytest.mark.slow
