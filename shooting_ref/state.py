@@ -122,10 +122,10 @@ class ShootingState:
             "lam1_jump",
             "sigma_n_max",
             "segments",
+            "wrinkled_from",  # the hoop-wrinkled region [theta_w, pi] (NaN when taut)
+            "wrinkled_to",
         ):
             out[key] = float(v[key])
-        # the wrinkled region [wrinkled_from, wrinkled_to] (NaN when taut) is in ``values``;
-        # its columns join the row once the writer takes NaN cells
         out["n_wrinkled_regions"] = int(v["n_wrinkled_regions"])
         out["method"] = self.method
         return out
