@@ -222,6 +222,23 @@ def test_none_keeps_the_unrelaxed_path(relaxed_paths, name):
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("name", list(ONSET))
+def test_relaxed_envelope_identity(name):
+    P = round(ONSET[name] + PAST[name][1], 4)
+    scene = _scene(name).replace(**{"output.at_P": [P - 1e-3, P, P + 1e-3], "path.P_max": P + 1e-3})
+    result = trace_path(scene)
+    assert result.completed, result.reason
+    lo, mid, hi = (next(s for s in result.states if s.requested and s.P == p) for p in scene.output.at_P)
+    assert mid.values["n_wrinkled_regions"] == 1
+    # the relaxed states are equilibria of the relaxed potential (energy w(lam1) on [theta_w, pi]):
+    # dPi*/dP = -(1/2) int rho^2 eta' = -V/(4 pi); central difference error ~ dP^2 Pi''' ~ 1e-7
+    # (seen: 1e-7; with W(lam1, lam2) in place of w(lam1) on the wrinkled region the energy
+    # would miss it by 1.4e-3 (free) and 1.0e-2 (compliant))
+    dPi_dP = (hi.values["energy"] - lo.values["energy"]) / (hi.P - lo.P)
+    assert dPi_dP == pytest.approx(-mid.values["volume"] / (4.0 * math.pi), rel=1e-6)
+
+
+@pytest.mark.slow
 def test_compliant_relaxed_path_has_a_pressure_maximum():
     result = trace_path(_scene("paper-compliant-k20-C0.3", P_max=5.6904))
     limits = [e for e in result.events if e["kind"] == "limit_point"]
