@@ -476,12 +476,41 @@ def _junction_lines(ax, run: Run, step: int, color):
             ax.axvline(math.pi - C, color=color, lw=0.9, ls="-.")
 
 
+def _wrinkled_runs(theta, f) -> list[tuple[int, int]]:
+    """Index ranges [i, j] of the meridian points past a natural width (the saved ``wrinkle``
+    codes of :mod:`fem_torus.wrinkling`), one per wrinkled band."""
+    code = f.get("wrinkle")
+    if code is None or np.size(code) != np.size(theta):
+        return []
+    off = np.asarray(code) != 0
+    bands, i, n = [], 0, off.size
+    while i < n:
+        if off[i]:
+            j = i
+            while j + 1 < n and off[j + 1]:
+                j += 1
+            bands.append((i, j))
+            i = j + 1
+        else:
+            i += 1
+    return bands
+
+
+def _wrinkled_spans(ax, f, shown: list) -> None:
+    """Shade the wrinkled bands of a state on a theta axis (labelled once per figure)."""
+    theta = f["theta"]
+    for i, j in _wrinkled_runs(theta, f):
+        ax.axvspan(theta[max(i - 1, 0)], theta[j], color="0.85", lw=0, zorder=0)
+        shown.append(True)
+
+
 def fig3_meridian(runs: list[Run]):
     """Fig. 3: lam1, lam2 (top) and T1, T2 (bottom) along the meridian, one column per state."""
     sets = _state_sets(runs, max_states=5)
     if not sets:
         return None
     n = len(sets)
+    shaded: list = []
     fig, axes = _new_figure(n, 2, size=(max(6.0, 2.9 * n + 0.6), 5.6))
     top, bottom = axes[:n], axes[n:]
     for col, (P, steps) in enumerate(sets):
@@ -496,6 +525,7 @@ def fig3_meridian(runs: list[Run]):
                       style="--")
                 if ref:
                     _junction_lines(ax, run, step, "0.3")
+                    _wrinkled_spans(ax, f, shaded)
         ax2.axhline(0.0, color="k", lw=0.7)
         ax1.set_title(f"$P = {P:.4g}$", fontsize=10)
         for ax in (ax1, ax2):
@@ -508,6 +538,10 @@ def fig3_meridian(runs: list[Run]):
         from matplotlib.lines import Line2D
 
         extra.append((Line2D([], [], color="0.3", ls="-.", lw=0.9), r"junction $\pi - C$"))
+    if shaded:
+        from matplotlib.patches import Patch
+
+        extra.append((Patch(color="0.85"), "wrinkled band"))
     _outside_legend(fig, (top[0], bottom[0]), runs, ncols=7, extra=extra)
     _title(fig, runs, "stretches and stress resultants along the meridian (theta = 0 outer, "
            "pi inner equator)", "3")
@@ -624,6 +658,7 @@ def fig6_cross_sections(runs: list[Run]):
     th = np.linspace(0, 2 * math.pi, 361)
     ax.plot(1 + r * np.cos(th), r * np.sin(th), "k--", lw=1.0, label="undeformed")
     colors = _state_colors(len(sets))
+    wrinkled_drawn: list = []
     height = r
     rho_max, rho_min = 1 + r, 1 - r
     for (P, steps), color in zip(sets, colors, strict=True):
@@ -635,6 +670,14 @@ def fig6_cross_sections(runs: list[Run]):
             is_ref = _is_reference(run, runs)
             _draw(ax, run, runs, rho, eta, color, f"$P = {P:.4g}$" if is_ref else None,
                   n_markers=36)
+            if is_ref:  # the wrinkled band: a wide translucent stroke over the meridian
+                for a, b in _wrinkled_runs(f["theta"], f):
+                    seg = slice(max(a - 1, 0), b + 1)
+                    for sign in (1, -1):
+                        ax.plot(f["rho"][seg], sign * f["eta"][seg], color=color, lw=8,
+                                alpha=0.5, solid_capstyle="butt",
+                                label=None if wrinkled_drawn or sign < 0 else "wrinkled band")
+                    wrinkled_drawn.append(True)
             height = max(height, float(np.max(f["eta"])))
             rho_max = max(rho_max, float(np.max(f["rho"])))
             rho_min = min(rho_min, float(np.min(f["rho"])))
