@@ -240,3 +240,31 @@ def test_relaxed_mesh_convergence(name):
                 for n in meshes]
         slope = np.polyfit(np.log(1.0 / np.array(meshes)), np.log(errs), 1)[0]
         assert slope >= rate, (q, slope, errs)
+
+
+# FE against the shooting reference's relaxed paths (its own multi-region formulation:
+# shooting_ref/relaxed.py), every compared path.csv quantity and the region's start, relative
+# with compare.py's floors. Measured on 512 P2 elements: free <= 6.2e-7, compliant <= 9.6e-7
+# (T1(pi), wrinkled_from); on 256: 8.3e-6 and 3.3e-6.
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["paper-free-C0.3", "paper-compliant-k20-C0.3"])
+def test_relaxed_fe_agrees_with_shooting(name):
+    import shooting_ref
+    from fem_torus.compare import _FLOOR
+    from fem_torus.results import COMPARED
+
+    Ps = PAST[name]
+    sets = ["path.stop_at_wrinkling=false", f"path.P_max={Ps[-1] + 0.05}", "path.rho0_max=20",
+            f"output.at_P=[{', '.join(map(str, Ps))}]", "output.at_rho0=[]"]
+    sh = shooting_ref.trace_path(load_scene(name, sets))
+    assert sh.completed, sh.reason
+    ref = [s.row() for s in sh.states if s.requested and min(abs(s.P - v) for v in Ps) < 1e-9]
+    fe = _relaxed_path(name, "fe.elements=512")
+    assert fe.completed
+    rows = [s.row() for s in _at_P(fe)]
+    assert len(rows) == len(ref) == 3
+    for f, r in zip(rows, ref, strict=True):
+        assert r["n_wrinkled_regions"] == f["n_wrinkled_regions"] == 1
+        for q in COMPARED:
+            rel = abs(f[q] - r[q]) / max(abs(r[q]), _FLOOR.get(q, 1e-12))
+            assert rel < 1e-5, (q, f["P"], rel)
