@@ -11,7 +11,10 @@ sparse Jacobian solves for all segment starts at once. The paper's single-shooti
 Nelder-Mead search, ``nelder-mead``, is used where single shooting is well conditioned
 (P >~ 0.3 on the paper's scenes). The path starts at a small pressure ``shooting.P_first``
 (``start``) and is followed by continuation in rho(0) (free, compliant rim) or in the
-contact angle C (rigid rim; the compliant rim at small P), ``continuation``.
+contact angle C (rigid rim; the compliant rim at small P), ``continuation``. Past the
+wrinkling onset (T2 = 0 at the inner equator) the path goes on with relaxed (tension-field)
+states, ``relaxed``: a hoop-wrinkled region ``[theta_w, pi]`` with the uniaxial energy
+``W(lam1, lam1^(-1/2))`` and T2 = 0, its boundary ``theta_w`` an unknown.
 
 It imports nothing from the finite-element package but the scene format, so that it can
 judge the FE results independently.
@@ -27,6 +30,7 @@ from .continuation import trace_path
 from .meridian import Model
 from .multiple import Layout, MultipleShooting
 from .problems import CompliantProblem, FreeProblem, RigidProblem
+from .relaxed import RelaxedLayout, RelaxedShooting
 from .state import PathResult, ShootingState
 
 __all__ = [
@@ -36,6 +40,8 @@ __all__ = [
     "Model",
     "MultipleShooting",
     "Layout",
+    "RelaxedShooting",
+    "RelaxedLayout",
     "FreeProblem",
     "CompliantProblem",
     "RigidProblem",

@@ -846,7 +846,8 @@ class Tracer:
         self._orient(first, direction)
         self._note(
             f"past the wrinkling onset (P = {onset.state.P:.8g}) the path continues with relaxed "
-            "(tension-field) states, hoop-wrinkled on [theta_w, pi] (material.wrinkling = relaxed)"
+            "(tension-field) states, hoop-wrinkled on [theta_w, pi], followed in theta_w "
+            "(material.wrinkling = relaxed)"
         )
         self.h = -_FIRST_EXTENT
         self.steps += 1

@@ -18,7 +18,9 @@ Notes
 The right-hand side is :func:`shooting_ref.meridian.accelerations` itself, compiled for one
 trajectory at a time (its source is written so that numpy and numba both take it); a test
 holds the compiled and the numpy evaluation to rounding on real and complex arguments.
-Complex inputs carry complex-step derivatives exactly as in the numpy version.
+Complex inputs carry complex-step derivatives exactly as in the numpy version. Each column
+carries its branch: the rim stiffness ``k`` and the flag of the relaxed (hoop-wrinkled)
+equations, both passed to the right-hand side as ``shooting_ref.multiple`` sets them per lane.
 """
 
 from __future__ import annotations
