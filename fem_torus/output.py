@@ -353,6 +353,7 @@ class PathWriter:
         self._n_saved, self._saved_crc = 0, 0
         self._closed = False
         self._warned_unrelaxed = False
+        self._regions = 0  # wrinkled regions of the latest state (events when it changes)
         self._files: list[_AppendFile] = []
         self._lock = FolderLock(self.out).acquire()
         try:
@@ -407,6 +408,7 @@ class PathWriter:
             last = dict(zip(self._columns, lines[-1].split(","), strict=False))
             self.last_row = {"step": int(last["step"]), "P": float(last["P"]),
                              "rho0": float(last["rho0"])}
+            self._regions = int(float(last.get("n_wrinkled_regions") or 0))
         self._path = _AppendFile(self.out / "path.csv", int(ck["_path_bytes"]), int(ck["_path_crc"]))
         self._events = _AppendFile(self.out / "events.csv", int(ck["_events_bytes"]),
                                    int(ck["_events_crc"]))
@@ -451,12 +453,15 @@ class PathWriter:
         missing = missing_columns(row)
         if missing:
             raise KeyError(f"state row lacks required columns {missing}")
+        region_event = self._region_event(row)
         text = ""
         if self._columns is None:
             self._columns = PATH_COLUMNS + [c for c in row if c not in PATH_COLUMNS]
             text = ",".join(self._columns) + "\n"
         text += ",".join(_fmt(_empty_when_taut(c, row.get(c, ""))) for c in self._columns) + "\n"
         self._path.append(text.encode("utf-8"))
+        if region_event is not None:
+            self.add_event(region_event)
         self.last_row = {"step": int(row["step"]), "P": float(row["P"]), "rho0": float(row["rho0"])}
         if self.save == "all" or bool(state.requested):
             saved = {k: field_array(v) for k, v in {**fields, **check.fields()}.items()}
@@ -489,6 +494,20 @@ class PathWriter:
         buf = io.BytesIO()
         np.savez(buf, **data)
         atomic_write(self.out / CHECKPOINT, buf.getvalue(), sync=self.sync)
+
+    def _region_event(self, row) -> dict | None:
+        """A ``wrinkled_regions`` event where the number of wrinkled regions changes."""
+        n = int(row.get("n_wrinkled_regions") or 0)
+        if n == self._regions:
+            return None
+        self._regions = n
+        bands = str(row.get("wrinkled_bands") or "")
+        if not bands and n:
+            bands = f"{float(row['wrinkled_from']):.10g}:{float(row['wrinkled_to']):.10g}"
+        where = "; ".join(f"theta in [{b.replace(':', ', ')}]" for b in bands.split(";") if b)
+        return {"kind": "wrinkled_regions", "P": float(row["P"]), "rho0": float(row["rho0"]),
+                "theta": float(row["wrinkled_from"]) if n else None,
+                "detail": f"{n} wrinkled region{'s' if n != 1 else ''}" + (f": {where}" if n else "")}
 
     def add_event(self, event: dict) -> None:
         """Append one event (a dict with :data:`EVENT_COLUMNS`) to ``events.csv``."""
