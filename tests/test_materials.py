@@ -290,14 +290,17 @@ def test_fe_and_shooting_agree_for_every_law(model, rim):
     scene = (
         load_scene(base, AGREE[rim]) if material is None else scene_from_dict({**raw, "material": material})
     )
-    fe, sh = _requested(fe_trace(scene)), _requested(shooting_ref.trace_path(scene))
+    sh = _requested(shooting_ref.trace_path(scene))
     # 128 P2 elements: the FE discretisation error of the field quantities is ~5e-7 at P = 1
     # (T2 at the inner equator; measured at most 5.5e-7, Ogden free), ~1e-8 further up
+    fe = _requested(fe_trace(scene))
     assert _max_rel(fe, sh) < 1e-6
     if rim == "compliant":
-        # the junction is located inside its element: measured at most 2.7e-6 relative here
-        for a, b in zip(fe, sh, strict=True):
-            assert abs(a["contact_angle"] - b["contact_angle"]) <= 5e-5 * b["contact_angle"]
+        # the junction lies inside its element: on 128 elements the contact angle and length
+        # are off by up to 3.1e-6 (Yeoh), on 256 by at most 4.2e-7 (Gent)
+        fe = _requested(fe_trace(scene.replace(**{"fe.elements": 256})))
+        assert _max_rel(fe, sh) < 1e-6
+        assert _max_rel(fe, sh, ("contact_angle", "contact_length")) < 1e-6
 
 
 @pytest.mark.slow
