@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import csv
 import logging
+import math
 import multiprocessing as mp
 import time
 from dataclasses import dataclass
@@ -25,6 +26,7 @@ import numpy as np
 
 from ..app import SOLVERS, get_solver
 from ..compare import COMPARED, CompareRow
+from ..results import EMPTY_WHEN_TAUT
 from ..scene import load_scene
 
 log = logging.getLogger(__name__)
@@ -93,8 +95,8 @@ def _worker(case: Case, solver: str, queue) -> None:
         stats = getattr(result, "stats", {}) or {}
         rows = [s.row() for s in result.states]
         lam1 = [max(r.get("l1_max", r["l1_pi"]), r["l1_0"], r["l1_pi"]) for r in rows]
-        finite = all(np.isfinite(float(v)) for r in rows for v in r.values()
-                     if isinstance(v, float))
+        finite = all(np.isfinite(float(v)) for r in rows for k, v in r.items()
+                     if isinstance(v, float) and k not in EMPTY_WHEN_TAUT)
         out = {
             "status": "ok" if result.completed and finite else "stopped",
             "converged": int(result.completed and finite),
@@ -174,6 +176,11 @@ def fe_shooting_diff(a: list[dict], b: list[dict]) -> float:
                 continue
             if q in stresses and max(abs(float(ra[q])), abs(float(rb[q]))) <= zero:
                 continue
+            if q in EMPTY_WHEN_TAUT:
+                va, vb = (math.nan if v == "" else float(v) for v in (ra[q], rb[q]))
+                if math.isnan(va) or math.isnan(vb):  # taut in one: the region in the other
+                    worst = max(worst, 0.0 if math.isnan(va) and math.isnan(vb) else 1.0)
+                    continue
             worst = max(worst, CompareRow("", q, float(ra[q]), float(rb[q])).rel_diff)
     return worst
 
