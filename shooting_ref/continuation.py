@@ -32,7 +32,9 @@ are located by Brent's method on the continuation parameter.
 (:mod:`shooting_ref.relaxed`): the onset is the relaxed state with a wrinkled region of zero
 length, ``theta_w = pi``; the first relaxed state is solved with ``theta_w = pi - 0.05`` held,
 and the path goes on in ``theta_w`` (decreasing; P and rho(0) may turn, ``X`` is smooth in
-``theta_w`` near the onset, where ``pi - theta_w ~ sqrt(P - P_onset)``). Relaxed states are
+``theta_w`` near the onset, where ``pi - theta_w ~ sqrt(P - P_onset)``). ``theta_w`` can have
+an extremum too (a stiffening material's wrinkled region stops growing and shrinks again),
+so the hand-over rule above applies to it as to any parameter. Relaxed states are
 built for T2 = 0 first at the inner equator of the free or compliant rim; any other onset
 stops the path there with the reason. ``material.wrinkling = "none"`` carries on unrelaxed.
 
@@ -97,9 +99,9 @@ _FIRST_EXTENT = 0.05
 _ONSET_AT_PI = 1e-6
 
 _NAMES = {0: "rho(0)", 1: "eta'(0)", 2: "P", 3: "C", -1: "theta_w"}
-# relaxed states are followed in theta_w (X[-1]; the last entry of their tangents): it moves
-# monotonically from pi while P and rho(0) may turn, and X is smooth in it near the onset
-# (pi - theta_w ~ sqrt(P - P_onset), as C ~ sqrt(P) at the start)
+# relaxed states are followed in theta_w (X[-1]; the last entry of their tangents) from the
+# onset: X is smooth in it there (pi - theta_w ~ sqrt(P - P_onset), as C ~ sqrt(P) at the
+# start); where it turns (a minimum) the hand-over of _maybe_switch takes over
 _H_MAX[-1] = 0.05
 _DEV_GROWTH[-1] = 1.0  # pi - theta_w at most doubles per step
 
@@ -621,9 +623,7 @@ class Tracer:
     def _maybe_switch(self, prev: _Point, point: _Point, h: float) -> float:
         t = point.tangent
         i = self.param
-        if self.relaxed:
-            return h  # theta_w throughout
-        if self.kind == "compliant" and i == 3 and abs(t[0]) > abs(t[3]):
+        if self.kind == "compliant" and i == 3 and abs(t[0]) > abs(t[3]) and not self.relaxed:
             j = 0
             self._note(
                 f"continuing in rho(0) from P = {point.state.P:.6g}: it now changes faster "
@@ -634,6 +634,8 @@ class Tracer:
             if abs(t[i]) >= _SWITCH * np.max(np.abs(t)) or not falling:
                 return h
             j = int(np.argmax(np.abs(t)))
+            if self.relaxed and j == len(t) - 1:
+                j = -1  # theta_w (the last entry of a relaxed tangent and of X)
             self._note(
                 f"continuing in {_NAMES[j]} from P = {point.state.P:.6g}: d{_NAMES[i]}/ds has "
                 f"fallen to {abs(t[i]) / np.max(np.abs(t)):.1%} of the fastest entry "

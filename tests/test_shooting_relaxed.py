@@ -270,3 +270,33 @@ def test_resume_from_a_relaxed_checkpoint(relaxed_paths):
 
     with pytest.raises(InputError, match="relaxed"):
         trace_path(_scene(name, "none"), resume=point.checkpoint())
+
+
+@pytest.mark.slow
+def test_stiffening_relaxed_path_past_the_wrinkle_extent_maximum():
+    # stability case C2=5: the wrinkled region grows past the onset (P = 16.94), stops growing
+    # (theta_w has a minimum near P = 31.42) and shrinks again; held at theta_w the path used to
+    # stop there (a singular system with theta_w fixed, residual floor 4.7e-8)
+    from fem_torus.fe import trace_path as fe_trace_path
+    from fem_torus.studies.stability import CASES, fe_shooting_diff
+
+    case = next(c for c in CASES if c.name == "C2=5")
+    result = trace_path(load_scene(case.base, list(case.overrides)))
+    assert result.completed, result.reason
+    assert result.states[-1].values["rho0"] == pytest.approx(2.5, abs=1e-12)  # path.rho0_max
+    assert max(s.residual for s in result.states[1:]) <= E_MAX
+    tw = [s.values["wrinkled_from"] for s in _relaxed_states(result)]
+    k = int(np.argmin(tw))
+    assert 0 < k < len(tw) - 1 and tw[-1] - tw[k] > 1e-3  # the extremum is passed, not ended on
+    assert any("continuing in" in n and "theta_w" in n for n in result.notes)
+    shooting = [s.row() for s in result.states if s.requested]
+    relaxed = [r for r in shooting if r["n_wrinkled_regions"] == 1]
+    assert len(shooting) == 3 and len(relaxed) == 1  # at_P = 1, the onset, at_rho0 = 2 (relaxed)
+    # FE on the case's mesh: 1.4e-4 (rho(pi) of the relaxed state, measured); it is the FE mesh
+    # error: 2.4e-6 on 512 elements (4x finer, the wrinkle boundary better resolved)
+    for over, tol in (((), 3e-4), (("fe.elements=512",), 1e-5)):
+        fe = fe_trace_path(load_scene(case.base, list(case.overrides) + list(over)))
+        assert fe.completed, fe.reason
+        fe_rows = [s.row() for s in fe.states if s.requested]
+        assert len(fe_rows) == 3
+        assert fe_shooting_diff(fe_rows, shooting) < tol
