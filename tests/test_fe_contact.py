@@ -84,7 +84,9 @@ def test_compliant_rim_converges_to_shooting(shooting, name, order, meshes, expe
                           (2, (32, 64, 128, 256), (1.2, 2.4), 1.5)])
 @pytest.mark.slow
 def test_rigid_rim_converges_to_shooting(shooting, name, order, meshes, band, angle_rate):
-    rates, errs = _rates(name, shooting[name], order, meshes, ["fe.contact=active-set"])
+    # on uniform meshes (fe.grading = 0), where the orders above were measured
+    rates, errs = _rates(name, shooting[name], order, meshes,
+                         ["fe.contact=active-set", "fe.grading=0"])
     assert max(errs["l2_pi"]) == 0.0  # rho(pi) = 1 - r exactly: the inner equator is on the rim
     for q in QUANTITIES:
         if q != "l2_pi":

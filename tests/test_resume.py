@@ -26,7 +26,7 @@ def _rows(path):
 
 def _numeric(rows, header):
     cols = [i for i, c in enumerate(header) if c not in ("wrinkle_theta",)]
-    return np.array([[float(r[i]) for i in cols] for r in rows])
+    return np.array([[float(r[i]) if r[i] != "" else np.nan for i in cols] for r in rows])
 
 
 @pytest.mark.slow

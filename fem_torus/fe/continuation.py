@@ -658,12 +658,25 @@ def _inadmissible(st) -> str:
     return ""
 
 
+def _why_invalid(system, x) -> str:
+    """Why a predictor is no membrane state (the inner equator through the axis), or ""."""
+    sp = system.problem.space
+    rho = sp.point_values(np.asarray(x[: system.n], dtype=float))[0]
+    if rho.size and float(np.min(rho)) <= 0.0:
+        i = int(np.argmin(rho))
+        return (f"the predictor has rho = {rho[i]:.3g} <= 0 at theta = {sp.theta[i]:.4g}: the "
+                "meridian reaches the axis")
+    return ""
+
+
 def _step(system, a: Point, ds: float, opts: LegOptions):
     """One predictor-corrector step; halves ds until it converges (or ds < ds_min)."""
     res = None
     while ds >= opts.ds_min:
         system.constrain_arc(a.t, a.x, ds)
         res = solve_point(system, a.x + ds * a.t, opts, active=a.active)
+        if not res.converged and res.reason == "invalid starting point":
+            res.reason = _why_invalid(system, a.x + ds * a.t) or res.reason
         t_b = None
         if res.converged:
             try:
