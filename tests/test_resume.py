@@ -25,7 +25,8 @@ def _rows(path):
 
 
 def _numeric(rows, header):
-    cols = [i for i, c in enumerate(header) if c not in ("wrinkle_theta",)]
+    # text columns (the shooting search, the FE's list of wrinkled regions) are left out
+    cols = [i for i, c in enumerate(header) if c not in ("wrinkle_theta", "method", "wrinkled_bands")]
     return np.array([[float(r[i]) if r[i] != "" else np.nan for i in cols] for r in rows])
 
 
