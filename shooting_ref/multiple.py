@@ -496,13 +496,17 @@ class MultipleShooting:
         X[: self.nz] = Z[: self.nz]
         C = Z[3] if self.nz == 4 else 0.0
         a = self.regions(layout, C)[0].real
-        smap = self._start_map(layout)
-        y = traj_at(a)
-        for j in range(1, len(a)):
-            for c in range(4):
-                if smap[j, c] >= 0:
-                    X[smap[j, c]] = y[c, j]
+        fill_nodes(X, self._start_map(layout), traj_at(a))
         return X
+
+
+def fill_nodes(X, smap, y) -> None:
+    """Write the lanes' start states ``y`` (4, lanes) into ``X`` through the start map
+    ``smap`` (lane 0, whose start is ``Z``, and the fixed entries, -1, are left alone)."""
+    for j in range(1, y.shape[1]):
+        for c in range(4):
+            if smap[j, c] >= 0:
+                X[smap[j, c]] = y[c, j]
 
 
 def growth_rates(model: Model, theta, y, P, k) -> np.ndarray:

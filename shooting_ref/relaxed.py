@@ -50,7 +50,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .lanes import CS_STEP, LaneSet
-from .multiple import Layout, MultipleShooting
+from .multiple import Layout, MultipleShooting, fill_nodes
 from .problems import Breakdown
 
 __all__ = ["RelaxedLayout", "RelaxedShooting", "WRINKLED_NODES"]
@@ -265,12 +265,7 @@ class RelaxedShooting(MultipleShooting):
         X[-1] = tw
         C = Z[3] if self.nz == 4 else 0.0
         a = self.regions(layout, C, tw)[0].real
-        smap = self._start_map(layout)
-        y = traj_at(a)
-        for j in range(1, len(a)):
-            for c in range(4):
-                if smap[j, c] >= 0:
-                    X[smap[j, c]] = y[c, j]
+        fill_nodes(X, self._start_map(layout), traj_at(a))
         return X
 
     def scaled(self, layout, X, s: float) -> np.ndarray:
