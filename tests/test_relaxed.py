@@ -151,8 +151,8 @@ def test_newton_matrix_of_a_relaxed_state_matches_finite_differences():
     A = dense_newton_matrix(J, system.n)
     fd = central_differences(system, x)
     # the residual is C^1 in x (the relaxed energy's gradient is continuous): differences
-    # agree to their truncation, ~1e-6 relative here (measured 2e-8)
-    assert np.max(np.abs(A - fd)) < 1e-5 * np.max(np.abs(A))
+    # agree to their truncation and rounding (measured 5e-10 relative); bound 1e-7
+    assert np.max(np.abs(A - fd)) < 1e-7 * np.max(np.abs(A))
 
 
 @pytest.mark.parametrize("name", ["paper-free-C0.3", "paper-compliant-k20-C0.3"])
