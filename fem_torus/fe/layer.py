@@ -224,7 +224,7 @@ def default_refinement(k: float | None, C2: float, h: float, order: int) -> int:
     The refined elements take the rim rule of their own size, the split Gauss rule while
     k h_sub^2 <= 50 (1 + C2). Measured on the paper's compliant scene, 128 P2 base elements,
     P = 1, 2, 4, against the shooting reference (largest relative difference of the path
-    quantities): k = 1e6 (44 parts) 1.5e-6, k = 1e7 (137 parts) ~5e-7 where the base mesh
+    quantities): k = 1e6 (44 parts) 1.5e-6, k = 1e7 (137 parts) 8.5e-7 where the base mesh
     alone gives 2e-2 and 7e-3. An explicit ``fe.junction_refinement`` refines any rim.
     """
     if k is None:
