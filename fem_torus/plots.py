@@ -48,6 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
+from .materials.relaxed import runs
 from .output import prepare_out_dir
 from .results import read_states, unstack
 from .wrinkling import zero_stress_boundaries
@@ -482,18 +483,7 @@ def _wrinkled_runs(theta, f) -> list[tuple[int, int]]:
     code = f.get("wrinkle")
     if code is None or np.size(code) != np.size(theta):
         return []
-    off = np.asarray(code) != 0
-    bands, i, n = [], 0, off.size
-    while i < n:
-        if off[i]:
-            j = i
-            while j + 1 < n and off[j + 1]:
-                j += 1
-            bands.append((i, j))
-            i = j + 1
-        else:
-            i += 1
-    return bands
+    return runs(np.asarray(code) != 0)
 
 
 def _wrinkled_spans(ax, f, shown: list) -> None:

@@ -393,6 +393,11 @@ class Problem:
         r = self.r
         return self.space.interpolate(lambda t: 1.0 + r * np.cos(t), lambda t: r * np.sin(t))
 
+    def stretches(self, y):
+        """The principal stretches ``(lam1, lam2) = (s / r, rho / A)`` at the quadrature points
+        of ``y = (rho, rho', eta')`` (as from :meth:`MeridianSpace.qp_values`)."""
+        return np.hypot(y[1], y[2]) / self.r, y[0] / self.A_q
+
     # -- integrand --------------------------------------------------------------------------------
     def _density(self, y, A, P, order):
         out = membrane.density(y, A, self.r, self.material, order)
@@ -452,12 +457,12 @@ class Problem:
         """
         if not getattr(self.material, "relaxed", False):
             return None
-        from ..materials.relaxed import SLACK, TAUT, WRINKLED_CIRCUMFERENTIAL, WRINKLED_MERIDIONAL, regions
+        from ..materials.relaxed import boundary_condition, regions
 
         sp = self.space
         r = self.r
         rl, el = sp.local(u)
-        code_q = regions(np.hypot(y[1], y[2]) / r, y[0] / self.A_q)  # (E, Q)
+        code_q = regions(*self.stretches(y))  # (E, Q)
         # element ends too: a boundary between an end and the nearest Gauss point
         ends = np.array([0, sp.order])
         rho_n = rl @ sp.out_vals[ends].T
@@ -483,15 +488,6 @@ class Problem:
             theta = sp.x0[cut[i]] + h[i] * t
             return s / r, rho / (1.0 + r * np.cos(theta))
 
-        def condition(pair, l1, l2):
-            if pair == {TAUT, WRINKLED_MERIDIONAL}:
-                return l2 * np.sqrt(l1) - 1.0
-            if pair == {TAUT, WRINKLED_CIRCUMFERENTIAL}:
-                return l1 * np.sqrt(l2) - 1.0
-            if pair == {SLACK, WRINKLED_MERIDIONAL}:
-                return l1 - 1.0
-            return l2 - 1.0  # slack and wrinkled around the circumference
-
         c = codes[cut]
         change = c[:, 1:] != c[:, :-1]  # (n, Q + 1)
         m = int(change.sum(1).max())
@@ -499,12 +495,12 @@ class Problem:
         breaks[:, 0] = 0.0
         for i in range(cut.size):
             for j, pos in enumerate(np.flatnonzero(change[i])):
-                pair = {int(c[i, pos]), int(c[i, pos + 1])}
+                pair = (c[i, pos], c[i, pos + 1])
                 lo, hi = np.array([xi[pos]]), np.array([xi[pos + 1]])
-                f_lo = condition(pair, *stretches(i, lo))
+                f_lo = boundary_condition(*pair, *stretches(i, lo))
                 for _ in range(60):
                     mid = 0.5 * (lo + hi)
-                    f_mid = condition(pair, *stretches(i, mid))
+                    f_mid = boundary_condition(*pair, *stretches(i, mid))
                     left = np.sign(f_mid) == np.sign(f_lo)
                     lo, f_lo = np.where(left, mid, lo), np.where(left, f_mid, f_lo)
                     hi = np.where(left, hi, mid)
@@ -624,8 +620,7 @@ class Problem:
         valid = bool(np.all(y[0] > 0.0) and np.all(np.abs(y[1]) + np.abs(y[2]) > 0.0))
         if valid and self.material.limited:
             # a law with a limit (Gent): a trial state at or past it is no membrane state
-            valid = bool(np.all(self.material.admissible(np.hypot(y[1], y[2]) / self.r,
-                                                         y[0] / self.A_q)))
+            valid = bool(np.all(self.material.admissible(*self.stretches(y))))
         return Evaluation(R[:n], R_P[:n], band, value, valid)
 
     def energy(self, u, P) -> float:

@@ -135,8 +135,7 @@ class State:
         T1, T2 = law.stress_resultants(lam1, lam2)
         # quadrature points (direct evaluation of the FE fields)
         y = sp.qp_values(u)
-        lam1_q = (np.hypot(y[1], y[2]) / r).ravel()
-        lam2_q = (y[0] / pb.A_q).ravel()
+        lam1_q, lam2_q = (v.ravel() for v in pb.stretches(y))
         T1_q, T2_q = law.stress_resultants(lam1_q, lam2_q)
         volume = pressure.enclosed_volume(y, sp.wq)
         sigma = self._contact_stress(rho, y, mu)
@@ -314,7 +313,7 @@ def wrinkled_bands(space, u, r, theta, lam1, lam2) -> list[tuple[float, float]]:
     """
     from scipy.optimize import brentq
 
-    from ..materials.relaxed import TAUT, WRINKLED_CIRCUMFERENTIAL, regions
+    from ..materials.relaxed import TAUT, boundary_condition, regions, runs
 
     code = regions(lam1, lam2)
     off = code != TAUT
@@ -323,13 +322,8 @@ def wrinkled_bands(space, u, r, theta, lam1, lam2) -> list[tuple[float, float]]:
 
     def condition(t, which):
         rho, _eta, drho, deta = (v[0] for v in space.eval_at(u, np.array([t])))
-        l1 = math.hypot(drho, deta) / r
-        l2 = rho / (1.0 + r * math.cos(t))
-        return (l1 * math.sqrt(l2) if which == WRINKLED_CIRCUMFERENTIAL else l2 * math.sqrt(l1)) - 1.0
-
-    def nodal(k, which):
-        l1, l2 = lam1[k], lam2[k]
-        return (l1 * np.sqrt(l2) if which == WRINKLED_CIRCUMFERENTIAL else l2 * np.sqrt(l1)) - 1.0
+        return boundary_condition(TAUT, which, math.hypot(drho, deta) / r,
+                                  rho / (1.0 + r * math.cos(t)))
 
     def edge(i, j):
         """The boundary between taut vertex i and wrinkled vertex j (adjacent)."""
@@ -340,7 +334,8 @@ def wrinkled_bands(space, u, r, theta, lam1, lam2) -> list[tuple[float, float]]:
         step = -1 if i < j else 1
         side = np.arange(i, i + 4 * step, step)
         if side.min() >= 0 and side.max() < len(theta) and not off[side].any():
-            coef = np.polyfit(theta[side] - theta[i], nodal(side, which), 3)
+            nodal = boundary_condition(TAUT, which, lam1[side], lam2[side])
+            coef = np.polyfit(theta[side] - theta[i], nodal, 3)
             roots = np.roots(coef)
             real = roots[np.abs(roots.imag) < 1e-12].real + theta[i]
             inside = real[(real >= a) & (real <= b)]
@@ -351,21 +346,9 @@ def wrinkled_bands(space, u, r, theta, lam1, lam2) -> list[tuple[float, float]]:
             return brentq(condition, a, b, args=(which,), xtol=1e-14, rtol=1e-14)
         return float(theta[j])  # the direct fields do not change sign: the vertex itself
 
-    bands = []
     n = len(off)
-    i = 0
-    while i < n:
-        if not off[i]:
-            i += 1
-            continue
-        j = i
-        while j + 1 < n and off[j + 1]:
-            j += 1
-        start = float(theta[0]) if i == 0 else edge(i - 1, i)
-        end = float(theta[-1]) if j == n - 1 else edge(j + 1, j)
-        bands.append((start, end))
-        i = j + 1
-    return bands
+    return [(float(theta[0]) if i == 0 else edge(i - 1, i),
+             float(theta[-1]) if j == n - 1 else edge(j + 1, j)) for i, j in runs(off)]
 
 
 def refined_extreme(x, v, sign, split=None):

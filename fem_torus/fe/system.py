@@ -114,7 +114,7 @@ class PathSystem:
         if not getattr(pb.material, "relaxed", False):
             return np.zeros(0, dtype=np.int8)
         y = pb.space.qp_values(x[: self.n])
-        return regions(np.hypot(y[1], y[2]) / pb.r, y[0] / pb.A_q)
+        return regions(*pb.stretches(y))
 
     @property
     def problem(self):

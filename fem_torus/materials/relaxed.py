@@ -50,7 +50,8 @@ import numpy as np
 
 from ._base import Material
 
-__all__ = ["Relaxed", "TAUT", "WRINKLED_MERIDIONAL", "WRINKLED_CIRCUMFERENTIAL", "SLACK", "regions"]
+__all__ = ["Relaxed", "TAUT", "WRINKLED_MERIDIONAL", "WRINKLED_CIRCUMFERENTIAL", "SLACK", "regions",
+           "boundary_condition", "runs"]
 
 TAUT, WRINKLED_MERIDIONAL, WRINKLED_CIRCUMFERENTIAL, SLACK = 0, 1, 2, 3
 
@@ -67,6 +68,30 @@ def regions(lam1, lam2) -> np.ndarray:
     code[(b > 1.0) & (a * np.sqrt(b) < 1.0)] = WRINKLED_CIRCUMFERENTIAL
     code[(a <= 1.0) & (b <= 1.0)] = SLACK
     return code
+
+
+def boundary_condition(code_a: int, code_b: int, lam1, lam2):
+    """The function of the stretches that vanishes on the boundary between two regions.
+
+    ``lam2 sqrt(lam1) - 1`` between taut and wrinkled along the meridian, ``lam1 sqrt(lam2) -
+    1`` between taut and wrinkled around it, ``lam1 - 1`` between slack and wrinkled along
+    the meridian, ``lam2 - 1`` otherwise (slack and wrinkled around it).
+    """
+    pair = {int(code_a), int(code_b)}
+    if pair == {TAUT, WRINKLED_MERIDIONAL}:
+        return lam2 * np.sqrt(lam1) - 1.0
+    if pair == {TAUT, WRINKLED_CIRCUMFERENTIAL}:
+        return lam1 * np.sqrt(lam2) - 1.0
+    if pair == {SLACK, WRINKLED_MERIDIONAL}:
+        return lam1 - 1.0
+    return lam2 - 1.0
+
+
+def runs(mask) -> list[tuple[int, int]]:
+    """Index ranges ``(i, j)``, both ends included, of the runs of True in a 1-D mask."""
+    m = np.concatenate([[False], np.asarray(mask, dtype=bool).ravel(), [False]])
+    edges = np.flatnonzero(m[1:] != m[:-1])
+    return [(int(a), int(b) - 1) for a, b in zip(edges[::2], edges[1::2], strict=True)]
 
 
 class Relaxed(Material):
@@ -95,43 +120,35 @@ class Relaxed(Material):
     def problem(self):
         return self.law.problem()
 
-    def energy(self, lam1, lam2):
+    def _relaxed(self, lam1, lam2, order: int) -> tuple:
+        """The derivatives of one order: ``(W,)``, ``(W_1, W_2)`` or ``(W_11, W_12, W_22)``.
+
+        The law's where taut; where wrinkled the uniaxial energy's derivative of that order in
+        the taut direction's slot (the first for lam1, the last for lam2), zero in the others;
+        zero where slack.
+        """
         lam1, lam2 = np.broadcast_arrays(lam1, lam2)
         code = regions(lam1, lam2)
-        out = np.array(self.law.energy(lam1, lam2), copy=True)
-        m, c = code == WRINKLED_MERIDIONAL, code == WRINKLED_CIRCUMFERENTIAL
-        if m.any():
-            out[m] = self.law.uniaxial(lam1[m], 0)[0]
-        if c.any():
-            out[c] = self.law.uniaxial(lam2[c], 0)[0]
-        out[code == SLACK] = 0.0
-        return out
+        taut = (self.law.energy, self.law.dW, self.law.d2W)[order](lam1, lam2)
+        out = [np.array(v, copy=True) for v in ((taut,) if order == 0 else taut)]
+        for region, lam, slot in ((WRINKLED_MERIDIONAL, lam1, 0), (WRINKLED_CIRCUMFERENTIAL, lam2, -1)):
+            sel = code == region
+            if sel.any():
+                for v in out:
+                    v[sel] = 0.0
+                out[slot][sel] = self.law.uniaxial(lam[sel], order)[order]
+        for v in out:
+            v[code == SLACK] = 0.0
+        return tuple(out)
+
+    def energy(self, lam1, lam2):
+        return self._relaxed(lam1, lam2, 0)[0]
 
     def dW(self, lam1, lam2):
-        lam1, lam2 = np.broadcast_arrays(lam1, lam2)
-        code = regions(lam1, lam2)
-        W1, W2 = (np.array(v, copy=True) for v in self.law.dW(lam1, lam2))
-        m, c = code == WRINKLED_MERIDIONAL, code == WRINKLED_CIRCUMFERENTIAL
-        if m.any():
-            W1[m], W2[m] = self.law.uniaxial(lam1[m], 1)[1], 0.0
-        if c.any():
-            W1[c], W2[c] = 0.0, self.law.uniaxial(lam2[c], 1)[1]
-        s = code == SLACK
-        W1[s] = W2[s] = 0.0
-        return W1, W2
+        return self._relaxed(lam1, lam2, 1)
 
     def d2W(self, lam1, lam2):
-        lam1, lam2 = np.broadcast_arrays(lam1, lam2)
-        code = regions(lam1, lam2)
-        W11, W12, W22 = (np.array(v, copy=True) for v in self.law.d2W(lam1, lam2))
-        m, c = code == WRINKLED_MERIDIONAL, code == WRINKLED_CIRCUMFERENTIAL
-        if m.any():
-            W11[m], W12[m], W22[m] = self.law.uniaxial(lam1[m], 2)[2], 0.0, 0.0
-        if c.any():
-            W11[c], W12[c], W22[c] = 0.0, 0.0, self.law.uniaxial(lam2[c], 2)[2]
-        s = code == SLACK
-        W11[s] = W12[s] = W22[s] = 0.0
-        return W11, W12, W22
+        return self._relaxed(lam1, lam2, 2)
 
     def __repr__(self) -> str:
         return f"Relaxed({self.law!r})"
