@@ -37,6 +37,7 @@ import math
 
 import numpy as np
 
+from ..results import EMPTY_WHEN_TAUT
 from . import contact, pressure
 from .assembly import Problem
 from .junction import stencils_of
@@ -277,13 +278,9 @@ class State:
     def finite(self) -> bool:
         """True when every row value and field is finite."""
         vals = [v for k, v in self.row().items()
-                if isinstance(v, float) and k not in _NAN_WHEN_TAUT]
+                if isinstance(v, float) and k not in EMPTY_WHEN_TAUT]
         return bool(np.all(np.isfinite(vals))) and all(
             np.all(np.isfinite(a)) for a in self.fields().values())
-
-
-#: row columns that are NaN by design when a state has no wrinkled region
-_NAN_WHEN_TAUT = ("wrinkled_from", "wrinkled_to")
 
 
 def band_columns(bands, relaxed: bool) -> dict:
