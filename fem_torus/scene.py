@@ -225,11 +225,19 @@ class MaterialSpec:
 
 @dataclass(frozen=True)
 class RimSpec:
-    """Cylindrical rim of radius 1 - r at the inner equator; omit the table for free inflation."""
+    """Cylindrical rim about the axis, radius ``radius`` (default 1 - r, touching the undeformed
+    inner equator); omit the table for free inflation."""
 
     kind: str = _key(doc="rim model", choices=("compliant", "rigid"))
     k: float | None = _key(None, f"distributed rim stiffness (compliant only), 0 < k <= {MAX_RIM_K:g}",
                            check=_rim_stiffness)
+    radius: float | None = _key(None, "rim radius a, 0 < a <= 1 - r (default 1 - r: the paper's rim, "
+                                "touching the undeformed inner equator; a smaller rim leaves a gap "
+                                "that the membrane closes at the touch-down)", check=_positive)
+
+    def radius_of(self, r: float) -> float:
+        """The rim radius a for sectional radius ``r`` (``radius``, or 1 - r by default)."""
+        return 1.0 - r if self.radius is None else float(self.radius)
 
 
 @dataclass(frozen=True)
@@ -334,6 +342,11 @@ class Scene:
     output: OutputSpec
     fe: FESpec
     shooting: ShootingSpec
+
+    @property
+    def rim_radius(self) -> float | None:
+        """The rim radius a (``rim.radius``, default 1 - r); None for free inflation."""
+        return None if self.rim is None else self.rim.radius_of(self.torus.r)
 
     def replace(self, **changes: Any) -> Scene:
         """A validated copy with dotted-key changes, e.g. ``scene.replace(**{"rim.k": 100.0})``."""
@@ -505,6 +518,11 @@ def _check_consistency(scene: Scene, raw: dict) -> None:
             raise SceneError("rim.k", "required for rim.kind = 'compliant' (a stiffness > 0)")
         if rim.kind == "rigid" and rim.k is not None:
             raise SceneError("rim.k", "only for rim.kind = 'compliant'; a rigid rim has no stiffness")
+        hole = 1.0 - scene.torus.r
+        if rim.radius is not None and not rim.radius <= hole:
+            raise SceneError("rim.radius", f"must be in (0, 1 - r = {hole:g}] (got {rim.radius!r}): a "
+                             "rim wider than the undeformed hole would need a mounted, non-taut "
+                             "state at P = 0, which is out of scope")
     rho0_undeformed = 1.0 + scene.torus.r
     if path.rho0_max is not None and path.rho0_max <= rho0_undeformed:
         raise SceneError(
