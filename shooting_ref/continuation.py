@@ -70,6 +70,7 @@ from .multiple import (
     lane_exponents,
 )
 from .problems import Breakdown, make_problem
+from .rims import RIM_CODES, FreeRim, rim_item
 from .relaxed import RelaxedLayout, RelaxedShooting
 from .search import ms_newton, nelder_mead
 from .start import StartError, first_state
@@ -95,6 +96,13 @@ _CHECKPOINT_VERSION = 2  # 1 replayed up to states inside a step; no longer read
 _KINDS = {None: 0.0, "compliant": 1.0, "rigid": 2.0}
 #: extent pi - theta_w of the wrinkled region of the first relaxed state past the onset
 _FIRST_EXTENT = 0.05
+#: contact angle of the first rim state past a touch-down (X is smooth in C there, P - P_touch ~ C^2)
+_FIRST_CONTACT = 0.02
+#: first step in rho(0) of the free branch past a lift-off
+_FIRST_FREE = 0.005
+#: a lift-off is looked for when the predicted contact angle falls below this fraction of the
+#: last one (or to 0): C ~ sqrt(P_lift - P), so the path would otherwise crawl into C = 0
+_LIFT_PREDICT = 0.0
 #: the onset must be this close to the inner equator for the relaxed states of ``relaxed``
 _ONSET_AT_PI = 1e-6
 
@@ -166,6 +174,14 @@ class _Onset(_Hit):
 
 
 @dataclass(frozen=True)
+class _Touch(_Hit):
+    """Touch-down: on the free branch of a scene with a rim, rho(pi) falls to the rim radius."""
+
+    def take(self, tracer, a, b) -> bool:
+        return tracer._touchdown(a, b)
+
+
+@dataclass(frozen=True)
 class _Chain(_Hit):
     """The Gent law's limit used up to ``CHAIN_STOP`` somewhere: the path stops there."""
 
@@ -191,6 +207,8 @@ class _Point:
     tangent: np.ndarray
     exponents: np.ndarray
     single: float = math.inf  # log of the single-shooting amplification through all segments
+    full: np.ndarray | None = None  # dX/d rho(0) of a contact event's free state (all of X)
+    rim: tuple | None = None  # a touch-down's rim problem and layout, to go on with
 
     @property
     def Z(self) -> np.ndarray:
@@ -230,15 +248,18 @@ class Tracer:
         rim = scene.rim
         self.scene = scene
         self.method = method or sh.method
+        self.stats = {"steps": 0, "newton_iterations": 0, "step_cuts": 0, "residual_evaluations": 0}
+        self._base_integrations = 0
         self.e_max = sh.e_max
         self.n_output = sh.n_output
-        self.kind = None if rim is None else rim.kind
-        k = rim.k if self.kind == "compliant" else 0.0
+        self.rim_kind = None if rim is None else rim.kind  # the scene's rim
+        k = rim.k if self.rim_kind == "compliant" else 0.0
+        radius = getattr(scene, "rim_radius", None)
         self.model = Model(scene.torus.r, scene.material.C2 or 0.0, k or 0.0, sh.rtol, sh.atol,
-                           law=tuple(law_of(scene.material)))
-        self.problem = MultipleShooting(self.model, self.kind)
-        self.single = make_problem(self.model, self.kind) if self.method == "nelder-mead" else None
-        self.nz = self.problem.nz
+                           law=tuple(law_of(scene.material)), radius=radius)
+        # a rim narrower than the undeformed hole: the path starts free and touches down later
+        self.gap = radius is not None and radius < 1.0 - scene.torus.r
+        self._set_problem(MultipleShooting(self.model, rim_item(None if self.gap else self.rim_kind)))
         self.param = 0 if self.kind is None else 3
         self.on_state, self.on_event = on_state, on_event
         self.states: list[ShootingState] = []
@@ -258,13 +279,27 @@ class Tracer:
         self.steps = 0  # continuation steps taken (accepted)
         self.n_emitted = 0  # states emitted (or replayed) so far, = next step number
         self.n_events = 0
-        self.stats = {"steps": 0, "newton_iterations": 0, "step_cuts": 0, "residual_evaluations": 0}
-        self._base_integrations = 0
+        self._contact: _Point | None = None  # a located touch-down, to go on from on the rim
         self._snapshot: dict | None = None
         self._nm_note = False
         self._last_failure = (np.zeros(self.nz), math.inf, "")
         self._method_used = "newton"
         self._onset: _Point | None = None  # the onset, when the path goes on relaxed from it
+
+    @property
+    def kind(self) -> str | None:
+        """The rim kind of the branch the path is on (None: free, also between contacts)."""
+        return self.problem.kind
+
+    def _set_problem(self, problem) -> None:
+        """Put the path on ``problem`` (its integrations so far are counted)."""
+        old = getattr(self, "problem", None)
+        if old is not None:
+            self.stats["residual_evaluations"] += old.integrations - self._base_integrations
+        self._base_integrations = problem.integrations
+        self.problem = problem
+        self.nz = problem.nz
+        self.single = make_problem(self.model, problem.kind) if self.method == "nelder-mead" else None
 
     @property
     def relaxed(self) -> bool:
@@ -572,7 +607,21 @@ class Tracer:
                     f"path.max_steps = {self.max_steps} reached at P = "
                     f"{history[-1].state.P:.6g}, rho0 = {history[-1].Z[0]:.6g}"
                 )
+            if self._watches("contact_lost") and self._lift_ahead(history, h):
+                lift = self._liftoff(history)
+                if lift is not None:
+                    history, h = self._through_liftoff(history, lift)
+                    if self.finished:
+                        break
+                    continue
             point, h = self._step(history, h)
+            if point is None and self._watches("contact_lost"):
+                lift = self._liftoff(history)  # the step cuts may have crawled into C = 0
+                if lift is not None:
+                    history, h = self._through_liftoff(history, lift)
+                    if self.finished:
+                        break
+                    continue
             if point is None:
                 Z, norm, msg = self._last_failure
                 raise _Stop(
@@ -585,6 +634,13 @@ class Tracer:
             history.append(point)
             del history[:-6]
             if self._advance(prev, point):
+                if self._contact is not None:  # touch-down: on with the rim problem
+                    history = self._go_rim(self._contact)
+                    self._contact = None
+                    h = self.h
+                    if self.finished:
+                        break
+                    continue
                 if self._onset is None:
                     break
                 history = self._go_relaxed(self._onset)  # on past the onset, relaxed
@@ -659,6 +715,10 @@ class Tracer:
             qa, qb = a.X[idx], b.X[idx]
             if min(qa, qb) < v <= max(qa, qb):
                 hits.append(_End((v - qa) / (qb - qa), idx, v))
+        if self._watches("contact_made"):
+            ga, gb = (self.problem.rim.margin(p.state, self.model) for p in (a, b))
+            if ga > 0.0 >= gb:
+                hits.append(_Touch(ga / (ga - gb)))
         ma, mb = a.state.taut_margin, b.state.taut_margin
         if not self.wrinkled and ma > 0.0 >= mb:
             hits.append(_Onset(ma / (ma - mb)))
@@ -860,6 +920,202 @@ class Tracer:
         self._emit(first.state, checkpoint=self._snapshot_for_point())
         return history
 
+    # -- contact that ends and begins ------------------------------------------------------------
+    def _watches(self, kind: str) -> bool:
+        """True if the branch the path is on ends at the event ``kind`` (taut branches of a
+        scene with a rim; relaxed states are followed on their own problem)."""
+        return self.rim_kind is not None and not self.relaxed and self.problem.rim.watches == kind
+
+    def _lift_ahead(self, history: list[_Point], h: float) -> bool:
+        """True if the step ``h`` from the last point is predicted to take C through 0."""
+        last = history[-1]
+        if last.tangent[3] >= 0.0:
+            return False
+        X_pred, _ = self._predict(history, h)
+        return X_pred[3] <= _LIFT_PREDICT * last.X[3]
+
+    def _meridian(self, problem, layout, X):
+        """The meridian ``theta -> (rho, eta, rho', eta')`` of the solution ``X``."""
+        res = problem.integrate(layout, X, dense=True)
+        return lambda theta: problem.evaluate(layout, X, res, theta)
+
+    def _rim_problem(self) -> MultipleShooting:
+        return MultipleShooting(self.model, rim_item(self.rim_kind))
+
+    def _event_point(self, rim, rim_layout, X_rim, tangent) -> tuple[_Point, MultipleShooting, Layout]:
+        """The event's state as a free state, from the rim problem's solution ``X_rim`` at
+        ``C = 0`` (there it *is* a free state with ``rho(pi) = a``, ``rho'(pi) = 0``).
+
+        Returns the point (its ``X`` the free one, its tangent ``tangent``), the free problem
+        and its layout.
+        """
+        free = MultipleShooting(self.model, FreeRim())
+        layout = Layout(rim_layout.free, None)
+        X_f = free.from_single(X_rim[:3], self._meridian(rim, rim_layout, X_rim), layout)
+        state = build_state(free, layout, X_f, self.n_output)
+        state.method = self._method_used
+        if not state.residual <= self.e_max:
+            raise Breakdown(f"the free state at the contact event has residual {state.residual:.3g}",
+                            math.pi)
+        _, J, Phi = free.jacobian(layout, X_f)
+        point = _Point(state, X_f, np.array(tangent, dtype=float), lane_exponents(Phi))
+        point.full = LinearSolver(J, 0).tangent()  # dX / d rho(0) along the free branch
+        return point, free, layout
+
+    def _liftoff(self, history: list[_Point]):
+        """Locate the lift-off past the last point of a rim branch: the rim problem's state
+        with ``C = 0`` held (the free problem with ``rho(pi) = a``, P an unknown), from the
+        extrapolation of the last points to ``C = 0``.
+
+        Returns ``(rim point at C = 0, free point)`` or None (not found: the path goes on).
+        """
+        last = history[-1]
+        pts = [last]
+        for p in reversed(history[:-1]):
+            if len(pts) == 4 or not p.X[3] > pts[-1].X[3]:
+                break
+            pts.append(p)
+        if len(pts) > 1:
+            guess = last.X + _lagrange([p.X[3] for p in pts], [p.X - last.X for p in pts], 0.0)
+        else:
+            guess = last.X.copy()
+        guess[3] = 0.0
+        found = self._search(guess, 3)
+        if found is None:
+            return None
+        X, _ = found
+        Zs = slice(0, 3)
+        jump = np.max(np.abs(X[Zs] - last.X[Zs]) / np.maximum(np.abs(X[Zs]), 1.0))
+        if jump > _JUMP or X[2] <= 0.0:
+            return None
+        try:
+            free_pt, free, layout = self._event_point(self.problem, self.layout, X, last.tangent)
+        except Breakdown as exc:
+            log.info("no lift-off state from P = %.10g: %s", last.state.P, exc)
+            return None
+        rim_pt = _Point(free_pt.state, np.array(X, dtype=float), last.tangent.copy(), None, last.single)
+        return rim_pt, (free_pt, free, layout)
+
+    def _contact_event(self, kind: str, state) -> None:
+        a = self.model.rim_radius
+        what = "lifts off the rim" if kind == "contact_lost" else "touches down on the rim"
+        self._event(kind, state, theta=math.pi,
+                    detail=f"the membrane {what} (rho(pi) = a = {a:.10g}; contact angle 0)")
+
+    def _through_liftoff(self, history: list[_Point], lift):
+        """Targets up to the lift-off, its state and event, then the free branch from it."""
+        rim_pt, (free_pt, free, layout) = lift
+        prev = history[-1]
+        self.steps += 1
+        if self._advance(prev, rim_pt):  # a target or the path's end before the lift-off
+            if self._onset is not None:
+                history = self._go_relaxed(self._onset)
+                self._onset = None
+                return history, self.h
+            self.finished = True
+            return history, self.h
+        P_lift = free_pt.state.P
+        self._set_problem(free)
+        self.layout = layout
+        self.param = 0
+        # the path goes on in P's direction on the rim branch (P - P_lift ~ C^2 there)
+        direction = math.copysign(1.0, (P_lift - prev.state.P) * free_pt.full[2])
+        free_pt.tangent = free_pt.full[: self.nz] / np.linalg.norm(free_pt.full[: self.nz])
+        self._orient(free_pt, direction)
+        self._emit(free_pt.state)
+        self._contact_event("contact_lost", free_pt.state)
+        self._note(f"the membrane lifts off the rim at P = {P_lift:.10g}: the path goes on free, in rho(0)")
+        first = None
+        h0 = direction * _FIRST_FREE
+        for _ in range(8):
+            guess = free_pt.X + h0 * free_pt.full
+            first = self._solve(guess, 0, free_pt)
+            if first is not None:
+                break
+            h0 *= _CUT
+        if first is None:
+            _, norm, msg = self._last_failure
+            raise _Stop(f"no free state past the lift-off at P = {P_lift:.10g} ({msg}; residual {norm:.3g})")
+        self._orient(first, direction)
+        self.steps += 1
+        history = [free_pt, first]
+        if self._advance(free_pt, first):
+            if self._contact is not None:
+                history = self._go_rim(self._contact)
+                self._contact = None
+            return history, self.h
+        self.h = self._limit_h(h0, first)
+        self._take_snapshot(history)
+        self._emit(first.state, checkpoint=self._snapshot_for_point())
+        return history, self.h
+
+    def _touchdown(self, a: _Point, b: _Point) -> bool:
+        """Locate the touch-down between two free points (rho(pi) - a changes sign), emit it
+        and hand over to the rim problem (``_go_rim``)."""
+        rim_a = self.model.rim_radius
+        p = self._root(a, b, lambda q: q.state.values["rho_pi"] - rim_a)
+        # polish: the rim problem at C = 0 held is the free problem with rho(pi) = a exactly
+        rim = self._rim_problem()
+        layout = Layout(self.layout.free, () if rim.rim.contact_lanes else None)
+        at = self._meridian(self.problem, self.layout, p.X)
+        Z = np.append(p.X[:3], 0.0)
+        guess = rim.from_single(Z, at, layout)
+        try:
+            res = ms_newton(rim, layout, guess, 3, e_max=self.e_max)
+        except Breakdown as exc:
+            raise _Stop(f"touch-down at P = {p.state.P:.10g}: no rim state at C = 0 ({exc})") from None
+        if not res.success:
+            raise _Stop(f"touch-down at P = {p.state.P:.10g}: no rim state at C = 0 ({res.message})")
+        self._count(res)
+        point, _, _ = self._event_point(rim, layout, res.X, p.tangent)
+        self._emit(point.state)
+        self._contact_event("contact_made", point.state)
+        self._contact = _Point(point.state, res.X, p.tangent, None, p.single)
+        self._contact.rim = (rim, layout)
+        return True
+
+    def _go_rim(self, event: _Point) -> list[_Point]:
+        """Switch to the rim problem at the touch-down; the history to go on from.
+
+        The touch-down is the rim state with ``C = 0``; the first rim state is solved with
+        ``C = _FIRST_CONTACT`` held from the event's meridian, and the path goes on in C
+        (growing): X is smooth in C there, ``P - P_touch ~ C^2``.
+        """
+        rim, layout = event.rim
+        self._set_problem(rim)
+        self.layout = layout
+        self.param, direction = 3, 1.0
+        self._note(f"the membrane touches down on the rim at P = {event.state.P:.10g}: the path goes "
+                   "on with the rim problem, in the contact angle C")
+        tangent = np.zeros(self.nz)
+        tangent[3] = direction
+        embedded = _Point(event.state, event.X, tangent, None, event.single)
+        at = self._meridian(rim, layout, event.X)
+        first, C1 = None, _FIRST_CONTACT
+        for _ in range(6):
+            guess = rim.from_single(np.append(event.X[:3], C1), at, layout)
+            first = self._solve(guess, 3, embedded)
+            if first is not None:
+                break
+            C1 *= _CUT
+        if first is None:
+            _, norm, msg = self._last_failure
+            raise _Stop(f"no rim state past the touch-down at P = {event.state.P:.10g} ({msg}; "
+                        f"residual {norm:.3g})")
+        self._orient(first, direction)
+        self.steps += 1
+        self.h = C1
+        history = [embedded, first]
+        if self._advance(embedded, first):
+            self.finished = self._onset is None or self.finished
+            if self._onset is not None:
+                history = self._go_relaxed(self._onset)
+                self._onset = None
+            return history
+        self._take_snapshot(history)
+        self._emit(first.state, checkpoint=self._snapshot_for_point())
+        return history
+
     # -- checkpoints -------------------------------------------------------------------------------
     def _take_snapshot(self, history: list[_Point]) -> None:
         """Continuation data after the last accepted point (see the module notes)."""
@@ -867,7 +1123,9 @@ class Tracer:
         m = self.model
         self._snapshot = {
             "version": float(_CHECKPOINT_VERSION),
-            "kind": _KINDS[self.kind],
+            "kind": _KINDS[self.rim_kind],
+            "branch": self.problem.rim.code,
+            "radius": m.rim_radius,
             "r": m.r,
             "C2": m.C2,
             "law": np.array(m.law),
@@ -909,7 +1167,7 @@ class Tracer:
         if int(cp.get("version", -1)) != _CHECKPOINT_VERSION:
             raise InputError("resume: not a shooting checkpoint of this version")
         m = self.model
-        mine = {"kind": _KINDS[self.kind], "r": m.r, "C2": m.C2, "k": m.k, "rtol": m.rtol,
+        mine = {"kind": _KINDS[self.rim_kind], "r": m.r, "C2": m.C2, "k": m.k, "rtol": m.rtol,
                 "atol": m.atol, "e_max": self.e_max, "n_output": float(self.n_output),
                 "nelder_mead": float(self.method == "nelder-mead")}  # fmt: skip
         names = {"kind": "rim.kind", "r": "torus.r", "C2": "material.C2", "k": "rim.k",
@@ -926,7 +1184,11 @@ class Tracer:
         self.steps = int(cp["steps"])
         self.n_emitted = int(cp["n_states"])  # the next step number
         self.n_events = int(cp["n_events"])
-        contact = tuple(float(v) for v in cp["layout_contact"]) if self.kind == "compliant" else None
+        if "radius" in cp and float(cp["radius"]) != m.rim_radius:
+            raise InputError("resume: rim.radius differs from the checkpointed path")
+        if "branch" in cp:  # the problem the path is on (free between contacts, or the rim)
+            self._set_problem(MultipleShooting(self.model, RIM_CODES[float(cp["branch"])]()))
+        contact = tuple(float(v) for v in cp["layout_contact"]) if self.problem.rim.contact_lanes else None
         self.layout = Layout(tuple(float(v) for v in cp["layout_free"]), contact)
         if float(cp.get("relaxed", 0.0)):
             if getattr(self.scene.material, "wrinkling", "relaxed") != "relaxed" or self.kind == "rigid":

@@ -70,7 +70,7 @@ def available() -> bool:
     return numba is not None
 
 
-def _rhs(tau, Y, out, theta_a, length, P, k, wr, r, law):
+def _rhs(tau, Y, out, theta_a, length, P, k, wr, r, law, rim):
     m = Y.shape[1]
     for j in range(m):
         theta = theta_a[j] + tau * length[j]
@@ -81,7 +81,7 @@ def _rhs(tau, Y, out, theta_a, length, P, k, wr, r, law):
         else:
             c = np.cos(theta)
             sn = np.sin(theta)
-        a, b = _accelerations(c, sn, Y[0, j], Y[2, j], Y[3, j], P[j], r, law, k[j], wr[j])
+        a, b = _accelerations(c, sn, Y[0, j], Y[2, j], Y[3, j], P[j], r, law, k[j], wr[j], rim)
         out[0, j] = Y[2, j] * L
         out[1, j] = Y[3, j] * L
         out[2, j] = a * L
@@ -97,7 +97,7 @@ def _rms(x, scale):
     return math.sqrt(total / x.size)
 
 
-def _taut(Y, theta_a, length, tau, k, wr, r, law):
+def _taut(Y, theta_a, length, tau, k, wr, r, law, rim):
     """0 if every column is a finite, taut meridian, else the code of :data:`WHY`."""
     m = Y.shape[1]
     for j in range(m):
@@ -122,7 +122,7 @@ def _taut(Y, theta_a, length, tau, k, wr, r, law):
         Fs = rho0 * W1
         kj = k[j].real
         if kj != 0.0:
-            gap = 1.0 - r - rho
+            gap = rim - rho
             Fs = Fs + 0.5 * kj * gap * gap * rho
         if Fs <= 0.0:
             return 4
@@ -178,7 +178,7 @@ def _error_norm(K, E5, E3, y, y_new, h_abs, rtol, atol, n_lanes, err5, err3):
     return norm
 
 
-def _integrate(y0, theta_a, length, P, k, wr, n_lanes, r, law, rtol, atol, max_steps, dense,
+def _integrate(y0, theta_a, length, P, k, wr, n_lanes, r, law, rim, rtol, atol, max_steps, dense,
                A, B, Cn, E3, E5, D, AX, CX):  # fmt: skip
     m = y0.shape[1]
     n_stages = B.shape[0]
@@ -188,7 +188,7 @@ def _integrate(y0, theta_a, length, P, k, wr, n_lanes, r, law, rtol, atol, max_s
     f = np.empty_like(y)
     stage = np.empty_like(y)
     y_new = np.empty_like(y)
-    _rhs(0.0, y, f, theta_a, length, P, k, wr, r, law)
+    _rhs(0.0, y, f, theta_a, length, P, k, wr, r, law, rim)
     nfev = 1
     # initial step, as scipy's select_initial_step (error estimator of order 7)
     scale = np.empty((4, m))
@@ -202,7 +202,7 @@ def _integrate(y0, theta_a, length, P, k, wr, n_lanes, r, law, rtol, atol, max_s
     for c in range(4):
         for j in range(m):
             stage[c, j] = y[c, j] + h0 * f[c, j]
-    _rhs(h0, stage, y_new, theta_a, length, P, k, wr, r, law)
+    _rhs(h0, stage, y_new, theta_a, length, P, k, wr, r, law, rim)
     nfev += 1
     for c in range(4):
         for j in range(m):
@@ -241,9 +241,9 @@ def _integrate(y0, theta_a, length, P, k, wr, n_lanes, r, law, rtol, atol, max_s
             K[0] = f
             for s in range(1, n_stages):
                 _combine(stage, y, h, A[s], K, s)
-                _rhs(t + Cn[s] * h, stage, K[s], theta_a, length, P, k, wr, r, law)
+                _rhs(t + Cn[s] * h, stage, K[s], theta_a, length, P, k, wr, r, law, rim)
             _combine(y_new, y, h, B, K, n_stages)
-            _rhs(t + h, y_new, K[n_stages], theta_a, length, P, k, wr, r, law)
+            _rhs(t + h, y_new, K[n_stages], theta_a, length, P, k, wr, r, law, rim)
             nfev += n_stages
             error_norm = _error_norm(K, E5, E3, y, y_new, h_abs, rtol, atol, n_lanes, err5, err3)
             if error_norm < 1.0:
@@ -271,7 +271,7 @@ def _integrate(y0, theta_a, length, P, k, wr, n_lanes, r, law, rtol, atol, max_s
             for e in range(n_ext):
                 s = n_stages + 1 + e
                 _combine(stage, y, h, AX[e], K, s)
-                _rhs(t + CX[e] * h, stage, K[s], theta_a, length, P, k, wr, r, law)
+                _rhs(t + CX[e] * h, stage, K[s], theta_a, length, P, k, wr, r, law, rim)
             nfev += n_ext
             for c in range(4):
                 for j in range(m):
@@ -298,7 +298,7 @@ def _integrate(y0, theta_a, length, P, k, wr, n_lanes, r, law, rtol, atol, max_s
             ts2[:n] = ts[:n]
             ts = ts2
         ts[n] = t
-        code = _taut(y, theta_a, length, t, k, wr, r, law)
+        code = _taut(y, theta_a, length, t, k, wr, r, law, rim)
         if code != 0:
             status = code
             break
@@ -387,6 +387,7 @@ def integrate(model, y0, theta_a, length, P, k, n_lanes: int, *, dense: bool, ma
     args = [np.ascontiguousarray(np.broadcast_to(v, (m,)), dtype=dtype) for v in (theta_a, length, P)]
     status, y, ts, F, Yold, nfev = _integrate(
         np.ascontiguousarray(y0, dtype=dtype), *args, kk, wr, int(n_lanes), float(model.r), model.material,
+        float(model.rim_radius),
         float(model.rtol), float(model.atol), int(max_steps), bool(dense),
         _A, _B, _C, _E3, _E5, _D, _AX, _CX,
     )  # fmt: skip

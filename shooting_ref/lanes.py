@@ -121,7 +121,7 @@ class LaneResult:
 
 
 def _rhs(lanes: LaneSet, model):
-    r, law = model.r, model.material
+    r, law, rim = model.r, model.material, model.rim_radius
     theta_a, length, P, k = lanes.theta_a, lanes.length, lanes.P, lanes.k
     m = lanes.y0.shape[1]
     if np.isscalar(k) or not np.any(k):
@@ -132,12 +132,12 @@ def _rhs(lanes: LaneSet, model):
     def fun(tau, y):
         Y = y.reshape(4, m)
         theta = theta_a + tau * length
-        a, b = accelerations(np.cos(theta), np.sin(theta), Y[0], Y[2], Y[3], P, r, law, k)
+        a, b = accelerations(np.cos(theta), np.sin(theta), Y[0], Y[2], Y[3], P, r, law, k, 0.0, rim)
         if relaxed is not None:  # the wrinkled columns on their own branch
             j = relaxed
             kj = k if np.isscalar(k) else k[j]
             a[j], b[j] = accelerations(np.cos(theta[j]), np.sin(theta[j]), Y[0, j], Y[2, j], Y[3, j],
-                                       P[j], r, law, kj, 1.0)
+                                       P[j], r, law, kj, 1.0, rim)
         out = np.empty_like(Y)
         out[0] = Y[2] * length
         out[1] = Y[3] * length
@@ -168,7 +168,7 @@ def _taut(tau: float, y: np.ndarray, model, lanes: LaneSet) -> str:
         Fs = np.where(wr, rho0 * relaxed_derivatives(s / r, model.material)[0], Fs)
     k = np.real(lanes.k)
     if np.any(k):
-        gap = 1.0 - r - Yr[0]
+        gap = model.rim_radius - Yr[0]
         Fs = Fs + 0.5 * k * gap * gap * Yr[0]
     if np.any(Fs <= 0.0):  # F s <= 0: the normal equation is singular (no taut meridian)
         return "meridian slack (T1 <= 0)"

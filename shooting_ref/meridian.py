@@ -52,6 +52,9 @@ class Model:
     law : tuple of float
         The membrane law ``(code, constants...)`` of :mod:`shooting_ref.material`
         (:func:`~shooting_ref.material.law_of`); empty: Mooney-Rivlin with ``C2``.
+    radius : float or None
+        The rim radius ``a`` (``0 < a <= 1 - r``, the scene's ``rim.radius``); None: ``1 - r``,
+        the paper's rim, touching the undeformed inner equator.
     """
 
     r: float
@@ -60,6 +63,7 @@ class Model:
     rtol: float = 1e-12
     atol: float = 1e-13
     law: tuple = ()
+    radius: float | None = None
 
     def __post_init__(self):
         if not self.law:
@@ -73,18 +77,18 @@ class Model:
 
     @property
     def rim_radius(self) -> float:
-        """Radius of the rim, ``1 - r`` (the undeformed inner-equator radius)."""
-        return 1.0 - self.r
+        """Radius ``a`` of the rim (default ``1 - r``, the undeformed inner-equator radius)."""
+        return 1.0 - self.r if self.radius is None else float(self.radius)
 
 
-def accelerations(cos_t, sin_t, rho, drho, deta, P, r, law, k, wrinkled=0.0):
+def accelerations(cos_t, sin_t, rho, drho, deta, P, r, law, k, wrinkled=0.0, a=-1.0):
     r"""Second derivatives ``(rho'', eta'')`` from the Euler-Lagrange equations.
 
     Works on floats or on numpy arrays of one shape, real or complex (every operation is
     analytic, so a complex-step derivative through it is exact), and compiles unchanged
     with numba for one trajectory at a time (``shooting_ref.kernel``). ``k`` is the rim stiffness
     *on the branch in use*: the caller passes ``k`` where the meridian is in contact
-    (``rho < 1 - r``) and 0 elsewhere, so that the right-hand side is smooth on each branch
+    (``rho < a``, ``a`` the rim radius; a negative ``a`` stands for ``1 - r``) and 0 elsewhere, so that the right-hand side is smooth on each branch
     and the switch between them is placed by the caller (an event or a shooting node).
     ``law`` is the membrane law array (:mod:`shooting_ref.material`, ``Model.material``).
     ``wrinkled`` (a scalar flag, like ``k`` the branch in use) selects the relaxed energy of a
@@ -95,7 +99,7 @@ def accelerations(cos_t, sin_t, rho, drho, deta, P, r, law, k, wrinkled=0.0):
     Notes
     -----
     With :math:`\rho_0 = 1 + r\cos\theta`, :math:`s = \sqrt{\rho'^2 + \eta'^2} = r\lambda_1`,
-    :math:`\lambda_2 = \rho/\rho_0`, the gap :math:`g = 1 - r - \rho` (positive in contact) and
+    :math:`\lambda_2 = \rho/\rho_0`, the gap :math:`g = a - \rho` (positive in contact) and
 
     .. math::
 
@@ -132,7 +136,8 @@ def accelerations(cos_t, sin_t, rho, drho, deta, P, r, law, k, wrinkled=0.0):
     W1, W2, W11, W12 = branch_derivatives(lam1, lam2, law, wrinkled)
     # the rim terms vanish exactly for k = 0 (x + 0.0 is x), so they are always added: one
     # statement for numpy arrays and for the compiled scalar kernel (shooting_ref.kernel)
-    gap = 1.0 - r - rho
+    rim = 1.0 - r if a < 0.0 else a
+    gap = rim - rho
     extra = 0.5 * k * (gap * gap - 2.0 * rho * gap)
     Fs = rho0 * W1 + 0.5 * k * gap * gap * rho  # F * s
     Rrho = r * W2 - P * rho * deta + extra * s
@@ -144,13 +149,14 @@ def accelerations(cos_t, sin_t, rho, drho, deta, P, r, law, k, wrinkled=0.0):
     return (a_t * drho - a_n * deta) / s, (a_t * deta + a_n * drho) / s
 
 
-def first_integral(cos_t, rho, drho, deta, P, r, law, k=0.0, wrinkled=None):
+def first_integral(cos_t, rho, drho, deta, P, r, law, k=0.0, wrinkled=None, a=None):
     r"""The first integral L of the eta-equation (constant along a solution).
 
     ``k`` is the stiffness on the branch in use (see :func:`accelerations`); the gap is
     clipped at 0 for real arguments, so a whole meridian may be passed with the rim's ``k``.
     ``wrinkled`` (a boolean array like ``rho``, or None) marks hoop-wrinkled points, where
-    ``W1`` is the relaxed :math:`w'(\lambda_1)`.
+    ``W1`` is the relaxed :math:`w'(\lambda_1)`. ``a`` is the rim radius (None: ``1 - r``),
+    the gap :math:`g = a - \rho`.
 
     Notes
     -----
@@ -169,7 +175,7 @@ def first_integral(cos_t, rho, drho, deta, P, r, law, k=0.0, wrinkled=None):
         W1 = np.where(wrinkled, branch_derivatives(s / r, rho / rho0, law, 1.0)[0], W1)
     Fs = rho0 * W1
     if not (np.isscalar(k) and k == 0.0):
-        gap = 1.0 - r - rho
+        gap = (1.0 - r if a is None else a) - rho
         if not np.iscomplexobj(gap):
             gap = np.maximum(gap, 0.0)
         Fs = Fs + 0.5 * k * gap * gap * rho
@@ -189,7 +195,7 @@ class Trajectory:
     segments : list of (theta_start, theta_end, OdeSolution or None)
         Pieces between restarts (dense output only if asked for).
     crossings : list of float
-        Angles where the first copy crossed ``rho = 1 - r`` (compliant rim).
+        Angles where the first copy crossed ``rho = a`` (compliant rim).
     nfev : int
         Right-hand-side evaluations (each evaluates all copies).
     """
@@ -216,7 +222,7 @@ def _make_rhs(model: Model, P: list[float]):
             i = 4 * j
             rho, drho, deta = v[i], v[i + 2], v[i + 3]
             kj = k if rho < rim else 0.0  # the branch; the switch itself is an event
-            a, b = accelerations(c, sn, rho, drho, deta, P[j], r, law, kj)
+            a, b = accelerations(c, sn, rho, drho, deta, P[j], r, law, kj, 0.0, rim)
             out[i], out[i + 1], out[i + 2], out[i + 3] = drho, deta, a, b
         return out
 
@@ -225,12 +231,13 @@ def _make_rhs(model: Model, P: list[float]):
 
 def _breakdown_events(model: Model):
     r, law, k = model.r, model.material, model.k
+    rim = model.rim_radius
 
     def slack(theta, y):  # F s = rho0 W1 + k/2 g^2 rho reaches 0: meridian not taut
         rho0 = 1.0 + r * math.cos(theta)
         s = math.hypot(y[2], y[3])
         W1 = derivatives(s / r, y[0] / rho0, law)[0]
-        gap = max(1.0 - r - y[0], 0.0) if k else 0.0
+        gap = max(rim - y[0], 0.0) if k else 0.0
         return rho0 * W1 + 0.5 * k * gap * gap * y[0]
 
     def axis(theta, y):
@@ -271,7 +278,7 @@ def integrate(model: Model, starts, theta_end: float, *, dense: bool = False) ->
     -----
     Initial values are the symmetry conditions at the outer equator:
     ``rho'(0) = 0``, ``eta(0) = 0``. For a compliant rim the integration stops where the first
-    copy crosses ``rho = 1 - r`` (a terminal event, located by root finding on the dense
+    copy crosses ``rho = a`` (the rim radius; a terminal event, located by root finding on the dense
     output) and restarts there, so that no step straddles the switch of the right-hand side.
     """
     starts = [tuple(map(float, z)) for z in starts]

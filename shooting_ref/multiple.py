@@ -19,15 +19,17 @@ rim        ``Z``                                   then
 none       ``(rho(0), eta'(0), P)``                ``(rho, eta, rho', eta')`` at interior nodes
 compliant  ``(rho(0), eta'(0), P, C)``             free-region nodes, ``(eta, rho', eta')`` at the
                                                    junction ``theta_c = pi - C`` (where
-                                                   ``rho = 1 - r``), contact-region nodes
+                                                   ``rho = a``), contact-region nodes
 rigid      ``(rho(0), eta'(0), P, C)``             free-region nodes on ``[0, pi - C]``
 =========  =====================================  =============================================
 
 Equations: the end of every segment equals the start of the next (four each), and the far-end
 conditions of the last segment -- ``(rho'(pi), eta(pi))`` for free and compliant, and for the
-rigid rim ``(rho(pi - C) - (1 - r), rho'(pi - C), eta(pi))`` with the contact region's rise
-from the shared first integral (see ``problems``). The compliant rim's switch of the
-right-hand side at ``rho = 1 - r`` is a node of the layout whose angle ``pi - C`` is solved
+rigid rim ``(rho(pi - C) - a, rho'(pi - C), eta(pi))`` with the contact region's rise
+from the shared first integral (see ``problems``); ``a`` is the rim radius. Each rim is one
+item (:mod:`shooting_ref.rims`) that supplies its unknowns, far-end rows and contact lanes.
+The compliant rim's switch of the
+right-hand side at ``rho = a`` is a node of the layout whose angle ``pi - C`` is solved
 for, so that no integration step straddles it; each side is integrated on its own branch.
 Every slope entry (``rho'``, ``eta'`` defects, ``rho'`` at the far end) is weighted by its
 segment's length, so that all entries of the residual are lengths (see ``_weights``); the
@@ -48,8 +50,9 @@ import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
 from .lanes import CS_STEP, LaneResult, LaneSet, integrate_lanes
-from .meridian import Model, accelerations, first_integral
-from .problems import Breakdown, ContactRegion
+from .meridian import Model, accelerations
+from .problems import Breakdown
+from .rims import Rim, as_rim
 
 __all__ = [
     "Layout",
@@ -139,23 +142,30 @@ class LinearSolver:
 
 
 class MultipleShooting:
-    """The multiple-shooting equations of one rim kind.
+    """The multiple-shooting equations of one rim item (:mod:`shooting_ref.rims`).
 
     Parameters
     ----------
     model : Model
-    kind : {None, "compliant", "rigid"}
+    rim : Rim, str or None
+        The rim item (or the scene's name of the rim kind, mapped by
+        :func:`~shooting_ref.rims.as_rim`): its unknowns, far-end rows and contact lanes.
     """
 
-    def __init__(self, model: Model, kind: str | None):
+    def __init__(self, model: Model, rim: Rim | str | None):
         self.model = model
-        self.kind = kind
-        self.nz = 3 if kind is None else 4
-        self.nbc = 3 if kind == "rigid" else 2
+        self.rim = as_rim(rim)
+        self.nz = self.rim.nz
+        self.nbc = self.rim.nbc
         self.evaluations = 0  # trajectories integrated (lanes x copies)
         self.integrations = 0  # calls of the lane integrator
         self.last_steps = 0  # integration steps of the latest call
         self.names = ("rho0", "eta1", "P", "C")[: self.nz]
+
+    @property
+    def kind(self) -> str | None:
+        """The scene's name of the rim item (None: free)."""
+        return self.rim.kind
 
     @property
     def undeformed(self) -> np.ndarray:
@@ -166,7 +176,7 @@ class MultipleShooting:
     # -- layout and geometry ---------------------------------------------------------------
     def size(self, layout: Layout) -> int:
         n = self.nz + 4 * len(layout.free)
-        if self.kind == "compliant":
+        if self.rim.contact_lanes:
             n += 3 + 4 * len(layout.contact)
         return n
 
@@ -176,10 +186,10 @@ class MultipleShooting:
     def regions(self, layout: Layout, C):
         """Lane ends ``(theta_a, length)`` (arrays, complex if ``C`` is) of every lane."""
         tf = np.concatenate([[0.0], layout.free, [1.0]])
-        theta_F = math.pi - C if self.kind is not None else math.pi + 0.0 * C
+        theta_F = self.rim.free_end(C)
         theta_a = [tf[:-1] * theta_F]
         length = [np.diff(tf) * theta_F]
-        if self.kind == "compliant":
+        if self.rim.contact_lanes:
             tc = np.concatenate([[0.0], layout.contact, [1.0]])
             theta_a.append(theta_F + tc[:-1] * C)
             length.append(np.diff(tc) * C)
@@ -203,7 +213,7 @@ class MultipleShooting:
         rows = [[0, -1, -1, 1]]
         for i in range(len(layout.free)):
             rows.append([nz + 4 * i + c for c in range(4)])
-        if self.kind == "compliant":
+        if self.rim.contact_lanes:
             j0 = self._junction(layout)
             rows.append([-1, j0, j0 + 1, j0 + 2])
             for i in range(len(layout.contact)):
@@ -219,15 +229,14 @@ class MultipleShooting:
             cols = smap[:, c]
             have = cols >= 0
             y[c, have] = X[cols[have]]
-        if self.kind == "compliant":
+        if self.rim.contact_lanes:  # the junction: rho = a
             y[0, len(layout.free) + 1] = self.model.rim_radius
         return y
 
     def branch_k(self, layout: Layout) -> np.ndarray:
         n_free = len(layout.free) + 1
         k = np.zeros(layout.n_lanes)
-        if self.kind == "compliant":
-            k[n_free:] = self.model.k
+        k[n_free:] = self.rim.contact_k(self.model)
         return k
 
     # -- integration -----------------------------------------------------------------------
@@ -269,15 +278,8 @@ class MultipleShooting:
 
     # -- residual and Jacobian ------------------------------------------------------------
     def _bc(self, y_end, X):
-        """Far-end conditions from the last lane's end state (real)."""
-        if self.kind != "rigid":
-            return np.array([y_end[2], y_end[1]]), None
-        P, C = X[2], X[3]
-        theta_j = math.pi - C
-        m = self.model
-        L = float(first_integral(math.cos(theta_j), y_end[0], y_end[2], y_end[3], P, m.r, m.material))
-        region = ContactRegion(m, theta_j, L, P)
-        return np.array([y_end[0] - m.rim_radius, y_end[2], y_end[1] + region.rise()]), region
+        """Far-end conditions from the last lane's end state (real): the rim item's rows."""
+        return self.rim.far_end(self.model, y_end, X)
 
     def _weights(self, layout, X) -> np.ndarray:
         """Row weights: 1 for positions, the segment's length for slopes (matching and far end).
@@ -291,7 +293,7 @@ class MultipleShooting:
         L = self.regions(layout, C)[1].real
         w = np.ones((len(L) - 1, 4))
         w[:, 2:] = L[:-1, None]
-        bc = [L[-1], 1.0] if self.kind != "rigid" else [1.0, L[-1], 1.0]
+        bc = self.rim.far_end_weights(L[-1])
         return np.concatenate([w.ravel(), bc])
 
     def _assemble(self, layout, X, y_end):
@@ -361,39 +363,11 @@ class MultipleShooting:
                     cols.append(np.array([col]))
                     vals.append(np.array([-1.0]))
         r0 = 4 * (lanes_n - 1)
-        last = Phi[-1]
-        if self.kind != "rigid":
-            put(r0, last[[2, 1]], lanes_n - 1)
-        else:
-            D = np.empty((3, nc))
-            D[0], D[1] = last[0], last[2]
-            D[2] = last[1] + self._rise_derivative(Yc[:, :, -1], X, nc)
-            put(r0, D, lanes_n - 1)
+        put(r0, self.rim.far_end_sensitivity(self.model, Phi[-1], Yc[:, :, -1], X, nc), lanes_n - 1)
         rows, vals = np.concatenate(rows), np.concatenate(vals)
         w = self._weights(layout, X)
         J = sp.csr_matrix((vals * w[rows], (rows, np.concatenate(cols))), shape=(size - 1, size))
         return R, J, Phi
-
-    def _rise_derivative(self, Yc_last, X, nc):
-        """Derivative of the contact region's rise along every complex-step copy."""
-        m = self.model
-        P, C = X[2], X[3]
-        h = CS_STEP
-        Pc = np.full(nc, P, dtype=complex)
-        Pc[4] += 1j * h
-        Cc = np.full(nc, C, dtype=complex)
-        if nc == 6:
-            Cc[5] += 1j * h
-        theta_j = math.pi - Cc
-        y = Yc_last
-        L = first_integral(np.cos(theta_j), y[0], y[2], y[3], Pc, m.r, m.material, 0.0)
-        region = ContactRegion(m, math.pi - C, float(L[0].real), P)
-        dL, dP, dth = region.rise_gradient()
-        out = dL * L.imag / h
-        out[4] += dP
-        if nc == 6:
-            out[5] -= dth  # theta_j = pi - C
-        return out
 
     def evaluate(self, layout: Layout, X, res: LaneResult, theta) -> np.ndarray:
         """The meridian ``(rho, eta, rho', eta')`` at angles ``theta`` from a dense result.
@@ -427,11 +401,11 @@ class MultipleShooting:
         n_new_free = len(new.free) + 1
         # new lane starts other than lane 0 (and the compliant junction, which stays put)
         want = list(range(1, n_new_free))
-        if self.kind == "compliant":
+        if self.rim.contact_lanes:
             want += list(range(n_new_free + 1, new.n_lanes))
         Xn = np.empty(self.size(new))
         Xn[: self.nz] = X[: self.nz]
-        if self.kind == "compliant":
+        if self.rim.contact_lanes:
             j_old, j_new = self._junction(layout), self._junction(new)
             Xn[j_new : j_new + 3] = X[j_old : j_old + 3]
         if not want:
@@ -439,7 +413,7 @@ class MultipleShooting:
         targets = a_new[want]
         src = []
         for w, t in zip(want, targets, strict=True):
-            if self.kind == "compliant" and w > n_new_free:
+            if self.rim.contact_lanes and w > n_new_free:
                 lo, hi = n_old_free, len(a_old)
             else:
                 lo, hi = 0, n_old_free
@@ -538,7 +512,8 @@ def growth_rates(model: Model, theta, y, P, k) -> np.ndarray:
     for j in (0, 2, 3):  # eta does not enter the right-hand side
         yy = [v.astype(complex) for v in y]
         yy[j] = yy[j] + 1j * h
-        a, b = accelerations(c, s, yy[0], yy[2], yy[3], P, model.r, model.material, k)
+        a, b = accelerations(c, s, yy[0], yy[2], yy[3], P, model.r, model.material, k, 0.0,
+                             model.rim_radius)
         A[:, 2, j] = a.imag / h
         A[:, 3, j] = b.imag / h
     with np.errstate(all="ignore"):
@@ -573,8 +548,8 @@ def layout_from_rates(problem: MultipleShooting, theta, kappa, C: float) -> Layo
     """
     theta = np.asarray(theta, dtype=float)
     kappa = np.asarray(kappa, dtype=float)
-    ends = [(0.0, math.pi if problem.kind is None else math.pi - C)]
-    if problem.kind == "compliant":
+    ends = [(0.0, problem.rim.free_end(C))]
+    if problem.rim.contact_lanes:
         ends.append((math.pi - C, math.pi))
     parts = []
     for lo, hi in ends:
@@ -584,7 +559,7 @@ def layout_from_rates(problem: MultipleShooting, theta, kappa, C: float) -> Layo
         dens = ka / RATE_EXPONENT + _segments_per_radian()
         cum = np.concatenate([[0.0], np.cumsum(0.5 * (dens[1:] + dens[:-1]) * np.diff(th))])
         parts.append(_fractions(th, cum))
-    return Layout(parts[0], parts[1] if problem.kind == "compliant" else None)
+    return Layout(parts[0], parts[1] if problem.rim.contact_lanes else None)
 
 
 def lane_exponents(Phi) -> np.ndarray:
@@ -624,7 +599,7 @@ def layout_from_growth(
     a, L = (v.real for v in problem.regions(layout, C))
     n_free = len(layout.free) + 1
     groups = [range(0, n_free)]
-    if problem.kind == "compliant":
+    if problem.rim.contact_lanes:
         groups.append(range(n_free, layout.n_lanes))
     parts = []
     for g in groups:
@@ -632,7 +607,7 @@ def layout_from_growth(
         th = np.concatenate([a[idx], [a[idx[-1]] + L[idx[-1]]]])
         inc = scale * np.asarray(exponents)[idx] / SEGMENT_EXPONENT + _segments_per_radian() * L[idx]
         parts.append(_fractions(th, np.concatenate([[0.0], np.cumsum(inc)])))
-    return Layout(parts[0], parts[1] if problem.kind == "compliant" else None)
+    return Layout(parts[0], parts[1] if problem.rim.contact_lanes else None)
 
 
 #: a layout is re-chosen when its segment count is off by this fraction of the count ...
@@ -657,4 +632,4 @@ def better_layout(problem: MultipleShooting, layout: Layout, C: float, exponents
 
 def initial_layout(problem: MultipleShooting) -> Layout:
     """The layout with one segment per region."""
-    return Layout((), () if problem.kind == "compliant" else None)
+    return Layout((), () if problem.rim.contact_lanes else None)

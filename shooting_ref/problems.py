@@ -156,9 +156,10 @@ class ContactRegion:
 
     def eta_prime(self, theta):
         r, law = self.model.r, self.model.material
+        a = self.model.rim_radius
         rho0 = 1.0 + r * np.cos(theta)
-        lam2 = (1.0 - r) / rho0
-        A = (2.0 * self.L + 0.5 * self.P * (1.0 - r) ** 2) / rho0
+        lam2 = a / rho0
+        A = (2.0 * self.L + 0.5 * self.P * a**2) / rho0
         sign = np.where(A > 0.0, 1.0, -1.0)
         return sign * r * lam1_from_dW1(np.abs(A), lam2, law)
 
@@ -182,29 +183,34 @@ class ContactRegion:
         :math:`\partial\eta'/\partial A = r / W_{11}`; the end ``theta_j`` moves the lower limit.
         """
         r, law = self.model.r, self.model.material
+        a = self.model.rim_radius
         t, w = self._nodes()
         rho0 = 1.0 + r * np.cos(t)
-        lam2 = (1.0 - r) / rho0
+        lam2 = a / rho0
         deta = self.eta_prime(t)
         W11 = derivatives(np.abs(deta) / r, lam2, law)[2]
         dA = r / (W11 * rho0)  # d eta' / d (rho0 A)
         dL = float(w @ (2.0 * dA))
-        dP = float(w @ (0.5 * (1.0 - r) ** 2 * dA))
+        dP = float(w @ (0.5 * a**2 * dA))
         dth = -float(self.eta_prime(self.theta_j))
         return dL, dP, dth
 
     def integrals(self):
         """``(energy, rho^2 eta')`` integrals over the region (see ``meridian``)."""
         r, law, P = self.model.r, self.model.material, self.P
+        a = self.model.rim_radius
         t, w = self._nodes()
         rho0 = 1.0 + r * np.cos(t)
         deta = self.eta_prime(t)
-        dens = r * rho0 * energy(np.abs(deta) / r, (1.0 - r) / rho0, law)
-        vol = (1.0 - r) ** 2 * float(w @ deta)
+        dens = r * rho0 * energy(np.abs(deta) / r, a / rho0, law)
+        vol = a**2 * float(w @ deta)
         return float(w @ dens) - 0.5 * P * vol, vol
 
     def eta_from_junction(self, theta):
-        """``eta(theta) - eta(theta_j)`` from a Chebyshev antiderivative of ``eta'``."""
+        """``eta(theta) - eta(theta_j)`` from a Chebyshev antiderivative of ``eta'`` (0 for a
+        region of zero length, the contact event ``C = 0``)."""
+        if not self.theta_j < math.pi:
+            return np.zeros_like(np.asarray(theta, dtype=float))
         if self._cheb is None:
             f = chebyshev.Chebyshev.interpolate(self.eta_prime, _N_CHEB, domain=[self.theta_j, math.pi])
             self._cheb = f.integ(lbnd=self.theta_j)

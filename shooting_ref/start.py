@@ -84,7 +84,7 @@ def p_top(model: Model) -> float:
 
 def _with(model: Model, **changes) -> Model:
     values = {"r": model.r, "C2": model.C2, "k": model.k, "rtol": model.rtol, "atol": model.atol,
-              "law": model.law}
+              "law": model.law, "radius": model.radius}
     values.update(changes)
     return Model(**values)
 

@@ -263,7 +263,7 @@ def build_state(problem, layout, X, n_output: int) -> ShootingState:
     * The integration is the one the search used (dense output does not change the steps),
       so the residual is reproduced exactly.
     * Fields are on ``n_output`` equally spaced angles in ``[0, pi]`` (the same for all states).
-    * Contact stress: compliant rim ``sigma_n = k (1 - r - rho)_+``; rigid rim, from the normal
+    * Contact stress: compliant rim ``sigma_n = k (a - rho)_+`` (``a`` the rim radius); rigid rim, from the normal
       equilibrium of the contact region (a straight vertical meridian, so only the hoop
       curvature ``-1/rho`` acts): ``sigma_n = P + T2 / rho`` per unit deformed area.
     * ``energy`` is the total potential per 2 pi h C1 of the upper half, ``volume`` the volume
@@ -324,7 +324,7 @@ def build_state(problem, layout, X, n_output: int) -> ShootingState:
     elif k:
         sigma_n = k * np.maximum(rim - y[0], 0.0)
     free_pts = theta <= theta_F
-    L = first_integral(np.cos(theta), y[0], y[2], y[3], P, r, C2, k, wrinkled=theta >= theta_w)
+    L = first_integral(np.cos(theta), y[0], y[2], y[3], P, r, C2, k, wrinkled=theta >= theta_w, a=rim)
     if kind == "rigid":
         L[~free_pts] = region.L
     values = {"rho0": Z[0], "eta1": Z[1], "rho_pi": y[0, -1]}
@@ -435,7 +435,7 @@ def _quadratures(problem, layout, X, res):
     if np.any(wb):  # hoop-wrinkled lanes: the relaxed energy w(lam1)
         W = np.where(wb[:, None] != 0.0, relaxed_energy(s / r, C2), W)
     dens = r * rho0 * W - 0.5 * P * vol
-    gap = np.maximum(1.0 - r - rho, 0.0)
+    gap = np.maximum(model.rim_radius - rho, 0.0)
     dens = dens + 0.5 * kb[:, None] * gap * gap * rho * s
     weights = wt[None, :] * Lk[:, None]
     return float(np.sum(weights * dens)), float(np.sum(weights * vol)), np.sum(weights * s, axis=1)
