@@ -106,7 +106,7 @@ def test_split_quadrature_integrates_the_rim_energy_exactly(order):
 
     def integrand(t):
         rho, _eta, drho, deta = sp.eval_at(u, np.array([t]))
-        return float(compliant_density(np.array([rho, drho, deta]), R_SEC, k, 0)[0][0])
+        return float(compliant_density(np.array([rho, drho, deta]), 1.0 - R_SEC, k, 0)[0][0])
 
     # the junction found independently (root of rho_h - (1 - r) by brentq)
     theta_j = brentq(lambda t: sp.eval_at(u, np.array([t]))[0][0] - 0.5, sp.x0[-1], math.pi)
@@ -155,7 +155,7 @@ def test_rim_factor_and_stress_are_the_density_per_length_and_its_gap_derivative
     s = 0.5
     y = np.stack([rho, np.full_like(rho, 0.3), np.full_like(rho, 0.4)])  # s = 0.5
     # the same products in another order: equal to rounding
-    assert np.allclose(compliant_factor(rho, R_SEC, k) * s, compliant_density(y, R_SEC, k, 0)[0],
+    assert np.allclose(compliant_factor(rho, 1.0 - R_SEC, k) * s, compliant_density(y, 1.0 - R_SEC, k, 0)[0],
                        rtol=1e-14, atol=0.0)
     # sigma_n = d/dg (k/2) g_+^2 with g = 1 - r - rho; a central difference of a quadratic is
     # exact up to rounding (~1e-16 k g^2 / eps)
@@ -165,6 +165,6 @@ def test_rim_factor_and_stress_are_the_density_per_length_and_its_gap_derivative
         return 0.5 * k * np.maximum(1.0 - R_SEC - r_, 0.0) ** 2
 
     fd = (area_energy(rho - eps) - area_energy(rho + eps)) / (2 * eps)
-    sigma = compliant_stress(rho, R_SEC, k)
+    sigma = compliant_stress(rho, 1.0 - R_SEC, k)
     assert np.abs(sigma - fd).max() <= 1e-7
     assert np.all(sigma[rho > 0.5] == 0.0) and np.all(sigma[rho < 0.5] > 0.0)

@@ -42,14 +42,14 @@ def _state(order, n=24, P=2.0, grading=-1):
     assert res.completed, res.reason
     st = next(s for s in res.states if s.requested)
     _, system = build_problem(scene)
-    system.rigid.active = st.active
+    system.rim.active = st.active
     return system, np.append(st.u, st.P)
 
 
 @pytest.mark.parametrize("order", [1, 2])
 def test_newton_matrix_matches_finite_differences(order):
     system, x = _state(order)
-    mj = system.rigid
+    mj = system.rim
     assert isinstance(mj, MovingJunction)
     n = system.n
     rng = np.random.default_rng(3)
@@ -73,8 +73,8 @@ def test_newton_matrix_matches_finite_differences(order):
 
 def test_complex_step_element_derivatives_match_finite_differences():
     system, x = _state(2)
-    mj = system.rigid
-    pb, u_eff, theta_c = mj.realise(system.problem, x[:-1])
+    mj = system.rim
+    pb, u_eff, theta_c = mj.moved(system.problem, x[:-1])
     terms = mj.junction_terms(pb, u_eff, x[-1])
     sp = pb.space
 
@@ -112,7 +112,7 @@ def test_junction_passes_to_a_neighbour_and_back_without_cycling():
     # uniform mesh: the push below (0.9 of an element, far beyond any Newton step) and the way
     # back are then the same distance on both sides of the vertex
     system, x = _state(2, n=32, grading=0)
-    mj = system.rigid
+    mj = system.rim
     pb = system.problem
     J0 = mj.J
     u = x[:-1].copy()
@@ -158,7 +158,7 @@ def test_converged_states_keep_the_contact_conditions(order):
         assert st.row()["contact_angle"] == pytest.approx(math.pi - theta_c, abs=1e-15)
         # no point force of the free side at the junction (G = 0 to the Newton tolerance:
         # the flux dL/drho' = A W_1 rho'/s, i.e. rho'(theta_c-) = 0 in the flux sense) ...
-        mj = st.problem.junction
+        mj = st.problem.rim
         mj.J = mj.junction_of(st.active)
         G = mj.junction_terms(pb, u, st.P)["G"]
         assert abs(G) < 1e-9 * (1.0 + st.P)

@@ -39,10 +39,10 @@ def test_auto_rule_refines_only_stiff_rims():
     assert default_refinement(1e9, 0.3, h, 2) == 0  # would need > 512 parts: nodal rule
     for k, refined in ((20.0, False), (1e5, True), (1e6, True), (1e9, False)):
         _, system = build_problem(load_scene("paper-compliant-k20-C0.3", [f"rim.k={k}"]))
-        assert isinstance(system.rigid, FollowingRefinement) == refined, k
+        assert isinstance(system.rim, FollowingRefinement) == refined, k
     _, system = build_problem(load_scene("paper-compliant-k20-C0.3",
                                          ["rim.k=1e6", "fe.junction_refinement=8"]))
-    assert system.rigid.m == 8 and system.problem.rim_rule == "split"
+    assert system.rim.m == 8 and system.problem.rim_rule == "split"
     assert system.problem.space.n_elements == 128 + 4 * 7
 
 
@@ -54,7 +54,7 @@ def test_the_refinement_follows_the_junction_along_the_path():
     anchors = set()
     for st in res.states[1:]:
         pb = st.fe_problem
-        fr = pb.junction
+        fr = pb.rim
         J = fr.anchor_of(st.active)
         anchors.add(J)
         assert pb is fr.problem_for(J)
@@ -80,7 +80,7 @@ def test_newton_matrix_on_a_refined_mesh_matches_finite_differences():
     res = trace_path(scene)
     st = next(s for s in res.states if s.requested)
     _, system = build_problem(scene)
-    system.rigid.active = st.active
+    system.rim.active = st.active
     n = system.n
     x = np.append(st.u, st.P)
     rng = np.random.default_rng(5)
@@ -147,7 +147,7 @@ def test_resume_continues_on_the_checkpoint_s_mesh():
     full = trace_path(scene)
     assert full.completed
     marks = [i for i, s in enumerate(full.states) if s.checkpoint() is not None]
-    anchors = [full.states[i].fe_problem.junction.anchor_of(full.states[i].active)
+    anchors = [full.states[i].fe_problem.rim.anchor_of(full.states[i].active)
                for i in marks]
     assert len(set(anchors)) >= 2
     for i in (marks[len(marks) // 3], marks[2 * len(marks) // 3]):

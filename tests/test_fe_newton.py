@@ -8,12 +8,14 @@ import pytest
 from fem_torus.fe.assembly import MeridianSpace, Problem
 from fem_torus.fe.mesh import mesh_from_points, uniform_points
 from fem_torus.fe.newton import NewtonResult, newton
+from fem_torus.fe.rims import make_rim
 from fem_torus.fe.system import PathSystem
 
 
 def _system(order, n=32, k=None, rigid=False):
     sp = MeridianSpace(mesh_from_points(uniform_points(n)), order)
-    return PathSystem(Problem(sp, 0.5, 0.3, k), rigid=rigid)
+    pb = Problem(sp, 0.5, 0.3, k)
+    return PathSystem(pb, rim=make_rim(pb, "rigid" if rigid else None, contact="active-set"))
 
 
 def _converged(system, P):

@@ -369,11 +369,15 @@ class Problem:
         The membrane law (:mod:`fem_torus.materials`; a float is the Mooney-Rivlin C2).
     k : float or None
         Compliant-rim stiffness (None: no compliant rim; the rigid rim is a constraint handled
-        by the path driver with :class:`fem_torus.fe.contact.RigidActiveSet`).
+        by the path driver, :mod:`fem_torus.fe.rims`).
+    rim_rule : {"split", "nodal"}
+        Quadrature of the compliant rim term.
+    bound : float, optional
+        The rim radius a (``rim.radius``; default 1 - r).
     """
 
     def __init__(self, space: MeridianSpace, r: float, material, k: float | None = None,
-                 rim_rule: str = "split"):
+                 rim_rule: str = "split", bound: float | None = None):
         self.space = space
         self.r, self.k = float(r), (None if k is None else float(k))
         self.material = as_material(material)
@@ -381,11 +385,18 @@ class Problem:
             raise ValueError(f"rim_rule must be 'split' or 'nodal' (got {rim_rule!r})")
         self.rim_rule = rim_rule
         self.A_q = 1.0 + self.r * np.cos(space.theta_q)
-        self.bound = 1.0 - self.r
+        self.bound = 1.0 - self.r if bound is None else float(bound)  # the rim radius a
         self.n = space.n
-        self.junction = None  # the rigid rim's moving junction (set by the path system)
+        self.rim = None  # the rim item that assembles on this problem (fem_torus.fe.rims)
         self.timer = 0.0  # seconds spent in evaluate() (for the benchmark)
         self.calls = 0
+
+    def like(self, *, space=None, k=..., rim_rule=None) -> Problem:
+        """A problem of the same torus, law and rim radius with other parts (``k=None``: no
+        compliant rim term)."""
+        return Problem(self.space if space is None else space, self.r, self.material,
+                       self.k if k is ... else k, rim_rule=rim_rule or self.rim_rule,
+                       bound=self.bound)
 
     # -- states ---------------------------------------------------------------------------------
     def undeformed(self):
@@ -538,7 +549,7 @@ class Problem:
         if self.k is None:
             return 0.0
         y = self.space.qp_values(u)
-        return sum(float(np.sum(w * contact.compliant_density(ys, self.r, self.k, 0)[0]))
+        return sum(float(np.sum(w * contact.compliant_density(ys, self.bound, self.k, 0)[0]))
                    for _e, _p, _d, w, ys in self._rim_parts(u, y))
 
     def _junction_breaks(self, rl):
@@ -610,7 +621,7 @@ class Problem:
                 value += float(np.sum(w * part[0]))
         if self.k is not None:
             for elems, phi, dphi, w, ys in self._rim_parts(u, y):
-                rim = contact.compliant_density(ys, self.r, self.k, order)
+                rim = contact.compliant_density(ys, self.bound, self.k, order)
                 self._scatter(R, band, sp.e_rho[elems], sp.e_eta[elems], phi, dphi, w, rim[1],
                               rim[2] if tangent else None, sp.band_index[elems])
                 if energy:
@@ -668,7 +679,7 @@ class Problem:
         L1 = float((sp.wq[-1] * g[2][-1] * sp.dphi[-1, :, 1]).sum())
         if self.k is not None:
             for elems, _phi, dphi, w, ys in self._rim_parts(u, y):
-                gr = contact.compliant_density(ys, self.r, self.k, 1)[1]
+                gr = contact.compliant_density(ys, self.bound, self.k, 1)[1]
                 per_elem = per_elem + np.bincount(elems, (w * gr[0]).sum(1),
                                                   minlength=sp.n_elements)
                 if elems[0] == 0:

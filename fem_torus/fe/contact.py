@@ -49,14 +49,16 @@ import numpy as np
 __all__ = ["compliant_density", "compliant_factor", "compliant_stress", "RigidActiveSet"]
 
 
-def compliant_density(y, r, k, order=2):
-    """Compliant-rim integrand (k/2) <1 - r - rho>_+^2 rho s and its derivatives in y.
+def compliant_density(y, a, k, order=2):
+    """Compliant-rim integrand (k/2) <a - rho>_+^2 rho s and its derivatives in y.
+
+    ``a`` is the rim radius (``rim.radius``, 1 - r by default).
 
     Returns ``value`` and, with ``order`` >= 1 and >= 2, the gradient (3, ...) and the Hessian
     (6, ...) in :data:`fem_torus.fe.membrane.HESS_INDEX` order.
     """
     rho, drho, deta = y
-    gap = np.maximum(1.0 - r - rho, 0.0)
+    gap = np.maximum(a - rho, 0.0)
     s = np.sqrt(drho**2 + deta**2)
     f = 0.5 * k * gap**2 * rho
     value = f * s
@@ -70,23 +72,24 @@ def compliant_density(y, r, k, order=2):
     # at the kink (touching, gap = 0) the tangent takes the contact branch: a Newton step from
     # a touching state then feels the rim instead of running into it (semi-smooth Newton may
     # use either one-sided derivative there)
-    d2f = k * (np.where(1.0 - r - rho >= 0.0, rho, 0.0) - 2.0 * gap)
+    d2f = k * (np.where(a - rho >= 0.0, rho, 0.0) - 2.0 * gap)
     fs = f / s
     hess = np.stack([d2f * s, df * t1, df * t2, fs * t2 * t2, -fs * t1 * t2, fs * t1 * t1])
     return value, grad, hess
 
 
-def compliant_factor(rho, r, k):
-    """f(rho) = (k/2) <1 - r - rho>_+^2 rho, the rim integrand per unit meridian length s.
+def compliant_factor(rho, a, k):
+    """f(rho) = (k/2) <a - rho>_+^2 rho, the rim integrand per unit meridian length s (a the
+    rim radius).
 
     The rim's share of the flux (dL_k/drho', dL_k/deta') is f t, t the unit tangent.
     """
-    return 0.5 * k * np.maximum(1.0 - r - np.asarray(rho, dtype=float), 0.0) ** 2 * rho
+    return 0.5 * k * np.maximum(a - np.asarray(rho, dtype=float), 0.0) ** 2 * rho
 
 
-def compliant_stress(rho, r, k):
-    """Contact stress sigma_n = k <1 - r - rho>_+ of the compliant rim."""
-    return k * np.maximum(1.0 - r - np.asarray(rho, dtype=float), 0.0)
+def compliant_stress(rho, a, k):
+    """Contact stress sigma_n = k <a - rho>_+ of the compliant rim of radius a."""
+    return k * np.maximum(a - np.asarray(rho, dtype=float), 0.0)
 
 
 class RigidActiveSet:

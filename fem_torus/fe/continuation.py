@@ -40,7 +40,7 @@ from .post import State
 log = logging.getLogger(__name__)
 
 __all__ = ["Point", "Target", "LinearTarget", "AtP", "AtRho0", "EndP", "EndRho0", "LimitPoint",
-           "WrinklingOnset", "ChainLimit", "CHAIN_STOP", "TARGETS", "LegOptions", "LegOutcome",
+           "WrinklingOnset", "ContactOnRhoPi", "ContactReaction", "ContactSwitch", "contact_event", "ChainLimit", "CHAIN_STOP", "TARGETS", "LegOptions", "LegOutcome",
            "leg_items", "trace_leg", "solve_point"]
 
 
@@ -331,6 +331,136 @@ def _chain_use(state) -> tuple[float, float]:
     return float(use[i]), float(f["theta"][i])
 
 
+class _ContactEvent:
+    """Lift-off (``contact_lost``) and touch-down (``contact_made``): f = 0 where the contact
+    region is empty and rho(pi) = a; f < 0 in contact, f > 0 off the rim.
+
+    The kind of a crossing is read from its direction along the path (``reverse`` for a leg
+    traced against path order, the down-leg).
+    """
+
+    kind = "contact"
+    state_kind = "contact"
+
+    def crossed(self, fa: float, fb: float, reverse: bool) -> bool:
+        hit = _crossed(fa, fb)
+        if hit:
+            lost = fa < 0.0  # in leg order: contact, then none
+            self._lost = lost != bool(reverse)
+        return hit
+
+    def event(self, state) -> dict | None:
+        lost = getattr(self, "_lost", True)
+        state.kind = "contact_lost" if lost else "contact_made"
+        return contact_event(state, lost, self.bound_of(state))
+
+    def bound_of(self, state) -> float:
+        return float(state.problem.bound)
+
+
+def contact_event(state, lost: bool, a: float) -> dict:
+    """The ``events.csv`` row of a lift-off (``lost``) or touch-down at ``state``."""
+    what = ("the contact region vanishes: the membrane lifts off the rim" if lost else
+            "the membrane touches down on the rim")
+    return {"kind": "contact_lost" if lost else "contact_made", "P": state.P,
+            "rho0": state.row()["rho0"], "theta": math.pi,
+            "detail": f"{what} (rho(pi) = a = {a:.10g})"}
+
+
+@dataclass
+class ContactOnRhoPi(_ContactEvent, LinearTarget):
+    """A compliant rim's contact event: rho(pi) = a (``value``), landed on exactly."""
+
+    reverse: bool = False
+
+    def index(self, system) -> int:
+        return system.rho_pi_index
+
+    def constrain(self, system) -> None:
+        system.constrain_dof(system.rho_pi_index, self.value, "rho_pi")
+
+
+@dataclass
+class ContactReaction(_ContactEvent, Target):
+    """The node-based rigid rim's contact event: f = -(mu_pi / c) in contact, rho(pi) - a off
+    it (:meth:`fem_torus.fe.rims.RigidNodes.contact_function`), located by a root-find."""
+
+    reverse: bool = False
+
+    def f(self, x, system, state=None, tangent=None) -> float:
+        rim = system.rim
+        if state is not None:
+            rim.restore(state.active)
+        return -rim.contact_function(system, x)
+
+
+@dataclass
+class ContactSwitch(_ContactEvent, LinearTarget):
+    """The moving-junction rigid rim's change of problem (:class:`fem_torus.fe.rims.RigidJunction`).
+
+    On the rim branch the leg ends where theta_c reaches pi - C_STOP h_last (the junction
+    vertex cannot pass the inner equator); on the free branch where rho(pi) falls to the rim
+    radius a (the touch-down, landed on exactly). The driver then calls the rim's
+    :meth:`~fem_torus.fe.rims.RigidJunction.switch`.
+    """
+
+    rim: object = None
+    reverse: bool = False
+    end: bool = True
+    kind = "contact_switch"
+
+    def _goal(self, active):
+        """(unknown index or None for rho(pi), value) for a point with rim state ``active``."""
+        from .rims import C_STOP
+
+        rim = self.rim
+        if active is not None and np.any(active):
+            J = rim.junction_of(active)
+            return int(rim.dofs[rim.p * J]), math.pi - C_STOP * rim.h_last()
+        return None, rim.bound
+
+    def _set(self, system, active):
+        idx, self.value = self._goal(active)
+        self._idx = system.rho_pi_index if idx is None else idx
+        self.state_kind = "step" if idx is not None else "contact"
+        return self._idx
+
+    def index(self, system) -> int:
+        return self._set(system, self.rim.active)
+
+    def f(self, x, system, state=None, tangent=None) -> float:
+        active = state.active if state is not None else self.rim.active
+        idx = self._set(system, active)
+        return float(x[idx]) - self.value
+
+    def constrain(self, system) -> None:
+        system.constrain_dof(self.index(system), self.value, self.kind)
+
+    def crossed(self, fa: float, fb: float, reverse: bool) -> bool:
+        hit = _crossed(fa, fb)
+        if hit:
+            self._lost = bool(reverse)  # a touch-down in leg order
+        return hit
+
+    def cap(self, system, a: Point, ds: float) -> float:
+        """The step shortened so that the predictor stays short of the inner equator."""
+        if self.done:
+            return ds
+        idx = self._set(system, a.active)
+        if idx == system.rho_pi_index:
+            return ds
+        rate, gap = a.t[idx], self.value - a.x[idx]
+        if rate > 0.0 and gap > 0.0:
+            over = min(0.05 * gap, 0.5 * (math.pi - self.value))
+            ds = min(ds, (gap + over) / rate)
+        return ds
+
+    def event(self, state) -> dict | None:
+        if state.active is not None and np.any(state.active):
+            return None  # the rim branch's last state: the event is solved by the switch
+        return _ContactEvent.event(self, state)
+
+
 #: the target classes by ``kind`` (the checkpoint names the targets done by kind)
 TARGETS = {cls.kind: cls for cls in (AtP, AtRho0, EndP, EndRho0, LimitPoint, WrinklingOnset,
                                      ChainLimit)}
@@ -359,24 +489,19 @@ class LegOutcome:
     steps: int = 0
     iterations: int = 0
     end_state: State | None = None
+    end_target: Target | None = None  # the end target that finished the leg
 
 
 def _make_state(system, res, kind="step", requested=False):
     pb = system.problem
-    active = system.rigid.active.copy() if system.rigid is not None else None
+    active = system.rim.copy_active()
     return State(pb, res.x[: pb.n].copy(), float(res.x[-1]), kind=kind, requested=requested,
                  active=active, iterations=res.iterations)
 
 
-def _set_active(system, active):
-    if system.rigid is not None and active is not None:
-        system.rigid.active = active.copy()
-        system.rigid.reset_history()
-
-
 def solve_point(system, x0, opts, *, active=None):
     """Newton solve of the current constraint from x0 (restoring the rigid active set)."""
-    _set_active(system, active)
+    system.rim.restore(active)
     try:
         res = newton(system, x0, tol=opts.tol, max_iter=opts.max_iter)
     except SingularMatrix as exc:  # raised while assembling a trial point of the line search
@@ -524,6 +649,7 @@ def leg_items(system, start: Point, targets: list[Target], opts: LegOptions, *,
                 items.append(["event", ev, None])
             if tg.end:
                 end_hit = (st, t_st)
+                out.end_target = tg
                 break
         budget_now = None if step_budget is None else step_budget[0]
         if end_hit is not None:
@@ -686,8 +812,7 @@ def _step(system, a: Point, ds: float, opts: LegOptions):
         if t_b is not None:
             # a new contact set or a new set of wrinkled points is a corner of the discrete
             # path: its tangent may turn there by any angle
-            changed_set = ((system.rigid is not None
-                            and not np.array_equal(system.rigid.active, a.active))
+            changed_set = (system.rim.changed(system.rim.active, a.active)
                            or not np.array_equal(system.regions(res.x), system.regions(a.x)))
             turn = math.acos(min(1.0, max(-1.0, system.wdot(a.t, t_b))))
             if opts.P_floor is not None and res.x[-1] <= opts.P_floor:

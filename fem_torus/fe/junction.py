@@ -185,10 +185,8 @@ class MovingJunction:
         return float(self.vertices[J - 1]), float(self.vertices[J + 1])
 
     # -- geometry and fields ------------------------------------------------------------------
-    def realise(self, problem, u, J: int | None = None):
+    def moved(self, problem, u, J: int | None = None):
         """(problem on the moved mesh, unknowns with rho_J = 1 - r, theta_c) for raw ``u``."""
-        from .assembly import Problem
-
         J = self.J if J is None else int(J)
         slot = int(self.dofs[self.p * J])
         theta_c = float(u[slot])
@@ -197,7 +195,7 @@ class MovingJunction:
             pb = self._cache[1]
         else:
             sp = moved_space(problem.space, J, theta_c)
-            pb = Problem(sp, problem.r, problem.material, None)
+            pb = problem.like(space=sp, k=None)
             self._cache = (key, pb)
         u_eff = np.array(u, dtype=float, copy=True)
         u_eff[slot] = self.bound
@@ -219,7 +217,7 @@ class MovingJunction:
         if J_old is None:
             sp_old, u_eff = problem.space, np.asarray(u_old, dtype=float)
         else:
-            pb_old, u_eff, theta_c = self.realise(problem, u_old, J_old)
+            pb_old, u_eff, theta_c = self.moved(problem, u_old, J_old)
             sp_old = pb_old.space
         sp_new = moved_space(problem.space, J_new, theta_c)
 

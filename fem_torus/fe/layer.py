@@ -84,9 +84,9 @@ class FollowingRefinement:
     BEFORE, AFTER = 1, 3  # base elements refined before and after the anchor
 
     def __init__(self, problem, m: int):
-        from .assembly import MeridianSpace, Problem
+        from .assembly import MeridianSpace
 
-        self._space_cls, self._problem_cls = MeridianSpace, Problem
+        self._space_cls = MeridianSpace
         sp = problem.space
         self.m = int(m)
         self.order = sp.order
@@ -122,9 +122,8 @@ class FollowingRefinement:
             from .mesh import mesh_from_points
 
             space = self._space_cls(mesh_from_points(self.points(J)), self.order)
-            b = self.base
-            pb = self._problem_cls(space, b.r, b.material, b.k, rim_rule=b.rim_rule)
-            pb.junction = self
+            pb = self.base.like(space=space)
+            pb.rim = self
             self._problems[J] = pb
         return pb
 
@@ -193,11 +192,6 @@ class FollowingRefinement:
         self.moves += 1
         log.debug("junction refinement moved to vertex %d (theta_c = %.6g)", J_new, theta_c)
         return True
-
-    def realise(self, problem, u, J: int | None = None):
-        """(problem on the anchor's mesh, u, theta_c) -- the protocol of the moving junction."""
-        pb = self.problem_for(self.J if J is None else J)
-        return pb, u, None
 
     def junction_of(self, active) -> int:
         return self.anchor_of(active)

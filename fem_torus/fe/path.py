@@ -38,6 +38,7 @@ from .continuation import (
 from .layer import default_refinement
 from .mesh import build_mesh
 from .post import State, undeformed_state
+from .rims import make_rim
 from .start import default_P_start, taut_start
 from .system import PathSystem
 
@@ -102,7 +103,8 @@ def build_problem(scene):
     k = rim.k if rim is not None and rim.kind == "compliant" else None
     law = from_spec(scene.material)
     problem = Problem(space, scene.torus.r, law, k,
-                      rim_rule=rim_rule(fe.rim_quadrature, k, law.modulus, space))
+                      rim_rule=rim_rule(fe.rim_quadrature, k, law.modulus, space),
+                      bound=scene.rim_radius)
     refine = fe.junction_refinement
     if refine < 0:
         # the layer width sqrt((1 + C2) / k) of Mooney-Rivlin is sqrt(modulus / k) for any law
@@ -111,8 +113,9 @@ def build_problem(scene):
         # the rim rule of the refined elements at the junction, where the rim acts
         fine = SimpleNamespace(h=np.asarray(space.h) / refine)
         problem.rim_rule = rim_rule(fe.rim_quadrature, k, law.modulus, fine)
-    system = PathSystem(problem, rigid=rim is not None and rim.kind == "rigid",
-                        contact=fe.contact, refine=refine)
+    item = make_rim(problem, None if rim is None else rim.kind, contact=fe.contact,
+                    refine=refine if k is not None else 0)
+    system = PathSystem(problem, rim=item)
     return problem, system
 
 
@@ -526,7 +529,7 @@ def _read_checkpoint(resume, system) -> dict | None:
     if ck["u"].size != n or ck["x"].size != n + 1:
         raise InputError(f"--resume: the checkpoint has {ck['u'].size} unknowns, the scene's "
                          f"mesh {n}: fe.order, fe.elements and fe.mesh must stay as they were")
-    n_active = 0 if system.rigid is None else system.rigid.dofs.size
+    n_active = system.rim.n_active
     if ck["t"].size != n + 1 or (0 if ck["active"] is None else ck["active"].size) != n_active:
         raise InputError("--resume: the checkpoint does not fit the scene's mesh and rim")
     return ck

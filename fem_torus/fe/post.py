@@ -39,9 +39,8 @@ import numpy as np
 
 from ..results import EMPTY_WHEN_TAUT
 from . import contact, pressure
-from .assembly import Problem
 from .junction import stencils_of
-from .layer import FollowingRefinement, junction_theta
+from .layer import junction_theta
 
 __all__ = ["State", "undeformed_state", "contact_geometry"]
 
@@ -83,21 +82,17 @@ class State:
     def _realise(self):
         if self._real is None:
             pb = self.problem
-            mj = getattr(pb, "junction", None)
-            if mj is not None and self.active is not None and self.active.any():
-                self._real = mj.realise(pb, self.u, mj.junction_of(self.active))
-                stencils_of(self._real[0].space)
-            else:
-                self._real = (pb, self.u, None)
+            rim = pb.rim
+            self._real = (pb, self.u, None) if rim is None else rim.realise(pb, self.u,
+                                                                            self.active)
+            stencils_of(self._real[0].space)  # a moved mesh's stencils, made on demand
         return self._real
 
     @property
     def contact_set(self):
         """The rigid rim's contact nodes (None without a rigid rim)."""
-        if self.active is None or isinstance(getattr(self.problem, "junction", None),
-                                             FollowingRefinement):
-            return None
-        return self.active
+        rim = self.problem.rim
+        return None if rim is None else rim.contact_nodes(self.active)
 
     @property
     def fe_problem(self):
@@ -181,7 +176,7 @@ class State:
         sign[sign == 0.0] = 1.0
         f = 0.0
         if pb.k is not None:
-            f = contact.compliant_factor(rho, pb.r, pb.k)
+            f = contact.compliant_factor(rho, pb.bound, pb.k)
         W1 = (sign * mag - f) / A
         lam1 = pb.material.lam1_from_W1(W1, lam2, guess=lam1_direct)
         # rho' = s t1 with the flux direction t = sign (q1, q2) / |q|
@@ -206,7 +201,7 @@ class State:
     def _contact_stress(self, rho, y, mu):
         pb = self.fe_problem
         if pb.k is not None:
-            return contact.compliant_stress(rho, pb.r, pb.k)
+            return contact.compliant_stress(rho, pb.bound, pb.k)
         if mu is None:
             return np.zeros_like(rho)
         sp = pb.space
@@ -421,7 +416,7 @@ def _thin_layer(pb) -> bool:
 def _rim_forces(state):
     """Compliant rim: its nodal forces on the membrane, -dPi_rim/drho_a, per output point."""
     pb = state.fe_problem
-    free = Problem(pb.space, pb.r, pb.material, None)
+    free = pb.like(k=None)
     R_rim = (pb.evaluate(state.fe_u, state.P, tangent=False).R
              - free.evaluate(state.fe_u, state.P, tangent=False).R)
     return -R_rim[np.sort(pb.space.rho_index)]

@@ -42,10 +42,8 @@ import logging
 
 import numpy as np
 
-from .assembly import MeridianSpace, Problem
-from .continuation import LegOptions, Point, solve_point
-from .junction import MovingJunction
-from .layer import FollowingRefinement
+from .assembly import MeridianSpace
+from .continuation import LegOptions, Point
 from .mesh import mesh_from_points, uniform_points
 from .post import State
 from .system import PathSystem
@@ -73,53 +71,11 @@ def default_P_start(r: float, modulus: float, P_max: float | None) -> float:
 
 
 def _solve_at(system, x0, P, opts):
+    """The state at the pressure P from the guess x0 (the rim item's own way to find it)."""
     system.constrain_P(P)
     x0 = np.array(x0, dtype=float)
     x0[-1] = P
-    active = None
-    if isinstance(system.rigid, MovingJunction):
-        return _solve_moving(system, x0, P, opts)
-    if isinstance(system.rigid, FollowingRefinement):
-        # x0 lives on the current anchor's mesh; a failed solve returns to that mesh, so
-        # that the next guess is made on it
-        fr = system.rigid
-        J0 = fr.J
-        res = solve_point(system, x0, opts, active=fr.active)
-        if not res.converged:
-            fr._switch(J0)
-        return res
-    if system.rigid is not None:
-        active = np.zeros(system.rigid.dofs.size, dtype=bool)
-    return solve_point(system, x0, opts, active=active)
-
-
-def _solve_moving(system, x0, P, opts):
-    """Rigid rim with a moving junction vertex: first the node-based rim, then the junction.
-
-    The node-based active set finds the contact region from any guess; its first contact
-    node, half an element back toward the free side, is the first guess of theta_c.
-    """
-    pb = system.problem
-    nodal = PathSystem(Problem(pb.space, pb.r, pb.material, None), rigid=True)
-    nodal.constrain_P(P)
-    res = solve_point(nodal, x0, opts, active=np.zeros(nodal.rigid.dofs.size, dtype=bool))
-    if not res.converged or not nodal.rigid.active[-1]:
-        if res.converged:
-            res.converged = False
-            res.reason = "no contact with the rigid rim at the start"
-        return res
-    mj = system.rigid
-    sp = pb.space
-    first = int(np.flatnonzero(~nodal.rigid.active)[-1]) + 1
-    theta_c = float(sp.theta[first] - 0.5 * (sp.theta[first] - sp.theta[first - 1]))
-    J = int(np.argmin(np.abs(mj.vertices - theta_c)))
-    J = min(max(J, 1), mj.n_elements - 1)
-    if not mj.window(J)[0] < theta_c < mj.window(J)[1]:
-        theta_c = 0.5 * (mj.vertices[J] + mj.window(J)[1])
-    u = mj.transfer(pb, res.x[:-1], None, J, theta_c)
-    mj.J = J
-    system.constrain_P(P)
-    return solve_point(system, np.append(u, P), opts, active=mj.active)
+    return system.rim.solve_at(system, x0, opts)
 
 
 def _coarse_guess(system, P, opts):
@@ -127,8 +83,8 @@ def _coarse_guess(system, P, opts):
     pb = system.problem
     sp = pb.space
     coarse = MeridianSpace(mesh_from_points(uniform_points(COARSE_ELEMENTS)), sp.order)
-    cpb = Problem(coarse, pb.r, pb.material, pb.k, rim_rule=pb.rim_rule)
-    csys = PathSystem(cpb, rigid=system.rigid is not None)  # the node-based rim
+    cpb = pb.like(space=coarse)
+    csys = PathSystem(cpb, rim=system.rim.nodal(cpb))  # the node-based rim
     res = _solve_at(csys, np.append(cpb.undeformed(), P), P, opts)
     if not res.converged:
         return None
@@ -140,10 +96,7 @@ def _coarse_guess(system, P, opts):
     def eta_fun(t):
         return coarse.eval_at(uc, np.ravel(t))[1].reshape(np.shape(t))
 
-    u = sp.interpolate(rho_fun, eta_fun)
-    if system.rigid is not None:
-        d = system.rigid.dofs
-        u[d] = np.maximum(u[d], pb.bound)
+    u = system.rim.clip(sp.interpolate(rho_fun, eta_fun))
     return np.append(u, P)
 
 
@@ -162,7 +115,8 @@ def _stiffness_ladder(system, P, opts, k_soft: float = 100.0):
     x = np.append(pb.undeformed(), P)
     k = k_soft
     while k < pb.k:
-        rung = PathSystem(Problem(pb.space, pb.r, pb.material, k, rim_rule=pb.rim_rule))
+        rung_pb = pb.like(k=k)
+        rung = PathSystem(rung_pb, rim=system.rim.nodal(rung_pb))
         res = _solve_at(rung, x, P, opts)
         if not res.converged:
             log.info("stiffness ladder: no taut state at k = %.3g: %s", k, res.reason)
@@ -195,8 +149,8 @@ def taut_start(system, opts: LegOptions, P_start: float, max_halvings: int = 6) 
                         break
         if res.converged:
             t = system.tangent(res.J, sign=1.0)
-            active = system.rigid.active.copy() if system.rigid is not None else None
-            st = State(pb, res.x[:-1].copy(), P, kind="step", active=active,
+            active = system.rim.copy_active()
+            st = State(system.problem, res.x[:-1].copy(), P, kind="step", active=active,
                        iterations=res.iterations)
             if st.finite():
                 log.info("taut start at P = %.6g (%d Newton iterations)", P, res.iterations)

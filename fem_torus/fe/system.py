@@ -7,11 +7,11 @@ The unknowns are x = (u, P). The constraint row is one of
 * the pseudo arc-length equation t_a^T W (x - x_a) = s (the corrector of a path step).
 
 W is the diagonal arc-length metric: ``mass / pi`` on u (so that the u part is a mean square
-over the meridian, independent of the mesh) and ``1 / P_scale^2`` on P. For the rigid rim the
-rows of the active rho unknowns are replaced by rho_a = 1 - r: at the nodes of a fixed mesh
-(``contact="active-set"``, :class:`.contact.RigidActiveSet`) or with the junction vertex moving
-to the contact junction, its theta an unknown (``contact="moving-node"``,
-:class:`.junction.MovingJunction`).
+over the meridian, independent of the mesh) and ``1 / P_scale^2`` on P. The rim item
+(:mod:`.rims`) assembles the equations: for the rigid rim the rows of the contact rho unknowns
+are replaced by rho_a = a (the rim radius), at the nodes of a fixed mesh
+(``fe.contact = "active-set"``) or with the junction vertex moving to the contact junction,
+its theta an unknown (``fe.contact = "moving-node"``, :mod:`.junction`).
 """
 
 from __future__ import annotations
@@ -23,10 +23,8 @@ import numpy as np
 
 from ..materials import Relaxed
 from ..materials.relaxed import regions
-from .contact import RigidActiveSet
-from .junction import MovingJunction
-from .layer import FollowingRefinement
 from .linear import BorderedBand, band_matvec
+from .rims import NoRim
 
 __all__ = ["PathSystem"]
 
@@ -37,49 +35,30 @@ class PathSystem:
     Parameters
     ----------
     problem : fem_torus.fe.assembly.Problem
-    rigid : bool
-        Constrain rho >= 1 - r at every rho node with a primal-dual active set.
+    rim : rim item, optional
+        The scene's rim (:mod:`.rims`, made by :func:`.rims.make_rim`); default none (free
+        inflation, or a compliant rim on ``problem`` without refinement).
     P_scale : float
         Pressure scale of the arc-length metric.
-    contact : {"active-set", "moving-node"}
-        The rigid rim's discretisation (see :mod:`.junction`).
-    refine : int
-        Compliant rim: split the base elements at the contact junction into this many parts,
-        the refinement following the junction (:mod:`.layer`); 0 or 1: none.
     """
 
-    def __init__(self, problem, rigid: bool = False, P_scale: float = 1.0,
-                 contact: str = "active-set", refine: int = 0):
-        if contact not in ("active-set", "moving-node"):
-            raise ValueError(f"contact must be 'active-set' or 'moving-node' (got {contact!r})")
+    def __init__(self, problem, rim=None, P_scale: float = 1.0):
+        self.rim = rim if rim is not None else NoRim(problem)
         self._problem = problem
-        self.rigid = None
-        if refine > 1 and problem.k is not None and not rigid:
-            # the anchor of the refinement travels with the path points like an active set
-            self.rigid = FollowingRefinement(problem, refine)
-            problem.junction = self.rigid
-            problem = self.rigid.problem
-        sp = problem.space
-        n = self.n = problem.n
+        sp = self.rim.problem.space
+        n = self.n = self.rim.problem.n
         self.weights = np.append(sp.mass / math.pi, 1.0 / P_scale**2)
         self.rho0_index = int(sp.rho_index[np.argmin(sp.scalar_pos)])
+        self.rho_pi_index = int(sp.rho_index[np.argmax(sp.scalar_pos)])
         self.c = np.zeros(n + 1)
         self.value = 0.0
         self.kind = ""
         kl, ku = sp.kl, sp.ku
-        if rigid:
-            dofs = np.sort(sp.rho_index)
-            stiffness = 8.0 * problem.material.modulus / problem.r**2
-            if contact == "moving-node":
-                self.rigid = MovingJunction(sp, problem.bound)
-                problem.junction = self.rigid
-            else:
-                self.rigid = RigidActiveSet(dofs, problem.bound, stiffness * sp.mass[dofs])
-            # band slots of each row (for replacing an active row by the identity)
-            i = np.arange(n)[:, None]
-            j = i - np.arange(-ku, kl + 1)[None, :]
-            ok = (j >= 0) & (j < n)
-            self._row_slots = np.where(ok, (kl + ku + i - j) * n + np.clip(j, 0, n - 1), -1)
+        # band slots of each row (for replacing a constrained row by the identity)
+        i = np.arange(n)[:, None]
+        j = i - np.arange(-ku, kl + 1)[None, :]
+        ok = (j >= 0) & (j < n)
+        self._row_slots = np.where(ok, (kl + ku + i - j) * n + np.clip(j, 0, n - 1), -1)
         self._last_x = None
         self._last_R = None
         self._ones = np.ones(n)
@@ -91,20 +70,16 @@ class PathSystem:
         """Give every problem of this system the relaxed (tension-field) energy of its law.
 
         The path driver calls it at the wrinkling onset (``material.wrinkling = "relaxed"``);
-        the problems of the refinement's other anchors and the rigid rim's moved meshes get
-        it too. False if the law was relaxed already.
+        every problem of the rim item (a refinement's other anchors, a moved mesh) gets it
+        too. False if the law was relaxed already.
         """
-        law = self._problem.material
+        law = self.problem.material
         if getattr(law, "relaxed", False):
             return False
         relaxed = Relaxed(law)
-        problems = [self._problem]
-        if isinstance(self.rigid, FollowingRefinement):
-            problems += [self.rigid.base, *self.rigid._problems.values()]
-        for pb in problems:
+        for pb in {id(p): p for p in [self._problem, *self.rim.problems()]}.values():
             pb.material = relaxed
-        if isinstance(self.rigid, MovingJunction):
-            self.rigid._cache = None  # its moved problem is made again from the relaxed one
+        self.rim.forget()
         return True
 
     def regions(self, x) -> np.ndarray:
@@ -118,23 +93,28 @@ class PathSystem:
 
     @property
     def problem(self):
-        """The discrete problem of the current mesh (the refinement's anchor may move it)."""
-        if isinstance(self.rigid, FollowingRefinement):
-            return self.rigid.problem
-        return self._problem
+        """The discrete problem of the current mesh (the rim item may move it)."""
+        return self.rim.problem
 
     # -- constraints --------------------------------------------------------------------------
+    def constrain(self, c, value: float, kind: str) -> None:
+        """Constraint row c . x = value (``kind`` names it)."""
+        self.c[:] = c
+        self.value, self.kind = float(value), kind
+
     def constrain_P(self, value: float) -> None:
         """Constraint row P = value."""
-        self.c[:] = 0.0
-        self.c[self.n] = 1.0
-        self.value, self.kind = float(value), "P"
+        self.constrain_dof(self.n, value, "P")
 
     def constrain_rho0(self, value: float) -> None:
         """Constraint row rho(0) = value."""
+        self.constrain_dof(self.rho0_index, value, "rho0")
+
+    def constrain_dof(self, index: int, value: float, kind: str = "dof") -> None:
+        """Constraint row x[index] = value (e.g. rho(pi) = a at a contact event)."""
         self.c[:] = 0.0
-        self.c[self.rho0_index] = 1.0
-        self.value, self.kind = float(value), "rho0"
+        self.c[index] = 1.0
+        self.value, self.kind = float(value), kind
 
     def constrain_arc(self, t, x_ref, s: float) -> None:
         """Pseudo arc-length row t^T W (x - x_ref) = s."""
@@ -142,19 +122,22 @@ class PathSystem:
         self.value, self.kind = float(self.c @ x_ref + s), "arc"
 
     # -- evaluation -------------------------------------------------------------------------------
-    def _valid(self, x) -> bool:
-        return bool(np.all(np.isfinite(x)))
-
     def evaluate(self, x):
         """Residual and bordered Jacobian at x; (None, None) at an invalid point."""
-        n = self.n
-        if not self._valid(x):
+        if not np.all(np.isfinite(x)):
             return None, None
+        return self.rim.evaluate(self, x)
+
+    def assemble(self, pb, x, *, fixed=None, fixed_values=None):
+        """Residual and Jacobian of ``pb`` at x, the rows ``fixed`` replaced by u = value.
+
+        The rim items call it (:meth:`.rims.NoRim.evaluate`); ``fixed`` are the rho unknowns a
+        rigid rim holds on its surface.
+        """
+        n = self.n
         u, P = x[:n], x[n]
-        if isinstance(self.rigid, MovingJunction):
-            return self._evaluate_moving(x)
         with np.errstate(all="ignore"):
-            ev = self.problem.evaluate(u, P)
+            ev = pb.evaluate(u, P)
         if not (ev.valid and np.all(np.isfinite(ev.R)) and np.all(np.isfinite(ev.band))):
             return None, None
         self._last_x, self._last_R = x.copy(), ev.R
@@ -162,16 +145,23 @@ class PathSystem:
         F[:n] = ev.R
         R_P = ev.R_P
         band = ev.band
-        if isinstance(self.rigid, RigidActiveSet) and self.rigid.active.any():
-            act = self.rigid.dofs[self.rigid.active]
-            F[act] = u[act] - self.rigid.bound
-            slots = self._row_slots[act]
-            flat = band.reshape(-1)
-            flat[slots[slots >= 0]] = 0.0
-            sp = self.problem.space
-            band[sp.kl + sp.ku, act] = 1.0
+        if fixed is not None and fixed.size:
+            F[fixed] = u[fixed] - fixed_values
+            self._identity_rows(band, fixed)
             R_P = R_P.copy()
-            R_P[act] = 0.0
+            R_P[fixed] = 0.0
+        return self._finish(F, band, R_P, x)
+
+    def _identity_rows(self, band, rows) -> None:
+        slots = self._row_slots[rows]
+        flat = band.reshape(-1)
+        flat[slots[slots >= 0]] = 0.0
+        sp = self.problem.space
+        band[sp.kl + sp.ku, rows] = 1.0
+
+    def _finish(self, F, band, R_P, x):
+        n = self.n
+        u, P = x[:n], x[n]
         F[n] = self.c @ x - self.value
         sp = self.problem.space
         # row scale: sum_j |K_ij| max|u| (the size of the terms that cancel in R, whose
@@ -182,14 +172,13 @@ class PathSystem:
         J = BorderedBand(band, sp.kl, sp.ku, R_P, self.c[:n], self.c[n])
         return F, _Jacobian(J, scale)
 
-    def _evaluate_moving(self, x):
+    def assemble_moving(self, mj, x):
         """Residual and Jacobian with the junction vertex at theta_c (see :mod:`.junction`)."""
         n = self.n
         u, P = x[:n], x[n]
-        mj = self.rigid
         if not mj.valid(u):
             return None, None
-        pb, u_eff, _theta_c = mj.realise(self.problem, u)
+        pb, u_eff, _theta_c = mj.moved(self.problem, u)
         t0 = time.perf_counter()
         with np.errstate(all="ignore"):
             ev = pb.evaluate(u_eff, P)
@@ -209,7 +198,7 @@ class PathSystem:
         slot = mj.slot
         act = mj.dofs[mj.active]
         act = act[act != slot]
-        # rows: contact nodes rho = 1 - r, the junction row G; column theta_c
+        # rows: contact nodes rho = a, the junction row G; column theta_c
         rows = np.append(act, slot)
         slots = self._row_slots[rows]
         flat = band.reshape(-1)
@@ -243,15 +232,8 @@ class PathSystem:
         return self.problem.evaluate(x[: self.n], x[self.n], tangent=False).R
 
     def update(self, x, F) -> bool:
-        """Rigid rim: primal-dual active-set update; True when the set changed."""
-        if self.rigid is None:
-            return False
-        if isinstance(self.rigid, MovingJunction):
-            # in place: the unknowns are carried over to the new junction vertex
-            return self.rigid.update(self.problem, x[: self.n].view())
-        if isinstance(self.rigid, FollowingRefinement):
-            return self.rigid.update(x[: self.n].view())  # in place, onto the new mesh
-        return self.rigid.update(x[: self.n], self.unconstrained_residual(x))
+        """The rim's semi-smooth update after a Newton step; True when the equations changed."""
+        return self.rim.update(self, x)
 
     # -- norms ----------------------------------------------------------------------------------
     def residual_scale(self, P) -> float:

@@ -1,0 +1,470 @@
+"""Rims as items: each rim of a scene is one object that the path system and driver call.
+
+A rim item owns everything of its rim in the discrete problem: the problems it assembles on
+(a refined or moved mesh), the rows it replaces in the Newton system (constraints), its update
+after a Newton step (an active set, a moving vertex, a following refinement), how a state at
+a fixed pressure is first found, the checkpointed state it travels with along the path (the
+``active`` array of a path point), and the located event at which its contact ends or
+begins. The path system (:mod:`.system`), the start (:mod:`.start`) and the states
+(:mod:`.post`) call these methods and never ask which rim they hold.
+
+======================  =================================================================
+item                    rim
+======================  =================================================================
+:class:`NoRim`          free inflation (no rim)
+:class:`CompliantRim`   the penalty (k/2) <a - rho>_+^2 per deformed area, on the base mesh
+:class:`RefinedRim`     the same with the junction refinement (:mod:`.layer`)
+:class:`RigidNodes`     rho >= a at the nodes, a primal-dual active set (:mod:`.contact`)
+:class:`RigidJunction`  rho >= a with a mesh vertex at the junction (:mod:`.junction`)
+======================  =================================================================
+
+Contact that ends and begins
+----------------------------
+A rim state with contact angle C > 0 and the free state meet where C = 0: there the rim state
+has rho(pi) = a, rho'(pi) = 0 and is a free state (the contact force vanishes with the
+region). Along a rim branch C -> 0 with the free solution's rho(pi) rising through a is the
+**lift-off** (event ``contact_lost``); along a free branch rho(pi) falling to a is the
+**touch-down** (``contact_made``). Every item locates both as a state of the path:
+
+* compliant rims: the penalty is part of the energy, so the path is one smooth problem
+  through the event and the event is the state with rho(pi) = a (a linear target, landed on
+  exactly like ``output.at_rho0``);
+* the node-based rigid rim: the contact force of the inner-equator node turns into its gap,
+  g = mu_pi / c - (rho(pi) - a), a continuous function of the path (Brent's root-find);
+* the moving-junction rigid rim changes problem: its junction vertex cannot pass the inner
+  equator, so the rim branch is followed to C = C_stop (a tiny fraction of the last element;
+  a linear target on theta_c), and the event itself is solved on the free problem with the
+  constraint rho(pi) = a, from which the path goes on free (:meth:`RigidJunction.switch`).
+  A touch-down is the free problem's landing on rho(pi) = a, from which the rim problem is
+  solved with theta_c = pi - C_start, and the path goes on there with C growing.
+
+Both states of an event (the free one and the rim one) are solutions of their own discrete
+problems; the free state at the event is exact for the rim too (C = 0).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+
+from .contact import RigidActiveSet
+from .junction import MovingJunction
+from .layer import FollowingRefinement
+
+log = logging.getLogger(__name__)
+
+__all__ = ["NoRim", "CompliantRim", "RefinedRim", "RigidNodes", "RigidJunction", "make_rim",
+           "C_STOP", "C_START"]
+
+#: the moving junction's rim branch is followed down to C = C_STOP h_last (h_last the last
+#: element): nearer to the inner equator the element [theta_c, pi] is too short to assemble
+#: well; the event itself is located on the free problem, exactly
+C_STOP = 1e-3
+#: after a touch-down the rim branch starts at C = C_START h_last
+C_START = 2e-3
+
+
+class NoRim:
+    """Free inflation: no rim terms, no constraints, nothing carried along the path.
+
+    Parameters
+    ----------
+    problem : fem_torus.fe.assembly.Problem
+    """
+
+    #: whether the item ever changes its problem at a contact event
+    switches = False
+
+    #: the rim's state at a path point (None: nothing to carry; an array of the rho nodes
+    #: for the rims that carry one)
+    active = None
+
+    def __init__(self, problem):
+        #: the discrete problem of the current mesh
+        self.problem = problem
+        problem.rim = self
+
+    # -- the problems ---------------------------------------------------------------------------
+    def problems(self) -> list:
+        """Every problem of the item (the law of each is changed at the wrinkling onset)."""
+        return [self.problem]
+
+    def forget(self) -> None:
+        """Drop problems made from an earlier law (after :meth:`problems` changed it)."""
+
+    # -- the path point's rim state ---------------------------------------------------------
+    @property
+    def n_active(self) -> int:
+        """Length of :attr:`active` (0 when None), for checking a checkpoint."""
+        return 0
+
+    def copy_active(self):
+        a = self.active
+        return None if a is None else a.copy()
+
+    def restore(self, active) -> None:
+        """Restore the rim state of a path point before a solve from it."""
+        if active is not None:
+            self.active = active
+            self.reset_history()
+
+    def reset_history(self) -> None:
+        """Start a new Newton solve."""
+
+    def changed(self, a, b) -> bool:
+        """Whether two path points have different contact sets (a corner of the path)."""
+        return a is not None and b is not None and not np.array_equal(a, b)
+
+    # -- the Newton system ------------------------------------------------------------------
+    def evaluate(self, system, x):
+        """Residual and Jacobian of the system at x (see :meth:`.system.PathSystem.assemble`)."""
+        return system.assemble(self.problem, x)
+
+    def update(self, system, x) -> bool:
+        """Semi-smooth update after a Newton step; True when the equations changed."""
+        return False
+
+    def solve_at(self, system, x0, opts):
+        """Newton solve of the system's current constraint (a fixed P) from x0."""
+        from .continuation import solve_point
+
+        return solve_point(system, x0, opts, active=self.copy_active())
+
+    # -- the start ----------------------------------------------------------------------------
+    def nodal(self, problem):
+        """The node-based item of the same rim on another problem (a coarse mesh's guess)."""
+        return NoRim(problem)
+
+    def stiffer(self, problem):
+        """The same rim on ``problem`` (a rung of the stiffness ladder), unrefined."""
+        return type(self).nodal(self, problem)
+
+    def clip(self, u):
+        """A guess made to respect the rim (rho >= a where it is a constraint)."""
+        return u
+
+    # -- states -------------------------------------------------------------------------------
+    def realise(self, problem, u, active):
+        """(problem, unknowns, theta_c) of a state: the mesh its unknowns live on."""
+        return problem, u, None
+
+    def contact_nodes(self, active):
+        """The nodes held on a rigid rim (None for a rim without nodal constraints)."""
+        return None
+
+    # -- contact events -----------------------------------------------------------------------
+    def contact_targets(self, reverse: bool = False) -> list:
+        """The path targets of the rim's contact events (none without a rim)."""
+        return []
+
+    def switch(self, system, end, opts):
+        """Change problem at a contact event located at ``end`` (see :class:`RigidJunction`)."""
+        raise NotImplementedError
+
+
+class CompliantRim(NoRim):
+    """The compliant rim on the base mesh: its penalty term is part of the problem's energy."""
+
+    def nodal(self, problem):
+        return CompliantRim(problem)
+
+    def contact_targets(self, reverse: bool = False) -> list:
+        from .continuation import ContactOnRhoPi
+
+        return [ContactOnRhoPi(value=self.problem.bound, reverse=reverse)]
+
+
+class RefinedRim(FollowingRefinement, CompliantRim):
+    """The compliant rim with the base elements at its junction refined (:mod:`.layer`).
+
+    The anchor of the refinement is the path point's ``active`` array.
+    """
+
+    def __init__(self, problem, m: int):
+        FollowingRefinement.__init__(self, problem, m)
+        problem.rim = self
+
+    def problems(self) -> list:
+        return [self.base, *self._problems.values()]
+
+    def nodal(self, problem):
+        return CompliantRim(problem)
+
+    @property
+    def n_active(self) -> int:
+        return self.dofs.size
+
+    def update(self, system, x) -> bool:
+        return FollowingRefinement.update(self, x[: system.n].view())  # in place, onto the new mesh
+
+    def solve_at(self, system, x0, opts):
+        # x0 lives on the current anchor's mesh; a failed solve returns to that mesh, so that
+        # the next guess is made on it
+        from .continuation import solve_point
+
+        J0 = self.J
+        res = solve_point(system, x0, opts, active=self.active)
+        if not res.converged:
+            self._switch(J0)
+        return res
+
+    def realise(self, problem, u, active):
+        if active is None or not np.any(active):
+            return problem, u, None
+        return self.problem_for(self.anchor_of(active)), u, None
+
+
+class RigidNodes(RigidActiveSet, NoRim):
+    """The rigid rim rho >= a at the rho nodes of a fixed mesh (primal-dual active set).
+
+    Parameters
+    ----------
+    problem : fem_torus.fe.assembly.Problem
+        The free problem (no penalty term); ``problem.bound`` is the rim radius a.
+    """
+
+    def __init__(self, problem):
+        sp = problem.space
+        dofs = np.sort(sp.rho_index)
+        stiffness = 8.0 * problem.material.modulus / problem.r**2
+        NoRim.__init__(self, problem)
+        RigidActiveSet.__init__(self, dofs, problem.bound, stiffness * sp.mass[dofs])
+
+    @property
+    def n_active(self) -> int:
+        return self.dofs.size
+
+    def evaluate(self, system, x):
+        pb = self.problem
+        act = self.dofs[self.active]
+        return system.assemble(pb, x, fixed=act, fixed_values=np.full(act.size, self.bound))
+
+    def update(self, system, x) -> bool:
+        return RigidActiveSet.update(self, x[: system.n], system.unconstrained_residual(x))
+
+    def solve_at(self, system, x0, opts):
+        from .continuation import solve_point
+
+        return solve_point(system, x0, opts, active=np.zeros(self.dofs.size, dtype=bool))
+
+    def nodal(self, problem):
+        return RigidNodes(problem)
+
+    def clip(self, u):
+        u = np.array(u, dtype=float, copy=True)
+        u[self.dofs] = np.maximum(u[self.dofs], self.bound)
+        return u
+
+    def contact_nodes(self, active):
+        return None if active is None else np.asarray(active, dtype=bool)
+
+    def contact_targets(self, reverse: bool = False) -> list:
+        from .continuation import ContactReaction
+
+        return [ContactReaction(reverse=reverse)]
+
+    def contact_function(self, system, x) -> float:
+        """mu_pi / c_pi in contact, a - rho(pi) off it: > 0 in contact, continuous through 0."""
+        i = self.dofs.size - 1
+        u = x[: system.n]
+        if self.active[i]:
+            return float(system.unconstrained_residual(x)[self.dofs[i]]) / float(self.c[i])
+        return float(self.bound - u[self.dofs[i]])
+
+
+class RigidJunction(MovingJunction, NoRim):
+    """The rigid rim rho >= a with a mesh vertex at the junction theta_c, an unknown.
+
+    Off the rim (after a lift-off, or before a touch-down) the item is *disengaged*: the
+    problem is the free one and :attr:`active` is all False. The path point's ``active``
+    array carries which problem the point belongs to.
+    """
+
+    switches = True
+
+    def __init__(self, problem):
+        MovingJunction.__init__(self, problem.space, problem.bound)
+        NoRim.__init__(self, problem)
+        self.engaged = True
+
+    # -- the rim state of a point -----------------------------------------------------------
+    @property
+    def active(self) -> np.ndarray:
+        if not self.engaged:
+            return np.zeros(self.dofs.size, dtype=bool)
+        return MovingJunction.active.fget(self)
+
+    @active.setter
+    def active(self, value) -> None:
+        value = np.asarray(value, dtype=bool)
+        self.engaged = bool(value.any())
+        MovingJunction.active.fset(self, value)
+
+    @property
+    def n_active(self) -> int:
+        return self.dofs.size
+
+    def forget(self) -> None:
+        self._cache = None  # its moved problem is made again from the relaxed one
+
+    # -- the Newton system ------------------------------------------------------------------
+    def evaluate(self, system, x):
+        if not self.engaged:
+            return system.assemble(self.problem, x)
+        return system.assemble_moving(self, x)
+
+    def update(self, system, x) -> bool:
+        if not self.engaged:
+            return False
+        # in place: the unknowns are carried over to the new junction vertex
+        return MovingJunction.update(self, self.problem, x[: system.n].view())
+
+    def solve_at(self, system, x0, opts):
+        """First the node-based rim, then the junction.
+
+        The node-based active set finds the contact region from any guess; its first contact
+        node, half an element back toward the free side, is the first guess of theta_c. Without
+        contact (a rim below the inner equator) the state is the free one, disengaged.
+        """
+        from .continuation import solve_point
+        from .system import PathSystem
+
+        pb = self.problem
+        nodal = PathSystem(pb, rim=RigidNodes(pb.like()))
+        nodal.constrain(system.c, system.value, system.kind)
+        res = solve_point(nodal, x0, opts, active=np.zeros(nodal.rim.dofs.size, dtype=bool))
+        if not res.converged:
+            return res
+        if not nodal.rim.active[-1]:
+            self.engaged = False  # no contact: the free state (solved again on this system)
+            return solve_point(system, res.x, opts, active=self.active)
+        sp = pb.space
+        first = int(np.flatnonzero(~nodal.rim.active)[-1]) + 1
+        theta_c = float(sp.theta[first] - 0.5 * (sp.theta[first] - sp.theta[first - 1]))
+        J = self._vertex_for(theta_c)
+        if not self.window(J)[0] < theta_c < self.window(J)[1]:
+            theta_c = 0.5 * (self.vertices[J] + self.window(J)[1])
+        u = self.transfer(pb, res.x[:-1], None, J, theta_c)
+        self.J, self.engaged = J, True
+        return solve_point(system, np.append(u, res.x[-1]), opts, active=self.active)
+
+    def _vertex_for(self, theta_c: float) -> int:
+        J = int(np.argmin(np.abs(self.vertices - theta_c)))
+        return min(max(J, 1), self.n_elements - 1)
+
+    def nodal(self, problem):
+        return RigidNodes(problem)
+
+    def clip(self, u):
+        u = np.array(u, dtype=float, copy=True)
+        u[self.dofs] = np.maximum(u[self.dofs], self.bound)
+        return u
+
+    # -- states -------------------------------------------------------------------------------
+    def realise(self, problem, u, active):
+        if active is None or not np.any(active):
+            return problem, u, None
+        return self.moved(problem, u, self.junction_of(active))
+
+    def contact_nodes(self, active):
+        return None if active is None else np.asarray(active, dtype=bool)
+
+    # -- contact events -----------------------------------------------------------------------
+    def h_last(self) -> float:
+        return float(self.vertices[-1] - self.vertices[-2])
+
+    def contact_targets(self, reverse: bool = False) -> list:
+        from .continuation import ContactSwitch
+
+        return [ContactSwitch(rim=self, reverse=reverse)]
+
+    def switch(self, system, end, opts):
+        """Change problem at a contact event: ``end`` is the state where the leg stopped.
+
+        Engaged (the rim branch stopped at C = C_STOP h_last): the event is the free problem's
+        state with rho(pi) = a, solved from ``end``; the path goes on free from it. Disengaged
+        (the free branch landed on rho(pi) = a): the event is ``end`` itself, and the path goes
+        on on the rim problem from its state with theta_c = pi - C_START h_last (P free).
+
+        Returns
+        -------
+        (event, first, kind)
+            The event's :class:`~.continuation.Point` on the problem the path leaves or enters,
+            the first point of the next leg (the same for a lift-off), and "lost" / "made";
+            None when no such state is found.
+        """
+        from .continuation import Point, solve_point
+        from .post import State
+
+        n = system.n
+        pi_dof = int(self.dofs[-1])
+        if self.engaged:
+            J = self.J
+            _pb, u_eff, _tc = self.moved(self.problem, end.x[:n], J)
+            # back onto the base mesh: the fields interpolated at its nodes
+            moved = _pb.space
+            u0 = self.problem.space.interpolate(
+                lambda t: moved.eval_at(u_eff, np.ravel(t))[0].reshape(np.shape(t)),
+                lambda t: moved.eval_at(u_eff, np.ravel(t))[1].reshape(np.shape(t)))
+            self.engaged = False
+            system.constrain_dof(pi_dof, self.bound)
+            res = solve_point(system, np.append(u0, end.x[n]), opts, active=self.active)
+            if not res.converged:
+                self.engaged = True
+                self.J = J
+                log.info("lift-off: no free state with rho(pi) = %g near P = %.6g: %s",
+                         self.bound, end.P, res.reason)
+                return None
+            t = system.tangent(res.J, previous=end.t)
+            if t[pi_dof] < 0.0:
+                t = -t  # the free branch goes on with rho(pi) rising off the rim
+            st = State(self.problem, res.x[:n].copy(), float(res.x[n]), active=self.active,
+                       iterations=res.iterations)
+            event = Point(res.x.copy(), t, st, self.active)
+            return event, event, "lost"
+        # touch-down: end is the free state on rho(pi) = a
+        J = self.n_elements - 1
+        C = C_START * self.h_last()
+        theta_c = math.pi - C
+        self.J, self.engaged = J, True
+        u = self.transfer(self.problem, end.x[:n], None, J, theta_c)
+        slot = self.slot
+        system.constrain_dof(slot, theta_c)
+        res = solve_point(system, np.append(u, end.x[n]), opts, active=self.active)
+        if not res.converged:
+            self.engaged = False
+            log.info("touch-down: no rim state with C = %.3g near P = %.6g: %s", C, end.P,
+                     res.reason)
+            return None
+        t = system.tangent(res.J, previous=end.t)
+        if t[slot] > 0.0:
+            t = -t  # theta_c falls: the contact region grows
+        st = State(self.problem, res.x[:n].copy(), float(res.x[n]), active=self.active,
+                   iterations=res.iterations, rim=self)
+        first = Point(res.x.copy(), t, st, self.active)
+        return end, first, "made"
+
+
+def make_rim(problem, kind: str | None, *, contact: str = "moving-node", refine: int = 0):
+    """The rim item of a scene's rim table on ``problem``.
+
+    Parameters
+    ----------
+    problem : fem_torus.fe.assembly.Problem
+        With the compliant rim's stiffness for a compliant rim, none otherwise.
+    kind : {None, "compliant", "rigid"}
+        The scene's ``rim.kind`` (None: free inflation). This is the only place that reads it.
+    contact : {"moving-node", "active-set"}
+        The rigid rim's discretisation (``fe.contact``).
+    refine : int
+        The compliant rim's junction refinement (parts per base element; <= 1: none).
+    """
+    if kind == "rigid":
+        if contact not in ("active-set", "moving-node"):
+            raise ValueError(f"contact must be 'active-set' or 'moving-node' (got {contact!r})")
+        return RigidJunction(problem) if contact == "moving-node" else RigidNodes(problem)
+    if kind == "compliant" or problem.k is not None:
+        return RefinedRim(problem, refine) if refine > 1 else CompliantRim(problem)
+    return NoRim(problem)
