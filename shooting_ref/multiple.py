@@ -288,9 +288,12 @@ class MultipleShooting:
         ``~ l d rho'``; weighting it so makes every entry a length, and keeps the norm from
         being dominated by the rounding of the node values amplified by the stiff slope
         equations (``d rho'/d rho ~ kappa`` over a segment, up to ~1e4 for a stiff rim).
+        A segment of zero length (the compliant contact lanes at ``C = 0``, a contact event)
+        weighs its slopes by 1: its defects are plain differences, not lost rows.
         """
         C = X[3] if self.nz == 4 else 0.0
         L = self.regions(layout, C)[1].real
+        L = np.where(L > 0.0, L, 1.0)
         w = np.ones((len(L) - 1, 4))
         w[:, 2:] = L[:-1, None]
         bc = self.rim.far_end_weights(L[-1])
