@@ -164,9 +164,8 @@ def test_default_radius_reproduces_the_paper_rim_bit_for_bit():
 
 
 # -- slow: the events ---------------------------------------------------------------------------
-@pytest.mark.slow
 def test_default_radius_rigid_rows_bit_for_bit():
-    """As above for the rigid rim (30 s): the rows of the code before ``rim.radius``."""
+    """As above for the rigid rim (2 s): the rows of the code before ``rim.radius``."""
     res = trace_path(load_scene("paper-rigid-C0.3", ["path.P_max=2.0", "output.at_P=[1.0]"]))
     assert res.completed and len(res.states) == 16
     last = res.states[-1].values
