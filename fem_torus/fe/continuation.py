@@ -455,6 +455,15 @@ class ContactSwitch(_ContactEvent, LinearTarget):
             ds = min(ds, (gap + over) / rate)
         return ds
 
+    def at_switch(self, point: Point, system) -> bool:
+        """Whether the path changes problem at ``point``: it lies on the target, heading into
+        it (theta_c rising to the inner equator on the rim, rho(pi) falling to a off it)."""
+        idx = self._set(system, point.active)
+        if abs(float(point.x[idx]) - self.value) > 1e-12 * (1.0 + abs(self.value)):
+            return False
+        rate = float(point.t[idx])
+        return rate > 0.0 if idx != system.rho_pi_index else rate < 0.0
+
     def event(self, state) -> dict | None:
         if state.active is not None and np.any(state.active):
             return None  # the rim branch's last state: the event is solved by the switch

@@ -26,12 +26,16 @@ from .continuation import (
     AtP,
     AtRho0,
     ChainLimit,
+    ContactSwitch,
     EndP,
     EndRho0,
     LegOptions,
+    LegOutcome,
     LimitPoint,
     Point,
     WrinklingOnset,
+    _done,
+    contact_event,
     leg_items,
     trace_leg,
 )
@@ -216,12 +220,12 @@ def trace_path(scene, on_state=None, on_event=None, *, resume=None) -> PathResul
         rep.state(undeformed_state(problem), None)
         try:
             start = run.taut_start()
+            items, stop_here = run.down_leg(start)
         except (RuntimeError, ArithmeticError) as exc:
             result.reason = f"at P = 0, rho0 = {1 + scene.torus.r:.6g}: {exc}"
             rep.stopped({"kind": "stopped", "P": 0.0, "rho0": 1 + scene.torus.r,
                          "theta": None, "detail": result.reason})
             return _finish(result, system, wall0, run.info, rep)
-        items, stop_here = run.down_leg(start)
         if not run.down.completed:
             # what the down-leg lacks may depend on the [path] table (path.max_steps), which a
             # resume may change: this path carries no checkpoint, a resume starts it afresh
@@ -302,6 +306,10 @@ class _PathRun:
             self.ends.append(EndRho0(path.rho0_max))
         self.info = {"P_start": math.nan, "wrinkled_start_P": 0.0}
         self.down = self.up = None
+        # lift-off and touch-down (rim.radius = a): located on both legs
+        self.contact = system.rim.contact_targets(reverse=False)
+        self.gap = (scene.rim is not None
+                    and scene.rim_radius < 1.0 - scene.torus.r - 1e-12)
 
     def up_resume(self, leg):
         """The checkpoint of an up-leg state from the leg's resume dict (None inside a step)."""
@@ -352,10 +360,13 @@ class _PathRun:
         if path.P_max is not None:
             P_star = min(P_star, path.P_max)
         start = taut_start(system, opts, P_star)
-        # the start must lie before the path's end: a low rho0_max may need a lower P*
+        # the start must lie before the path's end: a low rho0_max may need a lower P*; a rim
+        # that changes problem at its contact events is met, below a gap, free (the path
+        # touches down on the up-leg, where the events are followed)
         for _ in range(8):
             rho0 = float(start.x[system.rho0_index])
-            if path.rho0_max is None or rho0 < path.rho0_max:
+            if ((path.rho0_max is None or rho0 < path.rho0_max)
+                    and not (self.gap and system.rim.switches and start.active.any())):
                 break
             start = taut_start(system, opts, 0.5 * start.P)
         self.info["P_start"] = start.P
@@ -372,9 +383,12 @@ class _PathRun:
         """
         scene, path = self.scene, self.scene.path
         P_first = min([scene.fe.P_first, 0.5 * start.P, *scene.output.at_P])
-        down_states, down_events, self.down = _down_leg(self.system, start, self.requested,
-                                                        self.limit, P_first, self.opts,
-                                                        self.budget)
+        down_states, down_events, self.down = _down_leg(
+            self.system, start, self.requested + self.system.rim.contact_targets(reverse=True),
+            self.limit, P_first, self.opts, self.budget)
+        if isinstance(self.down.end_target, ContactSwitch):
+            raise RuntimeError(f"the contact with the rim changes below the taut start at "
+                               f"P = {self.down.end_state.P:.6g}: set fe.P_start below it")
         onset = _first_onset(down_states, down_events)
         self.info["wrinkled_start_P"] = _wrinkled_start(down_states, start)
         if onset is not None:
@@ -405,40 +419,78 @@ class _PathRun:
     def up_leg(self, start: Point, ds, orient: bool):
         """Yield the up-leg's items from ``start`` to the end (see :func:`.leg_items`).
 
-        With ``material.wrinkling = "relaxed"`` the leg is traced in two parts: to the
-        wrinkling onset with the taut-membrane energy (the two energies agree up to there),
-        then, after the item ``("relax", onset_state, None)`` on which the caller relaxes the
-        system (:meth:`~.system.PathSystem.relax`), from the onset on with the relaxed one.
-        The onset state is exact for both (no point is past a boundary), and so is its tangent
-        (no point is strictly inside a wrinkled region, so the two Hessians agree).
+        The leg is traced in parts, each on one problem:
+
+        * With ``material.wrinkling = "relaxed"``: to the wrinkling onset with the
+          taut-membrane energy (the two energies agree up to there), then, after the item
+          ``("relax", onset_state, None)`` on which the caller relaxes the system
+          (:meth:`~.system.PathSystem.relax`), from the onset on with the relaxed one. The
+          onset state is exact for both (no point is past a boundary), and so is its tangent
+          (no point is strictly inside a wrinkled region, so the two Hessians agree).
+        * A rim that changes problem at its contact events (:mod:`.rims`): a part ends where
+          the rim's :class:`~.continuation.ContactSwitch` is reached; the rim's ``switch``
+          gives the event state and the first point on the other problem, from which the next
+          part goes on (a checkpoint at that point resumes there; one at the end of the part
+          before the switch makes the switch again).
         """
-        targets = self.requested + self.ends + [self.limit, self.wrinkle]
+        targets = self.requested + self.ends + [self.limit, self.wrinkle] + self.contact
         if self.chain is not None:
             targets.append(self.chain)
+        system, opts = self.system, self.opts
         split = self.relax_at_onset and not self.wrinkle.done
         self.wrinkle.end = self.scene.path.stop_at_wrinkling or split
-        leg = leg_items(self.system, start, targets, self.opts, direction=1.0,
-                        step_budget=self.budget, ds=ds, orient=orient)
-        resume = None
+        switch = next((tg for tg in self.contact if tg.end), None)
+        point, steps, iterations = start, 0, 0
         while True:
-            try:
-                item = next(leg)
-            except StopIteration as stop:
-                out = stop.value
-                break
-            if item[0] == "state" and item[2] is not None:
-                resume = item[2]
-            yield item
+            if switch is not None and switch.at_switch(point, system):
+                sw = system.rim.switch(system, point, opts)
+                if sw is None:
+                    out = LegOutcome(reason=f"no state of the other problem found at the "
+                                            f"contact event near P = {point.P:.6g}, rho0 = "
+                                            f"{point.x[system.rho0_index]:.6g}",
+                                     end_state=point.state)
+                    break
+                event, first, kind = sw
+                resume = {"x": first.x, "t": first.t, "active": first.active,
+                          "ds": opts.ds0, "budget": self.budget[0], "done": _done(targets)}
+                if kind == "lost":
+                    event.state.kind = "contact_lost"
+                    yield ("state", event.state, resume)
+                    yield ("event", contact_event(event.state, True, system.problem.bound), None)
+                else:
+                    yield ("state", first.state, resume)
+                log.info("contact %s at P = %.10g: the path goes on %s", kind, event.P,
+                         "free" if kind == "lost" else "on the rim")
+                point, ds, orient = first, opts.ds0, False
+                continue
+            leg = leg_items(system, point, targets, opts, direction=1.0,
+                            step_budget=self.budget, ds=ds, orient=orient)
+            resume = None
+            while True:
+                try:
+                    item = next(leg)
+                except StopIteration as stop:
+                    out = stop.value
+                    break
+                if item[0] == "state" and item[2] is not None:
+                    resume = item[2]
+                yield item
+            steps += out.steps
+            iterations += out.iterations
+            end = out.end_state
+            if out.completed and out.end_target is switch and switch is not None:
+                point = Point(resume["x"], resume["t"], end, resume["active"])
+                continue
+            if split and out.completed and end is not None and end.kind == "wrinkling_onset":
+                self.wrinkle.end = self.scene.path.stop_at_wrinkling
+                split = False
+                yield ("relax", end, None)
+                point = Point(resume["x"], resume["t"], end, resume["active"])
+                ds, orient = resume["ds"], False
+                continue
+            break
         self.wrinkle.end = self.scene.path.stop_at_wrinkling
-        onset = out.end_state
-        if split and out.completed and onset is not None and onset.kind == "wrinkling_onset":
-            yield ("relax", onset, None)
-            point = Point(resume["x"], resume["t"], onset, resume["active"])
-            rest = yield from leg_items(self.system, point, targets, self.opts, direction=1.0,
-                                        step_budget=self.budget, ds=resume["ds"], orient=False)
-            rest.steps += out.steps
-            rest.iterations += out.iterations
-            out = rest
+        out.steps, out.iterations = steps, iterations
         self.up = out
 
 

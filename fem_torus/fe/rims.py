@@ -442,7 +442,7 @@ class RigidJunction(MovingJunction, NoRim):
         if t[slot] > 0.0:
             t = -t  # theta_c falls: the contact region grows
         st = State(self.problem, res.x[:n].copy(), float(res.x[n]), active=self.active,
-                   iterations=res.iterations, rim=self)
+                   iterations=res.iterations)
         first = Point(res.x.copy(), t, st, self.active)
         return end, first, "made"
 
