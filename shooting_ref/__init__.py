@@ -14,7 +14,10 @@ Nelder-Mead search, ``nelder-mead``, is used where single shooting is well condi
 contact angle C (rigid rim; the compliant rim at small P), ``continuation``. Past the
 wrinkling onset (T2 = 0 at the inner equator) the path goes on with relaxed (tension-field)
 states, ``relaxed``: a hoop-wrinkled region ``[theta_w, pi]`` with the uniaxial energy
-``W(lam1, lam1^(-1/2))`` and T2 = 0, its boundary ``theta_w`` an unknown.
+``W(lam1, lam1^(-1/2))`` and T2 = 0, its boundary ``theta_w`` an unknown. Each rim is one
+item (``rims``: free, compliant, rigid; radius ``a = rim.radius``, default 1 - r); the path
+switches between the rim's problem and the free one at the located events ``contact_lost``
+(lift-off: C -> 0) and ``contact_made`` (touch-down: rho(pi) falls to a).
 
 It imports nothing from the finite-element package but the scene format, so that it can
 judge the FE results independently.
@@ -31,6 +34,7 @@ from .meridian import Model
 from .multiple import Layout, MultipleShooting
 from .problems import CompliantProblem, FreeProblem, RigidProblem
 from .relaxed import RelaxedLayout, RelaxedShooting
+from .rims import CompliantRim, FreeRim, RigidRim, Rim, rim_item
 from .state import PathResult, ShootingState
 
 __all__ = [
@@ -45,4 +49,9 @@ __all__ = [
     "FreeProblem",
     "CompliantProblem",
     "RigidProblem",
+    "Rim",
+    "FreeRim",
+    "CompliantRim",
+    "RigidRim",
+    "rim_item",
 ]

@@ -38,10 +38,33 @@ so the hand-over rule above applies to it as to any parameter. Relaxed states ar
 built for T2 = 0 first at the inner equator of the free or compliant rim; any other onset
 stops the path there with the reason. ``material.wrinkling = "none"`` carries on unrelaxed.
 
+**Contact that ends and begins.** Each branch is one rim item (:mod:`shooting_ref.rims`),
+and the path passes from one to the other at located events (formulation.md): at ``C = 0``
+the rim problem *is* the free problem with ``rho(pi) = a`` (``a`` the rim radius,
+``rim.radius``), so the event state is solved as the rim problem with ``C = 0`` held (P an
+unknown; to ``e_max``), emitted as a row (a free state: ``contact_angle = 0``) and written as
+an event with ``theta = pi``.
+
+* ``contact_lost`` (lift-off): on a rim branch whose contact angle falls, when the step ahead
+  is predicted to take C through 0 (or the step fails there), the state at ``C = 0`` is solved
+  from the extrapolation of the last points to ``C = 0``; targets before it are landed on the
+  rim branch; the path goes on free, in rho(0), in the direction P was moving (near the
+  event P is smooth in C on the rim branch). A limit point of P between the last rim point
+  and the event is not looked for.
+* ``contact_made`` (touch-down): on the free branch of a scene with a rim, ``rho(pi) - a``
+  changes sign between two points; Brent's method on the parameter brackets it and the rim
+  problem at ``C = 0`` polishes it; the path goes on with the rim problem in C from
+  ``C = _FIRST_CONTACT`` (``P - P_touch`` is smooth in C). With ``a < 1 - r`` the path
+  starts free and touches down this way.
+
+A path may lose and regain contact any number of times; relaxed states (past the wrinkling
+onset) watch for no contact event.
+
 **Resume.** The state of every accepted path point has a
 :meth:`~shooting_ref.state.ShootingState.checkpoint`: the continuation data at that point
 (parameter, step, direction, the points of the extrapolation, layout, remaining targets,
-counters). ``trace_path(..., resume=cp)`` continues from that point and computes everything
+counters, the rim radius and the branch: free or the rim). ``trace_path(..., resume=cp)``
+continues from that point and computes everything
 after it afresh, numbered on from it; the continuation is deterministic, so the states are
 the ones an uninterrupted run gives. States landed or located between two accepted points
 (requested states, the onset, the end) carry no checkpoint: a writer resumes from the

@@ -88,8 +88,9 @@ def accelerations(cos_t, sin_t, rho, drho, deta, P, r, law, k, wrinkled=0.0, a=-
     analytic, so a complex-step derivative through it is exact), and compiles unchanged
     with numba for one trajectory at a time (``shooting_ref.kernel``). ``k`` is the rim stiffness
     *on the branch in use*: the caller passes ``k`` where the meridian is in contact
-    (``rho < a``, ``a`` the rim radius; a negative ``a`` stands for ``1 - r``) and 0 elsewhere, so that the right-hand side is smooth on each branch
-    and the switch between them is placed by the caller (an event or a shooting node).
+    (``rho < a``, ``a`` the rim radius; a negative ``a`` stands for ``1 - r``) and 0 elsewhere,
+    so that the right-hand side is smooth on each branch and the switch between them is placed
+    by the caller (an event or a shooting node).
     ``law`` is the membrane law array (:mod:`shooting_ref.material`, ``Model.material``).
     ``wrinkled`` (a scalar flag, like ``k`` the branch in use) selects the relaxed energy of a
     hoop-wrinkled region, :math:`w(\lambda_1) = W(\lambda_1, \lambda_1^{-1/2})`: there

@@ -263,8 +263,8 @@ def build_state(problem, layout, X, n_output: int) -> ShootingState:
     * The integration is the one the search used (dense output does not change the steps),
       so the residual is reproduced exactly.
     * Fields are on ``n_output`` equally spaced angles in ``[0, pi]`` (the same for all states).
-    * Contact stress: compliant rim ``sigma_n = k (a - rho)_+`` (``a`` the rim radius); rigid rim, from the normal
-      equilibrium of the contact region (a straight vertical meridian, so only the hoop
+    * Contact stress: compliant rim ``sigma_n = k (a - rho)_+`` (``a`` the rim radius); rigid
+      rim, from the normal equilibrium of the contact region (a straight vertical meridian, so only the hoop
       curvature ``-1/rho`` acts): ``sigma_n = P + T2 / rho`` per unit deformed area.
     * ``energy`` is the total potential per 2 pi h C1 of the upper half, ``volume`` the volume
       enclosed by the whole torus, ``2 pi int rho^2 eta' dtheta``.

@@ -196,8 +196,8 @@ def test_liftoff_is_located_and_the_path_goes_on_free(runs, name):
 def test_liftoff_event_pressures(runs):
     """The P of the events (stable to the located accuracy, 1e-8 with margin: the rows of
     the crawl into C = 0 before the events were found reach 1e-9 below them)."""
-    assert _event_row(runs("liftoff-rigid"), "contact_lost")[0]["P"] == pytest.approx(4.979562525, abs=1e-8)
-    assert _event_row(runs("liftoff-compliant"), "contact_lost")[0]["P"] == pytest.approx(6.816007036, abs=1e-8)
+    for name, P in (("liftoff-rigid", 4.979562525), ("liftoff-compliant", 6.816007036)):
+        assert _event_row(runs(name), "contact_lost")[0]["P"] == pytest.approx(P, abs=1e-8)
 
 
 @pytest.mark.slow
