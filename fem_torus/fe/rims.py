@@ -107,7 +107,7 @@ class NoRim:
     def restore(self, active) -> None:
         """Restore the rim state of a path point before a solve from it."""
         if active is not None:
-            self.active = active
+            self.active = np.array(active, dtype=bool)
             self.reset_history()
 
     def reset_history(self) -> None:
@@ -400,6 +400,7 @@ class RigidJunction(MovingJunction, NoRim):
 
         n = system.n
         pi_dof = int(self.dofs[-1])
+        self.restore(end.active)  # the problem and junction vertex of the point
         if self.engaged:
             J = self.J
             _pb, u_eff, _tc = self.moved(self.problem, end.x[:n], J)

@@ -1,10 +1,12 @@
 """Scenes drawn at random from the domain in which both solvers are expected to finish.
 
 The domain (README, "Where both solvers finish"): sectional radius ``r`` in [0.05, 0.95],
-Mooney-Rivlin ``C2`` in [0, 5], free inflation, a compliant rim with ``k`` in [1, 1e8]
-(log-uniform) or the rigid rim; the path runs until the outer equator has stretched by
-``STRETCH_MAX`` or to the impending-wrinkling state, whichever comes first, and lands on three
-outer-equator radii on the way. :func:`draw_scenes` makes such scenes from a seed;
+every material law (Mooney-Rivlin ``C2`` in [0, 5], neo-Hookean, Yeoh, Gent, Ogden), free
+inflation, a compliant rim with ``k`` in [1, 1e8] (log-uniform) or the rigid rim, of radius
+1 - r or with a gap (0.6 (1 - r) to 1 - r); the path runs until the outer equator has
+stretched by ``STRETCH_MAX`` or to the impending-wrinkling state, whichever comes first, or
+for a third of the free and compliant scenes past the onset on the relaxed energy, and lands
+on outer-equator radii on the way; lift-off and touch-down are followed as they come. :func:`draw_scenes` makes such scenes from a seed;
 :func:`run_scene` traces one with both solvers and compares the requested states.
 """
 
@@ -25,37 +27,72 @@ from ..scene import scene_from_dict
 
 log = logging.getLogger(__name__)
 
-__all__ = ["DOMAIN", "STRETCH_MAX", "draw_scenes", "run_scene", "SceneOutcome", "tolerance"]
+__all__ = ["DOMAIN", "STRETCH_MAX", "draw_scenes", "run_scene", "SceneOutcome", "tolerance",
+           "contact_events", "LAWS"]
 
 #: the domain of the random scenes
-DOMAIN = {"r": (0.05, 0.95), "C2": (0.0, 5.0), "log10_k": (0.0, 8.0)}
-#: the path ends when rho(0) = STRETCH_MAX (1 + r) (or at the wrinkling onset)
+DOMAIN = {"r": (0.05, 0.95), "C2": (0.0, 5.0), "log10_k": (0.0, 8.0), "gap": (0.6, 1.0)}
+#: the laws drawn (a fifth each) and the ranges of their constants
+LAWS = ("mooney-rivlin", "neo-hookean", "yeoh", "gent", "ogden")
+#: the path ends when rho(0) = STRETCH_MAX (1 + r) (or at the wrinkling onset) ...
 STRETCH_MAX = 1.25
 _STRETCHES = (1.05, 1.15, 1.25)
+#: ... or, for the scenes traced past the onset on the relaxed energy, RELAXED_MAX (1 + r)
+RELAXED_MAX = 2.6
+_RELAXED_STRETCHES = (1.6, 2.2, 2.6)
 _STRESSES = ("T1_0", "T2_0", "T1_pi", "T2_pi")  # requested outer-equator stretches rho(0) / (1 + r)
+
+
+def _law(rng, name: str) -> dict:
+    """A material table of the law ``name`` with constants drawn from stable ranges."""
+    if name == "mooney-rivlin":
+        return {"C2": round(float(rng.uniform(*DOMAIN["C2"])), 3)}
+    if name == "neo-hookean":
+        return {"model": "neo-hookean"}
+    if name == "yeoh":  # strain-stiffening, every constant >= 0 (stable at every stretch)
+        return {"model": "yeoh", "C10": 1.0, "C20": round(float(rng.uniform(0.0, 0.1)), 4),
+                "C30": round(float(rng.uniform(0.0, 0.005)), 5)}
+    if name == "gent":  # mu = 2: neo-Hookean at small strain
+        return {"model": "gent", "mu": 2.0, "Jm": round(float(rng.uniform(20.0, 100.0)), 2)}
+    # two-term Ogden with mu_p alpha_p > 0 (alpha = [a, -2] with mu = [4 / a, -2 c]: the
+    # Mooney-Rivlin law C1 = 1, C2 = c at a = 2)
+    a1 = round(float(rng.uniform(1.3, 3.0)), 3)
+    c = round(float(rng.uniform(0.0, 0.5)), 3)
+    return {"model": "ogden", "mu": [round(4.0 / a1, 6), -2.0 * c], "alpha": [a1, -2.0]}
 
 
 def draw_scenes(n: int, seed: int, *, elements: int = 256) -> list:
     """``n`` scenes drawn with ``numpy.random.default_rng(seed)``.
 
-    A quarter are free, a quarter have the rigid rim and half a compliant rim. The FE mesh
-    has ``elements`` P2 elements, twice as many for ``r > 0.8``: there the inner equator's
-    radius ``1 - r`` is small and its stretch gradients steep (the wrinkling onset of a free
-    ``r = 0.92`` torus is off by 5e-4, 3.4e-5, 2.2e-6 on 128, 256, 512 elements: order 4).
+    The law is drawn among :data:`LAWS` (a fifth each). A quarter of the scenes are free, a
+    quarter have the rigid rim and half a compliant rim; a quarter of the rims leave a gap
+    (``rim.radius`` between 0.6 (1 - r) and 1 - r), so that the path starts free and
+    touches down. A third of the free and compliant scenes (the shooting reference's relaxed
+    problem: one wrinkled region at the inner equator) run past the wrinkling onset on the
+    relaxed energy, to rho(0) = :data:`RELAXED_MAX` (1 + r); the others stop at the onset or
+    at rho(0) = :data:`STRETCH_MAX` (1 + r). The FE mesh has ``elements`` P2 elements,
+    twice as many for ``r > 0.8``: there the inner equator's radius ``1 - r`` is small and
+    its stretch gradients steep (the wrinkling onset of a free ``r = 0.92`` torus is off by
+    5e-4, 3.4e-5, 2.2e-6 on 128, 256, 512 elements: order 4).
     """
     rng = np.random.default_rng(seed)
     scenes = []
     for i in range(n):
-        r = float(rng.uniform(*DOMAIN["r"]))
-        C2 = float(rng.uniform(*DOMAIN["C2"]))
+        r = round(float(rng.uniform(*DOMAIN["r"])), 4)
+        law = _law(rng, LAWS[int(rng.integers(len(LAWS)))])
         u = float(rng.uniform())
         log_k = float(rng.uniform(*DOMAIN["log10_k"]))
+        gap = float(rng.uniform()) < 0.25
+        radius = round((1.0 - r) * float(rng.uniform(*DOMAIN["gap"])), 6)
+        # a third of all scenes: 4 in 9 of the free and compliant ones
+        relaxed = float(rng.uniform()) < 4.0 / 9.0 and not 0.25 <= u < 0.5
+        stretches = _RELAXED_STRETCHES if relaxed else _STRETCHES
         raw = {
             "name": f"random-{seed}-{i:02d}",
-            "torus": {"r": round(r, 4)},
-            "material": {"C2": round(C2, 3)},
-            "path": {"rho0_max": (1.0 + round(r, 4)) * STRETCH_MAX, "stop_at_wrinkling": True},
-            "output": {"at_rho0": [(1.0 + round(r, 4)) * s for s in _STRETCHES[:-1]]},
+            "torus": {"r": r},
+            "material": law,
+            "path": {"rho0_max": (1.0 + r) * stretches[-1], "stop_at_wrinkling": not relaxed},
+            "output": {"at_rho0": [(1.0 + r) * s for s in stretches[:-1]]},
             "fe": {"elements": elements if r <= 0.8 else 2 * elements},
         }
         if u < 0.25:
@@ -64,6 +101,8 @@ def draw_scenes(n: int, seed: int, *, elements: int = 256) -> list:
             raw["rim"] = {"kind": "rigid"}
         else:
             raw["rim"] = {"kind": "compliant", "k": float(f"{10.0**log_k:.4g}")}
+        if "rim" in raw and gap:
+            raw["rim"]["radius"] = radius
         scenes.append(scene_from_dict(raw))
     return scenes
 
@@ -103,10 +142,13 @@ class SceneOutcome:
         Largest relative difference over the compared states and quantities, and where
         (stress resultants relative to the state's largest resultant at the equators).
     onset : tuple of float or None
-        Pressures of the wrinkling onset (FE, shooting) if both paths stopped there.
+        Pressures of the wrinkling onset (FE, shooting) if both paths found it.
     missing : list of str
         Requested states reached by one solver only (a disagreement about where the path
         ends).
+    contact_events : list of tuple
+        ``(kind, P_fe, P_shooting)`` of the lift-offs and touch-downs of the two paths in path
+        order (None for a P the other solver lacks).
     """
 
     scene: object
@@ -121,6 +163,7 @@ class SceneOutcome:
     shooting_s: float
     onset: tuple | None = None
     missing: list = field(default_factory=list)
+    contact_events: list = field(default_factory=list)
 
     @property
     def finished(self) -> bool:
@@ -167,5 +210,20 @@ def run_scene(scene) -> SceneOutcome:
     return SceneOutcome(
         scene, bool(fe.completed), fe.reason, bool(sh.completed), sh.reason,
         len(reached[0] & reached[1]), worst, where, t1 - t0, t2 - t1, onset,
-        sorted(reached[0] ^ reached[1]),
+        sorted(reached[0] ^ reached[1]), contact_events(fe, sh),
     )  # fmt: skip
+
+
+def contact_events(fe, sh) -> list:
+    """``(kind, P_fe, P_shooting)`` of the two paths' contact events, paired in path order."""
+    def events(result):
+        return [(ev["kind"], float(ev["P"])) for ev in result.events
+                if ev["kind"] in ("contact_lost", "contact_made")]
+
+    a, b = events(fe), events(sh)
+    pairs = []
+    for i in range(max(len(a), len(b))):
+        ka, Pa = a[i] if i < len(a) else (None, None)
+        kb, Pb = b[i] if i < len(b) else (None, None)
+        pairs.append((ka if ka == kb else f"{ka} / {kb}", Pa, Pb))
+    return pairs
