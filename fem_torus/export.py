@@ -13,7 +13,8 @@ Coordinates: the axis of revolution is the z axis; a meridian point (rho, eta) a
 * ``torus_SSSSS.vtu`` -- the whole deformed torus (upper meridian mirrored about eta = 0 and
   revolved with ``output.vtk_n_phi`` divisions) as a closed surface of planar quads with the same
   point data;
-* ``rim.vtu`` -- the rim cylinder of radius 1 - r (only when the scene has a rim);
+* ``rim.vtu`` -- the rim cylinder of radius a (``rim.radius``, 1 - r by default; only when
+  the scene has a rim);
 * ``torus.pvd`` and ``meridian.pvd`` -- the path as ParaView collections, one frame per
   requested state (``output.vtk_frames = "requested"``) or per state (``"steps"``), with the
   pressure P as the time value.
@@ -246,23 +247,26 @@ def revolved_mesh(fields: dict[str, np.ndarray], n_phi: int = 64,
     return meshio.Mesh(points, [("quad", quads)], point_data=point_data)
 
 
-def rim_half_height(states, r: float) -> float:
+def rim_half_height(states, r: float, radius: float | None = None) -> float:
     """Half the axial width of the rim drawn with the given states.
 
     The rim reaches a quarter beyond the highest contact point of any of the states (points
-    with sigma_n > 0 or rho <= 1 - r), and at least r / 2, so that a point contact still shows a
+    with sigma_n > 0 or rho <= a), and at least r / 2, so that a point contact still shows a
     band of rim.
 
     Parameters
     ----------
     states : iterable of StateRecord or solver states
     r : float
-        Sectional radius (rim radius 1 - r).
+        Sectional radius.
+    radius : float, optional
+        The rim radius a (``rim.radius``; default 1 - r).
     """
+    a = 1.0 - r if radius is None else radius
     eta_c = 0.0
     for state in states:
         fields = as_record(state).fields
-        touching = fields["rho"] <= (1.0 - r) * (1 + 1e-9)
+        touching = fields["rho"] <= a * (1 + 1e-9)
         if "sigma_n" in fields:
             touching |= fields["sigma_n"] > 0
         if np.any(touching):
@@ -271,26 +275,28 @@ def rim_half_height(states, r: float) -> float:
 
 
 def rim_mesh(r: float, half_height: float, n_phi: int = 64, n_z: int = 4,
-             phi_max: float = 2 * math.pi) -> meshio.Mesh:
-    """The rim: an open cylinder of radius 1 - r about the z axis, |z| <= half_height.
+             phi_max: float = 2 * math.pi, radius: float | None = None) -> meshio.Mesh:
+    """The rim: an open cylinder of radius a about the z axis, |z| <= half_height.
 
     Parameters
     ----------
     r : float
-        Sectional radius of the torus; the rim radius is 1 - r.
+        Sectional radius of the torus; the rim radius a is 1 - r unless ``radius`` is given.
     half_height : float
         Half the axial width.
     n_phi, n_z : int
         Circumferential and axial divisions.
     phi_max : float
         Azimuth covered (2 pi: the full cylinder).
+    radius : float, optional
+        The rim radius a (``rim.radius``).
 
     Returns
     -------
     meshio.Mesh
         ``quad`` cells with normals pointing away from the axis; point data ``z``.
     """
-    radius = 1.0 - r
+    radius = 1.0 - r if radius is None else float(radius)
     phi, n_div = _azimuths(n_phi, phi_max)
     n_rings = len(phi)
     z = np.linspace(-half_height, half_height, n_z + 1)
@@ -401,7 +407,8 @@ def _write_records(records: list[StateRecord], scene, out_dir: Path, n_phi: int)
     if scene.rim is not None:
         r = scene.torus.r
         rim = folder / "rim.vtu"
-        meshio.write(rim, rim_mesh(r, rim_half_height(records, r), n_phi))
+        a = scene.rim_radius
+        meshio.write(rim, rim_mesh(r, rim_half_height(records, r, a), n_phi, radius=a))
     log.info("VTK: %d frames (time = %s) in %s", len(records), kind, folder)
     return VTKFiles(folder, torus_pvd, meridian_pvd, rim, [r.step for r in records], times, kind)
 

@@ -627,12 +627,14 @@ def fig4_stretch_domain(runs: list[Run]):
 
 
 def _rim_patch(ax, run: Run, height: float):
-    """The rim: radius 1 - r, drawn up to ``height`` (undeformed surface, dot-dashed)."""
+    """The rim: radius a (``rim.radius``, 1 - r by default), drawn up to ``height``
+    (undeformed surface, dot-dashed)."""
     if run.rim is None:
         return
-    a = 1.0 - run.r
+    a = float(run.rim.get("radius", 1.0 - run.r))
     kind = run.rim.get("kind", "rim")
-    label = f"{kind} rim $\\rho = 1 - r$" + (f", $k = {run.rim['k']:g}$" if "k" in run.rim else "")
+    where = "1 - r" if "radius" not in run.rim else f"{a:g}"
+    label = f"{kind} rim $\\rho = {where}$" + (f", $k = {run.rim['k']:g}$" if "k" in run.rim else "")
     ax.fill_betweenx([-height, height], 0, a, color="0.6", alpha=0.25, lw=0)
     ax.axvline(a, color="0.2", lw=1.0, ls="-.", label=label)
 

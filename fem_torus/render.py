@@ -228,7 +228,9 @@ def render_state(state, scene, field: str = "T1", out: str | Path = "render.png"
             plotter.add_mesh(pv.lines_from_points(ring), color="black", line_width=3)
     if scene.rim is not None:
         r = scene.torus.r
-        rim = _grid(pv, rim_mesh(r, rim_half_height([rec], r), n_phi, phi_max=phi_max))
+        a = scene.rim_radius
+        rim = _grid(pv, rim_mesh(r, rim_half_height([rec], r, a), n_phi, phi_max=phi_max,
+                                 radius=a))
         plotter.add_mesh(rim, color="#b0b0b0", smooth_shading=True, show_scalar_bar=False)
     plotter.add_text(f"P = {rec.P:.4g}", font_size=max(8, round(0.7 * font)), color="black",
                      position="upper_left")

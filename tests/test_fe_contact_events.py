@@ -148,3 +148,24 @@ def test_a_rim_radius_out_of_its_bounds_names_the_key(value):
     assert "rim.radius" in str(err.value)
     if value > 0:
         assert "1 - r = 0.5" in str(err.value) and "out of scope" in str(err.value)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("raw, at", [(LIFTOFF_RIGID, [1.65, 1.7]), (LIFTOFF_COMPLIANT, [1.4, 1.45]),
+                                     (GAP, None)], ids=["rigid", "compliant", "gap"])
+def test_fe_and_shooting_agree_past_the_contact_event(raw, at):
+    """Both solvers follow the event; the states past it agree within 1e-5 (P2, 256 elements:
+    the FE's discretisation error, ~1e-7 here) and the events' P within 1e-8 (both the free
+    state with rho(pi) = a: the FE's mesh error there is ~1e-9 on 256 elements)."""
+    from fem_torus.studies.random_scenes import run_scene
+
+    changes = [("fe.elements", 256)]
+    if at is not None:
+        changes.append(("output.at_rho0", at))
+    out = run_scene(_scene(raw, *changes))
+    assert out.finished, (out.fe_reason, out.shooting_reason)
+    assert not out.missing and out.compared == 2
+    assert out.worst <= 1e-5, out.worst_where
+    (kind, P_fe, P_sh), = out.contact_events
+    assert kind == ("contact_made" if raw is GAP else "contact_lost")
+    assert abs(P_fe - P_sh) <= 1e-8 * P_sh

@@ -161,9 +161,10 @@ def test_unverified_states_are_marked(tmp_path):
 
 
 # The random-scene check of the domain: 40 scenes, fixed seed (README, "Where both solvers
-# finish"). Each must finish in both solvers (to rho(0) = 1.25 (1 + r) or the wrinkling onset),
-# reach the same requested states, and agree within tolerance(scene): 1e-5 free and for soft
-# rims; the FE's known penalty-layer and active-set errors for stiff and rigid rims.
+# finish"): every law, a quarter of the rims with a gap, a third past the wrinkling onset on
+# the relaxed energy. Each must finish in both solvers (to its rho(0) end or the wrinkling
+# onset), reach the same requested states, agree within tolerance(scene), and find the same
+# contact events at the same P.
 RANDOM = draw_scenes(40, seed=2026)
 
 
@@ -178,3 +179,8 @@ def test_random_scene_both_solvers_finish_and_agree(index):
     assert out.compared >= 1 or out.onset is not None
     tol = tolerance(scene)
     assert out.worst <= tol, f"{out.worst:.2e} > {tol:.1e} in {out.worst_where}"
+    # lift-offs and touch-downs: the same events in both, at the same P (both are the free
+    # state with rho(pi) = a, located exactly; the FE's mesh error there is ~1e-9 on 256 P2)
+    for kind, P_fe, P_sh in out.contact_events:
+        assert P_fe is not None and P_sh is not None and "/" not in kind, out.contact_events
+        assert abs(P_fe - P_sh) <= 1e-8 * P_sh, (kind, P_fe, P_sh)
