@@ -31,7 +31,7 @@ def test_auto_rule_refines_only_stiff_rims():
     assert default_refinement(None, 0.3, h, 2) == 0
     assert default_refinement(20.0, 0.3, h, 2) == 0  # soft: the paper's rim keeps its mesh
     assert default_refinement(20.0, 0.3, math.pi / 4, 2) == 0  # ... on every mesh
-    assert default_refinement(1e3, 0.3, h, 2) == 0  # the layer spans ~1.5 elements
+    assert default_refinement(1e3, 0.3, h, 2) == 3  # the layer spans ~1.5 elements: 3 parts
     m = default_refinement(1e5, 0.3, h, 2)
     delta = math.sqrt(1.3 / 1e5)
     assert m == 14 and h / m <= 0.5 * delta < h / (m - 1)

@@ -209,8 +209,8 @@ def default_refinement(k: float | None, C2: float, h: float, order: int) -> int:
     delta = sqrt((1 + C2) / k) (the membrane's stiffness scale 1 + C2 over the rim's), h the
     largest base element. No refinement without a rim; for a soft rim (delta >=
     :data:`MAX_LAYER`, whatever the mesh: k = 20 keeps its discretisation); while the layer
-    spans a base element or more (h <= delta, i.e. up to 2 parts: k = 1e3 on 128 elements; a
-    layer of 0.6 h left alone cost 3.7e-5 on a random scene); or when it would take more
+    spans two base elements or more (h <= delta / 2); a layer one to two elements wide takes
+    3 parts (k = 1e3 on 128 elements); or when it would take more
     than :data:`MAX_PARTS` parts (k >~ 1.4e8 on 128 elements). A layer that thin is left
     to the nodal rim rule, the rigid rim's constraint (:func:`fem_torus.fe.path.rim_rule`):
     the fields are then within O(1/k) of the rigid rim's but the junction is first order in
@@ -227,4 +227,6 @@ def default_refinement(k: float | None, C2: float, h: float, order: int) -> int:
     if delta >= MAX_LAYER:
         return 0
     m = math.ceil(h / (0.5 * delta))
-    return int(m) if 2 < m <= MAX_PARTS else 0
+    # a layer of 1 to 2 elements' width takes 3 parts (2 left 2e-5 in the contact length of
+    # a random Ogden scene at k = 6.1e3, 3 gave 1.1e-6; unrefined it was 2.1e-5)
+    return max(int(m), 3) if 2 <= m <= MAX_PARTS else 0

@@ -67,11 +67,12 @@ def draw_scenes(n: int, seed: int, *, elements: int = 256) -> list:
     The law is drawn among :data:`LAWS` (a fifth each). A quarter of the scenes are free, a
     quarter have the rigid rim and half a compliant rim; a quarter of the rims leave a gap
     (``rim.radius`` between 0.6 (1 - r) and 1 - r), so that the path starts free and
-    touches down. A third of the free and compliant scenes (the shooting reference's relaxed
-    problem: one wrinkled region at the inner equator) run past the wrinkling onset on the
-    relaxed energy, to rho(0) = :data:`RELAXED_MAX` (1 + r); the others stop at the onset or
+    touches down. Four in nine of the free and compliant scenes with r <= 0.8 (the shooting
+    reference's relaxed problem: one wrinkled region at the inner equator; a fatter torus,
+    relaxed to large stretch, falls back to P ~ 0 past its pressure maxima, where the
+    reference's search stalls) run past the wrinkling onset on the relaxed energy, to rho(0) = :data:`RELAXED_MAX` (1 + r); the others stop at the onset or
     at rho(0) = :data:`STRETCH_MAX` (1 + r). The FE mesh has ``elements`` P2 elements,
-    twice as many for ``r > 0.8``: there the inner equator's radius ``1 - r`` is small and
+    twice as many for the relaxed paths and for ``r > 0.8``: there the inner equator's radius ``1 - r`` is small and
     its stretch gradients steep (the wrinkling onset of a free ``r = 0.92`` torus is off by
     5e-4, 3.4e-5, 2.2e-6 on 128, 256, 512 elements: order 4).
     """
@@ -85,7 +86,7 @@ def draw_scenes(n: int, seed: int, *, elements: int = 256) -> list:
         gap = float(rng.uniform()) < 0.25
         radius = round((1.0 - r) * float(rng.uniform(*DOMAIN["gap"])), 6)
         # a third of all scenes: 4 in 9 of the free and compliant ones
-        relaxed = float(rng.uniform()) < 4.0 / 9.0 and not 0.25 <= u < 0.5
+        relaxed = float(rng.uniform()) < 4.0 / 9.0 and not 0.25 <= u < 0.5 and r <= 0.8
         stretches = _RELAXED_STRETCHES if relaxed else _STRETCHES
         raw = {
             "name": f"random-{seed}-{i:02d}",
@@ -93,7 +94,10 @@ def draw_scenes(n: int, seed: int, *, elements: int = 256) -> list:
             "material": law,
             "path": {"rho0_max": (1.0 + r) * stretches[-1], "stop_at_wrinkling": not relaxed},
             "output": {"at_rho0": [(1.0 + r) * s for s in stretches[:-1]]},
-            "fe": {"elements": elements if r <= 0.8 else 2 * elements},
+            # twice the elements for a fat torus and for the long relaxed paths (lambda1 up to ~8
+            # at the inner equator; a compliant rim's contact angle just before a lift-off there
+            # was 3.7e-5 off on 256 elements, 8e-8 on 512)
+            "fe": {"elements": elements * (2 if r > 0.8 or relaxed else 1)},
         }
         if u < 0.25:
             pass
