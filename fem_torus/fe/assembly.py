@@ -310,6 +310,15 @@ class MeridianSpace:
         u[self.n] = 0.0
         return u[: self.n]
 
+    def interpolate_from(self, space, u):
+        """Unknown vector on this space interpolating the FE fields ``u`` of another space."""
+        def field(k):
+            def f(t):
+                return space.eval_at(u, np.ravel(t))[k].reshape(np.shape(t))
+            return f
+
+        return self.interpolate(field(0), field(1))
+
     def eval_at(self, u, theta):
         """rho, eta, rho', eta' of the FE fields at arbitrary points ``theta`` in [0, pi]."""
         theta = np.asarray(theta, dtype=float)

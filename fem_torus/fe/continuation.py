@@ -40,8 +40,9 @@ from .post import State
 log = logging.getLogger(__name__)
 
 __all__ = ["Point", "Target", "LinearTarget", "AtP", "AtRho0", "EndP", "EndRho0", "LimitPoint",
-           "WrinklingOnset", "ContactOnRhoPi", "ContactReaction", "ContactSwitch", "contact_event", "ChainLimit", "CHAIN_STOP", "TARGETS", "LegOptions", "LegOutcome",
-           "leg_items", "trace_leg", "solve_point"]
+           "WrinklingOnset", "ContactOnRhoPi", "ContactReaction", "ContactSwitch", "contact_event",
+           "ChainLimit", "CHAIN_STOP", "TARGETS", "LegOptions", "LegOutcome", "leg_items",
+           "trace_leg", "solve_point"]
 
 
 @dataclass

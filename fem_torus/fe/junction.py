@@ -220,13 +220,7 @@ class MovingJunction:
             pb_old, u_eff, theta_c = self.moved(problem, u_old, J_old)
             sp_old = pb_old.space
         sp_new = moved_space(problem.space, J_new, theta_c)
-
-        def field(k):
-            def f(t):
-                return sp_old.eval_at(u_eff, np.ravel(t))[k].reshape(np.shape(t))
-            return f
-
-        u_new = sp_new.interpolate(field(0), field(1))
+        u_new = sp_new.interpolate_from(sp_old, u_eff)
         first = self.p * J_new
         u_new[self.dofs[first:]] = self.bound
         u_new[self.dofs[first]] = theta_c

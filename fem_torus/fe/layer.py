@@ -166,14 +166,7 @@ class FollowingRefinement:
     def transfer(self, u, J_old: int, J_new: int) -> np.ndarray:
         """Unknowns on the mesh anchored at J_new carrying the fields of ``u`` (anchor J_old)."""
         old = self.problem_for(J_old).space
-        new = self.problem_for(J_new).space
-
-        def field(k):
-            def f(t):
-                return old.eval_at(u, np.ravel(t))[k].reshape(np.shape(t))
-            return f
-
-        return new.interpolate(field(0), field(1))
+        return self.problem_for(J_new).space.interpolate_from(old, u)
 
     def update(self, u) -> bool:
         """Move the anchor toward theta_c of ``u`` (in place); True when it moved."""

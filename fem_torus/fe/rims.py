@@ -50,6 +50,8 @@ import math
 import numpy as np
 
 from .contact import RigidActiveSet
+from .continuation import (ContactOnRhoPi, ContactReaction, ContactSwitch, Point, _make_state,
+                           solve_point)
 from .junction import MovingJunction
 from .layer import FollowingRefinement
 
@@ -128,18 +130,12 @@ class NoRim:
 
     def solve_at(self, system, x0, opts):
         """Newton solve of the system's current constraint (a fixed P) from x0."""
-        from .continuation import solve_point
-
         return solve_point(system, x0, opts, active=self.copy_active())
 
     # -- the start ----------------------------------------------------------------------------
     def nodal(self, problem):
         """The node-based item of the same rim on another problem (a coarse mesh's guess)."""
         return NoRim(problem)
-
-    def stiffer(self, problem):
-        """The same rim on ``problem`` (a rung of the stiffness ladder), unrefined."""
-        return type(self).nodal(self, problem)
 
     def clip(self, u):
         """A guess made to respect the rim (rho >= a where it is a constraint)."""
@@ -171,8 +167,6 @@ class CompliantRim(NoRim):
         return CompliantRim(problem)
 
     def contact_targets(self, reverse: bool = False) -> list:
-        from .continuation import ContactOnRhoPi
-
         return [ContactOnRhoPi(value=self.problem.bound, reverse=reverse)]
 
 
@@ -202,8 +196,6 @@ class RefinedRim(FollowingRefinement, CompliantRim):
     def solve_at(self, system, x0, opts):
         # x0 lives on the current anchor's mesh; a failed solve returns to that mesh, so that
         # the next guess is made on it
-        from .continuation import solve_point
-
         J0 = self.J
         res = solve_point(system, x0, opts, active=self.active)
         if not res.converged:
@@ -216,7 +208,26 @@ class RefinedRim(FollowingRefinement, CompliantRim):
         return self.problem_for(self.anchor_of(active)), u, None
 
 
-class RigidNodes(RigidActiveSet, NoRim):
+class _Rigid(NoRim):
+    """What the two rigid rims share: the constraint rho >= a at the rho nodes (``dofs``)."""
+
+    @property
+    def n_active(self) -> int:
+        return self.dofs.size
+
+    def nodal(self, problem):
+        return RigidNodes(problem)
+
+    def clip(self, u):
+        u = np.array(u, dtype=float, copy=True)
+        u[self.dofs] = np.maximum(u[self.dofs], self.bound)
+        return u
+
+    def contact_nodes(self, active):
+        return None if active is None else np.asarray(active, dtype=bool)
+
+
+class RigidNodes(RigidActiveSet, _Rigid):
     """The rigid rim rho >= a at the rho nodes of a fixed mesh (primal-dual active set).
 
     Parameters
@@ -232,10 +243,6 @@ class RigidNodes(RigidActiveSet, NoRim):
         NoRim.__init__(self, problem)
         RigidActiveSet.__init__(self, dofs, problem.bound, stiffness * sp.mass[dofs])
 
-    @property
-    def n_active(self) -> int:
-        return self.dofs.size
-
     def evaluate(self, system, x):
         pb = self.problem
         act = self.dofs[self.active]
@@ -245,24 +252,9 @@ class RigidNodes(RigidActiveSet, NoRim):
         return RigidActiveSet.update(self, x[: system.n], system.unconstrained_residual(x))
 
     def solve_at(self, system, x0, opts):
-        from .continuation import solve_point
-
         return solve_point(system, x0, opts, active=np.zeros(self.dofs.size, dtype=bool))
 
-    def nodal(self, problem):
-        return RigidNodes(problem)
-
-    def clip(self, u):
-        u = np.array(u, dtype=float, copy=True)
-        u[self.dofs] = np.maximum(u[self.dofs], self.bound)
-        return u
-
-    def contact_nodes(self, active):
-        return None if active is None else np.asarray(active, dtype=bool)
-
     def contact_targets(self, reverse: bool = False) -> list:
-        from .continuation import ContactReaction
-
         return [ContactReaction(reverse=reverse)]
 
     def contact_function(self, system, x) -> float:
@@ -274,7 +266,7 @@ class RigidNodes(RigidActiveSet, NoRim):
         return float(self.bound - u[self.dofs[i]])
 
 
-class RigidJunction(MovingJunction, NoRim):
+class RigidJunction(MovingJunction, _Rigid):
     """The rigid rim rho >= a with a mesh vertex at the junction theta_c, an unknown.
 
     Off the rim (after a lift-off, or before a touch-down) the item is *disengaged*: the
@@ -302,10 +294,6 @@ class RigidJunction(MovingJunction, NoRim):
         self.engaged = bool(value.any())
         MovingJunction.active.fset(self, value)
 
-    @property
-    def n_active(self) -> int:
-        return self.dofs.size
-
     def forget(self) -> None:
         self._cache = None  # its moved problem is made again from the relaxed one
 
@@ -328,11 +316,11 @@ class RigidJunction(MovingJunction, NoRim):
         node, half an element back toward the free side, is the first guess of theta_c. Without
         contact (a rim below the inner equator) the state is the free one, disengaged.
         """
-        from .continuation import solve_point
-        from .system import PathSystem
+        from .system import PathSystem  # the system module imports this one
 
         pb = self.problem
-        nodal = PathSystem(pb, rim=RigidNodes(pb.like()))
+        nodal_pb = pb.like()  # its own problem: this one keeps this item as its rim
+        nodal = PathSystem(nodal_pb, rim=RigidNodes(nodal_pb))
         nodal.constrain(system.c, system.value, system.kind)
         res = solve_point(nodal, x0, opts, active=np.zeros(nodal.rim.dofs.size, dtype=bool))
         if not res.converged:
@@ -354,30 +342,17 @@ class RigidJunction(MovingJunction, NoRim):
         J = int(np.argmin(np.abs(self.vertices - theta_c)))
         return min(max(J, 1), self.n_elements - 1)
 
-    def nodal(self, problem):
-        return RigidNodes(problem)
-
-    def clip(self, u):
-        u = np.array(u, dtype=float, copy=True)
-        u[self.dofs] = np.maximum(u[self.dofs], self.bound)
-        return u
-
     # -- states -------------------------------------------------------------------------------
     def realise(self, problem, u, active):
         if active is None or not np.any(active):
             return problem, u, None
         return self.moved(problem, u, self.junction_of(active))
 
-    def contact_nodes(self, active):
-        return None if active is None else np.asarray(active, dtype=bool)
-
     # -- contact events -----------------------------------------------------------------------
     def h_last(self) -> float:
         return float(self.vertices[-1] - self.vertices[-2])
 
     def contact_targets(self, reverse: bool = False) -> list:
-        from .continuation import ContactSwitch
-
         return [ContactSwitch(rim=self, reverse=reverse)]
 
     def switch(self, system, end, opts):
@@ -395,20 +370,14 @@ class RigidJunction(MovingJunction, NoRim):
             the first point of the next leg (the same for a lift-off), and "lost" / "made";
             None when no such state is found.
         """
-        from .continuation import Point, solve_point
-        from .post import State
-
         n = system.n
         pi_dof = int(self.dofs[-1])
         self.restore(end.active)  # the problem and junction vertex of the point
         if self.engaged:
             J = self.J
-            _pb, u_eff, _tc = self.moved(self.problem, end.x[:n], J)
+            moved, u_eff, _tc = self.moved(self.problem, end.x[:n], J)
             # back onto the base mesh: the fields interpolated at its nodes
-            moved = _pb.space
-            u0 = self.problem.space.interpolate(
-                lambda t: moved.eval_at(u_eff, np.ravel(t))[0].reshape(np.shape(t)),
-                lambda t: moved.eval_at(u_eff, np.ravel(t))[1].reshape(np.shape(t)))
+            u0 = self.problem.space.interpolate_from(moved.space, u_eff)
             self.engaged = False
             system.constrain_dof(pi_dof, self.bound)
             res = solve_point(system, np.append(u0, end.x[n]), opts, active=self.active)
@@ -421,9 +390,8 @@ class RigidJunction(MovingJunction, NoRim):
             t = system.tangent(res.J, previous=end.t)
             if t[pi_dof] < 0.0:
                 t = -t  # the free branch goes on with rho(pi) rising off the rim
-            st = State(self.problem, res.x[:n].copy(), float(res.x[n]), active=self.active,
-                       iterations=res.iterations)
-            event = Point(res.x.copy(), t, st, self.active)
+            st = _make_state(system, res)
+            event = Point(res.x.copy(), t, st, st.active)
             return event, event, "lost"
         # touch-down: end is the free state on rho(pi) = a
         J = self.n_elements - 1
@@ -442,9 +410,8 @@ class RigidJunction(MovingJunction, NoRim):
         t = system.tangent(res.J, previous=end.t)
         if t[slot] > 0.0:
             t = -t  # theta_c falls: the contact region grows
-        st = State(self.problem, res.x[:n].copy(), float(res.x[n]), active=self.active,
-                   iterations=res.iterations)
-        first = Point(res.x.copy(), t, st, self.active)
+        st = _make_state(system, res)
+        first = Point(res.x.copy(), t, st, st.active)
         return end, first, "made"
 
 

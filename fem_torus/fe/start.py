@@ -88,15 +88,7 @@ def _coarse_guess(system, P, opts):
     res = _solve_at(csys, np.append(cpb.undeformed(), P), P, opts)
     if not res.converged:
         return None
-    uc = res.x[:-1]
-
-    def rho_fun(t):
-        return coarse.eval_at(uc, np.ravel(t))[0].reshape(np.shape(t))
-
-    def eta_fun(t):
-        return coarse.eval_at(uc, np.ravel(t))[1].reshape(np.shape(t))
-
-    u = system.rim.clip(sp.interpolate(rho_fun, eta_fun))
+    u = system.rim.clip(sp.interpolate_from(coarse, res.x[:-1]))
     return np.append(u, P)
 
 

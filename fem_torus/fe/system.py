@@ -35,6 +35,7 @@ class PathSystem:
     Parameters
     ----------
     problem : fem_torus.fe.assembly.Problem
+        The problem when ``rim`` is not given (the rim item holds its problems otherwise).
     rim : rim item, optional
         The scene's rim (:mod:`.rims`, made by :func:`.rims.make_rim`); default none (free
         inflation, or a compliant rim on ``problem`` without refinement).
@@ -44,7 +45,6 @@ class PathSystem:
 
     def __init__(self, problem, rim=None, P_scale: float = 1.0):
         self.rim = rim if rim is not None else NoRim(problem)
-        self._problem = problem
         sp = self.rim.problem.space
         n = self.n = self.rim.problem.n
         self.weights = np.append(sp.mass / math.pi, 1.0 / P_scale**2)
@@ -77,7 +77,7 @@ class PathSystem:
         if getattr(law, "relaxed", False):
             return False
         relaxed = Relaxed(law)
-        for pb in {id(p): p for p in [self._problem, *self.rim.problems()]}.values():
+        for pb in self.rim.problems():
             pb.material = relaxed
         self.rim.forget()
         return True
@@ -159,16 +159,18 @@ class PathSystem:
         sp = self.problem.space
         band[sp.kl + sp.ku, rows] = 1.0
 
-    def _finish(self, F, band, R_P, x):
+    def _finish(self, F, band, R_P, x, u_eff=None):
+        """The constraint row, the row scale and the bordered Jacobian (``u_eff``: the nodal
+        values the band was assembled at, when they differ from x's)."""
         n = self.n
-        u, P = x[:n], x[n]
+        u = x[:n] if u_eff is None else u_eff
         F[n] = self.c @ x - self.value
         sp = self.problem.space
         # row scale: sum_j |K_ij| max|u| (the size of the terms that cancel in R, whose
         # roundoff grows like 1/h^2: derivatives of nodal values) plus a pressure-sized floor,
         # so that one tolerance fits every mesh and order (a backward-error residual)
         scale = band_matvec(np.abs(band), sp.kl, sp.ku, self._ones) * float(np.max(np.abs(u)))
-        scale += sp.mass * self.residual_scale(P)
+        scale += sp.mass * self.residual_scale(x[n])
         J = BorderedBand(band, sp.kl, sp.ku, R_P, self.c[:n], self.c[n])
         return F, _Jacobian(J, scale)
 
@@ -200,9 +202,7 @@ class PathSystem:
         act = act[act != slot]
         # rows: contact nodes rho = a, the junction row G; column theta_c
         rows = np.append(act, slot)
-        slots = self._row_slots[rows]
-        flat = band.reshape(-1)
-        flat[slots[slots >= 0]] = 0.0
+        self._identity_rows(band, rows)
         band[:, slot] = 0.0
         fixed = np.zeros(n + 1, dtype=bool)
         fixed[rows] = True
@@ -214,16 +214,11 @@ class PathSystem:
         keep = (cols < n) & (cols != slot)
         band[kl + ku + slot - cols[keep], cols[keep]] = terms["dG"][keep]
         band[kl + ku, slot] = terms["dG_dt"]
-        band[kl + ku, act] = 1.0
         F[act] = u[act] - mj.bound
         F[slot] = terms["G"]
         R_P[act] = 0.0
         R_P[slot] = terms["dG_dP"]
-        F[n] = self.c @ x - self.value
-        scale = band_matvec(np.abs(band), kl, ku, self._ones) * float(np.max(np.abs(u_eff)))
-        scale += sp.mass * self.residual_scale(P)
-        J = BorderedBand(band, kl, ku, R_P, self.c[:n], self.c[n])
-        return F, _Jacobian(J, scale)
+        return self._finish(F, band, R_P, x, u_eff)
 
     def unconstrained_residual(self, x):
         """R(u, P) without the active-set rows (the reactions at the active rho nodes)."""
