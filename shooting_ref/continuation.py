@@ -123,9 +123,6 @@ _FIRST_EXTENT = 0.05
 _FIRST_CONTACT = 0.02
 #: first step in rho(0) of the free branch past a lift-off
 _FIRST_FREE = 0.005
-#: a lift-off is looked for when the predicted contact angle falls below this fraction of the
-#: last one (or to 0): C ~ sqrt(P_lift - P), so the path would otherwise crawl into C = 0
-_LIFT_PREDICT = 0.0
 #: the onset must be this close to the inner equator for the relaxed states of ``relaxed``
 _ONSET_AT_PI = 1e-6
 
@@ -277,7 +274,7 @@ class Tracer:
         self.n_output = sh.n_output
         self.rim_kind = None if rim is None else rim.kind  # the scene's rim
         k = rim.k if self.rim_kind == "compliant" else 0.0
-        radius = getattr(scene, "rim_radius", None)
+        radius = scene.rim_radius
         self.model = Model(scene.torus.r, scene.material.C2 or 0.0, k or 0.0, sh.rtol, sh.atol,
                            law=tuple(law_of(scene.material)), radius=radius)
         # a rim narrower than the undeformed hole: the path starts free and touches down later
@@ -955,7 +952,8 @@ class Tracer:
         if last.tangent[3] >= 0.0:
             return False
         X_pred, _ = self._predict(history, h)
-        return X_pred[3] <= _LIFT_PREDICT * last.X[3]
+        # C ~ sqrt(P_lift - P): stepping on, the path would crawl into C = 0
+        return X_pred[3] <= 0.0
 
     def _meridian(self, problem, layout, X):
         """The meridian ``theta -> (rho, eta, rho', eta')`` of the solution ``X``."""
@@ -1048,17 +1046,8 @@ class Tracer:
         self._emit(free_pt.state)
         self._contact_event("contact_lost", free_pt.state)
         self._note(f"the membrane lifts off the rim at P = {P_lift:.10g}: the path goes on free, in rho(0)")
-        first = None
-        h0 = direction * _FIRST_FREE
-        for _ in range(8):
-            guess = free_pt.X + h0 * free_pt.full
-            first = self._solve(guess, 0, free_pt)
-            if first is not None:
-                break
-            h0 *= _CUT
-        if first is None:
-            _, norm, msg = self._last_failure
-            raise _Stop(f"no free state past the lift-off at P = {P_lift:.10g} ({msg}; residual {norm:.3g})")
+        first, h0 = self._first_past(lambda h: free_pt.X + h * free_pt.full, direction * _FIRST_FREE,
+                                     0, free_pt, 8, f"free state past the lift-off at P = {P_lift:.10g}")
         self._orient(first, direction)
         self.steps += 1
         history = [free_pt, first]
@@ -1071,6 +1060,23 @@ class Tracer:
         self._take_snapshot(history)
         self._emit(first.state, checkpoint=self._snapshot_for_point())
         return history, self.h
+
+    def _first_past(self, guess_at, h: float, fixed: int, near: _Point, tries: int, what: str):
+        """The first point past a contact event: solved from ``guess_at(h)`` with ``Z[fixed]``
+        held, ``h`` cut by ``_CUT`` up to ``tries`` times; ``(point, h)``.
+
+        Raises
+        ------
+        _Stop
+            When no try converges ("no {what} (...)").
+        """
+        for _ in range(tries):
+            first = self._solve(guess_at(h), fixed, near)
+            if first is not None:
+                return first, h
+            h *= _CUT
+        _, norm, msg = self._last_failure
+        raise _Stop(f"no {what} ({msg}; residual {norm:.3g})")
 
     def _touchdown(self, a: _Point, b: _Point) -> bool:
         """Locate the touch-down between two free points (rho(pi) - a changes sign), emit it
@@ -1114,17 +1120,9 @@ class Tracer:
         tangent[3] = direction
         embedded = _Point(event.state, event.X, tangent, None, event.single)
         at = self._meridian(rim, layout, event.X)
-        first, C1 = None, _FIRST_CONTACT
-        for _ in range(6):
-            guess = rim.from_single(np.append(event.X[:3], C1), at, layout)
-            first = self._solve(guess, 3, embedded)
-            if first is not None:
-                break
-            C1 *= _CUT
-        if first is None:
-            _, norm, msg = self._last_failure
-            raise _Stop(f"no rim state past the touch-down at P = {event.state.P:.10g} ({msg}; "
-                        f"residual {norm:.3g})")
+        first, C1 = self._first_past(lambda C: rim.from_single(np.append(event.X[:3], C), at, layout),
+                                     _FIRST_CONTACT, 3, embedded, 6,
+                                     f"rim state past the touch-down at P = {event.state.P:.10g}")
         self._orient(first, direction)
         self.steps += 1
         self.h = C1
