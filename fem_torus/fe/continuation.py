@@ -353,10 +353,7 @@ class _ContactEvent:
     def event(self, state) -> dict | None:
         lost = getattr(self, "_lost", True)
         state.kind = "contact_lost" if lost else "contact_made"
-        return contact_event(state, lost, self.bound_of(state))
-
-    def bound_of(self, state) -> float:
-        return float(state.problem.bound)
+        return contact_event(state, lost, float(state.problem.bound))
 
 
 def contact_event(state, lost: bool, a: float) -> dict:

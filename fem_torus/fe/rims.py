@@ -29,8 +29,9 @@ region). Along a rim branch C -> 0 with the free solution's rho(pi) rising throu
 * compliant rims: the penalty is part of the energy, so the path is one smooth problem
   through the event and the event is the state with rho(pi) = a (a linear target, landed on
   exactly like ``output.at_rho0``);
-* the node-based rigid rim: the contact force of the inner-equator node turns into its gap,
-  g = mu_pi / c - (rho(pi) - a), a continuous function of the path (Brent's root-find);
+* the node-based rigid rim: the contact force of the inner-equator node, mu_pi / c in contact,
+  continues as its gap a - rho(pi) off the rim, a continuous function of the path that changes
+  sign at the event (Brent's root-find);
 * the moving-junction rigid rim changes problem: its junction vertex cannot pass the inner
   equator, so the rim branch is followed to C = C_stop (a tiny fraction of the last element;
   a linear target on theta_c), and the event itself is solved on the free problem with the
