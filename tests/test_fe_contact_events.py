@@ -8,6 +8,7 @@ undeformed inner equator (the path starts free and touches down).
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 import pytest
@@ -38,6 +39,13 @@ def _scene(raw, *changes):
     return scene_from_dict(raw)
 
 
+@lru_cache(maxsize=None)
+def _traced(name: str, contact: str = "moving-node"):
+    """The FE path of one of the scenes above (traced once for the tests that read it)."""
+    raw = {"liftoff-rigid": LIFTOFF_RIGID, "liftoff-compliant": LIFTOFF_COMPLIANT, "gap": GAP}[name]
+    return trace_path(_scene(raw, ("fe.contact", contact)))
+
+
 def _same_rows(a, b) -> bool:
     """Rows equal value for value (NaN, an empty wrinkled-region field, equals NaN)."""
     def key(rows):
@@ -57,7 +65,7 @@ def _event_state(result, kind):
 
 @pytest.mark.parametrize("raw", [LIFTOFF_RIGID, LIFTOFF_COMPLIANT], ids=["rigid", "compliant"])
 def test_lift_off_is_a_located_state_and_the_path_goes_on_free(raw):
-    res = trace_path(_scene(raw))
+    res = _traced(raw["name"])
     assert res.completed, res.reason
     (ev,) = _events(res, "contact_lost")
     i = _event_state(res, "contact_lost")
@@ -77,7 +85,7 @@ def test_lift_off_is_a_located_state_and_the_path_goes_on_free(raw):
 
 
 def test_touch_down_on_a_gap_rim_and_the_rim_problem_after_it():
-    res = trace_path(_scene(GAP))
+    res = _traced("gap")
     assert res.completed, res.reason
     (ev,) = _events(res, "contact_made")
     i = _event_state(res, "contact_made")
@@ -95,8 +103,8 @@ def test_touch_down_on_a_gap_rim_and_the_rim_problem_after_it():
 
 
 def test_node_based_rigid_rim_locates_the_lift_off_near_the_moving_vertex():
-    junction = trace_path(_scene(LIFTOFF_RIGID))
-    nodes = trace_path(_scene(LIFTOFF_RIGID, ("fe.contact", "active-set")))
+    junction = _traced("liftoff-rigid")
+    nodes = _traced("liftoff-rigid", "active-set")
     assert nodes.completed, nodes.reason
     (a,), (b,) = _events(junction, "contact_lost"), _events(nodes, "contact_lost")
     i = _event_state(nodes, "contact_lost")
@@ -109,8 +117,8 @@ def test_node_based_rigid_rim_locates_the_lift_off_near_the_moving_vertex():
 
 @pytest.mark.parametrize("at", ["before", "after"])
 def test_resume_across_the_lift_off_equals_the_uninterrupted_run(at):
-    scene = _scene(LIFTOFF_RIGID)
-    full = trace_path(scene)
+    full = _traced("liftoff-rigid")
+    scene = full.scene
     i = _event_state(full, "contact_lost")
     states = full.states[: i + 1] if at == "after" else full.states[:i]
     ck = next(st.checkpoint() for st in reversed(states) if st.checkpoint() is not None)
@@ -124,8 +132,8 @@ def test_resume_across_the_lift_off_equals_the_uninterrupted_run(at):
 
 
 def test_resume_across_the_touch_down_equals_the_uninterrupted_run():
-    scene = _scene(GAP)
-    full = trace_path(scene)
+    full = _traced("gap")
+    scene = full.scene
     i = _event_state(full, "contact_made")
     for j in (i, i + 1):  # the free landing (before the switch) and the first rim state
         ck = full.states[j].checkpoint()
