@@ -11,8 +11,9 @@ line, the comparison, the sweeps and the studies pick a solver here and nowhere 
 
 :func:`trace_to_folder` is the one workflow of ``solve``, ``shoot`` and ``compare``: a path
 traced with a :class:`~fem_torus.output.PathWriter` as its state and event callback, a
-failure while it runs turned into a ``stopped`` event and a :class:`BrokenPath`, and a resume
-checked against the folder's scene. It logs; the caller decides what to print (``on_note``).
+failure while it runs turned into a ``stopped`` event and a
+:class:`~fem_torus.results.PathResult` of what had converged (``completed`` False), and a
+resume checked against the folder's scene. It logs; the caller decides what to print (``on_note``).
 
 A solver's package is imported when it is first used (:meth:`Solver.trace_path`), so a run of
 one solver -- a sweep worker, say -- never loads the other.
@@ -35,13 +36,13 @@ from pathlib import Path
 from .errors import InputError, SceneError
 from .export import export_folder_vtk, write_path_vtk
 from .output import PathWriter
-from .results import read_path_rows, state_at
+from .results import PathResult, event_record, read_folder
 from .scene import key_choices, load_scene, scene_to_dict
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Solver", "SOLVERS", "get_solver", "trace_to_folder", "trace_or_resume", "BrokenPath",
-           "FolderResult", "describe_failure", "check_resumable", "solver_threads",
+__all__ = ["Solver", "SOLVERS", "get_solver", "trace_to_folder", "trace_or_resume",
+           "describe_failure", "check_resumable", "solver_threads",
            "unreached_targets", "path_end"]
 
 #: threads per BLAS / OpenMP pool inside a solver call
@@ -92,7 +93,7 @@ class Solver:
         return key_choices(self.method_key)
 
     def trace_path(self, scene, on_state=None, on_event=None, resume=None):
-        """Trace the scene's path (a :class:`~fem_torus.results.PathResult`)."""
+        """Trace the scene's path (a :class:`~fem_torus.results.PathResult` of complete states)."""
         trace = importlib.import_module(self.package).trace_path
         extra = {"resume": resume} if resume is not None else {}
         with solver_threads():
@@ -128,52 +129,6 @@ def get_solver(name: str) -> Solver:
         if name in (solver.name, solver.command):
             return solver
     raise InputError(f"--solver: allowed {', '.join(SOLVERS)} (got {name!r})")
-
-
-class BrokenPath:
-    """The result of a path that a failure ended (see :func:`trace_to_folder`): what had converged."""
-
-    def __init__(self, scene, states, events, reason):
-        self.scene, self.states, self.events = scene, states, events
-        self.completed, self.reason, self.stats = False, reason, {}
-
-    def rows(self) -> list[dict]:
-        return [s.row() for s in self.states]
-
-    def at(self, P: float | None = None, rho0: float | None = None):
-        """The converged state at ``P`` or ``rho0`` (:func:`fem_torus.results.state_at`)."""
-        return state_at(self.states, P=P, rho0=rho0)
-
-
-class _RowState:
-    """A state as ``path.csv`` holds it (no fields): what comparing requested states needs."""
-
-    def __init__(self, row: dict):
-        self._row = row
-        self.step, self.P, self.requested = int(row["step"]), row["P"], bool(row["requested"])
-
-    def row(self) -> dict:
-        return self._row
-
-    def fields(self) -> dict:
-        return {}
-
-
-class FolderResult:
-    """A resumed path's result with every state of its folder (a resume returns the new ones)."""
-
-    def __init__(self, result, folder: Path):
-        self.states = [_RowState(r) for r in read_path_rows(Path(folder) / "path.csv")]
-        self.events = result.events
-        self.completed, self.reason = result.completed, result.reason
-        self.scene, self.stats = result.scene, getattr(result, "stats", {})
-
-    def rows(self) -> list[dict]:
-        return [s.row() for s in self.states]
-
-    def at(self, P: float | None = None, rho0: float | None = None):
-        """The state (its ``path.csv`` row) at ``P`` or ``rho0`` (:func:`fem_torus.results.state_at`)."""
-        return state_at(self.states, P=P, rho0=rho0)
 
 
 def describe_failure(exc: BaseException) -> str:
@@ -226,7 +181,7 @@ def _where(row: dict) -> str:
 def unreached_targets(result, scene) -> list[str]:
     """One line for each requested state (``output.at_P``, ``output.at_rho0``) a path did not
     reach, saying why: where the path ended and what ended it."""
-    rows = [s.row() for s in result.states]
+    rows = result.rows()
     wanted = [("P", "at_P", v) for v in scene.output.at_P]
     wanted += [("rho0", "at_rho0", v) for v in scene.output.at_rho0]
     missing = []
@@ -285,9 +240,9 @@ def trace_to_folder(scene, solver, out_dir: Path, *, resume: bool = False, on_st
     Returns
     -------
     PathResult
-        The solver's result, or a :class:`BrokenPath` with the converged states when a failure
-        -- the solver's or the disk's -- ended the path (a ``stopped`` event is then written
-        when the disk takes it).
+        The solver's result; when a failure -- the solver's or the disk's -- ended the path,
+        one with the converged states, ``completed`` False and the failure as ``reason`` (a
+        ``stopped`` event is then written when the disk takes it).
 
     Raises
     ------
@@ -304,7 +259,7 @@ def trace_to_folder(scene, solver, out_dir: Path, *, resume: bool = False, on_st
         if why:
             note(f"--resume {out_dir}: {why}")
             resume = False
-    states, events, result = [], [], None
+    states, events, result, broken = [], [], None, False
     writer = PathWriter(out_dir, scene, save=scene.output.states, solver=solver.name, resume=resume)
     try:
         if writer.resume_note:
@@ -331,29 +286,29 @@ def trace_to_folder(scene, solver, out_dir: Path, *, resume: bool = False, on_st
             where = (f"after step {last['step']} (P = {last['P']:.6g})" if last is not None
                      else "before its first state")
             reason = f"{describe_failure(exc)} {where}"
-            stop = {"kind": "stopped", "P": last["P"] if last is not None else 0.0,
-                    "rho0": last["rho0"] if last is not None else 1 + scene.torus.r,
-                    "theta": None, "detail": reason}
+            stop = event_record({"kind": "stopped", "P": last["P"] if last is not None else 0.0,
+                                 "rho0": last["rho0"] if last is not None else 1 + scene.torus.r,
+                                 "theta": None, "detail": reason})
             try:
                 writer.add_event(stop)
             except OSError as err:
                 log.warning("could not record the stop in events.csv: %s", describe_failure(err))
             events.append(stop)
-            result = BrokenPath(scene, states, events, reason)
+            result, broken = PathResult(states, events, False, reason, scene), True
     finally:
         try:
             writer.close()  # states.npz from the saved records; the lock goes
         except OSError as exc:
             text = (f"{describe_failure(exc)} while finishing {out_dir} (the saved states stay "
                     "in states.part)")
-            if result is not None and not isinstance(result, BrokenPath):
-                result = BrokenPath(scene, states, events, text)
+            if result is not None and not broken:
+                result, broken = PathResult(states, events, False, text, scene), True
             else:
                 log.warning("%s", text)
-    if not resume and not isinstance(result, BrokenPath):
+    if not resume and not broken:
         for line in unreached_targets(result, scene):
             note(line)
-    if scene.output.vtk and not isinstance(result, BrokenPath):
+    if scene.output.vtk and not broken:
         if resume:  # the earlier states are on disk only
             export_folder_vtk(out_dir)
         else:
@@ -366,11 +321,15 @@ def trace_or_resume(scene, solver, out_dir: Path, *, resume: bool = False, on_st
     """:func:`trace_to_folder`, with a resume that returns every state of the folder.
 
     A folder never begun is begun (``compare --resume`` after a kill before the second
-    solver started); a resumed one gives a :class:`FolderResult` of all its ``path.csv`` rows.
+    solver started); a resumed one gives the folder read back (:func:`read_folder`: every
+    state and event, the earlier ones too), with how the resumed run ended and its work.
     """
     out_dir = Path(out_dir)
     begun = (out_dir / "scene.toml").is_file() or (out_dir / "path.csv").is_file()
     if not resume or not begun:
         return trace_to_folder(scene, solver, out_dir, on_state=on_state, on_note=on_note)
     result = trace_to_folder(scene, solver, out_dir, resume=True, on_state=on_state, on_note=on_note)
-    return FolderResult(result, out_dir)
+    folder = read_folder(out_dir)
+    folder.completed, folder.reason = result.completed, result.reason
+    folder.stats, folder.notes = dict(result.stats), list(result.notes)
+    return folder

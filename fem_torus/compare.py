@@ -46,7 +46,7 @@ from .results import COMPARED, EMPTY_WHEN_TAUT
 
 log = logging.getLogger(__name__)
 
-__all__ = ["COMPARED", "CompareRow", "compare_results", "requested_rows", "row_number",
+__all__ = ["COMPARED", "CompareRow", "compare_results", "requested_rows", "value_of",
            "run_compare", "write_compare_csv"]
 
 _FLOOR = {"contact_angle": 1e-8, "contact_length": 1e-8, "T1_0": 1e-8, "T2_0": 1e-8,
@@ -135,7 +135,7 @@ def compare_results(fe_result, shooting_result, scene) -> list[CompareRow]:
             log.warning("state %s: %s", label, flag)
         for q in COMPARED:
             if q in fe_row and q in sh_row:
-                a, b = row_number(fe_row[q]), row_number(sh_row[q])
+                a, b = value_of(fe_row[q]), value_of(sh_row[q])
                 if q in EMPTY_WHEN_TAUT and (math.isnan(a) or math.isnan(b)):
                     if not (math.isnan(a) and math.isnan(b)):  # a region in one solver only
                         rows.append(CompareRow(label, q, a, b, "wrinkled in one solver only"))
@@ -144,17 +144,16 @@ def compare_results(fe_result, shooting_result, scene) -> list[CompareRow]:
     return rows
 
 
-def row_number(value) -> float:
-    """A row value as a float; an empty field (no wrinkled region) is NaN."""
-    return math.nan if value == "" else float(value)
+def value_of(value) -> float:
+    """A row value as a float to compare; an empty field (None: no wrinkled region) is NaN."""
+    return math.nan if value is None else float(value)
 
 
 def _unrelaxed(*rows) -> str:
-    """The note for a state with compressive stress resultants in either solver, or ''."""
-    lowest = min((row_number(r[q]) for r in rows for q in ("T1_min", "T2_min") if q in r),
-                 default=0.0)
-    if lowest >= -1e-8:
+    """The note for a state that either solver's result stage marked ``unrelaxed``, or ''."""
+    if not any(r.get("unrelaxed") for r in rows):
         return ""
+    lowest = min(float(r[q]) for r in rows for q in ("T1_min", "T2_min"))
     return (f"unrelaxed: a stress resultant is negative ({lowest:.3g}): the taut-membrane "
             "energy past the wrinkling onset (material.wrinkling = none), not a membrane state")
 

@@ -34,15 +34,12 @@ import meshio
 import numpy as np
 
 from .errors import InputError
-from .results import StateRecord, field_array, load_states, read_path_rows
-from .scene import load_scene
-from .wrinkling import annotate
+from .results import PathState, field_array, read_folder
 
 log = logging.getLogger(__name__)
 
 __all__ = [
     "VTKFiles",
-    "as_record",
     "meridian_mesh",
     "revolved_mesh",
     "rim_mesh",
@@ -84,30 +81,6 @@ class VTKFiles:
     steps: list[int]
     times: list[float]
     time_kind: str  # "P" or "step"
-
-
-def as_record(state, scene=None) -> StateRecord:
-    """A :class:`~fem_torus.results.StateRecord` from a solver state (:class:`~fem_torus.results.State`).
-
-    With ``scene``, a state without a ``wrinkle`` field gets the tension-field check of
-    :func:`fem_torus.wrinkling.annotate` added (``wrinkle``, ``wrinkle_margin``, ...), as
-    :class:`~fem_torus.output.PathWriter` adds it to the saved states.
-    """
-    if isinstance(state, StateRecord):
-        rec = state
-    else:
-        fields = {k: field_array(v) for k, v in state.fields().items()}
-        row = dict(state.row()) if hasattr(state, "row") else {}
-        rec = StateRecord(int(state.step), float(state.P), bool(state.requested), fields, row)
-    if scene is not None and "wrinkle" not in rec.fields:
-        try:
-            check = annotate(rec.fields, scene.material, order=scene.fe.order)
-        except (KeyError, ValueError) as exc:
-            log.warning("step %d: no tension-field check in the VTK data (%s)", rec.step, exc)
-        else:
-            extra = {k: field_array(v) for k, v in check.fields().items()}
-            rec = StateRecord(rec.step, rec.P, rec.requested, {**rec.fields, **extra}, rec.row)
-    return rec
 
 
 # --------------------------------------------------------------------------------------------
@@ -256,7 +229,7 @@ def rim_half_height(states, r: float, radius: float | None = None) -> float:
 
     Parameters
     ----------
-    states : iterable of StateRecord or solver states
+    states : iterable of PathState
     r : float
         Sectional radius.
     radius : float, optional
@@ -265,7 +238,7 @@ def rim_half_height(states, r: float, radius: float | None = None) -> float:
     a = 1.0 - r if radius is None else radius
     eta_c = 0.0
     for state in states:
-        fields = as_record(state).fields
+        fields = state.fields()
         touching = fields["rho"] <= a * (1 + 1e-9)
         if "sigma_n" in fields:
             touching |= fields["sigma_n"] > 0
@@ -352,13 +325,13 @@ def write_state_vtk(state, out_dir: str | Path, n_phi: int = 64) -> tuple[Path, 
     (Path, Path)
         The meridian and the torus file.
     """
-    rec = as_record(state)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    meridian = out / f"meridian_{rec.step:05d}.vtu"
-    torus = out / f"torus_{rec.step:05d}.vtu"
-    meshio.write(meridian, meridian_mesh(rec.fields))
-    meshio.write(torus, revolved_mesh(rec.fields, n_phi))
+    meridian = out / f"meridian_{state.step:05d}.vtu"
+    torus = out / f"torus_{state.step:05d}.vtu"
+    fields = state.fields()
+    meshio.write(meridian, meridian_mesh(fields))
+    meshio.write(torus, revolved_mesh(fields, n_phi))
     return meridian, torus
 
 
@@ -383,7 +356,7 @@ def read_pvd(path: str | Path) -> list[tuple[float, Path]]:
             for ds in root.iter("DataSet")]
 
 
-def _frame_times(records: list[StateRecord]) -> tuple[list[float], str]:
+def _frame_times(records: list[PathState]) -> tuple[list[float], str]:
     pressures = [r.P for r in records]
     if all(b > a for a, b in zip(pressures, pressures[1:], strict=False)):
         return pressures, "P"
@@ -392,7 +365,7 @@ def _frame_times(records: list[StateRecord]) -> tuple[list[float], str]:
     return [float(r.step) for r in records], "step"
 
 
-def _write_records(records: list[StateRecord], scene, out_dir: Path, n_phi: int) -> VTKFiles:
+def _write_records(records: list[PathState], scene, out_dir: Path, n_phi: int) -> VTKFiles:
     folder = out_dir / VTK_DIR
     folder.mkdir(parents=True, exist_ok=True)
     times, kind = _frame_times(records) if records else ([], "P")
@@ -413,7 +386,7 @@ def _write_records(records: list[StateRecord], scene, out_dir: Path, n_phi: int)
     return VTKFiles(folder, torus_pvd, meridian_pvd, rim, [r.step for r in records], times, kind)
 
 
-def _select_frames(records: list[StateRecord], frames: str) -> list[StateRecord]:
+def _select_frames(records: list[PathState], frames: str) -> list[PathState]:
     if frames == "steps":
         return records
     if frames != "requested":
@@ -431,9 +404,8 @@ def write_path_vtk(result, scene, out_dir: str | Path, *, frames: str | None = N
 
     Parameters
     ----------
-    result : object
-        A solver result; ``result.states`` lists the states in path order (protocol of
-        :mod:`fem_torus.output`).
+    result : PathResult
+        A path result (:mod:`fem_torus.results`); its states with fields are written.
     scene : Scene
         The scene of the path (rim and sectional radius; defaults for the options below).
     out_dir : path-like
@@ -452,9 +424,8 @@ def write_path_vtk(result, scene, out_dir: str | Path, *, frames: str | None = N
     """
     frames = frames or scene.output.vtk_frames
     n_phi = n_phi or scene.output.vtk_n_phi
-    chosen = _select_frames(list(result.states), frames)  # protocol states or records alike
-    records = [as_record(s, scene) for s in chosen]
-    return _write_records(records, scene, Path(out_dir), n_phi)
+    chosen = _select_frames([s for s in result.states if s.saved], frames)
+    return _write_records(chosen, scene, Path(out_dir), n_phi)
 
 
 def export_folder_vtk(out_dir: str | Path, *, frames: str | None = None,
@@ -471,15 +442,15 @@ def export_folder_vtk(out_dir: str | Path, *, frames: str | None = None,
         When the folder lacks ``scene.toml`` or ``states.npz``.
     """
     out = Path(out_dir)
-    if not (out / "scene.toml").is_file():
-        raise InputError(f"{out}: no scene.toml (is this an output folder of solve/shoot?)")
-    scene = load_scene(out / "scene.toml")
+    folder = read_folder(out)
+    scene = folder.scene
     frames = frames or scene.output.vtk_frames
     n_phi = n_phi or scene.output.vtk_n_phi
-    records = load_states(out)
-    if frames == "steps" and (out / "path.csv").is_file():
-        n_rows = len(read_path_rows(out / "path.csv"))
-        if n_rows > len(records):
-            log.warning("states.npz holds %d of the %d states (output.states = 'all' saves "
-                        "every one)", len(records), n_rows)
+    records = folder.saved_states()
+    if not records:
+        raise InputError(f"{out}: no saved states (states.npz; is this an output folder of "
+                         "solve/shoot?)")
+    if frames == "steps" and len(folder.states) > len(records):
+        log.warning("states.npz holds %d of the %d states (output.states = 'all' saves "
+                    "every one)", len(records), len(folder.states))
     return _write_records(_select_frames(records, frames), scene, out, n_phi)

@@ -1,22 +1,11 @@
 """Writing a path to disk as it is traced: ``path.csv``, ``events.csv``, ``states.npz``, ``scene.toml``.
 
-Both solvers hand their states and events to :class:`PathWriter` through the results contract
-of :mod:`fem_torus.results` (:class:`~fem_torus.results.State`, the columns
-:data:`~fem_torus.results.PATH_COLUMNS` and :data:`~fem_torus.results.EVENT_COLUMNS`, the
-states file's records), so the files are the same whichever solver made them. A state at an
-accepted continuation point also has ``checkpoint()`` -> dict of arrays that restarts its
-solver right after it (None or a ``ValueError`` for any other state).
-
-The writer adds the tension-field check of :mod:`fem_torus.wrinkling` to every state, so neither
-solver has to: the ``path.csv`` columns ``n_wrinkled, n_slack, wrinkle_margin_min`` (with
-``wrinkle_theta, wrinkle_l1, wrinkle_l2``, the point of smallest margin) and the saved fields
-``wrinkle, wrinkle_margin`` (plus ``wrinkle_q, wrinkle_margin_q, wrinkle_e, wrinkle_margin_e``
-for FE states with quadrature-point stretches). A state with a point past a zero-stress
-boundary (margin below ``-UNRELAXED_MARGIN``) and a negative resultant is the taut-membrane
-solution with compressive resultants, not relaxed by a tension field (``material.wrinkling =
-"none"``, or a coarse mesh's lowest states): its ``unrelaxed`` column is 1, and the first
-such state of a run is logged as a warning. A relaxed state's wrinkled points are past a
-natural width too (``n_wrinkled``) but carry no stress across the wrinkles: not flagged.
+The writer serialises the complete states of the result stage (:mod:`fem_torus.pipeline`):
+:class:`~fem_torus.results.PathState` rows with the columns :data:`~fem_torus.results.PATH_COLUMNS`
+first, their fields, the events of :data:`~fem_torus.results.EVENT_COLUMNS` and, for a state at
+an accepted continuation point, its ``checkpoint.to_arrays()``. It computes nothing: every
+value is written with :func:`~fem_torus.results.format_field`, so
+:func:`~fem_torus.results.read_folder` gives back exactly what the solver's result holds.
 Every file and column: ``docs/outputs.md``.
 
 What a folder guarantees
@@ -52,7 +41,6 @@ import errno
 import hashlib
 import io
 import logging
-import math
 import os
 import struct
 import zlib
@@ -62,7 +50,6 @@ import numpy as np
 
 from .errors import InputError
 from .results import (
-    EMPTY_WHEN_TAUT,
     EVENT_COLUMNS,
     PATH_COLUMNS,
     STATES,
@@ -70,14 +57,14 @@ from .results import (
     UNREADABLE,
     encode_record,
     encode_states_npz,
-    field_array,
-    missing_columns,
+    event_record,
+    format_field,
     read_records,
     read_state_records,
     read_states,
+    read_table,
 )
 from .scene import scene_to_toml
-from .wrinkling import annotate
 
 log = logging.getLogger(__name__)
 
@@ -85,8 +72,6 @@ log = logging.getLogger(__name__)
 __all__ = ["PathWriter", "FolderBusy", "FolderDamaged", "FolderLock", "prepare_out_dir",
            "read_checkpoint", "read_states", "atomic_write", "remove_stale_temporaries"]
 
-#: a margin (log-stretch) below minus this is compression, not the root-finders' tolerance
-UNRELAXED_MARGIN = 1e-8
 CHECKPOINT = "checkpoint.npz"
 LOCK = ".lock"
 #: the files a writer replaces through a temporary (whose leftovers it may remove)
@@ -231,27 +216,6 @@ class FolderLock:
         return False
 
 
-def _empty_when_taut(column: str, value):
-    """NaN of a column that has no value on a taut state is written as an empty field."""
-    if column in EMPTY_WHEN_TAUT and isinstance(value, float) and math.isnan(value):
-        return ""
-    return value
-
-
-def _fmt(value) -> str:
-    if isinstance(value, bool | np.bool_):
-        return str(int(value))
-    if isinstance(value, int | np.integer):
-        return str(int(value))
-    if isinstance(value, float | np.floating):
-        value = float(value)
-        if not math.isfinite(value):
-            raise ValueError(f"non-finite value {value!r} in a converged state")
-        return repr(value)
-    return str(value)
-
-
-
 # --------------------------------------------------------------------------------------------
 # append-only text files with their length and CRC
 # --------------------------------------------------------------------------------------------
@@ -346,14 +310,9 @@ class PathWriter:
         self.resume_note = ""
         #: ``step, P, rho0`` of the last row in ``path.csv`` (None before the first)
         self.last_row: dict | None = None
-        # the tension-field check (wrinkling.py) runs on every state, whichever solver made it
-        self._C2 = scene.material
-        self._fe_order = scene.fe.order
         self._columns: list[str] | None = None
         self._n_saved, self._saved_crc = 0, 0
         self._closed = False
-        self._warned_unrelaxed = False
-        self._regions = 0  # wrinkled regions of the latest state (events when it changes)
         self._files: list[_AppendFile] = []
         self._lock = FolderLock(self.out).acquire()
         try:
@@ -402,13 +361,12 @@ class PathWriter:
             self._fall_back(problem)
             return
         kept = (self.out / "path.csv").read_bytes()[: int(ck["_path_bytes"])].decode("utf-8")
-        lines = kept.splitlines()
-        self._columns = lines[0].split(",") if lines else None
-        if len(lines) > 1:
-            last = dict(zip(self._columns, lines[-1].split(","), strict=False))
+        header, rows = read_table(kept)
+        self._columns = header or None
+        if rows:
+            last = rows[-1]
             self.last_row = {"step": int(last["step"]), "P": float(last["P"]),
                              "rho0": float(last["rho0"])}
-            self._regions = int(float(last.get("n_wrinkled_regions") or 0))
         self._path = _AppendFile(self.out / "path.csv", int(ck["_path_bytes"]), int(ck["_path_crc"]))
         self._events = _AppendFile(self.out / "events.csv", int(ck["_events_bytes"]),
                                    int(ck["_events_crc"]))
@@ -435,53 +393,31 @@ class PathWriter:
 
     # -- states -------------------------------------------------------------------------------
     def add_state(self, state) -> None:
-        """Append one converged state to ``path.csv`` (and its fields if it is saved)."""
-        fields = state.fields()
-        check = annotate(fields, self._C2, order=self._fe_order)
-        row = {**state.row(), **check.row()}
-        # past a natural width and compressed: a relaxed state's wrinkled points carry no
-        # stress across the wrinkles (T = 0), an unrelaxed one's a negative resultant
-        row["unrelaxed"] = int(float(row["P"]) > 0.0
-                               and float(row["wrinkle_margin_min"]) < -UNRELAXED_MARGIN
-                               and min(float(row["T1_min"]), float(row["T2_min"])) < -UNRELAXED_MARGIN)
-        if row["unrelaxed"] and not self._warned_unrelaxed:
-            self._warned_unrelaxed = True
-            log.warning("%s: from step %d (P = %.6g) the states have compressive stress resultants "
-                        "(wrinkled points): they are the taut-membrane solution, not relaxed by a "
-                        "tension field (path.csv: unrelaxed = 1)", self.out, int(row["step"]),
-                        float(row["P"]))
-        missing = missing_columns(row)
-        if missing:
-            raise KeyError(f"state row lacks required columns {missing}")
-        region_event = self._region_event(row)
+        """Append one complete state (:class:`~fem_torus.results.PathState`) to ``path.csv``,
+        its fields to the saved states (when saved) and its checkpoint (when it has one)."""
+        row = state.row()
         text = ""
         if self._columns is None:
-            self._columns = PATH_COLUMNS + [c for c in row if c not in PATH_COLUMNS]
+            self._columns = list(row)
             text = ",".join(self._columns) + "\n"
-        text += ",".join(_fmt(_empty_when_taut(c, row.get(c, ""))) for c in self._columns) + "\n"
+        elif list(row) != self._columns:
+            differ = sorted(set(row) ^ set(self._columns))
+            raise KeyError(f"state row columns differ from path.csv's: {differ}")
+        text += ",".join(format_field(row[c]) for c in self._columns) + "\n"
         self._path.append(text.encode("utf-8"))
-        if region_event is not None:
-            self.add_event(region_event)
-        self.last_row = {"step": int(row["step"]), "P": float(row["P"]), "rho0": float(row["rho0"])}
-        if self.save == "all" or bool(state.requested):
-            saved = {k: field_array(v) for k, v in {**fields, **check.fields()}.items()}
-            self._states.append(encode_record(int(state.step), float(state.P), saved))
+        self.last_row = {"step": state.step, "P": state.P, "rho0": float(row["rho0"])}
+        if self.save == "all" or state.requested:
+            self._states.append(encode_record(state.step, state.P, state.fields()))
             self._n_saved += 1
-            self._saved_crc = _steps_crc(self._saved_crc, int(state.step), float(state.P))
-        if hasattr(state, "checkpoint"):
+            self._saved_crc = _steps_crc(self._saved_crc, state.step, state.P)
+        if state.checkpoint is not None:
             self._write_checkpoint(state)
 
     def _write_checkpoint(self, state) -> None:
-        try:
-            ckpt = state.checkpoint()
-        except ValueError:  # a state the solver cannot restart from
-            ckpt = None
-        if ckpt is None:
-            return
         if self.sync:
             for f in self._files:
                 f.sync()
-        data = {k: np.asarray(v) for k, v in ckpt.items()}
+        data = {k: np.asarray(v) for k, v in state.checkpoint.to_arrays().items()}
         data.update({
             "_step": np.asarray(int(state.step)),
             "_solver": np.asarray(self.solver),
@@ -495,25 +431,12 @@ class PathWriter:
         np.savez(buf, **data)
         atomic_write(self.out / CHECKPOINT, buf.getvalue(), sync=self.sync)
 
-    def _region_event(self, row) -> dict | None:
-        """A ``wrinkled_regions`` event where the number of wrinkled regions changes."""
-        n = int(row.get("n_wrinkled_regions") or 0)
-        if n == self._regions:
-            return None
-        self._regions = n
-        bands = str(row.get("wrinkled_bands") or "")
-        if not bands and n:
-            bands = f"{float(row['wrinkled_from']):.10g}:{float(row['wrinkled_to']):.10g}"
-        where = "; ".join(f"theta in [{b.replace(':', ', ')}]" for b in bands.split(";") if b)
-        return {"kind": "wrinkled_regions", "P": float(row["P"]), "rho0": float(row["rho0"]),
-                "theta": float(row["wrinkled_from"]) if n else None,
-                "detail": f"{n} wrinkled region{'s' if n != 1 else ''}" + (f": {where}" if n else "")}
-
     def add_event(self, event: dict) -> None:
         """Append one event (a dict with :data:`EVENT_COLUMNS`) to ``events.csv``."""
+        record = event_record(event)
         line = io.StringIO()
         csv.writer(line, lineterminator="\n").writerow(
-            [_fmt(event.get(c, "")) if event.get(c) is not None else "" for c in EVENT_COLUMNS])
+            [format_field(record[c]) for c in EVENT_COLUMNS])
         self._events.append(line.getvalue().encode("utf-8"))
 
     # -- closing ------------------------------------------------------------------------------

@@ -37,11 +37,9 @@ Examples
 
 from __future__ import annotations
 
-import csv
 import logging
 import math
 import re
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -50,8 +48,8 @@ import numpy as np
 from .errors import InputError
 from .materials.relaxed import runs
 from .output import prepare_out_dir
-from .results import read_states, unstack
-from .wrinkling import zero_stress_boundaries
+from .results import read_folder, stack, unstack
+from .scene import scene_to_dict
 
 log = logging.getLogger(__name__)
 
@@ -85,13 +83,6 @@ _REFERENCE_LABELS = ("shooting",)  # drawn as lines; everything else as markers
 # --------------------------------------------------------------------------------------------
 # reading an output folder
 # --------------------------------------------------------------------------------------------
-
-
-def _float(text: str):
-    try:
-        return float(text)
-    except ValueError:
-        return None
 
 
 @dataclass
@@ -158,37 +149,28 @@ class Run:
 
 
 def load_run(folder: str | Path, label: str = "") -> Run:
-    """Read one output folder (``path.csv`` required; the other files when present)."""
+    """Read one output folder (:func:`fem_torus.results.read_folder`) for drawing."""
     folder = Path(folder)
-    path_csv = folder / "path.csv"
-    if not path_csv.is_file():
-        raise InputError(f"plot: {folder} has no path.csv (run fem-torus solve/shoot/compare)")
-    with open(path_csv, newline="", encoding="utf-8") as fh:
-        rows = list(csv.DictReader(fh))
-    if not rows:
-        raise InputError(f"plot: {path_csv} has no states")
+    try:
+        result = read_folder(folder)
+    except InputError as exc:
+        raise InputError(f"plot: {exc}") from None
+    if not result.states:
+        raise InputError(f"plot: {folder / 'path.csv'} has no states")
+    rows = result.rows()
     path = {}
     for c in rows[0]:
-        values = [_float(row[c]) for row in rows]
-        if all(v is not None for v in values):
-            path[c] = np.asarray(values, dtype=float)
+        values = [row[c] for row in rows]
+        if all(v is None or isinstance(v, int | float) for v in values):
+            path[c] = np.asarray([math.nan if v is None else v for v in values], dtype=float)
     if "step" in path:
         path["step"] = path["step"].astype(int)
-    events = []
-    if (folder / "events.csv").is_file():
-        with open(folder / "events.csv", newline="", encoding="utf-8") as fh:
-            for row in csv.DictReader(fh):
-                events.append({**row, **{k: _float(row.get(k) or "") for k in ("P", "rho0", "theta")}})
-    scene = {}
-    if (folder / "scene.toml").is_file():
-        scene = tomllib.loads((folder / "scene.toml").read_text(encoding="utf-8"))
-    states = {}
-    if (folder / "states.npz").is_file() or (folder / "states.part").is_file():
-        states = read_states(folder)
+    saved = [{"step": st.step, "P": st.P, **st.fields()} for st in result.saved_states()]
+    states = stack(saved) if saved else {}
     if not label:
         label = folder.name if folder.name in ("fe", "shooting") else (
             "fe" if "lam1_q" in states or any(k.startswith("lam1_q_") for k in states) else "")
-    return Run(folder, label, scene, path, events, states)
+    return Run(folder, label, scene_to_dict(result.scene), path, list(result.events), states)
 
 
 def load_runs(folder: str | Path) -> list[Run]:
@@ -593,7 +575,10 @@ def fig4_stretch_domain(runs: list[Run]):
     y_lo = 0.9 * min(min(ys), x_hi**-0.5)
     y_hi = 1.06 * max(ys)
     lam = np.linspace(min(x_lo, y_lo), max(x_hi, y_hi), 400)
-    (a1, a2), (b1, b2) = zero_stress_boundaries(lam)
+    # the zero-stress boundaries (fem_torus.wrinkling): T2 = 0 on lam2 = lam1^(-1/2), T1 = 0 on
+    # lam1 = lam2^(-1/2), whatever the law's constants
+    a1, a2 = lam, lam**-0.5
+    b1, b2 = lam**-0.5, lam
     ax.fill_between(a1, 0, a2, color="C3", alpha=0.10, lw=0)
     ax.fill_betweenx(b2, 0, b1, color="C2", alpha=0.10, lw=0)
     ax.plot(a1, a2, color="C3", lw=1.2, label=r"$T_2 = 0$: $\lambda_2 = \lambda_1^{-1/2}$")
@@ -615,8 +600,8 @@ def fig4_stretch_domain(runs: list[Run]):
         if any(math.hypot(u - a, v - b) < 0.07 for a, b in placed) or not (0.08 <= u <= 1):
             continue
         placed.append((u, v))
-        ax.annotate(f"$P = {P:.3g}$", (x, y), fontsize=7, color="0.3", xytext=(-5, 1),
-                    textcoords="offset points", ha="right", va="bottom")
+        ax.text(x - 0.012 * (x_hi - x_lo), y + 0.004 * (y_hi - y_lo), f"$P = {P:.3g}$",
+                fontsize=7, color="0.3", ha="right", va="bottom")
     ax.set_xlabel(r"meridional stretch $\lambda_1$")
     ax.set_ylabel(r"circumferential stretch $\lambda_2$")
     ax.text(0.5, 0.02, r"wrinkled: $T_2 \leq 0$", transform=ax.transAxes, ha="center",

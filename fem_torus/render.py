@@ -26,9 +26,8 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
-from .export import as_record, revolved_mesh, rim_half_height, rim_mesh
-from .results import StateRecord, load_states
-from .scene import load_scene
+from .export import revolved_mesh, rim_half_height, rim_mesh
+from .results import PathState, read_folder
 
 log = logging.getLogger(__name__)
 
@@ -96,8 +95,8 @@ def _import_pyvista():
     return pyvista
 
 
-def select_state(records: list[StateRecord], step: int | None = None,
-                 P: float | None = None) -> StateRecord:
+def select_state(records: list[PathState], step: int | None = None,
+                 P: float | None = None) -> PathState:
     """Pick a saved state by its step number, or the one with the pressure nearest ``P``.
 
     With neither, the last saved state. Raises InputError when there is none, or when ``step``
@@ -173,8 +172,8 @@ def render_state(state, scene, field: str = "T1", out: str | Path = "render.png"
 
     Parameters
     ----------
-    state : StateRecord or solver state
-        The state (protocol of :mod:`fem_torus.output`).
+    state : PathState
+        The state (:mod:`fem_torus.results`), with its fields.
     scene : Scene
         Its scene (sectional radius, rim, name, ``output.vtk_n_phi``).
     field : str
@@ -201,26 +200,27 @@ def render_state(state, scene, field: str = "T1", out: str | Path = "render.png"
     InputError
         Unknown field, pyvista missing, or no off-screen OpenGL.
     """
-    rec = as_record(state, scene)
-    check_field(field, rec.fields)
+    rec = state
+    fields = rec.fields()
+    check_field(field, fields)
     pv = _import_pyvista()
     n_phi = n_phi or max(scene.output.vtk_n_phi, 96)
     phi_max = 1.5 * math.pi if cutaway else 2 * math.pi
-    torus = _grid(pv, revolved_mesh(rec.fields, n_phi, phi_max=phi_max))
-    scale = float(np.max(rec.fields["rho"]))
+    torus = _grid(pv, revolved_mesh(fields, n_phi, phi_max=phi_max))
+    scale = float(np.max(fields["rho"]))
 
     plotter = pv.Plotter(off_screen=True, window_size=list(window_size))
     plotter.set_background("white")
     title = FIELD_TITLES.get(field, field)
     font = max(8, round(window_size[1] / 45))  # text in proportion to the picture
     plotter.add_mesh(torus, scalars=field, cmap=cmap, smooth_shading=True,
-                     clim=_colour_range(np.asarray(rec.fields[field], dtype=float)),
+                     clim=_colour_range(np.asarray(fields[field], dtype=float)),
                      scalar_bar_args={"title": title, "color": "black", "vertical": False,
                                       "position_x": 0.2, "position_y": 0.04, "width": 0.6,
                                       "title_font_size": font, "label_font_size": font,
                                       "n_labels": 5, "fmt": "%.3g"})
     if cutaway:  # outline the section at both cut faces
-        rho, eta = rec.fields["rho"], rec.fields["eta"]
+        rho, eta = fields["rho"], fields["eta"]
         rho = np.concatenate([rho, rho[-2::-1]])  # closed section: back along the lower half
         eta = np.concatenate([eta, -eta[-2::-1]])
         for phi in (0.0, phi_max):
@@ -281,12 +281,11 @@ def render_folder(out_dir: str | Path, field: str = "T1", *, step: int | None = 
     folder = Path(out_dir)
     if not folder.is_dir():
         raise InputError(f"render: no such output folder: {folder}")
-    if not (folder / "scene.toml").is_file() and (folder / "fe" / "scene.toml").is_file():
+    if not (folder / "path.csv").is_file() and (folder / "fe" / "path.csv").is_file():
         log.info("%s is a compare folder: rendering its FE result (%s)", folder, folder / "fe")
         folder = folder / "fe"
-    if not (folder / "scene.toml").is_file():
-        raise InputError(f"{folder}: no scene.toml (is this an output folder of solve/shoot?)")
-    scene = load_scene(folder / "scene.toml")
-    rec = select_state(load_states(folder), step=step, P=P)
+    saved = read_folder(folder)
+    scene = saved.scene
+    rec = select_state(saved.saved_states(), step=step, P=P)
     target = Path(out) if out is not None else folder / f"render_{field}_{rec.step:05d}.png"
     return render_state(rec, scene, field, target, **options)

@@ -1,31 +1,34 @@
-"""The results contract: what a solver hands out, and the one codec of the states file.
+"""The results contract: what a path result is, and the one codec of its files.
 
-Both solvers -- :mod:`fem_torus.fe` and :mod:`shooting_ref` -- return a path result that the
-writer (:mod:`fem_torus.output`), the comparison, the exporters and the plots read through the
-names defined here, and nowhere else:
+Both solvers -- :mod:`fem_torus.fe` and :mod:`shooting_ref` -- hand their converged states to
+the result stage (:mod:`fem_torus.pipeline`), which completes them; what comes out is the one
+result type of this module, and the writer (:mod:`fem_torus.output`), the comparison, the
+exporters, the plots and the sweeps read nothing else:
 
 * :data:`PATH_COLUMNS` -- the required ``path.csv`` columns, in their order (extra columns are
   kept after them); :data:`EVENT_COLUMNS` -- the ``events.csv`` columns; :data:`FIELD_NAMES` --
   the meridian fields every saved state has (``theta`` first); :data:`COMPARED` -- the
   ``path.csv`` quantities compared between the solvers at every requested state.
-* :class:`State` -- one converged state: ``step`` (int), ``P`` (float), ``requested`` (bool),
-  ``row()`` (a dict with at least :data:`PATH_COLUMNS`) and ``fields()`` (1-D arrays on the
-  state's meridian points, at least :data:`FIELD_NAMES`); a state at an accepted continuation
-  point may also have ``checkpoint()``. :class:`PathResult` -- ``states``, ``events``,
-  ``completed``, ``reason``, ``scene``.
+* :class:`State` -- what a solver reports (``step``, ``P``, ``requested``, ``row()``,
+  ``fields()``); :class:`PathState` -- a complete, read-only state (its row in the file's
+  column order with the values the file gives back, its fields, its checkpoint or None);
+  :class:`PathResult` -- ``states``, ``events``, ``completed``, ``reason``, ``scene``,
+  ``stats``, with ``rows()`` and ``at(P=)`` / ``at(rho0=)``.
+* :func:`read_folder` -- an output folder read back as a :class:`PathResult`: the one parser of
+  ``path.csv``, ``events.csv`` and ``scene.toml``. :func:`format_field` writes a value and
+  :func:`typed` reads it back (ints, exact floats, text, None for an empty field), so
+  ``result.rows() == read_folder(out).rows()`` for a run written to ``out``.
 * The states file. Saved states are written as **records** (:func:`encode_record`), appended
   to ``states.part`` while a run goes and read back by :func:`read_records`; when the run ends
   they are stacked into ``states.npz`` (:func:`encode_states_npz`). :func:`read_states` reads
-  a folder's states in the stacked layout, :func:`load_states` as one :class:`StateRecord`
-  per state, joined with its ``path.csv`` row, and :func:`unstack` turns the stacked layout
-  back into one dict per state.
-
+  a folder's states in the stacked layout and :func:`unstack` turns it back into one dict per
+  state.
 * :func:`state_at` -- the state of a path at a given ``P`` or ``rho(0)`` (what
-  ``result.at(P=2.0)`` of either solver's result returns).
+  ``result.at(P=2.0)`` returns).
 
-``shooting_ref`` computes nothing with ``fem_torus`` (it is the independent reference), so its
-state builds its own row; the test suite checks it against this contract. The one lookup of
-:func:`state_at` it shares. Every file and column is described in ``docs/outputs.md``.
+``shooting_ref`` computes nothing with ``fem_torus`` (it is the independent reference): its
+states build their own rows, and it uses this contract and the result stage only to hand
+them out. Every file and column is described in ``docs/outputs.md``.
 
 The stacked layout of ``states.npz``
 ------------------------------------
@@ -40,12 +43,14 @@ import csv
 import io
 import json
 import logging
+import math
 import struct
 import zipfile
 import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -56,9 +61,10 @@ log = logging.getLogger(__name__)
 
 __all__ = [
     "PATH_COLUMNS", "EVENT_COLUMNS", "FIELD_NAMES", "COMPARED", "EMPTY_WHEN_TAUT",
-    "State", "PathResult", "StateRecord", "missing_columns",
+    "State", "PathState", "PathResult", "missing_columns", "read_folder",
+    "format_field", "typed", "row_value", "event_record", "read_table",
     "encode_record", "read_records", "encode_states_npz", "read_npz_records", "stack", "unstack",
-    "read_state_records", "read_states", "read_path_rows", "load_states",
+    "read_state_records", "read_states",
     "state_at", "NotOnPath", "STATES", "STATES_PART", "UNREADABLE",
 ]  # fmt: skip
 
@@ -97,7 +103,7 @@ _RECORD_HEAD = struct.Struct("<4sQI")  # magic, payload length, CRC-32 of the pa
 
 @runtime_checkable
 class State(Protocol):
-    """One converged state of a path, as either solver reports it."""
+    """One converged state of a path, as either solver reports it to the result stage."""
 
     step: int
     P: float
@@ -110,15 +116,140 @@ class State(Protocol):
         """1-D arrays on the meridian points: at least :data:`FIELD_NAMES`, ``theta`` first."""
 
 
-@runtime_checkable
-class PathResult(Protocol):
-    """A traced path: its states in path order, its events and how it ended."""
+def _frozen_fields(fields) -> MappingProxyType:
+    arrays = {}
+    for name, values in _theta_first(dict(fields)).items():
+        a = field_array(values)
+        a = a.copy() if a.base is not None or a.flags.writeable else a
+        a.flags.writeable = False
+        arrays[name] = a
+    return MappingProxyType(arrays)
 
-    states: Sequence[State]
-    events: list[dict]
-    completed: bool
-    reason: str
-    scene: Any
+
+class PathState:
+    """One complete state of a path: what the API, the files and every consumer see.
+
+    Made once (by the result stage, :mod:`fem_torus.pipeline`, from a solver's state, or by
+    :func:`read_folder` from an output folder) and never changed: its row and fields are
+    read-only, and a copy is handed out by :meth:`row` and :meth:`fields`.
+
+    Attributes
+    ----------
+    step : int
+        Position along the path (0 = undeformed, P = 0).
+    P : float
+        Pressure.
+    requested : bool
+        Landed on an ``output.at_P`` / ``output.at_rho0`` value (or an event state).
+    kind : str
+        What placed the state ("step", "at_P", "limit_point", ...; "" when read from a folder).
+    checkpoint : object or None
+        The solver's continuation state at this point (``to_arrays()`` gives what
+        ``checkpoint.npz`` holds); None for every state that is not an accepted continuation
+        point -- in both solvers.
+    solution : object or None
+        The solver's own state (the FE unknowns ``u``, the shooting vector ``Z``); None when
+        read from a folder.
+
+    Notes
+    -----
+    Row values are ``int``, ``float``, ``str`` or None (an empty ``path.csv`` field), exactly
+    what :func:`read_folder` reads back from the written digits.
+    """
+
+    __slots__ = ("step", "P", "requested", "kind", "checkpoint", "solution", "_row", "_fields")
+
+    def __init__(self, row: dict, fields=None, *, kind: str = "", checkpoint=None,
+                 solution=None):
+        row = MappingProxyType(dict(row))
+        set_ = object.__setattr__
+        set_(self, "_row", row)
+        set_(self, "_fields", _frozen_fields(fields or {}))
+        set_(self, "step", int(row["step"]))
+        set_(self, "P", float(row["P"]))
+        set_(self, "requested", bool(row["requested"]))
+        set_(self, "kind", str(kind))
+        set_(self, "checkpoint", checkpoint)
+        set_(self, "solution", solution)
+
+    def __setattr__(self, name, value):
+        raise AttributeError(f"a PathState is read-only (cannot set {name!r})")
+
+    def __repr__(self) -> str:
+        return (f"PathState(step={self.step}, P={self.P!r}, rho0={self._row.get('rho0')!r}, "
+                f"requested={self.requested}, saved={self.saved})")
+
+    def row(self) -> dict:
+        """The ``path.csv`` row (a new dict, columns in the file's order)."""
+        return dict(self._row)
+
+    def fields(self) -> dict:
+        """The saved fields (read-only 1-D arrays, ``theta`` first); empty when not saved."""
+        return dict(self._fields)
+
+    def __getitem__(self, column: str):
+        return self._row[column]
+
+    @property
+    def saved(self) -> bool:
+        """Whether the state has its meridian fields (``states.npz`` holds them)."""
+        return bool(self._fields)
+
+
+@dataclass
+class PathResult:
+    """A traced path, as both solvers return it and :func:`read_folder` reads it back.
+
+    Attributes
+    ----------
+    states : list of PathState
+        In path order.
+    events : list of dict
+        ``kind, P, rho0, theta, detail`` (:data:`EVENT_COLUMNS`), exactly the rows of
+        ``events.csv`` (numbers as floats, empty fields as None).
+    completed : bool
+        The path reached its end.
+    reason : str
+        Why it stopped early ("" when completed).
+    scene : Scene
+        The resolved scene.
+    stats : dict
+        The work of the trace (solver-specific counts and seconds; empty when read back).
+    notes : list of str
+        Remarks on the trace (the shooting reference's start, switches).
+    """
+
+    states: list = field(default_factory=list)
+    events: list = field(default_factory=list)
+    completed: bool = False
+    reason: str = ""
+    scene: Any = None
+    stats: dict = field(default_factory=dict)
+    notes: list = field(default_factory=list)
+
+    def rows(self) -> list[dict]:
+        """The ``path.csv`` rows of all states, in path order."""
+        return [s.row() for s in self.states]
+
+    def column(self, name: str) -> np.ndarray:
+        """One ``path.csv`` column over all states (None as NaN)."""
+        return np.array([math.nan if s[name] is None else s[name] for s in self.states],
+                        dtype=float)
+
+    def at(self, P: float | None = None, rho0: float | None = None) -> PathState:
+        """The state at pressure ``P`` or outer-equator radius ``rho0`` (``result.at(P=2.0)``).
+
+        See :func:`state_at`; raises :class:`NotOnPath` when there is none.
+        """
+        return state_at(self.states, P=P, rho0=rho0)
+
+    def events_of(self, kind: str) -> list[dict]:
+        """The events of one kind, in path order."""
+        return [e for e in self.events if e.get("kind") == kind]
+
+    def saved_states(self) -> list[PathState]:
+        """The states with fields (what ``states.npz`` holds)."""
+        return [s for s in self.states if s.saved]
 
 
 class NotOnPath(LookupError):
@@ -176,32 +307,6 @@ def state_at(states: Sequence, *, P: float | None = None, rho0: float | None = N
 def missing_columns(row: dict) -> list[str]:
     """The required ``path.csv`` columns that ``row`` lacks (empty when it meets the contract)."""
     return [c for c in PATH_COLUMNS if c not in row]
-
-
-@dataclass(frozen=True)
-class StateRecord:
-    """One state as plain data (read back from a folder, or taken from a solver state).
-
-    Attributes
-    ----------
-    step : int
-        Position along the path (0 = undeformed).
-    P : float
-        Pressure.
-    requested : bool
-        Landed on an ``output.at_P`` / ``output.at_rho0`` value (or an event state).
-    fields : dict of str to ndarray
-        1-D arrays on the meridian points, ``theta`` first (theta, rho, eta, lam1, lam2, T1, T2,
-        sigma_n and any extras).
-    row : dict of str to float
-        The state's ``path.csv`` row (may be empty when it is not known).
-    """
-
-    step: int
-    P: float
-    requested: bool
-    fields: dict[str, np.ndarray]
-    row: dict[str, float] = field(default_factory=dict)
 
 
 def field_array(values) -> np.ndarray:
@@ -399,51 +504,161 @@ def read_states(folder: str | Path) -> dict[str, np.ndarray]:
     return stack(read_state_records(folder))
 
 
-def read_path_rows(path_csv: str | Path) -> list[dict]:
-    """The rows of a ``path.csv``, in file order: numbers as floats, any other text as text."""
-    rows = []
-    with open(path_csv, newline="", encoding="utf-8") as fh:
-        for raw in csv.DictReader(fh):
-            row = {}
-            for key, text in raw.items():
-                try:
-                    row[key] = float(text)
-                except (TypeError, ValueError):
-                    row[key] = text
-            rows.append(row)
-    return rows
+# --------------------------------------------------------------------------------------------
+# the text files: one codec of a field, one reader of a folder
+# --------------------------------------------------------------------------------------------
 
 
-def load_states(out_dir: str | Path) -> list[StateRecord]:
-    """The states saved in an output folder, each joined with its ``path.csv`` row.
+def format_field(value) -> str:
+    """A row or event value as it is written: ints as digits, floats as ``repr`` (exact), None
+    as an empty field, text as it is.
 
-    Parameters
-    ----------
-    out_dir : path-like
-        A folder written by ``fem-torus solve`` / ``shoot``.
+    Raises
+    ------
+    ValueError
+        For a non-finite float (a converged state has none; an empty field is None).
+    """
+    if value is None:
+        return ""
+    if isinstance(value, bool | np.bool_ | int | np.integer):
+        return str(int(value))
+    if isinstance(value, float | np.floating):
+        value = float(value)
+        if not math.isfinite(value):
+            raise ValueError(f"non-finite value {value!r} in a converged state")
+        return repr(value)
+    return str(value)
 
-    Returns
-    -------
-    list of StateRecord
-        In path order; ``requested`` and ``row`` come from ``path.csv`` (False / empty when the
-        step is not in it; the row holds its numeric columns).
+
+def typed(text: str):
+    """A written field as a value (the inverse of :func:`format_field`): digits as int, a
+    number as float, empty as None, anything else as text."""
+    if text == "":
+        return None
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
+def row_value(column: str, value):
+    """A solver's row value as the files give it back (:func:`typed` of :func:`format_field`).
+
+    bools and integers become ``int``, floating values ``float``, an empty text None; NaN of a
+    column in :data:`EMPTY_WHEN_TAUT` (no wrinkled region) is None.
+    """
+    if value is None:
+        return None
+    if isinstance(value, bool | np.bool_ | int | np.integer):
+        return int(value)
+    if isinstance(value, float | np.floating):
+        value = float(value)
+        return None if math.isnan(value) and column in EMPTY_WHEN_TAUT else value
+    text = str(value)
+    return typed(text) if text == "" else text
+
+
+def event_record(event: dict) -> dict:
+    """An event as ``events.csv`` gives it back: :data:`EVENT_COLUMNS`, numbers as floats,
+    NaN and empty as None."""
+    out = {}
+    for column in EVENT_COLUMNS:
+        value = event.get(column)
+        if column in ("P", "rho0", "theta"):
+            value = None if value is None or value == "" else float(value)
+            value = None if value is not None and math.isnan(value) else value
+        else:
+            value = None if value is None or str(value) == "" else str(value)
+        out[column] = value
+    return out
+
+
+def read_table(text: str, name: str = "path.csv", text_columns=()) -> tuple[list[str], list[dict]]:
+    """The header and the typed rows (:func:`typed`) of the text of ``path.csv`` or
+    ``events.csv`` (``name`` is used in the error; ``text_columns`` stay text, empty as None).
 
     Raises
     ------
     InputError
-        When the folder has no saved states (``states.npz`` or ``states.part``).
+        When a line has another number of fields than the header (a damaged file).
     """
-    out = Path(out_dir)
-    _require_states(out)
-    rows: dict[int, dict] = {}
-    if (out / "path.csv").is_file():
-        for raw in read_path_rows(out / "path.csv"):
-            row = {k: v for k, v in raw.items() if isinstance(v, float)}
-            if "step" in row:
-                rows[int(row["step"])] = row
-    records = []
-    for rec in read_state_records(out):
-        row = rows.get(rec["step"], {})
-        records.append(StateRecord(rec["step"], rec["P"], bool(row.get("requested", 0.0)),
-                                   _fields(rec), row))
-    return records
+    lines = list(csv.reader(io.StringIO(text, newline="")))
+    if not lines:
+        return [], []
+    header, rows = lines[0], []
+    for number, fields in enumerate(lines[1:], start=2):
+        if len(fields) != len(header):
+            raise InputError(f"{name}: line {number} has {len(fields)} fields, the header "
+                             f"{len(header)} (the file is damaged)")
+        rows.append({c: (t or None) if c in text_columns else typed(t)
+                     for c, t in zip(header, fields, strict=True)})
+    return header, rows
+
+
+def _read_table(path: Path, text_columns=()) -> tuple[list[str], list[dict]]:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: unreadable ({exc})") from None
+    return read_table(text, str(path), text_columns)
+
+
+def read_folder(folder: str | Path) -> PathResult:
+    """An output folder of ``solve`` / ``shoot`` (or one side of ``compare``) as a PathResult.
+
+    The one reader of a folder's ``path.csv``, ``events.csv``, ``scene.toml`` and saved
+    states: rows and events typed by :func:`typed` (ints, floats, text, None for an empty
+    field), the saved fields joined to their rows, the resolved scene.
+
+    Parameters
+    ----------
+    folder : path-like
+
+    Returns
+    -------
+    PathResult
+        ``completed`` is False (``reason`` saying why) when the run stopped (a ``stopped``
+        event) or did not finish (``states.part`` is still there); ``stats`` is empty.
+
+    Raises
+    ------
+    InputError
+        When the folder has no ``path.csv`` or ``scene.toml``, or a file is damaged.
+    """
+    from .scene import load_scene
+
+    folder = Path(folder)
+    path_csv = folder / "path.csv"
+    if not path_csv.is_file():
+        sides = [s for s in ("fe", "shooting") if (folder / s / "path.csv").is_file()]
+        hint = (f" (a compare folder: read its {' or '.join(s + '/' for s in sides)})" if sides
+                else " (is this an output folder of solve, shoot or compare?)")
+        raise InputError(f"{folder}: no path.csv{hint}")
+    if not (folder / "scene.toml").is_file():
+        raise InputError(f"{folder}: no scene.toml beside path.csv (the folder is damaged)")
+    try:
+        scene = load_scene(folder / "scene.toml")
+    except InputError as exc:
+        raise InputError(f"{folder / 'scene.toml'}: {exc}") from None
+    _, rows = _read_table(path_csv)
+    records = {rec["step"]: rec for rec in read_state_records(folder)}
+    states = []
+    for row in rows:
+        rec = records.get(row.get("step"))
+        states.append(PathState(row, None if rec is None else _fields(rec)))
+    events = []
+    if (folder / "events.csv").is_file():
+        events = [event_record(e) for e in
+                  _read_table(folder / "events.csv", ("kind", "detail"))[1]]
+    stops = [e for e in events if e["kind"] == "stopped"]
+    completed, reason = True, ""
+    if stops:
+        completed, reason = False, stops[-1]["detail"] or "stopped"
+    elif (folder / STATES_PART).is_file():
+        completed, reason = False, (f"the run did not finish ({STATES_PART} remains: a killed "
+                                    "run, which --resume continues)")
+    return PathResult(states, events, completed, reason, scene)

@@ -19,8 +19,10 @@ item (``rims``: free, compliant, rigid; radius ``a = rim.radius``, default 1 - r
 switches between the rim's problem and the free one at the located events ``contact_lost``
 (lift-off: C -> 0) and ``contact_made`` (touch-down: rho(pi) falls to a).
 
-It imports nothing from the finite-element package but the scene format, so that it can
-judge the FE results independently.
+It imports nothing from the finite-element package but the scene format and the results
+contract (``fem_torus.results``, with the result stage ``fem_torus.pipeline`` that completes
+each converged state the same way for both solvers), so that it can judge the FE results
+independently: its solution is computed here alone.
 
 Examples
 --------
@@ -29,17 +31,18 @@ Examples
 >>> result = trace_path(load_scene("paper-free-C0.3"))  # doctest: +SKIP
 """
 
+from .checkpoint import Checkpoint
 from .continuation import trace_path
 from .meridian import Model
 from .multiple import Layout, MultipleShooting
 from .problems import CompliantProblem, FreeProblem, RigidProblem
 from .relaxed import RelaxedLayout, RelaxedShooting
 from .rims import CompliantRim, FreeRim, RigidRim, Rim, rim_item
-from .state import PathResult, ShootingState
+from .state import ShootingState
 
 __all__ = [
     "trace_path",
-    "PathResult",
+    "Checkpoint",
     "ShootingState",
     "Model",
     "MultipleShooting",

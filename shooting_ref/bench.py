@@ -112,7 +112,7 @@ def run(
                     "evals_per_state": stats["residual_evaluations"] / n,
                     "newton_per_state": stats["newton_iterations"] / n,
                     "ms_per_state": 1e3 * wall / n,
-                    "max_residual": max(s.residual for s in result.states[1:]),
+                    "max_residual": max(s.solution.residual for s in result.states[1:]),
                     "completed": result.completed,
                 }
             )

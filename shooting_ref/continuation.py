@@ -83,6 +83,7 @@ from scipy.optimize import brentq
 
 from fem_torus.errors import InputError
 
+from .checkpoint import Checkpoint
 from .material import CHAIN_STOP, GENT, chain_limit, law_of
 from .meridian import Model, integrate
 from .multiple import (
@@ -93,11 +94,11 @@ from .multiple import (
     lane_exponents,
 )
 from .problems import Breakdown, make_problem
-from .rims import RIM_CODES, FreeRim, rim_item
 from .relaxed import RelaxedLayout, RelaxedShooting
+from .rims import RIM_CODES, FreeRim, rim_item
 from .search import ms_newton, nelder_mead
 from .start import StartError, first_state
-from .state import PathResult, ShootingState, build_state, undeformed_state
+from .state import ShootingState, build_state, undeformed_state
 
 log = logging.getLogger(__name__)
 
@@ -115,7 +116,6 @@ _ROOT_XTOL = 1e-12  # Brent tolerance on the continuation parameter
 _SINGLE_OK = math.log(1e5)  # Nelder-Mead (single shooting) where the map amplifies < 1e5
 _SUBDIVIDE = 6  # halvings of the interval when a state between two points is not found
 _JAC_REUSE = 1e-4  # a search's Jacobian this close to the solution serves its tangent
-_CHECKPOINT_VERSION = 2  # 1 replayed up to states inside a step; no longer read
 _KINDS = {None: 0.0, "compliant": 1.0, "rigid": 2.0}
 #: extent pi - theta_w of the wrinkled region of the first relaxed state past the onset
 _FIRST_EXTENT = 0.05
@@ -257,13 +257,13 @@ class Tracer:
     Parameters
     ----------
     scene : Scene
-    on_state, on_event : callable, optional
-        Called with each state as it is emitted and with each event dict.
+    stage : fem_torus.pipeline.ResultStage
+        Takes each state as it is emitted (with its checkpoint or None) and each event dict.
     method : {"newton", "nelder-mead"}, optional
         Overrides ``scene.shooting.method``.
     """
 
-    def __init__(self, scene, on_state=None, on_event=None, method=None):
+    def __init__(self, scene, stage, method=None):
         sh = scene.shooting
         rim = scene.rim
         self.scene = scene
@@ -281,9 +281,8 @@ class Tracer:
         self.gap = radius is not None and radius < 1.0 - scene.torus.r
         self._set_problem(MultipleShooting(self.model, rim_item(None if self.gap else self.rim_kind)))
         self.param = 0 if self.kind is None else 3
-        self.on_state, self.on_event = on_state, on_event
-        self.states: list[ShootingState] = []
-        self.events: list[dict] = []
+        self.stage = stage
+        self.states: list[ShootingState] = []  # the states emitted by this trace
         self.notes: list[str] = []
         at_P = sorted(scene.output.at_P)
         self.P_first = min([sh.P_first, *at_P[:1]])
@@ -300,7 +299,6 @@ class Tracer:
         self.n_emitted = 0  # states emitted (or replayed) so far, = next step number
         self.n_events = 0
         self._contact: _Point | None = None  # a located touch-down, to go on from on the rim
-        self._snapshot: dict | None = None
         self._nm_note = False
         self._last_failure = (np.zeros(self.nz), math.inf, "")
         self._method_used = "newton"
@@ -327,18 +325,17 @@ class Tracer:
         return isinstance(self.problem, RelaxedShooting)
 
     # -- bookkeeping ---------------------------------------------------------------------------
-    def _emit(self, state: ShootingState, requested: bool = False, checkpoint: dict | None = None):
+    def _emit(self, state: ShootingState, requested: bool = False,
+              checkpoint: Checkpoint | None = None):
         """Number and report a state; ``checkpoint`` only for an accepted path point."""
         state.step = self.n_emitted
         state.requested = requested
         self.n_emitted += 1
-        state._checkpoint = checkpoint
         self.states.append(state)
         log.debug(
             "step %d: P = %.6g, rho0 = %.6g, residual %.2e", state.step, state.P, state.rho0, state.residual
         )
-        if self.on_state is not None:
-            self.on_state(state)
+        self.stage.state(state, checkpoint)
 
     def _event(self, kind: str, state_or_P, rho0=None, theta=None, detail="") -> None:
         if isinstance(state_or_P, ShootingState):
@@ -347,10 +344,8 @@ class Tracer:
             P = state_or_P
         self.n_events += 1
         ev = {"kind": kind, "P": float(P), "rho0": float(rho0), "theta": theta, "detail": detail}
-        self.events.append(ev)
         log.info("%s at P = %.10g, rho0 = %.10g%s", kind, P, rho0, f": {detail}" if detail else "")
-        if self.on_event is not None:
-            self.on_event(ev)
+        self.stage.event(ev)
 
     def _note(self, text: str, warn: bool = False) -> None:
         self.notes.append(text)
@@ -489,7 +484,9 @@ class Tracer:
         return float(LinearSolver(J, self.param % len(X)).tangent()[2])
 
     # -- the path --------------------------------------------------------------------------------
-    def run(self, resume: dict | None = None) -> PathResult:
+    def run(self, resume=None):
+        """Trace the path (after ``resume``, a :class:`~.checkpoint.Checkpoint` or its
+        arrays); the stage's result gets how it ended and the work done."""
         t0 = time.perf_counter()
         completed, reason = True, ""
         try:
@@ -499,13 +496,8 @@ class Tracer:
                 self._emit(undeformed, checkpoint=None)
                 history = self._start()
             else:
-                try:
-                    history = self._restore(resume)
-                except (KeyError, IndexError, TypeError, ValueError) as exc:
-                    if isinstance(exc, InputError):
-                        raise
-                    raise InputError(f"resume: not a shooting checkpoint ({type(exc).__name__}: "
-                                     f"{exc})") from None
+                history = self._restore(Checkpoint.from_arrays(resume))
+                self.stage.resumed(history[-1].state)
             self._main(history)
         except _Stop as exc:
             completed, reason = False, str(exc)
@@ -514,17 +506,10 @@ class Tracer:
             log.warning("path stopped: %s", reason)
         self.stats["residual_evaluations"] += self.problem.integrations - self._base_integrations
         self._base_integrations = self.problem.integrations
-        result = PathResult(
-            self.states,
-            self.events,
-            completed,
-            reason,
-            self.scene,
-            self.notes,
-            self.problem.evaluations,
-            time.perf_counter() - t0,
-            stats=dict(self.stats),
-        )
+        result = self.stage.result
+        result.completed, result.reason, result.notes = completed, reason, list(self.notes)
+        result.stats = {**self.stats, "evaluations": self.problem.evaluations,
+                        "wall_s": time.perf_counter() - t0}
         return result
 
     def _start(self) -> list[_Point]:
@@ -558,8 +543,7 @@ class Tracer:
         dev = abs(first.Z[self.param] - self.problem.undeformed[self.param])
         self.h = min(0.5 * _DEV_GROWTH[self.param] * dev, _H_MAX[self.param])
         history = [first]
-        self._take_snapshot(history)
-        self._emit(first.state, requested=requested, checkpoint=self._snapshot_for_point())
+        self._emit(first.state, requested=requested, checkpoint=self._checkpoint(history))
         return history
 
     def _predict(self, history: list[_Point], h: float) -> tuple[np.ndarray, int]:
@@ -670,8 +654,7 @@ class Tracer:
             h = self._maybe_switch(prev, point, h)
             self._relayout(history)
             self.h = h
-            self._take_snapshot(history)
-            self._emit(point.state, checkpoint=self._snapshot_for_point())
+            self._emit(point.state, checkpoint=self._checkpoint(history))
 
     def _relayout(self, history: list[_Point]) -> None:
         """Re-choose the segments from the last point's growth if the layout is off."""
@@ -936,8 +919,7 @@ class Tracer:
         history = [embedded, first]
         if self._advance(embedded, first):
             return history
-        self._take_snapshot(history)
-        self._emit(first.state, checkpoint=self._snapshot_for_point())
+        self._emit(first.state, checkpoint=self._checkpoint(history))
         return history
 
     # -- contact that ends and begins ------------------------------------------------------------
@@ -1057,8 +1039,7 @@ class Tracer:
                 self._contact = None
             return history, self.h
         self.h = self._limit_h(h0, first)
-        self._take_snapshot(history)
-        self._emit(first.state, checkpoint=self._snapshot_for_point())
+        self._emit(first.state, checkpoint=self._checkpoint(history))
         return history, self.h
 
     def _first_past(self, guess_at, h: float, fixed: int, near: _Point, tries: int, what: str):
@@ -1133,60 +1114,39 @@ class Tracer:
                 history = self._go_relaxed(self._onset)
                 self._onset = None
             return history
-        self._take_snapshot(history)
-        self._emit(first.state, checkpoint=self._snapshot_for_point())
+        self._emit(first.state, checkpoint=self._checkpoint(history))
         return history
 
     # -- checkpoints -------------------------------------------------------------------------------
-    def _take_snapshot(self, history: list[_Point]) -> None:
-        """Continuation data after the last accepted point (see the module notes)."""
+    def _checkpoint(self, history: list[_Point]) -> Checkpoint:
+        """The continuation state after the last accepted point (see the module notes)."""
         pts = history[-4:]
         m = self.model
-        self._snapshot = {
-            "version": float(_CHECKPOINT_VERSION),
-            "kind": _KINDS[self.rim_kind],
-            "branch": self.problem.rim.code,
-            "radius": m.rim_radius,
-            "r": m.r,
-            "C2": m.C2,
-            "law": np.array(m.law),
-            "k": m.k,
-            "rtol": m.rtol,
-            "atol": m.atol,
-            "e_max": self.e_max,
-            "n_output": float(self.n_output),
-            "nelder_mead": float(self.method == "nelder-mead"),
-            "P_first": self.P_first,
-            "param": float(self.param),
-            "h": float(self.h),
-            "steps": float(self.steps),
-            "n_states": float(self.n_emitted + 1),  # the point itself is emitted next
-            "n_events": float(self.n_events),
-            "layout_free": np.array(self.layout.free, dtype=float),
-            "layout_contact": np.array(self.layout.contact if self.layout.contact is not None else [], float),
-            "history_X": np.array([p.X for p in pts]),
-            "history_tangent": np.array([p.tangent for p in pts]),
-            "exponents": np.array(history[-1].exponents, dtype=float),
-            "single": float(history[-1].single),
-            "targets_P": np.array(self.targets[2], dtype=float),
-            "targets_rho0": np.array(self.targets[0], dtype=float),
-            "wrinkled": float(self.wrinkled),
-            "relaxed": float(self.relaxed),
-            "layout_wrinkled": np.array(getattr(self.layout, "wrinkled", ()), dtype=float),
-            "nm_note": float(self._nm_note),
-            **{f"stats_{k}": float(v) for k, v in self.stats.items()},
-        }
-        self._snapshot["stats_residual_evaluations"] += float(
-            self.problem.integrations - self._base_integrations
-        )
+        stats = {k: float(v) for k, v in self.stats.items()}
+        stats["residual_evaluations"] += float(self.problem.integrations - self._base_integrations)
+        return Checkpoint(
+            kind=_KINDS[self.rim_kind], branch=self.problem.rim.code, radius=m.rim_radius,
+            r=m.r, C2=m.C2, law=np.array(m.law, dtype=float), k=m.k, rtol=m.rtol, atol=m.atol,
+            e_max=self.e_max, n_output=float(self.n_output),
+            nelder_mead=float(self.method == "nelder-mead"), P_first=self.P_first,
+            param=float(self.param), h=float(self.h), steps=float(self.steps),
+            n_states=float(self.n_emitted + 1),  # the point itself is emitted next
+            n_events=float(self.n_events),
+            layout_free=np.array(self.layout.free, dtype=float),
+            layout_contact=np.array(self.layout.contact if self.layout.contact is not None
+                                    else [], float),
+            history_X=np.array([p.X for p in pts]),
+            history_tangent=np.array([p.tangent for p in pts]),
+            exponents=np.array(history[-1].exponents, dtype=float),
+            single=float(history[-1].single),
+            targets_P=np.array(self.targets[2], dtype=float),
+            targets_rho0=np.array(self.targets[0], dtype=float),
+            wrinkled=float(self.wrinkled), relaxed=float(self.relaxed),
+            layout_wrinkled=np.array(getattr(self.layout, "wrinkled", ()), dtype=float),
+            nm_note=float(self._nm_note), stats=stats)
 
-    def _snapshot_for_point(self) -> dict:
-        return dict(self._snapshot)
-
-    def _restore(self, cp: dict) -> list[_Point]:
+    def _restore(self, cp: Checkpoint) -> list[_Point]:
         """Rebuild the tracer's state from a checkpoint; the history of the extrapolation."""
-        if int(cp.get("version", -1)) != _CHECKPOINT_VERSION:
-            raise InputError("resume: not a shooting checkpoint of this version")
         m = self.model
         mine = {"kind": _KINDS[self.rim_kind], "r": m.r, "C2": m.C2, "k": m.k, "rtol": m.rtol,
                 "atol": m.atol, "e_max": self.e_max, "n_output": float(self.n_output),
@@ -1195,46 +1155,46 @@ class Tracer:
                  "rtol": "shooting.rtol", "atol": "shooting.atol", "e_max": "shooting.e_max",
                  "n_output": "shooting.n_output", "nelder_mead": "shooting.method"}  # fmt: skip
         for key, v in mine.items():
-            if float(cp[key]) != v:
+            if float(getattr(cp, key)) != v:
                 raise InputError(f"resume: {names[key]} differs from the checkpointed path")
-        if "law" in cp and tuple(float(v) for v in cp["law"]) != m.law:
+        if cp.law is not None and tuple(float(v) for v in cp.law) != m.law:
             raise InputError("resume: the [material] table differs from the checkpointed path")
-        self.P_first = float(cp["P_first"])
-        self.param = int(cp["param"])
-        self.h = float(cp["h"])
-        self.steps = int(cp["steps"])
-        self.n_emitted = int(cp["n_states"])  # the next step number
-        self.n_events = int(cp["n_events"])
-        if "radius" in cp and float(cp["radius"]) != m.rim_radius:
+        self.P_first = float(cp.P_first)
+        self.param = int(cp.param)
+        self.h = float(cp.h)
+        self.steps = int(cp.steps)
+        self.n_emitted = int(cp.n_states)  # the next step number
+        self.n_events = int(cp.n_events)
+        if cp.radius is not None and float(cp.radius) != m.rim_radius:
             raise InputError("resume: rim.radius differs from the checkpointed path")
-        if "branch" in cp:  # the problem the path is on (free between contacts, or the rim)
-            self._set_problem(MultipleShooting(self.model, RIM_CODES[float(cp["branch"])]()))
-        contact = tuple(float(v) for v in cp["layout_contact"]) if self.problem.rim.contact_lanes else None
-        self.layout = Layout(tuple(float(v) for v in cp["layout_free"]), contact)
-        if float(cp.get("relaxed", 0.0)):
+        if cp.branch is not None:  # the problem the path is on (free between contacts, or the rim)
+            self._set_problem(MultipleShooting(self.model, RIM_CODES[float(cp.branch)]()))
+        contact = (tuple(float(v) for v in cp.layout_contact) if self.problem.rim.contact_lanes
+                   else None)
+        self.layout = Layout(tuple(float(v) for v in cp.layout_free), contact)
+        if cp.relaxed:
             if getattr(self.scene.material, "wrinkling", "relaxed") != "relaxed" or self.kind == "rigid":
                 raise InputError("resume: the checkpoint is a relaxed state past the wrinkling onset, "
                                  "and this scene does not continue relaxed (material.wrinkling)")
             self.problem = RelaxedShooting(self.model, self.kind)
             self.layout = RelaxedLayout(self.layout.free, contact,
-                                        tuple(float(v) for v in cp["layout_wrinkled"]))
-        self.targets = {2: [float(v) for v in cp["targets_P"]], 0: [float(v) for v in cp["targets_rho0"]]}
-        self.wrinkled = bool(cp["wrinkled"])
-        self._nm_note = bool(cp["nm_note"])
-        for key in [k[6:] for k in cp if k.startswith("stats_")]:
-            self.stats[key] = int(cp[f"stats_{key}"])
+                                        tuple(float(v) for v in cp.layout_wrinkled))
+        self.targets = {2: [float(v) for v in cp.targets_P], 0: [float(v) for v in cp.targets_rho0]}
+        self.wrinkled = bool(cp.wrinkled)
+        self._nm_note = bool(cp.nm_note)
+        for key, value in cp.stats.items():
+            self.stats[key] = int(value)
         history = []
-        for X, t in zip(cp["history_X"], cp["history_tangent"], strict=True):
+        for X, t in zip(cp.history_X, cp.history_tangent, strict=True):
             state = build_state(self.problem, self.layout, X, self.n_output)
             history.append(_Point(state, np.array(X, dtype=float), np.array(t, dtype=float), None))
-        history[-1].exponents = np.array(cp["exponents"], dtype=float)
-        history[-1].single = float(cp["single"])
+        history[-1].exponents = np.array(cp.exponents, dtype=float)
+        history[-1].single = float(cp.single)
         self._base_integrations = self.problem.integrations
-        self._snapshot = {k: v for k, v in cp.items() if not k.startswith("_")}
         return history
 
 
-def trace_path(scene, on_state=None, on_event=None, *, method: str | None = None, resume=None) -> PathResult:
+def trace_path(scene, on_state=None, on_event=None, *, method: str | None = None, resume=None):
     """Trace the inflation path of ``scene`` with the shooting method.
 
     Parameters
@@ -1242,24 +1202,34 @@ def trace_path(scene, on_state=None, on_event=None, *, method: str | None = None
     scene : fem_torus.scene.Scene
         Torus, material, rim, path end, requested states and ``[shooting]`` controls.
     on_state : callable, optional
-        Called with each :class:`~shooting_ref.state.ShootingState` as soon as it converges
-        (path order).
+        Called with each complete state (``fem_torus.results.PathState``) as soon as it
+        converges (path order).
     on_event : callable, optional
         Called with each event dict (``kind, P, rho0, theta, detail``).
     method : {"newton", "nelder-mead"}, optional
         Overrides ``scene.shooting.method``.
-    resume : dict, optional
-        The :meth:`~shooting_ref.state.ShootingState.checkpoint` of an accepted path point:
-        continue the path after it (same physics and tolerances; the path's ends and targets
-        still to come are the checkpoint's). Everything after it is computed afresh; only the
-        new states are emitted and returned, numbered on from the checkpointed state.
+    resume : Checkpoint or dict, optional
+        The checkpoint of an accepted path point (``state.checkpoint``, a
+        :class:`~shooting_ref.checkpoint.Checkpoint`, or its ``to_arrays()`` as read back
+        from ``checkpoint.npz``): continue the path after it (same physics and tolerances;
+        the path's ends and targets still to come are the checkpoint's). Everything after it
+        is computed afresh; only the new states are emitted and returned, numbered on from
+        the checkpointed state.
 
     Returns
     -------
-    PathResult
-        ``states``, ``events``, ``completed``, ``reason``, ``scene``, ``notes`` and
-        ``stats`` (``steps`` tried, ``newton_iterations``, ``step_cuts``,
-        ``residual_evaluations``).
+    fem_torus.results.PathResult
+        The results contract's one result type: ``states``, ``events``, ``completed``,
+        ``reason``, ``scene``, ``notes`` and ``stats`` (``steps`` tried,
+        ``newton_iterations``, ``step_cuts``, ``residual_evaluations``, ``evaluations``:
+        segment trajectories integrated, ``wall_s``).
+
+    Notes
+    -----
+    The states are handed out through the result stage of ``fem_torus.pipeline``, which
+    completes each converged state the same way for both solvers (the column order, the
+    tension-field check of its stretches, ``unrelaxed``, the wrinkled-region events); the
+    solution itself is this package's alone.
 
     Examples
     --------
@@ -1268,4 +1238,7 @@ def trace_path(scene, on_state=None, on_event=None, *, method: str | None = None
     >>> result = trace_path(load_scene("paper-free-C0.3"))  # doctest: +SKIP
     >>> [round(s.P, 6) for s in result.states if s.requested]  # doctest: +SKIP
     """
-    return Tracer(scene, on_state, on_event, method).run(resume)
+    from fem_torus.pipeline import ResultStage
+
+    stage = ResultStage(scene, on_state, on_event)
+    return Tracer(scene, stage, method).run(resume)

@@ -2,7 +2,7 @@
 
 :func:`build_state` integrates a converged shooting vector once more with dense output and
 evaluates everything a state reports; :class:`ShootingState` follows the state protocol of
-``fem_torus.output`` (``step``, ``P``, ``requested``, ``row()``, ``fields()``).
+``fem_torus.results`` (``step``, ``P``, ``requested``, ``row()``, ``fields()``).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from numpy.polynomial import legendre
 from .material import energy, relaxed_derivatives, relaxed_energy, resultants
 from .meridian import first_integral
 
-__all__ = ["ShootingState", "PathResult", "build_state", "undeformed_state"]
+__all__ = ["ShootingState", "build_state", "undeformed_state"]
 
 _ZOOMS, _ZOOM_POINTS = 3, 17  # refining a meridian extremum between grid points (see _refine)
 
@@ -59,23 +59,6 @@ class ShootingState:
     layout: object = None
     #: the search that solved it: "newton", "nelder-mead" or "none" (the undeformed state)
     method: str = "newton"
-    _checkpoint: dict | None = field(default=None, repr=False)
-
-    def checkpoint(self) -> dict:
-        """Everything needed to continue the path after this state (numpy arrays and floats).
-
-        Only accepted continuation points carry it (not step 0, nor states landed between
-        two points). Pass it as ``trace_path(scene, resume=...)``: the continuation restarts
-        from this point and goes on exactly as the uninterrupted run would (see
-        :mod:`shooting_ref.continuation`).
-        """
-        if self._checkpoint is None:
-            raise ValueError(
-                "this state carries no continuation data (step 0 and states landed between two "
-                "continuation points do not)"
-            )
-        return {key: (v.copy() if isinstance(v, np.ndarray) else v) for key, v in self._checkpoint.items()}
-
     @property
     def rho0(self) -> float:
         return float(self.values["rho0"])
@@ -133,59 +116,6 @@ class ShootingState:
     def fields(self) -> dict:
         """Meridian fields on the fixed grid (``theta`` first)."""
         return dict(self.arrays)
-
-
-@dataclass
-class PathResult:
-    """A traced path.
-
-    Attributes
-    ----------
-    states : list of ShootingState
-        In path order (step 0 = undeformed).
-    events : list of dict
-        ``kind, P, rho0, theta, detail``.
-    completed : bool
-    reason : str
-        Why the path stopped early ("" when completed).
-    scene : Scene
-    notes : list of str
-        Remarks on the trace (start of the shooting path, parameter switches, targets that
-        could not be landed).
-    evaluations : int
-        Segment trajectories integrated in all (segments x complex-step copies).
-    wall_s : float
-        Wall-clock time of the trace.
-    stats : dict
-        ``steps`` (continuation steps tried, also in the start's descent),
-        ``newton_iterations`` (Newton corrections in all), ``step_cuts`` (steps retried
-        shorter) and ``residual_evaluations`` (integrator calls: one per Newton residual or
-        Jacobian over all segments, one per single-shooting trajectory of Nelder-Mead).
-    """
-
-    states: list
-    events: list
-    completed: bool
-    reason: str
-    scene: object
-    notes: list = field(default_factory=list)
-    evaluations: int = 0
-    wall_s: float = 0.0
-    stats: dict = field(default_factory=dict)
-
-    def at(self, P: float | None = None, rho0: float | None = None):
-        """The state at pressure ``P`` or outer-equator radius ``rho0`` (``result.at(P=2.0)``).
-
-        The results contract's lookup (``fem_torus.results.state_at``); raises ``NotOnPath``
-        when there is none.
-        """
-        from fem_torus.results import state_at
-
-        return state_at(self.states, P=P, rho0=rho0)
-
-    def column(self, name: str) -> np.ndarray:
-        """One path.csv column over all states."""
-        return np.array([s.row()[name] for s in self.states])
 
 
 def _grid(n: int) -> np.ndarray:

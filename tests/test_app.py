@@ -8,10 +8,11 @@ import dataclasses
 import pytest
 
 from fem_torus import load_scene
-from fem_torus.app import SOLVERS, BrokenPath, Solver, get_solver, trace_to_folder
+from fem_torus.app import SOLVERS, Solver, get_solver, trace_to_folder
 from fem_torus.cli import main
 from fem_torus.errors import InputError
 from fem_torus.fe.bench import run_case
+from fem_torus.results import PathResult
 from fem_torus.scene import key_choices, scene_to_dict
 from fem_torus.sweep import run_point
 
@@ -70,7 +71,7 @@ def test_a_failure_in_the_solver_is_a_broken_path_with_a_stopped_event(tmp_path,
     monkeypatch.setattr(Solver, "trace_path", breaking)
     seen = []
     result = trace_to_folder(scene, "shooting", tmp_path / "run", on_state=seen.append)
-    assert isinstance(result, BrokenPath) and not result.completed
+    assert isinstance(result, PathResult) and not result.completed
     assert result.reason.startswith("ZeroDivisionError: float division by zero after step 3")
     assert [s.step for s in seen] == [0, 1, 2, 3]
     with open(tmp_path / "run" / "path.csv", newline="") as fh:

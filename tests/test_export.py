@@ -25,7 +25,8 @@ from fem_torus.export import (
     write_path_vtk,
 )
 from fem_torus.output import PathWriter
-from fem_torus.results import load_states
+from fem_torus.pipeline import ResultStage
+from fem_torus.results import read_folder
 from fem_torus.scene import load_scene
 
 R = 0.5  # sectional radius of the bundled paper scenes
@@ -103,11 +104,16 @@ class FakeState:
 
 @dataclass
 class FakeResult:
-    """A solver result as trace_path returns it."""
+    """A solver result as trace_path returns it: the fake states completed by the stage."""
 
-    states: list
+    raw: list
     completed: bool = True
     reason: str = ""
+
+    @property
+    def states(self):
+        stage = ResultStage(compliant_scene())
+        return [stage.state(s) for s in self.raw]
 
 
 def fake_path(n_states: int = 8, requested=(2, 4, 6), P_of_s=None, n: int = 129,
@@ -123,8 +129,9 @@ def fake_path(n_states: int = 8, requested=(2, 4, 6), P_of_s=None, n: int = 129,
 def write_fake_folder(out_dir, scene, states, save: str = "requested") -> None:
     """Write ``states`` into ``out_dir`` as ``fem-torus solve`` would."""
     with PathWriter(out_dir, scene, save=save) as writer:
+        stage = ResultStage(scene, writer.add_state, writer.add_event)
         for state in states:
-            writer.add_state(state)
+            stage.state(state)
 
 
 def compliant_scene(n_phi: int = 16):
@@ -329,9 +336,9 @@ def test_folder_export_equals_the_in_memory_export(tmp_path):
     scene = compliant_scene()
     states = fake_path(extra=True)
     write_fake_folder(tmp_path / "run", scene, states)
-    records = load_states(tmp_path / "run")
+    records = read_folder(tmp_path / "run").saved_states()
     assert [r.step for r in records] == [2, 4, 6] and all(r.requested for r in records)
-    assert records[1].row["volume"] == pytest.approx(states[4].volume, rel=1e-15)
+    assert records[1]["volume"] == pytest.approx(states[4].volume, rel=1e-15)
     from_files = export_folder_vtk(tmp_path / "run")
     in_memory = write_path_vtk(FakeResult(states), scene, tmp_path / "mem")
     assert from_files.steps == in_memory.steps and from_files.times == in_memory.times
@@ -356,10 +363,10 @@ def test_folder_export_of_every_saved_step(tmp_path):
 
 
 def test_folder_export_needs_an_output_folder(tmp_path):
-    with pytest.raises(InputError, match="scene.toml"):
+    with pytest.raises(InputError, match="no path.csv"):
         export_folder_vtk(tmp_path)
-    with pytest.raises(InputError, match="states.npz"):
-        load_states(tmp_path)
+    with pytest.raises(InputError, match="no path.csv"):
+        read_folder(tmp_path)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -394,7 +401,7 @@ def test_real_path_vtk_agrees_with_the_solver(solved_runs, command):
     with open(folder / "path.csv", encoding="utf-8") as fh:
         rows = {int(float(r["step"])): {k: float(v) for k, v in r.items() if v and k != "method"}
                 for r in csv.DictReader(fh)}
-    records = {r.step: r for r in load_states(folder)}
+    records = {r.step: r for r in read_folder(folder).saved_states()}
     frames = read_pvd(folder / "vtk" / "torus.pvd")
     # one frame per requested state, P as the time value: landed on 1 and 3 to solver tolerance
     assert [t for t, _ in frames] == pytest.approx([1.0, 3.0], abs=1e-8)
@@ -404,9 +411,9 @@ def test_real_path_vtk_agrees_with_the_solver(solved_runs, command):
         row, rec = rows[step], records[step]
         assert row["requested"] == 1 and rec.P == time
         mesh = meshio.read(path)
-        n = len(rec.fields["rho"])
+        n = len(rec.fields()["rho"])
         assert mesh.points.shape[0] == 32 * (2 * n - 2)
-        for name, values in rec.fields.items():  # every meridian field, wrinkle included
+        for name, values in rec.fields().items():  # every meridian field, wrinkle included
             if len(values) == n:
                 np.testing.assert_array_equal(mesh.point_data[name][:n], values)
         assert {"wrinkle", "wrinkle_margin"} <= set(mesh.point_data)
@@ -421,7 +428,7 @@ def test_real_path_vtk_agrees_with_the_solver(solved_runs, command):
         # points, a chord of length s under an arc of radius R_c being at most s^2 / (8 R_c)
         # lower; R_c > eta_max / 2 on these sections, so s^2 / (4 eta_max) bounds the drop
         assert mesh.points[:, 0].max() == pytest.approx(row["rho0"], rel=1e-14)
-        s_max = np.hypot(np.diff(rec.fields["rho"]), np.diff(rec.fields["eta"])).max()
+        s_max = np.hypot(np.diff(rec.fields()["rho"]), np.diff(rec.fields()["eta"])).max()
         drop = row["eta_max"] - mesh.points[:, 2].max()
         assert -1e-12 <= drop <= s_max**2 / (4 * row["eta_max"])
         assert mesh.points[:, 2].min() == -mesh.points[:, 2].max()

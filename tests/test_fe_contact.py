@@ -151,10 +151,10 @@ def test_rigid_contact_never_penetrates_and_forces_push(name):
         f = st.fields()
         # every node at or outside the rim (exact for the active nodes, >= for the free ones)
         assert f["rho"].min() >= bound - 1e-12
-        mu = st.multipliers()
+        mu = st.solution.multipliers()
         assert mu.min() >= 0.0  # the rim only pushes
-        assert np.all(mu[~st.active] == 0.0)
-        assert np.all(f["rho"][st.active] == bound)
+        assert np.all(mu[~st.solution.active] == 0.0)
+        assert np.all(f["rho"][st.solution.active] == bound)
         assert f["sigma_n"].min() >= 0.0
     # contact from the first state on, growing with P
     angles = [s.row()["contact_angle"] for s in res.states[1:]]
@@ -169,7 +169,7 @@ def test_paper_findings_on_the_rim_scenes():
     for P, (row, st) in rigid3.items():
         # rigid rim: lam2 < 1 near the junction with its minimum in the free region
         theta_j = math.pi - row["contact_angle"]
-        where = st.extreme_theta("l2_min")
+        where = st.solution.extreme_theta("l2_min")
         assert row["l2_min"] < 1.0 and theta_j - 0.6 < where < theta_j, P
         # contact length decreases with C2 at a given P
         assert rigid5[P]["contact_length"] < row["contact_length"]

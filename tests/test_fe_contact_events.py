@@ -8,7 +8,7 @@ undeformed inner equator (the path starts free and touches down).
 from __future__ import annotations
 
 import math
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 import pytest
@@ -39,7 +39,7 @@ def _scene(raw, *changes):
     return scene_from_dict(raw)
 
 
-@lru_cache(maxsize=None)
+@cache
 def _traced(name: str, contact: str = "moving-node"):
     """The FE path of one of the scenes above (traced once for the tests that read it)."""
     raw = {"liftoff-rigid": LIFTOFF_RIGID, "liftoff-compliant": LIFTOFF_COMPLIANT, "gap": GAP}[name]
@@ -121,8 +121,8 @@ def test_resume_across_the_lift_off_equals_the_uninterrupted_run(at):
     scene = full.scene
     i = _event_state(full, "contact_lost")
     states = full.states[: i + 1] if at == "after" else full.states[:i]
-    ck = next(st.checkpoint() for st in reversed(states) if st.checkpoint() is not None)
-    step = int(ck["step"])
+    ck = next(st.checkpoint for st in reversed(states) if st.checkpoint is not None)
+    step = ck.step
     rest = trace_path(scene, resume=ck)
     assert rest.completed, rest.reason
     assert _same_rows(rest.rows(), full.rows()[step + 1:])
@@ -136,7 +136,7 @@ def test_resume_across_the_touch_down_equals_the_uninterrupted_run():
     scene = full.scene
     i = _event_state(full, "contact_made")
     for j in (i, i + 1):  # the free landing (before the switch) and the first rim state
-        ck = full.states[j].checkpoint()
+        ck = full.states[j].checkpoint
         assert ck is not None
         rest = trace_path(scene, resume=ck)
         assert _same_rows(rest.rows(), full.rows()[j + 1:])

@@ -42,8 +42,8 @@ def _state(order, n=24, P=2.0, grading=-1):
     assert res.completed, res.reason
     st = next(s for s in res.states if s.requested)
     _, system = build_problem(scene)
-    system.rim.active = st.active
-    return system, np.append(st.u, st.P)
+    system.rim.active = st.solution.active
+    return system, np.append(st.solution.u, st.P)
 
 
 @pytest.mark.parametrize("order", [1, 2])
@@ -145,21 +145,21 @@ def test_converged_states_keep_the_contact_conditions(order):
     assert res.completed, res.reason
     bound = 0.5
     for st in res.states[1:]:
-        pb, u = st.fe_problem, st.fe_u
+        pb, u = st.solution.fe_problem, st.solution.fe_u
         sp = pb.space
         y = sp.qp_values(u)
         # no penetration at any quadrature point (free side: >= 1 - r; contact side: on it)
         assert y[0].min() >= bound - 1e-12
         f = st.fields()
-        assert np.all(f["rho"][st.active] == bound)
-        mu = st.multipliers()
-        assert mu.min() >= 0.0 and np.all(mu[~st.active] == 0.0)
-        theta_c = st.junction_theta
+        assert np.all(f["rho"][st.solution.active] == bound)
+        mu = st.solution.multipliers()
+        assert mu.min() >= 0.0 and np.all(mu[~st.solution.active] == 0.0)
+        theta_c = st.solution.junction_theta
         assert st.row()["contact_angle"] == pytest.approx(math.pi - theta_c, abs=1e-15)
         # no point force of the free side at the junction (G = 0 to the Newton tolerance:
         # the flux dL/drho' = A W_1 rho'/s, i.e. rho'(theta_c-) = 0 in the flux sense) ...
-        mj = st.problem.rim
-        mj.J = mj.junction_of(st.active)
+        mj = st.solution.problem.rim
+        mj.J = mj.junction_of(st.solution.active)
         G = mj.junction_terms(pb, u, st.P)["G"]
         assert abs(G) < 1e-9 * (1.0 + st.P)
         # ... while the FE field's own derivative there is O(h^p) (measured 0.17 for P1 and
@@ -192,7 +192,7 @@ def shooting():
 def test_rigid_rim_128_p2_against_shooting(shooting, name):
     fe = trace_path(load_scene(name, TO_P4))
     assert fe.completed
-    assert fe.states[-1].fe_problem.space.n_elements == 128
+    assert fe.states[-1].solution.fe_problem.space.n_elements == 128
     for f, r in zip(_at_P(fe.states), shooting[name], strict=True):
         assert abs(f["contact_angle"] - r["contact_angle"]) < 1e-6  # radians
         for q in COMPARED:

@@ -53,13 +53,13 @@ def test_the_refinement_follows_the_junction_along_the_path():
     assert res.completed, res.reason
     anchors = set()
     for st in res.states[1:]:
-        pb = st.fe_problem
+        pb = st.solution.fe_problem
         fr = pb.rim
-        J = fr.anchor_of(st.active)
+        J = fr.anchor_of(st.solution.active)
         anchors.add(J)
         assert pb is fr.problem_for(J)
         assert pb.space.n_elements == 128 + 4 * 5
-        theta_c = junction_theta(pb, st.fe_u)
+        theta_c = junction_theta(pb, st.solution.fe_u)
         if theta_c is None:  # off the rim (the lowest pressures): nothing to follow
             assert st.row()["contact_angle"] == 0.0
             continue
@@ -69,7 +69,7 @@ def test_the_refinement_follows_the_junction_along_the_path():
         # ... so the junction lies in the refined elements [x_{J-1}, x_{J+3}]
         assert fr.vertices[J - 1] < theta_c < fr.vertices[J + 3]
         assert st.row()["contact_angle"] == pytest.approx(math.pi - theta_c, abs=1e-12)
-        assert st.multipliers().max() == 0.0  # no rigid-rim multipliers on a compliant rim
+        assert st.solution.multipliers().max() == 0.0  # no rigid-rim multipliers on a compliant rim
     assert len(anchors) >= 3  # the contact grows over several base elements
 
 
@@ -80,9 +80,9 @@ def test_newton_matrix_on_a_refined_mesh_matches_finite_differences():
     res = trace_path(scene)
     st = next(s for s in res.states if s.requested)
     _, system = build_problem(scene)
-    system.rim.active = st.active
+    system.rim.active = st.solution.active
     n = system.n
-    x = np.append(st.u, st.P)
+    x = np.append(st.solution.u, st.P)
     rng = np.random.default_rng(5)
     # a small perturbation: the plateau of rho in contact is only sigma_n / k ~ 1e-5 inside
     # the rim, and a larger one puts kinks of the penalty between the difference points
@@ -126,7 +126,7 @@ def test_k_1e5_against_shooting(shooting_k1e5, sets, elements, bound):
     scene = load_scene("paper-compliant-k20-C0.3", ["rim.k=1e5", *TO_P4, *sets])
     res = trace_path(scene)
     assert res.completed
-    assert res.states[-1].fe_problem.space.n_elements == elements
+    assert res.states[-1].solution.fe_problem.space.n_elements == elements
     assert _worst(res, shooting_k1e5) < bound
 
 
@@ -146,12 +146,12 @@ def test_resume_continues_on_the_checkpoint_s_mesh():
                                                     "path.P_max=3.0", "output.at_P=[2.0]"])
     full = trace_path(scene)
     assert full.completed
-    marks = [i for i, s in enumerate(full.states) if s.checkpoint() is not None]
-    anchors = [full.states[i].fe_problem.rim.anchor_of(full.states[i].active)
+    marks = [i for i, s in enumerate(full.states) if s.checkpoint is not None]
+    anchors = [full.states[i].solution.fe_problem.rim.anchor_of(full.states[i].solution.active)
                for i in marks]
     assert len(set(anchors)) >= 2
     for i in (marks[len(marks) // 3], marks[2 * len(marks) // 3]):
-        res = trace_path(scene, resume=full.states[i].checkpoint())
+        res = trace_path(scene, resume=full.states[i].checkpoint)
         assert res.completed
         rest = [s.row() for s in full.states[i + 1:]]
         got = [s.row() for s in res.states]
@@ -173,6 +173,6 @@ def test_k_1e6_resolved_by_the_automatic_refinement():
     assert ref.completed
     res = trace_path(load_scene("paper-compliant-k20-C0.3", sets))
     assert res.completed
-    assert res.states[-1].fe_problem.space.n_elements == 128 + 4 * 43
+    assert res.states[-1].solution.fe_problem.space.n_elements == 128 + 4 * 43
     worst = _worst(res, {round(s.P, 9): s.row() for s in ref.states if s.requested})
     assert worst < 5e-6

@@ -34,7 +34,7 @@ def test_paper_free_path_reaches_rho0_4_without_tuning(paper_path):
     assert 7.5 < last["l1_pi"] < 8.1
     assert last["P"] == pytest.approx(SHOOT_P_AT_RHO0_4, rel=1e-6)
     assert [s.step for s in res.states] == list(range(len(res.states)))
-    assert all(s.finite() for s in res.states)
+    assert all(s.solution.finite() for s in res.states)
 
 
 def test_step_0_is_the_undeformed_torus(paper_path):
@@ -102,7 +102,7 @@ def test_a_path_that_runs_out_of_steps_keeps_what_it_converged():
     assert "max_steps" in res.reason and "P = " in res.reason
     assert res.events[-1]["kind"] == "stopped"
     assert seen == res.states and len(res.states) >= 12
-    assert all(s.finite() for s in res.states)
+    assert all(s.solution.finite() for s in res.states)
 
 
 def test_a_start_that_cannot_converge_stops_with_a_reason():
@@ -153,9 +153,9 @@ def test_envelope_identity_holds_for_the_discrete_path():
 # -- checkpoint and resume ------------------------------------------------------------------------
 
 
-def _saved(checkpoint: dict, path) -> dict:
+def _saved(checkpoint, path) -> dict:
     """The checkpoint as it comes back from checkpoint.npz (numpy arrays, 0-d for scalars)."""
-    np.savez(path, **{k: np.asarray(v) for k, v in checkpoint.items()})
+    np.savez(path, **checkpoint.to_arrays())
     with np.load(path) as data:
         return {k: data[k] for k in data.files}
 
@@ -197,15 +197,15 @@ def test_a_path_stopped_by_max_steps_resumes_to_the_uninterrupted_path(tmp_path)
     assert not stopped.completed and "max_steps" in stopped.reason
     n = len(stopped.states)
     last = stopped.states[-1]
-    assert last.checkpoint()["leg"] == 2  # stopped at an accepted point of the up-leg
-    res, got = _sequence(scene, resume=_saved(last.checkpoint(), tmp_path / "ck.npz"))
+    assert last.checkpoint.to_arrays()["leg"] == 2  # stopped at an accepted point of the up-leg
+    res, got = _sequence(scene, resume=_saved(last.checkpoint, tmp_path / "ck.npz"))
     assert res.completed and res.reason == ""
     assert [s.step for s in res.states] == list(range(n, len(full.states)))
     i = next(j for j, (k, s) in enumerate(items) if k == "state" and s.step == n - 1)
     _assert_same(got, _after(items, i))
     # resumed stats count the continuation only; a step budget already spent stops at once
     assert 0 < res.stats["steps"] < full.stats["steps"]
-    again = trace_path(scene.replace(**{"path.max_steps": 15}), resume=last.checkpoint())
+    again = trace_path(scene.replace(**{"path.max_steps": 15}), resume=last.checkpoint)
     assert not again.completed and again.states == [] and "max_steps" in again.reason
 
 
@@ -223,18 +223,18 @@ def test_resume_after_any_checkpoint_gives_the_rest_of_the_same_path(name, sets,
     scene = load_scene(name, sets)
     full, items = _sequence(scene)
     assert full.completed
-    start = next(i for i, s in enumerate(full.states) if s.checkpoint() is not None)
+    start = next(i for i, s in enumerate(full.states) if s.checkpoint is not None)
     for i, st in enumerate(full.states):
         # checkpoints: the taut start and every accepted up-leg step; none for step 0, the
         # down-leg and the states located inside a step (a resume computes them again)
-        has = st.checkpoint() is not None
+        has = st.checkpoint is not None
         assert has == (i >= start and (st.kind in ("step", "end") or i == start)), (i, st.kind)
-    located = [s for s in full.states[start:] if s.checkpoint() is None]
+    located = [s for s in full.states[start:] if s.checkpoint is None]
     assert located, "the scene must have states located inside a step"
     for i, (kind, st) in enumerate(items):
-        if kind != "state" or st.checkpoint() is None or st.step % every:
+        if kind != "state" or st.checkpoint is None or st.step % every:
             continue
-        res, got = _sequence(scene, resume=_saved(st.checkpoint(), tmp_path / "ck.npz"))
+        res, got = _sequence(scene, resume=_saved(st.checkpoint, tmp_path / "ck.npz"))
         assert res.completed
         _assert_same(got, _after(items, i))
 
@@ -243,12 +243,12 @@ def test_no_checkpoint_before_the_taut_start_and_after_the_end_nothing_to_add():
     scene = load_scene("paper-free-C0.3", ["fe.elements=32", "path.rho0_max=3.0",
                                            "output.at_rho0=[2.5]"])
     full = trace_path(scene)
-    assert full.states[0].checkpoint() is None  # a resume there is a fresh run
-    end = trace_path(scene, resume=full.states[-1].checkpoint())
+    assert full.states[0].checkpoint is None  # a resume there is a fresh run
+    end = trace_path(scene, resume=full.states[-1].checkpoint)
     assert end.completed and end.states == [] and end.events == []
     # a raised end continues from the old one and lands on the new one exactly
     longer = trace_path(scene.replace(**{"path.rho0_max": 3.5}),
-                        resume=full.states[-1].checkpoint())
+                        resume=full.states[-1].checkpoint)
     assert longer.completed and longer.states[0].step == len(full.states)
     assert longer.states[-1].row()["rho0"] == pytest.approx(3.5, abs=1e-12)
 
@@ -259,15 +259,15 @@ def test_resume_from_a_checkpoint_of_another_mesh_or_garbage_is_refused():
     scene = load_scene("paper-free-C0.3", ["fe.elements=32"])
     full = trace_path(scene)
     located = next(s for s in full.states if s.kind == "at_rho0")
-    assert located.checkpoint() is None  # inside its step: found again from the step's start
-    ck = full.states[-1].checkpoint()
+    assert located.checkpoint is None  # inside its step: found again from the step's start
+    ck = full.states[-1].checkpoint
     other_mesh = load_scene("paper-free-C0.3", ["fe.elements=16"])
     with pytest.raises(InputError, match="unknowns"):
         trace_path(other_mesh, resume=ck)
     with pytest.raises(InputError, match="not an FE checkpoint"):
         trace_path(scene, resume={"leg": np.asarray(2), "step": np.asarray(3)})
     with pytest.raises(InputError, match="not an FE checkpoint"):
-        trace_path(scene, resume={**ck, "ds": np.asarray(np.nan)})
+        trace_path(scene, resume={**ck.to_arrays(), "ds": np.asarray(np.nan)})
 
 
 # -- step control, small pressures, coarse meshes --------------------------------------------------
@@ -293,7 +293,7 @@ def test_step_cuts_count_the_halvings_of_a_rejected_step():
     assert system.step_cuts >= 2
     it = st.iterations
     factor = 2.0 if it <= 1 else min(2.0, max(0.5, math.sqrt(opts.iter_target / it)))
-    assert float(resume["ds"]) == (4.0 / 2**system.step_cuts) * factor
+    assert float(resume.ds) == (4.0 / 2**system.step_cuts) * factor
 
 
 def test_pressures_below_P_first_are_landed_on_and_a_coarse_start_is_no_onset():

@@ -21,6 +21,7 @@ import pytest
 import fem_torus.output as output
 from fem_torus.cli import main
 from fem_torus.output import PathWriter, read_states
+from fem_torus.pipeline import ResultStage
 
 KILLED = 77
 
@@ -409,7 +410,9 @@ class _FakeState:
     def row(self):
         from fem_torus.results import PATH_COLUMNS
 
-        return {c: float(self.step) if c != "step" else self.step for c in PATH_COLUMNS}
+        row = {c: float(self.step) for c in PATH_COLUMNS}
+        row.update(step=self.step, requested=1)
+        return row
 
     def fields(self):
         lam = 1.0 + 0.01 * self.step + 0.0 * self.theta
@@ -428,9 +431,11 @@ def _bytes_written(tmp_path, monkeypatch, n_states):
 
     monkeypatch.setattr(output, "_write_all", counting)
     out = tmp_path / f"n{n_states}"
-    with PathWriter(out, load_scene("paper-free-C0.3"), sync=False) as writer:
+    scene = load_scene("paper-free-C0.3")
+    with PathWriter(out, scene, sync=False) as writer:
+        stage = ResultStage(scene, writer.add_state, writer.add_event)
         for step in range(n_states):
-            writer.add_state(_FakeState(step))
+            stage.state(_FakeState(step))
         during = read_states(out)  # a run still going: the records of states.part
     monkeypatch.setattr(output, "_write_all", real)
     after = read_states(out)

@@ -12,6 +12,7 @@ from matplotlib.image import imread  # noqa: E402
 from fem_torus.cli import main  # noqa: E402
 from fem_torus.errors import InputError  # noqa: E402
 from fem_torus.output import PathWriter  # noqa: E402
+from fem_torus.pipeline import ResultStage  # noqa: E402
 from fem_torus.plots import load_runs, make_figures, plot_folder  # noqa: E402
 from fem_torus.scene import load_scene  # noqa: E402
 
@@ -64,8 +65,9 @@ def write_folder(out, scene_name, fe=False, save="requested", n_steps=26, onset=
     k = 0.0 if scene.rim is None else (scene.rim.k or 1e3)
     ts = np.linspace(0, 1, n_steps)
     with PathWriter(out, scene, save=save) as writer:
+        stage = ResultStage(scene, writer.add_state, writer.add_event)
         for i, t in enumerate(ts):
-            writer.add_state(Section(i, t, scene.torus.r, scene.material.C2, k, fe=fe,
+            stage.state(Section(i, t, scene.torus.r, scene.material.C2, k, fe=fe,
                                      requested=i % 5 == 0 and i > 0))
         if onset:
             writer.add_event({"kind": "wrinkling_onset", "P": 5.0 * ts[15], "rho0": 2.0,

@@ -31,7 +31,7 @@ from fem_torus.materials.relaxed import (
     WRINKLED_MERIDIONAL,
     regions,
 )
-from fem_torus.results import read_path_rows
+from fem_torus.results import read_folder
 
 LAWS = [MooneyRivlin(0.3), Ogden([1.3, 0.0024, -0.02], [1.3, 5.0, -2.0]), Yeoh(1.0, -0.05, 0.01)]
 # onsets of the paper's scenes (FE 128 P2 and shooting agree to 1e-6; see README)
@@ -143,9 +143,9 @@ def test_newton_matrix_of_a_relaxed_state_matches_finite_differences():
     _, system = build_problem(scene)
     assert system.relax()
     system.constrain_P(st.P)
-    x = np.append(st.u, st.P)
+    x = np.append(st.solution.u, st.P)
     # the state lies on both sides of a region boundary, inside an element on the split rule
-    assert system.problem._wrinkle_parts(st.u, system.problem.space.qp_values(st.u)) is not None
+    assert system.problem._wrinkle_parts(st.solution.u, system.problem.space.qp_values(st.solution.u)) is not None
     F, J = system.evaluate(x)
     assert np.max(np.abs(F[:-1])) < 1e-8
     A = dense_newton_matrix(J, system.n)
@@ -189,12 +189,12 @@ def test_wrinkling_none_keeps_the_unrelaxed_path_and_is_flagged(tmp_path):
     (st,) = _at_P(res)
     r = st.row()
     assert r["relaxed"] == 0 and r["T2_min"] < -1e-3  # compressive: not a membrane state
-    rows = {row["step"]: row for row in read_path_rows(tmp_path / "none" / "path.csv")}
+    rows = {row["step"]: row for row in read_folder(tmp_path / "none").rows()}
     assert rows[st.step]["unrelaxed"] == 1
     relaxed = trace_to_folder(scene.replace(**{"material.wrinkling": "relaxed"}), "fe",
                               tmp_path / "relaxed")
     (sr,) = _at_P(relaxed)
-    rows = {row["step"]: row for row in read_path_rows(tmp_path / "relaxed" / "path.csv")}
+    rows = {row["step"]: row for row in read_folder(tmp_path / "relaxed").rows()}
     assert rows[sr.step]["unrelaxed"] == 0 and rows[sr.step]["n_wrinkled"] > 0
     assert rows[sr.step]["wrinkled_from"] == pytest.approx(sr.row()["wrinkled_from"], rel=1e-15)
     # the relaxed membrane is softer in the wrinkled band: a larger rho(0) at the same P
@@ -206,11 +206,11 @@ def test_resume_on_the_relaxed_leg_gives_the_same_states():
                                            "output.at_P=[5.2, 5.5]", "path.rho0_max=20"])
     full = trace_path(scene)
     marks = [i for i, s in enumerate(full.states)
-             if s.checkpoint() is not None and s.row()["relaxed"]]
+             if s.checkpoint is not None and s.row()["relaxed"]]
     assert marks
     i = marks[len(marks) // 2]
-    ck = full.states[i].checkpoint()
-    assert ck["relaxed"]
+    ck = full.states[i].checkpoint
+    assert ck.relaxed
     res = trace_path(scene, resume=ck)
     assert res.completed
     rest = [s.row() for s in full.states[i + 1:]]

@@ -11,7 +11,7 @@ from test_export import compliant_scene, fake_path, solved_runs, write_fake_fold
 from fem_torus.cli import main
 from fem_torus.errors import InputError
 from fem_torus.render import render_folder, render_state, select_state
-from fem_torus.results import load_states
+from fem_torus.results import read_folder
 
 SIZE = (360, 270)  # small pictures: a render takes well under a second
 
@@ -82,7 +82,7 @@ def test_render_command(run_dir, tmp_path, capsys):
 
 
 def test_select_state(run_dir):
-    records = load_states(run_dir)
+    records = read_folder(run_dir).saved_states()
     assert select_state(records).step == 6  # the last saved one
     assert select_state(records, step=4).step == 4
     assert select_state(records, P=2.0).step == 4  # P(4) = 16/7 is the nearest saved pressure

@@ -23,8 +23,8 @@ from fem_torus.results import (
     State,
     encode_record,
     encode_states_npz,
-    load_states,
     missing_columns,
+    read_folder,
     read_records,
     read_state_records,
     read_states,
@@ -146,17 +146,18 @@ def test_a_torn_record_ends_the_records(tmp_path):
 
 
 def test_written_folder_reads_back_as_the_states_written(tmp_path, results):
-    # through the writer: every state saved, then read back by load_states with its row
+    # through the writer: every state saved, then read back by read_folder: the same rows
+    # (columns in order, values as written) and the same fields, exactly
     scene, by_name = results
     result = by_name["shooting"]
     with PathWriter(tmp_path / "run", scene, save="all", solver="shooting", sync=False) as w:
         for s in result.states:
             w.add_state(s)
-    records = load_states(tmp_path / "run")
-    assert [r.step for r in records] == [s.step for s in result.states]
-    for rec, state in zip(records, result.states, strict=True):
-        assert rec.P == state.P and rec.requested == bool(state.requested)
+    back = read_folder(tmp_path / "run")
+    assert back.rows() == result.rows()
+    assert [list(r) for r in back.rows()] == [list(r) for r in result.rows()]
+    for rec, state in zip(back.states, result.states, strict=True):
+        assert rec.P == state.P and rec.requested == state.requested and rec.saved
+        assert list(rec.fields()) == list(state.fields())
         for key, value in state.fields().items():
-            np.testing.assert_array_equal(rec.fields[key], value)
-        for col in PATH_COLUMNS:
-            assert rec.row[col] == float(state.row()[col]), col  # repr round trip
+            np.testing.assert_array_equal(rec.fields()[key], value)

@@ -92,14 +92,14 @@ def test_shooting_checkpoints_are_the_accepted_points_and_a_resume_recomputes_wh
 
     def has_checkpoint(state):
         try:
-            return state.checkpoint() is not None
+            return state.checkpoint is not None
         except ValueError:
             return False
 
     # a landed state lies inside a step: no checkpoint of its own, nor the undeformed step 0
     assert not has_checkpoint(landed) and not has_checkpoint(full.states[0])
     before = max(s.step for s in full.states[: landed.step] if has_checkpoint(s))
-    resumed = trace_path(scene, resume=full.states[before].checkpoint())
+    resumed = trace_path(scene, resume=full.states[before].checkpoint)
     # the landed state is found again, with every state after it, numbered as before
     assert [s.step for s in resumed.states] == list(range(before + 1, len(full.states)))
     for a, b in zip(full.states[before + 1:], resumed.states, strict=True):

@@ -102,7 +102,7 @@ def _event_row(result, kind):
     events = [e for e in result.events if e["kind"] == kind]
     assert len(events) == 1, [e["kind"] for e in result.events]
     ev = events[0]
-    idx = [i for i, s in enumerate(result.states) if s.P == ev["P"] and s.Z[0] == ev["rho0"]]
+    idx = [i for i, s in enumerate(result.states) if s.P == ev["P"] and s.solution.Z[0] == ev["rho0"]]
     assert len(idx) == 1  # the event's state is a row of path.csv
     return ev, idx[0]
 
@@ -113,18 +113,18 @@ def _check_event(result, kind):
     a = result.scene.rim_radius
     assert ev["theta"] == math.pi
     assert f"a = {a:.10g}" in ev["detail"]
-    v = st.values
+    v = st.solution.values
     assert v["contact_angle"] == 0.0 and v["contact_length"] == 0.0
     assert abs(v["rho_pi"] - a) < EVENT_RHO_TOL
-    assert st.residual <= result.scene.shooting.e_max  # a free state: the free problem's residual
+    assert st.solution.residual <= result.scene.shooting.e_max  # a free state: the free problem's residual
     # rho'(pi) = 0: the free meridian meets the rim tangentially (solved to the same tolerance)
-    assert abs(st.arrays["drho"][-1]) < 1e-8
+    assert abs(st.solution.arrays["drho"][-1]) < 1e-8
     before, after = result.states[i - 1], result.states[i + 1]
     # the event lies between its neighbouring rows along the path, in P and in rho(0)
     lo, hi = sorted((before.P, after.P))
     assert lo < st.P < hi
-    lo, hi = sorted((before.Z[0], after.Z[0]))
-    assert lo < st.Z[0] < hi
+    lo, hi = sorted((before.solution.Z[0], after.solution.Z[0]))
+    assert lo < st.solution.Z[0] < hi
     return ev, i
 
 
@@ -153,14 +153,14 @@ def test_default_radius_reproduces_the_paper_rim_bit_for_bit():
     res = trace_path(load_scene("paper-compliant-k20-C0.3", over))
     same = trace_path(load_scene("paper-compliant-k20-C0.3", [*over, "rim.radius=0.5"]))
     assert res.completed and len(res.states) == 14
-    last = res.states[-1].values
+    last = res.states[-1].solution.values
     assert (last["rho0"], last["l1_pi"], last["contact_angle"], last["contact_length"]) == (
         1.5543053221450795, 1.2202808971626422, 0.3413406009940512, 0.41511829985747023)
-    assert res.states[5].values["rho0"] == 1.5007454298708023
+    assert res.states[5].solution.values["rho0"] == 1.5007454298708023
     assert not [e for e in res.events if e["kind"].startswith("contact_")]
     for s, t in zip(res.states, same.states, strict=True):
-        for key, v in s.values.items():  # bit for bit (NaN: an empty field in both)
-            assert v == t.values[key] or (math.isnan(v) and math.isnan(t.values[key])), key
+        for key, v in s.solution.values.items():  # bit for bit (NaN: an empty field in both)
+            assert v == t.solution.values[key] or (math.isnan(v) and math.isnan(t.solution.values[key])), key
 
 
 # -- slow: the events ---------------------------------------------------------------------------
@@ -168,10 +168,10 @@ def test_default_radius_rigid_rows_bit_for_bit():
     """As above for the rigid rim (2 s): the rows of the code before ``rim.radius``."""
     res = trace_path(load_scene("paper-rigid-C0.3", ["path.P_max=2.0", "output.at_P=[1.0]"]))
     assert res.completed and len(res.states) == 16
-    last = res.states[-1].values
+    last = res.states[-1].solution.values
     assert (last["rho0"], last["l1_pi"], last["contact_angle"], last["contact_length"]) == (
         1.5559831263975763, 1.1795738095762511, 0.1444846105962776, 0.1706096393730212)
-    assert res.states[5].values["contact_angle"] == 0.01474004602973204
+    assert res.states[5].solution.values["contact_angle"] == 0.01474004602973204
 
 
 @pytest.mark.slow
@@ -183,13 +183,13 @@ def test_liftoff_is_located_and_the_path_goes_on_free(runs, name):
     # before it the contact angle falls to 0 along the rim branch, after it there is none and
     # rho(pi) rises above the rim
     rim_rows, free_rows = res.states[1:i], res.states[i + 1 :]
-    assert rim_rows[-1].values["contact_angle"] > 0.0
-    assert all(s.values["contact_angle"] == 0.0 for s in free_rows)
+    assert rim_rows[-1].solution.values["contact_angle"] > 0.0
+    assert all(s.solution.values["contact_angle"] == 0.0 for s in free_rows)
     a = res.scene.rim_radius
-    assert all(s.values["rho_pi"] > a for s in free_rows)
-    assert res.states[-1].Z[0] == res.scene.path.rho0_max  # the end, landed exactly
+    assert all(s.solution.values["rho_pi"] > a for s in free_rows)
+    assert res.states[-1].solution.Z[0] == res.scene.path.rho0_max  # the end, landed exactly
     # located, not stepped into: the last rim rows are far from C = 0 (no crawl)
-    assert rim_rows[-1].values["contact_angle"] > 1e-4
+    assert rim_rows[-1].solution.values["contact_angle"] > 1e-4
 
 
 @pytest.mark.slow
@@ -207,12 +207,12 @@ def test_gap_rim_touches_down_and_the_path_goes_on_with_the_rim(runs, name):
     assert res.completed, res.reason
     ev, i = _check_event(res, "contact_made")
     free_rows, rim_rows = res.states[1:i], res.states[i + 1 :]
-    assert all(s.values["contact_angle"] == 0.0 for s in free_rows)
+    assert all(s.solution.values["contact_angle"] == 0.0 for s in free_rows)
     a = res.scene.rim_radius
-    assert all(s.values["rho_pi"] > a for s in free_rows)
-    assert all(s.values["contact_angle"] > 0.0 for s in rim_rows)
+    assert all(s.solution.values["rho_pi"] > a for s in free_rows)
+    assert all(s.solution.values["contact_angle"] > 0.0 for s in rim_rows)
     # the contact angle grows from 0 past the touch-down
-    assert rim_rows[1].values["contact_angle"] > rim_rows[0].values["contact_angle"]
+    assert rim_rows[1].solution.values["contact_angle"] > rim_rows[0].solution.values["contact_angle"]
 
 
 @pytest.mark.slow
@@ -229,7 +229,7 @@ def test_resume_across_a_liftoff_reproduces_the_run(runs):
     full = runs("liftoff-rigid")
     _, i = _event_row(full, "contact_lost")
     points = [s for s in full.states[1:i] if s._checkpoint is not None]
-    cp = points[-2].checkpoint()  # a rim point before the event
+    cp = points[-2].checkpoint  # a rim point before the event
     resumed = trace_path(full.scene, resume=cp)
     assert resumed.completed
     expect = full.states[points[-2].step + 1 :]
@@ -241,9 +241,9 @@ def test_resume_across_a_liftoff_reproduces_the_run(runs):
     assert [e["kind"] for e in resumed.events if e["kind"] == "contact_lost"] == ["contact_lost"]
     # and from a free point past it: the checkpoint says the path is on the free problem
     after = [s for s in full.states[i + 1 :] if s._checkpoint is not None][1]
-    again = trace_path(full.scene, resume=after.checkpoint())
+    again = trace_path(full.scene, resume=after.checkpoint)
     assert again.completed
     for a, b in zip(full.states[after.step + 1 :], again.states, strict=True):
         assert a.row()["rho_pi"] == pytest.approx(b.row()["rho_pi"], abs=1e-12)
-        assert b.values["contact_angle"] == 0.0
+        assert b.solution.values["contact_angle"] == 0.0
     assert np.isfinite(again.states[-1].P)

@@ -132,7 +132,7 @@ def test_homotopy_start_is_the_continued_path():
     assert low[2][2] == 0.05
     for q in ("rho0", "rho_pi", "l1_pi", "l2_pi", "contact_angle"):
         # two independent routes to one state: both converged to e_max = 1e-10
-        assert abs(a.values[q] - b.values[q]) <= 1e-8 * max(abs(b.values[q]), 1.0), q
+        assert abs(a.values[q] - b[q]) <= 1e-8 * max(abs(b[q]), 1.0), q
 
 
 def test_unverified_states_are_marked(tmp_path):

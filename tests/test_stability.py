@@ -67,7 +67,7 @@ def test_k_1e8_resolved_by_the_automatic_junction_refinement():
     # 128 base elements, the four at the junction in 431 parts each (2 per layer width)
     res = trace_path(_case("k=1e8"))
     assert res.completed
-    assert res.states[-1].fe_problem.space.n_elements == 128 + 4 * 430
+    assert res.states[-1].solution.fe_problem.space.n_elements == 128 + 4 * 430
     (at4,) = [r for r in _by(res, "at_P") if r["P"] == 4.0]
     # measured 8e-10, 3.7e-8 and 7.7e-9 rad (the largest over P = 1, 2, 4: 4.8e-7, T2_min)
     assert at4["rho0"] == pytest.approx(K1E8_RHO0_P4, rel=1e-8)

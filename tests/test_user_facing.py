@@ -17,7 +17,7 @@ from fem_torus import load_scene
 from fem_torus.app import SOLVERS, trace_to_folder, unreached_targets
 from fem_torus.cli import main
 from fem_torus.compare import compare_results, write_compare_csv
-from fem_torus.results import EMPTY_WHEN_TAUT, NotOnPath, read_path_rows
+from fem_torus.results import NotOnPath, read_folder
 
 SMALL = [
     "--set",
@@ -175,15 +175,10 @@ def test_result_at_returns_the_landed_state(tmp_path):
     result = trace_to_folder(scene, "fe", tmp_path / "fe")
     state = result.at(P=1.0)
     assert state.requested and state.P == 1.0
-    (row,) = [r for r in read_path_rows(tmp_path / "fe" / "path.csv") if r["step"] == state.step]
-    for key, value in state.row().items():
-        if isinstance(value, str):  # text columns (wrinkled_bands) are read back as text
-            assert row[key] == value, key
-            continue
-        if key in EMPTY_WHEN_TAUT and math.isnan(value):
-            assert row[key] == "", key  # no wrinkled region: an empty field
-            continue
-        assert row[key] == pytest.approx(value, rel=1e-15, abs=0), key  # repr() round-trips
+    (row,) = [r for r in read_folder(tmp_path / "fe").rows() if r["step"] == state.step]
+    # the same columns in the same order, each value as written (repr() round-trips floats;
+    # an empty field, no wrinkled region, is None in both)
+    assert row == state.row() and list(row) == list(state.row())
     assert result.at(rho0=state.row()["rho0"]) is state
     with pytest.raises(NotOnPath, match=r"no state at P = 1.234 .*output\.at_P"):
         result.at(P=1.234)

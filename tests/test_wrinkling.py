@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from fem_torus.output import PathWriter
+from fem_torus.pipeline import ResultStage
 from fem_torus.scene import load_scene
 from fem_torus.wrinkling import (
     SLACK,
@@ -286,8 +287,9 @@ def test_path_writer_adds_counts_and_fields(tmp_path, fe):
     scene = load_scene("paper-compliant-k20-C0.3")
     ts = np.linspace(0.0, 1.0, 21)
     with PathWriter(tmp_path, scene, save="requested") as writer:
+        stage = ResultStage(scene, writer.add_state, writer.add_event)
         for step, t in enumerate(ts):
-            writer.add_state(SyntheticState(step, t, C2=scene.material.C2, fe=fe))
+            stage.state(SyntheticState(step, t, C2=scene.material.C2, fe=fe))
     rows = read_csv(tmp_path / "path.csv")
     assert len(rows) == ts.size
     for row in rows[1:]:  # step 0 is stress free: every point slack, checked below

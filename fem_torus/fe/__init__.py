@@ -11,7 +11,8 @@ one concept per module:
 * :mod:`.linear`, :mod:`.newton`, :mod:`.system` -- bordered band solves, Newton with line
   search, the extended system (u, P) with one constraint;
 * :mod:`.start`, :mod:`.continuation`, :mod:`.path` -- leaving the stress-free state, the
-  arc-length path driver, the whole path of a scene;
+  arc-length path driver, the whole path of a scene; :mod:`.checkpoint` -- the driver's
+  continuation state (the one codec of its restart data);
 * :mod:`.post` -- stretches, stress resultants, path.csv rows and fields of a state;
 * :mod:`.bench` -- the benchmark table (``fem-torus bench fe``).
 """

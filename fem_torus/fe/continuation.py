@@ -39,7 +39,7 @@ from .post import State
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Point", "Target", "LinearTarget", "AtP", "AtRho0", "EndP", "EndRho0", "LimitPoint",
+__all__ = ["Point", "LegPoint", "Target", "LinearTarget", "AtP", "AtRho0", "EndP", "EndRho0", "LimitPoint",
            "WrinklingOnset", "ContactOnRhoPi", "ContactReaction", "ContactSwitch", "contact_event",
            "ChainLimit", "CHAIN_STOP", "TARGETS", "LegOptions", "LegOutcome", "leg_items",
            "trace_leg", "solve_point"]
@@ -57,6 +57,32 @@ class Point:
     @property
     def P(self) -> float:
         return float(self.x[-1])
+
+
+@dataclass(frozen=True)
+class LegPoint:
+    """What restarts a leg right after an accepted continuation point.
+
+    Attributes
+    ----------
+    x, t : ndarray
+        The point (unknowns with P last) and its unit tangent.
+    active : ndarray or None
+        The rim item's path state there (the rigid rim's contact set).
+    ds : float
+        The next step length.
+    budget : int or None
+        Continuation steps left (``path.max_steps``).
+    done : tuple of (str, float)
+        ``(kind, value)`` of the targets done.
+    """
+
+    x: np.ndarray
+    t: np.ndarray
+    active: np.ndarray | None
+    ds: float
+    budget: int | None
+    done: tuple = ()
 
 
 @dataclass
@@ -540,10 +566,10 @@ def _crossed(fa: float, fb: float) -> bool:
 
 def trace_leg(system, start: Point, targets: list[Target], opts: LegOptions, *,
               direction: float, on_item=None, step_budget=None, ds: float | None = None,
-              orient: bool = True) -> LegOutcome:
+              orient: bool = True, emitted: set | None = None) -> LegOutcome:
     """:func:`leg_items` with a callback: ``on_item(kind, obj, resume)`` for each item."""
     items = leg_items(system, start, targets, opts, direction=direction,
-                      step_budget=step_budget, ds=ds, orient=orient)
+                      step_budget=step_budget, ds=ds, orient=orient, emitted=emitted)
     while True:
         try:
             item = next(items)
@@ -554,7 +580,8 @@ def trace_leg(system, start: Point, targets: list[Target], opts: LegOptions, *,
 
 
 def leg_items(system, start: Point, targets: list[Target], opts: LegOptions, *,
-              direction: float, step_budget=None, ds: float | None = None, orient: bool = True):
+              direction: float, step_budget=None, ds: float | None = None, orient: bool = True,
+              emitted: set | None = None):
     """Trace one leg of the path from ``start`` in the direction sign(dP) = ``direction``.
 
     Parameters
@@ -571,12 +598,15 @@ def leg_items(system, start: Point, targets: list[Target], opts: LegOptions, *,
     orient : bool
         Turn the start tangent to ``direction`` (off when continuing a leg: past a limit
         point the tangent's P component has the other sign).
+    emitted : set, optional
+        The ids of the states the driver has reported already (a state is yielded once; the
+        set is updated). Default: a set of this leg's own.
 
     Yields
     ------
-    ("state", State, resume) and ("event", dict, None)
-        In leg order; ``resume`` is the dict that restarts the leg right after that state,
-        for a state at an accepted continuation point, else None (see Notes).
+    ("state", State, LegPoint or None) and ("event", dict, None)
+        In leg order; the :class:`LegPoint` restarts the leg right after that state, for a
+        state at an accepted continuation point, else None (see Notes).
 
     Returns
     -------
@@ -585,7 +615,7 @@ def leg_items(system, start: Point, targets: list[Target], opts: LegOptions, *,
 
     Notes
     -----
-    The ``resume`` dict of the state at the end of an accepted step (and of the end of the
+    The :class:`LegPoint` of the state at the end of an accepted step (and of the end of the
     leg) has ``x, t, active, ds, budget, done``: that point (its unknowns with P, unit tangent,
     rigid active set), the next step length, the step budget left and the (kind, value) of
     the targets done. Calling :func:`leg_items` from it (``orient=False``) gives what follows
@@ -594,6 +624,7 @@ def leg_items(system, start: Point, targets: list[Target], opts: LegOptions, *,
     found again from the step's start. Each event follows its state.
     """
     out = LegOutcome()
+    emitted = set() if emitted is None else emitted
     t0 = start.t if (not orient or start.t[-1] * direction > 0) else -start.t
     a = Point(start.x, t0, start.state, start.active)
     ds = opts.ds0 if ds is None else float(ds)
@@ -648,8 +679,8 @@ def leg_items(system, start: Point, targets: list[Target], opts: LegOptions, *,
                 st.kind = kind
             if tg.requested:
                 st.requested = True
-            if not st.emitted:  # the state first, then its event
-                st.emitted = True
+            if id(st) not in emitted:  # the state first, then its event
+                emitted.add(id(st))
                 items.append(["state", st, None])
             ev = tg.event(st)
             if ev is not None:
@@ -669,14 +700,14 @@ def leg_items(system, start: Point, targets: list[Target], opts: LegOptions, *,
             else:
                 factor = min(2.0, max(0.5, math.sqrt(opts.iter_target / res.iterations)))
             ds_next = min(opts.ds_max, ds_used * factor)
-            if not b.state.emitted:
-                b.state.emitted = True
+            if id(b.state) not in emitted:
+                emitted.add(id(b.state))
                 items.append(["state", b.state, None])
             clean = (b.state, b.x, b.t, ds_next)
         for item in items:
             if item[0] == "state" and item[1] is clean[0]:
-                item[2] = {"x": clean[1], "t": clean[2], "active": item[1].active,
-                           "ds": clean[3], "budget": budget_now, "done": _done(targets)}
+                item[2] = LegPoint(clean[1], clean[2], item[1].active, clean[3], budget_now,
+                                   _done(targets))
         for item in items:
             yield tuple(item)
         if end_hit is not None:
@@ -687,9 +718,9 @@ def leg_items(system, start: Point, targets: list[Target], opts: LegOptions, *,
         a, values_a = b, values_b
 
 
-def _done(targets) -> list[tuple[str, float]]:
+def _done(targets) -> tuple[tuple[str, float], ...]:
     """(kind, value) of the targets already done (requested states, the onset)."""
-    return [(tg.kind, tg.value) for tg in targets if tg.done]
+    return tuple((tg.kind, tg.value) for tg in targets if tg.done)
 
 
 def _cap_at_ends(system, a: Point, ds: float, targets) -> float:

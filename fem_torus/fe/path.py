@@ -14,14 +14,16 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, field
 from types import SimpleNamespace
 
 import numpy as np
 
-from ..errors import InputError, SceneError
+from ..errors import SceneError
 from ..materials import from_spec
+from ..pipeline import ResultStage
+from ..results import PathResult
 from .assembly import MeridianSpace, Problem
+from .checkpoint import Checkpoint
 from .continuation import (
     AtP,
     AtRho0,
@@ -31,6 +33,7 @@ from .continuation import (
     EndRho0,
     LegOptions,
     LegOutcome,
+    LegPoint,
     LimitPoint,
     Point,
     WrinklingOnset,
@@ -49,50 +52,6 @@ from .system import PathSystem
 log = logging.getLogger(__name__)
 
 __all__ = ["PathResult", "trace_path", "build_problem", "rim_rule"]
-
-
-@dataclass
-class PathResult:
-    """A traced FE path.
-
-    Attributes
-    ----------
-    states : list of State
-        Converged states in path order (step 0 = undeformed, P = 0).
-    events : list of dict
-        ``kind, P, rho0, theta, detail`` (limit_point, wrinkling_onset, stopped).
-    completed : bool
-        The path reached its end (``path.P_max`` / ``path.rho0_max`` or the wrinkling onset
-        with ``path.stop_at_wrinkling``).
-    reason : str
-        Why it stopped early ("" when completed).
-    scene : Scene
-    stats : dict
-        ``wall_s, assembly_s`` (seconds), ``steps`` (continuation steps), ``newton_iterations``,
-        ``step_cuts`` (rejected, halved continuation steps), ``line_search_cuts``, ``P_start``,
-        ``wrinkled_start_P`` (see :func:`_wrinkled_start`), ``elements, order, unknowns`` --
-        the work of this call (after a resume: of the continuation only).
-    """
-
-    states: list = field(default_factory=list)
-    events: list = field(default_factory=list)
-    completed: bool = False
-    reason: str = ""
-    scene: object = None
-    stats: dict = field(default_factory=dict)
-
-    def rows(self) -> list[dict]:
-        """path.csv rows of all states."""
-        return [s.row() for s in self.states]
-
-    def at(self, P: float | None = None, rho0: float | None = None):
-        """The state at pressure ``P`` or outer-equator radius ``rho0`` (``result.at(P=2.0)``).
-
-        See :func:`fem_torus.results.state_at`; raises ``NotOnPath`` when there is none.
-        """
-        from ..results import state_at
-
-        return state_at(self.states, P=P, rho0=rho0)
 
 
 def build_problem(scene):
@@ -170,13 +129,14 @@ def trace_path(scene, on_state=None, on_event=None, *, resume=None) -> PathResul
     ----------
     scene : Scene
     on_state : callable, optional
-        Called with every state in path order as soon as it is known (the down-leg below the
-        taut start is reported when it is done, see :mod:`.start`).
+        Called with every complete state (:class:`~fem_torus.results.PathState`, made by the
+        result stage :mod:`fem_torus.pipeline`) in path order as soon as it is known (the
+        down-leg below the taut start is reported when it is done, see :mod:`.start`).
     on_event : callable, optional
         Called with every event dict.
-    resume : dict, optional
-        The :meth:`~fem_torus.fe.post.State.checkpoint` of a state at an accepted continuation
-        point (values may be numpy arrays, 0-d for scalars, as read back from
+    resume : Checkpoint or dict, optional
+        The :class:`~.checkpoint.Checkpoint` of a state at an accepted continuation point
+        (``state.checkpoint``) or its arrays (``to_arrays()``, as read back from
         ``checkpoint.npz``): the path is continued from that point and everything after it
         is computed afresh -- steps numbered after it, only the new states and events
         reported (``result.states`` holds the new states only). The continuation is
@@ -187,6 +147,12 @@ def trace_path(scene, on_state=None, on_event=None, *, resume=None) -> PathResul
     Returns
     -------
     PathResult
+        The results contract's one result type (:class:`fem_torus.results.PathResult`), with
+        ``stats``: ``wall_s, assembly_s`` (seconds), ``steps`` (continuation steps),
+        ``newton_iterations``, ``step_cuts`` (rejected, halved continuation steps),
+        ``line_search_cuts``, ``P_start``, ``wrinkled_start_P`` (see :func:`_wrinkled_start`),
+        ``elements, order, unknowns`` -- the work of this call (after a resume: of the
+        continuation only).
 
     Raises
     ------
@@ -195,84 +161,123 @@ def trace_path(scene, on_state=None, on_event=None, *, resume=None) -> PathResul
 
     Notes
     -----
-    Only the taut start and the ends of accepted up-leg steps carry a checkpoint: the point
-    ``x`` (unknowns and P), its unit tangent ``t`` along the path, the rigid rim's ``active``
-    set, the next step length ``ds``, ``steps_used`` (continuation steps so far, against
-    ``path.max_steps``), the requested targets done so far (``done_at_P``, ``done_at_rho0``,
-    ``done_wrinkling``) and ``P_start``, ``wrinkled_start_P``. The undeformed state, the
-    down-leg below the taut start (traced before it is reported) and states located inside a
-    step (requested states, limit points, the onset) have none: a writer resumes from the
+    Only the taut start and the ends of accepted up-leg steps carry a checkpoint (see
+    :class:`~.checkpoint.Checkpoint`). The undeformed state, the down-leg below the taut start
+    (traced before it is reported) and states located inside a step (requested states, limit
+    points, the onset) have none (``state.checkpoint`` is None): a writer resumes from the
     checkpoint before them, and they are computed again.
     """
-    wall0 = time.perf_counter()
-    problem, system = build_problem(scene)
-    ck = _read_checkpoint(resume, system)
-    result = PathResult(scene=scene)
-    run = _PathRun(scene, system)
-    rep = _Reporter(result, on_state, on_event, run.info, step=0 if ck is None else ck["step"] + 1)
-    if ck is not None:
-        # continue the up-leg from the checkpoint's continuation point
-        start, ds, orient = run.restart(ck)
-        if _at_an_end(start, run.ends, run.wrinkle, system):
-            result.completed = True  # the checkpoint is the end of the path: nothing to add
-            return _finish(result, system, wall0, run.info, rep)
-    else:
-        rep.state(undeformed_state(problem), None)
-        try:
-            start = run.taut_start()
-            items, stop_here = run.down_leg(start)
-        except (RuntimeError, ArithmeticError) as exc:
-            result.reason = f"at P = 0, rho0 = {1 + scene.torus.r:.6g}: {exc}"
-            rep.stopped({"kind": "stopped", "P": 0.0, "rho0": 1 + scene.torus.r,
-                         "theta": None, "detail": result.reason})
-            return _finish(result, system, wall0, run.info, rep)
-        if not run.down.completed:
-            # what the down-leg lacks may depend on the [path] table (path.max_steps), which a
-            # resume may change: this path carries no checkpoint, a resume starts it afresh
-            rep.checkpoints = False
-        for kind, obj in items:
-            if kind == "event":
-                rep.event(obj)
-            else:  # the down-leg is computed again on any resume before the taut start
-                rep.state(obj, None)
-        if stop_here:
-            result.completed = True
-            return _finish(result, system, wall0, run.info, rep, run.down)
-        start, first = run.up_start(start)
-        rep.state(start.state, run.up_resume(first))
-        ds, orient = None, True
+    stage = ResultStage(scene, on_state, on_event)
+    _Driver(scene, stage).run(resume)
+    return stage.result
 
-    # up-leg, reported as it goes
-    for kind, obj, leg in run.up_leg(start, ds, orient):
-        if kind == "state":
-            rep.state(obj, run.up_resume(leg))
-        elif kind == "relax":
-            # the states so far are the taut membrane's: fix their lazily computed values
-            for st in result.states:
-                st.row()
-            system.relax()
-            log.info("past the wrinkling onset at P = %.6g the path goes on with the relaxed "
-                     "(tension-field) energy: wrinkled points carry no hoop stress "
-                     "(material.wrinkling = relaxed)", obj.P)
+
+class _Driver:
+    """One FE path: numbers the states in path order, makes the checkpoint of every state at
+    a continuation point (the one place that does) and hands states and events to the
+    result stage."""
+
+    def __init__(self, scene, stage):
+        self.scene, self.stage, self.result = scene, stage, stage.result
+        self.step = 0
+        self.checkpoints = True
+        self.emitted: set = set()  # ids of the states reported (a state is reported once)
+
+    def state(self, st, leg: LegPoint | None) -> None:
+        st.step = self.step
+        self.step += 1
+        ck = None
+        if leg is not None and self.checkpoints:
+            done = set(leg.done)
+            ck = Checkpoint(
+                step=st.step, x=leg.x, t=leg.t, active=leg.active, ds=leg.ds,
+                steps_used=self.scene.path.max_steps - leg.budget,
+                done_at_P=np.array([v for k, v in done if k == "at_P"], dtype=float),
+                done_at_rho0=np.array([v for k, v in done if k == "at_rho0"], dtype=float),
+                done_wrinkling=("wrinkling", 0.0) in done,
+                relaxed=self.run.relaxed_after(done), P_start=self.run.info["P_start"],
+                wrinkled_start_P=self.run.info["wrinkled_start_P"])
+        self.emitted.add(id(st))
+        self.stage.state(st, ck)
+
+    def event(self, ev) -> None:
+        self.stage.event(ev)
+
+    def run(self, resume) -> None:
+        scene, result = self.scene, self.result
+        wall0 = time.perf_counter()
+        problem, system = build_problem(scene)
+        ck = None if resume is None else Checkpoint.from_arrays(resume)
+        if ck is not None:
+            ck.check(system)
+        run = self.run = _PathRun(scene, system, self.emitted)
+        finish = _Finish(result, system, wall0, run.info)
+        if ck is not None:
+            # continue the up-leg from the checkpoint's continuation point
+            self.step = ck.step + 1
+            start, ds, orient = run.restart(ck)
+            self.stage.resumed(start.state)
+            if _at_an_end(start, run.ends, run.wrinkle, system):
+                result.completed = True  # the checkpoint is the end of the path: nothing to add
+                return finish()
         else:
-            rep.event(obj)
-    up = run.up
-    result.completed = up.completed
-    if run.chain is not None and run.chain.done:
-        last = up.end_state
-        result.completed = False
-        result.reason = (f"I1 - 3 reached {run.chain.value:g} Jm (the Gent law's limiting chain "
-                         f"extensibility) at P = {last.P:.6g}, rho0 = {last.row()['rho0']:.6g}")
-        log.warning("%s", result.reason)
-    for tg in run.requested:
-        if not tg.done:
-            log.info("output.%s = %g is not reached on the path", tg.kind, tg.value)
-    if not up.completed:
-        result.reason = up.reason
-        last = up.end_state if up.end_state is not None else start.state
-        rep.stopped({"kind": "stopped", "P": last.P, "rho0": last.row()["rho0"], "theta": None,
-                     "detail": up.reason})
-    return _finish(result, system, wall0, run.info, rep, run.down, up)
+            self.state(undeformed_state(problem), None)
+            try:
+                start = run.taut_start()
+                items, stop_here = run.down_leg(start)
+            except (RuntimeError, ArithmeticError) as exc:
+                result.reason = f"at P = 0, rho0 = {1 + scene.torus.r:.6g}: {exc}"
+                self.event({"kind": "stopped", "P": 0.0, "rho0": 1 + scene.torus.r,
+                            "theta": None, "detail": result.reason})
+                return finish()
+            if not run.down.completed:
+                # what the down-leg lacks may depend on the [path] table (path.max_steps),
+                # which a resume may change: this path carries no checkpoint, a resume starts
+                # it afresh
+                self.checkpoints = False
+            for kind, obj in items:
+                if kind == "event":
+                    self.event(obj)
+                else:  # the down-leg is computed again on any resume before the taut start
+                    self.state(obj, None)
+            if stop_here:
+                result.completed = True
+                return finish(run.down)
+            start, first = run.up_start(start)
+            self.state(start.state, first)
+            ds, orient = None, True
+
+        # up-leg, reported as it goes
+        for kind, obj, leg in run.up_leg(start, ds, orient):
+            if kind == "state":
+                self.state(obj, leg)
+            elif kind == "relax":
+                # every state so far is complete (the result stage made its row with the
+                # taut law it was solved with); the states from here on get the relaxed one
+                system.relax()
+                log.info("past the wrinkling onset at P = %.6g the path goes on with the "
+                         "relaxed (tension-field) energy: wrinkled points carry no hoop stress "
+                         "(material.wrinkling = relaxed)", obj.P)
+            else:
+                self.event(obj)
+        up = run.up
+        result.completed = up.completed
+        if run.chain is not None and run.chain.done:
+            last = up.end_state
+            result.completed = False
+            result.reason = (f"I1 - 3 reached {run.chain.value:g} Jm (the Gent law's limiting "
+                             f"chain extensibility) at P = {last.P:.6g}, rho0 = "
+                             f"{last.row()['rho0']:.6g}")
+            log.warning("%s", result.reason)
+        for tg in run.requested:
+            if not tg.done:
+                log.info("output.%s = %g is not reached on the path", tg.kind, tg.value)
+        if not up.completed:
+            result.reason = up.reason
+            last = up.end_state if up.end_state is not None else start.state
+            self.event({"kind": "stopped", "P": last.P, "rho0": last.row()["rho0"],
+                        "theta": None, "detail": up.reason})
+        return finish(run.down, up)
 
 
 class _PathRun:
@@ -283,9 +288,10 @@ class _PathRun:
     (yielded as it goes) -- or, after a resume, the up-leg from the checkpoint.
     """
 
-    def __init__(self, scene, system):
+    def __init__(self, scene, system, emitted=None):
         fe, path, out = scene.fe, scene.path, scene.output
         self.scene, self.system = scene, system
+        self.emitted = set() if emitted is None else emitted
         self.opts = LegOptions(tol=fe.tol, max_iter=fe.max_iter, ds_max=fe.ds_max,
                                ds0=min(0.05, fe.ds_max))
         self.budget = [path.max_steps]
@@ -311,39 +317,26 @@ class _PathRun:
         self.gap = (scene.rim is not None
                     and scene.rim_radius < 1.0 - scene.torus.r - 1e-12)
 
-    def up_resume(self, leg):
-        """The checkpoint of an up-leg state from the leg's resume dict (None inside a step)."""
-        if leg is None:  # a state inside a step: no continuation point of its own
-            return None
-        done = set(leg["done"])
-        return {"x": leg["x"], "t": leg["t"],
-                "active": (np.zeros(0, bool) if leg["active"] is None else leg["active"]),
-                "ds": leg["ds"], "steps_used": self.scene.path.max_steps - leg["budget"],
-                "done_at_P": np.array([v for k, v in done if k == "at_P"], dtype=float),
-                "done_at_rho0": np.array([v for k, v in done if k == "at_rho0"], dtype=float),
-                "done_wrinkling": ("wrinkling", 0.0) in done,
-                "relaxed": self.relaxed_after(done)}
-
     def relaxed_after(self, done) -> bool:
         """Whether the path goes on relaxed after a point whose done targets are ``done``."""
         return (self.relax_at_onset and not self.onset_below_start
                 and ("wrinkling", 0.0) in set(done))
 
-    def restart(self, ck):
+    def restart(self, ck: Checkpoint):
         """The continuation point of a checkpoint, its next step length and orientation."""
-        self.info.update(P_start=ck["P_start"], wrinkled_start_P=ck["wrinkled_start_P"])
-        self.budget[0] = self.scene.path.max_steps - ck["steps_used"]
+        self.info.update(P_start=ck.P_start, wrinkled_start_P=ck.wrinkled_start_P)
+        self.budget[0] = self.scene.path.max_steps - ck.steps_used
         for tg in self.requested:
-            tg.done = ck["done_" + tg.kind].size > 0 and bool(np.any(ck["done_" + tg.kind]
-                                                                      == tg.value))
-        self.wrinkle.done = ck["done_wrinkling"]
-        if ck["relaxed"]:
+            done = getattr(ck, "done_" + tg.kind)
+            tg.done = done.size > 0 and bool(np.any(done == tg.value))
+        self.wrinkle.done = ck.done_wrinkling
+        if ck.relaxed:
             self.system.relax()
         elif self.wrinkle.done:
             self.onset_below_start = True  # an onset that did not relax the path
-        x, active = ck["x"], ck["active"]
-        state = State(self.system.problem, x[:-1], x[-1], active=active)
-        return Point(x, ck["t"], state, active), ck["ds"], False
+        state = State(self.system.problem, ck.x[:-1], ck.P, active=ck.active)
+        state.step = ck.step
+        return Point(ck.x, ck.t, state, ck.active), ck.ds, False
 
     def taut_start(self) -> Point:
         """The taut start at P* (before the path's end), its requested states marked.
@@ -385,7 +378,7 @@ class _PathRun:
         P_first = min([scene.fe.P_first, 0.5 * start.P, *scene.output.at_P])
         down_states, down_events, self.down = _down_leg(
             self.system, start, self.requested + self.system.rim.contact_targets(reverse=True),
-            self.limit, P_first, self.opts, self.budget)
+            self.limit, P_first, self.opts, self.budget, self.emitted)
         if isinstance(self.down.end_target, ContactSwitch):
             raise RuntimeError(f"the contact with the rim changes below the taut start at "
                                f"P = {self.down.end_state.P:.6g}: set fe.P_start below it")
@@ -408,12 +401,11 @@ class _PathRun:
         return seq, False
 
     def up_start(self, start: Point):
-        """The taut start as the up-leg's first point, and its resume dict."""
+        """The taut start as the up-leg's first point, and its :class:`LegPoint`."""
         # the up-leg's first tangent, turned to dP > 0 as the leg turns it
         t_up = start.t if start.t[-1] > 0 else -start.t
-        first = {"x": start.x, "t": t_up, "active": start.active, "ds": self.opts.ds0,
-                 "budget": self.budget[0],
-                 "done": [(tg.kind, tg.value) for tg in [*self.requested, self.wrinkle] if tg.done]}
+        first = LegPoint(start.x, t_up, start.active, self.opts.ds0, self.budget[0],
+                         _done([*self.requested, self.wrinkle]))
         return Point(start.x, t_up, start.state, start.active), first
 
     def up_leg(self, start: Point, ds, orient: bool):
@@ -451,8 +443,8 @@ class _PathRun:
                                      end_state=point.state)
                     break
                 event, first, kind = sw
-                resume = {"x": first.x, "t": first.t, "active": first.active,
-                          "ds": opts.ds0, "budget": self.budget[0], "done": _done(targets)}
+                resume = LegPoint(first.x, first.t, first.active, opts.ds0, self.budget[0],
+                                  _done(targets))
                 if kind == "lost":
                     event.state.kind = "contact_lost"
                     yield ("state", event.state, resume)
@@ -464,7 +456,7 @@ class _PathRun:
                 point, ds, orient = first, opts.ds0, False
                 continue
             leg = leg_items(system, point, targets, opts, direction=1.0,
-                            step_budget=self.budget, ds=ds, orient=orient)
+                            step_budget=self.budget, ds=ds, orient=orient, emitted=self.emitted)
             resume = None
             while True:
                 try:
@@ -479,14 +471,14 @@ class _PathRun:
             iterations += out.iterations
             end = out.end_state
             if out.completed and out.end_target is switch and switch is not None:
-                point = Point(resume["x"], resume["t"], end, resume["active"])
+                point = Point(resume.x, resume.t, end, resume.active)
                 continue
             if split and out.completed and end is not None and end.kind == "wrinkling_onset":
                 self.wrinkle.end = self.scene.path.stop_at_wrinkling
                 split = False
                 yield ("relax", end, None)
-                point = Point(resume["x"], resume["t"], end, resume["active"])
-                ds, orient = resume["ds"], False
+                point = Point(resume.x, resume.t, end, resume.active)
+                ds, orient = resume.ds, False
                 continue
             break
         self.wrinkle.end = self.scene.path.stop_at_wrinkling
@@ -514,86 +506,14 @@ def _at_an_end(point, ends, wrinkle, system) -> bool:
     return False
 
 
-class _Reporter:
-    """Numbers the states in path order and reports them and the events.
-
-    A state at a continuation point gets its checkpoint (``State.resume``); the others none.
-    """
-
-    def __init__(self, result, on_state, on_event, info, *, step):
-        self.result, self.on_state, self.on_event, self.info = result, on_state, on_event, info
-        self.step = step
-        self.checkpoints = True
-
-    def state(self, st, resume) -> None:
-        st.step = self.step
-        self.step += 1
-        st.resume = None if resume is None or not self.checkpoints else {
-            "format": _FORMAT, "leg": 2, **resume, "step": st.step, "u": st.u, "P": st.P,
-            "P_start": self.info["P_start"], "wrinkled_start_P": self.info["wrinkled_start_P"]}
-        self.result.states.append(st)
-        if self.on_state is not None:
-            self.on_state(st)
-
-    def event(self, ev) -> None:
-        self.result.events.append(ev)
-        if self.on_event is not None:
-            self.on_event(ev)
-
-    stopped = event
-
-
-_FORMAT = 2  # format 1 (replayed segments) is no longer read
-_CHECKPOINT_KEYS = ("step", "u", "P", "P_start", "wrinkled_start_P", "x", "t", "active", "ds",
-                    "steps_used", "done_at_P", "done_at_rho0", "done_wrinkling")
-
-
-def _read_checkpoint(resume, system) -> dict | None:
-    """The checkpoint dict as Python values (checked against the path system), or None."""
-    if resume is None:
-        return None
-    try:
-        fmt = int(np.asarray(resume.get("format", 0)))
-        if fmt != _FORMAT or int(np.asarray(resume.get("leg", 0))) != 2:
-            raise ValueError(f"checkpoint format {fmt}, leg {resume.get('leg')} (expected "
-                             f"format {_FORMAT}, leg 2)")
-        missing = [k for k in _CHECKPOINT_KEYS if k not in resume]
-        if missing:
-            raise KeyError(missing[0])
-        ck = {"leg": 2}
-        for key in ("step", "steps_used"):
-            ck[key] = int(np.asarray(resume[key]))
-        for key in ("P", "P_start", "wrinkled_start_P", "ds"):
-            ck[key] = float(np.asarray(resume[key]))
-        for key in ("u", "x", "t", "done_at_P", "done_at_rho0"):
-            ck[key] = np.array(resume[key], dtype=float).ravel()
-        ck["done_wrinkling"] = bool(np.asarray(resume["done_wrinkling"]))
-        # relaxed past the onset (absent from checkpoints of paths that never relaxed)
-        ck["relaxed"] = bool(np.asarray(resume["relaxed"])) if "relaxed" in resume else False
-        act = np.array(resume["active"], dtype=bool).ravel()
-        ck["active"] = act if act.size else None
-        values = [ck[k] for k in ("P", "ds")] + [ck[k] for k in ("u", "x", "t")]
-        if not all(np.all(np.isfinite(v)) for v in values) or ck["ds"] <= 0:
-            raise ValueError("non-finite or non-positive values")
-    except (KeyError, ValueError, TypeError, AttributeError) as exc:
-        raise InputError(f"--resume: not an FE checkpoint ({type(exc).__name__}: {exc})") from None
-    n = system.n
-    if ck["u"].size != n or ck["x"].size != n + 1:
-        raise InputError(f"--resume: the checkpoint has {ck['u'].size} unknowns, the scene's "
-                         f"mesh {n}: fe.order, fe.elements and fe.mesh must stay as they were")
-    n_active = system.rim.n_active
-    if ck["t"].size != n + 1 or (0 if ck["active"] is None else ck["active"].size) != n_active:
-        raise InputError("--resume: the checkpoint does not fit the scene's mesh and rim")
-    return ck
-
-
-def _down_leg(system, start, requested, limit, P_first, opts, budget):
+def _down_leg(system, start, requested, limit, P_first, opts, budget, emitted=None):
     """States and events of the leg from the taut start down to P_first, in path order."""
     items = []
     down_opts = LegOptions(**{**opts.__dict__, "reverse": True, "P_floor": 0.0})
     targets = [*requested, EndP(P_first), limit, WrinklingOnset()]
     leg = trace_leg(system, start, targets, down_opts, direction=-1.0,
-                    on_item=lambda *item: items.append(item), step_budget=budget)
+                    on_item=lambda *item: items.append(item), step_budget=budget,
+                    emitted=emitted)
     if not leg.completed:
         log.warning("the path below P = %.4g stops at P = %.4g: %s", start.P,
                     leg.end_state.P if leg.end_state else start.P, leg.reason)
@@ -653,20 +573,25 @@ def _wrinkled_start(states, start) -> float:
     return P_taut
 
 
-def _finish(result, system, wall0, info, rep, down=None, up=None):
-    problem = system.problem
-    sp = problem.space
-    result.stats = {
-        "wall_s": time.perf_counter() - wall0,
-        "assembly_s": problem.timer,
-        "steps": sum(x.steps for x in (down, up) if x is not None),
-        "newton_iterations": system.newton_iterations,
-        "step_cuts": system.step_cuts,
-        "line_search_cuts": system.line_search_cuts,
-        "P_start": info["P_start"],
-        "wrinkled_start_P": info["wrinkled_start_P"],
-        "elements": sp.n_elements,
-        "order": sp.order,
-        "unknowns": sp.n,
-    }
-    return result
+class _Finish:
+    """Puts the work of the path into ``result.stats`` when it ends."""
+
+    def __init__(self, result, system, wall0, info):
+        self.result, self.system, self.wall0, self.info = result, system, wall0, info
+
+    def __call__(self, down=None, up=None) -> None:
+        problem = self.system.problem
+        sp = problem.space
+        self.result.stats = {
+            "wall_s": time.perf_counter() - self.wall0,
+            "assembly_s": problem.timer,
+            "steps": sum(x.steps for x in (down, up) if x is not None),
+            "newton_iterations": self.system.newton_iterations,
+            "step_cuts": self.system.step_cuts,
+            "line_search_cuts": self.system.line_search_cuts,
+            "P_start": self.info["P_start"],
+            "wrinkled_start_P": self.info["wrinkled_start_P"],
+            "elements": sp.n_elements,
+            "order": sp.order,
+            "unknowns": sp.n,
+        }

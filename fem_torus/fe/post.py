@@ -46,7 +46,12 @@ __all__ = ["State", "undeformed_state", "contact_geometry"]
 
 
 class State:
-    """One converged state of the FE path (the state protocol of :mod:`fem_torus.output`).
+    """One converged state of the FE path (the state protocol of :mod:`fem_torus.results`).
+
+    A state keeps the problem and the law it was solved with (``law``): relaxing the path's
+    energy at the wrinkling onset gives the system a new law and leaves this one as it is.
+    Its row and fields are computed once, when the result stage (:mod:`fem_torus.pipeline`)
+    completes the reported state.
 
     Attributes
     ----------
@@ -59,11 +64,14 @@ class State:
         "start", "step", "at_P", "at_rho0", "limit_point", "wrinkling_onset", "end".
     u : ndarray
         The FE unknowns.
+    law : Material
+        The membrane law of the state (the taut one, or the relaxed one past the onset).
     """
 
     def __init__(self, problem, u, P, *, kind="step", requested=False, active=None,
                  iterations=0):
         self.problem = problem
+        self.law = problem.material
         self.u = np.asarray(u, dtype=float)
         self.P = float(P)
         self.kind = kind
@@ -72,8 +80,6 @@ class State:
         self.iterations = int(iterations)
         self.active = None if active is None else np.asarray(active, dtype=bool).copy()
         self.extremum = ""  # "maximum" / "minimum" of P at a located limit point
-        self.emitted = False  # reported by the path driver (a state is reported once)
-        self.resume = None  # set by the path driver: what checkpoint() returns
         self._cache = None
         self._row = None
         self._real = None
@@ -85,6 +91,11 @@ class State:
             rim = pb.rim
             self._real = (pb, self.u, None) if rim is None else rim.realise(pb, self.u,
                                                                             self.active)
+            if self._real[0].material is not self.law:  # the system was relaxed since
+                moved = self._real[0].like()
+                moved.material = self.law
+                moved.rim = self._real[0].rim
+                self._real = (moved, *self._real[1:])
             stencils_of(self._real[0].space)  # a moved mesh's stencils, made on demand
         return self._real
 
@@ -115,7 +126,7 @@ class State:
             return self._cache
         pb = self.fe_problem
         sp = pb.space
-        r, law = pb.r, pb.material
+        r, law = pb.r, self.law
         u = self.fe_u
         rho, eta, drho, deta = sp.point_values(u)
         A = 1.0 + r * np.cos(sp.theta)
@@ -178,7 +189,7 @@ class State:
         if pb.k is not None:
             f = contact.compliant_factor(rho, pb.bound, pb.k)
         W1 = (sign * mag - f) / A
-        lam1 = pb.material.lam1_from_W1(W1, lam2, guess=lam1_direct)
+        lam1 = self.law.lam1_from_W1(W1, lam2, guess=lam1_direct)
         # rho' = s t1 with the flux direction t = sign (q1, q2) / |q|
         safe = np.where(mag > 0.0, mag, 1.0)
         drho_rec = np.where(mag > 0.0, pb.r * lam1 * sign * q1 / safe, drho)
@@ -250,18 +261,6 @@ class State:
     def extreme_theta(self, key: str) -> float:
         """Where a row extreme (``T1_min``, ``eta_max``, ...) is attained."""
         return self._compute()["extremes"][key][1]
-
-    def checkpoint(self) -> dict | None:
-        """What restarts the FE path right after this state (``trace_path(..., resume=)``).
-
-        A dict of numpy arrays and numbers (see :func:`fem_torus.fe.path.trace_path`); the path
-        writer keeps the latest one in ``checkpoint.npz``. Only states at accepted continuation
-        points have one; any other state (the undeformed one, the down-leg, a state located
-        inside a step, a state not reported by the path driver) gives None.
-        """
-        if self.resume is None:
-            return None
-        return {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in self.resume.items()}
 
     # -- path functions ---------------------------------------------------------------------------
     def tension_margin(self):

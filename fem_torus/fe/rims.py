@@ -51,8 +51,7 @@ import math
 import numpy as np
 
 from .contact import RigidActiveSet
-from .continuation import (ContactOnRhoPi, ContactReaction, ContactSwitch, Point, _make_state,
-                           solve_point)
+from .continuation import ContactOnRhoPi, ContactReaction, ContactSwitch, Point, _make_state, solve_point
 from .junction import MovingJunction
 from .layer import FollowingRefinement
 

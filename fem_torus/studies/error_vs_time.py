@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import csv
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..app import SOLVERS
-from ..compare import COMPARED, CompareRow, requested_rows
+from ..compare import COMPARED, CompareRow, requested_rows, value_of
 from ..errors import InputError
 
 log = logging.getLogger(__name__)
@@ -75,7 +76,10 @@ def run_error(result, reference: dict[str, dict], scene) -> tuple[float, str]:
             return float("inf"), f"{label} not reached"
         for q in COMPARED:
             if q in ref and q in rows[label]:
-                rel = CompareRow(label, q, float(rows[label][q]), float(ref[q])).rel_diff
+                rel = CompareRow(label, q, value_of(rows[label][q]), value_of(ref[q])).rel_diff
+                if math.isnan(rel):  # a wrinkled region in one of the two only
+                    rel = 0.0 if math.isnan(value_of(ref[q])) == math.isnan(
+                        value_of(rows[label][q])) else math.inf
                 if rel > worst:
                     worst, where = rel, f"{label} {q}"
     return worst, where

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ..app import SOLVERS, get_solver
-from ..compare import COMPARED, CompareRow, row_number
+from ..compare import COMPARED, CompareRow, value_of
 from ..results import EMPTY_WHEN_TAUT
 from ..scene import load_scene
 
@@ -177,7 +177,7 @@ def fe_shooting_diff(a: list[dict], b: list[dict]) -> float:
             if q in stresses and max(abs(float(ra[q])), abs(float(rb[q]))) <= zero:
                 continue
             if q in EMPTY_WHEN_TAUT:
-                va, vb = row_number(ra[q]), row_number(rb[q])
+                va, vb = value_of(ra[q]), value_of(rb[q])
                 if math.isnan(va) or math.isnan(vb):  # taut in one: the region in the other
                     worst = max(worst, 0.0 if math.isnan(va) and math.isnan(vb) else 1.0)
                     continue

@@ -1,0 +1,142 @@
+"""The result stage: a solver's converged state made complete, once, for every consumer.
+
+Both solvers report each converged state (and each event) to a :class:`ResultStage`; what it
+hands on -- to the API's :class:`~fem_torus.results.PathResult`, to the path writer, to the
+exporters and to the comparison -- is a :class:`~fem_torus.results.PathState` that holds every
+contract column, so a script, a notebook and ``path.csv`` see the same state:
+
+* the solver's row, its columns put in the file's order (:data:`~fem_torus.results.PATH_COLUMNS`
+  first) and its values made what the file gives back (:func:`~fem_torus.results.row_value`);
+* the tension-field check of :mod:`fem_torus.wrinkling` (columns ``n_wrinkled, n_slack,
+  wrinkle_margin_min, wrinkle_theta, wrinkle_l1, wrinkle_l2``; fields ``wrinkle,
+  wrinkle_margin`` and, for FE states with quadrature-point stretches, ``wrinkle_q,
+  wrinkle_margin_q, wrinkle_e, wrinkle_margin_e``);
+* ``unrelaxed``: 1 when a point is past a zero-stress boundary (margin below
+  ``-UNRELAXED_MARGIN``) and a stress resultant is negative -- the taut-membrane solution with
+  compressive resultants, not relaxed by a tension field (``material.wrinkling = "none"``, or
+  a coarse mesh's lowest states). A relaxed state's wrinkled points are past a natural width
+  too (``n_wrinkled``) but carry no stress across the wrinkles: not flagged. The first such
+  state of a path is logged as a warning;
+* a ``wrinkled_regions`` event where the number of wrinkled regions (``n_wrinkled_regions``)
+  changes from the state before: it follows its state, in the result's events as in
+  ``events.csv``.
+
+The stage computes the row and fields of a state once, when the state is reported, with the
+law the state was solved with; nothing later changes them.
+"""
+
+from __future__ import annotations
+
+import logging
+
+from .results import (
+    PATH_COLUMNS,
+    PathResult,
+    PathState,
+    event_record,
+    field_array,
+    missing_columns,
+    row_value,
+)
+from .wrinkling import annotate
+
+log = logging.getLogger(__name__)
+
+__all__ = ["ResultStage", "UNRELAXED_MARGIN", "unrelaxed"]
+
+#: a margin (log-stretch) below minus this is compression, not the root-finders' tolerance
+UNRELAXED_MARGIN = 1e-8
+
+
+def unrelaxed(row: dict) -> int:
+    """1 for a state past a zero-stress boundary with a compressive resultant (module notes).
+
+    ``row`` needs ``P``, ``wrinkle_margin_min``, ``T1_min`` and ``T2_min``.
+    """
+    return int(float(row["P"]) > 0.0
+               and float(row["wrinkle_margin_min"]) < -UNRELAXED_MARGIN
+               and min(float(row["T1_min"]), float(row["T2_min"])) < -UNRELAXED_MARGIN)
+
+
+class ResultStage:
+    """Completes a solver's states and events into a :class:`~fem_torus.results.PathResult`.
+
+    Parameters
+    ----------
+    scene : Scene
+        The resolved scene (its law checks the tension field; ``fe.order`` groups an FE
+        state's quadrature points into elements).
+    on_state : callable, optional
+        Called with each complete :class:`~fem_torus.results.PathState`, in path order.
+    on_event : callable, optional
+        Called with each event dict (:func:`~fem_torus.results.event_record`), after the
+        state it belongs to.
+
+    Attributes
+    ----------
+    result : PathResult
+        The states and events so far; the solver sets ``completed``, ``reason``, ``stats``
+        and ``notes`` when it ends.
+    """
+
+    def __init__(self, scene, on_state=None, on_event=None):
+        self.scene = scene
+        self.result = PathResult(scene=scene)
+        self.on_state, self.on_event = on_state, on_event
+        self._law = scene.material
+        self._order = scene.fe.order
+        self._regions = 0  # wrinkled regions of the state before (an event when it changes)
+        self._warned = False
+
+    def resumed(self, state) -> None:
+        """The solver continues after ``state`` (a checkpoint's, not reported again): the
+        wrinkled regions of the next state are counted from it."""
+        self._regions = int(state.row().get("n_wrinkled_regions") or 0)
+
+    def state(self, state, checkpoint=None) -> PathState:
+        """Complete one reported solver state (``checkpoint``: its continuation state or None)."""
+        fields = {k: field_array(v) for k, v in state.fields().items()}
+        check = annotate(fields, self._law, order=self._order)
+        raw = {**state.row(), **check.row()}
+        raw["unrelaxed"] = unrelaxed(raw)
+        missing = missing_columns(raw)
+        if missing:
+            raise KeyError(f"state row lacks required columns {missing}")
+        order = PATH_COLUMNS + [c for c in raw if c not in PATH_COLUMNS]
+        row = {c: row_value(c, raw[c]) for c in order}
+        done = PathState(row, {**fields, **check.fields()}, kind=getattr(state, "kind", ""),
+                         checkpoint=checkpoint, solution=state)
+        if row["unrelaxed"] and not self._warned:
+            self._warned = True
+            log.warning("from step %d (P = %.6g) the states have compressive stress resultants "
+                        "(wrinkled points): they are the taut-membrane solution, not relaxed by "
+                        "a tension field (path.csv: unrelaxed = 1)", done.step, done.P)
+        self.result.states.append(done)
+        if self.on_state is not None:
+            self.on_state(done)
+        region = self._region_event(row)
+        if region is not None:
+            self.event(region)
+        return done
+
+    def event(self, event: dict) -> dict:
+        """Hand on one event (a dict with :data:`~fem_torus.results.EVENT_COLUMNS`)."""
+        record = event_record(event)
+        self.result.events.append(record)
+        if self.on_event is not None:
+            self.on_event(record)
+        return record
+
+    def _region_event(self, row) -> dict | None:
+        """A ``wrinkled_regions`` event where the number of wrinkled regions changes."""
+        n = int(row.get("n_wrinkled_regions") or 0)
+        if n == self._regions:
+            return None
+        self._regions = n
+        bands = str(row.get("wrinkled_bands") or "")
+        if not bands and n:
+            bands = f"{float(row['wrinkled_from']):.10g}:{float(row['wrinkled_to']):.10g}"
+        where = "; ".join(f"theta in [{b.replace(':', ', ')}]" for b in bands.split(";") if b)
+        return {"kind": "wrinkled_regions", "P": row["P"], "rho0": row["rho0"],
+                "theta": row["wrinkled_from"] if n else None,
+                "detail": f"{n} wrinkled region{'s' if n != 1 else ''}" + (f": {where}" if n else "")}
