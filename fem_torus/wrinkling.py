@@ -29,14 +29,14 @@ log-stretches (see :func:`margins`): positive when taut, zero on a boundary, neg
 
 :func:`annotate` adds the check to a state: per-point codes and margins, the counts per state
 that go into ``path.csv`` (``n_wrinkled``, ``n_slack``, ``wrinkle_margin_min`` and where it is) and, for a
-finite-element state, a per-element summary. :class:`~fem_torus.output.PathWriter` calls it for
-every state of either solver.
+finite-element state, a per-element summary. The result stage (:mod:`fem_torus.pipeline`) calls it
+for every state of either solver.
 
 Examples
 --------
 >>> import numpy as np
 >>> from fem_torus.wrinkling import classify, TAUT, WRINKLED_MERIDIONAL
->>> classify(np.array([2.0, 4.0]), np.array([1.0, 0.45]), C2=0.3).tolist()
+>>> classify(np.array([2.0, 4.0]), np.array([1.0, 0.45]), law=0.3).tolist()
 [0, 1]
 """
 
@@ -110,24 +110,24 @@ def _stretches(lam1, lam2) -> tuple[np.ndarray, np.ndarray]:
     return lam1, lam2
 
 
-def _check_C2(material) -> Material:
+def _checked_law(law) -> Material:
     """The law to check with: a Material, a scene's material table or a Mooney-Rivlin C2."""
-    law = as_material(material)
-    problem = law.problem()
+    material = as_material(law)
+    problem = material.problem()
     if problem:
         raise ValueError(problem)
-    return law
+    return material
 
 
-def stress_resultants(lam1, lam2, C2) -> tuple[np.ndarray, np.ndarray]:
+def stress_resultants(lam1, lam2, law) -> tuple[np.ndarray, np.ndarray]:
     """Cauchy stress resultants T1 = W_1 / lam2, T2 = W_2 / lam1 (per S h).
 
     Parameters
     ----------
     lam1, lam2 : array_like
         Meridional and circumferential stretches (> 0), same shape.
-    C2 : Material or float
-        The law (:mod:`fem_torus.materials`), or the Mooney-Rivlin C2 / C1 >= 0.
+    law : Material, material table or float
+        The law (:mod:`fem_torus.materials`; a float is the Mooney-Rivlin C2 / C1 >= 0).
 
     Returns
     -------
@@ -135,6 +135,8 @@ def stress_resultants(lam1, lam2, C2) -> tuple[np.ndarray, np.ndarray]:
 
     Notes
     -----
+    For Mooney-Rivlin:
+
     .. math::
 
         T_1 = 2\\left(\\frac{\\lambda_1}{\\lambda_2} - \\frac{1}{\\lambda_1^3\\lambda_2^3}\\right)
@@ -143,7 +145,7 @@ def stress_resultants(lam1, lam2, C2) -> tuple[np.ndarray, np.ndarray]:
               (1 + C_2\\lambda_1^2)
     """
     lam1, lam2 = _stretches(lam1, lam2)
-    return _check_C2(C2).stress_resultants(lam1, lam2)
+    return _checked_law(law).stress_resultants(lam1, lam2)
 
 
 def margins(lam1, lam2) -> tuple[np.ndarray, np.ndarray]:
@@ -193,15 +195,16 @@ def _codes_from_margins(m1: np.ndarray, m2: np.ndarray, tol: float) -> np.ndarra
     return code
 
 
-def classify(lam1, lam2, C2: float, *, tol: float = 0.0) -> np.ndarray:
+def classify(lam1, lam2, law, *, tol: float = 0.0) -> np.ndarray:
     """Tension-state code of each stretch pair (0 taut, 1/2 wrinkled, 3 slack).
 
     Parameters
     ----------
     lam1, lam2 : array_like
         Meridional and circumferential stretches (> 0), same shape.
-    C2 : Material or float
-        The law, or the Mooney-Rivlin C2 / C1 >= 0 (checked to lie in its stable range).
+    law : Material, material table or float
+        The law (a float is the Mooney-Rivlin C2 / C1 >= 0), checked to lie in its stable
+        range.
     tol : float, optional
         A point counts as having lost a resultant when its margin is <= ``tol`` (default 0:
         the exact criterion T <= 0).
@@ -218,7 +221,7 @@ def classify(lam1, lam2, C2: float, *, tol: float = 0.0) -> np.ndarray:
     resultants; nor, within their stable ranges, on the law (:func:`margins`). The law is
     checked so that constants outside that range are not silently classified.
     """
-    _check_C2(C2)
+    _checked_law(law)
     m1, m2 = margins(lam1, lam2)
     return _codes_from_margins(m1, m2, float(tol))
 
@@ -385,7 +388,7 @@ def _element_summary(code, margin, index, n_elements):
     return element_code, element_margin
 
 
-def annotate(fields: Mapping[str, np.ndarray], C2, *, order: int | None = None,
+def annotate(fields: Mapping[str, np.ndarray], law, *, order: int | None = None,
              tol: float = 0.0) -> WrinkleAnnotation:
     """Run the tension-field check on one state's fields.
 
@@ -396,8 +399,8 @@ def annotate(fields: Mapping[str, np.ndarray], C2, *, order: int | None = None,
         state also has ``theta_q, lam1_q, lam2_q`` at its quadrature points, which are then the
         checked points (the stretches the elements compute with; ``T1_min`` and ``T2_min`` of
         ``path.csv`` are taken over the same points).
-    C2 : Material or float
-        The law (:mod:`fem_torus.materials`), or the Mooney-Rivlin C2 / C1 >= 0.
+    law : Material, material table or float
+        The law (:mod:`fem_torus.materials`; a float is the Mooney-Rivlin C2 / C1 >= 0).
     order : int, optional
         FE element order. With it, and node fields sorted by theta with ``order - 1`` interior
         nodes per element, the quadrature points are grouped into elements for the per-element
@@ -409,7 +412,7 @@ def annotate(fields: Mapping[str, np.ndarray], C2, *, order: int | None = None,
     -------
     WrinkleAnnotation
     """
-    _check_C2(C2)
+    _checked_law(law)
     theta = np.asarray(fields["theta"], dtype=float)
     nodes = PointCheck.of(theta, fields["lam1"], fields["lam2"], tol)
     if not all(name in fields for name in ("theta_q", "lam1_q", "lam2_q")):

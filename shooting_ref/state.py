@@ -122,16 +122,16 @@ def _grid(n: int) -> np.ndarray:
     return np.linspace(0.0, math.pi, n)
 
 
-def _kinematics(theta, y, r, C2, theta_w=math.nan):
+def _kinematics(theta, y, r, law, theta_w=math.nan):
     """Stretches and resultants; hoop-wrinkled (relaxed) at ``theta >= theta_w``: ``T2 = 0``,
     ``T1 = w'(lam1) / lam2`` with the geometric ``lam2 = rho / (1 + r cos theta)``."""
     rho0 = 1.0 + r * np.cos(theta)
     lam1 = np.hypot(y[2], y[3]) / r
     lam2 = y[0] / rho0
-    T1, T2 = resultants(lam1, lam2, C2)
+    T1, T2 = resultants(lam1, lam2, law)
     wrinkled = theta >= theta_w
     if np.any(wrinkled):
-        T1 = np.where(wrinkled, relaxed_derivatives(lam1, C2)[0] / lam2, T1)
+        T1 = np.where(wrinkled, relaxed_derivatives(lam1, law)[0] / lam2, T1)
         T2 = np.where(wrinkled, 0.0, T2)
     return lam1, lam2, T1, T2
 
@@ -206,7 +206,7 @@ def build_state(problem, layout, X, n_output: int) -> ShootingState:
       ``w'``. Taut states have ``wrinkled_from = wrinkled_to = NaN``, ``n_wrinkled_regions = 0``.
     """
     model = problem.model
-    r, C2, k, rim = model.r, model.material, model.k, model.rim_radius
+    r, law, k, rim = model.r, model.material, model.k, model.rim_radius
     X = np.asarray(X, dtype=float)
     nz = problem.nz
     Z = X[:nz].copy()
@@ -245,7 +245,7 @@ def build_state(problem, layout, X, n_output: int) -> ShootingState:
 
     theta = _grid(n_output)
     y = meridian(theta)
-    lam1, lam2, T1, T2 = _kinematics(theta, y, r, C2, theta_w)
+    lam1, lam2, T1, T2 = _kinematics(theta, y, r, law, theta_w)
     sigma_n = np.zeros_like(theta)
     if kind == "rigid":
         contact = theta > theta_F
@@ -254,7 +254,7 @@ def build_state(problem, layout, X, n_output: int) -> ShootingState:
     elif k:
         sigma_n = k * np.maximum(rim - y[0], 0.0)
     free_pts = theta <= theta_F
-    L = first_integral(np.cos(theta), y[0], y[2], y[3], P, r, C2, k, wrinkled=theta >= theta_w, a=rim)
+    L = first_integral(np.cos(theta), y[0], y[2], y[3], P, r, law, k, wrinkled=theta >= theta_w, a=rim)
     if kind == "rigid":
         L[~free_pts] = region.L
     values = {"rho0": Z[0], "eta1": Z[1], "rho_pi": y[0, -1]}
@@ -262,7 +262,7 @@ def build_state(problem, layout, X, n_output: int) -> ShootingState:
     def quantity(name):
         def f(t):
             yy = meridian(t)
-            l1, l2, t1, t2 = _kinematics(t, yy, r, C2, theta_w)
+            l1, l2, t1, t2 = _kinematics(t, yy, r, law, theta_w)
             return {"lam1": l1, "lam2": l2, "T1": t1, "T2": t2, "eta": yy[1]}[name]
 
         return f
@@ -345,7 +345,7 @@ def _quadratures(problem, layout, X, res):
     far below the integration error.
     """
     model = problem.model
-    r, C2 = model.r, model.material
+    r, law = model.r, model.material
     P = float(X[2])
     a, Lk = (v.real for v in problem.regions_of(layout, X))
     kb = problem.branch_k(layout)
@@ -361,9 +361,9 @@ def _quadratures(problem, layout, X, res):
     rho0 = 1.0 + r * np.cos(theta)
     s = np.hypot(drho, deta)
     vol = rho * rho * deta
-    W = energy(s / r, rho / rho0, C2)
+    W = energy(s / r, rho / rho0, law)
     if np.any(wb):  # hoop-wrinkled lanes: the relaxed energy w(lam1)
-        W = np.where(wb[:, None] != 0.0, relaxed_energy(s / r, C2), W)
+        W = np.where(wb[:, None] != 0.0, relaxed_energy(s / r, law), W)
     dens = r * rho0 * W - 0.5 * P * vol
     gap = np.maximum(model.rim_radius - rho, 0.0)
     dens = dens + 0.5 * kb[:, None] * gap * gap * rho * s

@@ -28,15 +28,15 @@ COMPARED = ("rho0", "rho_pi", "eta_max", "l1_0", "l2_0", "l1_pi", "l2_pi", "T1_0
 
 def test_auto_rule_refines_only_stiff_rims():
     h = math.pi / 128
-    assert default_refinement(None, 0.3, h, 2) == 0
-    assert default_refinement(20.0, 0.3, h, 2) == 0  # soft: the paper's rim keeps its mesh
-    assert default_refinement(20.0, 0.3, math.pi / 4, 2) == 0  # ... on every mesh
-    assert default_refinement(1e3, 0.3, h, 2) == 3  # the layer spans ~1.5 elements: 3 parts
-    m = default_refinement(1e5, 0.3, h, 2)
+    assert default_refinement(None, 1.3, h, 2) == 0
+    assert default_refinement(20.0, 1.3, h, 2) == 0  # soft: the paper's rim keeps its mesh
+    assert default_refinement(20.0, 1.3, math.pi / 4, 2) == 0  # ... on every mesh
+    assert default_refinement(1e3, 1.3, h, 2) == 3  # the layer spans ~1.5 elements: 3 parts
+    m = default_refinement(1e5, 1.3, h, 2)
     delta = math.sqrt(1.3 / 1e5)
     assert m == 14 and h / m <= 0.5 * delta < h / (m - 1)
-    assert default_refinement(1e8, 0.3, h, 2) == 431  # the layer 2 parts wide, whatever k h^2
-    assert default_refinement(1e9, 0.3, h, 2) == 0  # would need > 512 parts: nodal rule
+    assert default_refinement(1e8, 1.3, h, 2) == 431  # the layer 2 parts wide, whatever k h^2
+    assert default_refinement(1e9, 1.3, h, 2) == 0  # would need > 512 parts: nodal rule
     for k, refined in ((20.0, False), (1e5, True), (1e6, True), (1e9, False)):
         _, system = build_problem(load_scene("paper-compliant-k20-C0.3", [f"rim.k={k}"]))
         assert isinstance(system.rim, FollowingRefinement) == refined, k

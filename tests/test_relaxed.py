@@ -145,7 +145,8 @@ def test_newton_matrix_of_a_relaxed_state_matches_finite_differences():
     system.constrain_P(st.P)
     x = np.append(st.solution.u, st.P)
     # the state lies on both sides of a region boundary, inside an element on the split rule
-    assert system.problem._wrinkle_parts(st.solution.u, system.problem.space.qp_values(st.solution.u)) is not None
+    assert system.problem._wrinkle_parts(
+        st.solution.u, system.problem.space.qp_values(st.solution.u)) is not None
     F, J = system.evaluate(x)
     assert np.max(np.abs(F[:-1])) < 1e-8
     A = dense_newton_matrix(J, system.n)

@@ -91,10 +91,7 @@ def test_shooting_checkpoints_are_the_accepted_points_and_a_resume_recomputes_wh
     landed = next(s for s in full.states if s.requested and s.P == 1.0)
 
     def has_checkpoint(state):
-        try:
-            return state.checkpoint is not None
-        except ValueError:
-            return False
+        return state.checkpoint is not None  # None for every other state, as in the FE
 
     # a landed state lies inside a step: no checkpoint of its own, nor the undeformed step 0
     assert not has_checkpoint(landed) and not has_checkpoint(full.states[0])

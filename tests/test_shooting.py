@@ -89,7 +89,7 @@ def test_residual_below_e_max_at_every_state(name, request):
 @pytest.mark.parametrize("name", PATHS)
 def test_first_integral_constant_along_meridian(name, request):
     result = request.getfixturevalue(name)
-    spread = max(s.solution.values["L_spread"] for s in result.states[1:])
+    spread = max(s["L_spread"] for s in result.states[1:])
     # L is conserved exactly by the equations; along the integrated meridian it may drift only
     # by the integration error (rtol 1e-12 with stretches up to ~9: ~1e-10 observed)
     assert spread < 1e-9
@@ -132,9 +132,9 @@ def test_neo_hookean_passes_a_pressure_maximum(neo):
 def test_envelope_identity(name, request):
     result = request.getfixturevalue(name)
     lo, mid, hi = _at(result, 2.999), _at(result, 3.0), _at(result, 3.001)
-    dPi_dP = (hi.solution.values["energy"] - lo.solution.values["energy"]) / (hi.P - lo.P)
+    dPi_dP = (hi["energy"] - lo["energy"]) / (hi.P - lo.P)
     # dPi*/dP = -(1/2) int rho^2 eta' = -V/(4 pi); central difference error ~ dP^2 Pi''' ~1e-7
-    assert dPi_dP == pytest.approx(-mid.solution.values["volume"] / (4.0 * math.pi), rel=1e-6)
+    assert dPi_dP == pytest.approx(-mid["volume"] / (4.0 * math.pi), rel=1e-6)
 
 
 def test_results_unchanged_when_rtol_tightened(free03):
@@ -172,7 +172,9 @@ def test_newton_and_nelder_mead_agree(kind, request):
     # the paper's search on its single-shooting residual, from a perturbed start, at the
     # Newton state's parameter (rho(0) for free / compliant, C for rigid)
     fixed = 3 if kind == "rigid" else 0
-    Z = state.solution.Z.copy() if kind != "compliant" else np.array([*state.solution.Z[:3], state.solution.values["contact_angle"]])
+    Z = state.solution.Z.copy()
+    if kind == "compliant":
+        Z = np.array([*Z[:3], state["contact_angle"]])
     guess = Z * (1.0 + 2e-4 * np.array([0.0, 1.0, -1.0, 1.0])[: len(Z)])
     guess[fixed] = Z[fixed]
     b = nelder_mead(problem, guess, fixed, e_max=E_MAX)
@@ -189,11 +191,11 @@ def test_newton_and_nelder_mead_agree(kind, request):
 def test_rigid_junction_and_contact(name, request):
     result = request.getfixturevalue(name)
     for s in result.states[1:]:
-        C = s.solution.values["contact_angle"]
+        C = s["contact_angle"]
         assert 0.0 < C < 1.0
         # rho'(pi - C) = 0 and eta(pi) = 0 are residual entries (< e_max); lambda1 is then
         # continuous across the junction by the shared first integral (a check, not imposed)
-        assert abs(s.solution.values["lam1_jump"]) < 1e-8
+        assert abs(s["lam1_jump"]) < 1e-8
         f = s.fields()
         contact = f["theta"] > math.pi - C
         assert np.all(np.abs(f["rho"][contact] - 0.5) < 1e-14)  # on the rim exactly
@@ -208,13 +210,13 @@ def test_rigid_paper_findings(name, request):
     result = request.getfixturevalue(name)
     # no impending wrinkling on a rigid rim: T2 stays positive all along the path, from
     # P_first on (where T2 ~ P r / 2, membrane theory): a margin relative to that scale
-    assert min(s.solution.values["T2_min"] / (0.25 * s.P) for s in result.states[1:]) > 0.5
+    assert min(s["T2_min"] / (0.25 * s.P) for s in result.states[1:]) > 0.5
     assert not [e for e in result.events if e["kind"] == "wrinkling_onset"]
     for P in (2.0, 3.0, 4.0):
         s = _at(result, P)
-        C, where = s.solution.values["contact_angle"], s.solution.where["l2_min"]
+        C, where = s["contact_angle"], s.solution.where["l2_min"]
         # lambda2 < 1 near the junction, its minimum in the free region close to it
-        assert s.solution.values["l2_min"] < 1.0
+        assert s["l2_min"] < 1.0
         assert math.pi - C - 0.5 < where < math.pi - C
 
 
@@ -227,7 +229,7 @@ def test_compliant_wrinkling_onset_at_inner_equator(compliant03, compliant05):
         assert ev[0]["theta"] == pytest.approx(math.pi, abs=1e-12)  # at the inner equator
         last = result.states[-1]
         assert last.requested and last.P == ev[0]["P"]  # the path stops there (scene)
-        assert abs(last.solution.values["T2_pi"]) < 1e-8  # located to solver tolerance
+        assert abs(last["T2_pi"]) < 1e-8  # located to solver tolerance
         onsets.append(ev[0]["P"])
     # later for the stiffer material; reference values of this solver (tolerance: the
     # Brent location of T2 = 0 to 1e-12 in rho(0), plus integration error)
@@ -240,7 +242,7 @@ def test_compliant_wrinkling_onset_at_inner_equator(compliant03, compliant05):
 def test_contact_length_decreases_with_C2_and_stiffness(compliant03, compliant05, rigid03, rigid05):
     for P in (2.0, 3.0, 4.0):
         lc = {
-            name: _at(r, P).solution.values["contact_length"]
+            name: _at(r, P)["contact_length"]
             for name, r in (("c3", compliant03), ("c5", compliant05), ("r3", rigid03), ("r5", rigid05))
         }
         # the paper's Fig. 7 ordering, with margins far above the solver error
@@ -275,7 +277,7 @@ def test_stiff_compliant_rim_approaches_rigid(rigid03, stiff_rims):
         # ... and k = 1e5 is within 1e-4 of the rigid rim
         assert diff[-1] < 1e-4, key
     # the contact angle converges too, more slowly (README, the model)
-    C = [abs(stiff_rims[k].solution.values["contact_angle"] - rigid.solution.values["contact_angle"]) for k in ks]
+    C = [abs(stiff_rims[k]["contact_angle"] - rigid["contact_angle"]) for k in ks]
     assert C[-1] < C[0] / 10.0
 
 
@@ -283,10 +285,10 @@ def test_stiff_compliant_rim_approaches_rigid(rigid03, stiff_rims):
 def test_stiff_rim_segments_the_contact_region(stiff_rims):
     # the contact region's modes grow like exp(sqrt(k / T1) s): the layout gives it more
     # segments the stiffer the rim (each segment amplifies by at most ~e^8.6)
-    n = [stiff_rims[k].solution.values["segments"] for k in sorted(stiff_rims)]
+    n = [stiff_rims[k]["segments"] for k in sorted(stiff_rims)]
     assert n[-1] > n[0]
     # and the integrated first integral stays constant to integration accuracy
-    assert max(s.solution.values["L_spread"] for s in stiff_rims.values()) < 1e-9
+    assert max(s["L_spread"] for s in stiff_rims.values()) < 1e-9
 
 
 def test_cli_shoot_writes_the_four_files(tmp_path, free03):
@@ -309,7 +311,7 @@ def test_cli_shoot_writes_the_four_files(tmp_path, free03):
     ref = _at(free03, 2.0)
     row = [r for r in requested if float(r["P"]) == 2.0][0]
     # same solver, same scene: the file holds the API's numbers (repr round trip)
-    assert float(row["l1_pi"]) == pytest.approx(ref.solution.values["l1_pi"], abs=1e-12)
+    assert float(row["l1_pi"]) == pytest.approx(ref["l1_pi"], abs=1e-12)
     with np.load(out / "states.npz") as data:
         assert data["lam1"].shape == (len(requested), api.shooting.n_output)
         assert data["theta"].shape == (api.shooting.n_output,)
@@ -333,10 +335,10 @@ def test_small_first_pressures_with_a_rim(name):
         s = _at(result, P)
         # small-strain limit of linear membrane theory at the outer equator: hoop strain
         # lam2(0) - 1 ~ P r (...) is linear in P; the ratio of the two states is 10 to O(P)
-        assert (s.solution.values["l2_0"] - 1.0) / P == pytest.approx((first.solution.values["l2_0"] - 1.0) / first.P, rel=2e-2)
+        assert (s["l2_0"] - 1.0) / P == pytest.approx((first["l2_0"] - 1.0) / first.P, rel=2e-2)
     # the contact angle grows like sqrt(P) (the rim is tangent to the undeformed inner
     # equator): a tenfold pressure widens it by sqrt(10) to within the O(sqrt(P)) correction
-    ratio = _at(result, 1e-3).solution.values["contact_angle"] / first.solution.values["contact_angle"]
+    ratio = _at(result, 1e-3)["contact_angle"] / first["contact_angle"]
     assert ratio == pytest.approx(math.sqrt(10.0), rel=3e-2)
 
 
@@ -349,12 +351,12 @@ def test_path_from_P_1e_6_free():
     # at P = 1e-6 the single-shooting map would amplify by ~e^6700; the multiple-shooting
     # residual is still below e_max at every state
     assert max(s.solution.residual for s in result.states[1:]) < E_MAX
-    assert first.solution.values["segments"] > 500
+    assert first["segments"] > 500
     # linear membrane theory at the outer equator: the strains are proportional to P
     a, b = first, _at(result, 1e-5)
-    assert (b.solution.values["l1_0"] - 1.0) / 1e-5 == pytest.approx((a.solution.values["l1_0"] - 1.0) / 1e-6, rel=1e-2)
+    assert (b["l1_0"] - 1.0) / 1e-5 == pytest.approx((a["l1_0"] - 1.0) / 1e-6, rel=1e-2)
     # T2 = P r / 2 at small P (membrane theory of the torus, every angle)
-    assert a.solution.values["T2_0"] == pytest.approx(0.25e-6, rel=1e-2)
+    assert a["T2_0"] == pytest.approx(0.25e-6, rel=1e-2)
 
 
 @pytest.mark.slow
@@ -370,7 +372,8 @@ def test_multiple_shooting_jacobian_matches_differences(rigid03):
         h = 1e-6 * max(1.0, abs(X[i]))
         e = np.zeros_like(X)
         e[i] = h
-        fd = (problem.residual(state.solution.layout, X + e) - problem.residual(state.solution.layout, X - e)) / (2 * h)
+        layout = state.solution.layout
+        fd = (problem.residual(layout, X + e) - problem.residual(layout, X - e)) / (2 * h)
         # complex-step columns are exact; central differences err by ~h^2 and the integrator
         # tolerance / h ~ 1e-6 relative
         assert np.max(np.abs(J[:, i] - fd)) < 1e-5 * max(1.0, np.max(np.abs(fd))), i

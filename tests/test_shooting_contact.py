@@ -156,7 +156,7 @@ def test_default_radius_reproduces_the_paper_rim_bit_for_bit():
     last = res.states[-1].solution.values
     assert (last["rho0"], last["l1_pi"], last["contact_angle"], last["contact_length"]) == (
         1.5543053221450795, 1.2202808971626422, 0.3413406009940512, 0.41511829985747023)
-    assert res.states[5].solution.values["rho0"] == 1.5007454298708023
+    assert res.states[5]["rho0"] == 1.5007454298708023
     assert not [e for e in res.events if e["kind"].startswith("contact_")]
     for s, t in zip(res.states, same.states, strict=True):
         for key, v in s.solution.values.items():  # bit for bit (NaN: an empty field in both)
@@ -171,7 +171,7 @@ def test_default_radius_rigid_rows_bit_for_bit():
     last = res.states[-1].solution.values
     assert (last["rho0"], last["l1_pi"], last["contact_angle"], last["contact_length"]) == (
         1.5559831263975763, 1.1795738095762511, 0.1444846105962776, 0.1706096393730212)
-    assert res.states[5].solution.values["contact_angle"] == 0.01474004602973204
+    assert res.states[5]["contact_angle"] == 0.01474004602973204
 
 
 @pytest.mark.slow
@@ -183,13 +183,13 @@ def test_liftoff_is_located_and_the_path_goes_on_free(runs, name):
     # before it the contact angle falls to 0 along the rim branch, after it there is none and
     # rho(pi) rises above the rim
     rim_rows, free_rows = res.states[1:i], res.states[i + 1 :]
-    assert rim_rows[-1].solution.values["contact_angle"] > 0.0
-    assert all(s.solution.values["contact_angle"] == 0.0 for s in free_rows)
+    assert rim_rows[-1]["contact_angle"] > 0.0
+    assert all(s["contact_angle"] == 0.0 for s in free_rows)
     a = res.scene.rim_radius
-    assert all(s.solution.values["rho_pi"] > a for s in free_rows)
+    assert all(s["rho_pi"] > a for s in free_rows)
     assert res.states[-1].solution.Z[0] == res.scene.path.rho0_max  # the end, landed exactly
     # located, not stepped into: the last rim rows are far from C = 0 (no crawl)
-    assert rim_rows[-1].solution.values["contact_angle"] > 1e-4
+    assert rim_rows[-1]["contact_angle"] > 1e-4
 
 
 @pytest.mark.slow
@@ -207,12 +207,12 @@ def test_gap_rim_touches_down_and_the_path_goes_on_with_the_rim(runs, name):
     assert res.completed, res.reason
     ev, i = _check_event(res, "contact_made")
     free_rows, rim_rows = res.states[1:i], res.states[i + 1 :]
-    assert all(s.solution.values["contact_angle"] == 0.0 for s in free_rows)
+    assert all(s["contact_angle"] == 0.0 for s in free_rows)
     a = res.scene.rim_radius
-    assert all(s.solution.values["rho_pi"] > a for s in free_rows)
-    assert all(s.solution.values["contact_angle"] > 0.0 for s in rim_rows)
+    assert all(s["rho_pi"] > a for s in free_rows)
+    assert all(s["contact_angle"] > 0.0 for s in rim_rows)
     # the contact angle grows from 0 past the touch-down
-    assert rim_rows[1].solution.values["contact_angle"] > rim_rows[0].solution.values["contact_angle"]
+    assert rim_rows[1]["contact_angle"] > rim_rows[0]["contact_angle"]
 
 
 @pytest.mark.slow
@@ -228,7 +228,7 @@ def test_touchdown_is_the_same_state_for_both_rims(runs):
 def test_resume_across_a_liftoff_reproduces_the_run(runs):
     full = runs("liftoff-rigid")
     _, i = _event_row(full, "contact_lost")
-    points = [s for s in full.states[1:i] if s._checkpoint is not None]
+    points = [s for s in full.states[1:i] if s.checkpoint is not None]
     cp = points[-2].checkpoint  # a rim point before the event
     resumed = trace_path(full.scene, resume=cp)
     assert resumed.completed
@@ -240,10 +240,10 @@ def test_resume_across_a_liftoff_reproduces_the_run(runs):
             assert a.row()[key] == pytest.approx(b.row()[key], abs=1e-12), (b.step, key)
     assert [e["kind"] for e in resumed.events if e["kind"] == "contact_lost"] == ["contact_lost"]
     # and from a free point past it: the checkpoint says the path is on the free problem
-    after = [s for s in full.states[i + 1 :] if s._checkpoint is not None][1]
+    after = [s for s in full.states[i + 1 :] if s.checkpoint is not None][1]
     again = trace_path(full.scene, resume=after.checkpoint)
     assert again.completed
     for a, b in zip(full.states[after.step + 1 :], again.states, strict=True):
         assert a.row()["rho_pi"] == pytest.approx(b.row()["rho_pi"], abs=1e-12)
-        assert b.solution.values["contact_angle"] == 0.0
+        assert b["contact_angle"] == 0.0
     assert np.isfinite(again.states[-1].P)

@@ -139,7 +139,7 @@ def relaxed_paths():
 
 
 def _relaxed_states(result):
-    return [s for s in result.states if s.solution.values["n_wrinkled_regions"] == 1]
+    return [s for s in result.states if s["n_wrinkled_regions"] == 1]
 
 
 @pytest.mark.slow
@@ -154,11 +154,11 @@ def test_relaxed_path_completes_past_the_onset(relaxed_paths, name):
     res = np.array([s.solution.residual for s in result.states[1:]])
     assert res.max() <= E_MAX  # every state a converged shooting solution
     # L conserved by the equations on both branches: drift = integration error (~1e-11 seen)
-    assert max(s.solution.values["L_spread"] for s in result.states[1:]) < 1e-9
+    assert max(s["L_spread"] for s in result.states[1:]) < 1e-9
     at = sorted(result.scene.output.at_P)
     landed = [s for s in result.states if s.requested and s.P in at]
     assert sorted(s.P for s in landed) == at  # landed exactly
-    assert all(s.solution.values["n_wrinkled_regions"] == 1 for s in landed)
+    assert all(s["n_wrinkled_regions"] == 1 for s in landed)
     assert result.states[-1].P == at[-1]
 
 
@@ -175,18 +175,18 @@ def test_relaxed_fields_and_wrinkle_boundary(relaxed_paths, name):
         f = s.solution.arrays
         wr = f["theta"] >= s.solution.values["wrinkled_from"]
         assert np.all(f["T2"][wr] == 0.0) and np.all(f["T2"][~wr] > 0.0)
-        assert s.solution.values["T2_min"] == 0.0
+        assert s["T2_min"] == 0.0
         # the wrinkled points are past the natural width (T2 of the taut law would be < 0)
         assert np.all(f["lam2"][wr] ** 2 * f["lam1"][wr] <= 1.0 + 1e-12)
-        if s.solution.values["contact_angle"] > 0.0:
-            assert math.pi - s.solution.values["contact_angle"] < s.solution.values["wrinkled_from"]
+        if s["contact_angle"] > 0.0:
+            assert math.pi - s["contact_angle"] < s.solution.values["wrinkled_from"]
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", list(ONSET))
 def test_relaxed_meridian_at_the_boundary(relaxed_paths, name):
     result = relaxed_paths[name]
-    tracer = Tracer(result.scene)
+    tracer = Tracer(result.scene, None)  # the model only: no path is traced
     problem = RelaxedShooting(tracer.model, tracer.kind)
     s = [s for s in _relaxed_states(result) if s.requested][-1]
     X, layout = s.solution.X, s.solution.layout
@@ -211,14 +211,14 @@ def test_relaxed_meridian_at_the_boundary(relaxed_paths, name):
 def test_none_keeps_the_unrelaxed_path(relaxed_paths, name):
     relaxed = relaxed_paths[name]
     plain = trace_path(_scene(name, "none"))
-    n_taut = min(i for i, s in enumerate(relaxed.states) if s.solution.values["n_wrinkled_regions"])
+    n_taut = min(i for i, s in enumerate(relaxed.states) if s["n_wrinkled_regions"])
     # up to the onset both paths are the same computation: bit for bit
     for a, b in zip(plain.states[:n_taut], relaxed.states[:n_taut], strict=True):
         assert a.row() == b.row()
     # past it the unrelaxed path goes on into compression, with no wrinkled region
     past = plain.states[n_taut:]
-    assert past and all(s.solution.values["n_wrinkled_regions"] == 0 for s in past)
-    assert min(s.solution.values["T2_min"] for s in past) < -1e-3
+    assert past and all(s["n_wrinkled_regions"] == 0 for s in past)
+    assert min(s["T2_min"] for s in past) < -1e-3
 
 
 @pytest.mark.slow
@@ -229,13 +229,13 @@ def test_relaxed_envelope_identity(name):
     result = trace_path(scene)
     assert result.completed, result.reason
     lo, mid, hi = (next(s for s in result.states if s.requested and s.P == p) for p in scene.output.at_P)
-    assert mid.solution.values["n_wrinkled_regions"] == 1
+    assert mid["n_wrinkled_regions"] == 1
     # the relaxed states are equilibria of the relaxed potential (energy w(lam1) on [theta_w, pi]):
     # dPi*/dP = -(1/2) int rho^2 eta' = -V/(4 pi); central difference error ~ dP^2 Pi''' ~ 1e-7
     # (seen: 1e-7; with W(lam1, lam2) in place of w(lam1) on the wrinkled region the energy
     # would miss it by 1.4e-3 (free) and 1.0e-2 (compliant))
-    dPi_dP = (hi.solution.values["energy"] - lo.solution.values["energy"]) / (hi.P - lo.P)
-    assert dPi_dP == pytest.approx(-mid.solution.values["volume"] / (4.0 * math.pi), rel=1e-6)
+    dPi_dP = (hi["energy"] - lo["energy"]) / (hi.P - lo.P)
+    assert dPi_dP == pytest.approx(-mid["volume"] / (4.0 * math.pi), rel=1e-6)
 
 
 @pytest.mark.slow
@@ -250,7 +250,7 @@ def test_compliant_relaxed_path_has_a_pressure_maximum():
     assert limits[0]["P"] >= max(s.P for s in result.states) - 1e-12
     # beyond it the inner equator is drawn to the axis: the path stops there, P_max unreached
     assert not result.completed and "axis" in result.reason
-    rho_pi = [s.solution.values["rho_pi"] for s in _relaxed_states(result)]
+    rho_pi = [s["rho_pi"] for s in _relaxed_states(result)]
     assert rho_pi[-1] < 0.01 < rho_pi[0]
 
 
@@ -258,13 +258,13 @@ def test_compliant_relaxed_path_has_a_pressure_maximum():
 def test_resume_from_a_relaxed_checkpoint(relaxed_paths):
     name = "paper-free-C0.3"
     full = relaxed_paths[name]
-    point = [s for s in _relaxed_states(full) if s._checkpoint is not None][2]
+    point = [s for s in _relaxed_states(full) if s.checkpoint is not None][2]
     resumed = trace_path(full.scene, resume=point.checkpoint)
     assert resumed.completed, resumed.reason
     assert [s.step for s in resumed.states] == [s.step for s in full.states[point.step + 1 :]]
     for a, b in zip(full.states[point.step + 1 :], resumed.states, strict=True):
         # the continuation is deterministic: the same states to rounding
-        assert a.solution.values["wrinkled_from"] == pytest.approx(b.solution.values["wrinkled_from"], abs=1e-12)
+        assert a["wrinkled_from"] == pytest.approx(b["wrinkled_from"], abs=1e-12)
         assert a.row()["l1_pi"] == pytest.approx(b.row()["l1_pi"], abs=1e-12)
     from fem_torus.errors import InputError
 
@@ -283,7 +283,7 @@ def test_stiffening_relaxed_path_past_the_wrinkle_extent_maximum():
     case = next(c for c in CASES if c.name == "C2=5")
     result = trace_path(load_scene(case.base, list(case.overrides)))
     assert result.completed, result.reason
-    assert result.states[-1].solution.values["rho0"] == pytest.approx(2.5, abs=1e-12)  # path.rho0_max
+    assert result.states[-1]["rho0"] == pytest.approx(2.5, abs=1e-12)  # path.rho0_max
     assert max(s.solution.residual for s in result.states[1:]) <= E_MAX
     tw = [s.solution.values["wrinkled_from"] for s in _relaxed_states(result)]
     k = int(np.argmin(tw))

@@ -46,7 +46,7 @@ DELTA = 1e-6
 def test_both_sides_of_T2_boundary(C2, lam1):
     on = lam1**-0.5  # lam2 on T2 = 0; T1 > 0 there since lam1 > 1
     lam2 = np.array([on * (1 + DELTA), on * (1 - DELTA), on * 0.9, on * 1.1])
-    codes = classify(np.full(4, lam1), lam2, C2=C2)
+    codes = classify(np.full(4, lam1), lam2, law=C2)
     assert codes.tolist() == [TAUT, WRINKLED_MERIDIONAL, WRINKLED_MERIDIONAL, TAUT]
 
 
@@ -55,7 +55,7 @@ def test_both_sides_of_T2_boundary(C2, lam1):
 def test_both_sides_of_T1_boundary(C2, lam2):
     on = lam2**-0.5  # lam1 on T1 = 0; T2 > 0 there since lam2 > 1
     lam1 = np.array([on * (1 + DELTA), on * (1 - DELTA), on * 0.9, on * 1.1])
-    codes = classify(lam1, np.full(4, lam2), C2=C2)
+    codes = classify(lam1, np.full(4, lam2), law=C2)
     assert codes.tolist() == [TAUT, WRINKLED_CIRCUMFERENTIAL, WRINKLED_CIRCUMFERENTIAL, TAUT]
 
 
@@ -64,9 +64,9 @@ def test_slack_and_corner(C2):
     # equibiaxial contraction: both resultants negative; the corner lam1 = lam2 = 1 (stress
     # free) has both exactly zero, which counts as slack (T <= 0)
     lam = np.array([0.5, 0.9, 1.0 - DELTA, 1.0])
-    assert classify(lam, lam, C2=C2).tolist() == [SLACK] * 4
+    assert classify(lam, lam, law=C2).tolist() == [SLACK] * 4
     # just outside the corner, equibiaxially stretched: taut
-    assert classify([1 + DELTA], [1 + DELTA], C2=C2).tolist() == [TAUT]
+    assert classify([1 + DELTA], [1 + DELTA], law=C2).tolist() == [TAUT]
 
 
 @pytest.mark.parametrize("C2", C2_VALUES)
@@ -81,7 +81,7 @@ def test_codes_agree_with_resultant_signs(C2):
     clear = (np.abs(m1) > 1e-9) & (np.abs(m2) > 1e-9)
     assert clear.sum() > 19000
     expected = (T2 <= 0).astype(int) + 2 * (T1 <= 0).astype(int)
-    codes = classify(lam1, lam2, C2=C2)
+    codes = classify(lam1, lam2, law=C2)
     np.testing.assert_array_equal(codes[clear], expected[clear])
     # the sample covers all four states, so the comparison above means something
     assert set(np.unique(codes[clear])) == {0, 1, 2, 3}
@@ -128,13 +128,13 @@ def test_margin_is_log_ratio_and_distance_to_nearest_boundary():
 
 def test_bad_input():
     with pytest.raises(ValueError, match="C2"):
-        classify([1.0], [1.0], C2=-0.1)
+        classify([1.0], [1.0], law=-0.1)
     with pytest.raises(ValueError, match="> 0"):
-        classify([1.0, 0.0], [1.0, 1.0], C2=0.3)
+        classify([1.0, 0.0], [1.0, 1.0], law=0.3)
     with pytest.raises(ValueError, match="> 0"):
         margins([np.nan], [1.0])
     with pytest.raises(ValueError, match="shape"):
-        classify([1.0, 2.0], [1.0], C2=0.3)
+        classify([1.0, 2.0], [1.0], law=0.3)
 
 
 # --------------------------------------------------------------------------------------------
@@ -168,7 +168,7 @@ def fe_like_fields(qp_codes, order=2):
 def test_annotate_fe_state(order):
     qp = [[0, 0, 0], [0, 1, 0], [1, 1, 1], [2, 0, 0], [1, 2, 0], [3, 0, 0], [0, 0, 0]]
     fields = fe_like_fields(qp, order)
-    check = annotate(fields, C2=0.3, order=order)
+    check = annotate(fields, law=0.3, order=order)
     assert check.on_quadrature
     np.testing.assert_array_equal(check.points.code, np.ravel(qp))
     # element summary = OR of the qp codes: taut only if all taut, both directions -> slack
@@ -196,7 +196,7 @@ def test_state_minimum_includes_the_nodes():
     fields = fe_like_fields([[0, 0, 0]] * 4, order=2)
     fields["lam1"][-1] = 9.0
     fields["lam2"][-1] = 9.0**-0.5 * np.exp(-1e-3)  # m2 = -1e-3 exactly (up to round-off)
-    check = annotate(fields, C2=0.3, order=2)
+    check = annotate(fields, law=0.3, order=2)
     assert check.n_wrinkled == 0 and check.n_slack == 0  # counts: quadrature points
     row = check.row()
     assert row["wrinkle_margin_min"] == pytest.approx(-1e-3, rel=1e-10)  # log round-off
@@ -208,14 +208,14 @@ def test_annotate_meridian_state_and_unknown_layout():
     theta = np.linspace(0, np.pi, 9)
     lam1 = np.array([2.0, 2.0, 2.0, 4.0, 4.0, 0.4, 0.8, 2.0, 2.0])
     lam2 = np.array([1.0, 1.0, 1.0, 0.4, 0.4, 4.0, 0.8, 1.0, 1.0])
-    check = annotate({"theta": theta, "lam1": lam1, "lam2": lam2}, C2=0.0)
+    check = annotate({"theta": theta, "lam1": lam1, "lam2": lam2}, law=0.0)
     assert not check.on_quadrature and check.element_code is None
     np.testing.assert_array_equal(check.points.code, [0, 0, 0, 1, 1, 2, 3, 0, 0])
     assert set(check.fields()) == {"wrinkle", "wrinkle_margin"}
     assert check.theta_min == theta[6] and check.margin_min == pytest.approx(1.5 * np.log(0.8))
     # qp fields but a node count that does not fit the order: no element summary
     fields = fe_like_fields([[0, 0, 0], [1, 0, 0]], order=2)
-    check = annotate(fields, C2=0.3, order=3)
+    check = annotate(fields, law=0.3, order=3)
     assert check.on_quadrature and check.element_code is None and check.n_wrinkled == 1
 
 
@@ -313,7 +313,7 @@ def test_path_writer_adds_counts_and_fields(tmp_path, fe):
         assert np.issubdtype(npz["wrinkle"].dtype, np.integer)
         last = SyntheticState(20, 1.0, C2=scene.material.C2, fe=fe).fields()
         np.testing.assert_array_equal(npz["wrinkle"][-1], classify(last["lam1"], last["lam2"],
-                                                                   C2=0.3))
+                                                                   law=0.3))
         if fe:
             assert npz["wrinkle_q"].shape == (len(saved), 60)
             assert npz["wrinkle_e"].shape == (len(saved), 20)

@@ -287,13 +287,17 @@ class MovingJunction:
         }
 
 
-def local_residual(sp, r, C2, vals, x0, h, P, membrane_part=True):
+def local_residual(sp, r, law, vals, x0, h, P, membrane_part=True):
     """Local residual vectors of single elements, complex-safe (for the complex step).
 
     Parameters
     ----------
     sp : MeridianSpace
         For the reference shape functions and the Gauss rule of the element.
+    r : float
+        Section radius.
+    law : Material
+        The membrane law.
     vals : ndarray, shape (B, 2a)
         Local (rho_0..rho_{a-1}, eta_0..eta_{a-1}) of B element instances.
     x0, h : ndarray, shape (B,)
@@ -324,7 +328,7 @@ def local_residual(sp, r, C2, vals, x0, h, P, membrane_part=True):
     g = pressure.density(y, P, 1)[1]
     if membrane_part:
         A = 1.0 + r * np.cos(theta)
-        g = g + membrane.density(y, A, r, C2, 1)[1]
+        g = g + membrane.density(y, A, r, law, 1)[1]
     wg = w * g
     Rr = np.einsum("bq,qa->ba", wg[0], phi) + np.einsum("bq,bqa->ba", wg[1], dphi)
     Re = np.einsum("bq,bqa->ba", wg[2], dphi)

@@ -192,14 +192,15 @@ class FollowingRefinement:
 
 #: most parts per base element of the automatic refinement (k ~ 1.4e8 on 128 elements)
 MAX_PARTS = 512
-#: a layer at least this wide (k <= 400 (1 + C2)) is a soft rim's: never refined by "auto"
+#: a layer at least this wide (k <= 400 m) is a soft rim's: never refined by "auto"
 MAX_LAYER = 0.05
 
 
-def default_refinement(k: float | None, C2: float, h: float, order: int) -> int:
+def default_refinement(k: float | None, modulus: float, h: float, order: int) -> int:
     """``fe.junction_refinement = -1`` (auto): parts per element so that delta / h_sub >= 2.
 
-    delta = sqrt((1 + C2) / k) (the membrane's stiffness scale 1 + C2 over the rim's), h the
+    delta = sqrt(m / k), the layer width of the penalty: m is the law's small-strain modulus
+    (``Material.modulus``, mu0 / 2: 1 + C2 for Mooney-Rivlin) over the rim's stiffness; h the
     largest base element. No refinement without a rim; for a soft rim (delta >=
     :data:`MAX_LAYER`, whatever the mesh: k = 20 keeps its discretisation); while the layer
     spans two base elements or more (h <= delta / 2); a layer one to two elements wide takes
@@ -209,14 +210,14 @@ def default_refinement(k: float | None, C2: float, h: float, order: int) -> int:
     the fields are then within O(1/k) of the rigid rim's but the junction is first order in
     h (measured 5e-4 in the contact length at k = 1e8 on 128 elements without refinement).
     The refined elements take the rim rule of their own size, the split Gauss rule while
-    k h_sub^2 <= 50 (1 + C2). Measured on the paper's compliant scene, 128 P2 base elements,
+    k h_sub^2 <= 50 m. Measured on the paper's compliant scene, 128 P2 base elements,
     P = 1, 2, 4, against the shooting reference (largest relative difference of the path
     quantities): k = 1e6 (44 parts) 1.5e-6, k = 1e7 (137 parts) 8.5e-7 where the base mesh
     alone gives 2e-2 and 7e-3. An explicit ``fe.junction_refinement`` refines any rim.
     """
     if k is None:
         return 0
-    delta = math.sqrt((1.0 + C2) / k)
+    delta = math.sqrt(modulus / k)
     if delta >= MAX_LAYER:
         return 0
     m = math.ceil(h / (0.5 * delta))

@@ -70,8 +70,7 @@ def build_problem(scene):
                       bound=scene.rim_radius)
     refine = fe.junction_refinement
     if refine < 0:
-        # the layer width sqrt((1 + C2) / k) of Mooney-Rivlin is sqrt(modulus / k) for any law
-        refine = default_refinement(k, law.modulus - 1.0, float(np.max(space.h)), fe.order)
+        refine = default_refinement(k, law.modulus, float(np.max(space.h)), fe.order)
     if refine > 1 and k is not None:
         # the rim rule of the refined elements at the junction, where the rim acts
         fine = SimpleNamespace(h=np.asarray(space.h) / refine)

@@ -129,7 +129,7 @@ def tolerance(scene) -> float:
     h = math.pi / scene.fe.elements
     modulus = from_spec(scene.material).modulus  # 1 + C2 for Mooney-Rivlin
     delta = math.sqrt(modulus / rim.k)
-    if h > delta and default_refinement(rim.k, modulus - 1.0, h, scene.fe.order) == 0:
+    if h > delta and default_refinement(rim.k, modulus, h, scene.fe.order) == 0:
         return 5e-2
     return 1e-5
 
