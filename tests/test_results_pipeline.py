@@ -80,7 +80,11 @@ def _assert_files_hold(result, out: Path, *, tail: bool = False) -> None:
     assert back.events[len(back.events) - len(events):] == events
 
 
-@pytest.mark.parametrize("solver", ["fe", "shooting"])
+#: the shooting reference's share runs in the slow tier (about 1.5 s a scene)
+BOTH = ["fe", pytest.param("shooting", marks=pytest.mark.slow)]
+
+
+@pytest.mark.parametrize("solver", BOTH)
 @pytest.mark.parametrize("name", SCENES)
 def test_every_bundled_scene_returns_what_its_files_hold(tmp_path, name, solver):
     scene = load_scene(name, SHORT)
@@ -108,7 +112,7 @@ def test_relaxed_states_and_their_region_events_are_in_the_result(tmp_path, solv
     assert kinds.index("wrinkling_onset") < kinds.index("wrinkled_regions")
 
 
-@pytest.mark.parametrize("solver", ["fe", "shooting"])
+@pytest.mark.parametrize("solver", BOTH)
 def test_a_resumed_run_returns_what_the_files_hold(tmp_path, solver):
     scene = load_scene("paper-free-C0.3", RELAXED)
     full = trace_to_folder(scene, solver, tmp_path / "full")
@@ -145,3 +149,40 @@ def test_output_writer_and_exporters_compute_no_physics():
     loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                             check=True)
     assert loaded.stdout.strip() == "False"
+
+
+def test_a_state_keeps_the_law_it_was_solved_with():
+    """Relaxing the path's energy gives the system a new law; a state made before keeps the
+    taut one (its row says relaxed = 0 and equals the row of an unrelaxed twin)."""
+    from fem_torus.fe.path import build_problem
+    from fem_torus.fe.post import State
+
+    from fem_torus.fe import trace_path
+
+    scene = load_scene("paper-free-C0.3", SHORT)
+    last = trace_path(scene).states[-1]
+    u, P = last.solution.u, last.P
+    problem, system = build_problem(scene)
+    before = State(system.problem, u, P)
+    twin = State(build_problem(scene)[1].problem, u, P)
+    taut_law = system.problem.material
+    assert system.relax() and system.problem.material is not taut_law
+    assert before.law is taut_law and before.row()["relaxed"] == 0
+    after = State(system.problem, u, P)
+    assert after.row()["relaxed"] == 1
+    a, b = before.row(), twin.row()
+    assert list(a) == list(b)
+    assert all(a[c] == b[c] or (a[c] != a[c] and b[c] != b[c]) for c in a)  # NaN in both
+
+
+def test_a_complete_state_is_read_only(tmp_path):
+    result = trace_to_folder(load_scene("paper-free-C0.3", SHORT), "fe", tmp_path / "out")
+    state = result.states[-1]
+    with pytest.raises(AttributeError, match="read-only"):
+        state.P = 0.0
+    row = state.row()
+    row["P"] = -1.0  # a copy: the state's own row is unchanged
+    assert state["P"] == result.rows()[-1]["P"] != -1.0
+    field = state.fields()["rho"]
+    with pytest.raises(ValueError):
+        field[0] = 0.0

@@ -252,7 +252,8 @@ def test_nelder_mead_falls_back_to_newton_at_small_P_and_says_so(tmp_path, caplo
     rows = _rows(tmp_path / "nm" / "path.csv")
     methods = [r["method"] for r in rows]
     P = [float(r["P"]) for r in rows]
-    assert methods[0] == "none" and methods[-1] == "nelder-mead" and result.at(P=0.33)["method"] == methods[-1]
+    assert methods[0] == "none" and methods[-1] == "nelder-mead"
+    assert result.at(P=0.33)["method"] == methods[-1]
     # below P ~ 0.3 single shooting is too ill-conditioned for Nelder-Mead: Newton solved them
     assert all(m == "newton" for m, p in zip(methods[1:], P[1:], strict=True) if p < 0.2)
     warned = [r for r in caplog.records if "multiple-shooting Newton" in r.getMessage()]
