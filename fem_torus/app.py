@@ -131,6 +131,18 @@ def get_solver(name: str) -> Solver:
     raise InputError(f"--solver: allowed {', '.join(SOLVERS)} (got {name!r})")
 
 
+def _interrupted(exc: BaseException) -> bool:
+    """Whether ``exc`` is a Ctrl-C in disguise (a KeyboardInterrupt in its cause or context,
+    as compiled code raises it: a SystemError "returned a result with an exception set")."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
 def describe_failure(exc: BaseException) -> str:
     """One line for an error from outside the program's logic (disk, memory, numerics)."""
     if isinstance(exc, MemoryError):
@@ -279,8 +291,12 @@ def trace_to_folder(scene, solver, out_dir: Path, *, resume: bool = False, on_st
             result = solver.trace_path(scene, on_state=state_done, on_event=event_done,
                                        resume=writer.resume_from)
         except (InputError, KeyboardInterrupt):
+            writer.discard_pending()  # the latest state's events may not all be written
             raise
         except Exception as exc:  # noqa: BLE001 - the one handler of a running path
+            writer.discard_pending()
+            if _interrupted(exc):  # Ctrl-C surfacing through compiled code as another error
+                raise KeyboardInterrupt from None
             log.debug("the %s path failed", solver.name, exc_info=True)
             last = writer.last_row  # the last state on disk (after a resume, maybe an old one)
             where = (f"after step {last['step']} (P = {last['P']:.6g})" if last is not None

@@ -17,10 +17,14 @@ What a folder guarantees
   failed -- they are gathered into ``states.npz`` (written to a temporary file and renamed)
   and ``states.part`` is removed. :func:`read_states` reads either or both.
 * **Checkpoints are consistent.** At every accepted continuation point the solver's restart
-  data go into ``checkpoint.npz``, after ``path.csv``, ``events.csv`` and ``states.part`` have
-  been flushed to the disk (``fsync``); the checkpoint records the length and CRC-32 of those
-  files at that moment and a SHA-256 digest of itself, and is written to a temporary file and
-  renamed, so it is either the old or the new one, never a mixture.
+  data go into ``checkpoint.npz`` once the state's events are written too -- when the next
+  state comes, before a ``stopped`` event the solver reports, or when the run ends -- after
+  ``path.csv``, ``events.csv`` and ``states.part`` have been flushed to the disk (``fsync``).
+  The checkpoint records the length and CRC-32 of those files at that moment and a SHA-256
+  digest of itself, and is written to a temporary file and renamed, so it is either the old or
+  the new one, never a mixture. A run that fails or is interrupted keeps the checkpoint before
+  the state whose events it may not have written (:meth:`PathWriter.discard_pending`), so a
+  resume recomputes that state and its events: an event is never cut off by a resume.
 * **Resume cuts back and recomputes.** ``PathWriter(..., resume=True)`` checks the checkpoint
   and the prefixes it records, cuts ``path.csv``, ``events.csv`` and the saved states back to the
   checkpoint's step and hands the checkpoint to the solver (:attr:`PathWriter.resume_from`),
@@ -42,6 +46,7 @@ import hashlib
 import io
 import logging
 import os
+import stat
 import struct
 import zlib
 from pathlib import Path
@@ -83,9 +88,39 @@ class FolderBusy(InputError):
     """Another run is writing the output folder (exit status 2)."""
 
 
+#: what :func:`check_own_files` calls a file that is not a regular one
+_KINDS = ((stat.S_ISLNK, "a symbolic link"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISDIR, "a folder"),
+          (stat.S_ISSOCK, "a socket"), (stat.S_ISCHR, "a device"), (stat.S_ISBLK, "a device"))
+
+
+def not_regular(path: Path) -> str:
+    """What ``path`` is when it exists and is not a regular file ("" otherwise): a writer never
+    writes through a link out of its folder nor blocks on a FIFO."""
+    try:
+        mode = os.lstat(path).st_mode
+    except FileNotFoundError:
+        return ""
+    for test, what in _KINDS:
+        if test(mode):
+            return what
+    return "" if stat.S_ISREG(mode) else "not a regular file"
+
+
+def check_own_files(folder: Path, names=None) -> None:
+    """Raise InputError when one of the writer's files in ``folder`` is not a regular file."""
+    for name in names or (*OWN_FILES, LOCK):
+        what = not_regular(folder / name)
+        if what:
+            raise InputError(f"--out: {folder / name} is {what}, not a file this program wrote; "
+                             "remove it or choose another --out")
+
+
 def prepare_out_dir(out_dir: str | Path) -> Path:
     """Create ``out_dir`` (and parents) and check that it is a writable folder, or raise InputError."""
     out = Path(out_dir)
+    if out.is_symlink() and not out.exists():
+        raise InputError(f"--out: {out} is a symbolic link to {os.readlink(out)}, which does not "
+                         "exist; remove the link or choose another --out")
     if out.exists() and not out.is_dir():
         raise InputError(f"--out: {out} exists and is not a folder")
     try:
@@ -177,8 +212,9 @@ class FolderLock:
         import fcntl
 
         path = self.folder / LOCK
+        check_own_files(self.folder, (LOCK,))
         try:
-            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+            fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
         except OSError as exc:
             raise InputError(f"--out: cannot lock {self.folder} ({exc.strerror or exc})") from None
         try:
@@ -226,7 +262,8 @@ class _AppendFile:
 
     def __init__(self, path: Path, keep: int = 0, crc: int = 0):
         self.path = path
-        mode = os.O_WRONLY | os.O_CREAT | os.O_APPEND
+        # never through a link, never blocking on a FIFO (the writer checked the folder first)
+        mode = os.O_WRONLY | os.O_CREAT | os.O_APPEND | os.O_NOFOLLOW | os.O_NONBLOCK
         self.fd = os.open(path, mode, 0o644)
         os.ftruncate(self.fd, keep)
         self.size, self.crc = keep, crc
@@ -312,10 +349,12 @@ class PathWriter:
         self.last_row: dict | None = None
         self._columns: list[str] | None = None
         self._n_saved, self._saved_crc = 0, 0
+        self._pending = None  # the latest state with a checkpoint not yet written
         self._closed = False
         self._files: list[_AppendFile] = []
         self._lock = FolderLock(self.out).acquire()
         try:
+            check_own_files(self.out)
             remove_stale_temporaries(self.out)
             if resume:
                 self._open_resumed()
@@ -394,7 +433,9 @@ class PathWriter:
     # -- states -------------------------------------------------------------------------------
     def add_state(self, state) -> None:
         """Append one complete state (:class:`~fem_torus.results.PathState`) to ``path.csv``,
-        its fields to the saved states (when saved) and its checkpoint (when it has one)."""
+        its fields to the saved states (when saved); its checkpoint (when it has one) is written
+        once its events are in (see the module notes)."""
+        self._flush_checkpoint()
         row = state.row()
         text = ""
         if self._columns is None:
@@ -411,6 +452,16 @@ class PathWriter:
             self._n_saved += 1
             self._saved_crc = _steps_crc(self._saved_crc, state.step, state.P)
         if state.checkpoint is not None:
+            self._pending = state
+
+    def discard_pending(self) -> None:
+        """Keep the checkpoint on disk: the latest state's events may be incomplete (the run
+        failed or was interrupted), so a resume starts before it and recomputes it."""
+        self._pending = None
+
+    def _flush_checkpoint(self) -> None:
+        if self._pending is not None:
+            state, self._pending = self._pending, None
             self._write_checkpoint(state)
 
     def _write_checkpoint(self, state) -> None:
@@ -432,8 +483,14 @@ class PathWriter:
         atomic_write(self.out / CHECKPOINT, buf.getvalue(), sync=self.sync)
 
     def add_event(self, event: dict) -> None:
-        """Append one event (a dict with :data:`EVENT_COLUMNS`) to ``events.csv``."""
+        """Append one event (a dict with :data:`EVENT_COLUMNS`) to ``events.csv``.
+
+        An event belongs to the state before it; a ``stopped`` event ends the path, so the
+        latest checkpoint is written before it (a resume cuts the stop and goes on).
+        """
         record = event_record(event)
+        if record["kind"] == "stopped":
+            self._flush_checkpoint()
         line = io.StringIO()
         csv.writer(line, lineterminator="\n").writerow(
             [format_field(record[c]) for c in EVENT_COLUMNS])
@@ -454,6 +511,7 @@ class PathWriter:
             return
         self._closed = True
         try:
+            self._flush_checkpoint()
             if self._columns is None:
                 self._path.append((",".join(PATH_COLUMNS) + "\n").encode("utf-8"))
             self._close_files()
@@ -471,6 +529,7 @@ class PathWriter:
         if exc_type is None:
             self.close()
         else:  # the error that ended the run is the one to report
+            self.discard_pending()
             try:
                 self.close()
             except OSError as err:

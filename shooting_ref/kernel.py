@@ -385,12 +385,20 @@ def integrate(model, y0, theta_a, length, P, k, n_lanes: int, *, dense: bool, ma
     kk = np.broadcast_to(np.asarray(np.real(k), dtype=float), (m,)).astype(dtype)
     wr = np.ascontiguousarray(np.broadcast_to(np.asarray(np.real(wrinkled), dtype=float), (m,)))
     args = [np.ascontiguousarray(np.broadcast_to(v, (m,)), dtype=dtype) for v in (theta_a, length, P)]
-    status, y, ts, F, Yold, nfev = _integrate(
-        np.ascontiguousarray(y0, dtype=dtype), *args, kk, wr, int(n_lanes), float(model.r), model.material,
-        float(model.rim_radius),
-        float(model.rtol), float(model.atol), int(max_steps), bool(dense),
-        _A, _B, _C, _E3, _E5, _D, _AX, _CX,
-    )  # fmt: skip
+    try:
+        status, y, ts, F, Yold, nfev = _integrate(
+            np.ascontiguousarray(y0, dtype=dtype), *args, kk, wr, int(n_lanes), float(model.r),
+            model.material, float(model.rim_radius),
+            float(model.rtol), float(model.atol), int(max_steps), bool(dense),
+            _A, _B, _C, _E3, _E5, _D, _AX, _CX,
+        )  # fmt: skip
+    except SystemError as exc:
+        # Ctrl-C while the compiled loop runs: Python raises the pending KeyboardInterrupt as
+        # the cause of a SystemError when the loop returns; it is the interrupt it was
+        if isinstance(exc.__cause__, KeyboardInterrupt) or isinstance(exc.__context__,
+                                                                      KeyboardInterrupt):
+            raise KeyboardInterrupt from None
+        raise
     return status, y, ts, ((ts, F, Yold) if dense else None), int(nfev)
 
 

@@ -43,6 +43,11 @@ class Checkpoint:
         The wrinkling onset is behind the point.
     relaxed : bool
         The path goes on with the relaxed (tension-field) energy.
+    onset_below_start : bool
+        The onset was found on the down-leg (the taut start lies past it): the path is not
+        relaxed from it, whatever the scene's ``[path]`` table says on a resume.
+    done_chain : bool
+        The point is the Gent law's chain-limit stop: nothing follows it.
     P_start, wrinkled_start_P : float
         The taut start's pressure and the pressure up to which the first states are wrinkled
         (``result.stats``).
@@ -60,6 +65,8 @@ class Checkpoint:
     relaxed: bool
     P_start: float
     wrinkled_start_P: float
+    onset_below_start: bool = False
+    done_chain: bool = False
 
     @property
     def P(self) -> float:
@@ -92,8 +99,9 @@ class Checkpoint:
             if fmt != FORMAT or int(np.asarray(arrays.get("leg", 0))) != 2:
                 raise ValueError(f"checkpoint format {fmt}, leg {arrays.get('leg')} (expected "
                                  f"format {FORMAT}, leg 2)")
+            optional = ("relaxed", "onset_below_start", "done_chain")  # absent: False
             missing = [f.name for f in fields(cls)
-                       if f.name not in arrays and f.name != "relaxed"]
+                       if f.name not in arrays and f.name not in optional]
             if missing:
                 raise KeyError(missing[0])
             act = np.array(arrays["active"], dtype=bool).ravel()
@@ -107,10 +115,9 @@ class Checkpoint:
                 done_at_P=np.array(arrays["done_at_P"], dtype=float).ravel(),
                 done_at_rho0=np.array(arrays["done_at_rho0"], dtype=float).ravel(),
                 done_wrinkling=bool(np.asarray(arrays["done_wrinkling"])),
-                # absent from checkpoints of paths that never relaxed
-                relaxed=bool(np.asarray(arrays["relaxed"])) if "relaxed" in arrays else False,
                 P_start=float(np.asarray(arrays["P_start"])),
                 wrinkled_start_P=float(np.asarray(arrays["wrinkled_start_P"])),
+                **{k: bool(np.asarray(arrays[k])) for k in optional if k in arrays},
             )
             if not (np.all(np.isfinite(ck.x)) and np.all(np.isfinite(ck.t))
                     and np.isfinite(ck.ds)) or ck.ds <= 0:

@@ -353,7 +353,7 @@ def _chain_use(state) -> tuple[float, float]:
     """Largest (I1 - 3) / Jm over the nodes of a state (the ends theta = 0, pi included, where
     the largest stretches are) and the angle there."""
     f = state.fields()
-    use = state.problem.material.limit(f["lam1"], f["lam2"])
+    use = state.law.limit(f["lam1"], f["lam2"])
     i = int(np.argmax(use))
     return float(use[i]), float(f["theta"][i])
 

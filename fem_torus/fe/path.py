@@ -195,12 +195,27 @@ class _Driver:
                 done_at_rho0=np.array([v for k, v in done if k == "at_rho0"], dtype=float),
                 done_wrinkling=("wrinkling", 0.0) in done,
                 relaxed=self.run.relaxed_after(done), P_start=self.run.info["P_start"],
-                wrinkled_start_P=self.run.info["wrinkled_start_P"])
+                wrinkled_start_P=self.run.info["wrinkled_start_P"],
+                onset_below_start=self.run.onset_below_start,
+                done_chain=any(kind == ChainLimit.kind for kind, _ in done))
         self.emitted.add(id(st))
         self.stage.state(st, ck)
 
     def event(self, ev) -> None:
         self.stage.event(ev)
+
+    def chain_stop(self, last, finish, *legs) -> None:
+        """End the path at the Gent law's chain-limit stop: not completed, a ``stopped`` event
+        (the same after a resume from the stop's checkpoint)."""
+        result = self.result
+        result.completed = False
+        result.reason = (f"I1 - 3 reached {self.run.chain.value:g} Jm (the Gent law's limiting "
+                         f"chain extensibility) at P = {last.P:.6g}, rho0 = "
+                         f"{last.row()['rho0']:.6g}")
+        log.warning("%s", result.reason)
+        self.event({"kind": "stopped", "P": last.P, "rho0": last.row()["rho0"], "theta": None,
+                    "detail": result.reason})
+        return finish(*legs)
 
     def run(self, resume) -> None:
         scene, result = self.scene, self.result
@@ -216,6 +231,8 @@ class _Driver:
             self.step = ck.step + 1
             start, ds, orient = run.restart(ck)
             self.stage.resumed(start.state)
+            if run.chain is not None and run.chain.done:
+                return self.chain_stop(start.state, finish)  # the stop, as when it was found
             if _at_an_end(start, run.ends, run.wrinkle, system):
                 result.completed = True  # the checkpoint is the end of the path: nothing to add
                 return finish()
@@ -262,12 +279,7 @@ class _Driver:
         up = run.up
         result.completed = up.completed
         if run.chain is not None and run.chain.done:
-            last = up.end_state
-            result.completed = False
-            result.reason = (f"I1 - 3 reached {run.chain.value:g} Jm (the Gent law's limiting "
-                             f"chain extensibility) at P = {last.P:.6g}, rho0 = "
-                             f"{last.row()['rho0']:.6g}")
-            log.warning("%s", result.reason)
+            return self.chain_stop(up.end_state, finish, run.down, up)
         for tg in run.requested:
             if not tg.done:
                 log.info("output.%s = %g is not reached on the path", tg.kind, tg.value)
@@ -329,10 +341,15 @@ class _PathRun:
             done = getattr(ck, "done_" + tg.kind)
             tg.done = done.size > 0 and bool(np.any(done == tg.value))
         self.wrinkle.done = ck.done_wrinkling
-        if ck.relaxed:
+        self.onset_below_start = ck.onset_below_start
+        if self.chain is not None:
+            self.chain.done = ck.done_chain
+        # past an onset on the up-leg the path is relaxed when the scene asks for it now (a
+        # run stopped at the onset, resumed with path.stop_at_wrinkling = false, goes on as
+        # the uninterrupted run does: relaxed from the onset)
+        if ck.relaxed or (self.relax_at_onset and ck.done_wrinkling
+                          and not ck.onset_below_start):
             self.system.relax()
-        elif self.wrinkle.done:
-            self.onset_below_start = True  # an onset that did not relax the path
         state = State(self.system.problem, ck.x[:-1], ck.P, active=ck.active)
         state.step = ck.step
         return Point(ck.x, ck.t, state, ck.active), ck.ds, False
