@@ -1,0 +1,251 @@
+"""Fault injection: resume across every event and leg, signals, files that are not what they seem.
+
+Each kind has a fast test; the slow tier kills runs at random writes around every event
+boundary and leg (both solvers, and ``compare``) and interrupts them at random times. A
+resumed folder is compared with an uninterrupted run's, file by file, to 1e-12 relative
+(:func:`test_output_folders.assert_same_folder`): the same program from the same stored
+floats, so a lost, doubled or out-of-order row or event differs at O(1).
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from test_output_folders import KILLED, assert_same_folder, run_killed, write_log
+
+from fem_torus.cli import main
+
+# the compliant rim to its onset (P = 5.19): the path ends at an event
+ONSET = ["paper-compliant-k20-C0.3", "--set", "fe.elements=16", "--set", "output.at_P=[1.0]"]
+# the free torus past its onset (P = 5.22), relaxed: a taut leg, the onset, a relaxed leg
+RELAXED = ["paper-free-C0.3", "--set", "fe.elements=24", "--set", "path.stop_at_wrinkling=false",
+           "--set", "path.P_max=5.3", "--set", "output.at_P=[5.25]", "--set", "output.at_rho0=[]",
+           "--set", "path.rho0_max=20"]
+# the Gent law with a short chain (Jm = 5): the path ends at the chain-limit stop (exit 3)
+CHAIN = ["free-gent", "--set", "material.Jm=5", "--set", "path.rho0_max=10", "--set",
+         "output.at_P=[1.0]", "--set", "output.at_rho0=[]", "--set", "fe.elements=16"]
+# the rigid rim with a lift-off (the membrane leaves the rim, then the path goes on free)
+LIFTOFF = ["paper-rigid-C0.3", "--set", "torus.r=0.3", "--set", "material.C2=0", "--set",
+           "path.rho0_max=1.75", "--set", "output.at_P=[1.0]", "--set", "fe.elements=32"]
+
+
+def _events(folder) -> list[str]:
+    with open(folder / "events.csv", newline="", encoding="utf-8") as fh:
+        return [row[0] for row in list(csv.reader(fh))[1:]]
+
+
+def _copy(src, dst):
+    shutil.copytree(src, dst)
+    (dst / ".lock").unlink(missing_ok=True)
+    return dst
+
+
+# -- kind 1: resume past a located event --------------------------------------------------------
+
+
+@pytest.mark.parametrize("command", ["solve", "shoot"])
+def test_a_run_ended_at_its_onset_resumes_to_the_same_folder(command, tmp_path):
+    out = tmp_path / "run"
+    assert main([command, *ONSET, "--out", str(out)]) == 0
+    assert _events(out)[-1] == "wrinkling_onset"
+    before = _copy(out, tmp_path / "before")
+    # nothing to add: the event row stays (it used to be cut off by the resume)
+    assert main([command, *ONSET, "--out", str(out), "--resume"]) == 0
+    assert_same_folder(out, before)
+
+
+@pytest.mark.parametrize("command", ["solve", "shoot"])
+def test_a_run_stopped_at_the_onset_resumes_relaxed_as_the_uninterrupted_run(command, tmp_path):
+    full = tmp_path / "full"
+    assert main([command, *RELAXED, "--out", str(full)]) == 0
+    out = tmp_path / "run"
+    stop = ["--set", "path.stop_at_wrinkling=true"]
+    assert main([command, *RELAXED, *stop, "--out", str(out)]) == 0
+    assert _events(out)[-1] == "wrinkling_onset"
+    # continued with the scene's own [path] table: on relaxed from the onset
+    assert main([command, *RELAXED, "--out", str(out), "--resume"]) == 0
+    assert_same_folder(out, full)
+    with open(out / "path.csv", newline="", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    assert int(rows[-1]["n_wrinkled_regions"]) == 1 and rows[-1]["unrelaxed"] == "0"
+
+
+@pytest.mark.parametrize("command", ["solve", "shoot"])
+def test_a_chain_limit_stop_resumes_to_the_same_stop(command, tmp_path):
+    out = tmp_path / "run"
+    assert main([command, *CHAIN, "--out", str(out)]) == 3
+    assert _events(out)[-2:] == ["chain_limit", "stopped"]  # in both solvers
+    before = _copy(out, tmp_path / "before")
+    # the stop is the path's end: a resume stops there again, with the same files and exit 3
+    assert main([command, *CHAIN, "--out", str(out), "--resume"]) == 3
+    assert_same_folder(out, before)
+
+
+def test_kills_at_the_writes_around_an_event_resume_to_the_uninterrupted_run(tmp_path,
+                                                                             monkeypatch):
+    argv = ["solve", *RELAXED]
+    log = write_log(monkeypatch, [*argv, "--out", str(tmp_path / "full")])
+    event_writes = [i for i, (name, data) in enumerate(log)
+                    if name == "events.csv" and not data.startswith(b"kind,")]
+    assert len(event_writes) >= 2  # the onset and the wrinkled region
+    k = event_writes[0]  # the write of the onset event (the first after the header)
+    for j, kill in enumerate((k, k + 1, k + 2)):  # at the event, right after it, after that
+        out = tmp_path / f"k{j}"
+        assert run_killed([*argv, "--out", str(out)], kill_at=kill + 1, torn=bool(j % 2)) == KILLED
+        assert main([*argv, "--out", str(out), "--resume"]) == 0
+        assert_same_folder(out, tmp_path / "full")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command", ["solve", "shoot"])
+@pytest.mark.parametrize("scene", ["relaxed", "chain", "liftoff"])
+def test_random_kills_across_events_and_legs_resume_to_the_uninterrupted_run(command, scene,
+                                                                             tmp_path,
+                                                                             monkeypatch):
+    args = {"relaxed": RELAXED, "chain": CHAIN, "liftoff": LIFTOFF}[scene]
+    argv = [command, *args]
+    end = 3 if scene == "chain" else 0
+    log = _write_log_any(monkeypatch, [*argv, "--out", str(tmp_path / "full")], end)
+    names = [name for name, _ in log]
+    events = [i for i, n in enumerate(names) if n == "events.csv"][1:]
+    assert events, f"{scene}: no event"
+    rng = random.Random(hash((command, scene)) % 1000)
+    kills = sorted({*(i + d for i in events for d in (0, 1)),
+                    *rng.sample(range(3, len(log)), 4)})
+    kills = [k for k in kills if 1 <= k < len(log)][:10]
+    for j, kill in enumerate(kills):
+        out = tmp_path / f"k{j}"
+        assert run_killed([*argv, "--out", str(out)], kill_at=kill + 1, torn=bool(j % 2)) == KILLED
+        code = run_killed([*argv, "--out", str(out), "--resume"], kill_at=rng.randrange(1, 6))
+        assert code in (KILLED, end)
+        assert main([*argv, "--out", str(out), "--resume"]) == end, (scene, kill)
+        assert_same_folder(out, tmp_path / "full")
+
+
+def _write_log_any(monkeypatch, argv, code):
+    """:func:`test_output_folders.write_log` for a run that ends with exit status ``code``."""
+    import fem_torus.output as output
+
+    real, log = output._write_all, []
+
+    def recording(fd, data):
+        log.append((os.path.basename(os.readlink(f"/proc/self/fd/{fd}")), bytes(data)))
+        real(fd, data)
+
+    monkeypatch.setattr(output, "_write_all", recording)
+    assert main(argv) == code
+    monkeypatch.setattr(output, "_write_all", real)
+    return log
+
+
+@pytest.mark.slow
+def test_a_killed_compare_resumes_to_the_uninterrupted_comparison(tmp_path, monkeypatch):
+    argv = ["compare", *RELAXED]
+    log = write_log(monkeypatch, [*argv, "--out", str(tmp_path / "full")])
+    rng = random.Random(7)
+    for j, kill in enumerate(sorted(rng.sample(range(3, len(log)), 3))):
+        out = tmp_path / f"k{j}"
+        assert run_killed([*argv, "--out", str(out)], kill_at=kill, torn=True) == KILLED
+        assert main([*argv, "--out", str(out), "--resume"]) == 0
+        for side in ("fe", "shooting"):
+            assert_same_folder(out / side, tmp_path / "full" / side)
+        with open(out / "compare.csv") as a, open(tmp_path / "full" / "compare.csv") as b:
+            ra, rb = list(csv.reader(a)), list(csv.reader(b))
+        assert [r[:2] for r in ra] == [r[:2] for r in rb]
+        for x, y in zip(ra[1:], rb[1:], strict=True):
+            if x[2] and y[2]:
+                assert float(x[2]) == pytest.approx(float(y[2]), rel=1e-12, abs=1e-14)
+
+
+# -- kind 2: signals ------------------------------------------------------------------------------
+
+
+def _interrupted_run(argv, out, delay):
+    """Run ``fem-torus argv --out out`` and send it SIGINT after ``delay`` s: (exit status,
+    its stderr)."""
+    command = "import sys; from fem_torus.cli import main; sys.exit(main(sys.argv[1:]))"
+    proc = subprocess.Popen([sys.executable, "-c", command, "-q", *argv, "--out", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    time.sleep(delay)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=300)
+    return proc.returncode, err
+
+
+def _check_interrupt(code, err, out, full, argv, end=0):
+    if code == end and not err.strip():  # finished before the signal came
+        assert_same_folder(out, full)
+        return
+    # an interrupt: exit 130 (or killed by SIGINT before the program had started), one line,
+    # no stopped event, and the folder resumes to the uninterrupted run
+    assert code in (130, -signal.SIGINT), err
+    assert len(err.strip().splitlines()) <= 1 and "Traceback" not in err, err
+    if (out / "events.csv").exists():
+        assert "stopped" not in _events(out)
+    if (out / "scene.toml").exists():
+        assert main([*argv, "--out", str(out), "--resume"]) == end
+        assert_same_folder(out, full)
+
+
+def test_ctrl_c_is_an_interrupt_and_the_folder_resumes(tmp_path):
+    argv = ["shoot", *ONSET]
+    full = tmp_path / "full"
+    assert main([*argv, "--out", str(full)]) == 0
+    for j, delay in enumerate((1.2, 1.6)):  # past start-up: inside the compiled integrator
+        out = tmp_path / f"i{j}"
+        code, err = _interrupted_run(argv, out, delay)
+        _check_interrupt(code, err, out, full, argv)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command", ["solve", "shoot"])
+def test_signals_at_random_times(command, tmp_path):
+    argv = [command, *RELAXED]
+    full = tmp_path / "full"
+    t0 = time.perf_counter()
+    assert main([*argv, "--out", str(full)]) == 0
+    wall = time.perf_counter() - t0
+    rng = random.Random(99)
+    for j in range(6):
+        out = tmp_path / f"i{j}"
+        code, err = _interrupted_run(argv, out, rng.uniform(0.2, 1.2 + 1.5 * wall))
+        _check_interrupt(code, err, out, full, argv)
+
+
+# -- kind 3: files that are not what they seem -----------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["path.csv", "events.csv", "states.part", ".lock"])
+def test_a_fifo_or_a_link_in_the_folder_is_refused_not_followed(name, tmp_path, capsys):
+    outside = tmp_path / "outside.txt"
+    linked = tmp_path / "linked"
+    linked.mkdir()
+    (linked / name).symlink_to(outside)
+    assert main(["solve", *ONSET, "--out", str(linked)]) == 2
+    assert not outside.exists()  # nothing written through the link
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "symbolic link" in err and name in err
+    fifo = tmp_path / "fifo"
+    fifo.mkdir()
+    os.mkfifo(fifo / name)
+    t0 = time.perf_counter()
+    assert main(["solve", *ONSET, "--out", str(fifo)]) == 2  # at once: never blocks on it
+    assert time.perf_counter() - t0 < 10
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "FIFO" in err
+
+
+def test_a_dangling_link_as_out_is_named(tmp_path, capsys):
+    link = tmp_path / "out"
+    link.symlink_to(tmp_path / "missing")
+    assert main(["solve", *ONSET, "--out", str(link)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "does not exist" in err and "missing" in err
