@@ -179,7 +179,53 @@ def check_resumable(scene, out_dir: Path) -> str:
     for table in sorted(set(saved) | set(given)):
         if table not in ("path", "name") and saved.get(table) != given.get(table):
             raise InputError(f"--resume: [{table}] differs from {saved_file}; only [path] may change")
+    changed = mesh_changed(scene, out_dir)
+    if changed:
+        raise InputError(f"--resume: fe.mesh: {changed}; run without --resume to trace the path "
+                         "afresh on the mesh as it is now")
     return ""
+
+
+def mesh_changed(scene, out_dir: Path) -> str:
+    """Why the mesh file the scene names is not the one the folder's path was traced on.
+
+    The folder's ``mesh.sha256`` holds the SHA-256 of that mesh file's bytes (the first word
+    of its first line); it is compared with :func:`fem_torus.fe.mesh.mesh_digest` of the file
+    now.
+
+    Returns
+    -------
+    str
+        "" when the digests agree or the folder has no ``mesh.sha256``; else one line saying
+        what differs.
+
+    Raises
+    ------
+    MeshError
+        ``fe.mesh`` names a file that cannot be read now.
+    """
+    record = Path(out_dir) / "mesh.sha256"
+    if not record.is_file():
+        return ""
+    try:
+        words = record.read_text(encoding="ascii").split()
+    except (OSError, UnicodeDecodeError) as exc:
+        why = exc.strerror if isinstance(exc, OSError) and exc.strerror else type(exc).__name__
+        return f"the digest of the folder's mesh file cannot be read ({record}: {why})"
+    saved = words[0].lower() if words else ""
+    now = ""
+    if getattr(scene.fe, "mesh", None) is not None:
+        from .fe.mesh import mesh_digest  # the FE package only for a scene with a mesh file
+
+        now = mesh_digest(scene.fe)
+    if saved == now:
+        return ""
+    if len(saved) != 64 or any(c not in "0123456789abcdef" for c in saved):
+        return f"{record} does not hold a SHA-256 digest (got {saved[:20]!r})"
+    if not now:
+        return f"the folder's path was traced on a mesh file (SHA-256 {saved[:12]}...), the scene names none"
+    return (f"the mesh file {scene.fe.mesh} has changed since the folder was written (SHA-256 "
+            f"{saved[:12]}... then, {now[:12]}... now)")
 
 
 def _log_note(text: str) -> None:

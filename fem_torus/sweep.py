@@ -10,10 +10,19 @@ with the :class:`concurrent.futures.Executor` interface:
 
 Each finished point is written to ``sweep.csv`` at once (the table is replaced atomically); a
 re-run with the same output folder skips the points already there *for the same problem*: a row
-is reused only when its ``scene_key`` -- a digest of the point's whole resolved scene and the
-solver -- matches, so a changed base scene (``--set material.C2=0.5``) runs every point again.
+is reused only when its ``scene_key`` -- a digest of the point's whole resolved scene, the
+solver and the bytes of the mesh file the scene names (``fe.mesh``) -- matches, so a changed
+base scene (``--set material.C2=0.5``) or a mesh file changed in place runs every point again.
 When the sweep is complete the table is rewritten in grid order, so two runs of the same sweep
 -- whatever the executor -- give identical tables.
+
+One folder, one table: ``sweep.csv`` is the union of every sweep run into the folder, keyed by
+``scene_key``. The new grid's rows come first, in grid order; the rows of earlier sweeps that
+are not in the new grid (another grid, another base scene) follow in their earlier order, so a
+second sweep into the folder loses none of the first one's rows and repeats none. A
+``sweep.csv`` that is not such a table (not UTF-8, not CSV, no ``id`` / ``scene_key`` /
+``status`` columns, a line with the wrong number of fields, ...) is never overwritten: the
+sweep is refused with one line naming the file.
 
 A point never takes the sweep down with it: its row has ``status`` ``ok`` (completed),
 ``stopped`` (the path ended early: ``reason`` says where and why) or ``failed`` (the run raised
@@ -21,22 +30,55 @@ or its worker process died; ``reason`` says what). Failed points are run again b
 A local worker process that dies breaks its pool; the points that were running are then run
 again one per process, so the one that kills its process is the one marked failed. On a Dask
 cluster the sweep watches the scheduler: with no worker for ``no_worker_timeout`` seconds the
-points still to do are marked failed and the table is written.
+points still to do are marked failed and the table is written; when the scheduler itself is
+lost, the points not done are marked failed with the reason "the Dask scheduler at ADDR was
+lost" at once (Dask's own tracebacks of the lost connection are not shown; ``-vv`` shows them).
+
+Bounds
+------
+A sweep has at most :data:`MAX_POINTS` (10000) points, and its folder's table at most as many
+rows. The grid is counted before it is built (the product of the value counts; ``a:b:n`` is
+refused on ``n`` alone), so a grid of a million points is refused in no time and no memory.
+Why 10000: before anything runs, every point's resolved scene is built and validated in this
+process (about 3 ms and 2.5 kB a point: 30 s and 25 MB at the bound), and the table is
+rewritten after every finished point, a cost that grows as the square of the points (at 10000
+rows of a bundled scene's 40 columns a rewrite is 6.5 MB and about 0.35 s; all of them together
+about half an hour). At the 4 s a point of a bundled compliant scene, 10000 points are also
+about 11 core-hours: a larger study is several sweeps.
+
+Local worker processes: ``workers`` must be >= 1 and is capped at the smaller of the points
+still to run and the machine's cores (``os.cpu_count()``); more than the cores is accepted, with
+a logged warning, and the cores are used (the solvers are single-threaded, so more processes
+than cores only share the cores). On a Dask cluster the cluster's workers run the points and
+``workers`` is not used.
+
+Workers and the folder lock: on Linux the local workers are forked; each one first closes the
+descriptor of the folder lock (``.lock``) it inherited, so only the sweep process holds the
+lock, and asks the kernel for a ``SIGTERM`` when the sweep process dies
+(``prctl(PR_SET_PDEATHSIG)``). A sweep killed in any way (``kill -9`` too) thus frees its folder
+at once and leaves no worker running. Elsewhere the platform's default start method is used
+(spawned workers inherit no lock).
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import io
 import itertools
 import json
 import logging
+import math
+import multiprocessing
 import os
+import signal
+import sys
 import time
-from concurrent.futures import FIRST_COMPLETED, Executor, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, CancelledError, Executor, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -48,10 +90,41 @@ from .scene import Scene, scene_from_dict, scene_to_dict
 
 log = logging.getLogger(__name__)
 
-__all__ = ["parse_grid", "grid_points", "run_point", "run_sweep", "plot_map"]
+__all__ = ["parse_grid", "grid_points", "run_point", "run_sweep", "plot_map", "scene_key",
+           "MAX_POINTS"]
 
 #: per-requested-pressure quantities in the summary table
 AT_P_COLUMNS = ["rho0", "contact_angle", "l1_0", "l2_0", "l1_pi", "l2_pi", "T2_min"]
+
+#: most points of one sweep and most rows of a folder's table (why: the module docstring)
+MAX_POINTS = 10_000
+#: for the estimate of a refused grid: this process's memory a point takes (its resolved scene,
+#: its row, its future) and the core time of a point (a bundled compliant scene: about 4 s)
+BYTES_PER_POINT = 4096
+SECONDS_PER_POINT = 4.0
+#: a sweep.csv larger than this is not read (10000 rows of 40 columns are about 6.5 MB)
+MAX_TABLE_BYTES = 64 * 2**20
+#: the columns every sweep table has
+TABLE_COLUMNS = ("id", "scene_key", "status")
+#: the columns of a row that are results (what a reused row carries over), besides ``q@P=...``
+_RESULT_COLUMNS = ("status", "converged", "reason", "n_states", "P_end", "rho0_end",
+                   "wrinkling_P", "wrinkling_theta")
+
+#: (st_dev, st_ino) of the folder locks this process holds while a sweep runs: what its forked
+#: workers close
+_HELD_LOCKS: set[tuple[int, int]] = set()
+
+
+def _too_many(n: int, counts: list[int]) -> InputError:
+    product = " x ".join(str(c) for c in counts)
+    shape = f" ({product})" if len(counts) > 1 else ""
+    memory = n * BYTES_PER_POINT
+    size = f"{memory / 2**30:.1f} GB" if memory >= 2**30 else f"{memory / 2**20:.0f} MB"
+    hours = n * SECONDS_PER_POINT / 3600
+    return InputError(
+        f"--grid: {n} points{shape} is more than the {MAX_POINTS} a sweep may have (about {size} "
+        f"of memory to hold them and, at ~{SECONDS_PER_POINT:g} s a point, {hours:,.0f} core-hours); "
+        "give fewer values or split the grid into several sweeps")
 
 
 def parse_grid(spec: str) -> tuple[str, list]:
@@ -60,23 +133,31 @@ def parse_grid(spec: str) -> tuple[str, list]:
     Raises
     ------
     InputError
-        Naming ``--grid`` and the expected forms.
+        Naming ``--grid`` and the expected forms; also for more than :data:`MAX_POINTS`
+        values (``a:b:n`` is refused on ``n``, before any value is made).
     """
     if "=" not in spec:
         raise InputError(f"--grid: expected table.key=v1,v2,... or table.key=a:b:n (got {spec!r})")
     key, text = (s.strip() for s in spec.split("=", 1))
     if key.count(".") != 1:
         raise InputError(f"--grid: the key must be table.key, e.g. rim.k (got {key!r})")
-    try:
-        if ":" in text:
+    bad = InputError(f"--grid: {key}: bad values {text!r} (use v1,v2,... or a:b:n)")
+    if ":" in text:
+        try:
             a, b, n = text.split(":")
-            if int(n) < 1:
-                raise ValueError
-            values = [float(v) for v in np.linspace(float(a), float(b), int(n))]
-        else:
-            values = [_number_or_text(v.strip()) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise InputError(f"--grid: {key}: bad values {text!r} (use v1,v2,... or a:b:n)") from None
+            start, stop, count = float(a), float(b), int(n)
+        except ValueError:
+            raise bad from None
+        if count < 1:
+            raise bad
+        if count > MAX_POINTS:
+            raise _too_many(count, [count])
+        values = [float(v) for v in np.linspace(start, stop, count)]
+    else:
+        parts = [v.strip() for v in text.split(",") if v.strip()]
+        if len(parts) > MAX_POINTS:
+            raise _too_many(len(parts), [len(parts)])
+        values = [_number_or_text(v) for v in parts]
     if not values:
         raise InputError(f"--grid: {key}: no values")
     return key, values
@@ -89,11 +170,34 @@ def _number_or_text(v: str):
         return v
 
 
-def grid_points(scene: Scene, grids: list[tuple[str, list]]) -> list[dict]:
-    """The grid's points as ``{dotted key: value}`` dicts, each validated against the scene."""
+def _check_grids(grids: list[tuple[str, list]]) -> list[str]:
+    """The grid keys, after the checks that need no scene: keys and values once, the size."""
     keys = [k for k, _ in grids]
     if len(set(keys)) != len(keys):
         raise InputError("--grid: a key is given twice")
+    for key, values in grids:
+        seen: set = set()
+        for v in values:  # 20 and 20.0 are one value
+            if v in seen:
+                raise InputError(f"--grid: {key}: the value {v!r} is given twice (each point once)")
+            seen.add(v)
+    counts = [len(v) for _, v in grids]
+    n = math.prod(counts)
+    if n > MAX_POINTS:
+        raise _too_many(n, counts)
+    return keys
+
+
+def grid_points(scene: Scene, grids: list[tuple[str, list]]) -> list[dict]:
+    """The grid's points as ``{dotted key: value}`` dicts, each validated against the scene.
+
+    Raises
+    ------
+    InputError
+        A key or a value given twice, more than :data:`MAX_POINTS` points (counted before the
+        points are made), or a point that is not a valid scene.
+    """
+    keys = _check_grids(grids)
     points = [dict(zip(keys, combo, strict=True))
               for combo in itertools.product(*(v for _, v in grids))]
     for point in points:  # validate every point before anything runs
@@ -105,9 +209,38 @@ def _point_id(point: dict) -> str:
     return ";".join(f"{k}={point[k]!r}" for k in sorted(point))
 
 
-def scene_key(scene_dict: dict, solver: str) -> str:
-    """Digest of a point's whole resolved scene and solver: when a stored row may be reused."""
-    text = json.dumps({"scene": scene_dict, "solver": solver}, sort_keys=True, default=repr)
+def _mesh_sha(mesh) -> str:
+    """:func:`fem_torus.fe.mesh.mesh_digest` of an ``fe.mesh`` value ("" for none)."""
+    if mesh is None:
+        return ""
+    from .fe.mesh import mesh_digest  # the FE package only when a scene names a mesh
+
+    return mesh_digest(SimpleNamespace(mesh=mesh))
+
+
+def scene_key(scene_dict: dict, solver: str, mesh_sha256: str | None = None) -> str:
+    """Digest of a point's whole resolved scene and solver: when a stored row may be reused.
+
+    Parameters
+    ----------
+    scene_dict : dict
+        The resolved scene (:func:`~fem_torus.scene.scene_to_dict`).
+    solver : str
+    mesh_sha256 : str, optional
+        The SHA-256 of the mesh file the scene names (``fe.mesh``); by default read from the
+        file now. It is part of the digest, so a mesh file changed in place gives another key.
+
+    Raises
+    ------
+    MeshError
+        ``fe.mesh`` names a file that cannot be read.
+    """
+    if mesh_sha256 is None:
+        mesh_sha256 = _mesh_sha((scene_dict.get("fe") or {}).get("mesh"))
+    content = {"scene": scene_dict, "solver": solver}
+    if mesh_sha256:  # a scene without a mesh file keeps the key it always had
+        content["mesh_sha256"] = mesh_sha256
+    text = json.dumps(content, sort_keys=True, default=repr)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:20]
 
 
@@ -116,12 +249,20 @@ def _failed_row(point: dict, key: str, reason: str) -> dict:
             "status": "failed", "converged": 0, "reason": reason}
 
 
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
 def run_point(scene_dict: dict, point: dict, solver: str) -> dict:
     """Run one grid point and return its summary row (a plain dict, picklable).
 
     Runs in a worker process (local or on a cluster), so it takes and returns plain data.
     """
-    key = scene_key(scene_dict, solver)
+    try:
+        key = scene_key(scene_dict, solver)
+    except InputError as exc:  # its mesh file went away since the sweep began
+        return _failed_row(point, "", str(exc))
     row = {"id": _point_id(point), **{k: point[k] for k in sorted(point)}, "scene_key": key}
     try:
         scene = scene_from_dict(scene_dict)
@@ -130,9 +271,7 @@ def run_point(scene_dict: dict, point: dict, solver: str) -> dict:
         return {**row, "status": "failed", "converged": 0, "reason": str(exc)}
     except Exception as exc:  # noqa: BLE001 - one point must not end the sweep
         log.warning("sweep point %s failed", row["id"], exc_info=True)
-        text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-        return {**row, "status": "failed", "converged": 0,
-                "reason": f"{type(exc).__name__}: {text}" if text else type(exc).__name__}
+        return {**row, "status": "failed", "converged": 0, "reason": _one_line(exc)}
     onset = next((e for e in result.events if e["kind"] == "wrinkling_onset"), None)
     row["status"] = "ok" if result.completed else "stopped"
     row["converged"] = int(result.completed)
@@ -150,9 +289,78 @@ def run_point(scene_dict: dict, point: dict, solver: str) -> dict:
     return row
 
 
+# --------------------------------------------------------------------------------------------
+# local worker processes
+# --------------------------------------------------------------------------------------------
+
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+
+
+def _worker_start(parent: int, locks: tuple[tuple[int, int], ...]) -> None:
+    """Initializer of a local worker: hold none of the sweep's folder locks, die with the sweep.
+
+    A forked worker shares the open file of the folder lock with the sweep process; while any
+    process has it open, the ``flock`` stays. Closing the worker's descriptor (never
+    ``LOCK_UN``, which would release the sweep's own lock) leaves the lock to the sweep alone.
+    On Linux the worker also asks for a ``SIGTERM`` when its parent dies; a parent that died
+    before that is seen by the worker's new parent pid, and the worker ends at once.
+    """
+    try:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)  # a parent's handler must not keep it alive
+    except (OSError, ValueError):
+        pass
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+        except (OSError, AttributeError):  # pragma: no cover - no libc prctl
+            pass
+        if os.getppid() != parent:  # the sweep is already gone
+            os._exit(1)
+    if locks:
+        _close_descriptors_of(set(locks))
+
+
+def _close_descriptors_of(files: set[tuple[int, int]]) -> None:
+    """Close this process's descriptors of the files with these (st_dev, st_ino)."""
+    try:
+        fds = [int(fd) for fd in os.listdir("/proc/self/fd")]
+    except OSError:
+        fds = list(range(3, 4096))
+    for fd in fds:
+        try:
+            st = os.fstat(fd)
+        except OSError:
+            continue
+        if (st.st_dev, st.st_ino) in files:
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+def _local_pool(workers: int) -> ProcessPoolExecutor:
+    """A pool of ``workers`` local processes started by :func:`_worker_start` (forked on Linux)."""
+    context = multiprocessing.get_context("fork") if sys.platform.startswith("linux") else None
+    return ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_worker_start,
+                               initargs=(os.getpid(), tuple(sorted(_HELD_LOCKS))))
+
+
+def _worker_count(workers: int | None, todo: int) -> int:
+    """Local processes for ``todo`` points: ``workers`` (default the cores), at most the cores
+    and the points."""
+    cores = os.cpu_count() or 1
+    if workers is not None and workers > cores:
+        log.warning("--workers %d is more than the %d cores of this machine: %d processes are used",
+                    workers, cores, min(cores, max(todo, 1)))
+    return max(1, min(workers or cores, cores, todo))
+
+
 def _make_executor(scheduler: str | None, workers: int | None) -> tuple[Executor, object]:
     if scheduler is None:
-        return ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1), None
+        return _local_pool(workers or os.cpu_count() or 1), None
     try:
         from dask.distributed import Client
     except ImportError:
@@ -166,11 +374,112 @@ def _make_executor(scheduler: str | None, workers: int | None) -> tuple[Executor
     return client.get_executor(), client
 
 
-def _read_done(path: Path) -> dict[str, dict]:
-    if not path.exists():
-        return {}
-    with open(path, newline="", encoding="utf-8") as fh:
-        return {r["id"]: r for r in csv.DictReader(fh)}
+class _DaskLogs(logging.Filter):
+    """Dask's log records while a sweep uses its cluster: without tracebacks, none once lost.
+
+    A lost scheduler makes Dask log the broken connection with tracebacks (and again when the
+    client is closed); the sweep says it in one line of its own instead. With debug logging
+    (``-vv``) nothing is filtered.
+    """
+
+    def __init__(self):
+        super().__init__()
+        self.lost = False
+        self._loggers: list[logging.Logger] = []
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if self.lost:
+            return False
+        if record.exc_info or record.exc_text or record.stack_info:
+            record.exc_info = record.exc_text = record.stack_info = None
+            if not record.getMessage().strip():
+                return False
+        return True
+
+    def __enter__(self):
+        if not log.isEnabledFor(logging.DEBUG):
+            names = [n for n in list(logging.root.manager.loggerDict)
+                     if n == "distributed" or n.startswith("distributed.")]
+            for name in ["distributed", *names]:
+                logger = logging.getLogger(name)
+                if self not in logger.filters:
+                    logger.addFilter(self)
+                    self._loggers.append(logger)
+        return self
+
+    def __exit__(self, *exc):
+        for logger in self._loggers:
+            logger.removeFilter(self)
+        self._loggers.clear()
+        return False
+
+
+def _scheduler_lost(client) -> bool:
+    """Whether a Dask client has lost its scheduler (reconnecting, closed or failed)."""
+    return client is not None and str(getattr(client, "status", "running")) not in (
+        "running", "newly-created")
+
+
+# --------------------------------------------------------------------------------------------
+# the table
+# --------------------------------------------------------------------------------------------
+
+
+def _read_table(path: Path) -> list[dict]:
+    """The rows of the table an earlier sweep left in the folder, in order ([] when none).
+
+    Raises
+    ------
+    InputError
+        Naming the file and what is wrong with it -- not a file, unreadable, too large, not
+        UTF-8, not CSV, without the columns of a sweep table or with a line of the wrong
+        number of fields. Such a file is never overwritten: the user moves it away.
+    """
+    if not path.exists() and not path.is_symlink():
+        return []
+    advice = "; it is not overwritten: move it away or choose another --out"
+    if not path.is_file():
+        raise InputError(f"--out: {path} is not a file{advice}")
+    try:
+        size = path.stat().st_size
+        if size > MAX_TABLE_BYTES:
+            raise InputError(f"--out: {path} has {size} bytes, more than the {MAX_TABLE_BYTES} of a "
+                             f"sweep table of {MAX_POINTS} rows{advice}")
+        data = path.read_bytes()
+    except OSError as exc:
+        raise InputError(f"--out: cannot read {path} ({exc.strerror or exc}){advice}") from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"--out: {path} is not UTF-8 text (byte 0x{data[exc.start]:02x} at offset "
+                         f"{exc.start}){advice}") from None
+    if "\x00" in text:
+        raise InputError(f"--out: {path} is not a text table (a NUL byte at offset "
+                         f"{text.index(chr(0))}){advice}")
+    reader = csv.reader(io.StringIO(text, newline=""))
+    try:
+        header = next(reader, None)
+        if header is None:
+            raise InputError(f"--out: {path} is empty (no header line){advice}")
+        missing = [c for c in TABLE_COLUMNS if c not in header]
+        if missing:
+            raise InputError(f"--out: {path} is not a sweep table (no column {', '.join(missing)} "
+                             f"in its first line){advice}")
+        if len(set(header)) != len(header):
+            raise InputError(f"--out: {path} is not a sweep table (a column name twice in its "
+                             f"first line){advice}")
+        rows = []
+        for fields in reader:
+            if not fields:
+                continue
+            if len(fields) != len(header):
+                raise InputError(f"--out: {path} is damaged (line {reader.line_num} has "
+                                 f"{len(fields)} fields, the header {len(header)}){advice}")
+            rows.append(dict(zip(header, fields, strict=True)))
+    except csv.Error as exc:
+        raise InputError(f"--out: {path} is not a CSV table (line {reader.line_num}: {exc})"
+                         f"{advice}") from None
+    return rows
 
 
 def _fmt(v) -> str:
@@ -180,14 +489,33 @@ def _fmt(v) -> str:
 def _write_table(path: Path, rows: list[dict]) -> None:
     """Replace ``path`` by the table of ``rows`` (a temporary file renamed into place)."""
     columns: list[str] = []
+    seen: set[str] = set()
     for r in rows:
-        columns += [c for c in r if c not in columns]
+        for c in r:
+            if c not in seen:
+                seen.add(c)
+                columns.append(c)
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(columns)
     for r in rows:
         w.writerow([_fmt(r.get(c, "")) for c in columns])
     atomic_write(path, buf.getvalue(), sync=False)
+
+
+def _reused(row: dict, point: dict, key: str) -> dict:
+    """A stored row of the same scene as the row of ``point``: its id and grid columns, the
+    stored results (a row of another grid carries its own grid's columns, left out here)."""
+    out = {"id": _point_id(point), **{k: _fmt(point[k]) for k in sorted(point)}, "scene_key": key}
+    for c, v in row.items():
+        if c in _RESULT_COLUMNS or ("@P=" in c and v != ""):
+            out[c] = v
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# the sweep
+# --------------------------------------------------------------------------------------------
 
 
 def run_sweep(
@@ -207,15 +535,16 @@ def run_sweep(
     scene : Scene
         The base scene.
     grids : list of (dotted key, values)
-        From :func:`parse_grid`.
+        From :func:`parse_grid`; at most :data:`MAX_POINTS` points in all.
     out_dir : Path
         Output folder (locked while the sweep runs); a ``sweep.csv`` already there marks
-        points as done when their ``scene_key`` matches.
+        points as done when their ``scene_key`` matches, and its other rows are kept.
     solver : {"fe", "shooting"}
     scheduler : str, optional
         Address of a running Dask scheduler (e.g. ``tcp://host:8786``).
     workers : int, optional
-        Local processes (default: the number of cores).
+        Local processes, >= 1 (default: the number of cores); capped at the cores and the
+        points still to run, with a logged warning when above the cores.
     progress : callable, optional
         Called with each finished row.
     no_worker_timeout : float
@@ -225,23 +554,52 @@ def run_sweep(
     Returns
     -------
     list of dict
-        The summary rows in grid order (``status`` ok / stopped / failed).
+        This grid's summary rows in grid order (``status`` ok / stopped / failed); the table
+        has the rows of earlier sweeps into the folder too, after them.
+
+    Raises
+    ------
+    InputError
+        A bad grid (see :func:`grid_points`), ``workers`` < 1, a ``sweep.csv`` in the folder
+        that is not a sweep table, a table that would have more than :data:`MAX_POINTS` rows,
+        a mesh file that cannot be read, an unreachable scheduler.
     """
     solver = get_solver(solver).name
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise InputError(f"--workers: must be an integer >= 1 (got {workers!r}); at most the "
+                         f"{os.cpu_count() or 1} cores are used")
 
-    points = grid_points(scene, grids)
+    keys_of_grid = _check_grids(grids)
+    points = [dict(zip(keys_of_grid, combo, strict=True))
+              for combo in itertools.product(*(v for _, v in grids))]
+    # every point resolved (and so validated) before a folder is made
+    dicts = {_point_id(p): scene_to_dict(scene.replace(**p)) for p in points}
     out_dir = Path(out_dir)
     made = not out_dir.exists()
     out_dir = prepare_out_dir(out_dir)
     try:
         with FolderLock(out_dir):
-            remove_stale_temporaries(out_dir)
-            return _run_locked(scene, grids, points, out_dir, solver, scheduler, workers, progress,
-                               no_worker_timeout)
+            held = _lock_identity(out_dir)
+            if held:
+                _HELD_LOCKS.add(held)
+            try:
+                remove_stale_temporaries(out_dir)
+                return _run_locked(scene, grids, points, dicts, out_dir, solver, scheduler, workers,
+                                   progress, no_worker_timeout)
+            finally:
+                _HELD_LOCKS.discard(held)
     except InputError:
         if made:  # a rejected sweep (an unreachable scheduler, say) leaves no empty folder
             _remove_if_empty(out_dir)
         raise
+
+
+def _lock_identity(folder: Path) -> tuple[int, int] | None:
+    try:
+        st = os.stat(folder / LOCK)
+    except OSError:
+        return None
+    return st.st_dev, st.st_ino
 
 
 def _remove_if_empty(folder: Path) -> None:
@@ -254,39 +612,79 @@ def _remove_if_empty(folder: Path) -> None:
         pass
 
 
-def _run_locked(scene, grids, points, out_dir, solver, scheduler, workers, progress,
+def _run_locked(scene, grids, points, dicts, out_dir, solver, scheduler, workers, progress,
                 no_worker_timeout):
     table = out_dir / "sweep.csv"
-    dicts = {_point_id(p): scene_to_dict(scene.replace(**p)) for p in points}
-    keys = {pid: scene_key(d, solver) for pid, d in dicts.items()}
-    done = {pid: row for pid, row in _read_done(table).items()
-            if pid in keys and row.get("scene_key") == keys[pid] and row.get("status") in ("ok", "stopped")}
-    stale = len([1 for pid, row in _read_done(table).items() if pid in keys and pid not in done])
+    shas: dict = {}  # each mesh file read once
+    keys = {}
+    for pid, d in dicts.items():
+        mesh = (d.get("fe") or {}).get("mesh")
+        if mesh not in shas:
+            shas[mesh] = _mesh_sha(mesh)
+        keys[pid] = scene_key(d, solver, shas[mesh])
+    # the earlier table: one row per scene_key, in its order (rows without a key are kept as
+    # they are)
+    stored, stored_keys = [], set()
+    for row in _read_table(table):
+        k = row.get("scene_key", "")
+        if k and k in stored_keys:
+            continue
+        stored_keys.add(k)
+        stored.append(row)
+    by_key = {row["scene_key"]: row for row in stored if row.get("scene_key")}
+    by_id = {_point_id(p): p for p in points}
+    done = {pid: _reused(by_key[k], by_id[pid], k) for pid, k in keys.items()
+            if k in by_key and by_key[k].get("status") in ("ok", "stopped")}
+    grid_keys = set(keys.values())
+    others = [r for r in stored if r.get("scene_key") not in grid_keys or not r.get("scene_key")]
+    if len(points) + len(others) > MAX_POINTS:
+        raise InputError(f"--out: {table} holds {len(others)} rows of other sweeps; with this grid's "
+                         f"{len(points)} points it would have {len(points) + len(others)}, more "
+                         f"than the {MAX_POINTS} of a sweep table: choose another --out")
+    stale = len([1 for pid, k in keys.items() if k in by_key and pid not in done])
     todo = [p for p in points if _point_id(p) not in done]
-    log.info("sweep: %d points, %d already done%s", len(points), len(points) - len(todo),
-             f", {stale} stored rows of another scene or failed: run again" if stale else "")
+    log.info("sweep: %d points, %d already done%s%s", len(points), len(points) - len(todo),
+             f", {stale} stored failed rows: run again" if stale else "",
+             f"; {len(others)} rows of other sweeps kept" if others else "")
     results: dict[str, dict] = dict(done)
+
+    def rest() -> list[dict]:
+        """The stored rows not (yet) replaced by a row of this grid."""
+        taken = {keys[pid] for pid in results} | {r.get("scene_key") for r in results.values()}
+        return [r for r in stored if not r.get("scene_key") or r.get("scene_key") not in taken]
 
     def finished(row):
         results[row["id"]] = row
-        _write_table(table, list(results.values()))  # on disk as it comes
+        _write_table(table, [*results.values(), *rest()])  # on disk as it comes
         if progress is not None:
             progress(row)
 
     if todo:
-        by_id = {_point_id(p): p for p in todo}
-        executor, client = _make_executor(scheduler, workers)
-        try:
-            lost = _drain(executor, client, todo, dicts, solver, finished, no_worker_timeout)
-        finally:
-            if client is None:
-                executor.shutdown(wait=True, cancel_futures=True)
-            else:  # what is still pending on a cluster without workers is not waited for
-                executor.shutdown(wait=False)
-                client.close()
+        if scheduler is None:
+            n = _worker_count(workers, len(todo))
+        else:
+            n = workers
+            if workers is not None:
+                log.info("--workers %d is not used with --scheduler (the cluster's workers run "
+                         "the points)", workers)
+        executor, client = _make_executor(scheduler, n)
+        quiet = _DaskLogs()
+        with quiet if client is not None else contextlib.nullcontext():
+            try:
+                lost, _ = _drain(executor, client, todo, dicts, keys, solver, finished,
+                                 no_worker_timeout, scheduler, quiet)
+            finally:
+                if client is None:
+                    executor.shutdown(wait=True, cancel_futures=True)
+                else:  # what is still pending on a cluster without workers is not waited for
+                    try:
+                        executor.shutdown(wait=False)
+                        client.close()
+                    except Exception:  # noqa: BLE001 - closing a client of a lost scheduler
+                        log.debug("closing the Dask client", exc_info=True)
         # a local worker died: its pool is broken; run those points one process each
         for pid in lost:
-            with ProcessPoolExecutor(max_workers=1) as single:
+            with _local_pool(1) as single:
                 fut = single.submit(run_point, dicts[pid], by_id[pid], solver)
                 try:
                     finished(fut.result())
@@ -294,7 +692,7 @@ def _run_locked(scene, grids, points, out_dir, solver, scheduler, workers, progr
                     finished(_failed_row(by_id[pid], keys[pid], "the worker process died "
                                          "(killed, out of memory or crashed)"))
     ordered = [_normalise(results[_point_id(p)]) for p in points]
-    _write_table(table, ordered)
+    _write_table(table, [*ordered, *rest()])
     try:
         plot_map(ordered, [k for k, _ in grids], out_dir / "sweep_map.png",
                  title=f"sweep of {scene.name}: wrinkling onset pressure")
@@ -303,14 +701,20 @@ def _run_locked(scene, grids, points, out_dir, solver, scheduler, workers, progr
     return ordered
 
 
-def _drain(executor, client, todo, dicts, solver, finished, no_worker_timeout) -> list[str]:
-    """Submit the points, hand each finished row to ``finished``; the ids lost with a pool."""
+def _drain(executor, client, todo, dicts, keys, solver, finished, no_worker_timeout,
+           scheduler=None, quiet=None) -> tuple[list[str], bool]:
+    """Submit the points, hand each finished row to ``finished``.
+
+    Returns the ids lost with a broken local pool, and whether the Dask scheduler was lost
+    (the points not done then have failed rows saying so).
+    """
     futures = {executor.submit(run_point, dicts[_point_id(p)], p, solver): p for p in todo}
     pending = set(futures)
     lost: list[str] = []
     no_worker_since = None
     while pending:
         ready, pending = wait(pending, timeout=2.0, return_when=FIRST_COMPLETED)
+        cut_off = []  # points whose futures went with the scheduler
         for fut in ready:
             point = futures[fut]
             pid = _point_id(point)
@@ -318,16 +722,37 @@ def _drain(executor, client, todo, dicts, solver, finished, no_worker_timeout) -
                 finished(fut.result())
             except BrokenProcessPool:
                 lost.append(pid)
-            except Exception as exc:  # noqa: BLE001 - e.g. dask's KilledWorker, CancelledError
-                text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-                finished(_failed_row(point, scene_key(dicts[pid], solver),
-                                     f"{type(exc).__name__}: {text}" if text else type(exc).__name__))
-        if client is None or not pending:
+            except (CancelledError, OSError) as exc:
+                if _scheduler_lost(client):
+                    cut_off.append(point)
+                    continue
+                why = ("cancelled on the Dask cluster" if isinstance(exc, CancelledError)
+                       else _one_line(exc))
+                finished(_failed_row(point, keys[pid], why))
+            except Exception as exc:  # noqa: BLE001 - e.g. dask's KilledWorker
+                finished(_failed_row(point, keys[pid], _one_line(exc)))
+        if client is None:
             continue
-        try:
-            n_workers = len(client.scheduler_info().get("workers", {}))
-        except Exception:  # noqa: BLE001 - the scheduler itself is gone
-            n_workers = 0
+        n_workers = 0
+        if pending and not cut_off and not _scheduler_lost(client):
+            try:
+                n_workers = len(client.scheduler_info().get("workers", {}))
+            except Exception:  # noqa: BLE001 - the scheduler itself may be gone: see below
+                n_workers = 0
+        if cut_off or (pending and _scheduler_lost(client)):
+            if quiet is not None:
+                quiet.lost = True
+            reason = f"the Dask scheduler at {scheduler} was lost"
+            not_done = cut_off + [futures[f] for f in pending]
+            log.error("sweep: %s; %d point%s not done", reason, len(not_done),
+                      "" if len(not_done) == 1 else "s")
+            for fut in pending:
+                fut.cancel()
+            for point in not_done:
+                finished(_failed_row(point, keys[_point_id(point)], reason))
+            return lost, True
+        if not pending:
+            continue
         if n_workers:
             no_worker_since = None
             continue
@@ -342,9 +767,9 @@ def _drain(executor, client, todo, dicts, solver, finished, no_worker_timeout) -
             for fut in pending:
                 fut.cancel()
                 point = futures[fut]
-                finished(_failed_row(point, scene_key(dicts[_point_id(point)], solver), reason))
+                finished(_failed_row(point, keys[_point_id(point)], reason))
             pending = set()
-    return lost
+    return lost, False
 
 
 def _normalise(row: dict) -> dict:

@@ -108,7 +108,8 @@ def test_rerun_with_a_changed_base_scene_runs_every_point_again(tmp_path):
         # a stiffer material (C2 = 0.5) stretches less at P = 1: lam1(pi) is smaller, by
         # far more than the 1e-7 of a mesh of 16 elements' roundoff
         assert float(b["l1_pi@P=1"]) < float(a["l1_pi@P=1"]) - 1e-3
-    assert _table(tmp_path / "sweep.csv")[1:] == [[*r.values()] for r in harder]
+    # the table is the union by scene: the new base scene's rows, then the earlier ones kept
+    assert _table(tmp_path / "sweep.csv")[1:] == [[*r.values()] for r in [*harder, *soft]]
 
 
 def test_a_crashing_point_and_a_dying_worker_are_rows_marked_failed(tmp_path, monkeypatch, capsys):
@@ -212,3 +213,28 @@ def test_a_table_name_taken_by_a_folder_is_one_line_and_leaves_no_temporary(tmp_
     err = capsys.readouterr().err.strip()
     assert code == 2 and err.count("\n") == 0 and "sweep.csv" in err
     assert sorted(p.name for p in out.iterdir()) == [".lock", "sweep.csv"]
+
+
+# -- one folder, one table: a second sweep keeps the first one's rows -------------------------------
+
+
+def _unique_keys(path):
+    rows = _table(path)
+    header = rows[0]
+    keys = [r[header.index("scene_key")] for r in rows[1:]]
+    assert len(keys) == len(set(keys)), "a scene has two rows"
+    return rows, header
+
+
+def test_a_second_sweep_into_the_folder_keeps_the_first_ones_rows(tmp_path):
+    scene = load_scene("paper-compliant-k20-C0.3", SMALL)
+    first = run_sweep(scene, [parse_grid("rim.k=20,200")], tmp_path, workers=1)
+    second = run_sweep(scene, [parse_grid("rim.k=200,2000")], tmp_path, workers=1)
+    assert second[0] == first[1]  # rim.k = 200: the same scene, its row reused
+    rows, header = _unique_keys(tmp_path / "sweep.csv")
+    # B's rows in grid order, then A's row that B has not, none lost, none twice
+    assert [r[0] for r in rows[1:]] == ["rim.k=200", "rim.k=2000", "rim.k=20"]
+    assert rows[1:] == [[*r.values()] for r in [*second, first[0]]]
+    # physics of the kept row untouched: the soft rim (k = 20) lets the inner equator move most
+    l2 = {r[0]: float(r[header.index("l2_pi@P=1")]) for r in rows[1:]}
+    assert abs(l2["rim.k=20"] - 1) > abs(l2["rim.k=200"] - 1) > abs(l2["rim.k=2000"] - 1)

@@ -25,6 +25,7 @@ so that element lengths vary smoothly from (1 + g) h at theta = 0 to (1 - g) h a
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import io
 import logging
 import math
@@ -44,6 +45,7 @@ __all__ = [
     "mesh_from_points",
     "read_mesh",
     "build_mesh",
+    "mesh_digest",
     "bundled_mesh_dir",
     "read_bundled_mesh",
     "bundled_meshes",
@@ -202,6 +204,44 @@ def build_mesh(fe, grading: float = 0.0) -> MeshLine:
         known = ", ".join(bundled_meshes()) or "none installed"
         raise MeshError(f"fe.mesh: '{name}' is neither a mesh file nor a bundled mesh ({known})")
     return read_mesh(path)
+
+
+def mesh_digest(fe) -> str:
+    """The SHA-256 (hex) of the bytes of the mesh file an FE spec names; "" when it names none.
+
+    The file is found as :func:`build_mesh` finds it: a bundled mesh by its name, any other by
+    its path. Two scenes with the same ``fe.mesh`` have the same mesh when their digests agree,
+    so a mesh file changed in place under its name is told apart (a sweep runs its points
+    again, a resume is refused).
+
+    Parameters
+    ----------
+    fe : FESpec
+        Only ``fe.mesh`` is read (None: a generated mesh, no file).
+
+    Raises
+    ------
+    MeshError
+        ``fe.mesh`` names neither a bundled mesh nor a readable file.
+    """
+    if fe.mesh is None:
+        return ""
+    name = str(fe.mesh)
+    if "/" not in name and "\\" not in name and name in bundled_meshes():
+        source = bundled_mesh_dir() / f"{name}.msh"
+    else:
+        source = Path(name)
+        if not source.is_file():
+            known = ", ".join(bundled_meshes()) or "none installed"
+            raise MeshError(f"fe.mesh: '{name}' is neither a mesh file nor a bundled mesh ({known})")
+    digest = hashlib.sha256()
+    try:
+        with source.open("rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                digest.update(block)
+    except OSError as exc:
+        raise MeshError(f"fe.mesh: cannot read {name} ({exc.strerror or exc})") from None
+    return digest.hexdigest()
 
 
 def write_bundled_meshes(directory: str | Path | None = None) -> list[Path]:
