@@ -306,4 +306,4 @@ def test_an_output_name_taken_by_a_file_or_folder(tmp_path, capsys):
     (out / "path.csv").mkdir(parents=True)  # a file the run must write is a folder
     code = main(["solve", "paper-free-C0.3", *sets, "--out", str(out)])
     err = capsys.readouterr().err.strip()
-    assert code == 2 and err.count("\n") == 0 and "path.csv" in err and "Is a directory" in err
+    assert code == 2 and err.count("\n") == 0 and "path.csv" in err and "is a folder" in err
