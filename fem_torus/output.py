@@ -80,7 +80,9 @@ __all__ = ["PathWriter", "FolderBusy", "FolderDamaged", "FolderLock", "prepare_o
 CHECKPOINT = "checkpoint.npz"
 LOCK = ".lock"
 #: the files a writer replaces through a temporary (whose leftovers it may remove)
-OWN_FILES = ("path.csv", "events.csv", "scene.toml", CHECKPOINT, STATES, STATES_PART, "sweep.csv")
+MESH_DIGEST = "mesh.sha256"
+OWN_FILES = ("path.csv", "events.csv", "scene.toml", CHECKPOINT, STATES, STATES_PART, "sweep.csv",
+             MESH_DIGEST)
 
 
 
@@ -361,12 +363,27 @@ class PathWriter:
             else:
                 self._open_fresh()
             atomic_write(self.out / "scene.toml", scene_to_toml(scene), sync=False)
+            self._record_mesh(scene, resumed=self.resume_from is not None)
         except BaseException:
             self._close_files()
             self._lock.release()
             raise
 
     # -- opening -----------------------------------------------------------------------------
+    def _record_mesh(self, scene, resumed: bool) -> None:
+        """``mesh.sha256``: the digest of the mesh file the path is traced on (a resume checks
+        it, :func:`fem_torus.app.mesh_changed`); none without a mesh file. A resume keeps the
+        file (it was checked) and writes it where an older folder lacks it."""
+        path = self.out / MESH_DIGEST
+        if scene.fe.mesh is None:
+            path.unlink(missing_ok=True)
+            return
+        if resumed and path.is_file():
+            return
+        from .fe.mesh import mesh_digest
+
+        atomic_write(path, f"{mesh_digest(scene.fe)}  {scene.fe.mesh}\n", sync=False)
+
     def _open_fresh(self) -> None:
         for name in (CHECKPOINT, STATES, STATES_PART):
             (self.out / name).unlink(missing_ok=True)

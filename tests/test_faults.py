@@ -249,3 +249,26 @@ def test_a_dangling_link_as_out_is_named(tmp_path, capsys):
     assert main(["solve", *ONSET, "--out", str(link)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "does not exist" in err and "missing" in err
+
+
+def test_a_mesh_file_changed_in_place_is_not_resumed_on(tmp_path, capsys):
+    """The writer records the mesh file's digest (``mesh.sha256``); a resume after the file
+    changed under its name is refused in one line, the folder untouched."""
+    import hashlib
+
+    from test_faults_sweep import _mesh_copy, _move_node
+
+    mesh = _mesh_copy(tmp_path)
+    argv = ["solve", "paper-free-C0.3", "--set", f"fe.mesh={mesh}", "--set", "path.P_max=1",
+            "--set", "output.at_P=[1.0]", "--set", "output.at_rho0=[]"]
+    out = tmp_path / "run"
+    assert main([*argv, "--out", str(out)]) == 0
+    digest = hashlib.sha256(mesh.read_bytes()).hexdigest()
+    assert (out / "mesh.sha256").read_text().split()[0] == digest
+    _move_node(mesh)
+    before = (out / "path.csv").read_bytes()
+    capsys.readouterr()
+    assert main([*argv, "--out", str(out), "--resume"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "fe.mesh" in err and "has changed" in err
+    assert (out / "path.csv").read_bytes() == before
