@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import sys
 import textwrap
 import time
@@ -52,11 +53,51 @@ def _epilog(files: str = "") -> str:
     return "\n".join(textwrap.fill(line, width=79) for line in lines if line)
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse with exit status 2 and a one-line message on bad options."""
+class OptionParser(argparse.ArgumentParser):
+    """argparse with exit status 2 and a one-line message on bad options (no usage lines).
+
+    ``error`` raises :class:`~fem_torus.errors.InputError`, which :func:`main` prints as one
+    line; the benchmarks (``fem-torus bench fe|shooting``) parse their options with it too.
+    """
 
     def error(self, message):  # noqa: D401 - argparse API
         raise InputError(message)
+
+
+def finite_float_type(low: float | None = None, strict: bool = False, name: str = "finite_float"):
+    """An argparse ``type=`` for a float option: a finite number (NaN and inf refused), with
+    ``low`` given also > ``low`` (``strict``) or >= ``low``; the message names the bound."""
+    bound = "" if low is None else f" {'>' if strict else '>='} {low:g}"
+
+    def convert(text: str) -> float:
+        try:
+            value = float(text)
+        except (TypeError, ValueError):
+            value = None
+        if value is None or not math.isfinite(value) or (
+                low is not None and (value <= low if strict else value < low)):
+            raise argparse.ArgumentTypeError(f"must be a finite number{bound} (got {text!r})")
+        return value
+
+    convert.__name__ = name
+    return convert
+
+
+#: argparse types of float options: any finite number, one > 0, one >= 0 (NaN and inf refused)
+finite_float = finite_float_type()
+positive_float = finite_float_type(0.0, strict=True, name="positive_float")
+nonnegative_float = finite_float_type(0.0, name="nonnegative_float")
+
+
+def positive_int(text: str) -> int:
+    """An argparse ``type=``: an integer >= 1."""
+    try:
+        value = int(text)
+    except (TypeError, ValueError):
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1 (got {text!r})")
+    return value
 
 
 def _add_scene_args(p: argparse.ArgumentParser, out: str | None = None) -> None:
@@ -79,14 +120,14 @@ def _sub(sub, name: str, helptext: str, files: str = "", description: str = ""):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="fem-torus", description="Finite inflation of a Mooney-Rivlin torus on a rim: "
-                     "FE solver, shooting reference, comparisons and studies.", epilog=_epilog(),
-                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = OptionParser(prog="fem-torus", description="Finite inflation of a Mooney-Rivlin torus on a "
+                          "rim: FE solver, shooting reference, comparisons and studies.", epilog=_epilog(),
+                          formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("-v", "--verbose", action="count", default=0,
                         help="more log output (-v: info, -vv: debug with tracebacks)")
     parser.add_argument("-q", "--quiet", action="store_true",
                         help="errors only: no progress, no warnings or notes")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=OptionParser)
 
     p = _sub(sub, "scenes", "list the bundled scenes")
     p.add_argument("--keys", action="store_true", help="list every scene key and its default")
@@ -109,7 +150,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_compare)
 
     p = _sub(sub, "study", "studies over many runs")
-    studies = p.add_subparsers(dest="study", required=True, parser_class=_Parser)
+    studies = p.add_subparsers(dest="study", required=True, parser_class=OptionParser)
     q = _sub(studies, "error-vs-time", "work-precision diagram: error against run time",
              "error_vs_time.csv, error_vs_time.png in --out")
     _add_scene_args(q, out="./<scene name>-error-vs-time")
@@ -117,16 +158,16 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--elements", default="8,16,32,64,128,256,512,1024",
                    help="FE mesh sizes (comma list)")
     q.add_argument("--rtols", default="1e-6,1e-8,1e-10,1e-12",
-                   help="shooting integrator tolerances (comma list)")
+                   help="shooting integrator tolerances (comma list of finite numbers > 0)")
     q.add_argument("--methods", default="newton,nelder-mead", help="shooting searches")
-    q.add_argument("--repeats", type=int, default=3, help="timing repeats (best kept)")
+    q.add_argument("--repeats", type=positive_int, default=3, help="timing repeats (best kept; >= 1)")
     q.set_defaults(func=cmd_error_vs_time)
     q = _sub(studies, "stability", "hard scenes with both solvers: one table",
              "stability.csv in --out")
     q.add_argument("--cases", default=None,
                    help="comma list of case names (default: all: "
                    f"{', '.join(c.name for c in stability.CASES)})")
-    q.add_argument("--limit", type=float, default=900.0,
+    q.add_argument("--limit", type=positive_float, default=900.0,
                    help="wall-clock limit per run [s] (default 900: a k = 1e8 rim takes minutes in shooting)")
     q.add_argument("--out", type=Path, default=Path("stability"),
                    help="output folder (default: ./stability)")
@@ -157,7 +198,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"field to colour by (default T1): {', '.join(FIELDS)}")
     which = p.add_mutually_exclusive_group()
     which.add_argument("--state", type=int, default=None, metavar="N", help="the saved step N")
-    which.add_argument("--P", type=float, default=None, help="the saved state nearest this P")
+    which.add_argument("--P", type=nonnegative_float, default=None,
+                       help="the saved state nearest this P (a finite number >= 0)")
     p.add_argument("--out", type=Path, default=None,
                    help="PNG file (default: DIR/render_<field>_<step, 5 digits>.png)")
     p.add_argument("--full", action="store_true", help="the closed torus, no cut-away")
@@ -285,7 +327,9 @@ def cmd_compare(args) -> int:
 
 def _csv_list(text: str, conv, option: str) -> list:
     try:
-        items = [conv(x) for x in text.split(",") if x.strip()]
+        items = [conv(x.strip()) for x in text.split(",") if x.strip()]
+    except argparse.ArgumentTypeError as exc:  # an item of a ``type=`` function's kind
+        raise InputError(f"{option}: every value {exc}") from None
     except ValueError:
         raise InputError(f"{option}: expected a comma-separated list (got {text!r})") from None
     if not items:
@@ -302,9 +346,7 @@ def cmd_error_vs_time(args) -> int:
     elements = _csv_list(args.elements, int, "--elements")
     if min(elements) < 2:
         raise InputError("--elements: every mesh needs >= 2 elements")
-    rtols = _csv_list(args.rtols, float, "--rtols")
-    if min(rtols) <= 0:
-        raise InputError("--rtols: tolerances must be > 0")
+    rtols = _csv_list(args.rtols, positive_float, "--rtols")
     methods = _csv_list(args.methods, str, "--methods")
     allowed = SOLVERS["shooting"].methods
     bad = [m for m in methods if m not in allowed]
@@ -368,8 +410,6 @@ def cmd_stability(args) -> int:
         if unknown:
             raise InputError(f"--cases: unknown case {unknown[0]!r} (allowed: {', '.join(names)})")
         cases = [names[w] for w in wanted]
-    if args.limit <= 0:
-        raise InputError("--limit: must be > 0 seconds")
     out = prepare_out_dir(args.out)
     header = (f"{'case':<14}{'solver':<10}{'ok':>3}{'steps':>7}{'newton':>8}{'cuts':>6}"
               f"{'max lam1':>10}{'FE-shoot':>11}{'wall s':>9}  reason")

@@ -192,11 +192,24 @@ class Progress:
             if not self.done or self.done >= self.total:
                 return None
             return elapsed * (self.total - self.done) / self.done
-        if self.fraction is not None:
-            f = self.fraction(**self.values)
-            if 0.02 <= f < 1.0 and elapsed > 0:
-                return elapsed * (1.0 - f) / f
+        f = self._fraction()
+        if f is not None and 0.02 <= f < 1.0 and elapsed > 0:
+            return elapsed * (1.0 - f) / f
         return None
+
+    def _fraction(self) -> float | None:
+        """The share of the work done in [0, 1]; None when unknown (a NaN or infinite value,
+        e.g. from a state's NaN, gives no bar and no time left rather than an error)."""
+        if self.total:
+            f = self.done / self.total
+        elif self.fraction is not None:
+            try:
+                f = float(self.fraction(**self.values))
+            except (TypeError, ValueError, ArithmeticError):
+                return None
+        else:
+            return None
+        return min(1.0, max(0.0, f)) if math.isfinite(f) else None
 
     def line(self, now: float | None = None, final: bool = False) -> str:
         """The status line: items done, latest values, rate, elapsed and (not final) time left."""
@@ -217,11 +230,7 @@ class Progress:
         global _active
         _active = self
         self._last_draw = now
-        f = None
-        if self.total:
-            f = min(1.0, self.done / self.total)
-        elif self.fraction is not None:
-            f = self.fraction(**self.values)
+        f = self._fraction()
         bar = ""
         if f is not None:
             full = int(round(f * _BAR))

@@ -21,13 +21,14 @@ import glob
 import logging
 import math
 import os
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from .errors import InputError
 from .export import revolved_mesh, rim_half_height, rim_mesh
-from .results import PathState, read_folder
+from .results import STATES, STATES_PART, UNREADABLE, PathState, read_folder, read_npz_records
 
 log = logging.getLogger(__name__)
 
@@ -99,13 +100,17 @@ def select_state(records: list[PathState], step: int | None = None,
                  P: float | None = None) -> PathState:
     """Pick a saved state by its step number, or the one with the pressure nearest ``P``.
 
-    With neither, the last saved state. Raises InputError when there is none, or when ``step``
-    is not among the saved ones (the message lists them).
+    With neither, the last saved state. Raises InputError when there is none, when ``step``
+    is not among the saved ones (the message lists them) or when ``P`` is not a finite
+    number (NaN would pick an arbitrary state). Why a folder has no saved states is
+    :func:`render_folder`'s to say.
     """
-    if not records:
-        raise InputError("no saved states to choose from (states.npz is empty)")
     if step is not None and P is not None:
         raise InputError("give --state or --P, not both")
+    if P is not None and not math.isfinite(P):
+        raise InputError(f"--P: must be a finite number >= 0 (got {P!r})")
+    if not records:
+        raise InputError("no saved states to choose from")
     if step is not None:
         for rec in records:
             if rec.step == step:
@@ -257,6 +262,25 @@ def _save_png(image: np.ndarray, out: Path, text: dict) -> None:
                                                               pnginfo=info)
 
 
+def _check_states_file(folder: Path) -> None:
+    """Refuse a folder whose saved states cannot be read, saying why (a missing or damaged
+    ``states.npz``); a run that is still going or was killed has its records in
+    ``states.part`` (:func:`fem_torus.results.read_state_records` reads both)."""
+    npz, part = folder / STATES, folder / STATES_PART
+    if part.is_file():
+        return
+    if not npz.is_file():
+        raise InputError(f"render: {folder} has no {STATES} (no saved states; is it an output "
+                         "folder of solve / shoot?)")
+    try:
+        read_npz_records(npz)
+    except UNREADABLE as exc:
+        why = (f"{type(exc).__name__}: {exc}" if zipfile.is_zipfile(npz)
+               else "not a zip (.npz) archive")
+        raise InputError(f"render: {npz} is unreadable, damaged or not a states file ({why}); "
+                         "trace the path again to write it") from None
+
+
 def render_folder(out_dir: str | Path, field: str = "T1", *, step: int | None = None,
                   P: float | None = None, out: str | Path | None = None,
                   **options) -> Path:
@@ -284,8 +308,12 @@ def render_folder(out_dir: str | Path, field: str = "T1", *, step: int | None = 
     if not (folder / "path.csv").is_file() and (folder / "fe" / "path.csv").is_file():
         log.info("%s is a compare folder: rendering its FE result (%s)", folder, folder / "fe")
         folder = folder / "fe"
+    _check_states_file(folder)
     saved = read_folder(folder)
     scene = saved.scene
-    rec = select_state(saved.saved_states(), step=step, P=P)
+    records = saved.saved_states()
+    if not records:
+        raise InputError(f"render: {folder} has no saved states ({STATES} holds none)")
+    rec = select_state(records, step=step, P=P)
     target = Path(out) if out is not None else folder / f"render_{field}_{rec.step:05d}.png"
     return render_state(rec, scene, field, target, **options)

@@ -239,7 +239,8 @@ class PathResult:
     def at(self, P: float | None = None, rho0: float | None = None) -> PathState:
         """The state at pressure ``P`` or outer-equator radius ``rho0`` (``result.at(P=2.0)``).
 
-        See :func:`state_at`; raises :class:`NotOnPath` when there is none.
+        See :func:`state_at`; raises :class:`NotOnPath` when there is none, ValueError for a
+        NaN or infinite value.
         """
         return state_at(self.states, P=P, rho0=rho0)
 
@@ -282,10 +283,17 @@ def state_at(states: Sequence, *, P: float | None = None, rho0: float | None = N
     NotOnPath
         When no state is at that value: the message names the path's range and the scene key
         that lands a state there.
+    ValueError
+        When the value looked for (or ``rtol``) is not a finite number: NaN or inf is no
+        state's value (an infinite tolerance would match any state).
     """
     if (P is None) == (rho0 is None):
         raise TypeError("give exactly one of P= or rho0=")
     name, target = ("P", float(P)) if P is not None else ("rho0", float(rho0))
+    if not math.isfinite(target):
+        raise ValueError(f"{name} must be a finite number (got {target!r})")
+    if not (math.isfinite(rtol) and rtol >= 0):
+        raise ValueError(f"rtol must be a finite number >= 0 (got {rtol!r})")
 
     def value(state):
         return float(state.P) if name == "P" else float(state.row()["rho0"])
@@ -465,8 +473,8 @@ def read_state_records(folder: str | Path) -> list[dict]:
     """Every saved state of an output folder, one dict each, sorted by step.
 
     Reads ``states.npz`` and, for a run that is still going or was killed, the records of
-    ``states.part`` (which win for the same step). An unreadable ``states.npz`` is skipped
-    with a warning.
+    ``states.part`` (which win for the same step). An unreadable ``states.npz`` (damaged,
+    cut short, not an archive) is skipped with a warning.
     """
     folder = Path(folder)
     by_step: dict[int, dict] = {}
@@ -475,8 +483,11 @@ def read_state_records(folder: str | Path) -> list[dict]:
         try:
             for rec in read_npz_records(npz):
                 by_step[rec["step"]] = rec
-        except UNREADABLE as exc:
-            log.warning("%s is unreadable (%s): its states are not used", npz, exc)
+        except UNREADABLE as exc:  # numpy calls any file that is not a zip "pickled data"
+            why = (f"{type(exc).__name__}: {exc}" if zipfile.is_zipfile(npz)
+                   else "not a zip (.npz) archive")
+            log.warning("%s is unreadable, damaged or not a states file (%s): its states are not "
+                        "used", npz, why)
     for rec in read_records(folder / STATES_PART)[0]:
         by_step[rec["step"]] = rec
     return [by_step[s] for s in sorted(by_step)]

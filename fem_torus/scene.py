@@ -24,6 +24,7 @@ import math
 import os
 import re
 import stat
+import sys
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -107,12 +108,34 @@ def _all_positive(xs):
     return None if all(x > 0 for x in xs) else "all values must be > 0"
 
 
-def _mib(n_bytes: float) -> str:
-    """A memory size in words a user reads at a glance."""
+def _mib(count, bytes_each: float = 1.0) -> str:
+    """The memory of ``count`` items of ``bytes_each`` bytes in words read at a glance ("about
+    12 MB"); ``count`` may be an integer of any size (a TOML integer is unbounded)."""
+    try:
+        n_bytes = float(count) * bytes_each
+    except OverflowError:
+        n_bytes = math.inf
+    if not n_bytes < 1e15:
+        return "more than 1000 TB"
     for unit, size in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6)):
         if n_bytes >= size:
-            return f"{n_bytes / size:.3g} {unit}"
-    return f"{n_bytes / 1e3:.3g} kB"
+            return f"about {n_bytes / size:.3g} {unit}"
+    return f"about {n_bytes / 1e3:.3g} kB"
+
+
+def _shown(value) -> str:
+    """``repr`` of a scene value for a message; an integer of more than 20 digits in the form
+    ``~1.23e+400`` (a TOML integer has any number of digits)."""
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) >= 10**20:
+        size = abs(value)
+        exp = len(str(size)) - 1 if size < 10**4000 else math.floor(math.log10(size))
+        lead = size // 10 ** (exp - 2)
+        return f"{'-' if value < 0 else ''}~{lead / 100:.3g}e+{exp}"
+    if isinstance(value, list):
+        items = [_shown(v) for v in value[:8]]
+        more = f", ... ({len(value)} values)" if len(value) > 8 else ""
+        return "[" + ", ".join(items) + more + "]"
+    return repr(value)
 
 
 # Size limits: each bound keeps one run within a few GB of memory. The estimates are the
@@ -127,13 +150,19 @@ MAX_REQUESTED = 100_000
 MAX_STEPS = 1_000_000
 MAX_VTK_VERTICES = 20_000_000
 VTK_BYTES_PER_VERTEX = 23 * 8.0
+#: most parts of ``fe.junction_refinement`` (the automatic refinement's limit too, see
+#: :data:`fem_torus.fe.layer.MAX_PARTS`: a layer thinner than 2 / 512 of a base element takes
+#: the nodal rim rule)
+MAX_JUNCTION_PARTS = 512
+#: base elements the junction refinement needs: the 4 it splits and one more
+JUNCTION_BASE_ELEMENTS = 5
 
 
 def _bounded(n_max: int, what: str, bytes_each: float):
     def check(x):
         if x > n_max:
-            return (f"must be <= {n_max} ({what}: {x} would need about {_mib(x * bytes_each)} of "
-                    "memory)")
+            return (f"must be <= {n_max} ({what}: {_shown(x)} would need {_mib(x, bytes_each)} "
+                    "of memory)")
         return None
 
     return check
@@ -150,10 +179,51 @@ def _both(*checks):
     return check
 
 
+#: smallest pressure of a scene (``output.at_P``, ``shooting.P_first``, half ``path.P_max``):
+#: the shooting reference starts its path at the smallest, reached by a homotopy down from a
+#: moderate pressure whose cost grows steeply as P falls. Measured (``fem-torus shoot``, the
+#: paper's scenes to P_max = 0.5, one core), free: 2 s at 1e-3, 4.5 s at 1e-4, 11 s at 1e-5,
+#: 74 s at 1e-6, more than 15 min at 1e-7; with a rim (rigid / compliant k = 20): 3-4 s at
+#: 1e-3, 6-13 s at 1e-4, 17-210 s at 1e-5, 170 s / more than 15 min at 1e-6.
+MIN_PRESSURE = 1e-6
+#: the smallest pressure of a scene with a rim (see :data:`MIN_PRESSURE`)
+MIN_PRESSURE_RIM = 1e-4
+_MIN_P_REASON = ("the shooting reference's start takes about a minute at 1e-6 and more than 15 "
+                 "min at 1e-7")
+_MIN_P_RIM_REASON = ("with a rim the shooting reference's start takes up to 4 min at 1e-5 and "
+                     "more than 15 min at 1e-6")
+
+
+def _sci(x: float) -> str:
+    """A bound in one-digit scientific notation, as the help text gives it: 1e-6, 2e-4."""
+    return re.sub(r"e([+-])0*(\d)", r"e\1\2", f"{x:.0e}")
+
+
+def _pressure_at_least(low: float, reason: str = _MIN_P_REASON):
+    def check(x):
+        if not x > 0:
+            return "must be > 0"
+        if x < low:
+            return f"must be >= {_sci(low)} ({reason})"
+        return None
+
+    return check
+
+
+def _requested_P(xs):
+    problem = _requested(xs)
+    if problem:
+        return problem
+    low = [x for x in xs if x < MIN_PRESSURE]
+    if low:
+        return f"every value must be >= {_sci(MIN_PRESSURE)}, {low[0]!r} is not ({_MIN_P_REASON})"
+    return None
+
+
 def _requested(xs):
     if len(xs) > MAX_REQUESTED:
-        return (f"at most {MAX_REQUESTED} values (got {len(xs)}; each saved state takes about "
-                f"{_mib(20 * 8 * 1025)})")
+        return (f"at most {MAX_REQUESTED} values (got {len(xs)}; each saved state takes "
+                f"{_mib(1025, 20 * 8)})")
     return _all_positive(xs)
 
 
@@ -244,7 +314,11 @@ class RimSpec:
 class PathSpec:
     """Where the inflation path ends (at least one of ``P_max``, ``rho0_max``)."""
 
-    P_max: float | None = _key(None, "end the path when P reaches this pressure", check=_positive)
+    P_max: float | None = _key(
+        None, f"end the path when P reaches this pressure (>= {_sci(2 * MIN_PRESSURE)}, >= "
+        f"{_sci(2 * MIN_PRESSURE_RIM)} with a rim: the shooting path starts at P_max / 2 or lower)",
+        check=_pressure_at_least(2 * MIN_PRESSURE, "the shooting path starts at P_max / 2 or lower, "
+                                 f"and at least at {_sci(MIN_PRESSURE)}: {_MIN_P_REASON}"))
     rho0_max: float | None = _key(None, "end the path when rho(0) reaches this radius", check=_positive)
     stop_at_wrinkling: bool = _key(False, "end the path at the impending-wrinkling state")
     max_steps: int = _key(2000, "largest number of continuation steps",
@@ -255,7 +329,11 @@ class PathSpec:
 class OutputSpec:
     """Which states are landed on exactly and what is written."""
 
-    at_P: list[float] = _key([], "pressures to land on (first crossing)", check=_requested)
+    at_P: list[float] = _key(
+        [], f"pressures to land on (first crossing); each >= {_sci(MIN_PRESSURE)}, >= "
+        f"{_sci(MIN_PRESSURE_RIM)} with a rim: the shooting reference starts its path at the "
+        "smallest, and its start takes seconds at 1e-4, minutes at 1e-6 (free) or 1e-5 (a rim) and "
+        "more than 15 min at 1e-7 (free) or 1e-6 (compliant rim)", check=_requested_P)
     at_rho0: list[float] = _key([], "outer-equator radii rho(0) to land on", check=_requested)
     states: str = _key("requested", "states saved in states.npz", choices=("requested", "all"))
     vtk: bool = _key(False, "write VTK files for the requested states and the path")
@@ -297,7 +375,9 @@ class FESpec:
                                     "following the junction along the path (0: none; -1: "
                                     "auto, 2 parts per layer width sqrt((1 + C2) / k); none "
                                     "for k <= 400 (1 + C2), when the mesh resolves the layer"
-                                    ", it needs > 512: the rim then takes the nodal rule)",
+                                    ", it needs > 512: the rim then takes the nodal rule); "
+                                    f"at most {MAX_JUNCTION_PARTS}, on at least "
+                                    f"{JUNCTION_BASE_ELEMENTS} base elements",
                                     check=_at_least(-1))
 
 
@@ -312,7 +392,9 @@ class ShootingSpec:
     n_output: int = _key(513, "meridian points per saved state",
                          check=_both(_at_least(3), _bounded(MAX_N_OUTPUT, "points", 20 * 8)))
     P_first: float = _key(0.01, "pressure of the first state after the undeformed step 0 "
-                          "(lowered to the smallest output.at_P)", check=_positive)
+                          f"(lowered to the smallest output.at_P), >= {_sci(MIN_PRESSURE)}, >= "
+                          f"{_sci(MIN_PRESSURE_RIM)} with a rim (see output.at_P)",
+                          check=_pressure_at_least(MIN_PRESSURE))
 
 
 _TABLES: dict[str, type] = {
@@ -389,7 +471,7 @@ def _coerce(key: str, value: Any, tp):
     args = [a for a in get_args(tp) if a is not type(None)]
     if get_origin(tp) is list:
         if not isinstance(value, list):
-            raise SceneError(key, f"must be {_type_name(tp)} (got {value!r})")
+            raise SceneError(key, f"must be {_type_name(tp)} (got {_shown(value)})")
         return [_coerce(f"{key}[{i}]", v, args[0]) for i, v in enumerate(value)]
     lists = [a for a in args if get_origin(a) is list]
     if lists:  # list[X] | None, or X | list[X] (a number or a list of numbers)
@@ -399,24 +481,28 @@ def _coerce(key: str, value: Any, tp):
         tp = args[0]
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise SceneError(key, f"must be a number (got {value!r})")
-        value = float(value)
-        if not math.isfinite(value):
+            raise SceneError(key, f"must be a number (got {_shown(value)})")
+        try:
+            number = float(value)
+        except OverflowError:  # a TOML integer has no size limit, a float ends near 1.8e308
+            raise SceneError(key, f"must be a finite number, at most {sys.float_info.max:.3g} in size "
+                             f"(got {_shown(value)})") from None
+        if not math.isfinite(number):
             raise SceneError(key, f"must be finite (got {value!r})")
-        return value
+        return number
     if tp is int:
         if isinstance(value, float) and value.is_integer():
             value = int(value)
         if isinstance(value, bool) or not isinstance(value, int):
-            raise SceneError(key, f"must be an integer (got {value!r})")
+            raise SceneError(key, f"must be an integer (got {_shown(value)})")
         return value
     if tp is bool:
         if not isinstance(value, bool):
-            raise SceneError(key, f"must be true or false (got {value!r})")
+            raise SceneError(key, f"must be true or false (got {_shown(value)})")
         return value
     if tp is str:
         if not isinstance(value, str):
-            raise SceneError(key, f"must be a string (got {value!r})")
+            raise SceneError(key, f"must be a string (got {_shown(value)})")
         return value
     raise TypeError(f"unsupported scene type {tp!r}")  # pragma: no cover - schema bug
 
@@ -435,11 +521,11 @@ def _build_table(table: str, cls: type, raw: Any):
         meta = fields[name].metadata
         if meta["choices"] is not None and value not in meta["choices"]:
             allowed = ", ".join(repr(c) for c in meta["choices"])
-            raise SceneError(key, f"must be one of {allowed} (got {value!r})")
+            raise SceneError(key, f"must be one of {allowed} (got {_shown(value)})")
         if meta["check"] is not None and value is not None:
             problem = meta["check"](value)
             if problem:
-                raise SceneError(key, f"{problem} (got {value!r})")
+                raise SceneError(key, f"{problem} (got {_shown(value)})")
         values[name] = value
     for name, f in fields.items():
         if f.metadata["required"] and name not in values:
@@ -523,6 +609,8 @@ def _check_consistency(scene: Scene, raw: dict) -> None:
             raise SceneError("rim.radius", f"must be in (0, 1 - r = {hole:g}] (got {rim.radius!r}): a "
                              "rim wider than the undeformed hole would need a mounted, non-taut "
                              "state at P = 0, which is out of scope")
+    if rim is not None:
+        _check_rim_pressures(scene)
     rho0_undeformed = 1.0 + scene.torus.r
     if path.rho0_max is not None and path.rho0_max <= rho0_undeformed:
         raise SceneError(
@@ -555,6 +643,15 @@ def _check_consistency(scene: Scene, raw: dict) -> None:
     if "mesh" in fe_raw and "grading" in fe_raw:
         raise SceneError("fe.grading", "grades the generated mesh (fe.elements); fe.mesh names a "
                          "mesh of its own: give one of them")
+    unknowns = 2 * (scene.fe.order * scene.fe.elements + 1)
+    if unknowns > MAX_FE_UNKNOWNS:
+        most = (MAX_FE_UNKNOWNS // 2 - 1) // scene.fe.order
+        raise SceneError(
+            "fe.elements",
+            f"must be <= {most} for fe.order = {scene.fe.order} (got {_shown(scene.fe.elements)}: "
+            f"{_shown(unknowns)} unknowns would need {_mib(unknowns, FE_BYTES_PER_UNKNOWN)} of "
+            "memory)")
+    _check_junction_refinement(scene)
     if out.vtk:
         # the revolved surface: one vertex per meridian point and division, per state written
         points = max(scene.shooting.n_output,
@@ -564,16 +661,82 @@ def _check_consistency(scene: Scene, raw: dict) -> None:
             raise SceneError(
                 "output.vtk_n_phi",
                 f"{out.vtk_n_phi} divisions of {points} meridian points make {vertices} vertices "
-                f"per VTK surface, about {_mib(vertices * VTK_BYTES_PER_VERTEX)} of memory (at "
+                f"per VTK surface, {_mib(vertices, VTK_BYTES_PER_VERTEX)} of memory (at "
                 f"most {MAX_VTK_VERTICES}): lower output.vtk_n_phi or the resolution")
-    unknowns = 2 * (scene.fe.order * scene.fe.elements + 1)
-    if unknowns > MAX_FE_UNKNOWNS:
-        most = (MAX_FE_UNKNOWNS // 2 - 1) // scene.fe.order
+
+
+def _check_rim_pressures(scene: Scene) -> None:
+    """The smallest pressures of a scene with a rim: :data:`MIN_PRESSURE_RIM` (the shooting
+    reference's start is slower with a rim than without, see :data:`MIN_PRESSURE`)."""
+    low = MIN_PRESSURE_RIM
+    below = [P for P in scene.output.at_P if P < low]
+    if below:
+        raise SceneError("output.at_P", f"every value must be >= {_sci(low)} with a rim, "
+                         f"{below[0]!r} is not ({_MIN_P_RIM_REASON})")
+    if scene.shooting.P_first < low:
+        raise SceneError("shooting.P_first", f"must be >= {_sci(low)} with a rim (got "
+                         f"{scene.shooting.P_first!r}; {_MIN_P_RIM_REASON})")
+    if scene.path.P_max is not None and scene.path.P_max < 2 * low:
+        raise SceneError("path.P_max", f"must be >= {_sci(2 * low)} with a rim (got "
+                         f"{scene.path.P_max!r}; the shooting path starts at P_max / 2 or lower: "
+                         f"{_MIN_P_RIM_REASON})")
+
+
+def _check_junction_refinement(scene: Scene) -> None:
+    """``fe.junction_refinement`` against the mesh: at most :data:`MAX_JUNCTION_PARTS` parts,
+    and a generated mesh with the 5 base elements the refinement needs when it refines.
+
+    The refinement (:mod:`fem_torus.fe.layer`) splits 4 base elements (one before the contact
+    junction, three after it) into m parts each: 4 (m - 1) more elements; it acts on a
+    compliant rim only. A mesh file's elements are counted when it is read (the FE solver then
+    refuses a mesh of fewer than 5).
+    """
+    fe, rim = scene.fe, scene.rim
+    m = fe.junction_refinement
+    refined = rim is not None and rim.kind == "compliant" and fe.mesh is None and m > 1
+    if m > MAX_JUNCTION_PARTS or (refined and 2 * (fe.order * (fe.elements + 4 * (m - 1)) + 1)
+                                  > MAX_FE_UNKNOWNS):
+        base = None if fe.mesh is not None else fe.elements
+        elements = (base if base is not None else 0) + 4 * (m - 1)
+        unknowns = 2 * (fe.order * elements + 1)
+        size = (f"{_shown(elements)} elements" if base is not None
+                else f"{_shown(4 * (m - 1))} more elements")
         raise SceneError(
-            "fe.elements",
-            f"must be <= {most} for fe.order = {scene.fe.order} (got {scene.fe.elements}: "
-            f"{unknowns} unknowns would need about {_mib(unknowns * FE_BYTES_PER_UNKNOWN)} "
-            "of memory)")
+            "fe.junction_refinement",
+            f"must be -1 (auto), 0 (none) or 2 to {MAX_JUNCTION_PARTS} parts per refined element "
+            f"(the automatic refinement's limit; a thinner contact layer takes the nodal rim rule)"
+            f", with at most {MAX_FE_UNKNOWNS} unknowns (got {_shown(m)}: {size}, "
+            f"{_shown(unknowns)} unknowns, {_mib(unknowns, FE_BYTES_PER_UNKNOWN)} of memory)")
+    if rim is None or rim.kind != "compliant" or fe.mesh is not None:
+        return
+    if fe.elements >= JUNCTION_BASE_ELEMENTS:
+        return
+    if m == -1:
+        m = _auto_refinement(scene)
+        if m <= 1:
+            return
+        what = f"fe.junction_refinement = -1 (auto) refines this rim ({m} parts)"
+    elif m > 1:
+        what = f"fe.junction_refinement = {m}"
+    else:
+        return
+    raise SceneError(
+        "fe.elements",
+        f"must be >= {JUNCTION_BASE_ELEMENTS} when {what}: the refinement splits the 4 base "
+        f"elements at the contact junction, 1 before it and 3 after (got {fe.elements}); give "
+        f"fe.elements >= {JUNCTION_BASE_ELEMENTS} or fe.junction_refinement = 0")
+
+
+def _auto_refinement(scene: Scene) -> int:
+    """The parts of ``fe.junction_refinement = -1`` on the scene's generated mesh."""
+    from .fe.layer import default_refinement  # the FE package only for this rare check
+    from .fe.mesh import graded_points, uniform_points
+
+    fe = scene.fe
+    grading = fe.grading if fe.grading >= 0 else 0.0  # auto: uniform for the compliant rim
+    x = graded_points(fe.elements, grading) if grading > 0 else uniform_points(fe.elements)
+    law = from_spec(scene.material)
+    return default_refinement(scene.rim.k, law.modulus, float(max(x[1:] - x[:-1])), fe.order)
 
 
 # --------------------------------------------------------------------------------------------
@@ -595,12 +758,18 @@ def bundled_scenes() -> dict[str, str]:
     return out
 
 
-def _parse_value(text: str):
+#: Python reads an integer of at most this many digits (``sys.get_int_max_str_digits``)
+_MAX_DIGITS_NOTE = "an integer of more than 4300 digits (no scene key takes one)"
+
+
+def _parse_value(text: str, key: str = "--set"):
     """A ``--set`` value: any TOML value (``2500``, ``[1, 2]``, ``true``) or a bare string."""
     try:
         return tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
         return text
+    except ValueError:  # an integer beyond Python's conversion limit
+        raise SceneError(key, _MAX_DIGITS_NOTE) from None
 
 
 def _set_dotted(raw: dict, dotted: str, value) -> None:
@@ -622,7 +791,7 @@ def apply_overrides(raw: dict, overrides: list[str] | None) -> dict:
         if "=" not in item:
             raise SceneError("--set", f"expected table.key=value (got {item!r})")
         dotted, text = item.split("=", 1)
-        _set_dotted(raw, dotted.strip(), _parse_value(text.strip()))
+        _set_dotted(raw, dotted.strip(), _parse_value(text.strip(), dotted.strip()))
     return raw
 
 
@@ -655,6 +824,20 @@ def _read_scene_file(path: Path, shown: str) -> str:
     except UnicodeDecodeError as exc:
         raise SceneError("scene", f"{shown} is not UTF-8 text (byte {data[exc.start]:#04x} at "
                          f"offset {exc.start})") from None
+
+
+def _long_integer_at(text: str) -> tuple[str, int]:
+    """The dotted key ("" when not found) and line of the first integer of > 4300 digits."""
+    table = ""
+    for number, line in enumerate(text.splitlines(), 1):
+        head = re.match(r"\s*\[\s*([A-Za-z0-9_.-]+)\s*\]", line)
+        if head:
+            table = head.group(1)
+        if re.search(r"\d{4301}", line.replace("_", "")):
+            name = re.match(r"\s*([A-Za-z0-9_-]+)\s*=", line)
+            key = f"{table}.{name.group(1)}" if name and table else (name.group(1) if name else "")
+            return key, number
+    return "", 0
 
 
 def load_scene(source: str | Path, overrides: list[str] | None = None) -> Scene:
@@ -699,6 +882,9 @@ def load_scene(source: str | Path, overrides: list[str] | None = None) -> Scene:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise SceneError("scene", f"{text_source} is not valid TOML: {exc}") from None
+    except ValueError:  # an integer beyond Python's conversion limit
+        key, line = _long_integer_at(text)
+        raise SceneError(key or "scene", f"{_MAX_DIGITS_NOTE}, {text_source} line {line}") from None
     return scene_from_dict(apply_overrides(raw, overrides), default_name=stem)
 
 

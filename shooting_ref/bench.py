@@ -13,9 +13,10 @@ single-shooting trajectory of Nelder-Mead. Both run at the scene's ``e_max``.
 
 from __future__ import annotations
 
-import argparse
+import sys
 import time
 
+from fem_torus.errors import InputError
 from fem_torus.scene import load_scene
 
 from . import lanes
@@ -64,11 +65,15 @@ def _trace(scene, method, integrator):
         lanes.USE_KERNEL = saved
 
 
+#: pressure where the short paths start
+NM_START = 1.0
+
+
 def run(
     names=SCENES,
     nm_P: float = 1.1,
     methods=("newton", "nelder-mead"),
-    nm_start: float = 1.0,
+    nm_start: float = NM_START,
     nm_scenes=NM_SCENES,
     integrators=None,
     progress=None,
@@ -120,17 +125,27 @@ def run(
 
 
 def main(argv=None, progress=None, prog="python -m shooting_ref.bench") -> int:
-    """Print the benchmark table; returns the exit status (``progress``: see :func:`run`)."""
-    parser = argparse.ArgumentParser(prog=prog, description=__doc__)
+    """Print the benchmark table; returns the exit status (``progress``: see :func:`run`).
+
+    Raises
+    ------
+    InputError
+        For a bad option (one line naming it; ``fem-torus`` exits with status 2): every
+        scene is read before the first path is traced.
+    """
+    from fem_torus.cli import OptionParser, finite_float_type
+
+    parser = OptionParser(prog=prog, description=__doc__)
     parser.add_argument("--scenes", nargs="+", default=list(SCENES), help="bundled scene names")
     parser.add_argument(
-        "--nm-P", type=float, default=1.1, help="the short paths end at this pressure (default 1.1)"
-    )
+        "--nm-P", type=finite_float_type(NM_START, strict=True), default=1.1,
+        help=f"the short paths end at this pressure, > {NM_START:g} where they start (default 1.1)",
+    )  # fmt: skip
     parser.add_argument(
         "--nm-scenes",
         nargs="+",
-        default=list(NM_SCENES),
-        help="scenes also run with Nelder-Mead (default: one per rim kind)",
+        default=None,
+        help="scenes also run with Nelder-Mead, among --scenes (default: one per rim kind)",
     )
     parser.add_argument(
         "--methods", nargs="+", default=["newton", "nelder-mead"], choices=["newton", "nelder-mead"]
@@ -142,6 +157,18 @@ def main(argv=None, progress=None, prog="python -m shooting_ref.bench") -> int:
     args = parser.parse_args(argv)
     if args.integrators and "compiled" in args.integrators and not lanes.kernel.available():
         parser.error("--integrators compiled: numba is not installed (pip install 'fem-torus[fast]')")
+    for name in args.scenes:  # every scene read before the first path
+        try:
+            load_scene(name)
+        except InputError as exc:
+            raise InputError(f"--scenes: {exc}") from None
+    if args.nm_scenes is None:
+        args.nm_scenes = list(NM_SCENES)
+    else:
+        other = [n for n in args.nm_scenes if n not in args.scenes]
+        if other:
+            raise InputError(f"--nm-scenes: {other[0]!r} is not among --scenes "
+                             f"({', '.join(args.scenes)})")
     rows = run(args.scenes, args.nm_P, args.methods, nm_scenes=args.nm_scenes, integrators=args.integrators,
                progress=progress)
     head = (
@@ -177,4 +204,6 @@ def main(argv=None, progress=None, prog="python -m shooting_ref.bench") -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    raise SystemExit(main())
+    from fem_torus.cli import main as cli_main
+
+    raise SystemExit(cli_main(["bench", "shooting", *sys.argv[1:]]))

@@ -10,7 +10,7 @@ so that no second solver is needed.
 
 from __future__ import annotations
 
-import argparse
+import sys
 import time
 
 import numpy as np
@@ -62,9 +62,17 @@ def main(argv=None, progress=None, prog="fem-torus bench fe") -> int:
     """Print the benchmark table.
 
     ``progress(label, total)``, when given, is called after each row (``total``: how many).
+
+    Raises
+    ------
+    InputError
+        For a bad option (one line naming it; ``fem-torus`` exits with status 2).
     """
-    parser = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
-    parser.add_argument("--repeat", type=int, default=3, help="runs per case (best time kept)")
+    from ..cli import OptionParser, positive_int
+
+    parser = OptionParser(prog=prog, description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=positive_int, default=3,
+                        help="runs per case (best time kept; >= 1)")
     parser.add_argument("--quick", action="store_true", help="only the P2-128 rows")
     args = parser.parse_args(argv)
     header = (f"{'case':16s} {'elem':>6s} {'order':>5s} {'states':>6s} {'steps':>5s} "
@@ -98,4 +106,6 @@ def main(argv=None, progress=None, prog="fem-torus bench fe") -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    raise SystemExit(main())
+    from ..cli import main as cli_main
+
+    raise SystemExit(cli_main(["bench", "fe", *sys.argv[1:]]))

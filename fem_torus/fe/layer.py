@@ -38,6 +38,9 @@ import math
 
 import numpy as np
 
+from ..errors import SceneError
+from ..scene import JUNCTION_BASE_ELEMENTS, MAX_JUNCTION_PARTS
+
 log = logging.getLogger(__name__)
 
 __all__ = ["FollowingRefinement", "junction_theta"]
@@ -79,6 +82,12 @@ class FollowingRefinement:
         The anchor, encoded for the path driver: True from the anchor's node on.
     dofs : ndarray of int
         rho unknowns in position order (the encoding's length).
+
+    Raises
+    ------
+    SceneError
+        When the base mesh has fewer than 5 elements (``fe.junction_refinement`` names the
+        problem; the scene refuses such a generated mesh before a solve).
     """
 
     BEFORE, AFTER = 1, 3  # base elements refined before and after the anchor
@@ -93,8 +102,11 @@ class FollowingRefinement:
         self.base = problem
         self.vertices = np.append(sp.x0, sp.x1[-1])
         self.N = self.vertices.size - 1
-        if self.N < self.BEFORE + self.AFTER + 1:
-            raise ValueError("the junction refinement needs at least 5 base elements")
+        if self.N < JUNCTION_BASE_ELEMENTS:  # a mesh file (the scene checks a generated mesh)
+            raise SceneError("fe.junction_refinement", f"splits the {self.BEFORE + self.AFTER} base "
+                             f"elements at the contact junction ({self.m} parts each): it needs a "
+                             f"mesh of at least {JUNCTION_BASE_ELEMENTS} elements (the mesh has "
+                             f"{self.N}); use a finer mesh or fe.junction_refinement = 0")
         self.lo, self.hi = self.BEFORE, self.N - self.AFTER
         self.guarded = False  # interface of the rigid rim's active set
         self.moves = 0
@@ -190,8 +202,9 @@ class FollowingRefinement:
         return self.anchor_of(active)
 
 
-#: most parts per base element of the automatic refinement (k ~ 1.4e8 on 128 elements)
-MAX_PARTS = 512
+#: most parts per base element of the automatic refinement (k ~ 1.4e8 on 128 elements), and
+#: of an explicit ``fe.junction_refinement`` (the scene's bound)
+MAX_PARTS = MAX_JUNCTION_PARTS
 #: a layer at least this wide (k <= 400 m) is a soft rim's: never refined by "auto"
 MAX_LAYER = 0.05
 

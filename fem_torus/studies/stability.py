@@ -26,6 +26,7 @@ import numpy as np
 
 from ..app import SOLVERS, get_solver
 from ..compare import COMPARED, CompareRow, value_of
+from ..errors import InputError
 from ..results import EMPTY_WHEN_TAUT
 from ..scene import load_scene
 
@@ -186,7 +187,29 @@ def fe_shooting_diff(a: list[dict], b: list[dict]) -> float:
 
 
 def run_stability(cases=None, limit_s: float = 900.0, progress=None) -> list[dict]:
-    """Run every case with the FE and the shooting solver; return the table rows."""
+    """Run every case with the FE and the shooting solver; return the table rows.
+
+    Parameters
+    ----------
+    cases : list of Case, optional
+        Default :data:`CASES`.
+    limit_s : float
+        Wall-clock limit of one run [s], a finite number > 0.
+    progress : callable, optional
+        Called with each row as soon as it is known.
+
+    Raises
+    ------
+    InputError
+        When ``limit_s`` is not a finite number > 0 (NaN would disable the limit).
+    """
+    try:
+        limit = float(limit_s)
+    except (TypeError, ValueError):
+        limit = math.nan
+    if not (math.isfinite(limit) and limit > 0):
+        raise InputError(f"--limit: must be a finite number > 0 seconds (got {limit_s!r})")
+    limit_s = limit
     rows = []
     for case in cases or CASES:
         pair = {}
