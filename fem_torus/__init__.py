@@ -9,8 +9,17 @@ Heavy modules are imported on first use, so ``import fem_torus`` is cheap.
 """
 
 from .errors import InputError, MeshError, SceneError
-from .scene import Scene, load_scene
 
 __version__ = "0.1.0"
 
 __all__ = ["Scene", "load_scene", "InputError", "SceneError", "MeshError", "__version__"]
+
+
+def __getattr__(name):
+    """``Scene`` and ``load_scene`` from :mod:`fem_torus.scene`, imported on first use (so that
+    the command line starts, and a Ctrl-C during its start is handled, before numpy loads)."""
+    if name in ("Scene", "load_scene"):
+        from . import scene
+
+        return getattr(scene, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -34,7 +34,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import InputError, SceneError
-from .export import export_folder_vtk, write_path_vtk
 from .output import PathWriter
 from .results import PathResult, event_record, read_folder
 from .scene import key_choices, load_scene, scene_to_dict
@@ -244,7 +243,7 @@ def unreached_targets(result, scene) -> list[str]:
     wanted += [("rho0", "at_rho0", v) for v in scene.output.at_rho0]
     missing = []
     for column, key, value in wanted:
-        tol = 1e-9 * max(1.0, abs(value))
+        tol = 1e-9 * abs(value)  # requested states are landed exactly: relative at any size
         if not any(r["requested"] and abs(r[column] - value) <= tol for r in rows):
             missing.append((key, value))
     if not missing:
@@ -371,6 +370,8 @@ def trace_to_folder(scene, solver, out_dir: Path, *, resume: bool = False, on_st
         for line in unreached_targets(result, scene):
             note(line)
     if scene.output.vtk and not broken:
+        from .export import export_folder_vtk, write_path_vtk  # meshio, on first use
+
         if resume:  # the earlier states are on disk only
             export_folder_vtk(out_dir)
         else:

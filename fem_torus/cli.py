@@ -24,18 +24,10 @@ import textwrap
 import time
 from pathlib import Path
 
-from .app import SOLVERS, describe_failure, get_solver, trace_to_folder
-from .compare import run_compare, worst_by_state
+# a command imports what it uses when it runs (start-up, and a Ctrl-C during it, stay cheap)
 from .errors import InputError
-from .output import FolderLock, prepare_out_dir
-from .plots import FORMATS, plot_folder
 from .progress import BarAwareStream, Progress, StderrHandler, path_fraction
 from .progress import log as progress_log
-from .render import FIELDS, render_folder
-from .scene import bundled_scenes, describe_keys, load_scene
-from .studies import error_vs_time as study_mod
-from .studies import stability
-from .sweep import grid_points, parse_grid, run_sweep
 
 log = logging.getLogger("fem_torus")
 
@@ -120,6 +112,11 @@ def _sub(sub, name: str, helptext: str, files: str = "", description: str = ""):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .app import SOLVERS
+    from .plots import FORMATS
+    from .render import FIELDS
+    from .studies import stability
+
     parser = OptionParser(prog="fem-torus", description="Finite inflation of a Mooney-Rivlin torus on a "
                           "rim: FE solver, shooting reference, comparisons and studies.", epilog=_epilog(),
                           formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -218,6 +215,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_scenes(args) -> int:
+    from .scene import bundled_scenes, describe_keys
+
     if args.keys:
         rows = describe_keys()
         width = max(len(r[0]) for r in rows)
@@ -233,6 +232,8 @@ def cmd_scenes(args) -> int:
 
 
 def _load(args):
+    from .scene import load_scene
+
     scene = load_scene(args.scene, args.overrides)
     if getattr(args, "vtk", False) and not scene.output.vtk:
         scene = scene.replace(**{"output.vtk": True})
@@ -249,6 +250,8 @@ class _PathProgress:
 
     def __call__(self, solver: str, state) -> None:
         if self.current is None or self.current[0] != solver:
+            from .app import get_solver
+
             self.close()
             label = f"{get_solver(solver).command} {self.scene.name}"
             self.current = (solver, Progress(label, fraction=path_fraction(self.scene), t0=self.t0))
@@ -278,6 +281,8 @@ def _note(text: str) -> None:
 
 def trace(scene, solver: str, out_dir: Path, progress: bool = True, resume: bool = False):
     """:func:`fem_torus.app.trace_to_folder` with the CLI's progress and notes on stderr."""
+    from .app import trace_to_folder
+
     with _PathProgress(scene) as show:
         on_state = (lambda state: show(solver, state)) if progress else None
         return trace_to_folder(scene, solver, out_dir, resume=resume, on_state=on_state, on_note=_note)
@@ -303,6 +308,9 @@ def cmd_path(args) -> int:
 
 
 def cmd_compare(args) -> int:
+    from .compare import run_compare, worst_by_state
+    from .output import FolderLock, prepare_out_dir
+
     scene = _load(args)
     out = args.out or Path(scene.name)
     with FolderLock(prepare_out_dir(out)), _PathProgress(scene) as progress:
@@ -338,6 +346,10 @@ def _csv_list(text: str, conv, option: str) -> list:
 
 
 def cmd_error_vs_time(args) -> int:
+    from .app import SOLVERS
+    from .output import prepare_out_dir
+    from .studies import error_vs_time as study_mod
+
     scene = _load(args)
     orders = _csv_list(args.orders, int, "--orders")
     bad = [o for o in orders if o not in (1, 2, 3)]
@@ -377,6 +389,8 @@ def cmd_error_vs_time(args) -> int:
 
 
 def cmd_sweep(args) -> int:
+    from .sweep import grid_points, parse_grid, run_sweep
+
     scene = _load(args)
     if not args.grid:
         raise InputError("--grid: give at least one, e.g. --grid rim.k=20,100,1000")
@@ -402,6 +416,10 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_stability(args) -> int:
+    from .app import SOLVERS
+    from .output import prepare_out_dir
+    from .studies import stability
+
     cases = stability.CASES
     if args.cases:
         names = {c.name: c for c in cases}
@@ -446,6 +464,8 @@ def cmd_stability(args) -> int:
 
 
 def cmd_bench(args) -> int:
+    from .app import get_solver
+
     bar = None
     t0 = time.perf_counter()
 
@@ -463,6 +483,8 @@ def cmd_bench(args) -> int:
 
 
 def cmd_render(args) -> int:
+    from .render import render_folder
+
     out = render_folder(args.dir, args.field, step=args.state, P=args.P, out=args.out,
                         cutaway=not args.full)
     print(f"-> {out}")
@@ -470,6 +492,8 @@ def cmd_render(args) -> int:
 
 
 def cmd_plot(args) -> int:
+    from .plots import plot_folder
+
     for path in plot_folder(args.dir, args.out, args.fmt):
         print(path)
     return EXIT_OK
@@ -493,6 +517,15 @@ def _progress_output(quiet: bool) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the command line (``argv`` without the program name); the exit status."""
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # also while the command's modules load
+        print("fem-torus: interrupted; converged states are in the output folder", file=sys.stderr)
+        return 130
+
+
+def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -510,12 +543,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"fem-torus: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
     except (OSError, MemoryError) as exc:
+        from .app import describe_failure
+
         log.debug("failed", exc_info=True)
         print(f"fem-torus: error: {describe_failure(exc)}", file=sys.stderr)
         return EXIT_INPUT
-    except KeyboardInterrupt:
-        print("fem-torus: interrupted; converged states are in the output folder", file=sys.stderr)
-        return 130
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -27,7 +27,6 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
-from .export import revolved_mesh, rim_half_height, rim_mesh
 from .results import STATES, STATES_PART, UNREADABLE, PathState, read_folder, read_npz_records
 
 log = logging.getLogger(__name__)
@@ -211,6 +210,8 @@ def render_state(state, scene, field: str = "T1", out: str | Path = "render.png"
     pv = _import_pyvista()
     n_phi = n_phi or max(scene.output.vtk_n_phi, 96)
     phi_max = 1.5 * math.pi if cutaway else 2 * math.pi
+    from .export import revolved_mesh, rim_half_height, rim_mesh  # meshio, on first use
+
     torus = _grid(pv, revolved_mesh(fields, n_phi, phi_max=phi_max))
     scale = float(np.max(fields["rho"]))
 

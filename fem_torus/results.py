@@ -44,6 +44,8 @@ import io
 import json
 import logging
 import math
+import os
+import stat
 import struct
 import zipfile
 import zlib
@@ -600,6 +602,10 @@ def read_table(text: str, name: str = "path.csv", text_columns=()) -> tuple[list
     lines = list(csv.reader(io.StringIO(text, newline="")))
     if not lines:
         return [], []
+    if len(lines) > 1 and not text.endswith("\n") and len(lines[-1]) != len(lines[0]):
+        # a row torn by a kill in the middle of its write (the next --resume cuts it off)
+        log.warning("%s: the last row is torn (a killed run): it is left out", name)
+        lines = lines[:-1]
     header, rows = lines[0], []
     for number, fields in enumerate(lines[1:], start=2):
         if len(fields) != len(header):
@@ -610,7 +616,21 @@ def read_table(text: str, name: str = "path.csv", text_columns=()) -> tuple[list
     return header, rows
 
 
+def _special(path: Path) -> str:
+    """What ``path`` is when it exists and is no regular file (a FIFO would block a reader)."""
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return ""
+    if stat.S_ISREG(mode):
+        return ""
+    return "a folder" if stat.S_ISDIR(mode) else "a FIFO" if stat.S_ISFIFO(mode) else "not a file"
+
+
 def _read_table(path: Path, text_columns=()) -> tuple[list[str], list[dict]]:
+    what = _special(path)
+    if what:
+        raise InputError(f"{path} is {what}, not a file a run wrote")
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
@@ -644,6 +664,10 @@ def read_folder(folder: str | Path) -> PathResult:
 
     folder = Path(folder)
     path_csv = folder / "path.csv"
+    for name in ("path.csv", "events.csv", "scene.toml", STATES, STATES_PART):
+        what = _special(folder / name)
+        if what:
+            raise InputError(f"{folder / name} is {what}, not a file a run wrote")
     if not path_csv.is_file():
         sides = [s for s in ("fe", "shooting") if (folder / s / "path.csv").is_file()]
         hint = (f" (a compare folder: read its {' or '.join(s + '/' for s in sides)})" if sides

@@ -31,7 +31,8 @@ RELAXED = ["paper-free-C0.3", "--set", "fe.elements=24", "--set", "path.stop_at_
            "--set", "path.rho0_max=20"]
 # the Gent law with a short chain (Jm = 5): the path ends at the chain-limit stop (exit 3)
 CHAIN = ["free-gent", "--set", "material.Jm=5", "--set", "path.rho0_max=10", "--set",
-         "output.at_P=[1.0]", "--set", "output.at_rho0=[]", "--set", "fe.elements=16"]
+         "output.at_P=[1.0]", "--set", "output.at_rho0=[]", "--set", "fe.elements=16",
+         "--set", "fe.ds_max=2"]
 # the rigid rim with a lift-off (the membrane leaves the rim, then the path goes on free)
 LIFTOFF = ["paper-rigid-C0.3", "--set", "torus.r=0.3", "--set", "material.C2=0", "--set",
            "path.rho0_max=1.75", "--set", "output.at_P=[1.0]", "--set", "fe.elements=32"]
@@ -51,7 +52,11 @@ def _copy(src, dst):
 # -- kind 1: resume past a located event --------------------------------------------------------
 
 
-@pytest.mark.parametrize("command", ["solve", "shoot"])
+#: the shooting reference's share of a kind runs in the slow tier (seconds a run)
+BOTH = ["solve", pytest.param("shoot", marks=pytest.mark.slow)]
+
+
+@pytest.mark.parametrize("command", BOTH)
 def test_a_run_ended_at_its_onset_resumes_to_the_same_folder(command, tmp_path):
     out = tmp_path / "run"
     assert main([command, *ONSET, "--out", str(out)]) == 0
@@ -62,7 +67,7 @@ def test_a_run_ended_at_its_onset_resumes_to_the_same_folder(command, tmp_path):
     assert_same_folder(out, before)
 
 
-@pytest.mark.parametrize("command", ["solve", "shoot"])
+@pytest.mark.parametrize("command", BOTH)
 def test_a_run_stopped_at_the_onset_resumes_relaxed_as_the_uninterrupted_run(command, tmp_path):
     full = tmp_path / "full"
     assert main([command, *RELAXED, "--out", str(full)]) == 0
@@ -78,7 +83,7 @@ def test_a_run_stopped_at_the_onset_resumes_relaxed_as_the_uninterrupted_run(com
     assert int(rows[-1]["n_wrinkled_regions"]) == 1 and rows[-1]["unrelaxed"] == "0"
 
 
-@pytest.mark.parametrize("command", ["solve", "shoot"])
+@pytest.mark.parametrize("command", BOTH)
 def test_a_chain_limit_stop_resumes_to_the_same_stop(command, tmp_path):
     out = tmp_path / "run"
     assert main([command, *CHAIN, "--out", str(out)]) == 3
@@ -195,6 +200,35 @@ def _check_interrupt(code, err, out, full, argv, end=0):
         assert_same_folder(out, full)
 
 
+def test_an_interrupt_surfacing_as_another_error_is_an_interrupt(tmp_path, monkeypatch, capsys):
+    """A Ctrl-C inside compiled code comes back as a SystemError whose cause is the
+    KeyboardInterrupt: the run ends as an interrupt (130, no stopped event), not a failure."""
+    from fem_torus.app import Solver
+
+    real = Solver.trace_path
+
+    def compiled(self, scene, on_state=None, on_event=None, resume=None):
+        def on(state):
+            on_state(state)
+            if state.step == 4:
+                try:
+                    raise KeyboardInterrupt
+                except KeyboardInterrupt as exc:
+                    raise SystemError("returned a result with an exception set") from exc
+        return real(self, scene, on_state=on, on_event=on_event, resume=resume)
+
+    monkeypatch.setattr(Solver, "trace_path", compiled)
+    out = tmp_path / "run"
+    assert main(["solve", *ONSET, "--out", str(out)]) == 130
+    assert "interrupted" in capsys.readouterr().err
+    assert "stopped" not in _events(out)
+    monkeypatch.setattr(Solver, "trace_path", real)
+    assert main(["solve", *ONSET, "--out", str(out), "--resume"]) == 0
+    assert main(["solve", *ONSET, "--out", str(tmp_path / "full")]) == 0
+    assert_same_folder(out, tmp_path / "full")
+
+
+@pytest.mark.slow
 def test_ctrl_c_is_an_interrupt_and_the_folder_resumes(tmp_path):
     argv = ["shoot", *ONSET]
     full = tmp_path / "full"
@@ -272,3 +306,50 @@ def test_a_mesh_file_changed_in_place_is_not_resumed_on(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "fe.mesh" in err and "has changed" in err
     assert (out / "path.csv").read_bytes() == before
+
+
+@pytest.mark.parametrize("damage", [
+    "torn inner row", "fifo", *(pytest.param(d, marks=pytest.mark.slow)
+                                for d in ("torn last row", "not utf-8", "bad scene",
+                                          "garbage states"))])
+def test_plot_and_render_of_a_damaged_folder_work_or_refuse_in_one_line(damage, tmp_path,
+                                                                        capsys):
+    out = tmp_path / "run"
+    assert main(["solve", *ONSET, "--out", str(out)]) == 0
+    n_rows = len(open(out / "path.csv").read().splitlines()) - 1
+    path = out / "path.csv"
+    if damage == "torn last row":  # a kill in the middle of the last row's write
+        path.write_bytes(path.read_bytes()[:-40])
+    elif damage == "torn inner row":
+        lines = path.read_text().splitlines(keepends=True)
+        lines[3] = lines[3][:20] + "\n"
+        path.write_text("".join(lines))
+    elif damage == "not utf-8":
+        path.write_bytes(path.read_bytes() + b"\xff\xfe")
+    elif damage == "fifo":
+        (out / "events.csv").unlink()
+        os.mkfifo(out / "events.csv")
+    elif damage == "bad scene":
+        (out / "scene.toml").write_text("[torus\n")
+    else:
+        (out / "states.npz").write_bytes(b"garbage")
+    capsys.readouterr()
+    t0 = time.perf_counter()
+    code = main(["plot", str(out), "--out", str(tmp_path / "figs")])
+    err = capsys.readouterr().err.strip()
+    assert time.perf_counter() - t0 < 60  # never blocks (a FIFO)
+    assert "Traceback" not in err
+    if damage in ("torn last row", "garbage states"):
+        assert code == 0  # the whole rows are drawn (the torn one left out, with a warning)
+        if damage == "torn last row":
+            from fem_torus.results import read_folder
+
+            assert len(read_folder(out).rows()) == n_rows - 1
+    else:
+        assert code == 2 and len(err.splitlines()) == 1, err
+        word = {"torn inner row": "damaged", "not utf-8": "utf-8", "fifo": "FIFO",
+                "bad scene": "TOML"}[damage]
+        assert word in err, err
+    code = main(["render", str(out), "--out", str(tmp_path / "r.png")])
+    err = capsys.readouterr().err.strip()
+    assert "Traceback" not in err and (code == 0 or len(err.splitlines()) == 1), err

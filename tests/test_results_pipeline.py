@@ -96,7 +96,7 @@ def test_every_bundled_scene_returns_what_its_files_hold(tmp_path, name, solver)
     assert [s.step for s in back.saved_states()] == [s.step for s in result.states if s.requested]
 
 
-@pytest.mark.parametrize("solver", ["fe", "shooting"])
+@pytest.mark.parametrize("solver", BOTH)
 def test_relaxed_states_and_their_region_events_are_in_the_result(tmp_path, solver):
     scene = load_scene("paper-free-C0.3", RELAXED)
     result = trace_to_folder(scene, solver, tmp_path / "out")

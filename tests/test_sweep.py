@@ -38,7 +38,7 @@ def test_grid_points_are_validated_before_running():
         grid_points(scene, [parse_grid("rim.k=20,-1")])
 
 
-@pytest.mark.slow
+@pytest.mark.slow  # a Dask cluster / two real paths in worker processes
 def test_local_processes_and_dask_give_identical_tables(tmp_path):
     distributed = pytest.importorskip("dask.distributed")
     scene = load_scene("paper-compliant-k20-C0.3", BASE)
@@ -195,6 +195,7 @@ def test_dask_sweep_whose_only_worker_dies_ends_with_failed_rows(tmp_path):
     assert len(_table(out / "sweep.csv")) == 3
 
 
+@pytest.mark.slow  # two real paths in a worker process
 def test_a_sweep_over_bundled_meshes_validates_and_runs(tmp_path):
     # each point's scene is written as a resolved dict and read back: fe.mesh must round-trip
     rows = run_sweep(load_scene("paper-compliant-k20-C0.3", SMALL[1:]),
