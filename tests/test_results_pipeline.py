@@ -154,10 +154,9 @@ def test_output_writer_and_exporters_compute_no_physics():
 def test_a_state_keeps_the_law_it_was_solved_with():
     """Relaxing the path's energy gives the system a new law; a state made before keeps the
     taut one (its row says relaxed = 0 and equals the row of an unrelaxed twin)."""
+    from fem_torus.fe import trace_path
     from fem_torus.fe.path import build_problem
     from fem_torus.fe.post import State
-
-    from fem_torus.fe import trace_path
 
     scene = load_scene("paper-free-C0.3", SHORT)
     last = trace_path(scene).states[-1]
