@@ -118,7 +118,7 @@ def test_random_kills_across_events_and_legs_resume_to_the_uninterrupted_run(com
     args = {"relaxed": RELAXED, "chain": CHAIN, "liftoff": LIFTOFF}[scene]
     argv = [command, *args]
     end = 3 if scene == "chain" else 0
-    log = _write_log_any(monkeypatch, [*argv, "--out", str(tmp_path / "full")], end)
+    log = write_log(monkeypatch, [*argv, "--out", str(tmp_path / "full")], end)
     names = [name for name, _ in log]
     events = [i for i, n in enumerate(names) if n == "events.csv"][1:]
     assert events, f"{scene}: no event"
@@ -133,22 +133,6 @@ def test_random_kills_across_events_and_legs_resume_to_the_uninterrupted_run(com
         assert code in (KILLED, end)
         assert main([*argv, "--out", str(out), "--resume"]) == end, (scene, kill)
         assert_same_folder(out, tmp_path / "full")
-
-
-def _write_log_any(monkeypatch, argv, code):
-    """:func:`test_output_folders.write_log` for a run that ends with exit status ``code``."""
-    import fem_torus.output as output
-
-    real, log = output._write_all, []
-
-    def recording(fd, data):
-        log.append((os.path.basename(os.readlink(f"/proc/self/fd/{fd}")), bytes(data)))
-        real(fd, data)
-
-    monkeypatch.setattr(output, "_write_all", recording)
-    assert main(argv) == code
-    monkeypatch.setattr(output, "_write_all", real)
-    return log
 
 
 @pytest.mark.slow

@@ -95,8 +95,9 @@ def run_killed(argv, kill_at, torn=False):
     return os.waitstatus_to_exitcode(status)
 
 
-def write_log(monkeypatch, argv):
-    """(file name, bytes) of every write of an uninterrupted run, in order."""
+def write_log(monkeypatch, argv, code=0):
+    """(file name, bytes) of every write of an uninterrupted run (ending with exit status
+    ``code``), in order."""
     real, log = output._write_all, []
 
     def recording(fd, data):
@@ -104,7 +105,7 @@ def write_log(monkeypatch, argv):
         real(fd, data)
 
     monkeypatch.setattr(output, "_write_all", recording)
-    assert main(argv) == 0
+    assert main(argv) == code
     monkeypatch.setattr(output, "_write_all", real)
     return log
 
