@@ -111,11 +111,21 @@ def _sub(sub, name: str, helptext: str, files: str = "", description: str = ""):
                           epilog=_epilog(files), formatter_class=argparse.RawDescriptionHelpFormatter)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from .app import SOLVERS
-    from .plots import FORMATS
-    from .render import FIELDS
-    from .studies import stability
+def _command_of(argv: list[str]) -> str:
+    """The command an argument list names (its first word that is not an option), or ""."""
+    return next((a for a in argv if not a.startswith("-")), "")
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The command line's parser.
+
+    ``command`` (the command about to run, "" for none) limits the work: the other commands
+    get their name and help only, so that ``fem-torus --help`` and ``fem-torus scenes`` import
+    nothing they do not show. None builds every command whole.
+    """
+
+    def whole(name: str) -> bool:
+        return command is None or command == name
 
     parser = OptionParser(prog="fem-torus", description="Finite inflation of a Mooney-Rivlin torus on a "
                           "rim: FE solver, shooting reference, comparisons and studies.", epilog=_epilog(),
@@ -133,6 +143,8 @@ def build_parser() -> argparse.ArgumentParser:
     for name, helptext in (("solve", "trace the FE inflation path"),
                            ("shoot", "trace the shooting-reference path")):
         p = _sub(sub, name, helptext, _PATH_FILES)
+        if not whole(name):
+            continue
         _add_scene_args(p, out="./<scene name>")
         p.add_argument("--vtk", action="store_true", help="also write VTK files (output.vtk)")
         p.add_argument("--resume", action="store_true",
@@ -141,12 +153,43 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = _sub(sub, "compare", "FE and shooting on the same scene, side by side",
              "fe/ and shooting/ (each as solve / shoot writes it) and compare.csv in --out")
+    if whole("compare"):
+        _add_compare_args(p)
+    p = _sub(sub, "study", "studies over many runs")
+    if whole("study"):
+        _add_study_args(p)
+    p = _sub(sub, "sweep", "run a parameter grid of scenes in parallel",
+             "sweep.csv and sweep_map.png (with matplotlib) in --out")
+    if whole("sweep"):
+        _add_sweep_args(p)
+    p = _sub(sub, "bench", "print a benchmark table of one solver", "nothing (a table on stdout)",
+             description="print a benchmark table of one solver; `fem-torus bench SOLVER --help` "
+             "lists the benchmark's own options")
+    if whole("bench"):
+        _add_bench_args(p)
+    p = _sub(sub, "render", "PNG of a saved state in 3-D, coloured by a field (pyvista)",
+             "one PNG (300 dpi)")
+    if whole("render"):
+        _add_render_args(p)
+    p = _sub(sub, "plot", "the paper's figures (Figs. 2-4, 6-8) from an output folder",
+             "fig2_pressure_stretch, fig3_meridian, fig4_stretch_domain, fig6_cross_sections, "
+             "fig7_contact_length, fig8_contact_stress (.png, .pdf or .svg; Figs. 7-8 with a rim) "
+             "in --out")
+    if whole("plot"):
+        _add_plot_args(p)
+    return parser
+
+
+def _add_compare_args(p) -> None:
     _add_scene_args(p, out="./<scene name>")
     p.add_argument("--resume", action="store_true",
                    help="continue a stopped or killed comparison in --out (each solver's folder)")
     p.set_defaults(func=cmd_compare)
 
-    p = _sub(sub, "study", "studies over many runs")
+
+def _add_study_args(p) -> None:
+    from .studies import stability
+
     studies = p.add_subparsers(dest="study", required=True, parser_class=OptionParser)
     q = _sub(studies, "error-vs-time", "work-precision diagram: error against run time",
              "error_vs_time.csv, error_vs_time.png in --out")
@@ -170,8 +213,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="output folder (default: ./stability)")
     q.set_defaults(func=cmd_stability)
 
-    p = _sub(sub, "sweep", "run a parameter grid of scenes in parallel",
-             "sweep.csv and sweep_map.png (with matplotlib) in --out")
+
+def _add_sweep_args(p) -> None:
+    from .app import SOLVERS
+
     _add_scene_args(p, out="./<scene name>-sweep")
     p.add_argument("--grid", action="append", default=[], metavar="TABLE.KEY=VALUES",
                    help="v1,v2,... or start:stop:count (repeatable; the product is swept)")
@@ -181,15 +226,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=None, help="local processes (default: cores)")
     p.set_defaults(func=cmd_sweep)
 
-    p = _sub(sub, "bench", "print a benchmark table of one solver", "nothing (a table on stdout)",
-             description="print a benchmark table of one solver; `fem-torus bench SOLVER --help` "
-             "lists the benchmark's own options")
+
+def _add_bench_args(p) -> None:
+    from .app import SOLVERS
+
     p.add_argument("solver", choices=tuple(SOLVERS), help="which solver to time")
     p.add_argument("rest", nargs=argparse.REMAINDER, help="options passed to the benchmark")
     p.set_defaults(func=cmd_bench)
 
-    p = _sub(sub, "render", "PNG of a saved state in 3-D, coloured by a field (pyvista)",
-             "one PNG (300 dpi)")
+
+def _add_render_args(p) -> None:
+    from .render import FIELDS
+
     p.add_argument("dir", type=Path, help="an output folder of solve / shoot (of a compare folder: its fe/)")
     p.add_argument("--field", default="T1", metavar="FIELD",
                    help=f"field to colour by (default T1): {', '.join(FIELDS)}")
@@ -202,16 +250,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--full", action="store_true", help="the closed torus, no cut-away")
     p.set_defaults(func=cmd_render)
 
-    p = _sub(sub, "plot", "the paper's figures (Figs. 2-4, 6-8) from an output folder",
-             "fig2_pressure_stretch, fig3_meridian, fig4_stretch_domain, fig6_cross_sections, "
-             "fig7_contact_length, fig8_contact_stress (.png, .pdf or .svg; Figs. 7-8 with a rim) "
-             "in --out")
+
+def _add_plot_args(p) -> None:
+    from .plots import FORMATS
+
     p.add_argument("dir", type=Path, help="an output folder of solve / shoot / compare")
     p.add_argument("--format", dest="fmt", default="png", choices=FORMATS,
                    help="png (300 dpi, default), pdf or svg (vector)")
     p.add_argument("--out", type=Path, default=None, help="folder for the figures (default: DIR)")
     p.set_defaults(func=cmd_plot)
-    return parser
 
 
 def cmd_scenes(args) -> int:
@@ -526,7 +573,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str] | None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(_command_of(argv))
     try:
         args = parser.parse_args(argv)
     except InputError as exc:

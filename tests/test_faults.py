@@ -102,9 +102,9 @@ def test_kills_at_the_writes_around_an_event_resume_to_the_uninterrupted_run(tmp
                     if name == "events.csv" and not data.startswith(b"kind,")]
     assert len(event_writes) >= 2  # the onset and the wrinkled region
     k = event_writes[0]  # the write of the onset event (the first after the header)
-    for j, kill in enumerate((k, k + 1, k + 2)):  # at the event, right after it, after that
+    for j, kill in enumerate((k, k + 1)):  # the event's write (torn), the write after it
         out = tmp_path / f"k{j}"
-        assert run_killed([*argv, "--out", str(out)], kill_at=kill + 1, torn=bool(j % 2)) == KILLED
+        assert run_killed([*argv, "--out", str(out)], kill_at=kill + 1, torn=j == 0) == KILLED
         assert main([*argv, "--out", str(out), "--resume"]) == 0
         assert_same_folder(out, tmp_path / "full")
 
@@ -337,3 +337,34 @@ def test_plot_and_render_of_a_damaged_folder_work_or_refuse_in_one_line(damage, 
     code = main(["render", str(out), "--out", str(tmp_path / "r.png")])
     err = capsys.readouterr().err.strip()
     assert "Traceback" not in err and (code == 0 or len(err.splitlines()) == 1), err
+
+
+def test_the_command_line_starts_without_what_it_does_not_use():
+    """``--help`` loads no numpy and ``scenes`` none of the solvers, writers or figures: the
+    start is short, and a Ctrl-C during it meets the command line's own handler."""
+    code = ("import sys, io, contextlib; from fem_torus.cli import main\n"
+            "with contextlib.redirect_stdout(io.StringIO()):\n"
+            "    try:\n"
+            "        status = main(sys.argv[1:])\n"
+            "    except SystemExit as done:  # --help\n"
+            "        status = done.code\n"
+            "heavy = ('numpy', 'fem_torus.app', 'fem_torus.output', 'fem_torus.plots', "
+            "'fem_torus.render', 'multiprocessing', 'meshio', 'scipy')\n"
+            "print(status, *[m for m in heavy if m in sys.modules])")
+    for argv, allowed in ((["--help"], set()), (["scenes"], {"numpy"}),
+                          (["scenes", "--keys"], {"numpy"})):
+        out = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True,
+                             text=True, check=True).stdout.split()
+        assert out[0] == "0" and set(out[1:]) <= allowed, (argv, out)
+
+
+def test_an_interrupt_while_the_command_line_loads_is_exit_130(monkeypatch, capsys):
+    import fem_torus.cli as cli
+
+    def loading(command=None):
+        raise KeyboardInterrupt  # as if Ctrl-C came while a command's modules load
+
+    monkeypatch.setattr(cli, "build_parser", loading)
+    assert cli.main(["solve", "paper-free-C0.3"]) == 130
+    err = capsys.readouterr().err.strip()
+    assert err.splitlines() == [err] and "interrupted" in err
