@@ -17,8 +17,8 @@ What a folder guarantees
   failed -- they are gathered into ``states.npz`` (written to a temporary file and renamed)
   and ``states.part`` is removed. :func:`read_states` reads either or both.
 * **Checkpoints are consistent.** At every accepted continuation point the solver's restart
-  data go into ``checkpoint.npz`` once the state's events are written too -- when the next
-  state comes, before a ``stopped`` event the solver reports, or when the run ends -- after
+  data go into ``checkpoint.npz`` once the state's own events (those at its P and rho(0)) are
+  written too -- when the next state comes, before any other event, or when the run ends -- after
   ``path.csv``, ``events.csv`` and ``states.part`` have been flushed to the disk (``fsync``).
   The checkpoint records the length and CRC-32 of those files at that moment and a SHA-256
   digest of itself, and is written to a temporary file and renamed, so it is either the old or
@@ -502,11 +502,16 @@ class PathWriter:
     def add_event(self, event: dict) -> None:
         """Append one event (a dict with :data:`EVENT_COLUMNS`) to ``events.csv``.
 
-        An event belongs to the state before it; a ``stopped`` event ends the path, so the
-        latest checkpoint is written before it (a resume cuts the stop and goes on).
+        An event at the latest state's point (its P and rho(0)) belongs to that state: a
+        resume from the state's checkpoint does not find it again, so the checkpoint waits for
+        it. Any other event -- one located inside the next step without a state of its own (the
+        shooting reference's pressure extrema), or a ``stopped`` event -- is found again by a
+        resume from the latest checkpoint, which is therefore written before it.
         """
         record = event_record(event)
-        if record["kind"] == "stopped":
+        last = self.last_row
+        own = (last is not None and record["P"] == last["P"] and record["rho0"] == last["rho0"])
+        if record["kind"] == "stopped" or not own:
             self._flush_checkpoint()
         line = io.StringIO()
         csv.writer(line, lineterminator="\n").writerow(

@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import logging
 import math
+import signal
+import threading
 import types
 
 import numpy as np
@@ -68,6 +70,34 @@ _EXPONENT = -1.0 / 8.0  # DOP853: error estimator of order 7
 def available() -> bool:
     """True if the compiled integrator can be used."""
     return numba is not None
+
+
+class _HeldInterrupt:
+    """Ctrl-C while compiled code runs -- or is compiled, on the first call -- waits until it
+    returns, and is then raised as the KeyboardInterrupt it is.
+
+    A signal that lands inside the compiler can crash the process (a segmentation fault, seen
+    once in twelve interrupts of a first run) and one inside the compiled loop comes back as a
+    SystemError; held for the few milliseconds of a call, it does neither. Only the main
+    thread holds it, and only while Python's own SIGINT handler is installed.
+    """
+
+    def __enter__(self):
+        self.old, self.hit = None, False
+        if threading.current_thread() is threading.main_thread():
+            if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+                self.old = signal.signal(signal.SIGINT, self._hold)
+        return self
+
+    def _hold(self, signum, frame):
+        self.hit = True
+
+    def __exit__(self, exc_type, exc, tb):
+        if self.old is not None:
+            signal.signal(signal.SIGINT, self.old)
+            if self.hit and exc_type is None:
+                raise KeyboardInterrupt
+        return False
 
 
 def _rhs(tau, Y, out, theta_a, length, P, k, wr, r, law, rim):
@@ -386,12 +416,13 @@ def integrate(model, y0, theta_a, length, P, k, n_lanes: int, *, dense: bool, ma
     wr = np.ascontiguousarray(np.broadcast_to(np.asarray(np.real(wrinkled), dtype=float), (m,)))
     args = [np.ascontiguousarray(np.broadcast_to(v, (m,)), dtype=dtype) for v in (theta_a, length, P)]
     try:
-        status, y, ts, F, Yold, nfev = _integrate(
-            np.ascontiguousarray(y0, dtype=dtype), *args, kk, wr, int(n_lanes), float(model.r),
-            model.material, float(model.rim_radius),
-            float(model.rtol), float(model.atol), int(max_steps), bool(dense),
-            _A, _B, _C, _E3, _E5, _D, _AX, _CX,
-        )  # fmt: skip
+        with _HeldInterrupt():
+            status, y, ts, F, Yold, nfev = _integrate(
+                np.ascontiguousarray(y0, dtype=dtype), *args, kk, wr, int(n_lanes), float(model.r),
+                model.material, float(model.rim_radius),
+                float(model.rtol), float(model.atol), int(max_steps), bool(dense),
+                _A, _B, _C, _E3, _E5, _D, _AX, _CX,
+            )  # fmt: skip
     except SystemError as exc:
         # Ctrl-C while the compiled loop runs: Python raises the pending KeyboardInterrupt as
         # the cause of a SystemError when the loop returns; it is the interrupt it was
@@ -405,4 +436,5 @@ def integrate(model, y0, theta_a, length, P, k, n_lanes: int, *, dense: bool, ma
 def evaluate(dense, tau) -> np.ndarray:
     """States of every column at ``tau`` from :func:`integrate`'s dense output: (4, m, len)."""
     ts, F, Yold = dense
-    return _evaluate(ts, F, Yold, np.ascontiguousarray(np.atleast_1d(tau), dtype=float))
+    with _HeldInterrupt():
+        return _evaluate(ts, F, Yold, np.ascontiguousarray(np.atleast_1d(tau), dtype=float))
