@@ -151,32 +151,10 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
                        help="continue a stopped or killed path in --out from its last state")
         p.set_defaults(func=cmd_path, solver=name)
 
-    p = _sub(sub, "compare", "FE and shooting on the same scene, side by side",
-             "fe/ and shooting/ (each as solve / shoot writes it) and compare.csv in --out")
-    if whole("compare"):
-        _add_compare_args(p)
-    p = _sub(sub, "study", "studies over many runs")
-    if whole("study"):
-        _add_study_args(p)
-    p = _sub(sub, "sweep", "run a parameter grid of scenes in parallel",
-             "sweep.csv and sweep_map.png (with matplotlib) in --out")
-    if whole("sweep"):
-        _add_sweep_args(p)
-    p = _sub(sub, "bench", "print a benchmark table of one solver", "nothing (a table on stdout)",
-             description="print a benchmark table of one solver; `fem-torus bench SOLVER --help` "
-             "lists the benchmark's own options")
-    if whole("bench"):
-        _add_bench_args(p)
-    p = _sub(sub, "render", "PNG of a saved state in 3-D, coloured by a field (pyvista)",
-             "one PNG (300 dpi)")
-    if whole("render"):
-        _add_render_args(p)
-    p = _sub(sub, "plot", "the paper's figures (Figs. 2-4, 6-8) from an output folder",
-             "fig2_pressure_stretch, fig3_meridian, fig4_stretch_domain, fig6_cross_sections, "
-             "fig7_contact_length, fig8_contact_stress (.png, .pdf or .svg; Figs. 7-8 with a rim) "
-             "in --out")
-    if whole("plot"):
-        _add_plot_args(p)
+    for name, helptext, files, description, add_args in _COMMANDS:
+        p = _sub(sub, name, helptext, files, description)
+        if whole(name):
+            add_args(p)
     return parser
 
 
@@ -259,6 +237,26 @@ def _add_plot_args(p) -> None:
                    help="png (300 dpi, default), pdf or svg (vector)")
     p.add_argument("--out", type=Path, default=None, help="folder for the figures (default: DIR)")
     p.set_defaults(func=cmd_plot)
+
+
+#: the commands after solve and shoot: name, help, files written, description, their arguments
+_COMMANDS = (
+    ("compare", "FE and shooting on the same scene, side by side",
+     "fe/ and shooting/ (each as solve / shoot writes it) and compare.csv in --out", "",
+     _add_compare_args),
+    ("study", "studies over many runs", "", "", _add_study_args),
+    ("sweep", "run a parameter grid of scenes in parallel",
+     "sweep.csv and sweep_map.png (with matplotlib) in --out", "", _add_sweep_args),
+    ("bench", "print a benchmark table of one solver", "nothing (a table on stdout)",
+     "print a benchmark table of one solver; `fem-torus bench SOLVER --help` lists the "
+     "benchmark's own options", _add_bench_args),
+    ("render", "PNG of a saved state in 3-D, coloured by a field (pyvista)", "one PNG (300 dpi)",
+     "", _add_render_args),
+    ("plot", "the paper's figures (Figs. 2-4, 6-8) from an output folder",
+     "fig2_pressure_stretch, fig3_meridian, fig4_stretch_domain, fig6_cross_sections, "
+     "fig7_contact_length, fig8_contact_stress (.png, .pdf or .svg; Figs. 7-8 with a rim) "
+     "in --out", "", _add_plot_args),
+)
 
 
 def cmd_scenes(args) -> int:

@@ -46,7 +46,6 @@ import hashlib
 import io
 import logging
 import os
-import stat
 import struct
 import zlib
 from pathlib import Path
@@ -68,6 +67,8 @@ from .results import (
     read_state_records,
     read_states,
     read_table,
+    record_fields,
+    special_file,
 )
 from .scene import scene_to_toml
 
@@ -90,28 +91,10 @@ class FolderBusy(InputError):
     """Another run is writing the output folder (exit status 2)."""
 
 
-#: what :func:`check_own_files` calls a file that is not a regular one
-_KINDS = ((stat.S_ISLNK, "a symbolic link"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISDIR, "a folder"),
-          (stat.S_ISSOCK, "a socket"), (stat.S_ISCHR, "a device"), (stat.S_ISBLK, "a device"))
-
-
-def not_regular(path: Path) -> str:
-    """What ``path`` is when it exists and is not a regular file ("" otherwise): a writer never
-    writes through a link out of its folder nor blocks on a FIFO."""
-    try:
-        mode = os.lstat(path).st_mode
-    except FileNotFoundError:
-        return ""
-    for test, what in _KINDS:
-        if test(mode):
-            return what
-    return "" if stat.S_ISREG(mode) else "not a regular file"
-
-
 def check_own_files(folder: Path, names=None) -> None:
     """Raise InputError when one of the writer's files in ``folder`` is not a regular file."""
     for name in names or (*OWN_FILES, LOCK):
-        what = not_regular(folder / name)
+        what = special_file(folder / name)
         if what:
             raise InputError(f"--out: {folder / name} is {what}, not a file this program wrote; "
                              "remove it or choose another --out")
@@ -429,7 +412,7 @@ class PathWriter:
         self._files = [self._path, self._events]
         # the kept states, alone and whole, in a fresh record file; states.npz goes (it is
         # written again when this run ends)
-        blob = b"".join(encode_record(r["step"], r["P"], _fields_of(r)) for r in records)
+        blob = b"".join(encode_record(r["step"], r["P"], record_fields(r)) for r in records)
         atomic_write(self.out / STATES_PART, blob, sync=self.sync)
         (self.out / STATES).unlink(missing_ok=True)
         self._states = _AppendFile(self.out / STATES_PART, len(blob), zlib.crc32(blob))
@@ -557,10 +540,6 @@ class PathWriter:
             except OSError as err:
                 log.warning("could not finish %s: %s", self.out, err)
         return False
-
-
-def _fields_of(record: dict) -> dict:
-    return {k: v for k, v in record.items() if k not in ("step", "P")}
 
 
 def _digest(data: dict) -> str:

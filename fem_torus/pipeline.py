@@ -34,7 +34,6 @@ from .results import (
     PathResult,
     PathState,
     event_record,
-    field_array,
     missing_columns,
     row_value,
 )
@@ -95,7 +94,7 @@ class ResultStage:
 
     def state(self, state, checkpoint=None) -> PathState:
         """Complete one reported solver state (``checkpoint``: its continuation state or None)."""
-        fields = {k: field_array(v) for k, v in state.fields().items()}
+        fields = state.fields()
         check = annotate(fields, self._law, order=self._order)
         raw = {**state.row(), **check.row()}
         raw["unrelaxed"] = unrelaxed(raw)

@@ -64,7 +64,8 @@ log = logging.getLogger(__name__)
 __all__ = [
     "PATH_COLUMNS", "EVENT_COLUMNS", "FIELD_NAMES", "COMPARED", "EMPTY_WHEN_TAUT",
     "State", "PathState", "PathResult", "missing_columns", "read_folder",
-    "format_field", "typed", "row_value", "event_record", "read_table",
+    "format_field", "typed", "row_value", "event_record", "read_table", "record_fields",
+    "special_file",
     "encode_record", "read_records", "encode_states_npz", "read_npz_records", "stack", "unstack",
     "read_state_records", "read_states",
     "state_at", "NotOnPath", "STATES", "STATES_PART", "UNREADABLE",
@@ -119,10 +120,11 @@ class State(Protocol):
 
 
 def _frozen_fields(fields) -> MappingProxyType:
+    """Read-only copies of the fields (codes stay integer, the rest float), ``theta`` first."""
     arrays = {}
     for name, values in _theta_first(dict(fields)).items():
-        a = field_array(values)
-        a = a.copy() if a.base is not None or a.flags.writeable else a
+        a = np.asarray(values)
+        a = a.copy() if np.issubdtype(a.dtype, np.integer) else a.astype(float)  # one copy
         a.flags.writeable = False
         arrays[name] = a
     return MappingProxyType(arrays)
@@ -449,10 +451,11 @@ def unstack(arrays: dict[str, np.ndarray]) -> list[dict]:
                 rec[name] = field_array(a)
         else:
             log.debug("states: array %r of shape %s skipped", name, a.shape)
-    return [{"step": r["step"], "P": r["P"], **_theta_first(_fields(r))} for r in records]
+    return [{"step": r["step"], "P": r["P"], **_theta_first(record_fields(r))} for r in records]
 
 
-def _fields(record: dict) -> dict:
+def record_fields(record: dict) -> dict:
+    """The fields of a state record (everything but ``step`` and ``P``)."""
     return {k: v for k, v in record.items() if k not in ("step", "P")}
 
 
@@ -616,19 +619,26 @@ def read_table(text: str, name: str = "path.csv", text_columns=()) -> tuple[list
     return header, rows
 
 
-def _special(path: Path) -> str:
-    """What ``path`` is when it exists and is no regular file (a FIFO would block a reader)."""
+_FILE_KINDS = ((stat.S_ISLNK, "a symbolic link"), (stat.S_ISFIFO, "a FIFO"),
+               (stat.S_ISDIR, "a folder"), (stat.S_ISSOCK, "a socket"), (stat.S_ISCHR, "a device"),
+               (stat.S_ISBLK, "a device"))
+
+
+def special_file(path: Path, follow_links: bool = False) -> str:
+    """What ``path`` is when it exists and is not a regular file ("" otherwise, and when it
+    cannot be looked at): a writer never writes through a link (``follow_links`` False), and
+    no reader or writer blocks on a FIFO."""
     try:
-        mode = os.stat(path).st_mode
+        mode = (os.stat if follow_links else os.lstat)(path).st_mode
     except OSError:
         return ""
     if stat.S_ISREG(mode):
         return ""
-    return "a folder" if stat.S_ISDIR(mode) else "a FIFO" if stat.S_ISFIFO(mode) else "not a file"
+    return next((what for test, what in _FILE_KINDS if test(mode)), "not a regular file")
 
 
 def _read_table(path: Path, text_columns=()) -> tuple[list[str], list[dict]]:
-    what = _special(path)
+    what = special_file(path, follow_links=True)
     if what:
         raise InputError(f"{path} is {what}, not a file a run wrote")
     try:
@@ -665,7 +675,7 @@ def read_folder(folder: str | Path) -> PathResult:
     folder = Path(folder)
     path_csv = folder / "path.csv"
     for name in ("path.csv", "events.csv", "scene.toml", STATES, STATES_PART):
-        what = _special(folder / name)
+        what = special_file(folder / name, follow_links=True)
         if what:
             raise InputError(f"{folder / name} is {what}, not a file a run wrote")
     if not path_csv.is_file():
@@ -684,7 +694,7 @@ def read_folder(folder: str | Path) -> PathResult:
     states = []
     for row in rows:
         rec = records.get(row.get("step"))
-        states.append(PathState(row, None if rec is None else _fields(rec)))
+        states.append(PathState(row, None if rec is None else record_fields(rec)))
     events = []
     if (folder / "events.csv").is_file():
         events = [event_record(e) for e in

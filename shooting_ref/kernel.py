@@ -79,7 +79,8 @@ class _HeldInterrupt:
     A signal that lands inside the compiler can crash the process (a segmentation fault, seen
     once in twelve interrupts of a first run) and one inside the compiled loop comes back as a
     SystemError; held for the few milliseconds of a call, it does neither. Only the main
-    thread holds it, and only while Python's own SIGINT handler is installed.
+    thread holds it, and only while Python's own SIGINT handler is installed (elsewhere the
+    command line's handler takes a SystemError caused by an interrupt for the interrupt).
     """
 
     def __enter__(self):
@@ -415,21 +416,13 @@ def integrate(model, y0, theta_a, length, P, k, n_lanes: int, *, dense: bool, ma
     kk = np.broadcast_to(np.asarray(np.real(k), dtype=float), (m,)).astype(dtype)
     wr = np.ascontiguousarray(np.broadcast_to(np.asarray(np.real(wrinkled), dtype=float), (m,)))
     args = [np.ascontiguousarray(np.broadcast_to(v, (m,)), dtype=dtype) for v in (theta_a, length, P)]
-    try:
-        with _HeldInterrupt():
-            status, y, ts, F, Yold, nfev = _integrate(
-                np.ascontiguousarray(y0, dtype=dtype), *args, kk, wr, int(n_lanes), float(model.r),
-                model.material, float(model.rim_radius),
-                float(model.rtol), float(model.atol), int(max_steps), bool(dense),
-                _A, _B, _C, _E3, _E5, _D, _AX, _CX,
-            )  # fmt: skip
-    except SystemError as exc:
-        # Ctrl-C while the compiled loop runs: Python raises the pending KeyboardInterrupt as
-        # the cause of a SystemError when the loop returns; it is the interrupt it was
-        if isinstance(exc.__cause__, KeyboardInterrupt) or isinstance(exc.__context__,
-                                                                      KeyboardInterrupt):
-            raise KeyboardInterrupt from None
-        raise
+    with _HeldInterrupt():
+        status, y, ts, F, Yold, nfev = _integrate(
+            np.ascontiguousarray(y0, dtype=dtype), *args, kk, wr, int(n_lanes), float(model.r),
+            model.material, float(model.rim_radius),
+            float(model.rtol), float(model.atol), int(max_steps), bool(dense),
+            _A, _B, _C, _E3, _E5, _D, _AX, _CX,
+        )  # fmt: skip
     return status, y, ts, ((ts, F, Yold) if dense else None), int(nfev)
 
 

@@ -400,10 +400,11 @@ class Problem:
         self.timer = 0.0  # seconds spent in evaluate() (for the benchmark)
         self.calls = 0
 
-    def like(self, *, space=None, k=..., rim_rule=None) -> Problem:
+    def like(self, *, space=None, k=..., rim_rule=None, material=None) -> Problem:
         """A problem of the same torus, law and rim radius with other parts (``k=None``: no
-        compliant rim term)."""
-        return Problem(self.space if space is None else space, self.r, self.material,
+        compliant rim term; ``material``: another law)."""
+        return Problem(self.space if space is None else space, self.r,
+                       self.material if material is None else material,
                        self.k if k is ... else k, rim_rule=rim_rule or self.rim_rule,
                        bound=self.bound)
 

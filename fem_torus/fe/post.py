@@ -92,8 +92,7 @@ class State:
             self._real = (pb, self.u, None) if rim is None else rim.realise(pb, self.u,
                                                                             self.active)
             if self._real[0].material is not self.law:  # the system was relaxed since
-                moved = self._real[0].like()
-                moved.material = self.law
+                moved = self._real[0].like(material=self.law)
                 moved.rim = self._real[0].rim
                 self._real = (moved, *self._real[1:])
             stencils_of(self._real[0].space)  # a moved mesh's stencils, made on demand

@@ -6,8 +6,9 @@ inflation, a compliant rim with ``k`` in [1, 1e8] (log-uniform) or the rigid rim
 1 - r or with a gap (0.6 (1 - r) to 1 - r); the path runs until the outer equator has
 stretched by ``STRETCH_MAX`` or to the impending-wrinkling state, whichever comes first, or
 for a third of the free and compliant scenes past the onset on the relaxed energy, and lands
-on outer-equator radii on the way; lift-off and touch-down are followed as they come. :func:`draw_scenes` makes such scenes from a seed;
-:func:`run_scene` traces one with both solvers and compares the requested states.
+on outer-equator radii on the way; lift-off and touch-down are followed as they come.
+:func:`draw_scenes` makes such scenes from a seed; :func:`run_scene` traces one with both
+solvers and compares the requested states.
 """
 
 from __future__ import annotations
@@ -70,10 +71,11 @@ def draw_scenes(n: int, seed: int, *, elements: int = 256) -> list:
     touches down. Four in nine of the free and compliant scenes with r <= 0.8 (the shooting
     reference's relaxed problem: one wrinkled region at the inner equator; a fatter torus,
     relaxed to large stretch, falls back to P ~ 0 past its pressure maxima, where the
-    reference's search stalls) run past the wrinkling onset on the relaxed energy, to rho(0) = :data:`RELAXED_MAX` (1 + r); the others stop at the onset or
-    at rho(0) = :data:`STRETCH_MAX` (1 + r). The FE mesh has ``elements`` P2 elements,
-    twice as many for the relaxed paths and for ``r > 0.8``: there the inner equator's radius ``1 - r`` is small and
-    its stretch gradients steep (the wrinkling onset of a free ``r = 0.92`` torus is off by
+    reference's search stalls) run past the wrinkling onset on the relaxed energy, to
+    rho(0) = :data:`RELAXED_MAX` (1 + r); the others stop at the onset or at rho(0) =
+    :data:`STRETCH_MAX` (1 + r). The FE mesh has ``elements`` P2 elements, twice as many for
+    the relaxed paths and for ``r > 0.8``: there the inner equator's radius ``1 - r`` is small
+    and its stretch gradients steep (the wrinkling onset of a free ``r = 0.92`` torus is off by
     5e-4, 3.4e-5, 2.2e-6 on 128, 256, 512 elements: order 4).
     """
     rng = np.random.default_rng(seed)
