@@ -173,6 +173,12 @@ def _check_interrupt(code, err, out, full, argv, end=0):
     if code == end and not err.strip():  # finished before the signal came
         assert_same_folder(out, full)
         return
+    if code == end and "Exception ignored" in err and "KeyboardInterrupt" in err:
+        # the signal landed in a callback of Python's import machinery, which drops it with
+        # that message (nothing of the program's can catch it): the run went on and its
+        # folder must be the whole uninterrupted one
+        assert_same_folder(out, full)
+        return
     # an interrupt: exit 130 (or killed by SIGINT before the program had started), one line,
     # no stopped event, and the folder resumes to the uninterrupted run
     assert code in (130, -signal.SIGINT), err
