@@ -370,12 +370,13 @@ class FESpec:
                         " junction, its theta an unknown: full order) or active-set (the "
                         "contact set is a set of fixed nodes: first order in the contact angle)",
                         choices=("moving-node", "active-set"))
-    junction_refinement: int = _key(-1, "compliant rim: split the 4 base elements at the "
-                                    "contact junction into this many parts, the refinement "
-                                    "following the junction along the path (0: none; -1: "
-                                    "auto, 2 parts per layer width sqrt((1 + C2) / k); none "
-                                    "for k <= 400 (1 + C2), when the mesh resolves the layer"
-                                    ", it needs > 512: the rim then takes the nodal rule); "
+    junction_refinement: int = _key(-1, "compliant rim: -1 (auto): the contact junction is a "
+                                    "mesh vertex gliding with it, the elements on both sides "
+                                    "graded into the penalty layer of width sqrt((1 + C2) / k) "
+                                    "(for k > 16 (1 + C2); orders 1 and 2, else as for parts); "
+                                    "m >= 2: split the 4 base elements at the junction into m "
+                                    "parts, the refinement following the junction (none for k "
+                                    "<= 400 (1 + C2) when auto); 0: none; "
                                     f"at most {MAX_JUNCTION_PARTS}, on at least "
                                     f"{JUNCTION_BASE_ELEMENTS} base elements",
                                     check=_at_least(-1))

@@ -84,8 +84,8 @@ def test_a_singular_tangent_stops_the_path_with_exit_3(tmp_path, capsys, monkeyp
 
     factor = linear.BorderedBand.__init__
 
-    def singular_beyond(self, ab, kl, ku, b, c, d):
-        factor(self, ab, kl, ku, b, c, d)
+    def singular_beyond(self, ab, kl, ku, b, c, d, **kwargs):
+        factor(self, ab, kl, ku, b, c, d, **kwargs)
         if singular_beyond.P > 1.6:
             raise linear.SingularMatrix("tangent is singular (pivot 7)")
 

@@ -1,6 +1,11 @@
 """Compliant rim: the refinement that follows the contact junction (fe/layer.py).
 
-* the auto rule leaves soft rims and free inflation alone, refines stiff ones;
+The automatic choice (``fe.junction_refinement = -1``) is now the gliding junction
+(tests/test_fe_glide.py); the following refinement is what an explicit number of parts asks
+for, and what P3 and meshes too coarse for the gliding junction get.
+
+* the parts rule (used where the gliding junction cannot be) leaves soft rims and free
+  inflation alone, refines stiff ones;
 * along a path the anchor stays within 3/4 of a base element of the junction, and each state
   lives on its own anchor's mesh;
 * the Newton matrix on a refined mesh against central finite differences;
@@ -38,7 +43,9 @@ def test_auto_rule_refines_only_stiff_rims():
     assert default_refinement(1e8, 1.3, h, 2) == 431  # the layer 2 parts wide, whatever k h^2
     assert default_refinement(1e9, 1.3, h, 2) == 0  # would need > 512 parts: nodal rule
     for k, refined in ((20.0, False), (1e5, True), (1e6, True), (1e9, False)):
-        _, system = build_problem(load_scene("paper-compliant-k20-C0.3", [f"rim.k={k}"]))
+        # P3 (hierarchical: no gliding vertex) takes the parts rule
+        _, system = build_problem(load_scene("paper-compliant-k20-C0.3", [f"rim.k={k}",
+                                                                          "fe.order=3"]))
         assert isinstance(system.rim, FollowingRefinement) == refined, k
     _, system = build_problem(load_scene("paper-compliant-k20-C0.3",
                                          ["rim.k=1e6", "fe.junction_refinement=8"]))
@@ -116,10 +123,10 @@ def _worst(res, ref):
 
 
 # Measured (P = 1, 2, 3, 4, every compared quantity, relative): 128 uniform 1.65e-2; 128 base
-# with the auto refinement (14 parts, 180 elements) 6.7e-6; 232 base with 7 parts (256
-# elements) 5.0e-6; 128 base with 16 parts (188 elements) 2.2e-6. The contact length sets it.
+# with 14 parts (180 elements) 6.7e-6; 232 base with 7 parts (256 elements) 5.0e-6; 128 base
+# with 16 parts (188 elements) 2.2e-6. The contact length sets it.
 @pytest.mark.slow
-@pytest.mark.parametrize("sets, elements, bound", [((), 180, 1e-5),
+@pytest.mark.parametrize("sets, elements, bound", [(("fe.junction_refinement=14",), 180, 1e-5),
                                                     (("fe.elements=232",
                                                       "fe.junction_refinement=7"), 256, 1e-5)])
 def test_k_1e5_against_shooting(shooting_k1e5, sets, elements, bound):
@@ -131,10 +138,12 @@ def test_k_1e5_against_shooting(shooting_k1e5, sets, elements, bound):
 
 
 @pytest.mark.slow
-def test_newton_converges_for_every_stiffness_with_the_default_refinement():
+def test_newton_converges_for_every_stiffness_with_the_parts_rule():
     for k in 10.0 ** np.arange(2, 9):
+        parts = default_refinement(k, 1.3, math.pi / 128, 2)
         res = trace_path(load_scene("paper-compliant-k20-C0.3",
-                                    [f"rim.k={k}", "path.P_max=3.0", "output.at_P=[2.0, 3.0]"]))
+                                    [f"rim.k={k}", "path.P_max=3.0", "output.at_P=[2.0, 3.0]",
+                                     f"fe.junction_refinement={parts}"]))
         assert res.completed, (k, res.reason)
         assert res.stats["newton_iterations"] <= 6 * res.stats["steps"], k
 
@@ -162,16 +171,16 @@ def test_resume_continues_on_the_checkpoint_s_mesh():
 
 
 # k = 1e6 on 128 P2 base elements: the base mesh alone would take the nodal rim rule (k h^2 =
-# 600 > 50 (1 + C2)) and miss by 2e-2; the automatic refinement (44 parts per element, 300
-# elements) resolves the layer. Measured 1.5e-6 (P = 2, the contact length); bound 5e-6.
+# 600 > 50 (1 + C2)) and miss by 2e-2; the parts rule (44 parts per element, 300 elements)
+# resolves the layer. Measured 1.5e-6 (P = 2, the contact length); bound 5e-6.
 @pytest.mark.slow
-def test_k_1e6_resolved_by_the_automatic_refinement():
+def test_k_1e6_resolved_by_the_parts_rule():
     import shooting_ref
 
     sets = ["rim.k=1e6", "path.P_max=4.0", "output.at_P=[1.0, 2.0, 4.0]"]
     ref = shooting_ref.trace_path(load_scene("paper-compliant-k20-C0.3", sets))
     assert ref.completed
-    res = trace_path(load_scene("paper-compliant-k20-C0.3", sets))
+    res = trace_path(load_scene("paper-compliant-k20-C0.3", [*sets, "fe.junction_refinement=44"]))
     assert res.completed
     assert res.states[-1].solution.fe_problem.space.n_elements == 128 + 4 * 43
     worst = _worst(res, {round(s.P, 9): s.row() for s in ref.states if s.requested})

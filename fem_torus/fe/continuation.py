@@ -440,7 +440,7 @@ class ContactSwitch(_ContactEvent, LinearTarget):
         rim = self.rim
         if active is not None and np.any(active):
             J = rim.junction_of(active)
-            return int(rim.dofs[rim.p * J]), math.pi - C_STOP * rim.h_last()
+            return rim.slot_of(J), math.pi - C_STOP * rim.h_last()
         return None, rim.bound
 
     def _set(self, system, active):

@@ -69,9 +69,9 @@ import math
 
 import numpy as np
 
-from . import membrane, pressure
+from . import contact, membrane, pressure
 
-__all__ = ["MovingJunction", "moved_space"]
+__all__ = ["MovingJunction", "moved_space", "space_on", "local_residual"]
 
 _EPS = 1e-30  # complex-step size
 
@@ -85,10 +85,22 @@ def moved_space(space, J: int | None, theta_c: float):
     """
     if J is None:
         return space
+    x = np.append(space.x0, space.x1[-1])
+    x[J] = theta_c
+    return space_on(space, x, J)
+
+
+def space_on(space, vertices, J: int | None = None):
+    """A shallow copy of ``space`` on other vertex positions (the same number, in order).
+
+    Only the geometry changes: x0, x1, h, the quadrature points and weights, the
+    shape-function derivatives (scaled by h_old / h_new: the reference functions are the same)
+    and the output points. ``J`` is the vertex the recovered-field stencils must not cross
+    (a junction; None for none).
+    """
+    x = np.asarray(vertices, dtype=float)
     sp = copy.copy(space)
-    x0, x1 = space.x0.copy(), space.x1.copy()
-    x1[J - 1] = theta_c
-    x0[J] = theta_c
+    x0, x1 = x[:-1].copy(), x[1:].copy()
     h = x1 - x0
     ratio = space.h / h
     sp.x0, sp.x1, sp.h = x0, x1, h
@@ -150,14 +162,22 @@ class MovingJunction:
         self._cache = None
 
     # -- the contact set ----------------------------------------------------------------------
+    #: the mesh vertex at theta_c is vertex J + shift of the moved mesh (J: the base vertex
+    #: nearest to it; a gliding junction's mesh has more vertices before it)
+    shift = 0
+
     @property
     def slot(self) -> int:
         """Unknown index that holds theta_c (the rho slot of the junction vertex)."""
-        return int(self.dofs[self.p * self.J])
+        return self.slot_of(self.J)
+
+    def slot_of(self, J: int) -> int:
+        """The unknown that holds theta_c when the junction vertex is at base vertex J."""
+        return int(self.dofs[self.p * (J + self.shift)])
 
     @property
     def active(self) -> np.ndarray:
-        return np.arange(self.dofs.size) >= self.p * self.J
+        return np.arange(self.dofs.size) >= self.p * (self.J + self.shift)
 
     @active.setter
     def active(self, value) -> None:
@@ -168,7 +188,7 @@ class MovingJunction:
     def junction_of(self, active) -> int:
         """Junction vertex of a contact set (its first node, a vertex)."""
         first = int(np.flatnonzero(np.asarray(active, dtype=bool))[0])
-        return int(min(max(first // self.p, 1), self.n_elements - 1))
+        return int(min(max(first // self.p - self.shift, 1), self.n_elements - 1))
 
     def reset_history(self) -> None:
         """Interface of RigidActiveSet: nothing to forget."""
@@ -188,7 +208,7 @@ class MovingJunction:
     def moved(self, problem, u, J: int | None = None):
         """(problem on the moved mesh, unknowns with rho_J = 1 - r, theta_c) for raw ``u``."""
         J = self.J if J is None else int(J)
-        slot = int(self.dofs[self.p * J])
+        slot = self.slot_of(J)
         theta_c = float(u[slot])
         key = (J, theta_c, id(problem))
         if self._cache is not None and self._cache[0] == key:
@@ -204,18 +224,19 @@ class MovingJunction:
     def valid(self, u, J: int | None = None) -> bool:
         """theta_c strictly inside the window of the junction vertex."""
         lo, hi = self.window(J)
-        t = float(u[int(self.dofs[self.p * (self.J if J is None else J)])])
+        t = float(u[self.slot_of(self.J if J is None else J)])
         return bool(lo < t < hi) and math.isfinite(t)
 
-    def transfer(self, problem, u_old, J_old, J_new, theta_c=None):
+    def transfer(self, problem, u_old, J_old, J_new, theta_c=None, space=None):
         """Unknowns for junction vertex ``J_new`` carrying the fields of ``u_old``.
 
-        ``J_old`` None means ``u_old`` lives on the base mesh (the node-based rim); then
-        ``theta_c`` is the junction to place. The fields are interpolated onto the new node
-        positions; contact nodes get rho = 1 - r exactly.
+        ``J_old`` None means ``u_old`` lives on the base mesh (the node-based rim; or on
+        ``space``); then ``theta_c`` is the junction to place. The fields are interpolated onto
+        the new node positions; contact nodes get rho = 1 - r exactly.
         """
         if J_old is None:
-            sp_old, u_eff = problem.space, np.asarray(u_old, dtype=float)
+            sp_old = problem.space if space is None else space
+            u_eff = np.asarray(u_old, dtype=float)
         else:
             pb_old, u_eff, theta_c = self.moved(problem, u_old, J_old)
             sp_old = pb_old.space
@@ -287,7 +308,7 @@ class MovingJunction:
         }
 
 
-def local_residual(sp, r, law, vals, x0, h, P, membrane_part=True):
+def local_residual(sp, r, law, vals, x0, h, P, membrane_part=True, rim=None):
     """Local residual vectors of single elements, complex-safe (for the complex step).
 
     Parameters
@@ -306,6 +327,11 @@ def local_residual(sp, r, law, vals, x0, h, P, membrane_part=True):
         Pressure.
     membrane_part : bool
         False: the pressure part only.
+    rim : (a, k), optional
+        A compliant rim of radius a and stiffness k: its penalty (k/2) <a - rho>_+^2 rho s
+        (:func:`fem_torus.fe.contact.compliant_density`) at the quadrature points, on the
+        element's own Gauss rule (an element of the rim's layer mesh, where rho_h - a keeps
+        its sign inside).
 
     Returns
     -------
@@ -329,6 +355,8 @@ def local_residual(sp, r, law, vals, x0, h, P, membrane_part=True):
     if membrane_part:
         A = 1.0 + r * np.cos(theta)
         g = g + membrane.density(y, A, r, law, 1)[1]
+    if rim is not None:
+        g = g + contact.compliant_density(y, rim[0], rim[1], 1)[1]
     wg = w * g
     Rr = np.einsum("bq,qa->ba", wg[0], phi) + np.einsum("bq,bqa->ba", wg[1], dphi)
     Re = np.einsum("bq,bqa->ba", wg[2], dphi)

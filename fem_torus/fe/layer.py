@@ -35,15 +35,17 @@ from __future__ import annotations
 
 import logging
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
 from ..errors import SceneError
 from ..scene import JUNCTION_BASE_ELEMENTS, MAX_JUNCTION_PARTS
+from .junction import _EPS, MovingJunction, local_residual, space_on
 
 log = logging.getLogger(__name__)
 
-__all__ = ["FollowingRefinement", "junction_theta"]
+__all__ = ["FollowingRefinement", "GradedJunction", "LayerLayout", "junction_theta", "layer_layout"]
 
 
 def junction_theta(problem, u) -> float | None:
@@ -237,3 +239,277 @@ def default_refinement(k: float | None, modulus: float, h: float, order: int) ->
     # a layer of 1 to 2 elements' width takes 3 parts (2 left 2e-5 in the contact length of
     # a random Ogden scene at k = 6.1e3, 3 gave 1.1e-6; unrefined it was 2.1e-5)
     return max(int(m), 3) if 2 <= m <= MAX_PARTS else 0
+
+
+# -- the gliding junction -----------------------------------------------------------------------------
+#: element size ratio of the free side's mesh at the gliding junction
+LAYER_RATIO = 1.5
+#: the layer mesh's first element is this many times thinner than the layer width delta
+LAYER_RESOLUTION = 4.0
+#: the contact side's elements grow like exp(s / (LAYER_GROWTH delta)) as the layer fades
+LAYER_GROWTH = 6.0
+#: the gliding junction serves every rim whose layer is thinner than this (k > 16 m; the
+#: paper's k = 20 keeps the base mesh, which resolves its layer of width 0.25)
+GLIDE_LAYER = 0.25
+
+
+@dataclass(frozen=True)
+class LayerLayout:
+    """The element sizes of the gliding junction's meshes (see :class:`GradedJunction`).
+
+    Attributes
+    ----------
+    sizes : tuple of float
+        Nominal element sizes on the contact side, from the junction on; they add up to
+        ``reach`` base elements.
+    free : tuple of float
+        Nominal element sizes on the free side, from the junction back; they add up to one
+        base element.
+    reach : int
+        The contact side ends ``reach`` base vertices after the junction's anchor vertex.
+    """
+
+    sizes: tuple
+    free: tuple
+    reach: int
+
+    @property
+    def m(self) -> int:
+        return len(self.sizes)
+
+
+def _fill(span: float, grow) -> list:
+    """Element sizes from 0 to ``span``, each ``grow(s, size)`` from the distance s covered and
+    the size before; a sliver at the end is merged into the element before it."""
+    sizes: list = []
+    s = 0.0
+    size = None
+    while s < span * (1.0 - 1e-12):
+        size = min(grow(s, size), span - s)
+        sizes.append(size)
+        s += size
+    if len(sizes) > 1 and sizes[-1] < 0.5 * sizes[-2]:
+        last = sizes.pop()
+        sizes[-1] += last
+    return sizes
+
+
+def layer_layout(k: float | None, modulus: float, h: float, ratio: float = LAYER_RATIO,
+                 resolution: float = LAYER_RESOLUTION,
+                 growth: float = LAYER_GROWTH) -> LayerLayout | None:
+    """The gliding junction's layout for a compliant rim of stiffness k (None: not needed).
+
+    delta = sqrt(m / k) is the penalty layer's width (m the law's small-strain modulus,
+    ``Material.modulus``; h the largest base element). On the contact side the layer's depth
+    falls like exp(-s / delta), so an element may grow as the layer it has to follow fades
+    (the P2 error of an element of size h_i in the layer is ~ (h_i / delta)^3 exp(-s / delta);
+    a growth like exp(s / (3 delta)) left 1.2e-8 in rho 7 delta past the junction at k = 1e6,
+    1.4e-6 in the contact angle, exp(s / (6 delta)) 8e-7):
+
+    .. math::
+
+        h_i = \\min\\left(\\frac{\\delta}{\\text{resolution}} \\, e^{s_i / (g \\delta)}, \\; h\\right),
+
+    s_i the distance of the element from the junction, g = ``growth``. That takes about
+    g resolution elements (two dozen) to reach h, then base-sized ones: the contact side
+    spans ``reach`` base elements, enough to
+    hold the part where the sizes are below h (at least 2). The free side has no layer; it is
+    graded geometrically (ratio q) over one base element, so that a vertex placed a few delta
+    off the junction during Newton's iterations still holds the layer (see the class notes).
+    The number of elements grows like log(h / delta), i.e. like log k. None for a rim whose
+    layer is at least :data:`GLIDE_LAYER` wide.
+    """
+    if k is None:
+        return None
+    delta = math.sqrt(modulus / k)
+    if delta >= GLIDE_LAYER:
+        return None
+    first = min(delta / resolution, h)
+    grow = growth * delta
+    graded = grow * math.log(h / first)  # where the contact side's sizes reach h
+    reach = max(2, math.ceil(graded / h) + 1)
+    cap = math.log(h / first)
+    sizes = _fill(reach * h, lambda s, _prev: h if s / grow >= cap else first * math.exp(s / grow))
+    free = _fill(h, lambda _s, prev: first if prev is None else min(prev * ratio, h))
+    return LayerLayout(tuple(sizes), tuple(free), reach)
+
+
+def _fractions(sizes) -> np.ndarray:
+    """Vertex fractions 0 = g_0 < ... < g_m = 1 of elements in the proportions ``sizes``."""
+    c = np.cumsum(np.asarray(sizes, dtype=float))
+    return np.concatenate([[0.0], c / c[-1]])
+
+
+class GradedJunction(MovingJunction):
+    """Compliant rim: the contact junction as a mesh vertex, graded meshes on both sides.
+
+    The penalty layer of a stiff compliant rim lies on the contact side of the junction
+    theta_c, where rho falls from a (the rim radius) to the plateau a - sigma_n / k over a
+    width delta ~ sqrt(T / k). A mesh refined at a fixed place must resolve the layer wherever
+    the junction may travel, and a junction that crosses the nodes of a fixed mesh moves the
+    layer's profile across them: a nonlinear change that limits every continuation step to
+    about delta (the cost of :class:`FollowingRefinement` grows like sqrt(k)). Here the
+    junction is a mesh vertex at theta_c, an unknown (as the rigid rim's
+    :class:`~fem_torus.fe.junction.MovingJunction`), and the meshes on both sides of it are
+    graded toward it (:func:`layer_layout`); they glide with the junction, so the layer stands
+    still in the mesh and the path is as smooth as a soft rim's.
+
+    Equations
+    ---------
+    With the anchor J (the base vertex near theta_c) the vertices are x_0 .. x_{J-1}, then the
+    free side x_{J-1} + (theta_c - x_{J-1}) f_i (elements shrinking toward the junction in the
+    layout's proportions, reversed), theta_c, the contact side theta_c + (x_{J+R} - theta_c)
+    g_i (the layout's proportions; R its reach), and x_{J+R} .. x_N. Nearer to pi the contact
+    side ends at pi with as many fewer elements as base elements are missing, so every
+    anchor's mesh has the same elements and unknowns. The unknowns are the nodal values of
+    (rho, eta) with rho = a known at the junction vertex and theta_c in its slot; the
+    equations are all Galerkin rows of the compliant problem on the moved mesh,
+
+    .. math::
+
+        R_a\\big(u, \\theta_c\\big) = 0 \\quad \\text{for every row } a .
+
+    The Jacobian is the tangent on the moved mesh with the column of the junction's rho
+    replaced by dR/dtheta_c at fixed nodal values: the derivative of the residuals of the
+    elements that move (both graded sides), by the complex step through their ends (exact to
+    rounding), a dense column solved with the band factors by Sherman-Morrison
+    (:class:`fem_torus.fe.linear.BorderedBand`). The junction passes to the neighbouring
+    anchor when theta_c leaves x_J + [-0.8, 0.3] h, the fields carried over by interpolation,
+    as for the rigid rim.
+
+    Why both sides are graded: the junction condition rho(theta_c) = a is flat on the contact
+    side, where rho - a is at most sigma_n / k. A vertex placed a few delta off the junction
+    puts the layer into whichever neighbouring element is coarse, whose error there is as
+    large as the layer's depth: with only the contact side graded, the discrete problem had a
+    second root 6 delta past the junction (k = 1e7, P = 2), which continuation found. With
+    both sides graded rho(theta_c) - a is monotone across the layer and the root is the
+    junction.
+
+    Parameters
+    ----------
+    problem : fem_torus.fe.assembly.Problem
+        The compliant problem on the base mesh (P1 or P2 Lagrange elements).
+    layout : LayerLayout
+        The graded elements.
+
+    Attributes
+    ----------
+    topology : Problem
+        The problem on the mesh of the disengaged rim (anchor N - 1, theta_c half the last
+        base element from pi): its unknowns' layout is every anchor's.
+    base : Problem
+        The problem on the base mesh (the first guess of a state at a fixed pressure).
+    """
+
+    def __init__(self, problem, layout: LayerLayout):
+        from .assembly import MeridianSpace
+        from .mesh import mesh_from_points
+
+        sp = problem.space
+        if sp.order not in (1, 2):
+            raise ValueError("the gliding junction needs a Lagrange element of order 1 or 2")
+        self.base = problem
+        self.p = sp.order
+        self.bound = float(problem.bound)
+        self.vertices = np.append(sp.x0, sp.x1[-1])
+        self.n_elements = self.N = self.vertices.size - 1
+        self.layout = layout
+        self.reach = int(layout.reach)
+        if self.N < max(JUNCTION_BASE_ELEMENTS, self.reach + 2):
+            raise SceneError("fe.junction_refinement", f"the gliding junction needs a mesh of at "
+                             f"least {max(JUNCTION_BASE_ELEMENTS, self.reach + 2)} elements (the "
+                             f"mesh has {self.N}); use a finer mesh or fe.junction_refinement = 0")
+        self.m = layout.m
+        self._g: dict[int, np.ndarray] = {}
+        # the free side [x_{J-1}, theta_c], graded toward the junction
+        self._free = 1.0 - _fractions(layout.free)[::-1]
+        self.shift = len(layout.free) - 1  # the junction vertex follows the free side's vertices
+        self.J = self.N - 1
+        self.guarded = False
+        self.switches = 0
+        self.band = (-0.8, 0.3)
+        self._cache = None
+        rest = self.vertices[-1] - 0.5 * (self.vertices[-1] - self.vertices[-2])
+        space = MeridianSpace(mesh_from_points(self.points(self.N - 1, rest)), self.p)
+        self.topology = problem.like(space=space, rim_rule="split")
+        self.dofs = np.sort(space.rho_index)
+
+    # -- meshes -----------------------------------------------------------------------------------
+    def _layer(self, J: int):
+        """(fractions of the contact side, its end vertex in the base mesh) for anchor J.
+
+        The contact side ends at x_{J + reach}; nearer to pi it ends there with fewer
+        elements, so that every anchor's mesh has the same number of elements.
+        """
+        end = min(J + self.reach, self.N)
+        count = self.m - (J + self.reach - end)
+        g = self._g.get(count)
+        if g is None:
+            g = self._g[count] = _fractions(self.layout.sizes[:count])
+        return g, end
+
+    def points(self, J: int, theta_c: float) -> np.ndarray:
+        """Vertices of the mesh with the junction at theta_c, anchor J."""
+        g, end = self._layer(J)
+        x = self.vertices
+        free = x[J - 1] + (theta_c - x[J - 1]) * self._free
+        layer = theta_c + (x[end] - theta_c) * g
+        return np.concatenate([x[: J - 1], free[:-1], layer, x[end + 1:]])
+
+    def point_rates(self, J: int) -> np.ndarray:
+        """d(vertex)/d(theta_c) of the mesh of anchor J."""
+        g, end = self._layer(J)
+        return np.concatenate([np.zeros(J - 1), self._free[:-1], 1.0 - g, np.zeros(self.N - end)])
+
+    def moved(self, problem, u, J: int | None = None):
+        """(problem on the moved mesh, unknowns with rho = a at the junction, theta_c)."""
+        J = self.J if J is None else int(J)
+        slot = self.slot_of(J)
+        theta_c = float(u[slot])
+        key = (J, theta_c, id(problem), id(problem.material))
+        if self._cache is not None and self._cache[0] == key:
+            pb = self._cache[1]
+        else:
+            sp = space_on(problem.space, self.points(J, theta_c), J + self.shift)
+            pb = problem.like(space=sp, rim_rule="split")
+            self._cache = (key, pb)
+        u_eff = np.array(u, dtype=float, copy=True)
+        u_eff[slot] = self.bound
+        return pb, u_eff, theta_c
+
+    def valid(self, u, J: int | None = None) -> bool:
+        J = self.J if J is None else J
+        lo, hi = self.window(J)
+        t = float(u[self.slot_of(J)])
+        return bool(lo < t < hi) and math.isfinite(t)
+
+    def transfer(self, problem, u_old, J_old, J_new, theta_c=None, space=None):
+        """Unknowns for anchor ``J_new`` carrying the fields of ``u_old``.
+
+        ``J_old`` None: ``u_old`` are plain nodal values on ``space`` (default: the mesh of
+        ``problem``) and ``theta_c`` is the junction to place.
+        """
+        if J_old is None:
+            sp_old = problem.space if space is None else space
+            u_eff = np.asarray(u_old, dtype=float)
+        else:
+            pb_old, u_eff, theta_c = self.moved(problem, u_old, J_old)
+            sp_old = pb_old.space
+        sp_new = space_on(problem.space, self.points(J_new, theta_c), J_new + self.shift)
+        u_new = sp_new.interpolate_from(sp_old, u_eff)
+        u_new[self.slot_of(J_new)] = theta_c
+        return u_new
+
+    def column(self, pb, u_eff, P) -> np.ndarray:
+        """dR/dtheta_c at fixed nodal values on the moved mesh ``pb`` (the complex step)."""
+        sp = pb.space
+        rate = self.point_rates(self.J)
+        elems = np.flatnonzero((rate[:-1] != 0.0) | (rate[1:] != 0.0))
+        ue = np.append(u_eff, 0.0)
+        rows = np.concatenate([sp.e_rho[elems], sp.e_eta[elems]], axis=1)
+        vals = ue[rows].astype(complex)
+        x0 = sp.x0[elems] + 1j * _EPS * rate[elems]
+        h = sp.h[elems] + 1j * _EPS * (rate[elems + 1] - rate[elems])
+        res = local_residual(sp, pb.r, pb.material, vals, x0, h, P, rim=(pb.bound, pb.k))
+        d = res.imag / _EPS
+        return np.bincount(rows.ravel(), d.ravel(), minlength=sp.n + 1)[: sp.n]

@@ -16,6 +16,18 @@ Block elimination: with K v = f and K w = b (one factorisation, two right-hand s
 Near a limit point K is nearly singular while the bordered matrix is not; block elimination
 then loses accuracy, which one step of iterative refinement on the whole bordered system (with
 the same factors) restores.
+
+A moving mesh vertex whose position is an unknown in the slot j of a nodal value (the
+compliant rim's gliding junction, :mod:`fem_torus.fe.layer`) makes column j of the Jacobian a
+dense vector g (the residual's derivative in the vertex position, nonzero over every element
+that moves with it) instead of the band's column K e_j. The matrix K' = K + (g - K e_j) e_j^T
+is solved with the factors of K (Sherman-Morrison): with K y = f and K z = g,
+
+.. math::
+
+    K'^{-1} f = y - (z - e_j) \\frac{y_j}{z_j} ,
+
+where z_j = 0 exactly when the moved vertex has no influence on its own nodal value.
 """
 
 from __future__ import annotations
@@ -56,9 +68,11 @@ class BorderedBand:
         Border column and row.
     d : float
         Corner.
+    column : (int, ndarray), optional
+        (j, g): column j of the matrix is the dense vector g, not the band's (module notes).
     """
 
-    def __init__(self, ab, kl, ku, b, c, d):
+    def __init__(self, ab, kl, ku, b, c, d, column=None):
         self.ab, self.kl, self.ku = ab, kl, ku
         self.b, self.c, self.d = b, c, float(d)
         lu, piv, info = dgbtrf(ab, kl, ku)
@@ -67,16 +81,44 @@ class BorderedBand:
         if info < 0:  # pragma: no cover - argument error
             raise ValueError(f"dgbtrf argument {-info}")
         self.lu, self.piv = lu, piv
+        self.column = None
+        if column is not None:
+            j, g = int(column[0]), np.asarray(column[1], dtype=float)
+            z = self._solve_band(g)
+            if not np.isfinite(z[j]) or z[j] == 0.0:
+                raise SingularMatrix("the moving vertex does not move its own value")
+            e = np.zeros(g.size)
+            e[j] = 1.0
+            # g - K e_j: the dense column minus the band's own column j
+            self.column = (j, z, g - band_matvec(ab, kl, ku, e))
         self.w = self._solve_k(b)
         self.den = self.d - float(c @ self.w)
         if not np.isfinite(self.den) or self.den == 0.0:
             raise SingularMatrix("bordered matrix is singular")
 
-    def _solve_k(self, rhs):
+    def _solve_band(self, rhs):
         x, info = dgbtrs(self.lu, self.kl, self.ku, rhs, self.piv)
         if info != 0:  # pragma: no cover
             raise SingularMatrix(f"dgbtrs failed ({info})")
         return x
+
+    def _solve_k(self, rhs):
+        """K^{-1} rhs, with K's column j replaced when a dense column is given."""
+        y = self._solve_band(rhs)
+        if self.column is not None:
+            j, z, _ = self.column
+            alpha = y[j] / z[j]
+            y = y - alpha * z
+            y[j] += alpha
+        return y
+
+    def matvec(self, x):
+        """K x (with the replaced column)."""
+        y = band_matvec(self.ab, self.kl, self.ku, x)
+        if self.column is not None:
+            j, _, dg = self.column
+            y = y + dg * x[j]
+        return y
 
     def _solve_once(self, f, h):
         v = self._solve_k(f)
@@ -86,7 +128,7 @@ class BorderedBand:
     def solve(self, f, h):
         """Solve for (x, y): K x + b y = f, c.x + d y = h (one refinement step)."""
         x, y = self._solve_once(f, h)
-        r1 = f - band_matvec(self.ab, self.kl, self.ku, x) - self.b * y
+        r1 = f - self.matvec(x) - self.b * y
         r2 = h - float(self.c @ x) - self.d * y
         dx, dy = self._solve_once(r1, r2)
         return x + dx, y + dy

@@ -22,6 +22,7 @@ from ..errors import SceneError
 from ..materials import from_spec
 from ..pipeline import ResultStage
 from ..results import PathResult
+from ..scene import JUNCTION_BASE_ELEMENTS
 from .assembly import MeridianSpace, Problem
 from .checkpoint import Checkpoint
 from .continuation import (
@@ -42,7 +43,7 @@ from .continuation import (
     leg_items,
     trace_leg,
 )
-from .layer import default_refinement
+from .layer import default_refinement, layer_layout
 from .mesh import build_mesh
 from .post import State, undeformed_state
 from .rims import make_rim
@@ -69,14 +70,23 @@ def build_problem(scene):
                       rim_rule=rim_rule(fe.rim_quadrature, k, law.modulus, space),
                       bound=scene.rim_radius)
     refine = fe.junction_refinement
+    layer = None
     if refine < 0:
-        refine = default_refinement(k, law.modulus, float(np.max(space.h)), fe.order)
+        # a compliant rim: the gliding junction with its graded meshes (a soft one: none)
+        h = float(np.max(space.h))
+        layer = layer_layout(k, law.modulus, h)
+        if layer is not None and (fe.order not in (1, 2)
+                                  or space.n_elements < max(JUNCTION_BASE_ELEMENTS, layer.reach + 2)):
+            layer = None  # P3 (hierarchical) or a tiny mesh: the following refinement, as before
+            refine = default_refinement(k, law.modulus, h, fe.order)
+        else:
+            refine = 0
     if refine > 1 and k is not None:
         # the rim rule of the refined elements at the junction, where the rim acts
         fine = SimpleNamespace(h=np.asarray(space.h) / refine)
         problem.rim_rule = rim_rule(fe.rim_quadrature, k, law.modulus, fine)
     item = make_rim(problem, None if rim is None else rim.kind, contact=fe.contact,
-                    refine=refine if k is not None else 0)
+                    refine=refine if k is not None else 0, layer=layer if k is not None else None)
     system = PathSystem(problem, rim=item)
     return problem, system
 

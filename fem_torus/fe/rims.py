@@ -14,6 +14,7 @@ item                    rim
 :class:`NoRim`          free inflation (no rim)
 :class:`CompliantRim`   the penalty (k/2) <a - rho>_+^2 per deformed area, on the base mesh
 :class:`RefinedRim`     the same with the junction refinement (:mod:`.layer`)
+:class:`CompliantJunction` the same with a gliding junction vertex and layer mesh (:mod:`.layer`)
 :class:`RigidNodes`     rho >= a at the nodes, a primal-dual active set (:mod:`.contact`)
 :class:`RigidJunction`  rho >= a with a mesh vertex at the junction (:mod:`.junction`)
 ======================  =================================================================
@@ -53,11 +54,12 @@ import numpy as np
 from .contact import RigidActiveSet
 from .continuation import ContactOnRhoPi, ContactReaction, ContactSwitch, Point, _make_state, solve_point
 from .junction import MovingJunction
-from .layer import FollowingRefinement
+from .layer import FollowingRefinement, GradedJunction, junction_theta
 
 log = logging.getLogger(__name__)
 
-__all__ = ["NoRim", "CompliantRim", "RefinedRim", "RigidNodes", "RigidJunction", "make_rim",
+__all__ = ["NoRim", "CompliantRim", "RefinedRim", "CompliantJunction", "RigidNodes",
+           "RigidJunction", "make_rim",
            "C_STOP", "C_START"]
 
 #: the moving junction's rim branch is followed down to C = C_STOP h_last (h_last the last
@@ -266,8 +268,9 @@ class RigidNodes(RigidActiveSet, _Rigid):
         return float(self.bound - u[self.dofs[i]])
 
 
-class RigidJunction(MovingJunction, _Rigid):
-    """The rigid rim rho >= a with a mesh vertex at the junction theta_c, an unknown.
+class _Junction:
+    """What the two rims with a junction vertex share: engaged on the rim problem, or
+    disengaged on the free one, and the change of problem at a contact event.
 
     Off the rim (after a lift-off, or before a touch-down) the item is *disengaged*: the
     problem is the free one and :attr:`active` is all False. The path point's ``active``
@@ -275,11 +278,6 @@ class RigidJunction(MovingJunction, _Rigid):
     """
 
     switches = True
-
-    def __init__(self, problem):
-        MovingJunction.__init__(self, problem.space, problem.bound)
-        NoRim.__init__(self, problem)
-        self.engaged = True
 
     # -- the rim state of a point -----------------------------------------------------------
     @property
@@ -297,50 +295,26 @@ class RigidJunction(MovingJunction, _Rigid):
     def forget(self) -> None:
         self._cache = None  # its moved problem is made again from the relaxed one
 
-    # -- the Newton system ------------------------------------------------------------------
-    def evaluate(self, system, x):
-        if not self.engaged:
-            return system.assemble(self.problem, x)
-        return system.assemble_moving(self, x)
-
     def update(self, system, x) -> bool:
         if not self.engaged:
             return False
         # in place: the unknowns are carried over to the new junction vertex
         return MovingJunction.update(self, self.problem, x[: system.n].view())
 
-    def solve_at(self, system, x0, opts):
-        """First the node-based rim, then the junction.
-
-        The node-based active set finds the contact region from any guess; its first contact
-        node, half an element back toward the free side, is the first guess of theta_c. Without
-        contact (a rim below the inner equator) the state is the free one, disengaged.
-        """
-        from .system import PathSystem  # the system module imports this one
-
-        pb = self.problem
-        nodal_pb = pb.like()  # its own problem: this one keeps this item as its rim
-        nodal = PathSystem(nodal_pb, rim=RigidNodes(nodal_pb))
-        nodal.constrain(system.c, system.value, system.kind)
-        res = solve_point(nodal, x0, opts, active=np.zeros(nodal.rim.dofs.size, dtype=bool))
-        if not res.converged:
-            return res
-        if not nodal.rim.active[-1]:
-            self.engaged = False  # no contact: the free state (solved again on this system)
-            return solve_point(system, res.x, opts, active=self.active)
-        sp = pb.space
-        first = int(np.flatnonzero(~nodal.rim.active)[-1]) + 1
-        theta_c = float(sp.theta[first] - 0.5 * (sp.theta[first] - sp.theta[first - 1]))
-        J = self._vertex_for(theta_c)
-        if not self.window(J)[0] < theta_c < self.window(J)[1]:
-            theta_c = 0.5 * (self.vertices[J] + self.window(J)[1])
-        u = self.transfer(pb, res.x[:-1], None, J, theta_c)
-        self.J, self.engaged = J, True
-        return solve_point(system, np.append(u, res.x[-1]), opts, active=self.active)
-
     def _vertex_for(self, theta_c: float) -> int:
         J = int(np.argmin(np.abs(self.vertices - theta_c)))
         return min(max(J, 1), self.n_elements - 1)
+
+    def _engage_at(self, system, u_guess, P, theta_c, opts, space=None):
+        """Solve the rim problem from fields ``u_guess`` (on ``space``) with the junction near
+        ``theta_c``: the vertex nearest it, theta_c kept inside its window."""
+        J = self._vertex_for(theta_c)
+        lo, hi = self.window(J)
+        if not lo < theta_c < hi:
+            theta_c = 0.5 * (self.vertices[J] + hi)
+        u = self.transfer(self.problem, u_guess, None, J, theta_c, space=space)
+        self.J, self.engaged = J, True
+        return solve_point(system, np.append(u, P), opts, active=self.active)
 
     # -- states -------------------------------------------------------------------------------
     def realise(self, problem, u, active):
@@ -376,7 +350,7 @@ class RigidJunction(MovingJunction, _Rigid):
         if self.engaged:
             J = self.J
             moved, u_eff, _tc = self.moved(self.problem, end.x[:n], J)
-            # back onto the base mesh: the fields interpolated at its nodes
+            # back onto the free problem's mesh: the fields interpolated at its nodes
             u0 = self.problem.space.interpolate_from(moved.space, u_eff)
             self.engaged = False
             system.constrain_dof(pi_dof, self.bound)
@@ -415,7 +389,110 @@ class RigidJunction(MovingJunction, _Rigid):
         return end, first, "made"
 
 
-def make_rim(problem, kind: str | None, *, contact: str = "moving-node", refine: int = 0):
+class RigidJunction(_Junction, MovingJunction, _Rigid):
+    """The rigid rim rho >= a with a mesh vertex at the junction theta_c, an unknown."""
+
+    def __init__(self, problem):
+        MovingJunction.__init__(self, problem.space, problem.bound)
+        NoRim.__init__(self, problem)
+        self.engaged = True
+
+    # -- the Newton system ------------------------------------------------------------------
+    def evaluate(self, system, x):
+        if not self.engaged:
+            return system.assemble(self.problem, x)
+        return system.assemble_moving(self, x)
+
+    def solve_at(self, system, x0, opts):
+        """First the node-based rim, then the junction.
+
+        The node-based active set finds the contact region from any guess; its first contact
+        node, half an element back toward the free side, is the first guess of theta_c. Without
+        contact (a rim below the inner equator) the state is the free one, disengaged.
+        """
+        from .system import PathSystem  # the system module imports this one
+
+        pb = self.problem
+        nodal_pb = pb.like()  # its own problem: this one keeps this item as its rim
+        nodal = PathSystem(nodal_pb, rim=RigidNodes(nodal_pb))
+        nodal.constrain(system.c, system.value, system.kind)
+        res = solve_point(nodal, x0, opts, active=np.zeros(nodal.rim.dofs.size, dtype=bool))
+        if not res.converged:
+            return res
+        if not nodal.rim.active[-1]:
+            self.engaged = False  # no contact: the free state (solved again on this system)
+            return solve_point(system, res.x, opts, active=self.active)
+        sp = pb.space
+        first = int(np.flatnonzero(~nodal.rim.active)[-1]) + 1
+        theta_c = float(sp.theta[first] - 0.5 * (sp.theta[first] - sp.theta[first - 1]))
+        return self._engage_at(system, res.x[:-1], res.x[-1], theta_c, opts)
+
+
+class CompliantJunction(_Junction, GradedJunction, CompliantRim):
+    """The compliant rim with its junction a mesh vertex and a graded layer mesh behind it
+    (:class:`fem_torus.fe.layer.GradedJunction`): for a stiff rim, whose penalty layer is
+    thinner than the base elements.
+
+    Disengaged (no contact, rho(pi) > a) the problem is the compliant one on the mesh of
+    :attr:`problem` (the layer mesh parked at the inner equator), whose penalty is then
+    inactive: the lift-off and touch-down are those of the rigid rim's junction vertex.
+    """
+
+    def __init__(self, problem, layout):
+        GradedJunction.__init__(self, problem, layout)
+        NoRim.__init__(self, self.topology)
+        self.engaged = True
+
+    @property
+    def n_active(self) -> int:
+        return self.dofs.size
+
+    def problems(self) -> list:
+        return [self.problem, self.base]
+
+    def nodal(self, problem):
+        return CompliantRim(problem)
+
+    def contact_nodes(self, active):
+        return None
+
+    # -- the Newton system ------------------------------------------------------------------
+    def evaluate(self, system, x):
+        if not self.engaged:
+            return system.assemble(self.problem, x)
+        return system.assemble_gliding(self, x)
+
+    def solve_at(self, system, x0, opts):
+        """First the compliant rim on the base mesh, then the junction.
+
+        ``x0`` holds plain nodal values on the mesh of :attr:`problem` (the start's guesses:
+        the undeformed torus, a coarse mesh's state). The base mesh's solution (with the rim's own quadrature on it) places the junction to
+        within about an element: the last root of rho = a is the first guess of theta_c.
+        Without contact the state is the disengaged one.
+        """
+        from .system import PathSystem  # the system module imports this one
+
+        n = system.n
+        P = float(x0[n])
+        space, u_eff = self.problem.space, np.asarray(x0[:n], dtype=float)  # plain nodal values
+        base_pb = self.base.like()
+        base = PathSystem(base_pb, rim=CompliantRim(base_pb))
+        base.constrain_P(P)  # the start's constraint
+        u_base = base_pb.space.interpolate_from(space, u_eff)
+        res = solve_point(base, np.append(u_base, P), opts)
+        if not res.converged:
+            res.x = np.array(x0, dtype=float)  # the caller's guess, on the caller's mesh
+            return res
+        theta_c = junction_theta(base_pb, res.x[:-1])
+        if theta_c is None:
+            self.engaged = False  # no contact: the disengaged state (solved again here)
+            u = self.problem.space.interpolate_from(base_pb.space, res.x[:-1])
+            return solve_point(system, np.append(u, P), opts, active=self.active)
+        return self._engage_at(system, res.x[:-1], P, theta_c, opts, space=base_pb.space)
+
+
+def make_rim(problem, kind: str | None, *, contact: str = "moving-node", refine: int = 0,
+             layer=None):
     """The rim item of a scene's rim table on ``problem``.
 
     Parameters
@@ -428,11 +505,15 @@ def make_rim(problem, kind: str | None, *, contact: str = "moving-node", refine:
         The rigid rim's discretisation (``fe.contact``).
     refine : int
         The compliant rim's junction refinement (parts per base element; <= 1: none).
+    layer : fem_torus.fe.layer.LayerLayout, optional
+        The compliant rim's gliding junction (None: none).
     """
     if kind == "rigid":
         if contact not in ("active-set", "moving-node"):
             raise ValueError(f"contact must be 'active-set' or 'moving-node' (got {contact!r})")
         return RigidJunction(problem) if contact == "moving-node" else RigidNodes(problem)
     if kind == "compliant" or problem.k is not None:
+        if layer is not None:
+            return CompliantJunction(problem, layer)
         return RefinedRim(problem, refine) if refine > 1 else CompliantRim(problem)
     return NoRim(problem)

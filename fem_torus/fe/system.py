@@ -159,9 +159,10 @@ class PathSystem:
         sp = self.problem.space
         band[sp.kl + sp.ku, rows] = 1.0
 
-    def _finish(self, F, band, R_P, x, u_eff=None):
+    def _finish(self, F, band, R_P, x, u_eff=None, column=None):
         """The constraint row, the row scale and the bordered Jacobian (``u_eff``: the nodal
-        values the band was assembled at, when they differ from x's)."""
+        values the band was assembled at, when they differ from x's; ``column``: (slot, dense
+        column) replacing the band's column of that unknown)."""
         n = self.n
         u = x[:n] if u_eff is None else u_eff
         F[n] = self.c @ x - self.value
@@ -171,8 +172,31 @@ class PathSystem:
         # so that one tolerance fits every mesh and order (a backward-error residual)
         scale = band_matvec(np.abs(band), sp.kl, sp.ku, self._ones) * float(np.max(np.abs(u)))
         scale += sp.mass * self.residual_scale(x[n])
-        J = BorderedBand(band, sp.kl, sp.ku, R_P, self.c[:n], self.c[n])
+        J = BorderedBand(band, sp.kl, sp.ku, R_P, self.c[:n], self.c[n], column=column)
         return F, _Jacobian(J, scale)
+
+    def assemble_gliding(self, gj, x):
+        """Residual and Jacobian with the compliant rim's gliding junction at theta_c
+        (:class:`fem_torus.fe.layer.GradedJunction`): every Galerkin row on the moved mesh,
+        the column of theta_c the residual's derivative in the mesh's motion."""
+        n = self.n
+        u, P = x[:n], x[n]
+        if not gj.valid(u):
+            return None, None
+        pb, u_eff, _theta_c = gj.moved(self.problem, u)
+        t0 = time.perf_counter()
+        with np.errstate(all="ignore"):
+            ev = pb.evaluate(u_eff, P)
+            col = gj.column(pb, u_eff, P)
+        self.problem.timer += time.perf_counter() - t0  # assembly on the moved mesh
+        self.problem.calls += 1
+        if not (ev.valid and np.all(np.isfinite(ev.R)) and np.all(np.isfinite(ev.band))
+                and np.all(np.isfinite(col))):
+            return None, None
+        self._last_x, self._last_R = x.copy(), ev.R
+        F = np.empty(n + 1)
+        F[:n] = ev.R
+        return self._finish(F, ev.band, ev.R_P, x, u_eff, column=(gj.slot, col))
 
     def assemble_moving(self, mj, x):
         """Residual and Jacobian with the junction vertex at theta_c (see :mod:`.junction`)."""
