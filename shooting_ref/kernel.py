@@ -101,7 +101,7 @@ class _HeldInterrupt:
         return False
 
 
-def _rhs(tau, Y, out, theta_a, length, P, k, wr, r, law, rim):
+def _rhs(tau, Y, out, theta_a, length, P, k, wr, r, law, rim, base):
     m = Y.shape[1]
     for j in range(m):
         theta = theta_a[j] + tau * length[j]
@@ -112,7 +112,9 @@ def _rhs(tau, Y, out, theta_a, length, P, k, wr, r, law, rim):
         else:
             c = np.cos(theta)
             sn = np.sin(theta)
-        a, b = _accelerations(c, sn, Y[0, j], Y[2, j], Y[3, j], P[j], r, law, k[j], wr[j], rim)
+        # row 0 holds rho - base: the gap (rim - base) - Y[0] is exact where base = rim
+        a, b = _accelerations_gap(c, sn, base[j] + Y[0, j], (rim - base[j]) - Y[0, j], Y[2, j], Y[3, j],
+                                  P[j], r, law, k[j], wr[j])
         out[0, j] = Y[2, j] * L
         out[1, j] = Y[3, j] * L
         out[2, j] = a * L
@@ -128,7 +130,7 @@ def _rms(x, scale):
     return math.sqrt(total / x.size)
 
 
-def _taut(Y, theta_a, length, tau, k, wr, r, law, rim):
+def _taut(Y, theta_a, length, tau, k, wr, r, law, rim, base):
     """0 if every column is a finite, taut meridian, else the code of :data:`WHY`."""
     m = Y.shape[1]
     for j in range(m):
@@ -137,13 +139,13 @@ def _taut(Y, theta_a, length, tau, k, wr, r, law, rim):
             if not (np.isfinite(v.real) and np.isfinite(v.imag)):
                 return 1
     for j in range(m):
-        if Y[0, j].real < 1e-3:
+        if base[j] + Y[0, j].real < 1e-3:
             return 2
     for j in range(m):
         if math.hypot(Y[2, j].real, Y[3, j].real) > 200.0 * r:
             return 3
     for j in range(m):
-        rho = Y[0, j].real
+        rho = base[j] + Y[0, j].real
         s = math.hypot(Y[2, j].real, Y[3, j].real)
         rho0 = 1.0 + r * math.cos((theta_a[j] + tau * length[j]).real)
         lam1, lam2 = s / r, rho / rho0
@@ -153,7 +155,7 @@ def _taut(Y, theta_a, length, tau, k, wr, r, law, rim):
         Fs = rho0 * W1
         kj = k[j].real
         if kj != 0.0:
-            gap = rim - rho
+            gap = (rim - base[j]) - Y[0, j].real
             Fs = Fs + 0.5 * kj * gap * gap * rho
         if Fs <= 0.0:
             return 4
@@ -209,7 +211,7 @@ def _error_norm(K, E5, E3, y, y_new, h_abs, rtol, atol, n_lanes, err5, err3):
     return norm
 
 
-def _integrate(y0, theta_a, length, P, k, wr, n_lanes, r, law, rim, rtol, atol, max_steps, dense,
+def _integrate(y0, theta_a, length, P, k, wr, base, n_lanes, r, law, rim, rtol, atol, max_steps, dense,
                A, B, Cn, E3, E5, D, AX, CX):  # fmt: skip
     m = y0.shape[1]
     n_stages = B.shape[0]
@@ -219,7 +221,7 @@ def _integrate(y0, theta_a, length, P, k, wr, n_lanes, r, law, rim, rtol, atol, 
     f = np.empty_like(y)
     stage = np.empty_like(y)
     y_new = np.empty_like(y)
-    _rhs(0.0, y, f, theta_a, length, P, k, wr, r, law, rim)
+    _rhs(0.0, y, f, theta_a, length, P, k, wr, r, law, rim, base)
     nfev = 1
     # initial step, as scipy's select_initial_step (error estimator of order 7)
     scale = np.empty((4, m))
@@ -233,7 +235,7 @@ def _integrate(y0, theta_a, length, P, k, wr, n_lanes, r, law, rim, rtol, atol, 
     for c in range(4):
         for j in range(m):
             stage[c, j] = y[c, j] + h0 * f[c, j]
-    _rhs(h0, stage, y_new, theta_a, length, P, k, wr, r, law, rim)
+    _rhs(h0, stage, y_new, theta_a, length, P, k, wr, r, law, rim, base)
     nfev += 1
     for c in range(4):
         for j in range(m):
@@ -272,9 +274,9 @@ def _integrate(y0, theta_a, length, P, k, wr, n_lanes, r, law, rim, rtol, atol, 
             K[0] = f
             for s in range(1, n_stages):
                 _combine(stage, y, h, A[s], K, s)
-                _rhs(t + Cn[s] * h, stage, K[s], theta_a, length, P, k, wr, r, law, rim)
+                _rhs(t + Cn[s] * h, stage, K[s], theta_a, length, P, k, wr, r, law, rim, base)
             _combine(y_new, y, h, B, K, n_stages)
-            _rhs(t + h, y_new, K[n_stages], theta_a, length, P, k, wr, r, law, rim)
+            _rhs(t + h, y_new, K[n_stages], theta_a, length, P, k, wr, r, law, rim, base)
             nfev += n_stages
             error_norm = _error_norm(K, E5, E3, y, y_new, h_abs, rtol, atol, n_lanes, err5, err3)
             if error_norm < 1.0:
@@ -302,7 +304,7 @@ def _integrate(y0, theta_a, length, P, k, wr, n_lanes, r, law, rim, rtol, atol, 
             for e in range(n_ext):
                 s = n_stages + 1 + e
                 _combine(stage, y, h, AX[e], K, s)
-                _rhs(t + CX[e] * h, stage, K[s], theta_a, length, P, k, wr, r, law, rim)
+                _rhs(t + CX[e] * h, stage, K[s], theta_a, length, P, k, wr, r, law, rim, base)
             nfev += n_ext
             for c in range(4):
                 for j in range(m):
@@ -329,7 +331,7 @@ def _integrate(y0, theta_a, length, P, k, wr, n_lanes, r, law, rim, rtol, atol, 
             ts2[:n] = ts[:n]
             ts = ts2
         ts[n] = t
-        code = _taut(y, theta_a, length, t, k, wr, r, law, rim)
+        code = _taut(y, theta_a, length, t, k, wr, r, law, rim, base)
         if code != 0:
             status = code
             break
@@ -371,6 +373,7 @@ def _compiled(fun, **names):
 
 
 _accelerations = meridian.accelerations
+_accelerations_gap = meridian.accelerations_gap
 _derivatives = material.derivatives
 _branch_derivatives = material.branch_derivatives
 if numba is not None:
@@ -380,7 +383,8 @@ if numba is not None:
         material.branch_derivatives, derivatives=_derivatives, relaxed_derivatives=_relaxed
     )
     # meridian.accelerations compiled, its call of branch_derivatives bound to the compiled one
-    _accelerations = _compiled(meridian.accelerations, branch_derivatives=_branch_derivatives)
+    _accelerations_gap = _compiled(meridian.accelerations_gap, branch_derivatives=_branch_derivatives)
+    _accelerations = _compiled(meridian.accelerations, accelerations_gap=_accelerations_gap)
     _rhs = numba.njit(cache=True)(_rhs)
     _rms = numba.njit(cache=True)(_rms)
     _taut = numba.njit(cache=True)(_taut)
@@ -393,11 +397,15 @@ if numba is not None:
 accelerations_one = _accelerations
 
 
-def integrate(model, y0, theta_a, length, P, k, n_lanes: int, *, dense: bool, max_steps: int, wrinkled=0.0):
+def integrate(model, y0, theta_a, length, P, k, n_lanes: int, *, dense: bool, max_steps: int, wrinkled=0.0,
+              base=0.0):
     """Integrate the columns of a lane set over ``tau in [0, 1]`` (see ``lanes``).
 
     ``wrinkled`` is the per-column branch flag of the relaxed (hoop-wrinkled) equations (0:
-    taut), like ``k``.
+    taut), like ``k``. ``base`` (per column, like ``k``) is what row 0 of the states is
+    measured from: row 0 holds ``rho - base`` in ``y0``, in the end states and in the dense
+    output, and the right-hand side takes the gap as ``(a - base) - y[0]`` (exact for
+    ``base = a``: see :func:`~shooting_ref.meridian.accelerations_gap`).
 
     Returns
     -------
@@ -415,10 +423,11 @@ def integrate(model, y0, theta_a, length, P, k, n_lanes: int, *, dense: bool, ma
     m = y0.shape[1]
     kk = np.broadcast_to(np.asarray(np.real(k), dtype=float), (m,)).astype(dtype)
     wr = np.ascontiguousarray(np.broadcast_to(np.asarray(np.real(wrinkled), dtype=float), (m,)))
+    bb = np.ascontiguousarray(np.broadcast_to(np.asarray(base, dtype=float), (m,)))
     args = [np.ascontiguousarray(np.broadcast_to(v, (m,)), dtype=dtype) for v in (theta_a, length, P)]
     with _HeldInterrupt():
         status, y, ts, F, Yold, nfev = _integrate(
-            np.ascontiguousarray(y0, dtype=dtype), *args, kk, wr, int(n_lanes), float(model.r),
+            np.ascontiguousarray(y0, dtype=dtype), *args, kk, wr, bb, int(n_lanes), float(model.r),
             model.material, float(model.rim_radius),
             float(model.rtol), float(model.atol), int(max_steps), bool(dense),
             _A, _B, _C, _E3, _E5, _D, _AX, _CX,

@@ -25,7 +25,7 @@ from scipy.integrate._ivp.common import OdeSolution
 
 from . import kernel
 from .material import chain_limit, derivatives, relaxed_derivatives
-from .meridian import CHAIN_LIMIT, accelerations
+from .meridian import CHAIN_LIMIT, accelerations_gap
 
 __all__ = ["LaneSet", "LaneResult", "integrate_lanes", "CS_STEP"]
 
@@ -110,17 +110,21 @@ class LaneResult:
     nfev: int
     why: str = ""
     compiled: tuple | None = None
+    base: np.ndarray | float = 0.0
 
     def at(self, tau) -> np.ndarray:
         """States of every column at ``tau`` (needs dense output): shape (4, m, len(tau))."""
         tau = np.atleast_1d(np.asarray(tau, dtype=float))
         if self.compiled is not None:
-            return kernel.evaluate(self.compiled, tau)
-        m = self.y_end.shape[1]
-        return self.sol(tau).reshape(4, m, tau.size)
+            out = kernel.evaluate(self.compiled, tau)
+        else:
+            m = self.y_end.shape[1]
+            out = self.sol(tau).reshape(4, m, tau.size)
+        out[0] += np.reshape(self.base, (-1, 1))  # rho from the integrated rho - base
+        return out
 
 
-def _rhs(lanes: LaneSet, model):
+def _rhs(lanes: LaneSet, model, base):
     r, law, rim = model.r, model.material, model.rim_radius
     theta_a, length, P, k = lanes.theta_a, lanes.length, lanes.P, lanes.k
     m = lanes.y0.shape[1]
@@ -132,12 +136,13 @@ def _rhs(lanes: LaneSet, model):
     def fun(tau, y):
         Y = y.reshape(4, m)
         theta = theta_a + tau * length
-        a, b = accelerations(np.cos(theta), np.sin(theta), Y[0], Y[2], Y[3], P, r, law, k, 0.0, rim)
+        rho, gap = base + Y[0], (rim - base) - Y[0]  # row 0 is rho - base (see integrate_lanes)
+        a, b = accelerations_gap(np.cos(theta), np.sin(theta), rho, gap, Y[2], Y[3], P, r, law, k, 0.0)
         if relaxed is not None:  # the wrinkled columns on their own branch
             j = relaxed
             kj = k if np.isscalar(k) else k[j]
-            a[j], b[j] = accelerations(np.cos(theta[j]), np.sin(theta[j]), Y[0, j], Y[2, j], Y[3, j],
-                                       P[j], r, law, kj, 1.0, rim)
+            a[j], b[j] = accelerations_gap(np.cos(theta[j]), np.sin(theta[j]), rho[j], gap[j], Y[2, j],
+                                           Y[3, j], P[j], r, law, kj, 1.0)
         out = np.empty_like(Y)
         out[0] = Y[2] * length
         out[1] = Y[3] * length
@@ -148,11 +153,14 @@ def _rhs(lanes: LaneSet, model):
     return fun
 
 
-def _taut(tau: float, y: np.ndarray, model, lanes: LaneSet) -> str:
-    """Why the states ``y`` (4, m) at ``tau`` are not a taut, finite meridian ("" if they are)."""
+def _taut(tau: float, y: np.ndarray, model, lanes: LaneSet, base) -> str:
+    """Why the states ``y`` (4, m; row 0 ``rho - base``) at ``tau`` are not a taut, finite
+    meridian ("" if they are)."""
     if not np.all(np.isfinite(y)):
         return "non-finite state"
-    Yr = y.real
+    Yr = y.real.copy()
+    gap = (model.rim_radius - base) - Yr[0]
+    Yr[0] += base
     r = model.r
     s = np.hypot(Yr[2], Yr[3])
     if np.any(Yr[0] < 1e-3):
@@ -168,12 +176,14 @@ def _taut(tau: float, y: np.ndarray, model, lanes: LaneSet) -> str:
         Fs = np.where(wr, rho0 * relaxed_derivatives(s / r, model.material)[0], Fs)
     k = np.real(lanes.k)
     if np.any(k):
-        gap = model.rim_radius - Yr[0]
         Fs = Fs + 0.5 * k * gap * gap * Yr[0]
     if np.any(Fs <= 0.0):  # F s <= 0: the normal equation is singular (no taut meridian)
         return "meridian slack (T1 <= 0)"
     return ""
 
+
+#: rim stiffness from which the rim's branch is integrated in ``rho - a`` (``integrate_lanes``)
+GAP_FORM_K = 1e3
 
 #: use the compiled integrator (:mod:`shooting_ref.kernel`) where numba is installed
 USE_KERNEL = kernel.available()
@@ -201,25 +211,41 @@ def integrate_lanes(model, lanes: LaneSet, *, dense: bool = False, max_steps: in
 
     With :data:`USE_KERNEL` the same method runs compiled (:mod:`shooting_ref.kernel`);
     otherwise scipy's :class:`~scipy.integrate.DOP853` takes the steps.
+
+    **Columns on the rim's branch** (``k != 0``) are integrated in ``u = rho - a`` (``a`` the rim
+    radius) instead of ``rho``: there the contact force ``k g`` needs the gap ``g = -u`` to
+    full relative precision, which ``a - rho`` from a stored ``rho`` does not have (it carries
+    the rounding of ``rho``, ``~1e-16``, times ``k``: see
+    :func:`~shooting_ref.meridian.accelerations_gap`). The step-size control measured that
+    noise on ``rho'`` against ``atol`` and took ``~k`` times more steps than the solution
+    needs: ~300 per segment of ``e^4.7`` growth at ``k = 1e7`` in place of ~10. The states
+    passed in and handed back are ``rho`` as before; only the integrated variable changes (and
+    with it the error scale of row 0 on those columns, ``atol + rtol |u|``: stricter). Rims
+    softer than :data:`GAP_FORM_K`, where the noise ``k 1e-16`` is far below ``atol``, keep
+    ``rho`` (their states bit for bit as before).
     """
+    m = lanes.y0.shape[1]
+    k_cols = np.broadcast_to(np.real(lanes.k), (m,))
+    base = np.where(k_cols >= GAP_FORM_K, model.rim_radius, 0.0)
+    y0 = np.array(lanes.y0, copy=True)
+    y0[0] = y0[0] - base  # exact (Sterbenz) for rho near a
     if USE_KERNEL:
         status, y, ts, compiled, nfev = kernel.integrate(
-            model, np.asarray(lanes.y0), lanes.theta_a, lanes.length, lanes.P, lanes.k, lanes.n,
-            dense=dense, max_steps=max_steps, wrinkled=lanes.wrinkled,
+            model, y0, lanes.theta_a, lanes.length, lanes.P, lanes.k, lanes.n,
+            dense=dense, max_steps=max_steps, wrinkled=lanes.wrinkled, base=base,
         )  # fmt: skip
         if status == 0:
-            return LaneResult(True, y, None, ts, nfev, compiled=compiled)
+            y[0] += base
+            return LaneResult(True, y, None, ts, nfev, compiled=compiled, base=base)
         why = (
             f"more than {max_steps} integration steps (a trajectory near slackness)"
             if status == -1
             else kernel.WHY[status]
         )
         return LaneResult(False, np.full(y.shape, np.nan), None, ts, nfev, why)
-    m = lanes.y0.shape[1]
-    y0 = np.asarray(lanes.y0)
     complex_ = np.iscomplexobj(y0) or any(np.iscomplexobj(v) for v in (lanes.theta_a, lanes.length, lanes.P))
     y0 = y0.astype(complex if complex_ else float).ravel()
-    fun = _rhs(lanes, model)
+    fun = _rhs(lanes, model, base)
     with np.errstate(all="ignore"):
         solver = _LaneDOP853(fun, 0.0, y0, 1.0, rtol=model.rtol, atol=model.atol)
         solver.n_lanes = lanes.n
@@ -234,7 +260,7 @@ def integrate_lanes(model, lanes: LaneSet, *, dense: bool = False, max_steps: in
                 why = f"integrator: {msg}"
                 break
             y = solver.y.reshape(4, m)
-            why = _taut(solver.t, y, model, lanes)
+            why = _taut(solver.t, y, model, lanes, base)
             if why:
                 break
             ts.append(solver.t)
@@ -243,4 +269,6 @@ def integrate_lanes(model, lanes: LaneSet, *, dense: bool = False, max_steps: in
     if why:
         return LaneResult(False, np.full((4, m), np.nan), None, np.array(ts), solver.nfev, why)
     sol = OdeSolution(np.array(ts), interps) if dense else None
-    return LaneResult(True, solver.y.reshape(4, m).copy(), sol, np.array(ts), solver.nfev)
+    y_end = solver.y.reshape(4, m).copy()
+    y_end[0] += base
+    return LaneResult(True, y_end, sol, np.array(ts), solver.nfev, base=base)

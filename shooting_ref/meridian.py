@@ -25,7 +25,7 @@ from scipy.integrate import solve_ivp
 
 from .material import GENT, branch_derivatives, chain_limit, derivatives
 
-__all__ = ["Model", "Trajectory", "accelerations", "integrate", "first_integral"]
+__all__ = ["Model", "Trajectory", "accelerations", "accelerations_gap", "integrate", "first_integral"]
 
 #: terminal events that mean "no taut membrane along this trajectory"
 _RHO_FLOOR = 1e-3  # rho below this is treated as reaching the axis
@@ -129,6 +129,21 @@ def accelerations(cos_t, sin_t, rho, drho, deta, P, r, law, k, wrinkled=0.0, a=-
     :math:`F_\rho = (W_{12} + \tfrac{k}{2}(g^2 - 2\rho g))/s`. The normal equation needs
     :math:`F > 0`: a taut meridian.
     """
+    rim = 1.0 - r if a < 0.0 else a
+    return accelerations_gap(cos_t, sin_t, rho, rim - rho, drho, deta, P, r, law, k, wrinkled)
+
+
+def accelerations_gap(cos_t, sin_t, rho, gap, drho, deta, P, r, law, k, wrinkled=0.0):
+    r""":func:`accelerations` with the gap :math:`g = a - \rho` passed on its own.
+
+    The rim terms are :math:`k g` and :math:`k g^2`: on a stiff rim they amplify the error of
+    ``g`` by ``k``. Computed as ``a - rho`` from a stored ``rho ~ a`` the gap carries the
+    rounding of ``rho`` (about ``1e-16``), which for ``k = 1e8`` is a relative error of
+    ``1e-8`` of the contact force and of :math:`\rho''` -- a noise ``~ kappa^2 1e-16`` that
+    step-size control at ``atol`` cannot tell from truncation error, so the steps shrink like
+    ``1 / k``. A caller that keeps the gap itself as a state variable (the contact lanes,
+    ``shooting_ref.lanes``) passes it exactly; ``rho`` is used only in the smooth terms.
+    """
     rho0 = 1.0 + r * cos_t
     drho0 = -r * sin_t
     s = (drho * drho + deta * deta) ** 0.5
@@ -137,8 +152,6 @@ def accelerations(cos_t, sin_t, rho, drho, deta, P, r, law, k, wrinkled=0.0, a=-
     W1, W2, W11, W12 = branch_derivatives(lam1, lam2, law, wrinkled)
     # the rim terms vanish exactly for k = 0 (x + 0.0 is x), so they are always added: one
     # statement for numpy arrays and for the compiled scalar kernel (shooting_ref.kernel)
-    rim = 1.0 - r if a < 0.0 else a
-    gap = rim - rho
     extra = 0.5 * k * (gap * gap - 2.0 * rho * gap)
     Fs = rho0 * W1 + 0.5 * k * gap * gap * rho  # F * s
     Rrho = r * W2 - P * rho * deta + extra * s

@@ -580,7 +580,7 @@ def lane_exponents(Phi) -> np.ndarray:
 
 
 def layout_from_growth(
-    problem: MultipleShooting, layout: Layout, C: float, exponents, scale: float = 1.0
+    problem: MultipleShooting, layout: Layout, C: float, exponents, scale=1.0
 ) -> Layout:
     """A :class:`Layout` giving every segment about ``SEGMENT_EXPONENT`` of growth.
 
@@ -590,9 +590,11 @@ def layout_from_growth(
         The layout and contact angle the ``exponents`` were measured on.
     exponents : ndarray
         :func:`lane_exponents` of the current solution.
-    scale : float
+    scale : float or tuple of float
         Factor on the exponents (``sqrt(P / P_next)`` when stepping down in P: the rates
-        grow like ``1 / sqrt(P)``).
+        grow like ``1 / sqrt(P)``); a pair is (free region, contact region): ``(1,
+        sqrt(k_next / k))`` when stepping up in the rim stiffness (the contact region's rates
+        ``sqrt(k rho s^2 / (rho0 W1))`` grow like ``sqrt(k)``).
 
     Notes
     -----
@@ -604,11 +606,12 @@ def layout_from_growth(
     groups = [range(0, n_free)]
     if problem.rim.contact_lanes:
         groups.append(range(n_free, layout.n_lanes))
+    scales = tuple(scale) if np.ndim(scale) else (scale, scale)
     parts = []
-    for g in groups:
+    for g, sc in zip(groups, scales[: len(groups)], strict=True):
         idx = np.array(list(g))
         th = np.concatenate([a[idx], [a[idx[-1]] + L[idx[-1]]]])
-        inc = scale * np.asarray(exponents)[idx] / SEGMENT_EXPONENT + _segments_per_radian() * L[idx]
+        inc = sc * np.asarray(exponents)[idx] / SEGMENT_EXPONENT + _segments_per_radian() * L[idx]
         parts.append(_fractions(th, np.concatenate([[0.0], np.cumsum(inc)])))
     return Layout(parts[0], parts[1] if problem.rim.contact_lanes else None)
 

@@ -38,6 +38,7 @@ import math
 import numpy as np
 from scipy.optimize import brentq
 
+from .lanes import GAP_FORM_K
 from .material import modulus
 from .meridian import Model
 from .multiple import (
@@ -64,6 +65,9 @@ _K_SOFT = 1.0  # the compliant homotopy starts at min(k, this)
 _K_RIGID_MAX = 1e12  # the rigid end of the k homotopy gives up beyond this stiffness
 _JUMP = 0.2  # a homotopy step whose Z moves more than this (relative) left the branch
 _MIN_STEP = 1e-4  # smallest homotopy step (fraction of the whole interval, or of a decade)
+#: largest step of the stiffness homotopy, in decades of k: the contact region's boundary layer
+#: (width ~ k^(-1/2)) narrows by a factor 10^(step/2), and the secant predictor misses it beyond
+_K_STEP_MAX = 0.5
 
 
 class StartError(RuntimeError):
@@ -139,7 +143,8 @@ def _relayout(problem, layout, X, Phi):
         return layout, X
 
 
-def _follow(what, make, s0, s1, X0, layout, e_max, budget, *, step, on_state=None):
+def _follow(what, make, s0, s1, X0, layout, e_max, budget, *, step, on_state=None, ahead=None,
+            max_step=None):
     """Follow solutions of ``make(s)`` (a MultipleShooting problem) from ``s0`` to ``s1``.
 
     Parameters
@@ -158,6 +163,13 @@ def _follow(what, make, s0, s1, X0, layout, e_max, budget, *, step, on_state=Non
     on_state : callable, optional
         ``on_state(s, problem, layout, X)`` after every accepted state; a true return ends
         the homotopy there.
+    ahead : callable, optional
+        ``ahead(s, s_new, problem, layout, X, exponents) -> layout``: the layout to try
+        ``s_new`` on, from the segments' growth ``exponents`` at the state ``X`` at ``s``
+        (the stiffness homotopy refines the contact region before the step, as its rates grow
+        like ``sqrt(k)``); the state is carried over to it by re-integration.
+    max_step : float, optional
+        Largest step in ``s`` (default ``4 step``).
 
     Returns
     -------
@@ -167,6 +179,8 @@ def _follow(what, make, s0, s1, X0, layout, e_max, budget, *, step, on_state=Non
     s, X = s0, np.array(X0, dtype=float)
     problem = make(s0)[0]
     prev = None  # (s, X) on the same layout, for the secant predictor
+    exps = None  # the segments' growth at (s, X), for ``ahead``
+    max_step = 4.0 * abs(step) if max_step is None else max_step
     ds = math.copysign(min(abs(step), abs(s1 - s0)), s1 - s0)
     failure = ""
     while s != s1:
@@ -176,25 +190,40 @@ def _follow(what, make, s0, s1, X0, layout, e_max, budget, *, step, on_state=Non
             )
         s_new = s1 if abs(s1 - s) <= abs(ds) * (1.0 + 1e-9) else s + ds
         cand, prepare = make(s_new)
-        guess = X + (X - prev[1]) * (s_new - s) / (s - prev[0]) if prev is not None else X.copy()
+        lay_try, X_at, prev_at = layout, X, prev
+        if ahead is not None and exps is not None:
+            lay_try = ahead(s, s_new, problem, layout, X, exps)
+            if lay_try != layout:
+                try:
+                    X_at = problem.resample(layout, X, lay_try)
+                    if prev is not None:  # (re-integrated on its own problem)
+                        prev_at = (prev[0], make(prev[0])[0].resample(layout, prev[1], lay_try))
+                except Breakdown:
+                    lay_try, X_at, prev_at = layout, X, prev
+        if prev_at is not None:
+            guess = X_at + (X_at - prev_at[1]) * (s_new - s) / (s - prev_at[0])
+        else:
+            guess = X_at.copy()
         prepare(guess)
         budget.stats["steps"] += 1
         try:
-            res = budget.solve(cand, layout, guess, e_max)
+            res = budget.solve(cand, lay_try, guess, e_max)
         except Breakdown as exc:
             res, failure = None, str(exc)
         if res is not None and res.success:
             nz = cand.nz
             jump = np.max(np.abs(res.X[:nz] - guess[:nz]) / np.maximum(np.abs(res.X[:nz]), 1.0))
             if jump <= _JUMP and (nz == 3 or res.X[3] > 0.0):
-                prev, s, X, problem = (s, X), s_new, res.X, cand
+                prev = (s, X_at)
+                s, X, problem, layout = s_new, res.X, cand, lay_try
+                exps = lane_exponents(res.jacobian[2])
                 new_layout, X = _relayout(problem, layout, X, res.jacobian[2])
                 if new_layout != layout:
-                    layout, prev = new_layout, None
+                    layout, prev, exps = new_layout, None, None
                 log.debug("start: %s = %.6g on %s segments", what, s, layout.describe())
                 if on_state is not None and on_state(s, problem, layout, X):
                     return s, problem, layout, X
-                ds = math.copysign(min(2.0 * abs(ds), 4.0 * abs(step)), ds)
+                ds = math.copysign(min(2.0 * abs(ds), max_step), ds)
                 continue
             failure = f"the solve jumped by {jump:.2g}"
         elif res is not None:
@@ -302,9 +331,17 @@ def _rim_state(model: Model, kind: str, e_max: float, budget: _Budget, free, lay
         pass
     else:
         on_state = try_rigid if kind == "rigid" else None
+
+        def ahead(logk, logk_new, problem, layout, X, exps):
+            # the contact region's rates grow like sqrt(k): its segments are refined before the step
+            grow = 10.0 ** (0.5 * (logk_new - logk))
+            return layout_from_growth(problem, layout, float(X[3]), exps, (1.0, grow))
+
+        stiff = k_end >= GAP_FORM_K  # (a soft rim's homotopy is short: its states as they were)
         logk, problem, layout, X = _follow(
             "log10(k)", make, math.log10(k0), math.log10(k_end), X, layout, e_max, budget,
-            step=0.5, on_state=on_state,
+            step=0.5, on_state=on_state, ahead=ahead if stiff else None,
+            max_step=_K_STEP_MAX if stiff else None,
         )  # fmt: skip
         if kind == "rigid" and not rigid:
             raise StartError(f"the rigid rim did not converge from the compliant one up to k = {k_end:g}")
