@@ -462,6 +462,26 @@ class CompliantJunction(_Junction, GradedJunction, CompliantRim):
             return system.assemble(self.problem, x)
         return system.assemble_gliding(self, x)
 
+    def update(self, system, x) -> bool:
+        """Pass the junction to the neighbouring anchor when theta_c nears it (in place).
+
+        The gliding meshes of two anchors place many nodes differently, so the system's
+        constraint row (the arc length about the step's start, or theta_c fixed) is carried
+        to the new mesh with the unknowns.
+        """
+        if not self.engaged:
+            return False
+        n = system.n
+        J0 = self.J
+        if not MovingJunction.update(self, self.problem, x[:n].view()):
+            return False
+
+        def carry(v):
+            return np.append(self.transfer(self.problem, v[:n], J0, self.J), v[n])
+
+        system.carry_constraint(carry, self.slot_of(J0), self.slot_of(self.J))
+        return True
+
     def solve_at(self, system, x0, opts):
         """First the compliant rim on the base mesh, then the junction.
 

@@ -61,6 +61,7 @@ class PathSystem:
         self._row_slots = np.where(ok, (kl + ku + i - j) * n + np.clip(j, 0, n - 1), -1)
         self._last_x = None
         self._last_R = None
+        self._arc = None
         self._ones = np.ones(n)
         self.newton_iterations = 0  # all Newton steps of all solves (for the benchmark)
         self.line_search_cuts = 0  # halvings of Newton steps by the line search
@@ -120,6 +121,25 @@ class PathSystem:
         """Pseudo arc-length row t^T W (x - x_ref) = s."""
         self.c[:] = self.weights * t
         self.value, self.kind = float(self.c @ x_ref + s), "arc"
+        self._arc = (np.array(t, dtype=float), np.array(x_ref, dtype=float), float(s))
+
+    def carry_constraint(self, carry, old_slot: int, new_slot: int) -> None:
+        """Re-express the constraint row after the rim moved the unknowns to another mesh.
+
+        ``carry`` maps an unknown vector (u, P) of the old mesh onto the new one (the rim's
+        transfer of the fields). The arc-length row's reference point and tangent are carried
+        (the tangent as the difference of two carried points), so that the row still means the
+        same hyperplane; a row fixing the unknown that moved (``old_slot``: the junction's
+        theta_c) follows it to ``new_slot``. Rows on P, rho(0) and rho(pi) are unchanged.
+        """
+        if self.kind == "arc":
+            t, x_ref, s = self._arc
+            x_new = carry(x_ref)
+            eps = 1e-6 / max(float(np.max(np.abs(t[: self.n]))), 1e-300)
+            t_new = (carry(x_ref + eps * t) - x_new) / eps
+            self.constrain_arc(t_new, x_new, s)
+        elif self.c[old_slot] == 1.0 and np.count_nonzero(self.c) == 1:
+            self.constrain_dof(new_slot, self.value, self.kind)
 
     # -- evaluation -------------------------------------------------------------------------------
     def evaluate(self, x):
