@@ -10,6 +10,14 @@ every quadrature point, the integrand derivatives of :mod:`.membrane`, :mod:`.pr
 banded pattern (LAPACK band storage). There is no Python loop over elements or quadrature
 points.
 
+On the element's own Gauss rule the element sums are products with operators of the reference
+element (:meth:`MeridianSpace._build_reference_operators`): y at all points is one matrix
+product, the element vectors and matrices one product each of the weighted integrand
+derivatives, and the scatter one ``bincount`` each; the element sizes enter through the
+weights and shape-function derivatives on the space at assembly time, so that a copy of the
+space on moved vertices (:func:`fem_torus.fe.junction.moved_space`) assembles with the same
+operators. Elements cut at a rim junction or a wrinkling boundary add their own rules on top.
+
 Unknowns are ordered by position along the meridian, (rho, eta) per DOF, so the tangent is a
 band matrix; eta(0) = eta(pi) = 0 are removed from the unknowns.
 
@@ -35,11 +43,13 @@ Gauss quadrature with ``order + 1`` points per element is used (exact for the pr
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 
 import numpy as np
 from skfem import CellBasis, ElementLineP1, ElementLineP2, ElementVector
+from skfem.assembly import Dofs
 from skfem.element import ElementLinePp
 from skfem.quadrature import get_quadrature_line
 
@@ -47,6 +57,15 @@ from ..materials import as_material
 from . import contact, membrane, pressure
 
 __all__ = ["MeridianSpace", "Problem", "Evaluation"]
+
+
+@functools.cache
+def _gauss_line(intorder: int):
+    """scikit-fem's Gauss rule of a line exact to degree ``intorder`` (computed once)."""
+    X, W = get_quadrature_line(intorder)
+    X.flags.writeable = False
+    W.flags.writeable = False
+    return X, W
 
 
 def _scalar_element(order: int):
@@ -95,6 +114,14 @@ class MeridianSpace:
         self._interior_stencils()
         self._build_mass()
         self._build_band_pattern()
+        self._build_reference_operators()
+
+    @functools.cached_property
+    def vbasis(self):
+        """The scikit-fem basis of the vector element (rho, eta) on the mesh (made on demand;
+        its DOF layout is the one of :attr:`e_rho`, :attr:`e_eta`, checked at construction)."""
+        return CellBasis(self.mesh, ElementVector(_scalar_element(self.order), dim=2),
+                         quadrature=tuple(a.copy() for a in _gauss_line(self._intorder)))
 
     # -- builders (called once, in this order, by __init__) ---------------------------------------
     def _build_quadrature(self):
@@ -102,8 +129,9 @@ class MeridianSpace:
         elem = _scalar_element(self.order)
         nq = self.order + 1
         intorder = 2 * nq - 1
-        self.vbasis = CellBasis(self.mesh, ElementVector(elem, dim=2), intorder=intorder)
-        sbasis = CellBasis(self.mesh, elem, intorder=intorder, disable_doflocs=self.order == 3)
+        self._intorder = intorder
+        sbasis = CellBasis(self.mesh, elem, quadrature=tuple(a.copy() for a in _gauss_line(intorder)),
+                           disable_doflocs=self.order == 3)
         self.sbasis = sbasis
         na = sbasis.Nbfun
         self.na = na
@@ -115,7 +143,7 @@ class MeridianSpace:
         # a richer Gauss rule for the sub-intervals of elements cut at the rim junction: the
         # rim integrand there is a degree-3p polynomial times s, integrated almost exactly, so
         # that the split point's dependence on u does not show in the residual
-        xs, ws = get_quadrature_line(2 * (self.order + 3) - 1)
+        xs, ws = _gauss_line(2 * (self.order + 3) - 1)
         self.xs, self.ws = xs[0].copy(), ws.copy()
         # closed Newton-Cotes weights on the p+1 equally spaced nodes of [0, 1]
         # (trapezoid, Simpson, Simpson 3/8) for the nodal rim rule
@@ -176,7 +204,7 @@ class MeridianSpace:
         self.rho_index = full_to_free[2 * rank]  # per scalar DOF
         self.scalar_pos = pos
         # the vector DOF map of skfem agrees with this one (rho = u^1, eta = u^2)
-        vd = self.vbasis.element_dofs
+        vd = Dofs(self.mesh, ElementVector(_scalar_element(self.order), dim=2)).element_dofs
         if not (np.array_equal(vd[0::2] // 2, sdofs) and np.all(vd[1::2] == vd[0::2] + 1)):
             raise RuntimeError("unexpected DOF layout of ElementVector")
 
@@ -211,6 +239,94 @@ class MeridianSpace:
         flat = (2 * bw + rows - cols) * self.n + cols
         self.dump = self.band_rows * self.n
         self.band_index = np.where(valid, flat, self.dump)  # (E, 2a, 2a)
+
+    def _build_reference_operators(self):
+        """The element operators of the assembly's fast path, from the reference element only.
+
+        With the reference shape functions N_a(xi_q), N_a'(xi_q) at the Gauss points (in xi,
+        the derivative per unit xi) and the local unknowns d = (rho_0..rho_{a-1},
+        eta_0..eta_{a-1}) of an element, y = (rho, rho', eta') at its point q is
+        y_{kq} = c_k (B d)_{kq}, with the rows B_{0q} = (N, 0), B_{1q} = (N', 0),
+        B_{2q} = (0, N') and the element's scales c = (1, j, j), j = dxi/dtheta = 1 / h. The
+        element vectors and matrices are then
+
+        .. math::
+
+            R_i = \\sum_{kq} (w_q c_k g_{kq}) B_{kq,i}, \\qquad
+            K_{ij} = \\sum_{mq} (w_q c_k c_l H_{mq}) \\,
+                (B_{kq,i} B_{lq,j} + [k \\ne l] B_{lq,i} B_{kq,j}),
+
+        m running over the pairs (k, l) of :data:`~fem_torus.fe.membrane.HESS_INDEX`. With
+        the point values of all elements as columns -- arrays (3 Q, E) and (6 Q, E), the
+        layout (component, point, element) of the fast path -- each is one matrix product,
+        with ``ref_B`` (3Q, 2a) and ``ref_K`` (6Q, (2a)^2), which depend on neither the element
+        sizes nor u. The sizes enter at assembly time through the weights and derivatives on
+        the space (:meth:`affine_scales`), so a copy of the space with moved vertices (new
+        ``wq``, ``dphi``) assembles correctly with the same operators.
+        """
+        na, Q, E = self.na, self.xg.size, self.n_elements
+        k = np.arange(self.order + 1)
+        pw = self.xg[:, None] ** k
+        dpw = np.zeros_like(pw)
+        dpw[:, 1:] = k[1:] * self.xg[:, None] ** k[:-1]
+        self.ref_phi = pw @ self.poly.T  # (Q, a)
+        self.ref_dphi = dpw @ self.poly.T  # (Q, a), d/dxi
+        B = np.zeros((3, Q, 2 * na))
+        B[0, :, :na] = self.ref_phi
+        B[1, :, :na] = self.ref_dphi
+        B[2, :, na:] = self.ref_dphi
+        self.ref_B = B.reshape(3 * Q, 2 * na)
+        Kr = np.empty((6, Q, 2 * na, 2 * na))
+        for m, (kk, ll) in enumerate(membrane.HESS_INDEX):
+            Kr[m] = B[kk][:, :, None] * B[ll][:, None, :]
+            if kk != ll:
+                Kr[m] += B[ll][:, :, None] * B[kk][:, None, :]
+        self.ref_K = Kr.reshape(6 * Q, (2 * na) ** 2)
+        self._ref_BT = np.ascontiguousarray(self.ref_B.T)
+        self._ref_KT = np.ascontiguousarray(self.ref_K.T)
+        loc = np.concatenate([self.e_rho, self.e_eta], axis=1)  # (E, 2a)
+        self._loc_T = np.ascontiguousarray(loc.T)  # (2a, E): the local unknowns as columns
+        # R and R_P in one bincount of the (2a, 2, E) local vectors: R_P's slots follow R's
+        self._vector_index = np.stack([loc.T, loc.T + self.n + 1], axis=1).ravel()
+        self._band_index_T = self.band_index.reshape(E, -1).T.ravel()  # ((2a)^2, E) order
+        self._out_VdV = np.concatenate([self.out_vals, self.out_dvals])  # (2 (p + 1), a)
+        self._phi_ref_array = self.phi
+        self._affine = None
+
+    def affine_scales(self):
+        """Per-point scales of the fast path in (component, point, element) layout, or None.
+
+        ``(c1, c2, j)``: ``w_q c_k`` (3, Q, E), ``w_q c_k c_l`` (6, Q, E) in
+        :data:`~fem_torus.fe.membrane.HESS_INDEX` order, and j (E,) (see
+        :meth:`_build_reference_operators`), from the arrays ``wq`` and ``dphi`` now on the
+        space: j_e = dphi_e / N', checked to hold at every point (to 1e-12 of the largest).
+        They are remade whenever ``wq``, ``dphi`` or ``phi`` is another array (a moved copy of
+        the space, :func:`fem_torus.fe.junction.moved_space`, replaces them); None when the
+        arrays are not the reference element's images (the assembly then takes the general
+        path).
+        """
+        c = self._affine
+        if c is not None and c[0] is self.wq and c[1] is self.dphi and c[2] is self.phi:
+            return c[3]
+        scales = None
+        phi_ok = self.phi is self._phi_ref_array or (
+            self.phi.shape == (self.n_elements, *self.ref_phi.shape)
+            and np.allclose(self.phi, self.ref_phi, rtol=0.0, atol=1e-13))
+        ref = self.ref_dphi
+        if phi_ok and self.dphi.shape == (self.n_elements, *ref.shape):
+            q, a = np.unravel_index(int(np.argmax(np.abs(ref))), ref.shape)
+            j = self.dphi[:, q, a] / ref[q, a]
+            tol = 1e-12 * np.abs(self.dphi).max()
+            if np.all(np.isfinite(j)) and np.allclose(self.dphi, j[:, None, None] * ref,
+                                                      rtol=0.0, atol=tol):
+                w = self.wq.T[None]  # (1, Q, E)
+                wj = w * j
+                wjj = wj * j
+                c1 = np.concatenate([w, wj, wj])
+                c2 = np.concatenate([w, wj, wj, wjj, wjj, wjj])
+                scales = (c1, c2, j)
+        self._affine = (self.wq, self.dphi, self.phi, scales)
+        return scales
 
     def _interior_stencils(self, split: int | None = None):
         """Lagrange weights of the interior output points on the nearest vertices.
@@ -255,8 +371,33 @@ class MeridianSpace:
 
     def qp_values(self, u):
         """y = (rho, rho', eta') at the quadrature points, shape (3, E, Q)."""
-        rl, el = self.local(u)
-        return self._y(self.phi, self.dphi, rl, el)
+        y = self.qp_values_by_point(u)
+        if y is None:
+            rl, el = self.local(u)
+            return self._y(self.phi, self.dphi, rl, el)
+        return np.ascontiguousarray(y.transpose(0, 2, 1))
+
+    def _extended(self, u):
+        """The unknowns with the always-zero slot ``n`` appended (for the DOF maps)."""
+        ue = np.empty(self.n + 1)
+        ue[: self.n] = u
+        ue[self.n] = 0.0
+        return ue
+
+    def qp_values_by_point(self, u):
+        """y at the quadrature points in the fast path's layout (3, Q, E), or None.
+
+        ``y_{kq} = c_k (B d)_{kq}`` for all elements at once (:meth:`_build_reference_operators`):
+        one product of ``ref_B`` with the local unknowns as columns, the derivative rows scaled
+        by j = 1 / h. None when the space's arrays are not the reference element's images
+        (:meth:`affine_scales`).
+        """
+        scales = self.affine_scales()
+        if scales is None:
+            return None
+        y = (self.ref_B @ self._extended(u)[self._loc_T]).reshape(3, self.xg.size, self.n_elements)
+        y[1:] *= scales[2]
+        return y
 
     @staticmethod
     def _y(phi, dphi, rl, el):
@@ -284,13 +425,26 @@ class MeridianSpace:
         ndarray
             Shape (3, n, Q).
         """
+        if phi is None:  # the values of qp_values, to the bit
+            return self.qp_values(u)[:, elems]
         rl, el = self.local(u)
-        if phi is None:
-            phi, dphi = self.phi[elems], self.dphi[elems]
         return self._y(phi, dphi, rl[elems], el[elems])
 
     def point_values(self, u):
         """(rho, eta, rho', eta') at the output points :attr:`theta`."""
+        if self.out_k.size == self.n_elements * self.order + 1:
+            # every element's points 0..p-1 in turn, then the last vertex: products with the
+            # shape functions at the p + 1 points of an element, derivatives over the h on
+            # the space
+            p, E = self.order, self.n_elements
+            X = self._out_VdV @ self._extended(u)[self._loc_T].reshape(2, self.na, E)
+            X[:, p + 1:] /= self.h  # (2, 2 (p + 1), E): rho, eta; values, then derivatives
+            out = np.empty((2, 2, E * p + 1))  # (value or derivative, rho or eta, point)
+            out[0, :, :-1] = X[:, :p].transpose(0, 2, 1).reshape(2, E * p)
+            out[1, :, :-1] = X[:, p + 1: 2 * p + 1].transpose(0, 2, 1).reshape(2, E * p)
+            out[0, :, -1] = X[:, p, -1]  # the values at x1 of the last element
+            out[1, :, -1] = X[:, 2 * p + 1, -1]
+            return out[0, 0], out[0, 1], out[1, 0], out[1, 1]
         rl, el = self.local(u)
         V = self.out_vals[self.out_k]  # (Npts, a)
         dV = self.out_dvals[self.out_k] / self.h[self.out_elem, None]
@@ -397,6 +551,7 @@ class Problem:
         self.bound = 1.0 - self.r if bound is None else float(bound)  # the rim radius a
         self.n = space.n
         self.rim = None  # the rim item that assembles on this problem (fem_torus.fe.rims)
+        self._A_t = None  # A_q in the fast path's (point, element) layout, made on first use
         self.timer = 0.0  # seconds spent in evaluate() (for the benchmark)
         self.calls = 0
 
@@ -604,6 +759,69 @@ class Problem:
             self.calls += 1
 
     def _evaluate(self, u, P, tangent, energy):
+        y = self.space.qp_values_by_point(u)
+        if y is not None:
+            return self._evaluate_fast(u, P, tangent, energy, y)
+        return self._evaluate_general(u, P, tangent, energy)
+
+    def _evaluate_fast(self, u, P, tangent, energy, y):
+        """:meth:`evaluate` with the reference operators (the module notes, and
+        :meth:`MeridianSpace._build_reference_operators`).
+
+        The integrand's derivatives at all points are written into buffers of the layout
+        (component, point, element), scaled by the point weights and element scales,
+        contracted with ``ref_B`` / ``ref_K`` in one matrix product each and scattered by one
+        ``bincount`` each (R with R_P, and the band).
+        """
+        sp = self.space
+        c1, c2, _j = sp.affine_scales()
+        Q, E = sp.xg.size, sp.n_elements
+        n = self.n
+        if self._A_t is None or self._A_t.shape != (Q, E):
+            self._A_t = np.ascontiguousarray(self.A_q.T)
+        Gb = np.empty((3, Q, 2, E))  # the integrand's gradient and its P-derivative
+        g, gP = Gb[:, :, 0], Gb[:, :, 1]
+        h = np.empty((6, Q, E)) if tangent else None
+        membrane.derivatives(y, self._A_t, self.r, self.material, 2 if tangent else 1,
+                             grad=g, hess=h)
+        pressure.add_derivatives(y, P, g, h)
+        rho, deta = y[0], y[2]
+        np.multiply(rho, deta, out=gP[0])
+        np.negative(gP[0], out=gP[0])
+        gP[1] = 0.0
+        np.multiply(rho, rho, out=gP[2])
+        gP[2] *= -0.5
+        ye = y.transpose(0, 2, 1)  # (3, E, Q) view, the other parts' layout
+        split = self._wrinkle_parts(u, ye)
+        if split is not None:  # the elements cut by a region boundary take their split rule
+            c1z = c1.copy()
+            c1z[..., split[0]] = 0.0
+            g *= c1z
+            if tangent:
+                c2 = c2.copy()
+                c2[..., split[0]] = 0.0
+        else:
+            g *= c1
+        gP *= c1
+        loc = sp._ref_BT @ Gb.reshape(3 * Q, 2 * E)  # (2a, 2E): element vectors as columns
+        both = np.bincount(sp._vector_index, loc.ravel(), minlength=2 * (n + 1))
+        R, R_P = both[: n + 1], both[n + 1:]
+        band = None
+        if tangent:
+            h *= c2
+            K = sp._ref_KT @ h.reshape(6 * Q, E)  # ((2a)^2, E)
+            band = np.bincount(sp._band_index_T, K.ravel(), minlength=sp.dump + 1)
+        value = None
+        if energy:
+            wq = sp.wq
+            if split is not None:
+                wq = wq.copy()
+                wq[split[0]] = 0.0
+            value = float(np.sum(wq * self._density(ye, self.A_q, P, 0)[0]))
+        return self._finish_evaluation(u, P, tangent, energy, ye, R, R_P, band, value, split)
+
+    def _evaluate_general(self, u, P, tangent, energy):
+        """:meth:`evaluate` with the arrays of the space at every point (any shape functions)."""
         sp = self.space
         order = 2 if tangent else 1
         y = sp.qp_values(u)
@@ -622,6 +840,14 @@ class Problem:
                       out[2] if tangent else None, sp.band_index)
         self._scatter(R_P, None, sp.e_rho, sp.e_eta, sp.phi, sp.dphi, sp.wq, gP, None, None)
         value = float(np.sum(wq * out[0])) if energy else None
+        return self._finish_evaluation(u, P, tangent, energy, y, R, R_P, band, value, split)
+
+    def _finish_evaluation(self, u, P, tangent, energy, y, R, R_P, band, value, split):
+        """The parts on their own rules (wrinkle boundaries, the compliant rim), the band's
+        shape and the validity of the point."""
+        sp = self.space
+        n = self.n
+        order = 2 if tangent else 1
         if split is not None:
             elems, phi, dphi, w, ys, A = split
             part = self._density(ys, A, P, order)
@@ -638,7 +864,7 @@ class Problem:
                     value += float(np.sum(w * rim[0]))
         if tangent:
             band = band[:-1].reshape(sp.band_rows, n)
-        valid = bool(np.all(y[0] > 0.0) and np.all(np.abs(y[1]) + np.abs(y[2]) > 0.0))
+        valid = bool((y[0] > 0.0).all() and (np.abs(y[1]) + np.abs(y[2]) > 0.0).all())
         if valid and self.material.limited:
             # a law with a limit (Gent): a trial state at or past it is no membrane state
             valid = bool(np.all(self.material.admissible(*self.stretches(y))))
@@ -669,16 +895,19 @@ class Problem:
         band += np.bincount(band_index.ravel(), K.ravel(), minlength=band.size)
 
     # -- quantities at the quadrature points -------------------------------------------------------
-    def rho_flux(self, u, P):
+    def rho_flux(self, u, P, y=None):
         """Recovered fluxes at the vertices: q1 = dL/drho' and q2 = dL/deta' (first integral).
 
         q1 at vertex j is int_0^{theta_j} dL/drho dtheta (exact for the Euler-Lagrange equation
         d/dtheta dL/drho' = dL/drho with dL/drho'(0) = 0); q2 is the reaction of eta at the
-        two ends (the constant L of the first integral).
+        two ends (the constant L of the first integral). ``y``: the quadrature-point values of
+        ``u`` (:meth:`MeridianSpace.qp_values`), when the caller has them.
         """
         sp = self.space
-        y = sp.qp_values(u)
-        g = self._density(y, self.A_q, P, 1)[1]
+        if y is None:
+            y = sp.qp_values(u)
+        g = membrane.derivatives(y, self.A_q, self.r, self.material, 1)
+        pressure.add_derivatives(y, P, g)
         per_elem = (sp.wq * g[0]).sum(1)
         split = self._wrinkle_parts(u, y)
         if split is not None:

@@ -808,7 +808,7 @@ def _inadmissible(st) -> str:
     """
     if not st.finite():
         return "non-finite state"
-    f = st.fields()
+    f = st.field_views()
     theta = f["theta"]
     rho = np.asarray(f["rho"])
     if rho.size and float(np.min(rho)) <= 0.0:

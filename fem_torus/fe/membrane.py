@@ -52,6 +52,7 @@ __all__ = [
     "stress_resultants",
     "lam1_from_W1",
     "density",
+    "derivatives",
     "HESS_INDEX",
 ]
 
@@ -137,3 +138,68 @@ def density(y, A, r, material, order=2):
         a * t2 * t2 + b * t1 * t1,
     ])  # fmt: skip
     return value, grad, hess
+
+
+def derivatives(y, A, r, material, order=2, grad=None, hess=None):
+    """Gradient and (``order`` 2) Hessian of the membrane integrand r A W, written into arrays.
+
+    The values of :func:`density` (the gradient and Hessian of the module notes) without the
+    energy itself, for the assembly's hot path: ``grad`` (3, ...) and ``hess`` (6, ...) may be
+    given (views of the caller's buffers, of any strides, e.g. slices of a larger array), so
+    that nothing is stacked. The last three Hessian components use t1^2 + t2^2 = 1:
+    a t1^2 + b t2^2 = b + (a - b) t1^2 with a = A W_11 / r, b = A W_1 / s (equal to rounding).
+
+    Parameters
+    ----------
+    y : sequence of 3 ndarrays
+        rho, rho', eta' at the quadrature points.
+    A : ndarray
+        1 + r cos(theta) at the same points.
+    r : float
+        Section radius.
+    material : Material or float
+        The membrane law.
+    order : {1, 2}
+        Highest derivative.
+    grad, hess : ndarray, optional
+        Outputs of shapes (3, ...) and (6, ...) (:data:`HESS_INDEX` order); new arrays when
+        not given.
+
+    Returns
+    -------
+    grad : ndarray
+    hess : ndarray, if order >= 2
+    """
+    law = as_material(material)
+    rho, drho, deta = y
+    s = np.sqrt(drho * drho + deta * deta)
+    lam1 = s / r
+    lam2 = rho / A
+    W = law.derivatives(lam1, lam2, order)
+    W1, W2 = W[0], W[1]
+    inv_s = 1.0 / s
+    t1, t2 = drho * inv_s, deta * inv_s
+    shape = np.shape(s)
+    if grad is None:
+        grad = np.empty((3, *shape), dtype=np.result_type(s, A))
+    AW1 = A * W1
+    np.multiply(r, W2, out=grad[0])
+    np.multiply(AW1, t1, out=grad[1])
+    np.multiply(AW1, t2, out=grad[2])
+    if order < 2:
+        return grad
+    W11, W12, W22 = W[2], W[3], W[4]
+    if hess is None:
+        hess = np.empty((6, *shape), dtype=grad.dtype)
+    # a t1^2 + b t2^2 = b + (a - b) t1^2 and a t2^2 + b t1^2 = a - (a - b) t1^2
+    a = A * W11 / r
+    b = AW1 * inv_s
+    dt1 = (a - b) * t1
+    x = dt1 * t1
+    np.divide(r * W22, A, out=hess[0])
+    np.multiply(W12, t1, out=hess[1])
+    np.multiply(W12, t2, out=hess[2])
+    np.add(b, x, out=hess[3])
+    np.multiply(dt1, t2, out=hess[4])
+    np.subtract(a, x, out=hess[5])
+    return grad, hess

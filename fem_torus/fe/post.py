@@ -45,6 +45,11 @@ from .layer import junction_theta
 __all__ = ["State", "undeformed_state", "contact_geometry"]
 
 
+#: the fields of a state (:meth:`State.fields`), at the nodes and at the quadrature points
+_FIELD_KEYS = ("theta", "rho", "eta", "lam1", "lam2", "T1", "T2", "sigma_n",
+               "theta_q", "lam1_q", "lam2_q", "T1_q", "T2_q")
+
+
 class State:
     """One converged state of the FE path (the state protocol of :mod:`fem_torus.results`).
 
@@ -133,26 +138,28 @@ class State:
         lam1 = np.hypot(drho, deta) / r
         vtx = sp.vertex_points
         mu = self._multipliers()
+        y = sp.qp_values(u)
         lam1[vtx], drho_v = self._recovered_lam1(rho[vtx], drho[vtx], deta[vtx], A[vtx],
-                                                 lam2[vtx], lam1[vtx], mu)
+                                                 lam2[vtx], lam1[vtx], mu, y)
         if sp.interior_points.size:
             lam1[sp.interior_points] = (sp.interior_weights
                                         * lam1[vtx][sp.interior_stencil]).sum(1)
-        T1, T2 = law.stress_resultants(lam1, lam2)
-        # quadrature points (direct evaluation of the FE fields)
-        y = sp.qp_values(u)
+        # quadrature points (direct evaluation of the FE fields); the resultants of the nodes
+        # and of the quadrature points in one call of the law
         lam1_q, lam2_q = (v.ravel() for v in pb.stretches(y))
-        T1_q, T2_q = law.stress_resultants(lam1_q, lam2_q)
+        nn = lam1.size
+        T1, T2 = law.stress_resultants(np.concatenate([lam1, lam1_q]),
+                                       np.concatenate([lam2, lam2_q]))
+        T1, T1_q, T2, T2_q = T1[:nn], T1[nn:], T2[:nn], T2[nn:]
         volume = pressure.enclosed_volume(y, sp.wq)
         sigma = self._contact_stress(rho, y, mu)
         angle, length = contact_geometry(self, rho, sigma, mu)
         tv = sp.theta[vtx]
         junction = getattr(sp, "junction_vertex", None)  # the rigid rim's moving vertex
-        ext = {}
-        for key, arr, sign in (("eta_max", eta, -1), ("T1_min", T1, 1), ("T2_min", T2, 1),
-                               ("l1_min", lam1, 1), ("l1_max", lam1, -1),
-                               ("l2_min", lam2, 1), ("l2_max", lam2, -1)):
-            ext[key] = refined_extreme(tv, arr[vtx], sign, junction)
+        keys = ("eta_max", "T1_min", "T2_min", "l1_min", "l1_max", "l2_min", "l2_max")
+        found = refined_extremes(tv, np.stack([eta, T1, T2, lam1, lam1, lam2, lam2])[:, vtx],
+                                 _EXTREME_SIGNS, junction)
+        ext = dict(zip(keys, found, strict=True))
         relaxed = getattr(law, "relaxed", False)
         bands = []
         if relaxed:
@@ -169,11 +176,12 @@ class State:
         )
         return self._cache
 
-    def _recovered_lam1(self, rho, drho, deta, A, lam2, lam1_direct, mu):
-        """lam1 at the vertices from the equilibrium fluxes (module notes)."""
+    def _recovered_lam1(self, rho, drho, deta, A, lam2, lam1_direct, mu, y=None):
+        """lam1 at the vertices from the equilibrium fluxes (module notes); ``y`` the
+        quadrature-point values of the state, when known."""
         pb = self.fe_problem
         sp = pb.space
-        q1, L = pb.rho_flux(self.fe_u, self.P)
+        q1, L = pb.rho_flux(self.fe_u, self.P, y)
         if mu is not None:
             # nodal contact forces enter the rho flux downstream of their node
             vtx = sp.vertex_points
@@ -224,9 +232,17 @@ class State:
     def fields(self) -> dict:
         """Meridian fields at the nodes and at the quadrature points (1-D arrays)."""
         c = self._compute()
-        keys = ("theta", "rho", "eta", "lam1", "lam2", "T1", "T2", "sigma_n",
-                "theta_q", "lam1_q", "lam2_q", "T1_q", "T2_q")
-        return {k: np.asarray(c[k], dtype=float).copy() for k in keys}
+        return {k: np.asarray(c[k], dtype=float).copy() for k in _FIELD_KEYS}
+
+    def field_views(self) -> dict:
+        """The arrays of :meth:`fields` as read-only views (no copies: for checks)."""
+        c = self._compute()
+        out = {}
+        for k in _FIELD_KEYS:
+            v = np.asarray(c[k], dtype=float).view()
+            v.flags.writeable = False
+            out[k] = v
+        return out
 
     def row(self) -> dict:
         """One path.csv row (the contract columns of fem_torus.results plus extras; docs/outputs.md)."""
@@ -272,8 +288,11 @@ class State:
         """True when every row value and field is finite."""
         vals = [v for k, v in self.row().items()
                 if isinstance(v, float) and k not in EMPTY_WHEN_TAUT]
-        return bool(np.all(np.isfinite(vals))) and all(
-            np.all(np.isfinite(a)) for a in self.fields().values())
+        if not np.isfinite(vals).all():
+            return False
+        c = self._cache  # the fields themselves (fields() hands out copies)
+        return bool(np.isfinite(np.concatenate([np.asarray(c[k], dtype=float).ravel()
+                                                for k in _FIELD_KEYS])).all())
 
 
 def band_columns(bands, relaxed: bool) -> dict:
@@ -339,6 +358,107 @@ def wrinkled_bands(space, u, r, theta, lam1, lam2) -> list[tuple[float, float]]:
     n = len(off)
     return [(float(theta[0]) if i == 0 else edge(i - 1, i),
              float(theta[-1]) if j == n - 1 else edge(j + 1, j)) for i, j in runs(off)]
+
+
+#: sign of each row extreme of a state (-1: a maximum), in the order of State._compute's keys
+_EXTREME_SIGNS = np.array([-1.0, 1.0, 1.0, 1.0, -1.0, 1.0, -1.0])
+
+
+def refined_extremes(x, values, signs, split=None):
+    """:func:`refined_extreme` of several fields on the same vertices at once.
+
+    Parameters
+    ----------
+    x : ndarray, shape (n,)
+        The vertices.
+    values : ndarray, shape (k, n)
+        One field per row.
+    signs : array_like, shape (k,)
+        1 for a minimum, -1 for a maximum, per row.
+    split : int, optional
+        The junction vertex bounding the stencils (as in :func:`refined_extreme`).
+
+    Returns
+    -------
+    list of (float, float)
+        (value, location) per row, the values of :func:`refined_extreme` row by row.
+
+    Notes
+    -----
+    The rows with the same stencil size m share one batched solve of their Vandermonde
+    systems and one batched eigenvalue problem for the roots of the derivative of their
+    interpolants (the companion matrices :func:`numpy.roots` builds), the candidate values
+    by Horner's rule as :func:`numpy.polyval`. A row whose derivative has a vanishing
+    leading or trailing coefficient, or a value that is not finite, takes the scalar
+    function.
+    """
+    x = np.asarray(x, dtype=float)
+    values = np.asarray(values, dtype=float)
+    signs = np.asarray(signs, dtype=float)
+    W = signs[:, None] * values
+    k, n = W.shape
+    rows = np.arange(k)
+    j = W.argmin(axis=1)
+    best = W[rows, j]
+    where = x[j]
+    if split is None:
+        first, last = 0, n
+        m_rows = [(min(5, n), rows)]
+    else:
+        left = j <= split
+        first, last = np.where(left, 0, split), np.where(left, split + 1, n)
+        m = np.minimum(5, last - first)
+        m_rows = [(mm, rows[m == mm]) for mm in sorted(set(m.tolist()))]
+    scalar = []
+    for mm, sel in m_rows:
+        if mm < 3:
+            continue
+        js = j[sel]
+        f_s = first if split is None else first[sel]
+        l_s = last if split is None else last[sel]
+        lo = np.minimum(np.maximum(js - mm // 2, f_s), l_s - mm)
+        xj = x[js]
+        idx = lo[:, None] + np.arange(mm)
+        xs = x[idx] - xj[:, None]
+        vander = np.empty((sel.size, mm, mm))  # decreasing powers, built as numpy.vander does
+        vander[:, :, 0] = 1.0
+        vander[:, :, 1:] = xs[:, :, None]
+        np.multiply.accumulate(vander, axis=2, out=vander)
+        coef = np.linalg.solve(vander[:, :, ::-1], W[sel[:, None], idx][:, :, None])[:, :, 0]
+        der = coef[:, :-1] * np.arange(mm - 1, 0, -1)
+        ok = np.isfinite(der).all(1) & (der[:, 0] != 0.0) & (der[:, -1] != 0.0)
+        if not ok.all():
+            scalar.extend(sel[~ok].tolist())
+            if not ok.any():
+                continue
+            sel, js, xj, coef, der = sel[ok], js[ok], xj[ok], coef[ok], der[ok]
+            f_s = f_s if split is None else f_s[ok]
+            l_s = l_s if split is None else l_s[ok]
+        d = mm - 2
+        comp = np.zeros((sel.size, d, d))
+        comp[:, 1:, :-1] = np.eye(d - 1)
+        comp[:, 0, :] = -der[:, 1:] / der[:, :1]
+        roots = np.linalg.eigvals(comp)  # (g, d), as numpy.roots
+        re = roots.real
+        a = x[np.maximum(js - 1, f_s)] - xj
+        b = x[np.minimum(js + 1, l_s - 1)] - xj
+        inside = (np.abs(roots.imag) < 1e-12) & (a[:, None] < re) & (re < b[:, None])
+        val = np.zeros_like(re)
+        for c in coef.T:  # Horner, as numpy.polyval
+            val = val * re + c[:, None]
+        val[~inside] = np.inf
+        kb = val.argmin(axis=1)
+        g = np.arange(sel.size)
+        vb = val[g, kb]
+        better = vb < best[sel]
+        if better.any():
+            best[sel[better]] = vb[better]
+            where[sel[better]] = xj[better] + re[g[better], kb[better]]
+    out = [(float(sg * bv), float(w)) for sg, bv, w in zip(signs.tolist(), best.tolist(),
+                                                              where.tolist(), strict=True)]
+    for i in scalar:
+        out[i] = refined_extreme(x, values[i], signs[i], split)
+    return out
 
 
 def refined_extreme(x, v, sign, split=None):

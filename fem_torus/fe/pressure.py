@@ -32,7 +32,7 @@ import math
 
 import numpy as np
 
-__all__ = ["density", "enclosed_volume", "load_gradient"]
+__all__ = ["density", "add_derivatives", "enclosed_volume", "load_gradient"]
 
 
 def enclosed_volume(y, w) -> float:
@@ -69,6 +69,22 @@ def density(y, P, order=2):
         return value, grad
     hess = np.stack([-P * deta, zero, -P * rho, zero, zero, zero])
     return value, grad, hess
+
+
+def add_derivatives(y, P, grad, hess=None):
+    """Add the pressure integrand's gradient (and Hessian) of :func:`density` to arrays, in place.
+
+    ``grad`` (3, ...) and ``hess`` (6, ...) hold another integrand's derivatives (the
+    membrane's), as written by :func:`fem_torus.fe.membrane.derivatives`; only the nonzero
+    terms -P rho eta', -P rho^2 / 2 (gradient) and -P eta', -P rho (Hessian) are added.
+    """
+    rho, _, deta = y
+    Prho = P * rho
+    grad[0] -= Prho * deta
+    grad[2] -= 0.5 * Prho * rho
+    if hess is not None:
+        hess[0] -= P * deta
+        hess[2] -= Prho
 
 
 def load_gradient(y):

@@ -82,6 +82,15 @@ class Material:
         """Second derivatives ``(W_11, W_12, W_22)``."""
         raise NotImplementedError
 
+    def derivatives(self, lam1, lam2, order: int = 2):
+        """``(W_1, W_2)`` and, for ``order`` 2, ``(W_1, W_2, W_11, W_12, W_22)`` in one call.
+
+        The assembly's hot path asks for both orders at once; a law may override this to share
+        the subexpressions of :meth:`dW` and :meth:`d2W` (same values).
+        """
+        first = self.dW(lam1, lam2)
+        return first if order < 2 else (*first, *self.d2W(lam1, lam2))
+
     @property
     def modulus(self) -> float:
         """Half the initial shear modulus, mu0 / 2 (1 + C2 for Mooney-Rivlin)."""

@@ -66,6 +66,34 @@ class MooneyRivlin(Material):
         W12 = 4.0 * inv / (lam1 * lam2) + 4.0 * C2 * lam1 * lam2
         return W11, W12, W22
 
+    def derivatives(self, lam1, lam2, order=2):
+        """:meth:`dW` and (order 2) :meth:`d2W` with their common terms computed once.
+
+        Notes
+        -----
+        With x_i = lam_i^2, q_i = 2 + 2 C2 x_i and a_1 = lam1^-4 lam2^-2 (a_2 likewise),
+
+        .. math::
+
+            W_{,1} = \\lambda_1 (1 - a_1) q_2, \\quad
+            W_{,11} = q_2 + 6 a_1 + 6 C_2 / x_1^2, \\quad
+            W_{,12} = 4 / (\\lambda_1 \\lambda_2)^3 + 4 C_2 \\lambda_1 \\lambda_2 .
+        """
+        C2 = self.C2
+        x1, x2 = lam1 * lam1, lam2 * lam2
+        l12 = lam1 * lam2
+        inv = 1.0 / (l12 * l12)
+        a1, a2 = inv / x1, inv / x2
+        q1, q2 = 2.0 + (2.0 * C2) * x1, 2.0 + (2.0 * C2) * x2
+        W1 = lam1 * (1.0 - a1) * q2
+        W2 = lam2 * (1.0 - a2) * q1
+        if order < 2:
+            return W1, W2
+        W11 = q2 + 6.0 * a1 + (6.0 * C2) / (x1 * x1)
+        W22 = q1 + 6.0 * a2 + (6.0 * C2) / (x2 * x2)
+        W12 = 4.0 * inv / l12 + (4.0 * C2) * l12
+        return W1, W2, W11, W12, W22
+
     def lam1_from_W1(self, W1, lam2, guess, iterations=30):
         """Solve W_1(lam1, lam2) = W1 for lam1 > 0 (safeguarded Newton, vectorised).
 
@@ -83,9 +111,9 @@ class MooneyRivlin(Material):
             step = f / (1.0 + 3.0 * c / lam**4)
             new = lam - step
             new = np.where(new > 0, new, 0.5 * lam)
-            done = np.abs(new - lam) <= 1e-15 * new
+            done = (np.abs(new - lam) <= 1e-15 * new).all()
             lam = new
-            if np.all(done):
+            if done:
                 break
         return lam
 
