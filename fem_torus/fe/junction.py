@@ -69,9 +69,9 @@ import math
 
 import numpy as np
 
-from . import contact, membrane, pressure
+from . import membrane, pressure
 
-__all__ = ["MovingJunction", "moved_space", "space_on", "local_residual"]
+__all__ = ["MovingJunction", "moved_space", "space_on"]
 
 _EPS = 1e-30  # complex-step size
 
@@ -156,7 +156,7 @@ class MovingJunction:
         self.n_elements = space.n_elements
         self.J = self.n_elements - 1
         self.guarded = False  # interface of RigidActiveSet (no cycling guard needed here)
-        self.switches = 0  # junction moves to a neighbouring vertex (all solves)
+        self.moves = 0  # junction moves to a neighbouring vertex (all solves)
         # where theta_c may lie, in element lengths from its vertex (see the module notes)
         self.band = (-0.8, 0.3)
         self._cache = None
@@ -263,7 +263,7 @@ class MovingJunction:
                 break
             u[:] = self.transfer(problem, u, J, J_new)
             self.J = J_new
-            self.switches += 1
+            self.moves += 1
             moved = True
         return moved
 
@@ -308,7 +308,7 @@ class MovingJunction:
         }
 
 
-def local_residual(sp, r, law, vals, x0, h, P, membrane_part=True, rim=None):
+def local_residual(sp, r, law, vals, x0, h, P, membrane_part=True):
     """Local residual vectors of single elements, complex-safe (for the complex step).
 
     Parameters
@@ -327,11 +327,6 @@ def local_residual(sp, r, law, vals, x0, h, P, membrane_part=True, rim=None):
         Pressure.
     membrane_part : bool
         False: the pressure part only.
-    rim : (a, k), optional
-        A compliant rim of radius a and stiffness k: its penalty (k/2) <a - rho>_+^2 rho s
-        (:func:`fem_torus.fe.contact.compliant_density`) at the quadrature points, on the
-        element's own Gauss rule (an element of the rim's layer mesh, where rho_h - a keeps
-        its sign inside).
 
     Returns
     -------
@@ -355,8 +350,6 @@ def local_residual(sp, r, law, vals, x0, h, P, membrane_part=True, rim=None):
     if membrane_part:
         A = 1.0 + r * np.cos(theta)
         g = g + membrane.density(y, A, r, law, 1)[1]
-    if rim is not None:
-        g = g + contact.compliant_density(y, rim[0], rim[1], 1)[1]
     wg = w * g
     Rr = np.einsum("bq,qa->ba", wg[0], phi) + np.einsum("bq,bqa->ba", wg[1], dphi)
     Re = np.einsum("bq,bqa->ba", wg[2], dphi)

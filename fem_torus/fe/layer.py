@@ -41,7 +41,7 @@ import numpy as np
 
 from ..errors import SceneError
 from ..scene import JUNCTION_BASE_ELEMENTS, MAX_JUNCTION_PARTS
-from .junction import _EPS, MovingJunction, local_residual, space_on
+from .junction import MovingJunction, space_on
 
 log = logging.getLogger(__name__)
 
@@ -370,9 +370,9 @@ class GradedJunction(MovingJunction):
         R_a\\big(u, \\theta_c\\big) = 0 \\quad \\text{for every row } a .
 
     The Jacobian is the tangent on the moved mesh with the column of the junction's rho
-    replaced by dR/dtheta_c at fixed nodal values: the derivative of the residuals of the
-    elements that move (both graded sides), by the complex step through their ends (exact to
-    rounding), a dense column solved with the band factors by Sherman-Morrison
+    replaced by dR/dtheta_c at fixed nodal values (the residuals of the elements that move,
+    both graded sides: :meth:`column`), a dense column solved with the band factors by
+    Sherman-Morrison
     (:class:`fem_torus.fe.linear.BorderedBand`). The junction passes to the neighbouring
     anchor when theta_c leaves x_J + [-0.8, 0.3] h, the fields carried over by interpolation,
     as for the rigid rim.
@@ -426,7 +426,7 @@ class GradedJunction(MovingJunction):
         self.shift = len(layout.free) - 1  # the junction vertex follows the free side's vertices
         self.J = self.N - 1
         self.guarded = False
-        self.switches = 0
+        self.moves = 0
         self.band = (-0.8, 0.3)
         self._cache = None
         rest = self.vertices[-1] - 0.5 * (self.vertices[-1] - self.vertices[-2])
@@ -501,15 +501,23 @@ class GradedJunction(MovingJunction):
         return u_new
 
     def column(self, pb, u_eff, P) -> np.ndarray:
-        """dR/dtheta_c at fixed nodal values on the moved mesh ``pb`` (the complex step)."""
-        sp = pb.space
-        rate = self.point_rates(self.J)
-        elems = np.flatnonzero((rate[:-1] != 0.0) | (rate[1:] != 0.0))
-        ue = np.append(u_eff, 0.0)
-        rows = np.concatenate([sp.e_rho[elems], sp.e_eta[elems]], axis=1)
-        vals = ue[rows].astype(complex)
-        x0 = sp.x0[elems] + 1j * _EPS * rate[elems]
-        h = sp.h[elems] + 1j * _EPS * (rate[elems + 1] - rate[elems])
-        res = local_residual(sp, pb.r, pb.material, vals, x0, h, P, rim=(pb.bound, pb.k))
-        d = res.imag / _EPS
-        return np.bincount(rows.ravel(), d.ravel(), minlength=sp.n + 1)[: sp.n]
+        """dR/dtheta_c at fixed nodal values on the moved mesh ``pb``: a central difference of
+        the assembled residual in the mesh's motion.
+
+        The difference runs through the assembly itself, with its split rules at the roots of
+        rho_h - a and at the wrinkled regions' boundaries, so the column is that of the
+        residual Newton solves (an element-wise complex step on the plain Gauss rule stalled
+        Newton where a wrinkle boundary crossed the junction's elements). The step is 1e-4 of
+        the smallest moving element: truncation ~1e-8 of the column, rounding ~1e-16 times
+        the layer rows' terms (~k h) over the step.
+        """
+        J = self.J
+        rate = self.point_rates(J)
+        moving = (rate[:-1] != 0.0) | (rate[1:] != 0.0)
+        theta_c = float(pb.space.x0[J + self.shift])
+        step = 1e-4 * float(np.min(pb.space.h[moving]))
+        R = []
+        for d in (step, -step):
+            sp = space_on(self.problem.space, self.points(J, theta_c + d), J + self.shift)
+            R.append(pb.like(space=sp).evaluate(u_eff, P, tangent=False).R)
+        return (R[0] - R[1]) / (2.0 * step)

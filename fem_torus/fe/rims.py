@@ -456,6 +456,16 @@ class CompliantJunction(_Junction, GradedJunction, CompliantRim):
     def contact_nodes(self, active):
         return None
 
+    def contact_targets(self, reverse: bool = False) -> list:
+        """The up-leg changes problem at a contact event (:meth:`switch`); the down-leg, traced
+        from a taut start, goes on on the problem it has: its penalty holds the membrane on the
+        rim when a disengaged start meets contact below it (a torus that touches down at a
+        low pressure and lifts off again before the start), the event the state with rho(pi)
+        = a, as for the compliant rim on the base mesh."""
+        if reverse:
+            return CompliantRim.contact_targets(self, reverse=True)
+        return _Junction.contact_targets(self, reverse=False)
+
     # -- the Newton system ------------------------------------------------------------------
     def evaluate(self, system, x):
         if not self.engaged:
