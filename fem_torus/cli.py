@@ -205,11 +205,23 @@ def _add_sweep_args(p) -> None:
     p.set_defaults(func=cmd_sweep)
 
 
+#: what ``fem-torus bench`` runs besides a solver's benchmark: the speed table (fem_torus.bench)
+#: and its sweep row alone
+_BENCH_TABLES = ("all", "sweep")
+
+
 def _add_bench_args(p) -> None:
     from .app import SOLVERS
 
-    p.add_argument("solver", choices=tuple(SOLVERS), help="which solver to time")
+    names = ",".join((*SOLVERS, *_BENCH_TABLES))
+    p.add_argument("solver", nargs="?", default="all", metavar=f"{{{names}}}",
+                   help="a solver's benchmark table (fe, shooting); all (the default): the speed "
+                   "table, every ratio side by side; sweep: its sweep-overhead row alone")
     p.add_argument("rest", nargs=argparse.REMAINDER, help="options passed to the benchmark")
+    table = p.add_argument_group("options of the speed table (before or after all / sweep)")
+    table.add_argument("--quick", action="store_true", help="fewer repeats, smaller sweeps")
+    table.add_argument("--only", default=None, metavar="NAME[,NAME]",
+                       help="only these checks: k-sweep, probe, startup, compare, sweep")
     p.set_defaults(func=cmd_bench)
 
 
@@ -247,9 +259,11 @@ _COMMANDS = (
     ("study", "studies over many runs", "", "", _add_study_args),
     ("sweep", "run a parameter grid of scenes in parallel",
      "sweep.csv and sweep_map.png (with matplotlib) in --out", "", _add_sweep_args),
-    ("bench", "print a benchmark table of one solver", "nothing (a table on stdout)",
-     "print a benchmark table of one solver; `fem-torus bench SOLVER --help` lists the "
-     "benchmark's own options", _add_bench_args),
+    ("bench", "print the speed table, or a benchmark table of one solver",
+     "nothing (a table on stdout)",
+     "print the speed table (`fem-torus bench`, or `bench all`: every speed ratio measured "
+     "side by side, with its bound; `bench sweep`: the sweep-overhead row) or a benchmark "
+     "table of one solver; `fem-torus bench NAME --help` lists its own options", _add_bench_args),
     ("render", "PNG of a saved state in 3-D, coloured by a field (pyvista)", "one PNG (300 dpi)",
      "", _add_render_args),
     ("plot", "the paper's figures (Figs. 2-4, 6-8) from an output folder",
@@ -509,8 +523,12 @@ def cmd_stability(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from .app import get_solver
+    from .app import SOLVERS
 
+    if args.solver not in SOLVERS and args.solver not in _BENCH_TABLES:
+        raise InputError(f"argument solver: invalid choice: {args.solver!r} (choose from "
+                         f"{', '.join(map(repr, SOLVERS))}) or a speed table: "
+                         f"{', '.join(map(repr, _BENCH_TABLES))}")
     bar = None
     t0 = time.perf_counter()
 
@@ -520,7 +538,24 @@ def cmd_bench(args) -> int:
             bar = Progress(f"bench {args.solver}", total=total, unit="runs", t0=t0)
         bar.update(last=label)
 
+    own = [*(["--quick"] if args.quick else []), *(["--only", args.only] if args.only is not None else [])]
+    if own and args.solver not in _BENCH_TABLES:
+        raise InputError(f"{own[0]}: an option of the speed table (fem-torus bench [all] {own[0]} ...); "
+                         f"the {args.solver} benchmark's options follow its name: "
+                         f"fem-torus bench {args.solver} --help")
     try:
+        if args.solver in _BENCH_TABLES:
+            from .bench import main as table
+
+            rest = [*own, *args.rest]
+            if args.solver == "sweep":
+                if args.only is not None or "--only" in rest:
+                    raise InputError("--only: bench sweep is the sweep row alone (fem-torus bench "
+                                     "--only sweep,...: several checks)")
+                rest = ["--only", "sweep", *rest]
+            return table(rest, progress=progress, prog=f"fem-torus bench {args.solver}") or EXIT_OK
+        from .app import get_solver
+
         return get_solver(args.solver).run_bench(args.rest, progress=progress) or EXIT_OK
     finally:
         if bar is not None:

@@ -33,21 +33,27 @@ not compared. The columns are described in ``docs/outputs.md``.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import logging
 import math
+import os
+import queue
+import signal
+import sys
+import threading
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 
-from .app import path_end, trace_or_resume
+from .app import SOLVERS, Solver, path_end, trace_or_resume
 from .output import atomic_write
 from .results import COMPARED, EMPTY_WHEN_TAUT
 
 log = logging.getLogger(__name__)
 
 __all__ = ["COMPARED", "CompareRow", "compare_results", "requested_rows", "value_of",
-           "run_compare", "write_compare_csv"]
+           "run_compare", "write_compare_csv", "concurrent_available"]
 
 _FLOOR = {"contact_angle": 1e-8, "contact_length": 1e-8, "T1_0": 1e-8, "T2_0": 1e-8,
           "T1_pi": 1e-8, "T2_pi": 1e-8}
@@ -117,12 +123,12 @@ def compare_results(fe_result, shooting_result, scene) -> list[CompareRow]:
             note = ("unverified: the shooting reference did not reach this state "
                     f"({path_end(shooting_result, scene)})")
             log.warning("state %s: FE result %s", label, note)
-            rows += [CompareRow(label, q, float(fe_row[q]), math.nan, note) for q in COMPARED if q in fe_row]
+            rows += [CompareRow(label, q, value_of(fe_row[q]), math.nan, note) for q in _present(fe_row)]
             continue
         if fe_row is None and sh_row is not None:
             note = f"not compared: the FE path did not reach this state ({path_end(fe_result, scene)})"
             log.warning("state %s: %s", label, note)
-            rows += [CompareRow(label, q, math.nan, float(sh_row[q]), note) for q in COMPARED if q in sh_row]
+            rows += [CompareRow(label, q, math.nan, value_of(sh_row[q]), note) for q in _present(sh_row)]
             continue
         if fe_row is None or sh_row is None:
             note = (f"not compared: neither path reached this state (FE: {path_end(fe_result, scene)};"
@@ -142,6 +148,12 @@ def compare_results(fe_result, shooting_result, scene) -> list[CompareRow]:
                     continue
                 rows.append(CompareRow(label, q, a, b, flag))
     return rows
+
+
+def _present(row: dict) -> list[str]:
+    """The compared quantities a row of one solver has a value of (an empty wrinkled region of
+    a taut state is no value: it is left out, as in a comparison of two taut states)."""
+    return [q for q in COMPARED if q in row and not (q in EMPTY_WHEN_TAUT and row[q] is None)]
 
 
 def value_of(value) -> float:
@@ -190,7 +202,14 @@ def worst_by_state(rows: list[CompareRow]) -> dict[str, CompareRow]:
     return worst
 
 
-def run_compare(scene, out_dir: Path, *, resume: bool = False, progress=None, on_note=None):
+def concurrent_available() -> bool:
+    """Whether :func:`run_compare` runs the two solvers at once by default: a forking platform
+    (Linux) with at least two cores."""
+    return sys.platform.startswith("linux") and (os.cpu_count() or 1) >= 2
+
+
+def run_compare(scene, out_dir: Path, *, resume: bool = False, progress=None, on_note=None,
+                concurrent: bool | None = None):
     """Trace the scene with both solvers into ``out_dir/fe`` and ``out_dir/shooting``.
 
     Parameters
@@ -201,15 +220,38 @@ def run_compare(scene, out_dir: Path, *, resume: bool = False, progress=None, on
         Continue each solver's folder from its checkpoint (a folder never begun is begun);
         the comparison is then made from every row on disk.
     progress : callable, optional
-        ``progress(solver_name, state)`` after each converged state.
+        ``progress(solver_name, state)`` after each converged state: all the FE states first,
+        then the shooting ones, in this thread (see Notes).
     on_note : callable, optional
         Remarks for the user (see :func:`fem_torus.app.trace_to_folder`).
+    concurrent : bool, optional
+        Run the shooting reference in a second process while the FE path runs in this one
+        (default: :func:`concurrent_available`). False traces the FE path, then the shooting
+        path, in this process.
 
     Returns
     -------
     rows, fe_result, shooting_result
+
+    Notes
+    -----
+    Run concurrently, the shooting reference computes in a forked process that holds no file
+    and no folder lock and dies with this one; it sends each converged state, event and log
+    record back, and this process writes ``out_dir/shooting`` (a thread of its own) as it
+    writes ``out_dir/fe``, so both folders are what the sequential run writes, each one's
+    files in their own order. The shooting folder is begun once the FE path has passed its
+    checks (a refused FE folder leaves the shooting one untouched, as before). The progress,
+    notes and log records of the shooting path are handed on once the FE path has ended, so
+    that what the user sees comes in the sequential order. A Ctrl-C, or an error that ends
+    the comparison, stops the other solver as an interrupt stops it: its folder keeps its
+    converged states and resumes to the uninterrupted run; a shooting process that dies
+    ends its path with a ``stopped`` event, as any failure of a running path does.
     """
     out_dir = Path(out_dir)
+    if concurrent is None:
+        concurrent = concurrent_available()
+    if concurrent:
+        return _run_concurrently(scene, out_dir, resume, progress, on_note)
     results = {}
     for name in ("fe", "shooting"):
         on_state = None if progress is None else partial(progress, name)
@@ -218,3 +260,292 @@ def run_compare(scene, out_dir: Path, *, resume: bool = False, progress=None, on
     rows = compare_results(results["fe"], results["shooting"], scene)
     write_compare_csv(rows, out_dir / "compare.csv")
     return rows, results["fe"], results["shooting"]
+
+
+# --------------------------------------------------------------------------------------------
+# the two solvers at once: FE here, the shooting reference in a forked process
+# --------------------------------------------------------------------------------------------
+
+
+class _Cancelled(KeyboardInterrupt):
+    """The other solver ended the comparison: this path stops as an interrupt stops it."""
+
+
+@dataclass(frozen=True)
+class _Watched(Solver):
+    """A solver that says when its path begins (after its folder's checks and writer)."""
+
+    started: threading.Event | None = None
+
+    def trace_path(self, scene, on_state=None, on_event=None, resume=None):
+        self.started.set()
+        return super().trace_path(scene, on_state=on_state, on_event=on_event, resume=resume)
+
+
+def _encode(state) -> tuple:
+    return (state.row(), state.fields(), state.kind, state.checkpoint, state.solution)
+
+
+def _decode(data):
+    from .results import PathState
+
+    row, fields, kind, checkpoint, solution = data
+    return PathState(row, fields, kind=kind, checkpoint=checkpoint, solution=solution)
+
+
+class _Forward(logging.Handler):
+    """The child's log records, sent to the parent (which hands them to its own loggers)."""
+
+    def __init__(self, send):
+        super().__init__(logging.DEBUG)
+        self._send = send
+
+    def emit(self, record):
+        try:
+            if record.exc_info and not record.exc_text:
+                record.exc_text = logging.Formatter().formatException(record.exc_info)
+            record.msg, record.args = record.getMessage(), None
+            record.exc_info = record.stack_info = None
+            self._send(("log", record))
+        except Exception:  # noqa: BLE001 - a log record never ends the path
+            pass
+
+
+def _child_setup(parent: int) -> None:
+    """The forked child: no Ctrl-C of its own, dies with the parent, holds no folder lock,
+    logs through the parent."""
+    from .output import LOCK
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops it
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM), 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # pragma: no cover - no libc prctl
+        pass
+    if os.getppid() != parent:
+        os._exit(1)
+    try:
+        fds = [int(fd) for fd in os.listdir("/proc/self/fd")]
+    except OSError:  # pragma: no cover - no /proc
+        fds = []
+    for fd in fds:  # the lock belongs to the open file: the parent's copy alone holds it
+        try:
+            if fd > 2 and os.path.basename(os.readlink(f"/proc/self/fd/{fd}")) == LOCK:
+                os.close(fd)
+        except OSError:
+            pass
+
+
+def _child_main(conn, other, parent: int, name: str) -> None:
+    """Run one solver's path for the parent: wait for (scene, resume), send every state,
+    event and log record, then the end (the result's own data) or the failure. ``other`` is
+    the parent's end of the pipe, closed here (the parent's death is then an end of file)."""
+    import importlib
+    import pickle
+
+    other.close()
+    _child_setup(parent)
+    lock = threading.Lock()
+
+    def send(message):
+        with lock:
+            conn.send(message)
+
+    for logger in [logging.getLogger(), *(v for v in logging.root.manager.loggerDict.values()
+                                          if isinstance(v, logging.Logger))]:
+        for handler in list(logger.handlers):
+            logger.removeHandler(handler)
+    logging.getLogger().addHandler(_Forward(send))
+    solver = SOLVERS[name]
+    try:
+        importlib.import_module(solver.package)  # while the parent's FE path begins
+    except ImportError:
+        pass  # raised again, and sent, by trace_path
+    try:
+        message = conn.recv()
+    except (EOFError, OSError):
+        return
+    if message[0] != "go":
+        return
+    _, scene, resume = message
+    sent: dict[int, int] = {}
+
+    def on_state(state):
+        sent[id(state)] = len(sent)
+        send(("state", _encode(state)))
+
+    def on_event(event):
+        send(("event", dict(event)))
+
+    try:
+        result = solver.trace_path(scene, on_state=on_state, on_event=on_event, resume=resume)
+        states = [sent[id(s)] if id(s) in sent else _encode(s) for s in result.states]
+        send(("done", states, list(result.events), result.completed, result.reason,
+              dict(result.stats), list(result.notes)))
+    except BaseException as exc:  # noqa: BLE001 - every failure goes to the parent
+        try:
+            pickle.loads(pickle.dumps(exc))
+        except Exception:  # noqa: BLE001 - an exception that does not travel: its words do
+            exc = RuntimeError(f"{type(exc).__name__}: {exc}")
+        send(("error", exc))
+
+
+@dataclass(frozen=True)
+class _Remote(Solver):
+    """A solver whose path is computed in the forked child (see :func:`run_compare`)."""
+
+    link: _Link | None = None
+
+    def trace_path(self, scene, on_state=None, on_event=None, resume=None):
+        return self.link.trace(scene, on_state, on_event, resume)
+
+
+class _Link:
+    """The parent's side of the child: start it, hand it the path, read what comes back."""
+
+    def __init__(self, name: str):
+        import multiprocessing
+
+        context = multiprocessing.get_context("fork")
+        self.conn, child = context.Pipe(duplex=True)
+        self.name = name
+        self.cancelled = threading.Event()
+        self.process = context.Process(target=_child_main, args=(child, self.conn, os.getpid(), name),
+                                       name=f"compare-{name}", daemon=True)
+        self.process.start()
+        child.close()
+        self.logs: queue.Queue = queue.Queue()  # the child's records, for the main thread
+
+    def trace(self, scene, on_state, on_event, resume):
+        from .results import PathResult
+
+        if self.cancelled.is_set():
+            raise _Cancelled
+        try:
+            self.conn.send(("go", scene, resume))
+        except OSError:
+            self.conn_lost()
+        states = []
+        while True:
+            try:
+                message = self.conn.recv()
+            except (EOFError, OSError):
+                self.conn_lost()
+            kind = message[0]
+            if kind == "state":
+                state = _decode(message[1])
+                states.append(state)
+                if on_state is not None:
+                    on_state(state)
+            elif kind == "event":
+                if on_event is not None:
+                    on_event(message[1])
+            elif kind == "log":
+                self.logs.put(message[1])
+            elif kind == "error":
+                raise message[1]
+            elif kind == "done":
+                _, order, events, completed, reason, stats, notes = message
+                got = [states[i] if isinstance(i, int) else _decode(i) for i in order]
+                return PathResult(got, events, completed, reason, scene, stats, notes)
+
+    def conn_lost(self):
+        if self.cancelled.is_set():
+            raise _Cancelled
+        self.process.join(timeout=5)
+        code = self.process.exitcode
+        how = (f"killed by signal {-code}" if code is not None and code < 0
+               else f"exit status {code}")
+        raise RuntimeError(f"the {self.name} process ended before its path did ({how})")
+
+    def stop(self):
+        """End the child (an interrupt of its path: the writer keeps what it has)."""
+        self.cancelled.set()
+        if self.process.is_alive():
+            self.process.kill()
+        self.process.join(timeout=10)
+
+
+def _fields_of(solver: Solver) -> dict:
+    return {f.name: getattr(solver, f.name) for f in dataclasses.fields(Solver)}
+
+
+def _run_concurrently(scene, out_dir: Path, resume: bool, progress, on_note):
+    link = _Link("shooting")
+    started = threading.Event()
+    fe = _Watched(**_fields_of(SOLVERS["fe"]), started=started)
+    shooting = _Remote(**_fields_of(SOLVERS["shooting"]), link=link)
+    later: queue.Queue = queue.Queue()  # the shooting path's progress and notes, for after the FE's
+    outcome: dict = {}
+    fe_done = threading.Event()
+
+    def run_shooting():
+        try:
+            while not (started.wait(0.05) or fe_done.is_set()):
+                pass
+            if "fe_error" in outcome or link.cancelled.is_set():
+                return
+            on_state = None if progress is None else (lambda s: later.put(("state", s)))
+            note = None if on_note is None else (lambda text: later.put(("note", text)))
+            outcome["result"] = trace_or_resume(scene, shooting, out_dir / "shooting", resume=resume,
+                                                on_state=on_state, on_note=note)
+        except BaseException as exc:  # noqa: BLE001 - handed to the main thread
+            outcome["error"] = exc
+        finally:
+            later.put(("end", None))
+
+    thread = threading.Thread(target=run_shooting, name="compare-shooting", daemon=False)
+    thread.start()
+
+    def hand_on(item):
+        kind, value = item
+        if kind == "state" and progress is not None:
+            progress("shooting", value)
+        elif kind == "note" and on_note is not None:
+            on_note(value)
+
+    def drain_logs():
+        while True:
+            try:
+                record = link.logs.get_nowait()
+            except queue.Empty:
+                return
+            logging.getLogger(record.name).handle(record)
+
+    try:
+        try:
+            on_state = None if progress is None else partial(progress, "fe")
+            fe_result = trace_or_resume(scene, fe, out_dir / "fe", resume=resume, on_state=on_state,
+                                        on_note=on_note)
+        except BaseException:
+            outcome["fe_error"] = True
+            raise
+        finally:
+            fe_done.set()
+        while True:
+            drain_logs()
+            try:
+                item = later.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            if item[0] == "end":
+                break
+            hand_on(item)
+        thread.join()
+        drain_logs()
+    except BaseException:
+        link.stop()
+        thread.join()
+        drain_logs()
+        raise
+    finally:
+        link.stop()
+        link.conn.close()
+    if "error" in outcome:
+        raise outcome["error"]
+    sh_result = outcome["result"]
+    rows = compare_results(fe_result, sh_result, scene)
+    write_compare_csv(rows, out_dir / "compare.csv")
+    return rows, fe_result, sh_result

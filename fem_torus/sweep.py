@@ -90,7 +90,7 @@ from .scene import Scene, scene_from_dict, scene_to_dict
 
 log = logging.getLogger(__name__)
 
-__all__ = ["parse_grid", "grid_points", "run_point", "run_sweep", "plot_map", "scene_key",
+__all__ = ["parse_grid", "grid_points", "run_point", "timed_point", "run_sweep", "plot_map", "scene_key",
            "MAX_POINTS"]
 
 #: per-requested-pressure quantities in the summary table
@@ -289,6 +289,18 @@ def run_point(scene_dict: dict, point: dict, solver: str) -> dict:
     return row
 
 
+def timed_point(scene_dict: dict, point: dict, solver: str) -> tuple[dict, float]:
+    """:func:`run_point` and the seconds it took in its worker (``time.perf_counter``).
+
+    What the executors run: the row goes into the table, the seconds only to the caller of
+    :func:`run_sweep` that asks for them (``timings``), so two runs of a sweep still give the
+    same table.
+    """
+    t0 = time.perf_counter()
+    row = run_point(scene_dict, point, solver)
+    return row, time.perf_counter() - t0
+
+
 # --------------------------------------------------------------------------------------------
 # local worker processes
 # --------------------------------------------------------------------------------------------
@@ -346,6 +358,19 @@ def _local_pool(workers: int) -> ProcessPoolExecutor:
     context = multiprocessing.get_context("fork") if sys.platform.startswith("linux") else None
     return ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_worker_start,
                                initargs=(os.getpid(), tuple(sorted(_HELD_LOCKS))))
+
+
+def _preload(solver: str) -> None:
+    """Import the solver's package here, before the local workers are forked: they inherit it
+    instead of each importing it on its first point (a second or two of each worker's time)."""
+    if not sys.platform.startswith("linux"):
+        return  # the workers are forked on Linux only (elsewhere they inherit nothing)
+    import importlib
+
+    try:
+        importlib.import_module(get_solver(solver).package)
+    except ImportError:  # the points say so, each in its row
+        log.debug("sweep: cannot import the %s solver", solver, exc_info=True)
 
 
 def _worker_count(workers: int | None, todo: int) -> int:
@@ -527,6 +552,7 @@ def run_sweep(
     workers: int | None = None,
     progress=None,
     no_worker_timeout: float = 120.0,
+    timings: dict | None = None,
 ) -> list[dict]:
     """Run a sweep and write ``sweep.csv`` (and ``sweep_map.png`` if matplotlib is there).
 
@@ -550,6 +576,10 @@ def run_sweep(
     no_worker_timeout : float
         Dask only: seconds without any worker after which the points not done are marked
         failed.
+    timings : dict, optional
+        Filled with ``{point id: seconds}``: how long each point run here took in its worker
+        (:func:`timed_point`; points reused from the table have none). Not written to the
+        table.
 
     Returns
     -------
@@ -585,7 +615,7 @@ def run_sweep(
             try:
                 remove_stale_temporaries(out_dir)
                 return _run_locked(scene, grids, points, dicts, out_dir, solver, scheduler, workers,
-                                   progress, no_worker_timeout)
+                                   progress, no_worker_timeout, timings)
             finally:
                 _HELD_LOCKS.discard(held)
     except InputError:
@@ -613,7 +643,7 @@ def _remove_if_empty(folder: Path) -> None:
 
 
 def _run_locked(scene, grids, points, dicts, out_dir, solver, scheduler, workers, progress,
-                no_worker_timeout):
+                no_worker_timeout, timings=None):
     table = out_dir / "sweep.csv"
     shas: dict = {}  # each mesh file read once
     keys = {}
@@ -653,7 +683,9 @@ def _run_locked(scene, grids, points, dicts, out_dir, solver, scheduler, workers
         taken = {keys[pid] for pid in results} | {r.get("scene_key") for r in results.values()}
         return [r for r in stored if not r.get("scene_key") or r.get("scene_key") not in taken]
 
-    def finished(row):
+    def finished(row, seconds=None):
+        if seconds is not None and timings is not None:
+            timings[row["id"]] = seconds
         results[row["id"]] = row
         _write_table(table, [*results.values(), *rest()])  # on disk as it comes
         if progress is not None:
@@ -662,6 +694,7 @@ def _run_locked(scene, grids, points, dicts, out_dir, solver, scheduler, workers
     if todo:
         if scheduler is None:
             n = _worker_count(workers, len(todo))
+            _preload(solver)
         else:
             n = workers
             if workers is not None:
@@ -685,9 +718,9 @@ def _run_locked(scene, grids, points, dicts, out_dir, solver, scheduler, workers
         # a local worker died: its pool is broken; run those points one process each
         for pid in lost:
             with _local_pool(1) as single:
-                fut = single.submit(run_point, dicts[pid], by_id[pid], solver)
+                fut = single.submit(timed_point, dicts[pid], by_id[pid], solver)
                 try:
-                    finished(fut.result())
+                    finished(*fut.result())
                 except BrokenProcessPool:
                     finished(_failed_row(by_id[pid], keys[pid], "the worker process died "
                                          "(killed, out of memory or crashed)"))
@@ -708,7 +741,7 @@ def _drain(executor, client, todo, dicts, keys, solver, finished, no_worker_time
     Returns the ids lost with a broken local pool, and whether the Dask scheduler was lost
     (the points not done then have failed rows saying so).
     """
-    futures = {executor.submit(run_point, dicts[_point_id(p)], p, solver): p for p in todo}
+    futures = {executor.submit(timed_point, dicts[_point_id(p)], p, solver): p for p in todo}
     pending = set(futures)
     lost: list[str] = []
     no_worker_since = None
@@ -719,7 +752,7 @@ def _drain(executor, client, todo, dicts, keys, solver, finished, no_worker_time
             point = futures[fut]
             pid = _point_id(point)
             try:
-                finished(fut.result())
+                finished(*fut.result())
             except BrokenProcessPool:
                 lost.append(pid)
             except (CancelledError, OSError) as exc:
