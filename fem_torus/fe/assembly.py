@@ -604,13 +604,30 @@ class Problem:
             ys = sp._y(phi, dV, rl[cand], el[cand])
             parts.append((cand, phi, dV, w, ys))
             return parts
-        breaks = self._junction_breaks(rl[cand])
-        has_root = ((breaks > 0.0) & (breaks < 1.0)).any(1)
+        # an element below the rim at all its nodes has no root inside unless rho_h bulges
+        # above a between them (P2: a concave parabola whose vertex is above a); only the
+        # others are root-found
+        below = (vals[cand] < self.bound).all(1)
+        if sp.order == 2:
+            c = (rl[cand] @ sp.poly)  # increasing powers: c0 + c1 xi + c2 xi^2
+            c2 = c[:, 2]
+            xi = np.where(c2 < 0.0, -c[:, 1] / np.where(c2 < 0.0, 2.0 * c2, 1.0), -1.0)
+            top = c[:, 0] + c[:, 1] * xi + c2 * xi**2
+            below &= ~((xi > 0.0) & (xi < 1.0) & (top >= self.bound))
+        elif sp.order != 1:
+            below[:] = False  # P3: root-found
+        has_root = np.zeros(cand.size, dtype=bool)
+        breaks = None
+        maybe = np.flatnonzero(~below)
+        if maybe.size:
+            breaks = self._junction_breaks(rl[cand[maybe]])
+            has_root[maybe] = ((breaks > 0.0) & (breaks < 1.0)).any(1)
+            breaks = breaks[has_root[maybe]]
         plain, cut = cand[~has_root], cand[has_root]
         if plain.size:
             parts.append((plain, sp.phi[plain], sp.dphi[plain], sp.wq[plain], y[:, plain]))
         if cut.size:
-            phi, dphi, w, _ = sp.sub_quadrature(cut, breaks[has_root], rich=True)
+            phi, dphi, w, _ = sp.sub_quadrature(cut, breaks, rich=True)
             ys = sp._y(phi, dphi, rl[cut], el[cut])
             parts.append((cut, phi, dphi, w, ys))
         return parts
@@ -726,6 +743,18 @@ class Problem:
         n = coef.shape[0]
         if p == 1:
             roots = (-coef[:, 0] / coef[:, 1])[:, None]
+        elif p == 2:
+            # the quadratic's roots in closed form (the stable pair: q = -(c1 + sgn(c1) sqrt(d))
+            # / 2, roots q / c2 and c0 / q); none when they are complex
+            c0, c1, c2 = coef[:, 0], coef[:, 1], coef[:, 2]
+            disc = c1 * c1 - 4.0 * c2 * c0
+            real = disc >= 0.0
+            q = -0.5 * (c1 + np.where(c1 >= 0.0, 1.0, -1.0) * np.sqrt(np.where(real, disc, 0.0)))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                r1 = np.where(c2 != 0.0, q / c2, -1.0)
+                r2 = np.where(q != 0.0, c0 / q, -1.0)
+            roots = np.where(real[:, None], np.stack([r1, r2], axis=1), -1.0)
+            roots = np.where(np.isfinite(roots), roots, -1.0)
         else:
             lead = coef[:, -1]
             safe = np.where(np.abs(lead) > 1e-300, lead, 1e-300)

@@ -33,6 +33,7 @@ a resume all start from the mesh their unknowns belong to.
 
 from __future__ import annotations
 
+import copy
 import logging
 import math
 from dataclasses import dataclass
@@ -453,8 +454,36 @@ class GradedJunction(MovingJunction):
         g, end = self._layer(J)
         x = self.vertices
         free = x[J - 1] + (theta_c - x[J - 1]) * self._free
+        if end == self.N and J + self.reach > self.N:
+            g = self._last_fractions(g.size - 1, x[end] - theta_c)
         layer = theta_c + (x[end] - theta_c) * g
         return np.concatenate([x[: J - 1], free[:-1], layer, x[end + 1:]])
+
+    def _last_fractions(self, count: int, span: float) -> np.ndarray:
+        """The contact side's fractions between a junction near pi and pi itself.
+
+        Scaling the nominal sizes into a short contact region would shrink the first element
+        far below the layer's resolution (1e-6 for C = 2e-3 at k = 1e8, where Newton stalled
+        on the rounding of such elements); instead the first element keeps the layout's
+        size and the others grow geometrically, in the ratio q that fills the span,
+        first (q^count - 1) / (q - 1) = span (uniform when the span is shorter than count
+        first elements). q changes smoothly with theta_c, and so does the mesh.
+        """
+        first = self.layout.sizes[0]
+        if span <= count * first * (1.0 + 1e-9):
+            return np.linspace(0.0, 1.0, count + 1)
+        target = span / first
+
+        def filled(q):
+            return count * np.log(q) - np.log1p(target * (q - 1.0)) if q != 1.0 else -1.0
+
+        lo, hi = 1.0 + 1e-12, 2.0
+        while filled(hi) < 0.0:
+            hi *= 2.0
+        for _ in range(60):  # bisection on log(q^count) = log(1 + target (q - 1))
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if filled(mid) < 0.0 else (lo, mid)
+        return _fractions((0.5 * (lo + hi)) ** np.arange(count))
 
     def point_rates(self, J: int) -> np.ndarray:
         """d(vertex)/d(theta_c) of the mesh of anchor J."""
@@ -507,17 +536,30 @@ class GradedJunction(MovingJunction):
         The difference runs through the assembly itself, with its split rules at the roots of
         rho_h - a and at the wrinkled regions' boundaries, so the column is that of the
         residual Newton solves (an element-wise complex step on the plain Gauss rule stalled
-        Newton where a wrinkle boundary crossed the junction's elements). The step is 1e-4 of
-        the smallest moving element: truncation ~1e-8 of the column, rounding ~1e-16 times
-        the layer rows' terms (~k h) over the step.
+        Newton where a wrinkle boundary crossed the junction's elements). Only the elements
+        that move depend on theta_c: the difference assembles those alone (:func:`_window`).
+        The step is 1e-4 of the smallest moving element: truncation ~1e-8 of the column,
+        rounding ~1e-16 times the layer rows' terms (~k h) over the step.
         """
         J = self.J
         rate = self.point_rates(J)
-        moving = (rate[:-1] != 0.0) | (rate[1:] != 0.0)
+        moving = np.flatnonzero((rate[:-1] != 0.0) | (rate[1:] != 0.0))
         theta_c = float(pb.space.x0[J + self.shift])
         step = 1e-4 * float(np.min(pb.space.h[moving]))
         R = []
         for d in (step, -step):
             sp = space_on(self.problem.space, self.points(J, theta_c + d), J + self.shift)
-            R.append(pb.like(space=sp).evaluate(u_eff, P, tangent=False).R)
+            R.append(pb.like(space=_window(sp, moving)).evaluate(u_eff, P, tangent=False).R)
         return (R[0] - R[1]) / (2.0 * step)
+
+
+def _window(space, elems):
+    """A copy of ``space`` holding only the elements ``elems`` (the same unknowns): its
+    residual is theirs alone. It is assembled element by element (the general path)."""
+    sp = copy.copy(space)
+    for name in ("x0", "x1", "h", "phi", "dphi", "wq", "theta_q", "e_rho", "e_eta",
+                 "band_index"):
+        setattr(sp, name, getattr(space, name)[elems])
+    sp.n_elements = int(elems.size)
+    sp.affine_scales = lambda: None  # the reference operators are the whole mesh's
+    return sp

@@ -15,7 +15,8 @@ Block elimination: with K v = f and K w = b (one factorisation, two right-hand s
 
 Near a limit point K is nearly singular while the bordered matrix is not; block elimination
 then loses accuracy, which one step of iterative refinement on the whole bordered system (with
-the same factors) restores.
+the same factors) restores. The step is taken where the elimination cancels (the denominator
+below 1e-3 of its terms); elsewhere it changes the solution by rounding only.
 
 A moving mesh vertex whose position is an unknown in the slot j of a nodal value (the
 compliant rim's gliding junction, :mod:`fem_torus.fe.layer`) makes column j of the Jacobian a
@@ -43,16 +44,23 @@ class SingularMatrix(ArithmeticError):
 
 
 def band_matvec(ab, kl, ku, x):
-    """y = K x for K in gbtrf band storage ``ab`` (A[i, j] = ab[kl + ku + i - j, j])."""
+    """y = K x for K in gbtrf band storage ``ab`` (A[i, j] = ab[kl + ku + i - j, j]).
+
+    The products ab[kl + ku + d, j] x_j of every diagonal d = i - j in [-ku, kl] are formed at
+    once and summed along the anti-diagonals of a skewed view: row d of the products, shifted
+    by d, lands on y_i (one strided sum instead of a pass per diagonal).
+    """
     n = x.size
-    y = np.zeros(n)
-    for d in range(-ku, kl + 1):  # one pass per diagonal (at most a few dozen)
-        row = ab[kl + ku + d]
-        if d >= 0:
-            y[d:] += row[: n - d] * x[: n - d]
-        else:
-            y[: n + d] += row[-d:] * x[-d:]
-    return y
+    w = kl + ku + 1
+    prod = np.zeros((w, n + w))
+    prod[:, ku:ku + n] = ab[kl:kl + w] * x  # prod[r, j + ku] = ab[kl + r, j] x_j, r = ku + d
+    # y_i = sum_r prod[r, i - (r - ku) + ku] = sum_r prod[r, i + 2 ku - r]: a skewed view whose
+    # row r starts r columns to the left
+    flat = prod.ravel()
+    stride = flat.strides[0]
+    view = np.lib.stride_tricks.as_strided(flat[2 * ku:], shape=(w, n),
+                                           strides=((n + w - 1) * stride, stride))
+    return view.sum(axis=0)
 
 
 class BorderedBand:
@@ -92,9 +100,17 @@ class BorderedBand:
             # g - K e_j: the dense column minus the band's own column j
             self.column = (j, z, g - band_matvec(ab, kl, ku, e))
         self.w = self._solve_k(b)
-        self.den = self.d - float(c @ self.w)
+        cw = float(c @ self.w)
+        self.den = self.d - cw
         if not np.isfinite(self.den) or self.den == 0.0:
             raise SingularMatrix("bordered matrix is singular")
+        # the refinement step pays where the elimination loses digits: a denominator that
+        # cancels (near a limit point, where K is nearly singular) or a replaced column whose
+        # Sherman-Morrison pivot is small
+        self.refine = abs(self.den) < 1e-3 * (abs(self.d) + float(np.abs(c) @ np.abs(self.w)))
+        if self.column is not None:
+            j, z, _ = self.column
+            self.refine |= abs(z[j]) < 1e-3 * float(np.max(np.abs(z)))
 
     def _solve_band(self, rhs):
         x, info = dgbtrs(self.lu, self.kl, self.ku, rhs, self.piv)
@@ -126,8 +142,11 @@ class BorderedBand:
         return v - self.w * y, y
 
     def solve(self, f, h):
-        """Solve for (x, y): K x + b y = f, c.x + d y = h (one refinement step)."""
+        """Solve for (x, y): K x + b y = f, c.x + d y = h (with one refinement step where the
+        elimination cancels, :attr:`refine`)."""
         x, y = self._solve_once(f, h)
+        if not self.refine:
+            return x, y
         r1 = f - self.matvec(x) - self.b * y
         r2 = h - float(self.c @ x) - self.d * y
         dx, dy = self._solve_once(r1, r2)

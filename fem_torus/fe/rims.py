@@ -496,9 +496,10 @@ class CompliantJunction(_Junction, GradedJunction, CompliantRim):
         """First the compliant rim on the base mesh, then the junction.
 
         ``x0`` holds plain nodal values on the mesh of :attr:`problem` (the start's guesses:
-        the undeformed torus, a coarse mesh's state). The base mesh's solution (with the rim's own quadrature on it) places the junction to
-        within about an element: the last root of rho = a is the first guess of theta_c.
-        Without contact the state is the disengaged one.
+        the undeformed torus, a coarse mesh's state). The base mesh's solution (with the rim's
+        own quadrature on it) places the junction to within about an element: the last root
+        of rho = a is the first guess of theta_c. Without contact the state is the
+        disengaged one.
         """
         from .system import PathSystem  # the system module imports this one
 
