@@ -470,7 +470,7 @@ class GradedJunction(MovingJunction):
         first elements). q changes smoothly with theta_c, and so does the mesh.
         """
         first = self.layout.sizes[0]
-        if span <= count * first * (1.0 + 1e-9):
+        if count <= 1 or span <= count * first * (1.0 + 1e-9):
             return np.linspace(0.0, 1.0, count + 1)
         target = span / first
 
