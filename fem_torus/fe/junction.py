@@ -69,7 +69,7 @@ import math
 
 import numpy as np
 
-from . import membrane, pressure
+from . import contact, membrane, pressure
 
 __all__ = ["MovingJunction", "moved_space", "space_on"]
 
@@ -308,7 +308,7 @@ class MovingJunction:
         }
 
 
-def local_residual(sp, r, law, vals, x0, h, P, membrane_part=True):
+def local_residual(sp, r, law, vals, x0, h, P, membrane_part=True, rim=None):
     """Local residual vectors of single elements, complex-safe (for the complex step).
 
     Parameters
@@ -327,6 +327,10 @@ def local_residual(sp, r, law, vals, x0, h, P, membrane_part=True):
         Pressure.
     membrane_part : bool
         False: the pressure part only.
+    rim : (a, k), optional
+        A compliant rim of radius a and stiffness k: its penalty (k/2) <a - rho>_+^2 rho s
+        (:func:`fem_torus.fe.contact.compliant_density`) at the element's own quadrature
+        points (right for an element in which rho_h - a keeps its sign).
 
     Returns
     -------
@@ -350,6 +354,8 @@ def local_residual(sp, r, law, vals, x0, h, P, membrane_part=True):
     if membrane_part:
         A = 1.0 + r * np.cos(theta)
         g = g + membrane.density(y, A, r, law, 1)[1]
+    if rim is not None:
+        g = g + contact.compliant_density(y, rim[0], rim[1], 1)[1]
     wg = w * g
     Rr = np.einsum("bq,qa->ba", wg[0], phi) + np.einsum("bq,bqa->ba", wg[1], dphi)
     Re = np.einsum("bq,bqa->ba", wg[2], dphi)

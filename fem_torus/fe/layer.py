@@ -42,7 +42,7 @@ import numpy as np
 
 from ..errors import SceneError
 from ..scene import JUNCTION_BASE_ELEMENTS, MAX_JUNCTION_PARTS
-from .junction import MovingJunction, space_on
+from .junction import _EPS, MovingJunction, local_residual, space_on
 
 log = logging.getLogger(__name__)
 
@@ -485,9 +485,14 @@ class GradedJunction(MovingJunction):
             lo, hi = (mid, hi) if filled(mid) < 0.0 else (lo, mid)
         return _fractions((0.5 * (lo + hi)) ** np.arange(count))
 
-    def point_rates(self, J: int) -> np.ndarray:
-        """d(vertex)/d(theta_c) of the mesh of anchor J."""
+    def point_rates(self, J: int, theta_c: float) -> np.ndarray:
+        """d(vertex)/d(theta_c) of the mesh of anchor J at theta_c: 1 - g_i and f_i of the
+        scaled fractions; near pi, where the contact side's ratio follows its span, a central
+        difference of the vertices (smooth in theta_c, exactly zero off the moving part)."""
         g, end = self._layer(J)
+        if end == self.N and J + self.reach > self.N:
+            eps = 1e-7 * (self.vertices[-1] - theta_c)
+            return (self.points(J, theta_c + eps) - self.points(J, theta_c - eps)) / (2.0 * eps)
         return np.concatenate([np.zeros(J - 1), self._free[:-1], 1.0 - g, np.zeros(self.N - end)])
 
     def moved(self, problem, u, J: int | None = None):
@@ -530,27 +535,56 @@ class GradedJunction(MovingJunction):
         return u_new
 
     def column(self, pb, u_eff, P) -> np.ndarray:
-        """dR/dtheta_c at fixed nodal values on the moved mesh ``pb``: a central difference of
-        the assembled residual in the mesh's motion.
+        """dR/dtheta_c at fixed nodal values on the moved mesh ``pb``.
 
-        The difference runs through the assembly itself, with its split rules at the roots of
-        rho_h - a and at the wrinkled regions' boundaries, so the column is that of the
-        residual Newton solves (an element-wise complex step on the plain Gauss rule stalled
-        Newton where a wrinkle boundary crossed the junction's elements). Only the elements
-        that move depend on theta_c: the difference assembles those alone (:func:`_window`).
-        The step is 1e-4 of the smallest moving element: truncation ~1e-8 of the column,
-        rounding ~1e-16 times the layer rows' terms (~k h) over the step.
+        Only the elements that move depend on theta_c. On those whose integrand is smooth the
+        derivative is the complex step through their ends (exact to rounding: f'(x) =
+        Im f(x + i eps) / eps, eps = 1e-30). An element that the assembly splits -- at a root
+        of rho_h - a inside it, or at a wrinkled region's boundary -- takes a central
+        difference of the assembly itself on those elements alone (:func:`_window`), so that
+        the column is that of the residual Newton solves (the complex step on the plain Gauss
+        rule there stalled Newton where a wrinkle boundary crossed the junction's elements).
+        The difference's step is 1e-4 of the smallest moving element: truncation ~1e-8 of the
+        column, rounding ~1e-16 times the rows' terms over the step.
         """
+        sp = pb.space
         J = self.J
-        rate = self.point_rates(J)
+        theta_c = float(sp.x0[J + self.shift])
+        rate = self.point_rates(J, theta_c)
         moving = np.flatnonzero((rate[:-1] != 0.0) | (rate[1:] != 0.0))
-        theta_c = float(pb.space.x0[J + self.shift])
-        step = 1e-4 * float(np.min(pb.space.h[moving]))
-        R = []
-        for d in (step, -step):
-            sp = space_on(self.problem.space, self.points(J, theta_c + d), J + self.shift)
-            R.append(pb.like(space=_window(sp, moving)).evaluate(u_eff, P, tangent=False).R)
-        return (R[0] - R[1]) / (2.0 * step)
+        ue = np.append(u_eff, 0.0)
+        cut = self._cut(pb, u_eff, moving)
+        col = np.zeros(sp.n + 1)
+        smooth = moving[~cut]
+        if smooth.size:
+            rows = np.concatenate([sp.e_rho[smooth], sp.e_eta[smooth]], axis=1)
+            vals = ue[rows].astype(complex)
+            x0 = sp.x0[smooth] + 1j * _EPS * rate[smooth]
+            h = sp.h[smooth] + 1j * _EPS * (rate[smooth + 1] - rate[smooth])
+            res = local_residual(sp, pb.r, pb.material, vals, x0, h, P, rim=(pb.bound, pb.k))
+            col += np.bincount(rows.ravel(), (res.imag / _EPS).ravel(), minlength=sp.n + 1)
+        if cut.any():
+            elems = moving[cut]
+            step = 1e-4 * float(np.min(sp.h[moving]))
+            R = []
+            for d in (step, -step):
+                moved = space_on(self.problem.space, self.points(J, theta_c + d), J + self.shift)
+                R.append(pb.like(space=_window(moved, elems)).evaluate(u_eff, P, tangent=False).R)
+            col[: sp.n] += (R[0] - R[1]) / (2.0 * step)
+        return col[: sp.n]
+
+    def _cut(self, pb, u_eff, elems) -> np.ndarray:
+        """Which of ``elems`` the assembly splits: a root of rho_h - a strictly inside, or (a
+        relaxed law) a wrinkled region's boundary."""
+        sp = pb.space
+        rl = np.append(u_eff, 0.0)[sp.e_rho[elems]]
+        breaks = pb._junction_breaks(rl)
+        cut = ((breaks > 0.0) & (breaks < 1.0)).any(1)  # as the assembly decides
+        if getattr(pb.material, "relaxed", False):
+            parts = pb._wrinkle_parts(u_eff, sp.qp_values(u_eff))
+            if parts is not None:
+                cut |= np.isin(elems, parts[0])
+        return cut
 
 
 def _window(space, elems):
