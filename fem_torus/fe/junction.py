@@ -210,16 +210,30 @@ class MovingJunction:
         J = self.J if J is None else int(J)
         slot = self.slot_of(J)
         theta_c = float(u[slot])
-        key = (J, theta_c, id(problem))
+        key = (J, theta_c, id(problem), id(problem.material))
         if self._cache is not None and self._cache[0] == key:
             pb = self._cache[1]
         else:
-            sp = moved_space(problem.space, J, theta_c)
-            pb = problem.like(space=sp, k=None)
+            pb = self._problem_on(problem, self._space_at(problem.space, J, theta_c))
             self._cache = (key, pb)
         u_eff = np.array(u, dtype=float, copy=True)
         u_eff[slot] = self.bound
         return pb, u_eff, theta_c
+
+    def _space_at(self, space, J: int, theta_c: float):
+        """The moved mesh's space with the junction of vertex J at theta_c."""
+        return moved_space(space, J, theta_c)
+
+    def _problem_on(self, problem, space):
+        """The junction's problem on a moved space (the rigid rim: no penalty term)."""
+        return problem.like(space=space, k=None)
+
+    def _place(self, u_new, J: int, theta_c: float) -> None:
+        """Put the junction into transferred unknowns: rho = a on the contact nodes, theta_c in
+        its slot."""
+        first = self.p * J
+        u_new[self.dofs[first:]] = self.bound
+        u_new[self.dofs[first]] = theta_c
 
     def valid(self, u, J: int | None = None) -> bool:
         """theta_c strictly inside the window of the junction vertex."""
@@ -232,7 +246,8 @@ class MovingJunction:
 
         ``J_old`` None means ``u_old`` lives on the base mesh (the node-based rim; or on
         ``space``); then ``theta_c`` is the junction to place. The fields are interpolated onto
-        the new node positions; contact nodes get rho = 1 - r exactly.
+        the new node positions and the junction is placed (:meth:`_place`: for the rigid rim
+        the contact nodes get rho = a exactly).
         """
         if J_old is None:
             sp_old = problem.space if space is None else space
@@ -240,11 +255,9 @@ class MovingJunction:
         else:
             pb_old, u_eff, theta_c = self.moved(problem, u_old, J_old)
             sp_old = pb_old.space
-        sp_new = moved_space(problem.space, J_new, theta_c)
+        sp_new = self._space_at(problem.space, J_new, theta_c)
         u_new = sp_new.interpolate_from(sp_old, u_eff)
-        first = self.p * J_new
-        u_new[self.dofs[first:]] = self.bound
-        u_new[self.dofs[first]] = theta_c
+        self._place(u_new, J_new, theta_c)
         return u_new
 
     def update(self, problem, u) -> bool:

@@ -495,44 +495,15 @@ class GradedJunction(MovingJunction):
             return (self.points(J, theta_c + eps) - self.points(J, theta_c - eps)) / (2.0 * eps)
         return np.concatenate([np.zeros(J - 1), self._free[:-1], 1.0 - g, np.zeros(self.N - end)])
 
-    def moved(self, problem, u, J: int | None = None):
-        """(problem on the moved mesh, unknowns with rho = a at the junction, theta_c)."""
-        J = self.J if J is None else int(J)
-        slot = self.slot_of(J)
-        theta_c = float(u[slot])
-        key = (J, theta_c, id(problem), id(problem.material))
-        if self._cache is not None and self._cache[0] == key:
-            pb = self._cache[1]
-        else:
-            sp = space_on(problem.space, self.points(J, theta_c), J + self.shift)
-            pb = problem.like(space=sp, rim_rule="split")
-            self._cache = (key, pb)
-        u_eff = np.array(u, dtype=float, copy=True)
-        u_eff[slot] = self.bound
-        return pb, u_eff, theta_c
+    # -- the hooks of MovingJunction's moved(), valid() and transfer() ------------------------
+    def _space_at(self, space, J: int, theta_c: float):
+        return space_on(space, self.points(J, theta_c), J + self.shift)
 
-    def valid(self, u, J: int | None = None) -> bool:
-        J = self.J if J is None else J
-        lo, hi = self.window(J)
-        t = float(u[self.slot_of(J)])
-        return bool(lo < t < hi) and math.isfinite(t)
+    def _problem_on(self, problem, space):
+        return problem.like(space=space, rim_rule="split")  # the penalty stays
 
-    def transfer(self, problem, u_old, J_old, J_new, theta_c=None, space=None):
-        """Unknowns for anchor ``J_new`` carrying the fields of ``u_old``.
-
-        ``J_old`` None: ``u_old`` are plain nodal values on ``space`` (default: the mesh of
-        ``problem``) and ``theta_c`` is the junction to place.
-        """
-        if J_old is None:
-            sp_old = problem.space if space is None else space
-            u_eff = np.asarray(u_old, dtype=float)
-        else:
-            pb_old, u_eff, theta_c = self.moved(problem, u_old, J_old)
-            sp_old = pb_old.space
-        sp_new = space_on(problem.space, self.points(J_new, theta_c), J_new + self.shift)
-        u_new = sp_new.interpolate_from(sp_old, u_eff)
-        u_new[self.slot_of(J_new)] = theta_c
-        return u_new
+    def _place(self, u_new, J: int, theta_c: float) -> None:
+        u_new[self.slot_of(J)] = theta_c  # the contact side's rho stays the transferred field
 
     def column(self, pb, u_eff, P) -> np.ndarray:
         """dR/dtheta_c at fixed nodal values on the moved mesh ``pb``.
@@ -568,7 +539,7 @@ class GradedJunction(MovingJunction):
             step = 1e-4 * float(np.min(sp.h[moving]))
             R = []
             for d in (step, -step):
-                moved = space_on(self.problem.space, self.points(J, theta_c + d), J + self.shift)
+                moved = self._space_at(self.problem.space, J, theta_c + d)
                 R.append(pb.like(space=_window(moved, elems)).evaluate(u_eff, P, tangent=False).R)
             col[: sp.n] += (R[0] - R[1]) / (2.0 * step)
         return col[: sp.n]

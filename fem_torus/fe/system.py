@@ -195,46 +195,47 @@ class PathSystem:
         J = BorderedBand(band, sp.kl, sp.ku, R_P, self.c[:n], self.c[n], column=column)
         return F, _Jacobian(J, scale)
 
+    def _on_moved_mesh(self, item, x, terms):
+        """(u, P, u_eff, the evaluation on the moved mesh, terms(pb, u_eff, P)) of a junction
+        item at x, or None at an invalid point (theta_c outside its window, a non-finite
+        residual, tangent or term)."""
+        n = self.n
+        u, P = x[:n], x[n]
+        if not item.valid(u):
+            return None
+        pb, u_eff, _theta_c = item.moved(self.problem, u)
+        t0 = time.perf_counter()
+        with np.errstate(all="ignore"):
+            ev = pb.evaluate(u_eff, P)
+            extra = terms(pb, u_eff, P)
+        self.problem.timer += time.perf_counter() - t0  # assembly on the moved mesh
+        self.problem.calls += 1
+        arrays = extra.values() if isinstance(extra, dict) else [extra]
+        if not (ev.valid and np.all(np.isfinite(ev.R)) and np.all(np.isfinite(ev.band))
+                and all(np.all(np.isfinite(a)) for a in arrays)):
+            return None
+        self._last_x, self._last_R = x.copy(), ev.R
+        return u, P, u_eff, ev, extra
+
     def assemble_gliding(self, gj, x):
         """Residual and Jacobian with the compliant rim's gliding junction at theta_c
         (:class:`fem_torus.fe.layer.GradedJunction`): every Galerkin row on the moved mesh,
         the column of theta_c the residual's derivative in the mesh's motion."""
-        n = self.n
-        u, P = x[:n], x[n]
-        if not gj.valid(u):
+        out = self._on_moved_mesh(gj, x, gj.column)
+        if out is None:
             return None, None
-        pb, u_eff, _theta_c = gj.moved(self.problem, u)
-        t0 = time.perf_counter()
-        with np.errstate(all="ignore"):
-            ev = pb.evaluate(u_eff, P)
-            col = gj.column(pb, u_eff, P)
-        self.problem.timer += time.perf_counter() - t0  # assembly on the moved mesh
-        self.problem.calls += 1
-        if not (ev.valid and np.all(np.isfinite(ev.R)) and np.all(np.isfinite(ev.band))
-                and np.all(np.isfinite(col))):
-            return None, None
-        self._last_x, self._last_R = x.copy(), ev.R
-        F = np.empty(n + 1)
-        F[:n] = ev.R
+        _u, _P, u_eff, ev, col = out
+        F = np.empty(self.n + 1)
+        F[: self.n] = ev.R
         return self._finish(F, ev.band, ev.R_P, x, u_eff, column=(gj.slot, col))
 
     def assemble_moving(self, mj, x):
         """Residual and Jacobian with the junction vertex at theta_c (see :mod:`.junction`)."""
         n = self.n
-        u, P = x[:n], x[n]
-        if not mj.valid(u):
+        out = self._on_moved_mesh(mj, x, mj.junction_terms)
+        if out is None:
             return None, None
-        pb, u_eff, _theta_c = mj.moved(self.problem, u)
-        t0 = time.perf_counter()
-        with np.errstate(all="ignore"):
-            ev = pb.evaluate(u_eff, P)
-            terms = mj.junction_terms(pb, u_eff, P)
-        self.problem.timer += time.perf_counter() - t0  # assembly on the moved mesh
-        self.problem.calls += 1
-        if not (ev.valid and np.all(np.isfinite(ev.R)) and np.all(np.isfinite(ev.band))
-                and np.all(np.isfinite(terms["dR_m"])) and np.all(np.isfinite(terms["dG"]))):
-            return None, None
-        self._last_x, self._last_R = x.copy(), ev.R
+        u, P, u_eff, ev, terms = out
         sp = self.problem.space
         kl, ku = sp.kl, sp.ku
         band = ev.band
