@@ -194,6 +194,10 @@ def test_the_probe_row_is_skipped_without_the_script_or_sympy(tmp_path, monkeypa
 
 def test_a_failing_probe_is_skipped_with_its_words(tmp_path, monkeypatch):
     monkeypatch.setattr(bench, "_trace_time", lambda scene: (0.1, None))
+    # sympy present or not (CI installs no sympy): the stand-in probe below needs none
+    find_spec = bench.importlib.util.find_spec
+    monkeypatch.setattr(bench.importlib.util, "find_spec",
+                        lambda name, *a: object() if name == "sympy" else find_spec(name, *a))
     script = tmp_path / "probe_time.py"
     script.write_text("import sys\nsys.exit('no probe today')\n")
     rows = bench.check_probe(True, lambda label: None, probe=script)

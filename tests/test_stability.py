@@ -64,10 +64,11 @@ K1E8_CONTACT_ANGLE_P4 = 0.2127521925
 
 @pytest.mark.slow
 def test_k_1e8_resolved_by_the_automatic_junction_refinement():
-    # 128 base elements, the four at the junction in 431 parts each (2 per layer width)
+    # 128 base elements with the gliding junction: 41 more, graded into the layer from
+    # delta / 4 on both sides (the four elements at the junction in 431 parts each before)
     res = trace_path(_case("k=1e8"))
     assert res.completed
-    assert res.states[-1].solution.fe_problem.space.n_elements == 128 + 4 * 430
+    assert res.states[-1].solution.fe_problem.space.n_elements == 169
     (at4,) = [r for r in _by(res, "at_P") if r["P"] == 4.0]
     # measured 8e-10, 3.7e-8 and 7.7e-9 rad (the largest over P = 1, 2, 4: 4.8e-7, T2_min)
     assert at4["rho0"] == pytest.approx(K1E8_RHO0_P4, rel=1e-8)
