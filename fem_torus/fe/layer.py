@@ -252,6 +252,12 @@ LAYER_GROWTH = 6.0
 #: the gliding junction serves every rim whose layer is thinner than this (k > 16 m; the
 #: paper's k = 20 keeps the base mesh, which resolves its layer of width 0.25)
 GLIDE_LAYER = 0.25
+#: ... on a base mesh coarser than this (the junction inside an element costs the contact
+#: length 2e-5 at k = 1e2 on 128 elements), or finer but with elements wider than half the
+#: layer. A fine mesh that resolves the layer keeps it: there the junction crosses several
+#: base elements per continuation step, more than a gliding vertex may move in one
+#: (2048 elements at k = 1e5 took 246 steps gliding, 44 on the base mesh)
+GLIDE_COARSE = 0.01
 
 
 @dataclass(frozen=True)
@@ -318,12 +324,13 @@ def layer_layout(k: float | None, modulus: float, h: float, ratio: float = LAYER
     graded geometrically (ratio q) over one base element, so that a vertex placed a few delta
     off the junction during Newton's iterations still holds the layer (see the class notes).
     The number of elements grows like log(h / delta), i.e. like log k. None for a rim whose
-    layer is at least :data:`GLIDE_LAYER` wide.
+    layer is at least :data:`GLIDE_LAYER` wide, and for a base mesh finer than
+    :data:`GLIDE_COARSE` whose elements are at most half the layer's width.
     """
     if k is None:
         return None
     delta = math.sqrt(modulus / k)
-    if delta >= GLIDE_LAYER:
+    if delta >= GLIDE_LAYER or (h <= 0.5 * delta and h <= GLIDE_COARSE):
         return None
     first = min(delta / resolution, h)
     grow = growth * delta
