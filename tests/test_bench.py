@@ -277,6 +277,7 @@ def test_concurrent_compare_writes_the_sequential_folder(sequential, tmp_path, m
     _same_comparison(out, sequential)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not compare_mod.concurrent_available(), reason="needs fork and two cores")
 def test_concurrent_compare_hands_on_progress_notes_and_logs_in_order(tmp_path, monkeypatch, caplog):
     import logging
@@ -319,6 +320,7 @@ def _failing_shooting(monkeypatch, how):
     monkeypatch.setattr(shooting_ref, "trace_path", trace)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not compare_mod.concurrent_available(), reason="needs fork and two cores")
 def test_a_failing_shooting_path_ends_as_in_the_sequential_run(tmp_path, monkeypatch, capsys):
     _failing_shooting(monkeypatch, "raise")
@@ -329,6 +331,7 @@ def test_a_failing_shooting_path_ends_as_in_the_sequential_run(tmp_path, monkeyp
     assert "out of memory" in _rows(con / "shooting" / "events.csv")[-1][-1]
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not compare_mod.concurrent_available(), reason="needs fork and two cores")
 def test_a_shooting_process_that_dies_is_a_stopped_path_and_resumes(sequential, tmp_path, monkeypatch,
                                                                     capsys):
@@ -344,6 +347,7 @@ def test_a_shooting_process_that_dies_is_a_stopped_path_and_resumes(sequential, 
     _same_comparison(out, sequential)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not compare_mod.concurrent_available(), reason="needs fork and two cores")
 def test_an_interrupt_of_the_fe_path_stops_both_and_the_folder_resumes(sequential, tmp_path,
                                                                       monkeypatch, capsys):

@@ -100,9 +100,12 @@ def test_the_junction_is_a_vertex_on_the_rim_along_the_path(stiff_path):
     assert len(anchors) >= 5  # the junction glides across several base elements
 
 
-def test_newton_matrix_with_the_gliding_column_matches_finite_differences(stiff_path):
-    st = next(s for s in stiff_path.states if s.requested and s.P == 2.0)
-    scene = load_scene("paper-compliant-k20-C0.3", ["rim.k=1e7", *TO_P4])
+def test_newton_matrix_with_the_gliding_column_matches_finite_differences():
+    # 48 base elements (the same layout rules; a difference per unknown is affordable)
+    scene = load_scene("paper-compliant-k20-C0.3", ["rim.k=1e7", "fe.elements=48",
+                                                    "path.P_max=2.0", "output.at_P=[2.0]"])
+    res = trace_path(scene)
+    st = next(s for s in res.states if s.requested and s.P == 2.0)
     _, system = build_problem(scene)
     system.rim.restore(st.solution.active)
     n = system.n
