@@ -5,6 +5,15 @@ from __future__ import annotations
 import numpy as np
 
 
+def dense_band(band, kl: int, ku: int, n: int) -> np.ndarray:
+    """The n x n matrix of LAPACK gbtrf band storage ``band`` (A[i, j] = band[kl + ku + i - j, j])."""
+    K = np.zeros((n, n))
+    for d in range(-ku, kl + 1):
+        i = np.arange(max(0, d), min(n, n + d))
+        K[i, i - d] = band[kl + ku + d, i - d]
+    return K
+
+
 def dense_newton_matrix(J, n: int) -> np.ndarray:
     """The bordered Newton matrix ``J`` (band block, border ``b``, ``c``, corner ``d``) as a
     dense (n + 1) x (n + 1) array."""

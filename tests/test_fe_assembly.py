@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 import pytest
+from newton_checks import dense_band
 from scipy.integrate import quad
 from scipy.optimize import brentq
 
@@ -27,12 +28,6 @@ def _space(order, n=6):
     return MeridianSpace(mesh_from_points(uniform_points(n)), order)
 
 
-def _dense(band, kl, ku, n):
-    K = np.zeros((n, n))
-    for d in range(-ku, kl + 1):
-        i = np.arange(max(0, d), min(n, n + d))
-        K[i, i - d] = band[kl + ku + d, i - d]
-    return K
 
 
 def _random_state(space, rng, amplitude=0.04):
@@ -51,7 +46,7 @@ def _fd_checks(pb, u, P):
                       - pb.evaluate(u - H * e, P, tangent=False).R) / (2 * H) for e in eye]).T
     RP_fd = (pb.evaluate(u, P + H, tangent=False).R - pb.evaluate(u, P - H, tangent=False).R) / (
         2 * H)
-    K = _dense(ev.band, pb.space.kl, pb.space.ku, n)
+    K = dense_band(ev.band, pb.space.kl, pb.space.ku, n)
     return ev, R_fd, K, K_fd, RP_fd
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from newton_checks import dense_band
 
 from fem_torus.fe import membrane, pressure
 from fem_torus.fe.assembly import MeridianSpace, Problem
@@ -34,12 +35,6 @@ def _state(space, rng, amplitude=0.03):
     return u + amplitude * rng.standard_normal(space.n) * space.mass / space.mass.max()
 
 
-def _dense(band, kl, ku, n):
-    K = np.zeros((n, n))
-    for d in range(-ku, kl + 1):
-        i = np.arange(max(0, d), min(n, n + d))
-        K[i, i - d] = band[kl + ku + d, i - d]
-    return K
 
 
 def _loop_reference(pb, u, P):
@@ -87,7 +82,7 @@ def test_fast_assembly_matches_a_per_element_loop(order):
     R, R_P, K = _loop_reference(pb, u, 2.7)
     assert _rel(ev.R, R) <= 1e-13
     assert _rel(ev.R_P, R_P) <= 1e-13
-    assert _rel(_dense(ev.band, sp.kl, sp.ku, sp.n), K) <= 1e-13
+    assert _rel(dense_band(ev.band, sp.kl, sp.ku, sp.n), K) <= 1e-13
     general = pb._evaluate_general(u, 2.7, True, True)
     assert ev.energy == pytest.approx(general.energy, rel=1e-14)
     assert ev.valid and general.valid
@@ -121,7 +116,7 @@ def test_fast_tangent_matches_central_differences_of_the_residual(order):
     pb = Problem(sp, R_SEC, C2)
     u = _state(sp, rng)
     h = 1e-6
-    K = _dense(pb.evaluate(u, 2.0).band, sp.kl, sp.ku, sp.n)
+    K = dense_band(pb.evaluate(u, 2.0).band, sp.kl, sp.ku, sp.n)
     eye = np.eye(sp.n)
     fd = np.array([(pb.evaluate(u + h * e, 2.0, tangent=False).R
                     - pb.evaluate(u - h * e, 2.0, tangent=False).R) / (2 * h) for e in eye]).T
@@ -170,7 +165,7 @@ def test_arrays_replaced_in_place_of_the_space_are_followed_or_fall_back_to_the_
     ev = pb.evaluate(u, 2.2)
     R, R_P, K = _loop_reference(pb, u, 2.2)
     assert _rel(ev.R, R) <= 1e-13
-    assert _rel(_dense(ev.band, sp.kl, sp.ku, sp.n), K) <= 1e-13
+    assert _rel(dense_band(ev.band, sp.kl, sp.ku, sp.n), K) <= 1e-13
 
 
 @pytest.mark.parametrize("trial", range(4))

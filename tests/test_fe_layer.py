@@ -20,6 +20,7 @@ import math
 import numpy as np
 import pytest
 from newton_checks import central_differences, dense_newton_matrix
+from path_checks import assert_resumes_equal
 
 from fem_torus import load_scene
 from fem_torus.fe import trace_path
@@ -159,15 +160,7 @@ def test_resume_continues_on_the_checkpoint_s_mesh():
     anchors = [full.states[i].solution.fe_problem.rim.anchor_of(full.states[i].solution.active)
                for i in marks]
     assert len(set(anchors)) >= 2
-    for i in (marks[len(marks) // 3], marks[2 * len(marks) // 3]):
-        res = trace_path(scene, resume=full.states[i].checkpoint)
-        assert res.completed
-        rest = [s.row() for s in full.states[i + 1:]]
-        got = [s.row() for s in res.states]
-        assert len(got) == len(rest)
-        for a, b in zip(got, rest, strict=True):
-            for q in ("P", "rho0", "l1_pi", "contact_angle", "contact_length"):
-                assert a[q] == pytest.approx(b[q], rel=1e-12, abs=1e-14), (q, a["step"])
+    assert_resumes_equal(scene, full, marks)
 
 
 # k = 1e6 on 128 P2 base elements: the base mesh alone would take the nodal rim rule (k h^2 =

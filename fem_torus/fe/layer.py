@@ -450,7 +450,7 @@ class GradedJunction(MovingJunction):
         elements, so that every anchor's mesh has the same number of elements.
         """
         end = min(J + self.reach, self.N)
-        count = self.m - (J + self.reach - end)
+        count = self.m - (J + self.reach - end)  # fewer when the contact side ends at pi
         g = self._g.get(count)
         if g is None:
             g = self._g[count] = _fractions(self.layout.sizes[:count])
@@ -461,10 +461,15 @@ class GradedJunction(MovingJunction):
         g, end = self._layer(J)
         x = self.vertices
         free = x[J - 1] + (theta_c - x[J - 1]) * self._free
-        if end == self.N and J + self.reach > self.N:
+        if self._short(J):
             g = self._last_fractions(g.size - 1, x[end] - theta_c)
         layer = theta_c + (x[end] - theta_c) * g
         return np.concatenate([x[: J - 1], free[:-1], layer, x[end + 1:]])
+
+    def _short(self, J: int) -> bool:
+        """Whether anchor J's contact side ends at pi short of its reach (its fractions then
+        follow the span, :meth:`_last_fractions`)."""
+        return J + self.reach > self.N
 
     def _last_fractions(self, count: int, span: float) -> np.ndarray:
         """The contact side's fractions between a junction near pi and pi itself.
@@ -497,7 +502,7 @@ class GradedJunction(MovingJunction):
         scaled fractions; near pi, where the contact side's ratio follows its span, a central
         difference of the vertices (smooth in theta_c, exactly zero off the moving part)."""
         g, end = self._layer(J)
-        if end == self.N and J + self.reach > self.N:
+        if self._short(J):
             eps = 1e-7 * (self.vertices[-1] - theta_c)
             return (self.points(J, theta_c + eps) - self.points(J, theta_c - eps)) / (2.0 * eps)
         return np.concatenate([np.zeros(J - 1), self._free[:-1], 1.0 - g, np.zeros(self.N - end)])
