@@ -28,6 +28,7 @@ law the state was solved with; nothing later changes them.
 from __future__ import annotations
 
 import logging
+import math
 
 from .results import (
     PATH_COLUMNS,
@@ -37,6 +38,7 @@ from .results import (
     missing_columns,
     row_value,
 )
+from .scene import gas_amount
 from .wrinkling import annotate
 
 log = logging.getLogger(__name__)
@@ -86,6 +88,8 @@ class ResultStage:
         self._order = scene.fe.order
         self._regions = 0  # wrinkled regions of the state before (an event when it changes)
         self._warned = False
+        load = scene.load
+        self._gas = (scene.torus.r, load.ambient) if load.control == "gas" else None
 
     def resumed(self, state) -> None:
         """The solver continues after ``state`` (a checkpoint's, not reported again): the
@@ -98,6 +102,11 @@ class ResultStage:
         check = annotate(fields, self._law, order=self._order)
         raw = {**state.row(), **check.row()}
         raw["unrelaxed"] = unrelaxed(raw)
+        slope = raw.get("dP_dV")
+        if slope is not None and not math.isfinite(slope):
+            raw["dP_dV"] = None  # no tangent (the undeformed state) or an extremum of V
+        if self._gas is not None:  # the load parameter of gas control (scene.gas_amount)
+            raw["m"] = gas_amount(float(raw["P"]), float(raw["volume"]), *self._gas)
         missing = missing_columns(raw)
         if missing:
             raise KeyError(f"state row lacks required columns {missing}")

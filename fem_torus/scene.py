@@ -43,6 +43,10 @@ __all__ = [
     "TorusSpec",
     "MaterialSpec",
     "RimSpec",
+    "LoadSpec",
+    "LANDINGS",
+    "gas_amount",
+    "undeformed_volume",
     "PathSpec",
     "OutputSpec",
     "FESpec",
@@ -310,9 +314,59 @@ class RimSpec:
         return 1.0 - r if self.radius is None else float(self.radius)
 
 
+#: the default ambient pressure of gas control, in the pressure unit C1 h / R: the atmosphere
+#: (101.325 kPa) over C1 h / R = 1 kPa, a tire tube of ring radius R = 300 mm, wall h = 1.5 mm
+#: and C1 = 0.2 MPa
+P_AMBIENT = 101.325
+
+
+def undeformed_volume(r: float) -> float:
+    """The volume V0 = 2 pi^2 r^2 enclosed by the undeformed torus (the ring radius is 1)."""
+    return 2.0 * math.pi**2 * r**2
+
+
+def gas_amount(P, V, r: float, P_ambient: float):
+    """The amount of gas m = (P + P_ambient) V / (P_ambient V0) of a state (1 at the undeformed
+    state: P = 0, V = V0; isothermal ideal gas, P the gauge pressure)."""
+    return (P + P_ambient) * V / (P_ambient * undeformed_volume(r))
+
+
+#: what a path lands on (``output.at_*``) and ends at (``path.*_max``):
+#: (name, output key, path key, path.csv column)
+LANDINGS = (("P", "at_P", "P_max", "P"), ("rho0", "at_rho0", "rho0_max", "rho0"),
+            ("V", "at_V", "V_max", "volume"), ("m", "at_m", "m_max", "m"))
+
+
+@dataclass(frozen=True)
+class LoadSpec:
+    """How the torus is inflated: the quantity the user controls along the path.
+
+    The equilibrium states are the same under every control; the control decides which
+    parameter rises monotonically along the path, where its limit points are
+    (``limit_point`` events) and what ``path.*_max`` and ``output.at_*`` may name.
+    """
+
+    control: str = _key("pressure", "the load parameter: 'pressure' (a pressure reservoir: P), "
+                        "'volume' (the enclosed volume V of the whole torus, a test rig) or "
+                        "'gas' (a sealed amount m of ideal gas at constant temperature: "
+                        "(P + P_ambient) V = m P_ambient V0, V0 = 2 pi^2 r^2 the undeformed "
+                        "volume, m = 1 there)", choices=("pressure", "volume", "gas"))
+    P_ambient: float | None = _key(None, "gas control only: the ambient (absolute) pressure "
+                                   "in the unit of P, C1 h / R (default "
+                                   f"{P_AMBIENT:g}: the atmosphere, 101.325 kPa, for a tire tube "
+                                   "with R = 300 mm, h = 1.5 mm, C1 = 0.2 MPa, whose unit C1 h / R "
+                                   "is 1 kPa)", check=_positive)
+
+    @property
+    def ambient(self) -> float:
+        """The ambient pressure of gas control (``P_ambient`` or its default)."""
+        return P_AMBIENT if self.P_ambient is None else float(self.P_ambient)
+
+
 @dataclass(frozen=True)
 class PathSpec:
-    """Where the inflation path ends (at least one of ``P_max``, ``rho0_max``)."""
+    """Where the inflation path ends (at least one of ``P_max``, ``rho0_max``, ``V_max``,
+    ``m_max``: the first reached ends it)."""
 
     P_max: float | None = _key(
         None, f"end the path when P reaches this pressure (>= {_sci(2 * MIN_PRESSURE)}, >= "
@@ -320,6 +374,11 @@ class PathSpec:
         check=_pressure_at_least(2 * MIN_PRESSURE, "the shooting path starts at P_max / 2 or lower, "
                                  f"and at least at {_sci(MIN_PRESSURE)}: {_MIN_P_REASON}"))
     rho0_max: float | None = _key(None, "end the path when rho(0) reaches this radius", check=_positive)
+    V_max: float | None = _key(None, "end the path when the enclosed volume V reaches this value "
+                               "(> the undeformed 2 pi^2 r^2)", check=_positive)
+    m_max: float | None = _key(None, "load.control = 'gas' only: end the path when the amount of "
+                               "gas m reaches this value (> 1, the undeformed state's)",
+                               check=_positive)
     stop_at_wrinkling: bool = _key(False, "end the path at the impending-wrinkling state")
     max_steps: int = _key(2000, "largest number of continuation steps",
                           check=_both(_at_least(1), _bounded(MAX_STEPS, "steps", 20 * 8 * 1025)))
@@ -335,6 +394,10 @@ class OutputSpec:
         "smallest, and its start takes seconds at 1e-4, minutes at 1e-6 (free) or 1e-5 (a rim) and "
         "more than 15 min at 1e-7 (free) or 1e-6 (compliant rim)", check=_requested_P)
     at_rho0: list[float] = _key([], "outer-equator radii rho(0) to land on", check=_requested)
+    at_V: list[float] = _key([], "enclosed volumes V to land on (each > the undeformed 2 pi^2 r^2)",
+                             check=_requested)
+    at_m: list[float] = _key([], "load.control = 'gas' only: amounts of gas m to land on (each > 1)",
+                             check=_requested)
     states: str = _key("requested", "states saved in states.npz", choices=("requested", "all"))
     vtk: bool = _key(False, "write VTK files for the requested states and the path")
     vtk_frames: str = _key("requested", "frames of the VTK time series", choices=("requested", "steps"))
@@ -402,6 +465,7 @@ _TABLES: dict[str, type] = {
     "torus": TorusSpec,
     "material": MaterialSpec,
     "rim": RimSpec,
+    "load": LoadSpec,
     "path": PathSpec,
     "output": OutputSpec,
     "fe": FESpec,
@@ -421,6 +485,7 @@ class Scene:
     torus: TorusSpec
     material: MaterialSpec
     rim: RimSpec | None
+    load: LoadSpec
     path: PathSpec
     output: OutputSpec
     fe: FESpec
@@ -568,7 +633,8 @@ def scene_from_dict(raw: dict, *, default_name: str = "scene") -> Scene:
     name = raw.get("name", default_name)
     _check_name(name)
     if "path" not in raw:
-        raise SceneError("path", "required: give path.P_max and/or path.rho0_max")
+        raise SceneError("path", "required: give one or more of path.P_max, path.rho0_max, "
+                         "path.V_max, path.m_max")
     parts = {}
     for table, cls in _TABLES.items():
         if table == "rim" and "rim" not in raw:
@@ -598,8 +664,10 @@ def _check_name(name) -> None:
 def _check_consistency(scene: Scene, raw: dict) -> None:
     """Checks that involve more than one key."""
     path, out, rim = scene.path, scene.output, scene.rim
-    if path.P_max is None and path.rho0_max is None:
-        raise SceneError("path", "give path.P_max and/or path.rho0_max: the path needs an end")
+    if all(v is None for v in (path.P_max, path.rho0_max, path.V_max, path.m_max)):
+        raise SceneError("path", "give one or more of path.P_max, path.rho0_max, path.V_max, "
+                         "path.m_max: the path needs an end")
+    _check_control(scene)
     if rim is not None:
         if rim.kind == "compliant" and rim.k is None:
             raise SceneError("rim.k", "required for rim.kind = 'compliant' (a stiffness > 0)")
@@ -664,6 +732,32 @@ def _check_consistency(scene: Scene, raw: dict) -> None:
                 f"{out.vtk_n_phi} divisions of {points} meridian points make {vertices} vertices "
                 f"per VTK surface, {_mib(vertices, VTK_BYTES_PER_VERTEX)} of memory (at "
                 f"most {MAX_VTK_VERTICES}): lower output.vtk_n_phi or the resolution")
+
+
+def _check_control(scene: Scene) -> None:
+    """The keys of volume and gas control: ends and requested states above the undeformed
+    state's volume V0 and gas amount 1, ``m`` and ``P_ambient`` under gas control only."""
+    path, out, load = scene.path, scene.output, scene.load
+    gas = load.control == "gas"
+    if load.P_ambient is not None and not gas:
+        raise SceneError("load.P_ambient", f"only for load.control = 'gas' (got load.control = "
+                         f"{load.control!r})")
+    if not gas:
+        for key, given in (("path.m_max", path.m_max is not None), ("output.at_m", bool(out.at_m))):
+            if given:
+                raise SceneError(key, "the amount of gas m is the load parameter of load.control = "
+                                 f"'gas' only (got load.control = {load.control!r})")
+    V0 = undeformed_volume(scene.torus.r)
+    for key, end, values, low, what in (
+            ("V", path.V_max, out.at_V, V0, f"the undeformed volume 2 pi^2 r^2 = {V0:.10g}"),
+            ("m", path.m_max, out.at_m, 1.0, "1, the undeformed state's amount of gas")):
+        if end is not None and not end > low:
+            raise SceneError(f"path.{key}_max", f"must exceed {what} (got {end!r})")
+        for v in values:
+            if not v > low:
+                raise SceneError(f"output.at_{key}", f"{v!r} must exceed {what}")
+            if end is not None and v > end:
+                raise SceneError(f"output.at_{key}", f"{v!r} lies beyond path.{key}_max = {end!r}")
 
 
 def _check_rim_pressures(scene: Scene) -> None:

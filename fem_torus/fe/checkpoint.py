@@ -9,7 +9,7 @@ reads it back (from the file or from the dataclass itself) and checks it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -37,8 +37,9 @@ class Checkpoint:
         The next step length.
     steps_used : int
         Continuation steps so far (against ``path.max_steps``).
-    done_at_P, done_at_rho0 : ndarray
-        The requested values landed so far.
+    done_at_P, done_at_rho0, done_at_V, done_at_m : ndarray
+        The requested values landed so far (``output.at_P``, ``at_rho0``, ``at_V``,
+        ``at_m``).
     done_wrinkling : bool
         The wrinkling onset is behind the point.
     relaxed : bool
@@ -67,6 +68,8 @@ class Checkpoint:
     wrinkled_start_P: float
     onset_below_start: bool = False
     done_chain: bool = False
+    done_at_V: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    done_at_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def P(self) -> float:
@@ -100,8 +103,9 @@ class Checkpoint:
                 raise ValueError(f"checkpoint format {fmt}, leg {arrays.get('leg')} (expected "
                                  f"format {FORMAT}, leg 2)")
             optional = ("relaxed", "onset_below_start", "done_chain")  # absent: False
+            landed = ("done_at_V", "done_at_m")  # absent: none
             missing = [f.name for f in fields(cls)
-                       if f.name not in arrays and f.name not in optional]
+                       if f.name not in arrays and f.name not in optional + landed]
             if missing:
                 raise KeyError(missing[0])
             act = np.array(arrays["active"], dtype=bool).ravel()
@@ -118,6 +122,7 @@ class Checkpoint:
                 P_start=float(np.asarray(arrays["P_start"])),
                 wrinkled_start_P=float(np.asarray(arrays["wrinkled_start_P"])),
                 **{k: bool(np.asarray(arrays[k])) for k in optional if k in arrays},
+                **{k: np.array(arrays[k], dtype=float).ravel() for k in landed if k in arrays},
             )
             if not (np.all(np.isfinite(ck.x)) and np.all(np.isfinite(ck.t))
                     and np.isfinite(ck.ds)) or ck.ds <= 0:

@@ -183,7 +183,9 @@ class LinearTarget(Target):
             s = system.wdot(a.t, res.x - a.x)
             if -1e-6 * ds <= s <= hi + 1e-6 * ds:
                 t = system.tangent(res.J, previous=a.t)
-                return s, _make_state(system, res), t
+                st = _make_state(system, res)
+                st.tangent = t
+                return s, st, t
             log.debug("landing on %s = %g converged outside the segment (s = %g of %g)",
                       self.kind, self.value, s, hi)
         return None
@@ -263,6 +265,7 @@ class EndP(_OnP, _End):
 
     overshoot: float | None = 0.5
     kind = "end_P"
+    key = "P_max"
 
 
 @dataclass
@@ -270,6 +273,7 @@ class EndRho0(_OnRho0, _End):
     """The end of a leg at rho(0) = ``value`` (``path.rho0_max``)."""
 
     kind = "end_rho0"
+    key = "rho0_max"
 
 
 @dataclass
@@ -670,6 +674,8 @@ def leg_items(system, start: Point, targets: list[Target], opts: LegOptions, *,
         items = []  # [kind, object, resume dict] in leg order
         end_hit = None
         for _s, tg, st, t_st in hits:
+            if st.tangent is None:
+                st.tangent = t_st
             if tg.done_when_found(opts.reverse):
                 tg.done = True
             kind = tg.state_kind
@@ -857,6 +863,7 @@ def _step(system, a: Point, ds: float, opts: LegOptions):
                 res.reason = f"step to P = {res.x[-1]:.3g} <= {opts.P_floor:g}"
             elif turn <= opts.max_turn or changed_set:
                 st = _make_state(system, res)
+                st.tangent = t_b
                 res.reason = _inadmissible(st)
                 if not res.reason:
                     return Point(res.x.copy(), t_b, st, st.active), res, ds
@@ -897,6 +904,7 @@ def _root_find(system, tg, a, hi, opts, x_of, fa, fb):
             raise _NoConvergence(res.reason)
         st = _make_state(system, res)
         t = system.tangent(res.J, previous=a.t)
+        st.tangent = t
         cache[s] = (res, st, t)
         return cache[s]
 

@@ -35,7 +35,6 @@ from .continuation import (
     LegOptions,
     LegOutcome,
     LegPoint,
-    LimitPoint,
     Point,
     WrinklingOnset,
     _done,
@@ -43,6 +42,7 @@ from .continuation import (
     leg_items,
     trace_leg,
 )
+from .control import control_targets, is_end_reached
 from .layer import default_refinement, layer_layout
 from .mesh import build_mesh
 from .post import State, undeformed_state
@@ -203,6 +203,8 @@ class _Driver:
                 steps_used=self.scene.path.max_steps - leg.budget,
                 done_at_P=np.array([v for k, v in done if k == "at_P"], dtype=float),
                 done_at_rho0=np.array([v for k, v in done if k == "at_rho0"], dtype=float),
+                done_at_V=np.array([v for k, v in done if k == "at_V"], dtype=float),
+                done_at_m=np.array([v for k, v in done if k == "at_m"], dtype=float),
                 done_wrinkling=("wrinkling", 0.0) in done,
                 relaxed=self.run.relaxed_after(done), P_start=self.run.info["P_start"],
                 wrinkled_start_P=self.run.info["wrinkled_start_P"],
@@ -318,7 +320,9 @@ class _PathRun:
         self.budget = [path.max_steps]
         self.requested = [AtP(v) for v in sorted(set(out.at_P))]
         self.requested += [AtRho0(v) for v in sorted(set(out.at_rho0))]
-        self.limit = LimitPoint()
+        # the load parameter (load.control): its requested states, ends and limit points
+        self.control, requested, control_ends, self.limits = control_targets(scene)
+        self.requested += requested
         self.wrinkle = WrinklingOnset(end=path.stop_at_wrinkling)
         # past the onset the path goes on with the relaxed energy (material.wrinkling)
         self.relax_at_onset = (not path.stop_at_wrinkling
@@ -331,6 +335,8 @@ class _PathRun:
             self.ends.append(EndP(path.P_max))
         if path.rho0_max is not None:
             self.ends.append(EndRho0(path.rho0_max))
+        self.control_ends = control_ends
+        self.ends += control_ends
         self.info = {"P_start": math.nan, "wrinkled_start_P": 0.0}
         self.down = self.up = None
         # lift-off and touch-down (rim.radius = a): located on both legs
@@ -362,6 +368,7 @@ class _PathRun:
             self.system.relax()
         state = State(self.system.problem, ck.x[:-1], ck.P, active=ck.active)
         state.step = ck.step
+        state.tangent = ck.t
         return Point(ck.x, ck.t, state, ck.active), ck.ds, False
 
     def taut_start(self) -> Point:
@@ -385,12 +392,14 @@ class _PathRun:
         for _ in range(8):
             rho0 = float(start.x[system.rho0_index])
             if ((path.rho0_max is None or rho0 < path.rho0_max)
+                    and not any(is_end_reached(tg, start, system) for tg in self.control_ends)
                     and not (self.gap and system.rim.switches and start.active.any())):
                 break
             start = taut_start(system, opts, 0.5 * start.P)
         self.info["P_start"] = start.P
+        start.state.tangent = start.t
         for tg in self.requested:  # a requested state at the taut start itself (no crossing)
-            if abs(tg.f(start.x, system)) <= 1e-12 * (1.0 + abs(tg.value)):
+            if abs(tg.f_at(start, system)) <= 1e-12 * (1.0 + abs(tg.value)):
                 tg.done, start.state.kind, start.state.requested = True, tg.state_kind, True
         return start
 
@@ -404,7 +413,7 @@ class _PathRun:
         P_first = min([scene.fe.P_first, 0.5 * start.P, *scene.output.at_P])
         down_states, down_events, self.down = _down_leg(
             self.system, start, self.requested + self.system.rim.contact_targets(reverse=True),
-            self.limit, P_first, self.opts, self.budget, self.emitted)
+            self.limits, P_first, self.opts, self.budget, self.emitted)
         if isinstance(self.down.end_target, ContactSwitch):
             raise RuntimeError(f"the contact with the rim changes below the taut start at "
                                f"P = {self.down.end_state.P:.6g}: set fe.P_start below it")
@@ -451,7 +460,7 @@ class _PathRun:
           part goes on (a checkpoint at that point resumes there; one at the end of the part
           before the switch makes the switch again).
         """
-        targets = self.requested + self.ends + [self.limit, self.wrinkle] + self.contact
+        targets = self.requested + self.ends + [*self.limits, self.wrinkle] + self.contact
         if self.chain is not None:
             targets.append(self.chain)
         system, opts = self.system, self.opts
@@ -469,6 +478,9 @@ class _PathRun:
                                      end_state=point.state)
                     break
                 event, first, kind = sw
+                for pt in (event, first):
+                    if pt.state.tangent is None:
+                        pt.state.tangent = pt.t
                 resume = LegPoint(first.x, first.t, first.active, opts.ds0, self.budget[0],
                                   _done(targets))
                 if kind == "lost":
@@ -522,21 +534,19 @@ def _at_an_end(point, ends, wrinkle, system) -> bool:
     if wrinkle.end and wrinkle.done:
         return True
     for tg in ends:
-        value = float(point.x[tg.index(system)])
-        if value >= tg.value - 1e-12 * (1.0 + abs(tg.value)):
-            if value > tg.value * (1 + 1e-9):
+        if is_end_reached(tg, point, system):
+            if tg.f_at(point, system) > 1e-9 * abs(tg.value):
                 log.warning("the checkpoint (P = %.6g) lies beyond path.%s = %g: nothing to "
-                            "continue", point.P, "P_max" if isinstance(tg, EndP) else "rho0_max",
-                            tg.value)
+                            "continue", point.P, tg.key, tg.value)
             return True
     return False
 
 
-def _down_leg(system, start, requested, limit, P_first, opts, budget, emitted=None):
+def _down_leg(system, start, requested, limits, P_first, opts, budget, emitted=None):
     """States and events of the leg from the taut start down to P_first, in path order."""
     items = []
     down_opts = LegOptions(**{**opts.__dict__, "reverse": True, "P_floor": 0.0})
-    targets = [*requested, EndP(P_first), limit, WrinklingOnset()]
+    targets = [*requested, EndP(P_first), *limits, WrinklingOnset()]
     leg = trace_leg(system, start, targets, down_opts, direction=-1.0,
                     on_item=lambda *item: items.append(item), step_budget=budget,
                     emitted=emitted)

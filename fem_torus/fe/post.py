@@ -42,7 +42,37 @@ from . import contact, pressure
 from .junction import stencils_of
 from .layer import junction_theta
 
-__all__ = ["State", "undeformed_state", "contact_geometry"]
+__all__ = ["State", "undeformed_state", "contact_geometry", "volume_of", "volume_rate"]
+
+#: relative step of the central difference of the volume along the path tangent (its error:
+#: the step squared times the third derivative, plus 1e-16 V / step: about 1e-10 of dV/ds)
+_RATE_STEP = 1e-5
+
+
+def volume_of(problem, u, active=None) -> float:
+    """The enclosed volume V of the unknowns ``u`` of ``problem`` (on the mesh the rim item
+    puts them on: a moving or gliding junction's moved mesh, a refinement's anchor).
+
+    ``u`` need not be a solution: this is the functional V(u) of
+    :func:`~fem_torus.fe.pressure.enclosed_volume`, whose gradient is the pressure's load
+    vector -dR/dP.
+    """
+    rim = problem.rim
+    pb, ue, _ = (problem, u, None) if rim is None else rim.realise(problem, u, active)
+    sp = pb.space
+    return pressure.enclosed_volume(sp.qp_values(ue), sp.wq)
+
+
+def volume_rate(problem, u, t_u, active=None) -> float:
+    """dV/ds = grad V(u) . t_u along a direction ``t_u`` of the unknowns (the path tangent's u
+    part), by a central difference of :func:`volume_of` (:data:`_RATE_STEP`)."""
+    size = float(np.max(np.abs(t_u)))
+    if not size > 0.0:
+        return 0.0
+    eps = _RATE_STEP * max(1.0, float(np.max(np.abs(u)))) / size
+    up = volume_of(problem, u + eps * t_u, active)
+    down = volume_of(problem, u - eps * t_u, active)
+    return (up - down) / (2.0 * eps)
 
 
 #: the fields of a state (:meth:`State.fields`), at the nodes and at the quadrature points
@@ -85,6 +115,9 @@ class State:
         self.iterations = int(iterations)
         self.active = None if active is None else np.asarray(active, dtype=bool).copy()
         self.extremum = ""  # "maximum" / "minimum" of P at a located limit point
+        self.tangent = None  # the unit path tangent (u, P) at the state, where it is known
+        self._volume = None
+        self._rate = None
         self._cache = None
         self._row = None
         self._real = None
@@ -123,6 +156,42 @@ class State:
     def junction_theta(self):
         """theta_c of a rigid rim with a moving junction vertex (None otherwise)."""
         return self._realise()[2]
+
+    # -- the path's load parameters ---------------------------------------------------------------
+    def volume(self) -> float:
+        """The enclosed volume V of the whole torus (cheap: no other post-processing)."""
+        if self._volume is None:
+            if self._cache is not None:
+                self._volume = float(self._cache["volume"])
+            else:
+                pb, u = self.fe_problem, self.fe_u
+                self._volume = pressure.enclosed_volume(pb.space.qp_values(u), pb.space.wq)
+        return self._volume
+
+    def rates(self, tangent=None):
+        """(dP/ds, dV/ds) along the unit path tangent (``tangent`` or the state's own), or
+        None where the state has none (the undeformed state)."""
+        t = self.tangent if tangent is None else tangent
+        if t is None:
+            return None
+        if tangent is None and self._rate is not None:
+            return self._rate
+        t = np.asarray(t, dtype=float)
+        n = self.u.size
+        out = (float(t[n]), volume_rate(self.problem, self.u, t[:n], self.active))
+        if tangent is None:
+            self._rate = out
+        return out
+
+    def dP_dV(self) -> float:
+        """The slope dP/dV of the pressure-volume curve at the state, from the path tangent:
+        t_P / (grad V . t_u); NaN without a tangent, +-inf where V has an extremum."""
+        rates = self.rates()
+        if rates is None:
+            return math.nan
+        dP, dV = rates
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return float(np.divide(dP, dV))
 
     # -- computation --------------------------------------------------------------------------
     def _compute(self):
@@ -267,6 +336,7 @@ class State:
                 "T1_min_q": float(c["T1_q"].min()), "T2_min_q": float(c["T2_q"].min()),
                 "l2_min_q": float(c["lam2_q"].min()),
                 "iterations": self.iterations,
+                "dP_dV": self.dP_dV(),
                 **band_columns(c["bands"], c["relaxed"]),
             }
         out = dict(self._row)
@@ -286,8 +356,9 @@ class State:
 
     def finite(self) -> bool:
         """True when every row value and field is finite."""
+        # (dP/dV is infinite at an extremum of V and undefined without a tangent)
         vals = [v for k, v in self.row().items()
-                if isinstance(v, float) and k not in EMPTY_WHEN_TAUT]
+                if isinstance(v, float) and k not in EMPTY_WHEN_TAUT and k != "dP_dV"]
         if not np.isfinite(vals).all():
             return False
         c = self._cache  # the fields themselves (fields() hands out copies)

@@ -144,6 +144,7 @@ def taut_start(system, opts: LegOptions, P_start: float, max_halvings: int = 6) 
             active = system.rim.copy_active()
             st = State(system.problem, res.x[:-1].copy(), P, kind="step", active=active,
                        iterations=res.iterations)
+            st.tangent = t
             if st.finite():
                 log.info("taut start at P = %.6g (%d Newton iterations)", P, res.iterations)
                 return Point(res.x.copy(), t, st, active)
