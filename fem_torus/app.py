@@ -36,7 +36,7 @@ from pathlib import Path
 from .errors import InputError, SceneError
 from .output import PathWriter
 from .results import PathResult, event_record, read_folder
-from .scene import key_choices, load_scene, scene_to_dict
+from .scene import LANDINGS, key_choices, load_scene, scene_to_dict
 
 log = logging.getLogger(__name__)
 
@@ -236,15 +236,16 @@ def _where(row: dict) -> str:
 
 
 def unreached_targets(result, scene) -> list[str]:
-    """One line for each requested state (``output.at_P``, ``output.at_rho0``) a path did not
-    reach, saying why: where the path ended and what ended it."""
+    """One line for each requested state (``output.at_P``, ``at_rho0``, ``at_V``, ``at_m``) a
+    path did not reach, saying why: where the path ended and what ended it."""
     rows = result.rows()
-    wanted = [("P", "at_P", v) for v in scene.output.at_P]
-    wanted += [("rho0", "at_rho0", v) for v in scene.output.at_rho0]
+    wanted = [(column, key, v) for _name, key, _end, column in LANDINGS
+              for v in getattr(scene.output, key)]
     missing = []
     for column, key, value in wanted:
         tol = 1e-9 * abs(value)  # requested states are landed exactly: relative at any size
-        if not any(r["requested"] and abs(r[column] - value) <= tol for r in rows):
+        if not any(r["requested"] and r.get(column) is not None and abs(r[column] - value) <= tol
+                   for r in rows):
             missing.append((key, value))
     if not missing:
         return []
@@ -265,8 +266,9 @@ def path_end(result, scene) -> str:
     if "wrinkling_onset" in kinds and scene.path.stop_at_wrinkling:
         return (f"the path stopped at the wrinkling onset at {_where(last)} "
                 "(path.stop_at_wrinkling = true)")
-    ends = [(k, v, last[c]) for k, v, c in (("P_max", scene.path.P_max, "P"),
-                                            ("rho0_max", scene.path.rho0_max, "rho0")) if v is not None]
+    ends = [(key, getattr(scene.path, key), last.get(column))
+            for _name, _at, key, column in LANDINGS if getattr(scene.path, key) is not None]
+    ends = [(k, v, now) for k, v, now in ends if now is not None]
     hit = [f"path.{k} = {v:g}" for k, v, now in ends if abs(now - v) <= 1e-6 * max(1.0, abs(v))]
     end = hit[0] if hit else " or ".join(f"path.{k} = {v:g}" for k, v, _ in ends) or "its end"
     limit = [e for e in events if e.get("kind") == "limit_point"]

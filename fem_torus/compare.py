@@ -1,6 +1,7 @@
 """FE against the shooting reference on the same scene: ``compare.csv`` and a summary.
 
-Both solvers land exactly on the scene's requested states (``output.at_P``, ``output.at_rho0``),
+Both solvers land exactly on the scene's requested states (``output.at_P``, ``at_rho0``,
+``at_V``, ``at_m``),
 so the states are matched by their target, not by position, and every ``path.csv`` quantity of
 the pair is compared.
 
@@ -48,7 +49,8 @@ from pathlib import Path
 
 from .app import SOLVERS, Solver, path_end, trace_or_resume
 from .output import atomic_write
-from .results import COMPARED, EMPTY_WHEN_TAUT
+from .results import COMPARED, COMPARED_SLOPES, EMPTY_WHEN_TAUT
+from .scene import LANDINGS
 
 log = logging.getLogger(__name__)
 
@@ -84,16 +86,16 @@ class CompareRow:
 
 
 def _targets(scene) -> list[tuple[str, str, float]]:
-    out = [(f"P={P:g}", "P", P) for P in scene.output.at_P]
-    out += [(f"rho0={r:g}", "rho0", r) for r in scene.output.at_rho0]
-    return out
+    return [(f"{name}={v:g}", column, v) for name, key, _end, column in LANDINGS
+            for v in getattr(scene.output, key)]
 
 
 def _find(states, column: str, value: float):
     """The first requested state whose ``column`` equals ``value`` (to 1e-9), or None."""
     for state in states:
         row = state.row()
-        if row["requested"] and abs(row[column] - value) <= 1e-9 * max(1.0, abs(value)):
+        if (row["requested"] and row.get(column) is not None
+                and abs(row[column] - value) <= 1e-9 * max(1.0, abs(value))):
             return row
     return None
 
@@ -139,7 +141,7 @@ def compare_results(fe_result, shooting_result, scene) -> list[CompareRow]:
         flag = _unrelaxed(fe_row, sh_row)
         if flag:
             log.warning("state %s: %s", label, flag)
-        for q in COMPARED:
+        for q in COMPARED + COMPARED_SLOPES:
             if q in fe_row and q in sh_row:
                 a, b = value_of(fe_row[q]), value_of(sh_row[q])
                 if q in EMPTY_WHEN_TAUT and (math.isnan(a) or math.isnan(b)):
@@ -153,7 +155,8 @@ def compare_results(fe_result, shooting_result, scene) -> list[CompareRow]:
 def _present(row: dict) -> list[str]:
     """The compared quantities a row of one solver has a value of (an empty wrinkled region of
     a taut state is no value: it is left out, as in a comparison of two taut states)."""
-    return [q for q in COMPARED if q in row and not (q in EMPTY_WHEN_TAUT and row[q] is None)]
+    return [q for q in COMPARED + COMPARED_SLOPES
+            if q in row and not (q in EMPTY_WHEN_TAUT and row[q] is None)]
 
 
 def value_of(value) -> float:

@@ -49,24 +49,30 @@ def _duration(seconds: float) -> str:
 
 
 def path_fraction(scene):
-    """How far along its path a state is, from the scene's ends (``path.P_max``, ``rho0_max``).
+    """How far along its path a state is, from the scene's ends (``path.P_max``, ``rho0_max``,
+    ``V_max``, ``m_max``).
 
-    Returns a function of the state's ``P`` and ``rho0`` giving a fraction in [0, 1] (the
-    larger of the two ratios): an estimate -- a path that stops at its wrinkling onset ends
-    before either.
+    Returns a function of the state's ``P``, ``rho0``, ``V`` and ``m`` giving a fraction in
+    [0, 1] (the largest of the ratios of the way from the undeformed value to the end): an
+    estimate -- a path that stops at its wrinkling onset ends before any.
     """
-    P_max = scene.path.P_max
-    rho_start = 1.0 + scene.torus.r
-    rho_max = scene.path.rho0_max
+    from .scene import undeformed_volume
 
-    def fraction(P=None, rho0=None, **_):
+    path = scene.path
+    starts = {"P": 0.0, "rho0": 1.0 + scene.torus.r, "V": undeformed_volume(scene.torus.r), "m": 1.0}
+    ends = {"P": path.P_max, "rho0": path.rho0_max, "V": path.V_max, "m": path.m_max}
+
+    def fraction(**values):
         parts = [0.0]
-        if P_max and P is not None:
-            parts.append(P / P_max)
-        if rho_max is not None and rho0 is not None and rho_max > rho_start:
-            parts.append((rho0 - rho_start) / (rho_max - rho_start))
+        for name, end in ends.items():
+            value, start = values.get(name), starts[name]
+            if end is not None and value is not None and end > start:
+                parts.append((float(value) - start) / (end - start))
         return min(1.0, max(parts))
 
+    # the status line shows V where the scene controls or asks for it
+    fraction.volume = (scene.load.control != "pressure" or path.V_max is not None
+                       or bool(scene.output.at_V))
     return fraction
 
 
@@ -147,7 +153,12 @@ class Progress:
     def state(self, state) -> None:
         """One more converged state of a path (its ``P`` and ``rho0`` shown)."""
         row = state.row()
-        self.update(P=float(row["P"]), rho0=float(row["rho0"]))
+        extra = {}
+        if row.get("m") is not None:  # gas control
+            extra["m"] = float(row["m"])
+        if row.get("m") is not None or getattr(self.fraction, "volume", False):
+            extra["V"] = float(row["volume"])
+        self.update(P=float(row["P"]), rho0=float(row["rho0"]), **extra)
 
     def close(self, note: str = "") -> None:
         """The work ended: the bar is replaced by (or the log gets) the final line."""

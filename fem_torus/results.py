@@ -62,7 +62,7 @@ from .errors import InputError
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "PATH_COLUMNS", "EVENT_COLUMNS", "FIELD_NAMES", "COMPARED", "EMPTY_WHEN_TAUT",
+    "PATH_COLUMNS", "EVENT_COLUMNS", "FIELD_NAMES", "COMPARED", "COMPARED_SLOPES", "EMPTY_WHEN_TAUT",
     "State", "PathState", "PathResult", "missing_columns", "read_folder",
     "format_field", "typed", "row_value", "event_record", "read_table", "record_fields",
     "special_file",
@@ -93,6 +93,9 @@ COMPARED = [
     "T1_0", "T2_0", "T1_pi", "T2_pi",
     "l2_min", "volume", "contact_angle", "contact_length", "wrinkled_from",
 ]  # fmt: skip
+#: what ``fem-torus compare`` compares besides: the pressure-volume slope from each solver's
+#: tangent and, under gas control, the amount of gas
+COMPARED_SLOPES = ["dP_dV", "m"]
 
 STATES = "states.npz"
 STATES_PART = "states.part"
@@ -262,16 +265,17 @@ class NotOnPath(LookupError):
 
 
 def state_at(states: Sequence, *, P: float | None = None, rho0: float | None = None,
-             rtol: float = 1e-9):
-    """The state of a path at pressure ``P`` or outer-equator radius ``rho0``.
+             V: float | None = None, m: float | None = None, rtol: float = 1e-9):
+    """The state of a path at pressure ``P``, outer-equator radius ``rho0``, enclosed volume
+    ``V`` or amount of gas ``m`` (gas control).
 
     Parameters
     ----------
     states : sequence of State
         A path's states (``result.states``) in path order.
-    P, rho0 : float
+    P, rho0, V, m : float
         Exactly one: the value looked for. A requested state (``output.at_P``,
-        ``output.at_rho0``) is landed on it exactly; any other state matches when its value
+        ``at_rho0``, ``at_V``, ``at_m``) is landed on it exactly; any other state matches when its value
         is within ``rtol`` (relative, at least absolute for values below 1).
     rtol : float
         The match tolerance.
@@ -291,26 +295,35 @@ def state_at(states: Sequence, *, P: float | None = None, rho0: float | None = N
         When the value looked for (or ``rtol``) is not a finite number: NaN or inf is no
         state's value (an infinite tolerance would match any state).
     """
-    if (P is None) == (rho0 is None):
-        raise TypeError("give exactly one of P= or rho0=")
-    name, target = ("P", float(P)) if P is not None else ("rho0", float(rho0))
+    asked = [(name, value) for name, value in (("P", P), ("rho0", rho0), ("V", V), ("m", m))
+             if value is not None]
+    if len(asked) != 1:
+        raise TypeError("give exactly one of P=, rho0=, V= or m=")
+    name, target = asked[0][0], float(asked[0][1])
+    column = {"P": "P", "rho0": "rho0", "V": "volume", "m": "m"}[name]
     if not math.isfinite(target):
         raise ValueError(f"{name} must be a finite number (got {target!r})")
     if not (math.isfinite(rtol) and rtol >= 0):
         raise ValueError(f"rtol must be a finite number >= 0 (got {rtol!r})")
 
     def value(state):
-        return float(state.P) if name == "P" else float(state.row()["rho0"])
+        if name == "P":
+            return float(state.P)
+        v = state.row().get(column)
+        return math.nan if v is None else float(v)
 
     tol = rtol * max(1.0, abs(target))
     hits = [s for s in states if abs(value(s) - target) <= tol]
     if hits:
         return next((s for s in hits if s.requested), hits[0])
-    key = "output.at_P" if name == "P" else "output.at_rho0"
+    key = f"output.at_{name}"
     if not states:
         raise NotOnPath(f"no state at {name} = {target:g}: the path has no states")
-    values = [value(s) for s in states]
-    nearest = min(states, key=lambda s: abs(value(s) - target))
+    values = [v for v in (value(s) for s in states) if not math.isnan(v)]
+    if not values:
+        raise NotOnPath(f"no state at {name} = {target:g}: the path's states have no {column} "
+                        "(m is a column under load.control = 'gas' only)")
+    nearest = min((s for s in states if not math.isnan(value(s))), key=lambda s: abs(value(s) - target))
     raise NotOnPath(f"no state at {name} = {target:g} on this path (its states span {name} = "
                     f"{min(values):.6g} ... {max(values):.6g}; the nearest is step {nearest.step} at "
                     f"{name} = {value(nearest):.6g}); add {target:g} to {key} to land one there")
