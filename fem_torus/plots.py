@@ -66,6 +66,7 @@ __all__ = [
     "fig6_cross_sections",
     "fig7_contact_length",
     "fig8_contact_stress",
+    "pressure_volume",
 ]
 
 FORMATS = ("png", "pdf", "svg")
@@ -758,6 +759,71 @@ def fig8_contact_stress(runs: list[Run]):
     return fig
 
 
+def pressure_volume(runs: list[Run]):
+    """The pressure-volume curve (a) and its slope dP/dV from the path tangent (b).
+
+    V is the volume enclosed by the whole torus per R^3, drawn as V / V0 (V0 = 2 pi^2 r^2, the
+    undeformed volume); under gas control (a column ``m``) the gas law's curve of the path's
+    largest amount of gas, (P + P_a) V = m P_a V0, is drawn too. Pressure extrema (the
+    ``pressure_maximum`` events of volume and gas control, the ``limit_point`` of pressure
+    control) are marked.
+    """
+    if not runs[0].has("P", "volume"):
+        return None
+    fig, (ax1, ax2) = _new_figure(2, size=(7.5, 3.9))
+    V0 = 2.0 * math.pi**2 * runs[0].r**2
+    for run in runs:
+        label = _solver_name(run) if len(runs) > 1 else None
+        V = np.asarray(run.path["volume"], dtype=float) / V0
+        _draw(ax1, run, runs, V, run.path["P"], "C0", label, smooth=True)
+        if run.has("dP_dV"):
+            slope = np.asarray(run.path["dP_dV"], dtype=float) * V0
+            ok = np.isfinite(slope)
+            _draw(ax2, run, runs, V[ok], slope[ok], "C0", label)
+    run = runs[0]
+    marks = [e for e in run.events if e.get("kind") in ("pressure_maximum", "limit_point")]
+    for e in marks:
+        step = _event_step(run, e)
+        if step is None:
+            continue
+        row = run.path_row(step)
+        ax1.plot(row["volume"] / V0, row["P"], "v" if e["kind"] == "pressure_maximum" else "D",
+                 color="C3", ms=6, mfc="none",
+                 label="pressure maximum" if e["kind"] == "pressure_maximum" else "limit point")
+    load = run.scene.get("load", {})
+    if load.get("control") == "gas" and run.has("m"):
+        Pa = float(load.get("P_ambient", 101.325))
+        m = float(np.nanmax(run.path["m"]))
+        v = np.linspace(1.0, float(np.nanmax(run.path["volume"])) / V0, 200)
+        ax1.plot(v, m * Pa / v - Pa, color="0.5", lw=0.8, ls="--",
+                 label=f"gas law, $m = {m:.4g}$")
+    top = max(float(np.nanmax(r.path["P"])) for r in runs)
+    ax1.set_ylim(0.0, 1.15 * top if top > 0 else 1.0)  # the path, not the gas law's pole
+    ax1.set_xlabel(r"enclosed volume $V / V_0$")
+    ax1.set_ylabel(r"pressure $P = pR/(C_1 h)$")
+    ax2.axhline(0.0, color="0.6", lw=0.6)
+    ax2.set_xlabel(r"enclosed volume $V / V_0$")
+    ax2.set_ylabel(r"stiffness $V_0\, dP/dV$")
+    ax1.set_title("(a)", fontsize=10, loc="left")
+    ax2.set_title("(b)", fontsize=10, loc="left")
+    _outside_legend(fig, (ax1, ax2), runs, ncols=4)
+    fig.fem_torus_meta = {"Title": f"{runs[0].name}: pressure against enclosed volume and the "
+                                   "slope dP/dV",
+                          "Description": f"scene {runs[0].name}; solvers: "
+                                         + ", ".join(_solver_name(r) or "one" for r in runs)}
+    return fig
+
+
+def _event_step(run: Run, event: dict) -> int | None:
+    """The step of the path row at an event's P and rho0 (None if there is none)."""
+    P, rho0 = event.get("P"), event.get("rho0")
+    if P is None or rho0 is None:
+        return None
+    d = np.abs(np.asarray(run.path["P"]) - P) + np.abs(np.asarray(run.path["rho0"]) - rho0)
+    i = int(np.argmin(d))
+    return int(run.path["step"][i]) if d[i] <= 1e-9 * (1.0 + abs(P)) else None
+
+
 #: File stem -> figure function, in the order they are made.
 FIGURES = {
     "fig2_pressure_stretch": fig2_pressure_stretch,
@@ -766,6 +832,7 @@ FIGURES = {
     "fig6_cross_sections": fig6_cross_sections,
     "fig7_contact_length": fig7_contact_length,
     "fig8_contact_stress": fig8_contact_stress,
+    "pressure_volume": pressure_volume,
 }
 
 
