@@ -126,8 +126,10 @@ def error_vs_time(
         ``P2 active-set``).
     """
     fe, shooting = SOLVERS["fe"], SOLVERS["shooting"]
-    if not scene.output.at_P and not scene.output.at_rho0:
-        raise InputError("output.at_P / output.at_rho0: the study needs requested states")
+    out = scene.output
+    if not (out.at_P or out.at_rho0 or out.at_V or out.at_m):
+        raise InputError("output.at_P / output.at_rho0 / output.at_V / output.at_m: the study needs "
+                         "requested states")
     rtol_ref = max(min(rtols) / 10.0, 1e-13)
     ref_scene = scene.replace(**{"shooting.method": "newton", "shooting.rtol": rtol_ref,
                                  "shooting.atol": rtol_ref / 10})
