@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import re
 import sys
 import textwrap
 import time
@@ -109,6 +110,35 @@ _PATH_FILES = ("path.csv, events.csv, states.npz, scene.toml, checkpoint.npz in 
 def _sub(sub, name: str, helptext: str, files: str = "", description: str = ""):
     return sub.add_parser(name, help=helptext, description=description or helptext,
                           epilog=_epilog(files), formatter_class=argparse.RawDescriptionHelpFormatter)
+
+
+_GLOBAL_OPTION = re.compile(r"^(-v+|-q|--verbose|--quiet)$")
+
+
+def _global_options_first(argv: list[str]) -> list[str]:
+    """``-v`` / ``-vv`` / ``-q`` (and the long forms) wherever they stand, moved before the
+    command, so that ``fem-torus solve SCENE -q`` means ``fem-torus -q solve SCENE``.
+
+    Tokens after ``--`` and the value of an option that takes one (``--set -q`` is no
+    option) stay where they are.
+    """
+    front, rest = [], []
+    takes_value = ("--set", "--out", "--grid", "--orders", "--elements", "--rtols", "--methods",
+                   "--repeats", "--cases", "--limit", "--workers", "--field", "--format", "--only",
+                   "--scheduler", "--solver", "--state")
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        if a == "--":
+            rest += argv[i:]
+            break
+        if a in takes_value and i + 1 < len(argv):
+            rest += [a, argv[i + 1]]
+            i += 2
+            continue
+        (front if _GLOBAL_OPTION.match(a) else rest).append(a)
+        i += 1
+    return front + rest
 
 
 def _command_of(argv: list[str]) -> str:
@@ -368,11 +398,12 @@ def cmd_path(args) -> int:
 
 def cmd_compare(args) -> int:
     from .compare import run_compare, worst_by_state
-    from .output import FolderLock, prepare_out_dir
+    from .output import FolderLock, check_folder_command, prepare_out_dir
 
     scene = _load(args)
     out = args.out or Path(scene.name)
     with FolderLock(prepare_out_dir(out)), _PathProgress(scene) as progress:
+        check_folder_command(out, "compare")
         rows, fe_result, sh_result = run_compare(scene, out, resume=args.resume,
                                                  progress=progress, on_note=_note)
     worst = worst_by_state(rows)
@@ -476,7 +507,7 @@ def cmd_sweep(args) -> int:
 
 def cmd_stability(args) -> int:
     from .app import SOLVERS
-    from .output import prepare_out_dir
+    from .output import check_folder_command, prepare_out_dir
     from .studies import stability
 
     cases = stability.CASES
@@ -488,6 +519,7 @@ def cmd_stability(args) -> int:
             raise InputError(f"--cases: unknown case {unknown[0]!r} (allowed: {', '.join(names)})")
         cases = [names[w] for w in wanted]
     out = prepare_out_dir(args.out)
+    check_folder_command(out, "study stability")
     header = (f"{'case':<14}{'solver':<10}{'ok':>3}{'steps':>7}{'newton':>8}{'cuts':>6}"
               f"{'max lam1':>10}{'FE-shoot':>11}{'wall s':>9}  reason")
     print(header)
@@ -606,7 +638,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str] | None) -> int:
-    argv = sys.argv[1:] if argv is None else list(argv)
+    argv = _global_options_first(sys.argv[1:] if argv is None else list(argv))
     parser = build_parser(_command_of(argv))
     try:
         args = parser.parse_args(argv)

@@ -76,6 +76,7 @@ log = logging.getLogger(__name__)
 
 # read_states is the results module's, named here too: the reader of the files this writes
 __all__ = ["PathWriter", "FolderBusy", "FolderDamaged", "FolderLock", "prepare_out_dir",
+           "folder_command", "check_folder_command",
            "read_checkpoint", "read_states", "atomic_write", "remove_stale_temporaries"]
 
 CHECKPOINT = "checkpoint.npz"
@@ -98,6 +99,50 @@ def check_own_files(folder: Path, names=None) -> None:
         if what:
             raise InputError(f"--out: {folder / name} is {what}, not a file this program wrote; "
                              "remove it or choose another --out")
+
+
+#: the files that mark an output folder as a command's (its own, beside the solvers' path files)
+_COMMAND_FILES = (("compare", "compare.csv"), ("sweep", "sweep.csv"),
+                  ("study error-vs-time", "error_vs_time.csv"), ("study stability", "stability.csv"))
+_SOLVER_COMMANDS = {"fe": "solve", "shooting": "shoot"}
+
+
+def folder_command(folder: str | Path) -> tuple[str, str] | None:
+    """The command whose output ``folder`` holds and the file that says so, or None (empty or
+    new folder).
+
+    ``compare``, ``sweep`` and the studies are told by their tables (``compare.csv``, or the
+    ``fe/`` and ``shooting/`` path folders of a compare that has not written it yet, ...);
+    ``solve`` and ``shoot`` by the solver of the checkpoint beside ``path.csv`` (``"solve or
+    shoot"`` when there is none to read).
+    """
+    folder = Path(folder)
+    for command, name in _COMMAND_FILES:
+        if (folder / name).is_file():
+            return command, name
+    if all((folder / sub / "path.csv").is_file() for sub in ("fe", "shooting")):
+        return "compare", "fe/ and shooting/"
+    if (folder / "path.csv").is_file():
+        solver = ""
+        try:
+            with np.load(folder / CHECKPOINT) as data:
+                solver = str(data["_solver"]) if "_solver" in data.files else ""
+        except (*UNREADABLE, TypeError):
+            pass
+        return _SOLVER_COMMANDS.get(solver, "solve or shoot"), "path.csv"
+    return None
+
+
+def check_folder_command(folder: str | Path, command: str) -> None:
+    """Raise InputError when ``folder`` holds another command's output (writing there would mix
+    two runs' files): one line naming the command and the file that tells it."""
+    found = folder_command(folder)
+    if found is None or found[0] == command or (found[0] == "solve or shoot"
+                                                and command in ("solve", "shoot")):
+        return
+    other, name = found
+    raise InputError(f"--out: {folder} holds the output of fem-torus {other} ({name}); "
+                     f"fem-torus {command} would mix its files with it: choose another --out")
 
 
 def prepare_out_dir(out_dir: str | Path) -> Path:
@@ -340,6 +385,8 @@ class PathWriter:
         self._lock = FolderLock(self.out).acquire()
         try:
             check_own_files(self.out)
+            if solver in _SOLVER_COMMANDS and not resume:  # (a resume checks the checkpoint's)
+                check_folder_command(self.out, _SOLVER_COMMANDS[solver])
             remove_stale_temporaries(self.out)
             if resume:
                 self._open_resumed()

@@ -243,13 +243,16 @@ class PathResult:
         return np.array([math.nan if s[name] is None else s[name] for s in self.states],
                         dtype=float)
 
-    def at(self, P: float | None = None, rho0: float | None = None) -> PathState:
-        """The state at pressure ``P`` or outer-equator radius ``rho0`` (``result.at(P=2.0)``).
+    def at(self, P: float | None = None, rho0: float | None = None, V: float | None = None,
+           m: float | None = None) -> PathState:
+        """The state at pressure ``P``, outer-equator radius ``rho0``, volume ``V`` or amount
+        of gas ``m`` (``result.at(P=2.0)``).
 
-        See :func:`state_at`; raises :class:`NotOnPath` when there is none, ValueError for a
-        NaN or infinite value.
+        See :func:`state_at` (given this result's scene, so that a suggested
+        ``output.at_*`` value is one the scene accepts); raises :class:`NotOnPath` when there is
+        none, ValueError for a NaN or infinite value.
         """
-        return state_at(self.states, P=P, rho0=rho0)
+        return state_at(self.states, P=P, rho0=rho0, V=V, m=m, scene=self.scene)
 
     def events_of(self, kind: str) -> list[dict]:
         """The events of one kind, in path order."""
@@ -265,7 +268,7 @@ class NotOnPath(LookupError):
 
 
 def state_at(states: Sequence, *, P: float | None = None, rho0: float | None = None,
-             V: float | None = None, m: float | None = None, rtol: float = 1e-9):
+             V: float | None = None, m: float | None = None, rtol: float = 1e-9, scene=None):
     """The state of a path at pressure ``P``, outer-equator radius ``rho0``, enclosed volume
     ``V`` or amount of gas ``m`` (gas control).
 
@@ -279,6 +282,9 @@ def state_at(states: Sequence, *, P: float | None = None, rho0: float | None = N
         is within ``rtol`` (relative, at least absolute for values below 1).
     rtol : float
         The match tolerance.
+    scene : Scene, optional
+        The path's scene: a suggestion to add the value to ``output.at_*`` is made only when
+        the scene accepts it (else the message says why not).
 
     Returns
     -------
@@ -324,9 +330,32 @@ def state_at(states: Sequence, *, P: float | None = None, rho0: float | None = N
         raise NotOnPath(f"no state at {name} = {target:g}: the path's states have no {column} "
                         "(m is a column under load.control = 'gas' only)")
     nearest = min((s for s in states if not math.isnan(value(s))), key=lambda s: abs(value(s) - target))
-    raise NotOnPath(f"no state at {name} = {target:g} on this path (its states span {name} = "
-                    f"{min(values):.6g} ... {max(values):.6g}; the nearest is step {nearest.step} at "
-                    f"{name} = {value(nearest):.6g}); add {target:g} to {key} to land one there")
+    where = (f"no state at {name} = {target:g} on this path (its states span {name} = "
+             f"{min(values):.6g} ... {max(values):.6g}; the nearest is step {nearest.step} at "
+             f"{name} = {value(nearest):.6g})")
+    if not min(values) <= target <= max(values):
+        raise NotOnPath(f"{where}: the path does not reach {target:g} (only a path that goes on "
+                        f"past its end could, and only if {name} rises further)")
+    why = _rejected(scene, key, target)
+    if why:
+        raise NotOnPath(f"{where}; {key} cannot land one there: {why}")
+    raise NotOnPath(f"{where}; add {target:g} to {key} to land one there")
+
+
+def _rejected(scene, key: str, value: float) -> str:
+    """Why ``scene`` would not accept ``value`` in the list ``key`` ("" if it would, or with no
+    scene to ask)."""
+    if scene is None:
+        return ""
+    from .errors import SceneError
+
+    table, _, name = key.partition(".")
+    current = list(getattr(getattr(scene, table), name))
+    try:
+        scene.replace(**{key: [*current, float(value)]})
+    except SceneError as exc:
+        return str(exc)
+    return ""
 
 
 def missing_columns(row: dict) -> list[str]:

@@ -85,7 +85,14 @@ import numpy as np
 from .app import get_solver
 from .compare import requested_rows
 from .errors import InputError
-from .output import LOCK, FolderLock, atomic_write, prepare_out_dir, remove_stale_temporaries
+from .output import (
+    LOCK,
+    FolderLock,
+    atomic_write,
+    check_folder_command,
+    prepare_out_dir,
+    remove_stale_temporaries,
+)
 from .scene import Scene, scene_from_dict, scene_to_dict
 
 log = logging.getLogger(__name__)
@@ -609,6 +616,7 @@ def run_sweep(
     out_dir = prepare_out_dir(out_dir)
     try:
         with FolderLock(out_dir):
+            check_folder_command(out_dir, "sweep")
             held = _lock_identity(out_dir)
             if held:
                 _HELD_LOCKS.add(held)

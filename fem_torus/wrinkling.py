@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import enum
 import logging
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -94,7 +95,7 @@ CODE_NAMES = {
 
 #: Columns :meth:`WrinkleAnnotation.row` adds to a ``path.csv`` row.
 ROW_COLUMNS = ("n_wrinkled", "n_slack", "wrinkle_margin_min", "wrinkle_theta", "wrinkle_l1",
-               "wrinkle_l2")
+               "wrinkle_l2", "wrinkled_fraction", "slack_fraction")
 
 # Integer type of the code fields (small, and exported to VTK as an integer array).
 _CODE_DTYPE = np.int32
@@ -257,13 +258,15 @@ class PointCheck:
     lam2: np.ndarray
     code: np.ndarray
     margin: np.ndarray
+    margin_max: np.ndarray | None = None  # max(m1, m2): < 0 where slack
 
     @classmethod
     def of(cls, theta, lam1, lam2, tol: float = 0.0) -> PointCheck:
         lam1, lam2 = _stretches(lam1, lam2)
         m1, m2 = margins(lam1, lam2)
         theta = np.broadcast_to(np.asarray(theta, dtype=float), lam1.shape)
-        return cls(theta, lam1, lam2, _codes_from_margins(m1, m2, tol), np.minimum(m1, m2))
+        return cls(theta, lam1, lam2, _codes_from_margins(m1, m2, tol), np.minimum(m1, m2),
+                   np.maximum(m1, m2))
 
 
 @dataclass(frozen=True)
@@ -340,12 +343,20 @@ class WrinkleAnnotation:
 
         ``wrinkle_theta, wrinkle_l1, wrinkle_l2`` locate the point of smallest margin and give
         its stretch pair: the point of the state closest to the zero-stress boundaries
-        (plotted along the path in Fig. 4).
+        (plotted along the path in Fig. 4). ``wrinkled_fraction`` and ``slack_fraction``
+        (:func:`fraction_below`) are the parts of the meridian theta in [0, pi] that are not
+        taut and that are slack, measured on the meridian points of either solver alike (the
+        counts ``n_wrinkled``, ``n_slack`` are of the checked points: the quadrature points of
+        an FE state, the output points of a shooting state).
         """
         at, i = self._least()
+        nodes = self.nodes
         return {"n_wrinkled": self.n_wrinkled, "n_slack": self.n_slack,
                 "wrinkle_margin_min": float(at.margin[i]), "wrinkle_theta": float(at.theta[i]),
-                "wrinkle_l1": float(at.lam1[i]), "wrinkle_l2": float(at.lam2[i])}
+                "wrinkle_l1": float(at.lam1[i]), "wrinkle_l2": float(at.lam2[i]),
+                "wrinkled_fraction": fraction_below(nodes.theta, nodes.margin),
+                "slack_fraction": (fraction_below(nodes.theta, nodes.margin_max)
+                                   if nodes.margin_max is not None else 0.0)}
 
     def fields(self) -> dict[str, np.ndarray]:
         """Fields for ``states.npz`` (and VTK point data).
@@ -362,6 +373,33 @@ class WrinkleAnnotation:
             out["wrinkle_e"] = self.element_code
             out["wrinkle_margin_e"] = self.element_margin
         return out
+
+
+def fraction_below(theta, margin) -> float:
+    r"""The part of the meridian theta in [0, pi] where ``margin`` < 0, the margin taken linear
+    between the points (its roots located in each interval), per pi.
+
+    .. math::
+
+        f = \frac{1}{\pi} \sum_i \left|\{\theta \in [\theta_i, \theta_{i+1}] :
+            m_i + (m_{i+1} - m_i) \tfrac{\theta - \theta_i}{\theta_{i+1} - \theta_i} < 0\}\right|
+
+    A resolved measure of the wrinkled region's length in the material coordinate, the same
+    for any set of points to O(h^2).
+    """
+    theta = np.asarray(theta, dtype=float)
+    m = np.asarray(margin, dtype=float)
+    if theta.size < 2:
+        return 0.0
+    a, b = m[:-1], m[1:]
+    h = np.diff(theta)
+    both = (a < 0) & (b < 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cross = np.where(a != b, a / (a - b), 0.0)  # where the linear margin is 0 (in [0, 1])
+    part = np.where(both, 1.0,
+                    np.where((a < 0) & (b >= 0), cross,
+                             np.where((a >= 0) & (b < 0), 1.0 - cross, 0.0)))
+    return float(np.sum(h * np.clip(part, 0.0, 1.0)) / math.pi)
 
 
 def _element_index(theta: np.ndarray, theta_q: np.ndarray, order: int | None):

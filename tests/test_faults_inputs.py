@@ -148,8 +148,12 @@ def test_state_at_a_non_finite_value_is_an_error(where):
 def test_state_at_still_finds_and_misses():
     assert state_at(_states(), P=2.0).step == 2
     assert state_at(_states(), rho0=1.8).step == 1
-    with pytest.raises(NotOnPath, match="add 3 to output.at_P"):
+    with pytest.raises(NotOnPath, match="add 1.5 to output.at_P"):
+        state_at(_states(), P=1.5)
+    # beyond the path's range: no suggestion a longer list of requested states could honour
+    with pytest.raises(NotOnPath, match="the path does not reach 3") as info:
         state_at(_states(), P=3.0)
+    assert "add" not in str(info.value)
     with pytest.raises(ValueError, match="rtol"):
         state_at(_states(), P=2.0, rtol=math.inf)
 

@@ -1,0 +1,97 @@
+"""What a new user trips over: options after the command, folders of another command, the
+suggestions of NotOnPath, a comparable measure of the wrinkled region."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+
+import pytest
+
+from fem_torus import load_scene
+from fem_torus.cli import main
+from fem_torus.fe import trace_path
+from fem_torus.results import NotOnPath, read_folder
+from fem_torus.wrinkling import fraction_below
+
+SMALL = ["paper-free-C0.3", "--set", "path.P_max=1", "--set", "output.at_P=[1.0]",
+         "--set", "fe.elements=16"]
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "fem_torus.cli", *args], capture_output=True,
+                          text=True, timeout=120)
+
+
+def test_quiet_and_verbose_after_the_command(tmp_path):
+    """``-q`` after the command silences progress and warnings as before it; ``-v`` after it
+    logs at info level (the scene that was read)."""
+    quiet = _cli("solve", *SMALL, "--out", str(tmp_path / "q"), "-q")
+    assert quiet.returncode == 0 and quiet.stderr == ""
+    loud = _cli("solve", *SMALL, "--out", str(tmp_path / "v"), "-v")
+    assert loud.returncode == 0 and "INFO fem_torus.scene" in loud.stderr
+    # a value of --set is not an option, wherever it stands
+    bad = _cli("solve", "paper-free-C0.3", "--set", "-q", "--out", str(tmp_path / "x"))
+    assert bad.returncode == 2 and "--set" in bad.stderr
+
+
+def test_solve_into_a_compare_folder_refuses_in_one_line(tmp_path, capsys):
+    """A path command into a folder of another command (a compare's, the other solver's)
+    refuses with one line naming it and writes nothing; the same command again is fine."""
+    out = tmp_path / "cmp"
+    assert main(["-q", "compare", *SMALL, "--out", str(out)]) == 0
+    before = sorted(p.name for p in out.iterdir())
+    capsys.readouterr()
+    assert main(["solve", *SMALL, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "fem-torus compare" in err[0] and "compare.csv" in err[0]
+    assert sorted(p.name for p in out.iterdir()) == before
+    assert main(["shoot", *SMALL, "--out", str(out / "fe")]) == 2
+    assert "fem-torus solve" in capsys.readouterr().err
+    assert main(["-q", "solve", *SMALL, "--out", str(out / "fe")]) == 0
+    assert main(["-q", "compare", *SMALL, "--out", str(out)]) == 0
+    assert len(read_folder(out / "fe").states) > 0
+
+
+def test_not_on_path_suggests_only_what_the_scene_accepts():
+    """Inside the path's range the message suggests adding the value to output.at_P, unless
+    the scene would reject it (below the smallest pressure: then it says why); beyond the
+    range it suggests nothing a list of requested states could honour."""
+    res = trace_path(load_scene("paper-free-C0.3", ["path.P_max=1", "output.at_P=[1.0]",
+                                                    "fe.elements=16"]))
+    with pytest.raises(NotOnPath, match="add 0.7 to output.at_P"):
+        res.at(P=0.7)
+    with pytest.raises(NotOnPath, match=r"cannot land one there: .*must be >= 1e-6") as info:
+        res.at(P=1e-7)
+    assert "add" not in str(info.value)
+    with pytest.raises(NotOnPath, match="does not reach 2"):
+        res.at(P=2.0)
+
+
+def test_wrinkled_fraction_is_a_length_of_the_meridian():
+    """``wrinkled_fraction``: the linear margin's negative part per pi. One interval from
+    m = -1 to +1 is half negative; a relaxed state's region [theta_w, pi] gives
+    (pi - theta_w) / pi to the interpolation error, O(h^2) (below 1e-4 on 128 P2
+    elements); the counts n_wrinkled are of other points and differ from it."""
+    assert fraction_below([0.0, math.pi], [-1.0, 1.0]) == pytest.approx(0.5, abs=1e-15)
+    assert fraction_below([0.0, math.pi / 2, math.pi], [1.0, 1.0, -1.0]) == pytest.approx(0.25)
+    scene = load_scene("paper-compliant-k20-C0.3", ["path.stop_at_wrinkling=false",
+                                                    "path.P_max=5.4", "output.at_P=[5.3]"])
+    row = trace_path(scene).at(P=5.3).row()
+    assert row["wrinkled_fraction"] == pytest.approx((math.pi - row["wrinkled_from"]) / math.pi,
+                                                     abs=1e-4)
+    assert row["slack_fraction"] == 0.0
+
+
+@pytest.mark.slow
+def test_wrinkled_fraction_agrees_between_the_solvers():
+    """The fraction is measured the same way on either solver's meridian points: FE and
+    shooting agree to the O(h^2) of their point spacing (1e-3 of the fraction)."""
+    from shooting_ref import trace_path as shoot
+
+    scene = load_scene("paper-compliant-k20-C0.3", ["path.stop_at_wrinkling=false",
+                                                    "path.P_max=5.4", "output.at_P=[5.3]"])
+    a = trace_path(scene).at(P=5.3).row()
+    b = shoot(scene).at(P=5.3).row()
+    assert a["wrinkled_fraction"] == pytest.approx(b["wrinkled_fraction"], rel=1e-3)
