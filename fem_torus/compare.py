@@ -54,7 +54,7 @@ from .scene import LANDINGS
 
 log = logging.getLogger(__name__)
 
-__all__ = ["COMPARED", "CompareRow", "compare_results", "requested_rows", "value_of",
+__all__ = ["COMPARED", "COMPARED_EVENTS", "CompareRow", "compare_results", "requested_rows", "value_of",
            "run_compare", "write_compare_csv", "concurrent_available"]
 
 _FLOOR = {"contact_angle": 1e-8, "contact_length": 1e-8, "T1_0": 1e-8, "T2_0": 1e-8,
@@ -149,6 +149,62 @@ def compare_results(fe_result, shooting_result, scene) -> list[CompareRow]:
                         rows.append(CompareRow(label, q, a, b, "wrinkled in one solver only"))
                     continue
                 rows.append(CompareRow(label, q, a, b, flag))
+    rows += _event_rows(fe_result, shooting_result)
+    return rows
+
+
+#: the events whose states are compared too (each kind paired in path order)
+COMPARED_EVENTS = ("wrinkling_onset", "limit_point", "pressure_maximum", "pressure_minimum",
+                   "contact_lost", "contact_made", "chain_limit")
+
+
+def _event_state(result, event) -> dict | None:
+    """The path.csv row of an event's state (the row at its P and rho0), or None."""
+    P, rho0 = event.get("P"), event.get("rho0")
+    if P is None or rho0 is None:
+        return None
+    for state in result.states:
+        row = state.row()
+        if (abs(row["P"] - P) <= 1e-12 * max(1.0, abs(P))
+                and abs(row["rho0"] - rho0) <= 1e-12 * max(1.0, abs(rho0))):
+            return row
+    return None
+
+
+def _event_rows(fe_result, shooting_result) -> list[CompareRow]:
+    """The located events of both paths (:data:`COMPARED_EVENTS`), paired by kind in path
+    order: every compared quantity of their states where both solvers wrote the state as a
+    row, else the event's P and rho0. An event of one solver only is one row with a note."""
+    rows: list[CompareRow] = []
+    for kind in COMPARED_EVENTS:
+        fe_ev = [e for e in fe_result.events if e.get("kind") == kind]
+        sh_ev = [e for e in shooting_result.events if e.get("kind") == kind]
+        for i in range(max(len(fe_ev), len(sh_ev))):
+            label = kind if max(len(fe_ev), len(sh_ev)) == 1 else f"{kind}#{i + 1}"
+            if i >= len(fe_ev) or i >= len(sh_ev):
+                which = "FE" if i < len(fe_ev) else "shooting"
+                ev = (fe_ev if i < len(fe_ev) else sh_ev)[i]
+                note = f"not compared: an event of the {which} path only"
+                log.warning("event %s at P = %.8g: %s", label, ev["P"], note)
+                a = value_of(ev["P"]) if which == "FE" else math.nan
+                b = value_of(ev["P"]) if which == "shooting" else math.nan
+                rows.append(CompareRow(label, "P", a, b, note))
+                continue
+            fe_row, sh_row = _event_state(fe_result, fe_ev[i]), _event_state(shooting_result, sh_ev[i])
+            if fe_row is None or sh_row is None:
+                fe_row, sh_row = fe_ev[i], sh_ev[i]  # the event's own P and rho0
+            for q in COMPARED + COMPARED_SLOPES:
+                if q not in fe_row or q not in sh_row:
+                    continue
+                a, b = value_of(fe_row[q]), value_of(sh_row[q])
+                if math.isnan(a) and math.isnan(b):
+                    continue
+                if q in EMPTY_WHEN_TAUT and (math.isnan(a) or math.isnan(b)):
+                    rows.append(CompareRow(label, q, a, b, "wrinkled in one solver only"))
+                    continue
+                if math.isnan(a) or math.isnan(b):
+                    continue  # (dP_dV has no finite value at an extremum of V)
+                rows.append(CompareRow(label, q, a, b))
     return rows
 
 

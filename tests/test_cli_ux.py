@@ -95,3 +95,21 @@ def test_wrinkled_fraction_agrees_between_the_solvers():
     a = trace_path(scene).at(P=5.3).row()
     b = shoot(scene).at(P=5.3).row()
     assert a["wrinkled_fraction"] == pytest.approx(b["wrinkled_fraction"], rel=1e-3)
+
+
+@pytest.mark.slow
+def test_compare_compares_the_event_states(tmp_path):
+    """compare.csv has rows for the located events too: the neo-Hookean pressure maximum
+    (a limit point under pressure control: FE of 64 elements against shooting, P within 1e-6,
+    the located states' discretisation error), paired by kind in path order."""
+    from fem_torus.compare import compare_results
+    from shooting_ref import trace_path as shoot
+
+    scene = load_scene("free-neo-hookean", ["path.rho0_max=2.2", "output.at_rho0=[2.1]",
+                                            "output.at_P=[]", "fe.elements=64"])
+    rows = compare_results(trace_path(scene), shoot(scene), scene)
+    by = {(r.state, r.quantity): r for r in rows}
+    assert by[("limit_point", "P")].verified
+    assert by[("limit_point", "P")].rel_diff < 1e-6
+    assert by[("limit_point", "P")].shooting == pytest.approx(3.0010024, abs=1e-7)
+    assert by[("rho0=2.1", "rho0")].rel_diff < 1e-12

@@ -180,7 +180,7 @@ def test_result_at_returns_the_landed_state(tmp_path):
     # an empty field, no wrinkled region, is None in both)
     assert row == state.row() and list(row) == list(state.row())
     assert result.at(rho0=state.row()["rho0"]) is state
-    with pytest.raises(NotOnPath, match=r"no state at P = 1.234 .*output\.at_P"):
+    with pytest.raises(NotOnPath, match=r"no state at P = 1.234 .*does not reach 1.234"):
         result.at(P=1.234)
     with pytest.raises(TypeError):
         result.at(P=1.0, rho0=1.5)
