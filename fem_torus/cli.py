@@ -202,12 +202,13 @@ def _add_study_args(p) -> None:
     q = _sub(studies, "error-vs-time", "work-precision diagram: error against run time",
              "error_vs_time.csv, error_vs_time.png in --out")
     _add_scene_args(q, out="./<scene name>-error-vs-time")
-    q.add_argument("--orders", default="1,2", help="FE element orders (comma list)")
-    q.add_argument("--elements", default="8,16,32,64,128,256,512,1024",
-                   help="FE mesh sizes (comma list)")
-    q.add_argument("--rtols", default="1e-6,1e-8,1e-10,1e-12",
-                   help="shooting integrator tolerances (comma list of finite numbers > 0)")
-    q.add_argument("--methods", default="newton,nelder-mead", help="shooting searches")
+    q.add_argument("--full", action="store_true",
+                   help="the published ladder: meshes up to 1024 elements and nelder-mead too (minutes)")
+    q.add_argument("--orders", help="FE element orders (comma list; default 1,2)")
+    q.add_argument("--elements", help="FE mesh sizes (comma list; default 8,...,256, --full to 1024)")
+    q.add_argument("--rtols", help="shooting integrator tolerances (comma list of finite numbers > 0; "
+                   "default 1e-6,1e-8,1e-10,1e-12)")
+    q.add_argument("--methods", help="shooting searches (default newton; --full newton,nelder-mead)")
     q.add_argument("--repeats", type=positive_int, default=3, help="timing repeats (best kept; >= 1)")
     q.set_defaults(func=cmd_error_vs_time)
     q = _sub(studies, "stability", "hard scenes with both solvers: one table",
@@ -441,15 +442,16 @@ def cmd_error_vs_time(args) -> int:
     from .studies import error_vs_time as study_mod
 
     scene = _load(args)
-    orders = _csv_list(args.orders, int, "--orders")
+    ladder = study_mod.ladder_options(args.full, args)  # the options as given, else the ladder's
+    orders = _csv_list(ladder["orders"], int, "--orders")
     bad = [o for o in orders if o not in (1, 2, 3)]
     if bad:
         raise InputError(f"--orders: allowed 1, 2, 3 (got {bad[0]})")
-    elements = _csv_list(args.elements, int, "--elements")
+    elements = _csv_list(ladder["elements"], int, "--elements")
     if min(elements) < 2:
         raise InputError("--elements: every mesh needs >= 2 elements")
-    rtols = _csv_list(args.rtols, positive_float, "--rtols")
-    methods = _csv_list(args.methods, str, "--methods")
+    rtols = _csv_list(ladder["rtols"], positive_float, "--rtols")
+    methods = _csv_list(ladder["methods"], str, "--methods")
     allowed = SOLVERS["shooting"].methods
     bad = [m for m in methods if m not in allowed]
     if bad:
@@ -467,15 +469,11 @@ def cmd_error_vs_time(args) -> int:
                                          repeats=args.repeats, progress=progress)
     study_mod.write_csv(result, out / "error_vs_time.csv")
     study_mod.plot(result, out / "error_vs_time.png")
-    print(f"reference: {result.reference}")
-    print(f"{'solver':<9}{'variant':<13}{'resolution':>11}{'wall_s':>11}{'error':>11}")
-    for r in result.runs:
-        print(f"{r.solver:<9}{r.variant:<13}{r.resolution:>11g}{r.wall_s:>11.4f}"
-              f"{r.error:>11.2e}")
+    print(study_mod.format_table(result))
     for variant, p in study_mod.observed_orders(result).items():
         print(f"observed order FE {variant}: {p:.2f}")
     print(f"-> {out}/error_vs_time.csv, {out}/error_vs_time.png")
-    return EXIT_OK
+    return EXIT_STOPPED if result.incomplete else EXIT_OK
 
 
 def cmd_sweep(args) -> int:
@@ -533,14 +531,31 @@ def cmd_stability(args) -> int:
               f"{num(r['max_lam1'], '.3f'):>10}{num(r['fe_shooting_diff'], '.2e'):>11}"
               f"{r['wall_s']:>9.2f}  {r['reason']}", flush=True)
 
-    with Progress("study stability", total=len(cases) * len(SOLVERS), unit="runs") as bar:
+    done: list[dict] = []
+    table = out / "stability.csv"
+    try:
+        with Progress("study stability", total=len(cases) * len(SOLVERS), unit="runs") as bar:
 
-        def show(r):
-            bar.update(case=f"{r['case']} {r['solver']}", status=r.get("status", ""))
-            progress(r)
+            def starting(case, solver):  # the status line names the run going on
+                bar.update(0, running=f"{case} {solver}")
 
-        rows = stability.run_stability(cases, limit_s=args.limit, progress=show)
-    stability.write_csv(rows, out / "stability.csv")
+            def show(r):
+                bar.update(last=f"{r['case']} {r['solver']}", status=r.get("status", ""))
+                progress(r)
+                done.append(r)
+                if len(done) % len(SOLVERS) == 0:  # a case is finished: its rows are kept
+                    stability.write_csv(done, table)
+                    bar.values.pop("running", None)
+
+            rows = stability.run_stability(cases, limit_s=args.limit, progress=show,
+                                           starting=starting)
+    except KeyboardInterrupt:
+        finished = len(done) // len(SOLVERS)
+        where = (f"the {finished} finished case{'s are' if finished != 1 else ' is'} in {table}"
+                 if finished else "no case had finished: nothing was written")
+        print(f"fem-torus: interrupted; {where}", file=sys.stderr)
+        return 130
+    stability.write_csv(rows, table)
     print(f"-> {out}/stability.csv")
     bad = [r for r in rows if r.get("status") != "ok"]
     for r in bad:

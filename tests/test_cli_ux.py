@@ -113,3 +113,40 @@ def test_compare_compares_the_event_states(tmp_path):
     assert by[("limit_point", "P")].rel_diff < 1e-6
     assert by[("limit_point", "P")].shooting == pytest.approx(3.0010024, abs=1e-7)
     assert by[("rho0=2.1", "rho0")].rel_diff < 1e-12
+
+
+def test_an_interrupted_stability_study_keeps_its_finished_cases(tmp_path, capsys, monkeypatch):
+    """Each finished case's rows are in stability.csv as soon as it is done; Ctrl-C during the
+    next case says how many finished cases the file holds (exit 130), and the status line
+    names the run going on, not the last finished one."""
+    from fem_torus.studies import stability
+
+    seen = []
+
+    def fake(case, solver, limit_s):
+        if case.name == stability.CASES[1].name:
+            raise KeyboardInterrupt
+        return {"converged": 1, "status": "ok", "steps": 3, "newton_iters": 9, "step_cuts": 0,
+                "max_lam1": 1.5, "wall_s": 0.01, "reason": "", "requested": []}
+
+    monkeypatch.setattr(stability, "_run_limited", fake)
+    monkeypatch.setattr(stability, "run_stability", _spy(stability.run_stability, seen))
+    names = ",".join(c.name for c in stability.CASES[:3])
+    assert main(["study", "stability", "--cases", names, "--out", str(tmp_path)]) == 130
+    err = capsys.readouterr().err
+    assert "interrupted; the 1 finished case is in" in err
+    rows = (tmp_path / "stability.csv").read_text().splitlines()
+    assert len(rows) == 3 and rows[1].startswith(stability.CASES[0].name)  # header + FE + shooting
+    assert seen[:3] == [(stability.CASES[0].name, "fe"), (stability.CASES[0].name, "shooting"),
+                        (stability.CASES[1].name, "fe")]
+
+
+def _spy(run, seen):
+    def wrapped(cases, limit_s, progress, starting):
+        def start(case, solver):
+            seen.append((case, solver))
+            starting(case, solver)
+
+        return run(cases, limit_s=limit_s, progress=progress, starting=start)
+
+    return wrapped

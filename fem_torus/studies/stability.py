@@ -15,6 +15,7 @@ stability`` exits 3 when any row is not ``ok``.
 from __future__ import annotations
 
 import csv
+import io
 import logging
 import math
 import multiprocessing as mp
@@ -186,7 +187,7 @@ def fe_shooting_diff(a: list[dict], b: list[dict]) -> float:
     return worst
 
 
-def run_stability(cases=None, limit_s: float = 900.0, progress=None) -> list[dict]:
+def run_stability(cases=None, limit_s: float = 900.0, progress=None, starting=None) -> list[dict]:
     """Run every case with the FE and the shooting solver; return the table rows.
 
     Parameters
@@ -196,7 +197,10 @@ def run_stability(cases=None, limit_s: float = 900.0, progress=None) -> list[dic
     limit_s : float
         Wall-clock limit of one run [s], a finite number > 0.
     progress : callable, optional
-        Called with each row as soon as it is known.
+        Called with each row as soon as it is known (both rows of a case once its second run
+        has finished: the FE-shooting difference needs both).
+    starting : callable, optional
+        Called with ``(case name, solver)`` as each run starts.
 
     Raises
     ------
@@ -214,6 +218,8 @@ def run_stability(cases=None, limit_s: float = 900.0, progress=None) -> list[dic
     for case in cases or CASES:
         pair = {}
         for solver in SOLVERS:
+            if starting is not None:
+                starting(case.name, solver)
             pair[solver] = _run_limited(case, solver, limit_s)
         diff = float("nan")
         if pair["fe"].get("converged") and pair["shooting"].get("converged"):
@@ -229,8 +235,12 @@ def run_stability(cases=None, limit_s: float = 900.0, progress=None) -> list[dic
 
 
 def write_csv(rows: list[dict], path: Path) -> None:
-    """Write the table (``stability.csv``)."""
-    with open(path, "w", newline="", encoding="utf-8") as fh:
-        w = csv.DictWriter(fh, fieldnames=COLUMNS, lineterminator="\n", extrasaction="ignore")
-        w.writeheader()
-        w.writerows(rows)
+    """Write the table (``stability.csv``), replaced whole (a temporary file and a rename):
+    called after every finished case, so an interrupted study keeps the rows it finished."""
+    from ..output import atomic_write
+
+    fh = io.StringIO(newline="")
+    w = csv.DictWriter(fh, fieldnames=COLUMNS, lineterminator="\n", extrasaction="ignore")
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write(path, fh.getvalue())
