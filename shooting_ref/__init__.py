@@ -17,7 +17,9 @@ states, ``relaxed``: a hoop-wrinkled region ``[theta_w, pi]`` with the uniaxial 
 ``W(lam1, lam1^(-1/2))`` and T2 = 0, its boundary ``theta_w`` an unknown. Each rim is one
 item (``rims``: free, compliant, rigid; radius ``a = rim.radius``, default 1 - r); the path
 switches between the rim's problem and the free one at the located events ``contact_lost``
-(lift-off: C -> 0) and ``contact_made`` (touch-down: rho(pi) falls to a).
+(lift-off: C -> 0) and ``contact_made`` (touch-down: rho(pi) falls to a). Under volume or gas
+control (``load.control``, ``control``) the same path lands on requested volumes and amounts
+of gas; every state has the slope ``dP_dV`` of the pressure-volume curve from its path tangent.
 
 It imports nothing from the finite-element package but the scene format and the results
 contract (``fem_torus.results``, with the result stage ``fem_torus.pipeline`` that completes

@@ -23,7 +23,7 @@ VERSION = 2
 
 #: fields that older checkpoints of this version may lack, with what they meant then
 _OPTIONAL = {"branch": None, "radius": None, "law": None, "relaxed": 0.0,
-             "layout_wrinkled": np.zeros(0)}
+             "layout_wrinkled": np.zeros(0), "targets_V": np.zeros(0), "targets_m": np.zeros(0)}
 
 
 @dataclass(frozen=True)
@@ -34,7 +34,9 @@ class Checkpoint:
     e_max, n_output, nelder_mead``), where the path is (``branch``: the rim item's code,
     ``param``, ``h``, the layouts, the last four points ``history_X`` with their tangents,
     the extrapolation ``exponents``), what is still to come (``targets_P``,
-    ``targets_rho0``, ``P_first``), the counters (``steps``, ``n_states``: the next step
+    ``targets_rho0``, ``targets_V``, ``targets_m``: the requested states on the enclosed
+    volume and the amount of gas not yet landed on, none in a checkpoint written before
+    they existed; ``P_first``), the counters (``steps``, ``n_states``: the next step
     number, ``n_events``) and the work so far (``stats``).
     """
 
@@ -69,6 +71,8 @@ class Checkpoint:
     law: np.ndarray | None = None
     relaxed: float = 0.0
     layout_wrinkled: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    targets_V: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    targets_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """The checkpoint as named numpy arrays (``stats_<name>`` for the work counters)."""

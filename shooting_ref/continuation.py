@@ -27,6 +27,18 @@ target (exact, not the nearest step); limit points of P (roots of ``dP/dparamete
 the tangent) and the impending-wrinkling state (root of ``min(T1, T2)`` over the meridian)
 are located by Brent's method on the continuation parameter.
 
+**Volume and gas control** (``load.control``, :mod:`shooting_ref.control`): the path is the
+same under every control; requested states and ends on the enclosed volume V or the amount of
+gas m (``output.at_V``, ``output.at_m``, ``path.V_max``, ``path.m_max``) are roots of ``V`` (or
+``m``) minus the target between two accepted points, by Brent's method on the continuation
+parameter taken to rounding (state kind ``at_V`` / ``at_m``); under volume or gas control a
+sign change of the control parameter's rate along the tangent is a ``limit_point`` event
+(located by Brent's method on that rate), targets crossed twice between the two points are
+landed before it, and a limit point of P becomes the event ``pressure_maximum`` /
+``pressure_minimum``. Every emitted state has ``dP_dV`` from its path tangent (a Jacobian at
+the state itself; NaN at the undeformed state). Under pressure control the path, its
+states and events are the ones without these (bit for bit; ``dP_dV`` is computed aside).
+
 **Past the wrinkling onset** (``path.stop_at_wrinkling = false``), with ``material.wrinkling =
 "relaxed"`` (the default) the path switches at the onset to relaxed (tension-field) states
 (:mod:`shooting_ref.relaxed`): the onset is the relaxed state with a wrinkled region of zero
@@ -62,8 +74,8 @@ onset) watch for no contact event.
 
 **Resume.** The state of every accepted path point has a
 :meth:`~shooting_ref.state.ShootingState.checkpoint`: the continuation data at that point
-(parameter, step, direction, the points of the extrapolation, layout, remaining targets,
-counters, the rim radius and the branch: free or the rim). ``trace_path(..., resume=cp)``
+(parameter, step, direction, the points of the extrapolation, layout, remaining targets on
+P, rho(0), V and m, counters, the rim radius and the branch: free or the rim). ``trace_path(..., resume=cp)``
 continues from that point and computes everything
 after it afresh, numbered on from it; the continuation is deterministic, so the states are
 the ones an uninterrupted run gives. States landed or located between two accepted points
@@ -84,6 +96,7 @@ from scipy.optimize import brentq
 from fem_torus.errors import InputError
 
 from .checkpoint import Checkpoint
+from .control import Control, path_rates
 from .material import CHAIN_STOP, GENT, chain_limit, law_of
 from .meridian import Model, integrate
 from .multiple import (
@@ -113,6 +126,9 @@ _DEV_GROWTH = {0: 2.0, 1: 2.0, 2: 2.0, 3: 0.75}
 _GROW, _SHRINK, _CUT = 2.0, 0.5, 0.25
 _SWITCH = 0.02  # hand over when |t_param| < _SWITCH * max |t| and falling fast
 _ROOT_XTOL = 1e-12  # Brent tolerance on the continuation parameter
+_RTOL_FINE = 4.0 * float(np.finfo(float).eps)  # Brent to rounding: targets on V and m
+_C_FTOL = 1e-14  # a target on V or m is met when |V - target| <= _C_FTOL |target| ...
+_C_TOL = 1e-12  # ... and a landing that misses by more than this relative is noted
 _SINGLE_OK = math.log(1e5)  # Nelder-Mead (single shooting) where the map amplifies < 1e5
 _SUBDIVIDE = 6  # halvings of the interval when a state between two points is not found
 _JAC_REUSE = 1e-4  # a search's Jacobian this close to the solution serves its tangent
@@ -174,6 +190,77 @@ class _End(_Linear):
         if requested:
             tracer.targets[self.idx].remove(self.value)
         return True
+
+
+@dataclass(frozen=True)
+class _OnControl(_Hit):
+    """A target on the enclosed volume V or the amount of gas m (``quantity``), landed on by a
+    root-find on the continuation parameter."""
+
+    quantity: str
+    value: float
+
+
+class _RequestedOn(_OnControl):
+    """A requested state (``output.at_V``, ``output.at_m``)."""
+
+    def take(self, tracer, a, b) -> bool:
+        state = tracer._land_on(a, b, self.quantity, self.value)
+        tracer.c_targets[self.quantity].remove(self.value)
+        state.kind = f"at_{self.quantity}"
+        tracer._emit(state, requested=True)
+        return False
+
+
+class _EndOn(_OnControl):
+    """The end of the path (``path.V_max``, ``path.m_max``)."""
+
+    def take(self, tracer, a, b) -> bool:
+        state = tracer._land_on(a, b, self.quantity, self.value)
+        tracer.finished = True
+        targets = tracer.c_targets.get(self.quantity, [])
+        requested = self.value in targets  # requested too if a target
+        if requested:
+            state.kind = f"at_{self.quantity}"
+        tracer._emit(state, requested=requested)
+        if requested:
+            targets.remove(self.value)
+        return True
+
+
+@dataclass(frozen=True)
+class _ControlLimit(_Hit):
+    """Under volume or gas control, an extremum of the control parameter along the path;
+    targets between it and the larger (maximum) or smaller (minimum) end value are crossed
+    twice between the two points: they are landed on before the extremum (first crossing)."""
+
+    def take(self, tracer, a, b) -> bool:
+        found = tracer._control_limit(a, b)
+        if found is None:
+            return False
+        ext, maximum = found
+        q = tracer.control.name
+        ca, cb, ce = (tracer.control.value(p.state, q) for p in (a, b, ext))
+
+        def twice(v):
+            return max(ca, cb) < v <= ce if maximum else ce <= v < min(ca, cb)
+
+        end = tracer.c_ends.get(q)
+        hits = [_RequestedOn(0.0, q, v) for v in tracer.c_targets.get(q, []) if twice(v) and v != end]
+        if end is not None and twice(end):
+            hits.append(_EndOn(0.0, q, end))
+        for hit in sorted(hits, key=lambda h: abs(h.value - ca)):
+            if hit.take(tracer, a, ext):
+                return True
+        return False
+
+
+class _Found(Exception):
+    """A root-find's evaluation met its tolerance on the function (``point``)."""
+
+    def __init__(self, point):
+        super().__init__()
+        self.point = point
 
 
 @dataclass(frozen=True)
@@ -290,6 +377,10 @@ class Tracer:
             self.P_first = min(self.P_first, 0.5 * scene.path.P_max)
         self.targets = {2: at_P, 0: sorted(scene.output.at_rho0)}
         self.ends = {i: v for i, v in ((2, scene.path.P_max), (0, scene.path.rho0_max)) if v is not None}
+        # the load parameter (load.control): requested states and ends on V and m (control)
+        self.control = Control(scene.load.control, scene.torus.r, scene.load.ambient)
+        self.c_targets = {"V": sorted(scene.output.at_V), "m": sorted(scene.output.at_m)}
+        self.c_ends = {q: v for q, v in (("V", scene.path.V_max), ("m", scene.path.m_max)) if v is not None}
         self.max_steps = scene.path.max_steps
         self.wrinkled = False
         self.finished = False
@@ -330,6 +421,10 @@ class Tracer:
         """Number and report a state; ``checkpoint`` only for an accepted path point."""
         state.step = self.n_emitted
         state.requested = requested
+        if "dP_dV" not in state.values:  # the slope of the pressure-volume curve (control)
+            rates = self._rates(state)
+            dP, dV = (rates[1], rates[2]) if rates is not None else (math.nan, math.nan)
+            state.values["dP_dV"] = dP / dV if dV != 0.0 else math.nan
         self.n_emitted += 1
         self.states.append(state)
         log.debug(
@@ -354,6 +449,47 @@ class Tracer:
     def _count(self, res) -> None:
         self.stats["newton_iterations"] += getattr(res, "iterations", 0)
 
+    def _rates(self, state: ShootingState):
+        """``(t, dP, dV, tz)`` of a state along its path tangent ``t`` (:func:`.control.path_rates`,
+        computed once from ``state.source``; ``tz`` its entries of ``Z`` and ``theta_w``, those
+        of a point's ``tangent``); None without a tangent (the undeformed state)."""
+        if state.rates is None and state.source is not None:
+            problem, fixed, J = state.source
+            try:
+                t, dP, dV = path_rates(problem, state.layout, state.X, fixed, J)
+                tz = t[: problem.nz]
+                if isinstance(problem, RelaxedShooting):
+                    tz = np.append(tz, t[-1])
+                state.rates = (t, dP, dV, tz)
+            except Breakdown as exc:
+                log.info("no path tangent at P = %.10g: %s", state.P, exc)
+                state.rates = (None, math.nan, math.nan, None)
+            state.source = None
+        return state.rates
+
+    def _control_rate(self, p: _Point, step: np.ndarray) -> float:
+        """The rate of the control parameter at ``p`` per unit length of its tangent's
+        ``(rho(0), eta'(0), P)``, in the direction the path moves; NaN if unknown.
+
+        The direction is the one of the point's (oriented) tangent; where that has no such
+        entries (the onset embedded in the relaxed problem), the one of ``step``, the change of
+        ``(rho(0), eta'(0), P)`` to the next point."""
+        rates = self._rates(p.state)
+        if rates is None or rates[0] is None:
+            return math.nan
+        t, dP, dV, tz = rates
+        size = float(np.linalg.norm(t[:3]))
+        if len(tz) == len(p.tangent):
+            side = float(np.dot(tz, p.tangent))
+        else:
+            side = float(np.dot(t[:3], p.tangent[:3]))
+        if side == 0.0:
+            side = float(np.dot(t[:3], step))
+        if not (size > 0.0 and side != 0.0):
+            return math.nan
+        rate = self.control.rate(p.state.P, p.state.values["volume"], dP, dV)
+        return math.copysign(1.0, side) * rate / size
+
     # -- solving -------------------------------------------------------------------------------
     def _point(self, X, jacobian=None) -> _Point:
         """State, tangent and growth at the converged ``X`` (raises Breakdown).
@@ -372,8 +508,13 @@ class Tracer:
             np.max(np.abs(jacobian[0] - X) / np.maximum(np.abs(X), 1.0)) <= _JAC_REUSE
         ):
             J, Phi = jacobian[1], jacobian[2]
+            at_X = J if np.array_equal(jacobian[0], X) else None
         else:
             _, J, Phi = self.problem.jacobian(self.layout, X)
+            at_X = J
+        # the accurate tangent of the state's rates (dP_dV, control) is computed when needed,
+        # from a Jacobian at X itself (the one above may be the search's, up to _JAC_REUSE off)
+        state.source = (self.problem, self.param, at_X)
         full = LinearSolver(J, self.param % len(X)).tangent()
         t = np.append(full[: self.nz], full[-1]) if self.relaxed else full[: self.nz]
         # what single shooting would see: the product of the segments' sensitivities, kept
@@ -536,6 +677,11 @@ class Tracer:
         for v in [v for v in self.targets[0] if v <= first.Z[0]]:
             self._note(f"output.at_rho0 = {v:g} lies below the first state: not landed")
             self.targets[0].remove(v)
+        for q, values in self.c_targets.items():
+            c = self.control.value(first.state, q)
+            for v in [v for v in values if v <= c]:
+                self._note(f"output.at_{q} = {v:g} lies below the first state ({q} = {c:.10g}): not landed")
+                values.remove(v)
         self._note(
             f"the path starts at P = {self.P_first:.6g} (rho0 = {first.Z[0]:.10g}) on "
             f"{layout.describe()} shooting segments"
@@ -732,10 +878,32 @@ class Tracer:
             ca, cb = _chain_use(a.state, self.model.law)[0], _chain_use(b.state, self.model.law)[0]
             if ca < CHAIN_STOP <= cb:
                 hits.append(_Chain((CHAIN_STOP - ca) / (cb - ca)))
+        self._control_hits(a, b, hits)
         for hit in sorted(hits, key=lambda h: h.frac):  # stable: ties in the order above
             if hit.take(self, a, b):
                 return True
         return False
+
+    def _control_hits(self, a: _Point, b: _Point, hits: list[_Hit]) -> None:
+        """The targets on V and m between ``a`` and ``b`` and, under volume or gas control, an
+        extremum of the control parameter (none of them under pressure control without them)."""
+        ctl = self.control
+        for q, values in self.c_targets.items():
+            if not values:
+                continue
+            qa, qb = ctl.value(a.state, q), ctl.value(b.state, q)
+            for v in values:
+                if min(qa, qb) < v <= max(qa, qb) and self.c_ends.get(q) != v:
+                    hits.append(_RequestedOn((v - qa) / (qb - qa), q, v))
+        for q, v in self.c_ends.items():
+            qa, qb = ctl.value(a.state, q), ctl.value(b.state, q)
+            if min(qa, qb) < v <= max(qa, qb):
+                hits.append(_EndOn((v - qa) / (qb - qa), q, v))
+        if ctl.kind != "pressure":
+            step = b.X[:3] - a.X[:3]
+            ra, rb = self._control_rate(a, step), self._control_rate(b, step)
+            if ra * rb < 0.0:
+                hits.append(_ControlLimit(ra / (ra - rb)))
 
     def _interp(self, a: _Point, b: _Point, frac: float) -> np.ndarray:
         return a.X + frac * (b.X - a.X)
@@ -774,23 +942,47 @@ class Tracer:
             f"and {b.state.P:.8g} ({msg}; residual {norm:.3g})"
         )
 
-    def _root(self, a: _Point, b: _Point, fun) -> _Point:
-        """Brent's method on the continuation parameter for ``fun(point) = 0``."""
+    def _root(self, a: _Point, b: _Point, fun, ftol: float | None = None) -> _Point:
+        """Brent's method on the continuation parameter for ``fun(point) = 0``.
+
+        With ``ftol`` the root is taken to rounding of the parameter, or until ``|fun| <=
+        ftol`` (a target on V or m, met to ~1e-14 relative)."""
         i = self.param
         cache = {}
 
         def g(sigma):
             p = self._solve_at(a, b, sigma)
             cache[sigma] = p
-            return fun(p)
+            f = fun(p)
+            if ftol is not None and abs(f) <= ftol:
+                raise _Found(p)
+            return f
 
         fa, fb = fun(a), fun(b)
         if fa == 0.0:
             return a
         if fa * fb > 0.0:
             raise _Stop("root-finding between two states found no sign change")
-        sigma = brentq(g, a.X[i], b.X[i], xtol=_ROOT_XTOL * max(1.0, abs(a.X[i])), rtol=1e-14)
+        if ftol is None:
+            sigma = brentq(g, a.X[i], b.X[i], xtol=_ROOT_XTOL * max(1.0, abs(a.X[i])), rtol=1e-14)
+        else:
+            try:
+                sigma = brentq(g, a.X[i], b.X[i], xtol=1e-300, rtol=_RTOL_FINE, maxiter=200)
+            except _Found as found:
+                return found.point
         return cache.get(sigma) or self._solve_at(a, b, sigma)
+
+    def _land_on(self, a: _Point, b: _Point, quantity: str, value: float) -> ShootingState:
+        """The state with V or m (``quantity``) at ``value`` between ``a`` and ``b``."""
+        ctl = self.control
+        p = self._root(a, b, lambda q: ctl.value(q.state, quantity) - value, ftol=_C_FTOL * abs(value))
+        if p is a:  # (the target is a's value: a new state there, not a's again)
+            p = self._solve_at(a, b, a.X[self.param])
+        miss = abs(ctl.value(p.state, quantity) - value)
+        if miss > _C_TOL * abs(value):
+            self._note(f"{quantity} = {value:g} landed on to {miss / abs(value):.2g} relative only "
+                       f"(P = {p.state.P:.10g})", warn=True)
+        return p.state
 
     def _limit(self, a: _Point, b: _Point) -> None:
         i = self.param
@@ -810,12 +1002,60 @@ class Tracer:
         sigma = brentq(g, a.X[i], b.X[i], xtol=_ROOT_XTOL * max(1.0, abs(a.X[i])), rtol=1e-14)
         p = slopes.get(sigma) or self._solve_at(a, b, sigma)
         kind = "maximum" if sa * np.sign(b.X[i] - a.X[i]) > 0 else "minimum"
+        if self.control.kind != "pressure":  # a smooth extremum of P, not a limit point
+            self._event(
+                f"pressure_{kind}",
+                p.state,
+                detail=f"dP/ds = 0 at V = {p.state.values['volume']:.10g}: a smooth extremum of P "
+                f"under volume or gas control (the limit point of pressure control; dP/d{_NAMES[i]} "
+                f"= 0 at {_NAMES[i]} = {sigma:.10g})",
+            )
+            return
         self._event(
             "limit_point",
             p.state,
             detail=f"P {kind}: dP/d{_NAMES[i]} = 0 at {_NAMES[i]} = {sigma:.10g} "
             f"(l1_pi = {p.state.values['l1_pi']:.6g})",
         )
+
+    def _control_limit(self, a: _Point, b: _Point):
+        """Locate an extremum of the control parameter (V or m) between ``a`` and ``b``: the
+        root of its rate along the tangent ``dX / d(parameter)``, by Brent's method; emit the
+        event. Returns ``(point, maximum)``, or None where the fresh rates at ``a`` and ``b``
+        show no sign change."""
+        i = self.param
+        ctl = self.control
+
+        def rate(state, rates):
+            return ctl.rate(state.P, state.values["volume"], rates[1], rates[2])
+
+        try:
+            sa = rate(a.state, path_rates(self.problem, self.layout, a.X, i))
+            sb = rate(b.state, path_rates(self.problem, self.layout, b.X, i))
+        except Breakdown:
+            return None
+        if sa * sb > 0.0:
+            return None
+        points = {}
+
+        def g(sigma):
+            p = self._solve_at(a, b, sigma)
+            points[sigma] = p
+            rates = self._rates(p.state)
+            if rates is None or rates[0] is None:
+                raise _Stop(f"no path tangent at {_NAMES[i]} = {sigma:.10g} (P = {p.state.P:.10g})")
+            return rate(p.state, rates)
+
+        sigma = brentq(g, a.X[i], b.X[i], xtol=_ROOT_XTOL * max(1.0, abs(a.X[i])), rtol=1e-14)
+        p = points.get(sigma) or self._solve_at(a, b, sigma)
+        kind = "maximum" if sa * np.sign(b.X[i] - a.X[i]) > 0 else "minimum"
+        self._event(
+            "limit_point",
+            p.state,
+            detail=f"{ctl.word} {kind}: d{ctl.name}/ds = 0 at {ctl.name} = {ctl.value(p.state):.10g} "
+            f"(load.control = {ctl.kind!r}; d{ctl.name}/d{_NAMES[i]} = 0 at {_NAMES[i]} = {sigma:.10g})",
+        )
+        return p, kind == "maximum"
 
     def _chain(self, a: _Point, b: _Point) -> bool:
         """Locate the state where (I1 - 3) / Jm reaches ``CHAIN_STOP``, emit it and stop."""
@@ -961,6 +1201,7 @@ class Tracer:
             raise Breakdown(f"the free state at the contact event has residual {state.residual:.3g}",
                             math.pi)
         _, J, Phi = free.jacobian(layout, X_f)
+        state.source = (free, 0, J)
         point = _Point(state, X_f, np.array(tangent, dtype=float), lane_exponents(Phi))
         point.full = LinearSolver(J, 0).tangent()  # dX / d rho(0) along the free branch
         return point, free, layout
@@ -1141,6 +1382,8 @@ class Tracer:
             single=float(history[-1].single),
             targets_P=np.array(self.targets[2], dtype=float),
             targets_rho0=np.array(self.targets[0], dtype=float),
+            targets_V=np.array(self.c_targets["V"], dtype=float),
+            targets_m=np.array(self.c_targets["m"], dtype=float),
             wrinkled=float(self.wrinkled), relaxed=float(self.relaxed),
             layout_wrinkled=np.array(getattr(self.layout, "wrinkled", ()), dtype=float),
             nm_note=float(self._nm_note), stats=stats)
@@ -1180,6 +1423,7 @@ class Tracer:
             self.layout = RelaxedLayout(self.layout.free, contact,
                                         tuple(float(v) for v in cp.layout_wrinkled))
         self.targets = {2: [float(v) for v in cp.targets_P], 0: [float(v) for v in cp.targets_rho0]}
+        self.c_targets = {"V": [float(v) for v in cp.targets_V], "m": [float(v) for v in cp.targets_m]}
         self.wrinkled = bool(cp.wrinkled)
         self._nm_note = bool(cp.nm_note)
         for key, value in cp.stats.items():
@@ -1187,6 +1431,7 @@ class Tracer:
         history = []
         for X, t in zip(cp.history_X, cp.history_tangent, strict=True):
             state = build_state(self.problem, self.layout, X, self.n_output)
+            state.source = (self.problem, self.param, None)  # (its rates: only if asked for)
             history.append(_Point(state, np.array(X, dtype=float), np.array(t, dtype=float), None))
         history[-1].exponents = np.array(cp.exponents, dtype=float)
         history[-1].single = float(cp.single)

@@ -32,7 +32,8 @@ class ShootingState:
     P : float
         Pressure.
     requested : bool
-        Landed on ``output.at_P`` / ``output.at_rho0`` (or the wrinkling onset).
+        Landed on ``output.at_P`` / ``output.at_rho0`` / ``output.at_V`` / ``output.at_m`` (or
+        the wrinkling onset).
     Z : ndarray
         Shooting vector ``(rho(0), eta'(0), P[, C])``.
     X, layout
@@ -45,6 +46,16 @@ class ShootingState:
         Fields on the meridian grid.
     where : dict
         Angles of the meridian extremes (``T1_min``, ``T2_min``, ...).
+    kind : str
+        ``"at_V"`` / ``"at_m"`` for a state landed on ``output.at_V`` / ``output.at_m`` (the
+        FE's state kinds), else empty.
+    source : tuple or None
+        ``(problem, fixed, J)``: what the path tangent at the state is computed from (the
+        problem it solves, the entry the tangent is normalised on, the Jacobian at ``X`` if
+        at hand), until the tracer has computed its rates (then None).
+    rates : tuple or None
+        ``(t, dP, dV)`` from :func:`~shooting_ref.control.path_rates` once computed: the
+        tangent ``dX / dX[fixed]`` and the rates of P and V along it.
     """
 
     P: float
@@ -59,6 +70,10 @@ class ShootingState:
     layout: object = None
     #: the search that solved it: "newton", "nelder-mead" or "none" (the undeformed state)
     method: str = "newton"
+    kind: str = ""
+    source: tuple | None = field(default=None, repr=False)
+    rates: tuple | None = field(default=None, repr=False)
+
     @property
     def rho0(self) -> float:
         return float(self.values["rho0"])
@@ -92,8 +107,10 @@ class ShootingState:
         ):
             out[key] = float(v[key])
         out["requested"] = int(bool(self.requested))
+        out["volume"] = float(v["volume"])
+        # the slope of the pressure-volume curve from the path tangent (NaN: none computed)
+        out["dP_dV"] = float(v.get("dP_dV", math.nan))
         for key in (
-            "volume",
             "l1_min",
             "l1_max",
             "l2_max",
