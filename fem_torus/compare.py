@@ -177,8 +177,8 @@ def _event_rows(fe_result, shooting_result) -> list[CompareRow]:
     row, else the event's P and rho0. An event of one solver only is one row with a note."""
     rows: list[CompareRow] = []
     for kind in COMPARED_EVENTS:
-        fe_ev = [e for e in fe_result.events if e.get("kind") == kind]
-        sh_ev = [e for e in shooting_result.events if e.get("kind") == kind]
+        fe_ev = [e for e in getattr(fe_result, "events", ()) if e.get("kind") == kind]
+        sh_ev = [e for e in getattr(shooting_result, "events", ()) if e.get("kind") == kind]
         for i in range(max(len(fe_ev), len(sh_ev))):
             label = kind if max(len(fe_ev), len(sh_ev)) == 1 else f"{kind}#{i + 1}"
             if i >= len(fe_ev) or i >= len(sh_ev):

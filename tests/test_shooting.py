@@ -80,9 +80,11 @@ def test_residual_below_e_max_at_every_state(name, request):
     # every reported state is a converged shooting solution to the paper's e_max
     assert res.max() < E_MAX
     rows = [s.row() for s in result.states]
-    # (wrinkled_from / wrinkled_to are NaN on a taut state)
+    # (wrinkled_from / wrinkled_to are NaN on a taut state; dP_dV is empty at step 0, which
+    # has no tangent)
     assert all(math.isfinite(v) for r in rows for k, v in r.items()
-               if not isinstance(v, str) and not k.startswith("wrinkled_"))
+               if not isinstance(v, str) and v is not None and not k.startswith("wrinkled_"))
+    assert all(r["dP_dV"] is not None and math.isfinite(r["dP_dV"]) for r in rows[1:])
     assert [r["step"] for r in rows] == list(range(len(rows)))
 
 
