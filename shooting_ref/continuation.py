@@ -391,6 +391,10 @@ class Tracer:
         self.n_events = 0
         self._contact: _Point | None = None  # a located touch-down, to go on from on the rim
         self._nm_note = False
+        #: pressures of the emitted states nelder-mead left to Newton (ill-conditioned single
+        #: shooting, and the start)
+        self._nm_newton: list[float] = []
+        self._nm_fell_back = False
         self._last_failure = (np.zeros(self.nz), math.inf, "")
         self._method_used = "newton"
         self._onset: _Point | None = None  # the onset, when the path goes on relaxed from it
@@ -421,6 +425,8 @@ class Tracer:
         """Number and report a state; ``checkpoint`` only for an accepted path point."""
         state.step = self.n_emitted
         state.requested = requested
+        if self.method == "nelder-mead" and getattr(state, "method", "") == "newton":
+            self._nm_newton.append(float(state.P))  # a state nelder-mead left to Newton
         if "dP_dV" not in state.values:  # the slope of the pressure-volume curve (control)
             rates = self._rates(state)
             dP, dV = (rates[1], rates[2]) if rates is not None else (math.nan, math.nan)
@@ -543,16 +549,12 @@ class Tracer:
         fixed = fixed % len(X_guess)  # (-1: theta_w of a relaxed state)
         use_nm = self.method == "nelder-mead" and not self.relaxed  # single shooting is taut only
         self._method_used = "newton"
-        if use_nm and single > _SINGLE_OK:
+        fallback = use_nm and single > _SINGLE_OK
+        if fallback:
             use_nm = False
-            if not self._nm_note:
-                self._nm_note = True
-                self._note(
-                    warn=True,
-                    text="nelder-mead: single shooting amplifies perturbations by more than 1e5 "
-                    f"near P = {X_guess[2]:.3g}; states there are solved by multiple-shooting "
-                    "Newton (a derivative-free search cannot converge on that map; path.csv: method)"
-                )
+            self._nm_fell_back = True
+        elif use_nm and self._nm_fell_back:
+            self._nm_hand_over(float(X_guess[2]))
         if use_nm:
             self._method_used = "nelder-mead"
             Z0 = np.array(X_guess[: self.nz], dtype=float)
@@ -579,6 +581,23 @@ class Tracer:
             self._last_failure = (res.X[: self.nz], res.norm, res.message)
             return None
         return res.X, res.jacobian
+
+    def _nm_hand_over(self, P_next: float | None = None) -> None:
+        """Say once which states nelder-mead left to multiple-shooting Newton: at the first
+        Nelder-Mead solve after them (``P_next``), or at the end of a path that never handed
+        over."""
+        if self._nm_note or not (self._nm_fell_back and self._nm_newton):
+            return
+        self._nm_note = True
+        lo, hi = min(self._nm_newton), max(self._nm_newton)
+        then = (f"; Nelder-Mead from P = {P_next:.3g} on" if P_next is not None
+                else "; Nelder-Mead solved none of this path")
+        self._note(
+            warn=True,
+            text="nelder-mead: single shooting amplifies perturbations by more than 1e5 there, "
+            f"so the states from P = {lo:.3g} to {hi:.3g} were solved by multiple-shooting Newton "
+            f"(a derivative-free search cannot converge on that map; path.csv: method){then}",
+        )
 
     def _from_single(self, Z) -> np.ndarray:
         """``X`` on the current layout from a single-shooting solution ``Z``."""
@@ -645,6 +664,9 @@ class Tracer:
             last = self.states[-1] if self.states else None
             self._event("stopped", last if last is not None else 0.0, rho0=math.nan, detail=reason)
             log.warning("path stopped: %s", reason)
+        finally:
+            if self.method == "nelder-mead":
+                self._nm_hand_over()
         self.stats["residual_evaluations"] += self.problem.integrations - self._base_integrations
         self._base_integrations = self.problem.integrations
         result = self.stage.result

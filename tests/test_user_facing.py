@@ -258,4 +258,7 @@ def test_nelder_mead_falls_back_to_newton_at_small_P_and_says_so(tmp_path, caplo
     assert all(m == "newton" for m, p in zip(methods[1:], P[1:], strict=True) if p < 0.2)
     warned = [r for r in caplog.records if "multiple-shooting Newton" in r.getMessage()]
     assert len(warned) == 1 and warned[0].levelname == "WARNING"
+    # the warning names the pressures path.csv shows Newton solved (the first and the last)
+    newton = [p for m, p in zip(methods, P, strict=True) if m == "newton"]
+    assert f"from P = {min(newton):.3g} to {max(newton):.3g}" in warned[0].getMessage()
     assert math.isclose(P[-1], 0.33)
