@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import os
 import re
 import sys
 import textwrap
@@ -330,6 +331,21 @@ def _load(args):
     return scene
 
 
+class _StartNotes(logging.Handler):
+    """Shows what the shooting reference reports before its first state (the start's homotopy,
+    the integrator's compilation: the ``shooting_ref.progress`` logger) on the progress line."""
+
+    def __init__(self, owner):
+        super().__init__(logging.INFO)
+        self.owner, self.pid = owner, os.getpid()
+
+    def emit(self, record) -> None:
+        current = self.owner.current
+        if current is None or os.getpid() != self.pid:  # (a forked worker has its own line)
+            return
+        current[1].update(0, start=record.getMessage())
+
+
 class _PathProgress:
     """The progress of one or more paths traced one after the other (``compare``: FE, then shooting)."""
 
@@ -337,6 +353,7 @@ class _PathProgress:
         self.scene = scene
         self.current: tuple[str, Progress] | None = None
         self.t0 = time.perf_counter()  # a path's time runs from the end of the one before
+        self._notes = _StartNotes(self)
 
     def __call__(self, solver: str, state) -> None:
         if self.current is None or self.current[0] != solver:
@@ -345,6 +362,8 @@ class _PathProgress:
             self.close()
             label = f"{get_solver(solver).command} {self.scene.name}"
             self.current = (solver, Progress(label, fraction=path_fraction(self.scene), t0=self.t0))
+        if state.P > 0.0:
+            self.current[1].values.pop("start", None)  # the start is done
         self.current[1].state(state)
 
     def close(self, note: str = "") -> None:
@@ -354,9 +373,14 @@ class _PathProgress:
             self.t0 = time.perf_counter()
 
     def __enter__(self):
+        notes = logging.getLogger("shooting_ref.progress")
+        notes.setLevel(logging.INFO)
+        notes.propagate = False  # (on the progress line, not as log lines)
+        notes.addHandler(self._notes)
         return self
 
     def __exit__(self, exc_type, *exc):
+        logging.getLogger("shooting_ref.progress").removeHandler(self._notes)
         if self.current is not None:
             self.current[1].__exit__(exc_type, *exc)
             self.current = None

@@ -17,6 +17,8 @@ imaginary parts (about ``1e-20``) are far below ``atol`` and do not steer the st
 
 from __future__ import annotations
 
+import logging
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,6 +28,9 @@ from scipy.integrate._ivp.common import OdeSolution
 from . import kernel
 from .material import chain_limit, derivatives, relaxed_derivatives
 from .meridian import CHAIN_LIMIT, accelerations_gap
+
+log = logging.getLogger(__name__)
+progress_log = logging.getLogger("shooting_ref.progress")
 
 __all__ = ["LaneSet", "LaneResult", "integrate_lanes", "CS_STEP"]
 
@@ -188,6 +193,32 @@ GAP_FORM_K = 1e3
 #: use the compiled integrator (:mod:`shooting_ref.kernel`) where numba is installed
 USE_KERNEL = kernel.available()
 
+#: a first call of the compiled integrator that takes longer than this is compiling it
+_COMPILE_NOTE_S = 2.0
+_called: set = set()  # the kinds of call (dense, complex) made in this process
+_said = threading.Event()
+
+
+def _compile_watch(kind):
+    """A timer that says, once per process, that the integrator is being compiled, if the first
+    call of this kind is still running after :data:`_COMPILE_NOTE_S` (numba compiles it then
+    and caches the machine code: later runs load it in a fraction of a second)."""
+    if kind in _called or _said.is_set():
+        return None
+    _called.add(kind)
+
+    def say():
+        if not _said.is_set():
+            _said.set()
+            log.warning("compiling the shooting integrator (once: later runs load it from numba's "
+                        "cache; 15-70 s, longer on a busy machine)")
+            progress_log.info("compiling the integrator (once)")
+
+    timer = threading.Timer(_COMPILE_NOTE_S, say)
+    timer.daemon = True
+    timer.start()
+    return timer
+
 
 def integrate_lanes(model, lanes: LaneSet, *, dense: bool = False, max_steps: int = 2000) -> LaneResult:
     """Integrate every column of ``lanes`` over ``tau in [0, 1]``.
@@ -230,10 +261,15 @@ def integrate_lanes(model, lanes: LaneSet, *, dense: bool = False, max_steps: in
     y0 = np.array(lanes.y0, copy=True)
     y0[0] = y0[0] - base  # exact (Sterbenz) for rho near a
     if USE_KERNEL:
-        status, y, ts, compiled, nfev = kernel.integrate(
-            model, y0, lanes.theta_a, lanes.length, lanes.P, lanes.k, lanes.n,
-            dense=dense, max_steps=max_steps, wrinkled=lanes.wrinkled, base=base,
-        )  # fmt: skip
+        timer = _compile_watch((dense, np.iscomplexobj(y0)))
+        try:
+            status, y, ts, compiled, nfev = kernel.integrate(
+                model, y0, lanes.theta_a, lanes.length, lanes.P, lanes.k, lanes.n,
+                dense=dense, max_steps=max_steps, wrinkled=lanes.wrinkled, base=base,
+            )  # fmt: skip
+        finally:
+            if timer is not None:
+                timer.cancel()
         if status == 0:
             y[0] += base
             return LaneResult(True, y, None, ts, nfev, compiled=compiled, base=base)

@@ -55,6 +55,8 @@ from .problems import Breakdown
 from .search import ms_newton
 
 log = logging.getLogger(__name__)
+#: where the start reports how far its homotopy has come (a progress line listens: fem-torus)
+progress_log = logging.getLogger("shooting_ref.progress")
 
 __all__ = ["StartError", "first_state", "p_top"]
 
@@ -143,6 +145,13 @@ def _relayout(problem, layout, X, Phi):
         return layout, X
 
 
+def _reached(what: str, s: float, s1: float) -> str:
+    """How far a homotopy has come, for a progress line (``log10(k)`` shown as k)."""
+    if what == "log10(k)":
+        return f"homotopy k = {10.0**s:.3g} of {10.0**s1:.3g}"
+    return f"homotopy {what} = {s:.4g} of {s1:.4g}"
+
+
 def _follow(what, make, s0, s1, X0, layout, e_max, budget, *, step, on_state=None, ahead=None,
             max_step=None):
     """Follow solutions of ``make(s)`` (a MultipleShooting problem) from ``s0`` to ``s1``.
@@ -221,6 +230,7 @@ def _follow(what, make, s0, s1, X0, layout, e_max, budget, *, step, on_state=Non
                 if new_layout != layout:
                     layout, prev, exps = new_layout, None, None
                 log.debug("start: %s = %.6g on %s segments", what, s, layout.describe())
+                progress_log.info("%s", _reached(what, s, s1))
                 if on_state is not None and on_state(s, problem, layout, X):
                     return s, problem, layout, X
                 ds = math.copysign(min(2.0 * abs(ds), max_step), ds)

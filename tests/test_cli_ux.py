@@ -150,3 +150,52 @@ def _spy(run, seen):
         return run(cases, limit_s=limit_s, progress=progress, starting=start)
 
     return wrapped
+
+
+def test_the_start_says_what_it_does_before_the_first_state(monkeypatch):
+    """The progress line of a path shows the shooting start's homotopy (the
+    ``shooting_ref.progress`` logger) until the first state past P = 0 arrives."""
+    import logging
+    from types import SimpleNamespace
+
+    from fem_torus.cli import _PathProgress
+
+    scene = load_scene("paper-compliant-k20-C0.3")
+    row = {"P": 0.0, "rho0": 1.5, "volume": 4.93}
+    with _PathProgress(scene) as show:
+        show("shooting", SimpleNamespace(P=0.0, row=lambda: row))
+        logging.getLogger("shooting_ref.progress").info("homotopy k = %.3g of %.3g", 1e3, 1e8)
+        bar = show.current[1]
+        assert bar.values["start"] == "homotopy k = 1e+03 of 1e+08"
+        show("shooting", SimpleNamespace(P=0.01, row=lambda: {**row, "P": 0.01}))
+        assert "start" not in bar.values
+
+
+def test_a_slow_first_integration_says_it_is_compiling(monkeypatch, caplog):
+    """A first call of the compiled integrator still running after the watch's delay logs,
+    once per process, that it is compiling (the first shooting run's silent minute)."""
+    import time as _time
+
+    from shooting_ref import lanes
+
+    if not lanes.USE_KERNEL:
+        pytest.skip("numba is not installed: nothing is compiled")
+    monkeypatch.setattr(lanes, "_COMPILE_NOTE_S", 0.01)
+    monkeypatch.setattr(lanes, "_called", set())
+    monkeypatch.setattr(lanes, "_said", lanes.threading.Event())
+    real = lanes.kernel.integrate
+    calls = []
+
+    def slow(*args, **kwargs):  # the first call as slow as a compilation, the rest as they are
+        if not calls:
+            _time.sleep(0.2)
+        calls.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(lanes.kernel, "integrate", slow)
+    from shooting_ref import trace_path as shoot
+
+    with caplog.at_level("WARNING", logger="shooting_ref"):
+        shoot(load_scene("paper-free-C0.3", ["path.P_max=0.2", "output.at_P=[0.1]"]))
+    said = [r for r in caplog.records if "compiling the shooting integrator" in r.getMessage()]
+    assert len(said) == 1
