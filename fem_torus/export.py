@@ -20,6 +20,14 @@ Coordinates: the axis of revolution is the z axis; a meridian point (rho, eta) a
   pressure P as the time value.
 
 ``SSSSS`` is the state's step number.
+
+Point data besides the state's fields: ``displacement`` (3 components, the deformed minus the
+undeformed position: on the meridian (rho - (1 + r cos theta), 0, eta - r sin theta), on the
+torus the same revolved, for ParaView's Warp By Vector), ``lambda3`` (the wall-thickness
+stretch), ``sigma1`` and ``sigma2`` (true stresses per S, :func:`fem_torus.units.stress_fields`).
+With a ``[units]`` table also ``sigma1_<unit>``, ``sigma2_<unit>`` (the stress unit),
+``thickness_<unit>`` (lambda3 h) and ``displacement_<unit>`` (the length unit): the unit is
+in the array's name. Coordinates stay in R.
 """
 
 from __future__ import annotations
@@ -35,6 +43,7 @@ import numpy as np
 
 from .errors import InputError
 from .results import PathState, field_array, read_folder
+from .units import stress_fields, unit_system
 
 log = logging.getLogger(__name__)
 
@@ -46,6 +55,7 @@ __all__ = [
     "rim_half_height",
     "enclosed_volume",
     "write_state_vtk",
+    "vtk_fields",
     "write_pvd",
     "read_pvd",
     "write_path_vtk",
@@ -117,7 +127,13 @@ def _azimuths(n_phi: int, phi_max: float) -> tuple[np.ndarray, int]:
     return np.arange(n_div + 1) * (phi_max / n_div), n_div
 
 
-def meridian_mesh(fields: dict[str, np.ndarray]) -> meshio.Mesh:
+def _undeformed(theta: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
+    """The undeformed meridian rho0 = 1 + r cos theta, eta0 = r sin theta at material angles
+    theta (in [0, 2 pi): the lower half too)."""
+    return 1.0 + r * np.cos(theta), r * np.sin(theta)
+
+
+def meridian_mesh(fields: dict[str, np.ndarray], r: float | None = None) -> meshio.Mesh:
     """The meridian (upper half) as a polyline in the plane y = 0, fields as point data.
 
     Parameters
@@ -125,6 +141,10 @@ def meridian_mesh(fields: dict[str, np.ndarray]) -> meshio.Mesh:
     fields : dict of str to ndarray
         A state's ``fields()``; at least ``rho`` and ``eta``. Every numeric 1-D array as long as
         ``rho`` becomes point data.
+    r : float, optional
+        The sectional radius: with it (and ``theta``) the point data ``displacement``, the
+        deformed minus the undeformed position, (rho - rho0, 0, eta - eta0) with
+        rho0 = 1 + r cos theta, eta0 = r sin theta.
 
     Returns
     -------
@@ -134,11 +154,15 @@ def meridian_mesh(fields: dict[str, np.ndarray]) -> meshio.Mesh:
     n, data = _point_fields(fields)
     points = np.column_stack([data["rho"], np.zeros(n), data["eta"]])
     lines = np.column_stack([np.arange(n - 1), np.arange(1, n)])
-    return meshio.Mesh(points, [("line", lines)], point_data=data)
+    point_data = dict(data)
+    if r is not None and "theta" in data:
+        rho0, eta0 = _undeformed(data["theta"], r)
+        point_data["displacement"] = points - np.column_stack([rho0, np.zeros(n), eta0])
+    return meshio.Mesh(points, [("line", lines)], point_data=point_data)
 
 
 def revolved_mesh(fields: dict[str, np.ndarray], n_phi: int = 64,
-                  phi_max: float = 2 * math.pi) -> meshio.Mesh:
+                  phi_max: float = 2 * math.pi, r: float | None = None) -> meshio.Mesh:
     """The whole deformed torus: the meridian mirrored about eta = 0 and revolved about z.
 
     Parameters
@@ -151,6 +175,11 @@ def revolved_mesh(fields: dict[str, np.ndarray], n_phi: int = 64,
     phi_max : float
         Azimuth covered, in (0, 2 pi]. Less than 2 pi gives an open cut-away wedge (for views
         of the cross-section); 2 pi gives a closed surface.
+    r : float, optional
+        The sectional radius: with it (and ``theta``) the point data ``displacement``, the
+        deformed minus the undeformed position of each point,
+        ((rho - rho0) cos phi, (rho - rho0) sin phi, eta - eta0), rho0 = 1 + r cos theta,
+        eta0 = r sin theta, theta continued as 2 pi - theta on the lower half.
 
     Returns
     -------
@@ -217,6 +246,14 @@ def revolved_mesh(fields: dict[str, np.ndarray], n_phi: int = 64,
         j[:, None] * m + i2[None, :],
     ], axis=-1).reshape(-1, 4)
     point_data = {name: np.tile(values, n_rings) for name, values in section.items()}
+    if r is not None and "theta" in section:
+        rho0, eta0 = _undeformed(section["theta"], r)
+        undeformed = np.column_stack([
+            np.outer(np.cos(phi), rho0).ravel(),
+            np.outer(np.sin(phi), rho0).ravel(),
+            np.tile(eta0, n_rings),
+        ])
+        point_data["displacement"] = points - undeformed
     return meshio.Mesh(points, [("quad", quads)], point_data=point_data)
 
 
@@ -317,8 +354,50 @@ def enclosed_volume(mesh: meshio.Mesh) -> float:
 # --------------------------------------------------------------------------------------------
 
 
-def write_state_vtk(state, out_dir: str | Path, n_phi: int = 64) -> tuple[Path, Path]:
+def vtk_fields(fields: dict[str, np.ndarray], scene=None) -> dict[str, np.ndarray]:
+    """A state's fields with the derived point arrays of the VTK files.
+
+    ``lambda3``, ``sigma1``, ``sigma2`` (:func:`fem_torus.units.stress_fields`, per S) when the
+    state has ``lam1``, ``lam2``, ``T1``, ``T2``; with the scene's ``[units]`` also
+    ``sigma1_<unit>``, ``sigma2_<unit>`` = sigma S and ``thickness_<unit>`` = lambda3 h.
+    """
+    out = dict(fields)
+    if not all(k in fields for k in ("lam1", "lam2", "T1", "T2")):
+        return out
+    derived = stress_fields(fields)
+    out.update(derived)
+    system = None if scene is None else unit_system(scene)
+    if system is not None:
+        stress, length = system.labels["stress"], system.labels["length"]
+        out[f"sigma1_{stress}"] = derived["sigma1"] * system.factor("stress")
+        out[f"sigma2_{stress}"] = derived["sigma2"] * system.factor("stress")
+        out[f"thickness_{length}"] = derived["lambda3"] * system.factor("thickness")
+    return out
+
+
+def _physical(mesh: meshio.Mesh, system) -> meshio.Mesh:
+    """The physical displacement of a mesh of a scene with ``[units]`` (meshio's VTU writer
+    has no field data: the unit is in the array's name)."""
+    if system is None:
+        return mesh
+    if "displacement" in mesh.point_data:
+        name = f"displacement_{system.labels['length']}"
+        mesh.point_data[name] = mesh.point_data["displacement"] * system.factor("length")
+    return mesh
+
+
+def write_state_vtk(state, out_dir: str | Path, n_phi: int = 64, *, scene=None) -> tuple[Path, Path]:
     """Write one state's ``meridian_SSSSS.vtu`` and ``torus_SSSSS.vtu`` into ``out_dir``.
+
+    Parameters
+    ----------
+    state : PathState
+    out_dir : path-like
+    n_phi : int
+        Circumferential divisions of the torus.
+    scene : Scene, optional
+        The scene of the state: with it the ``displacement`` (its ``torus.r``) and, with
+        ``[units]``, the physical arrays (module notes).
 
     Returns
     -------
@@ -329,9 +408,11 @@ def write_state_vtk(state, out_dir: str | Path, n_phi: int = 64) -> tuple[Path, 
     out.mkdir(parents=True, exist_ok=True)
     meridian = out / f"meridian_{state.step:05d}.vtu"
     torus = out / f"torus_{state.step:05d}.vtu"
-    fields = state.fields()
-    meshio.write(meridian, meridian_mesh(fields))
-    meshio.write(torus, revolved_mesh(fields, n_phi))
+    fields = vtk_fields(state.fields(), scene)
+    r = None if scene is None else scene.torus.r
+    system = None if scene is None else unit_system(scene)
+    meshio.write(meridian, _physical(meridian_mesh(fields, r), system))
+    meshio.write(torus, _physical(revolved_mesh(fields, n_phi, r=r), system))
     return meridian, torus
 
 
@@ -371,7 +452,7 @@ def _write_records(records: list[PathState], scene, out_dir: Path, n_phi: int) -
     times, kind = _frame_times(records) if records else ([], "P")
     torus_frames, meridian_frames = [], []
     for rec, time in zip(records, times, strict=True):
-        meridian, torus = write_state_vtk(rec, folder, n_phi)
+        meridian, torus = write_state_vtk(rec, folder, n_phi, scene=scene)
         meridian_frames.append((time, meridian.name))
         torus_frames.append((time, torus.name))
     torus_pvd = write_pvd(folder / "torus.pvd", torus_frames)

@@ -35,6 +35,7 @@ import tomli_w
 
 from .errors import SceneError
 from .materials import MODEL_KEYS, from_spec
+from .units import QUANTITY_KEYS, STRESS_KEYS, quantity_text
 
 log = logging.getLogger(__name__)
 
@@ -51,6 +52,7 @@ __all__ = [
     "OutputSpec",
     "FESpec",
     "ShootingSpec",
+    "UnitsSpec",
     "load_scene",
     "scene_from_dict",
     "scene_to_dict",
@@ -87,6 +89,10 @@ def _rim_stiffness(x):
     if x > MAX_RIM_K:
         return f"must be <= {MAX_RIM_K:g} (a stiffer rim is the rigid one: use rim.kind = 'rigid')"
     return None
+
+
+def _above_one(x):
+    return None if x > 1 else "must be > 1"
 
 
 def _nonnegative(x):
@@ -267,6 +273,12 @@ class MaterialSpec:
                           "meridional stress, a slack one none) or none (the unrelaxed "
                           "energy, compressive stresses: not physical, flagged)",
                           choices=("relaxed", "none"))
+    max_stretch: float | None = _key(None, "the largest stretch the law's constants were fitted "
+                                     "to (> 1; the bundled Ogden, Yeoh and Gent scenes give "
+                                     "their data's range): the first state with lambda1 or "
+                                     "lambda2 above it anywhere on the meridian gives one "
+                                     "warning and a stretch_limit event; default none",
+                                     check=_above_one)
 
     def __post_init__(self):
         used = MODEL_KEYS[self.model]
@@ -461,6 +473,48 @@ class ShootingSpec:
                           check=_pressure_at_least(MIN_PRESSURE))
 
 
+def _stress_keys_doc() -> str:
+    by_key: dict[str, list[str]] = {}
+    for model, keys in STRESS_KEYS.items():
+        for k in keys:
+            by_key.setdefault(k, []).append(model)
+    return "; ".join(f"units.{k} for {', '.join(models)}" for k, models in by_key.items())
+
+
+@dataclass(frozen=True)
+class UnitsSpec:
+    """Physical units (optional table; :mod:`fem_torus.units`): R, h and the stress unit S as
+    quantities with units. With it the ends and requested states (path.P_max, path.rho0_max,
+    path.V_max, output.at_P, output.at_rho0, output.at_V; also load.P_ambient, rim.radius,
+    rim.k, torus.r) may be quantities such as "120 kPa", converted on load (P = p R / (S h),
+    lengths / R, volumes / R^3, k R^2 / (S h)); a plain number stays nondimensional."""
+
+    R: str | None = _key(None, "ring radius, a length such as '300 mm' (required with [units]; "
+                         "with the table path.P_max, rho0_max, V_max, output.at_P, at_rho0, "
+                         "at_V, load.P_ambient, rim.radius, rim.k and torus.r may be quantities "
+                         "such as '120 kPa', converted on load; a plain number stays "
+                         "nondimensional)")
+    h: str | None = _key(None, "wall thickness of the undeformed membrane, a length such as "
+                         "'1.5 mm' (required with [units])")
+    C1: str | None = _key(None, "mooney-rivlin, neo-hookean: the stress unit S = C1, a stress "
+                          "such as '0.2 MPa' (one stress key is required: "
+                          f"{_stress_keys_doc()}; units.S for any law)")
+    mu: str | None = _key(None, "gent, ogden, neo-hookean: the initial shear modulus mu0 "
+                          "(gent: S = mu0 / material.mu; ogden: S = mu0 / (sum mu_p alpha_p / "
+                          "2); neo-hookean: S = mu0 / 2)")
+    C10: str | None = _key(None, "yeoh: the physical C10; S = C10 / material.C10")
+    S: str | None = _key(None, "any law: the stress unit S itself (every material constant is "
+                         "in units of it)")
+    pressure: str | None = _key(None, "display unit of the physical pressure columns (default: "
+                                "the unit of the scene's first pressure, else kPa)")
+    length: str | None = _key(None, "display unit of the physical lengths and thicknesses "
+                              "(default: the unit of the scene's first length, else mm)")
+    volume: str | None = _key(None, "display unit of the physical volume (default: the unit of "
+                              "the scene's first volume, else L)")
+    stress: str | None = _key(None, "display unit of the true stresses (default: the unit of "
+                              "the stress key)")
+
+
 _TABLES: dict[str, type] = {
     "torus": TorusSpec,
     "material": MaterialSpec,
@@ -470,6 +524,7 @@ _TABLES: dict[str, type] = {
     "output": OutputSpec,
     "fe": FESpec,
     "shooting": ShootingSpec,
+    "units": UnitsSpec,
 }
 
 
@@ -490,6 +545,7 @@ class Scene:
     output: OutputSpec
     fe: FESpec
     shooting: ShootingSpec
+    units: UnitsSpec | None = None
 
     @property
     def rim_radius(self) -> float | None:
@@ -635,15 +691,48 @@ def scene_from_dict(raw: dict, *, default_name: str = "scene") -> Scene:
     if "path" not in raw:
         raise SceneError("path", "required: give one or more of path.P_max, path.rho0_max, "
                          "path.V_max, path.m_max")
+    raw = _with_units(raw)
     parts = {}
     for table, cls in _TABLES.items():
-        if table == "rim" and "rim" not in raw:
-            parts["rim"] = None
+        if table in ("rim", "units") and table not in raw:
+            parts[table] = None
             continue
         parts[table] = _build_table(table, cls, raw.get(table, {}))
     scene = Scene(name=name, **parts)
     _check_consistency(scene, raw)
     return scene
+
+
+def _with_units(raw: dict) -> dict:
+    """The scene with its quantities converted to nondimensional values (:mod:`fem_torus.units`,
+    which imports pint only here, for a scene with ``[units]``); without ``[units]`` the scene
+    as it is, and a quantity with units at a key is an error naming it."""
+    if "units" not in raw:
+        for dotted in QUANTITY_KEYS:
+            table, name = dotted.split(".")
+            values = raw.get(table)
+            if isinstance(values, dict) and quantity_text(values.get(name)):
+                value, key = values[name], dotted
+                if isinstance(value, list):
+                    i = next(i for i, v in enumerate(value) if isinstance(v, str))
+                    value, key = value[i], f"{dotted}[{i}]"
+                raise SceneError(key, f"must be a number (got {_shown(value)}): a quantity with "
+                                 "units such as '120 kPa' needs a [units] table (units.R, units.h "
+                                 "and the stress unit, units.C1 for Mooney-Rivlin; fem-torus "
+                                 "scenes --keys)")
+        return raw
+    from .units import convert_scene
+
+    if isinstance(raw["units"], dict):
+        for name, value in raw["units"].items():
+            display = name in ("pressure", "length", "volume", "stress")
+            if not isinstance(value, str) and name in UnitsSpec.__dataclass_fields__:
+                what = "a unit, a string such as 'kPa'" if display else ("a quantity with units, "
+                                                                         "a string such as '300 mm'")
+                raise SceneError(f"units.{name}", f"must be {what} (got {_shown(value)})")
+    spec = _build_table("units", UnitsSpec, raw["units"])
+    material = _build_table("material", MaterialSpec, raw.get("material", {}))
+    return convert_scene(raw, spec, material)
 
 
 def _check_name(name) -> None:
