@@ -432,6 +432,10 @@ class FESpec:
                           "rim, finer at its contact junction, 0 otherwise)", check=_grading)
     tol: float = _key(1e-10, "Newton tolerance on the scaled residual and increment", check=_positive)
     max_iter: int = _key(30, "Newton iterations per step", check=_at_least(1))
+    error_estimate: bool = _key(False, "estimate every state's error (path.csv: err_est, the "
+                                "largest relative error of the compared quantities) by the same "
+                                "state solved on the mesh with each element split in two; it "
+                                "adds about half the path's time")
     ds_max: float = _key(0.2, "largest arc-length step (rms change of rho, eta and P)",
                          check=_positive)
     P_start: float | None = _key(None, "pressure of the taut starting state (default: "

@@ -43,6 +43,7 @@ from .continuation import (
     trace_leg,
 )
 from .control import control_targets, is_end_reached
+from .estimate import ErrorEstimator
 from .layer import default_refinement, layer_layout
 from .mesh import build_mesh
 from .post import State, undeformed_state
@@ -191,10 +192,14 @@ class _Driver:
         self.step = 0
         self.checkpoints = True
         self.emitted: set = set()  # ids of the states reported (a state is reported once)
+        fe = scene.fe
+        self.estimator = ErrorEstimator(fe.order, fe.tol) if fe.error_estimate else None
 
     def state(self, st, leg: LegPoint | None) -> None:
         st.step = self.step
         self.step += 1
+        if self.estimator is not None:
+            st.err_est = self.estimator(st)
         ck = None
         if leg is not None and self.checkpoints:
             done = set(leg.done)

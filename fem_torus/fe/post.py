@@ -116,6 +116,7 @@ class State:
         self.active = None if active is None else np.asarray(active, dtype=bool).copy()
         self.extremum = ""  # "maximum" / "minimum" of P at a located limit point
         self.tangent = None  # the unit path tangent (u, P) at the state, where it is known
+        self.err_est = None  # the error estimate (fem_torus.fe.estimate), set when reported
         self._volume = None
         self._rate = None
         self._cache = None
@@ -341,6 +342,8 @@ class State:
             }
         out = dict(self._row)
         out["step"], out["requested"] = self.step, int(self.requested)
+        if self.err_est is not None:  # (None: no estimate asked for)
+            out["err_est"] = None if math.isnan(self.err_est) else float(self.err_est)
         return out
 
     def extreme_theta(self, key: str) -> float:

@@ -1,0 +1,264 @@
+"""A posteriori error estimate of an FE state: the same state on the uniformly refined mesh.
+
+For a converged state u_h at pressure P, the estimator solves the same discrete problem at the
+same P on the mesh of the state with every element split in two (h/2), starting from u_h
+interpolated there, and compares the contract quantities Q (:data:`QUANTITIES`: the radii,
+stretches and stress resultants at the equators, the largest height, the volume, the contact
+angle and length) of the two states. In the asymptotic range Q_h - Q = c h^p + ..., so
+
+.. math::
+
+    Q_h - Q \\approx \\frac{Q_h - Q_{h/2}}{1 - 2^{-p}},
+
+and the estimate of the state, ``err_est`` in ``path.csv``, is the largest relative one,
+
+.. math::
+
+    \\eta = \\max_Q \\frac{|Q_h - Q_{h/2}|}{(1 - 2^{-p}) \\max(|Q_{h/2}|, f_Q)},
+
+f_Q the floor of ``compare.csv``'s relative differences (1e-8 for the contact quantities,
+1e-12 for the radii and stretches) and, for a stress resultant, 1e-2 of the state's largest
+resultant at the equators (a resultant that vanishes, T2 at the wrinkling onset, has an
+error at a fixed P that is absolute). The factor 1/(1 - 2^-p) is 16/15 for the nodal order
+p = 4 of taut P2 states and 8/7 for p = 3 past the wrinkling onset, where the region boundary
+inside an element lowers the order: it changes the estimate by less than 15 % whatever p
+is, which is why a refined solve (and not a coarsened one, Q_2h - Q_h, whose factor 1/(2^p - 1)
+depends on p tenfold and whose mesh misplaces a compliant rim's penalty layer) is used.
+
+Why a refined solve: it measures the error of every quantity the same way, at every kind of
+state (free, either rim with its junction, relaxed), without a model of where the error
+comes from, and it is exact in the limit. Its cost is one Newton step of twice the unknowns
+per state for the smooth problems (the free and compliant ones: the interpolated state is
+within the discretisation error of the refined solution, so one step leaves an error of its
+square) and a Newton solve for the rigid rim, whose contact set and junction are found again
+on the refined mesh (the moving junction: theta_c is an unknown there too).
+
+The refined mesh of a state is its own mesh split: the moved mesh of a gliding or moving
+junction (the compliant rim's penalty acts on any mesh, so the refined problem is the plain
+compliant one there); for the rigid rim the base mesh split, on which a junction item of its
+own places its vertex at the state's theta_c and solves for it.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+from skfem import MeshLine
+
+from .assembly import MeridianSpace
+from .continuation import LegOptions, solve_point
+from .junction import space_on, stencils_of
+from .linear import SingularMatrix
+from .post import State
+from .system import PathSystem
+
+log = logging.getLogger(__name__)
+
+__all__ = ["ErrorEstimator", "QUANTITIES", "richardson_factor", "estimate_of", "split_vertices"]
+
+#: the path.csv quantities the estimate is taken over, with the floors of their relative error
+QUANTITIES = {
+    "rho0": 1e-12, "rho_pi": 1e-12, "eta_max": 1e-12, "l1_0": 1e-12, "l2_0": 1e-12,
+    "l1_pi": 1e-12, "l2_pi": 1e-12, "T1_0": 1e-8, "T2_0": 1e-8, "T1_pi": 1e-8, "T2_pi": 1e-8,
+    "l2_min": 1e-12, "volume": 1e-12, "contact_angle": 1e-8, "contact_length": 1e-8,
+}  # fmt: skip
+
+#: a one-step correction larger than this (relative) is iterated to convergence
+_ONE_STEP = 1e-4
+
+
+def richardson_factor(p: float) -> float:
+    """1 / (1 - 2^-p): the error of Q_h from Q_h - Q_{h/2} at order p."""
+    return 1.0 / (1.0 - 2.0 ** (-p))
+
+
+def split_vertices(space) -> np.ndarray:
+    """The vertices of ``space``'s mesh with the midpoint of every element added."""
+    v = np.append(space.x0, space.x1[-1])
+    out = np.empty(2 * v.size - 1)
+    out[0::2] = v
+    out[1::2] = 0.5 * (v[1:] + v[:-1])
+    return out
+
+
+def prolong(coarse, fine, u) -> np.ndarray:
+    """The unknowns on ``fine`` (the split of ``coarse``'s mesh) of the same fields as ``u``.
+
+    Exact (the coarse polynomials are polynomials of the children): the children's output
+    points are xi / 2 and 1/2 + xi / 2 of their parent, where the parent's local fields are
+    evaluated and turned into the children's local unknowns, as
+    :meth:`~.assembly.MeridianSpace.interpolate` does.
+    """
+    p = coarse.order
+    xi = np.linspace(0.0, 1.0, p + 1)
+    points = np.concatenate([0.5 * xi, 0.5 + 0.5 * xi])
+    basis = (points[:, None] ** np.arange(p + 1)) @ coarse.poly.T  # (2 (p + 1), a)
+    to_local = np.linalg.inv(fine.out_vals).T
+    E = coarse.n_elements
+    out = np.zeros(fine.n + 1)
+    for local, index in zip(coarse.local(u), (fine.e_rho, fine.e_eta), strict=True):
+        values = (local @ basis.T).reshape(2 * E, p + 1)  # (children in order, their points)
+        out[index] = values @ to_local
+    return out[: fine.n]
+
+
+class ErrorEstimator:
+    """``err_est`` of the states of one FE path (module notes).
+
+    Parameters
+    ----------
+    order : int
+        The element order: the nodal values converge at p = 2 order on taut states.
+    tol : float
+        The Newton tolerance of the refined solves (the path's ``fe.tol``).
+
+    Attributes
+    ----------
+    solves : int
+        Refined solves made; ``failures`` of them did not converge (their estimate is NaN).
+    """
+
+    def __init__(self, order: int, tol: float = 1e-10):
+        self.order = int(order)
+        self.opts = LegOptions(tol=tol, max_iter=20)
+        self._spaces: dict = {}
+        self._rigid: dict = {}
+        self._last = None  # (key, (problem, system)) of the last smooth refined problem
+        self.solves = 0
+        self.failures = 0
+
+    # -- the refined problem --------------------------------------------------------------------
+    def _space(self, space):
+        """The split of ``space``'s mesh: built once per number of vertices, moved after."""
+        x = split_vertices(space)
+        key = (x.size, space.order)
+        cached = self._spaces.get(key)
+        if cached is None:
+            cached = self._spaces[key] = (MeridianSpace(MeshLine(x), space.order), x)
+        built, x_built = cached
+        if np.array_equal(x, x_built):
+            return built
+        return stencils_of(space_on(built, x))
+
+    def refined(self, state):
+        """The state solved on its refined mesh (a :class:`~.post.State`), or None."""
+        from .rims import RigidJunction, RigidNodes
+
+        rim, P, law = state.problem.rim, state.P, state.law
+        self.solves += 1
+        try:
+            if isinstance(rim, RigidJunction | RigidNodes) and np.any(state.active):
+                fine, x = self._rigid_solve(state, rim)
+            else:
+                pb = state.fe_problem
+                fine, system = self._smooth(pb, law)
+                system.constrain_P(P)
+                u0 = prolong(pb.space, fine.space, state.fe_u)
+                x = self._one_step(system, np.append(u0, P))
+        except (SingularMatrix, ArithmeticError, ValueError) as exc:
+            log.debug("refined solve at P = %.6g failed: %s", P, exc)
+            x = None
+        if x is None:
+            self.failures += 1
+            return None
+        st = State(fine, x[:-1], P, active=fine.rim.copy_active())
+        return st
+
+    def _smooth(self, pb, law):
+        """The refined problem and system of a free or compliant state's problem ``pb`` (the
+        last one kept: on a fixed mesh every state of the path has the same)."""
+        from .rims import CompliantRim, NoRim
+
+        space = self._space(pb.space)
+        key = (id(space), id(law), pb.k, pb.rim_rule)
+        if self._last is not None and self._last[0] == key:
+            return self._last[1]
+        fpb = pb.like(space=space, material=law)
+        item = CompliantRim(fpb) if fpb.k is not None else NoRim(fpb)
+        made = (fpb, PathSystem(fpb, rim=item))
+        self._last = (key, made)
+        return made
+
+    def _one_step(self, system, x0):
+        """One Newton step from x0, iterated to convergence if its correction is large."""
+        F, J = system.evaluate(x0)
+        if F is None:
+            return None
+        dx = J.solve(F)
+        x = x0 - dx
+        if system.increment_norm(dx, x0) <= _ONE_STEP and np.all(np.isfinite(x)):
+            return x
+        res = solve_point(system, x, self.opts)
+        return res.x if res.converged else None
+
+    def _rigid_solve(self, state, rim):
+        """The rigid rim's refined state: its contact set (and junction) found again."""
+        from .rims import RigidJunction, RigidNodes
+
+        base, P = state.problem, state.P
+        key = (id(base), id(state.law))
+        if key not in self._rigid:
+            fpb = base.like(space=self._space(base.space), material=state.law)
+            item = RigidJunction(fpb) if isinstance(rim, RigidJunction) else RigidNodes(fpb)
+            self._rigid = {key: (fpb, item, PathSystem(fpb, rim=item))}
+        fpb, item, system = self._rigid[key]
+        system.constrain_P(P)
+        if isinstance(item, RigidJunction):
+            # the junction vertex nearest theta_c, moved there; the fields carried over
+            theta_c = float(state.junction_theta)
+            J = item._vertex_for(theta_c)
+            lo, hi = item.window(J)
+            if not lo < theta_c < hi:
+                return fpb, None
+            u = item.transfer(fpb, state.fe_u, None, J, theta_c, space=state.fe_problem.space)
+            item.J, item.engaged = J, True
+            return fpb, self._one_step(system, np.append(u, P))
+        else:
+            u0 = prolong(base.space, fpb.space, state.u)
+            res = solve_point(system, np.append(u0, P), self.opts,
+                              active=np.zeros(item.dofs.size, dtype=bool))
+        if not res.converged:
+            return fpb, None
+        return fpb, res.x
+
+    # -- the estimate ---------------------------------------------------------------------------
+    def __call__(self, state, row: dict | None = None) -> float:
+        """``err_est`` of a converged state (0 at P = 0, the exact undeformed torus; NaN when
+        the refined solve fails). ``row`` is the state's own row, when already made."""
+        if state.P == 0.0:
+            return 0.0
+        fine = self.refined(state)
+        if fine is None:
+            return math.nan
+        a = state.row() if row is None else row
+        try:
+            b = fine.row()
+        except (ArithmeticError, ValueError, IndexError) as exc:
+            log.debug("refined state at P = %.6g: no row (%s)", state.P, exc)
+            self.failures += 1
+            return math.nan
+        return estimate_of(a, b, 3.0 if a.get("relaxed") else 2.0 * self.order)
+
+
+#: the stress resultants: a vanishing one (T2 at the wrinkling onset) is measured against this
+#: part of the largest resultant of the state (its error at a fixed P is absolute, not relative)
+_RESULTANTS = ("T1_0", "T2_0", "T1_pi", "T2_pi")
+_RESULTANT_FLOOR = 1e-2
+
+
+def estimate_of(a: dict, b: dict, p: float) -> float:
+    """The largest relative Richardson estimate over :data:`QUANTITIES` of two rows: ``a`` the
+    state's, ``b`` the refined state's, at order ``p`` (module notes)."""
+    factor = richardson_factor(p)
+    scale = _RESULTANT_FLOOR * max(abs(float(b[q])) for q in _RESULTANTS if b.get(q) is not None)
+    worst = 0.0
+    for q, floor in QUANTITIES.items():
+        qa, qb = a.get(q), b.get(q)
+        if qa is None or qb is None:
+            continue
+        if q in _RESULTANTS:
+            floor = max(floor, scale)
+        worst = max(worst, factor * abs(qa - qb) / max(abs(qb), floor))
+    return worst
