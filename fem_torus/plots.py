@@ -12,6 +12,7 @@ Fig. 2     P against lam1 and lam2 at theta = 0, pi (and at the junction pi - C 
 Fig. 3     lam1, lam2 and T1, T2 along the meridian at the saved (requested) states
 Fig. 4     the stretch domain of the path on the lam1-lam2 plane, the zero-stress boundaries
            lam2 = lam1^(-1/2), lam1 = lam2^(-1/2) and the wrinkling onset
+Fig. 5     T1 (left) and T2 (right) at theta = 0, pi against P
 Fig. 6     deformed cross-sections (mirrored about eta = 0) with the undeformed section, the
            paths of material points and the rim
 Fig. 7     contact length against P (rim only)
@@ -26,7 +27,10 @@ picture -- the scene and the paper's figure number are in the file name's folder
 in the file's metadata (``Title``, ``Description`` / ``Subject``); legends sit beside the axes,
 not over the curves. A path curve (P against a stretch, the contact length) of the reference
 is drawn through every state of ``path.csv`` by a monotone cubic in arc length
-(:func:`_dense`), so that the line has no corners between states; the FE states are markers.
+(:func:`_dense`), so that the line has no corners between states; the FE states are markers,
+each curve's legend entry showing its line and its marker together. A saved state is labelled by
+what was requested (``output.at_P``, ``at_rho0``, ``at_V``, ``at_m``: "P = 2", "rho(0) = 2.5").
+PDF and PostScript files embed TrueType (Type 42) fonts, not Type 3 (:data:`PRINT_RC`).
 
 Examples
 --------
@@ -49,7 +53,7 @@ from .errors import InputError
 from .materials.relaxed import runs
 from .output import prepare_out_dir
 from .results import read_folder, stack, unstack
-from .scene import scene_to_dict
+from .scene import LANDINGS, scene_to_dict
 
 log = logging.getLogger(__name__)
 
@@ -60,9 +64,14 @@ __all__ = [
     "FIGURES",
     "make_figures",
     "plot_folder",
+    "save_figure",
+    "state_label",
+    "requested_by",
+    "PRINT_RC",
     "fig2_pressure_stretch",
     "fig3_meridian",
     "fig4_stretch_domain",
+    "fig5_stress_pressure",
     "fig6_cross_sections",
     "fig7_contact_length",
     "fig8_contact_stress",
@@ -78,6 +87,10 @@ _JUNCTION_COLUMNS = (("l1_C", "l2_C"), ("l1_piC", "l2_piC"), ("l1_pi_C", "l2_pi_
 _PI_TICKS = ([0, math.pi / 4, math.pi / 2, 3 * math.pi / 4, math.pi],
              ["0", r"$\pi/4$", r"$\pi/2$", r"$3\pi/4$", r"$\pi$"])
 _FIELD_LABELS = {"lam1": r"$\lambda_1$", "lam2": r"$\lambda_2$", "T1": r"$T_1$", "T2": r"$T_2$"}
+#: (colour, line style of the reference, FE marker) of the meridian fields of Fig. 3: the
+#: stretches and the resultants differ in all three, so no two legend entries look alike
+_FIELD_STYLES = {"lam1": ("C0", "-", "o"), "lam2": ("C3", "--", "s"),
+                 "T1": ("C2", "-.", "^"), "T2": ("C1", ":", "v")}
 _REFERENCE_LABELS = ("shooting",)  # drawn as lines; everything else as markers
 
 
@@ -204,6 +217,12 @@ def _matplotlib():
     return Figure
 
 
+#: rc settings under which every figure is written (:func:`save_figure`, the sweep map, the
+#: work-precision diagram): TrueType (Type 42) fonts in PDF and PostScript, which journals
+#: accept (matplotlib's default, Type 3, they reject)
+PRINT_RC = {"pdf.fonttype": 42, "ps.fonttype": 42}
+
+
 #: dots per inch of a PNG (and of the figure's canvas)
 DPI = 300
 
@@ -243,21 +262,27 @@ def _is_reference(run: Run, runs: list[Run]) -> bool:
 
 
 def _draw(ax, run: Run, runs: list[Run], x, y, color, label=None, style="-", n_markers=28,
-          smooth=False):
+          smooth=False, marker=None, lw=1.4, alpha=None, zorder=None):
     """Reference runs as lines, the others as open markers (at most ``n_markers`` of them).
 
     ``smooth``: the points are states of a path, joined by :func:`_dense` (not by chords).
+    ``marker``: the FE marker (default ``"o"`` for a solid ``style``, else ``"s"``); ``lw``,
+    ``alpha`` and ``zorder`` style the reference's line (``zorder`` the markers too). A curve
+    given the same ``label`` in both runs gets one legend entry showing line and marker
+    (:func:`_outside_legend`).
     """
     x, y = np.asarray(x), np.asarray(y)
     if _is_reference(run, runs):
         if smooth:
             x, y = _dense(x, y)
-        ax.plot(x, y, style, color=color, lw=1.4, label=label)
+        ax.plot(x, y, linestyle=style, color=color, lw=lw, alpha=alpha, label=label,
+                zorder=zorder)
     else:
         every = max(1, int(math.ceil(x.size / n_markers)))
-        marker = "o" if style == "-" else "s"
+        marker = marker or ("o" if style == "-" else "s")
         ax.plot(x, y, linestyle="none", marker=marker, ms=4.5, mfc="none", mew=1.0,
-                color=color, markevery=every, label=label)
+                color=color, markevery=every, label=label,
+                zorder=None if zorder is None else zorder + 0.05)
 
 
 def _solver_name(run: Run) -> str:
@@ -281,21 +306,43 @@ def _solver_handles(runs: list[Run]) -> list:
 
 
 def _outside_legend(fig, axes, runs: list[Run], ncols: int = 4, extra=()):
-    """One legend below the axes: the curves of ``axes`` (each label once) and the solvers."""
-    handles, labels = [], []
+    """One legend below the axes: the curves of ``axes`` (each label once) and the solvers.
+
+    A label carried by a line of the reference and by the FE markers is one entry showing both
+    (the marker drawn over the line), so that every marker in the axes is in the legend.
+    """
+    from matplotlib.legend_handler import HandlerTuple
+
+    grouped: dict[str, list] = {}
     for ax in axes:
         for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
-            if lab not in labels and not lab.startswith("_"):
-                handles.append(h)
-                labels.append(lab)
+            if not lab.startswith("_"):
+                grouped.setdefault(lab, []).append(h)
+    handles, labels = [], []
+    for lab, hs in grouped.items():
+        line = next((h for h in hs if _is_line(h)), None)
+        marks = next((h for h in hs if not _is_line(h) and h is not line), None)
+        if line is not None and marks is not None:
+            handles.append((line, marks))
+        else:
+            handles.append(hs[0])
+        labels.append(lab)
     for h, lab in extra:
         handles.append(h)
         labels.append(lab)
     for h in _solver_handles(runs):
-        handles.append(h)
-        labels.append(h.get_label())
+        if h.get_label() not in labels:  # a figure whose curves are labelled by solver
+            handles.append(h)
+            labels.append(h.get_label())
     if handles:
-        fig.legend(handles, labels, loc="outside lower center", ncols=min(ncols, len(handles)))
+        fig.legend(handles, labels, loc="outside lower center", ncols=min(ncols, len(handles)),
+                   handler_map={tuple: HandlerTuple(ndivide=1)})
+
+
+def _is_line(handle) -> bool:
+    """A drawn line (not a marker series of FE states)."""
+    ls = getattr(handle, "get_linestyle", lambda: "none")()
+    return ls not in ("None", "none", "", " ")
 
 
 def _title(fig, runs: list[Run], what: str, number: str):
@@ -349,27 +396,59 @@ def _state_P(run: Run, step: int) -> float:
     return float(run.states["P"][np.flatnonzero(run.steps == step)[0]])
 
 
-def _matching_step(run: Run, P: float) -> int | None:
-    """The saved state of ``run`` at pressure ``P`` (requested states land on the same P)."""
-    if not run.steps.size:
+#: how a requested value is written in a label, by the landing's name (fem_torus.scene.LANDINGS)
+_LANDING_TEXT = {"P": "P", "rho0": r"\rho(0)", "V": "V", "m": "m"}
+
+
+def requested_by(run: Run, step: int) -> tuple[str, str, float]:
+    """What state ``step`` was requested by: ``(landing, path.csv column, value)``.
+
+    The landing (``"P"``, ``"rho0"``, ``"V"``, ``"m"``, :data:`fem_torus.scene.LANDINGS`) whose
+    ``output.at_*`` value the state lies on (to 1e-9); a state requested by none of them (an
+    event state, a state saved with ``output.states = "all"``) is named by its pressure.
+    """
+    row = run.path_row(step)
+    output = run.scene.get("output", {})
+    for name, key, _end, column in LANDINGS:
+        x = row.get(column)
+        if x is None or not np.isfinite(x):
+            continue
+        for v in output.get(key) or ():
+            if abs(x - v) <= 1e-9 * max(1.0, abs(v)):
+                return name, column, float(v)
+    return "P", "P", float(row["P"])
+
+
+def state_label(run: Run, step: int) -> str:
+    """The label of a saved state: what was requested, ``$\\rho(0) = 2.5$``, ``$P = 2$``."""
+    name, _column, value = requested_by(run, step)
+    return f"${_LANDING_TEXT[name]} = {value:.4g}$"
+
+
+def _matching_step(run: Run, column: str, value: float) -> int | None:
+    """The saved state of ``run`` whose ``column`` is ``value`` (requested states land on it)."""
+    if not run.steps.size or column not in run.path:
         return None
-    Ps = np.asarray(run.states["P"], dtype=float)
-    i = int(np.argmin(np.abs(Ps - P)))
-    return int(run.steps[i]) if abs(Ps[i] - P) <= 1e-6 * max(1.0, abs(P)) else None
+    xs = np.array([run.path_row(int(step))[column] for step in run.steps], dtype=float)
+    if not np.isfinite(xs).any():
+        return None
+    i = int(np.nanargmin(np.abs(xs - value)))
+    return int(run.steps[i]) if abs(xs[i] - value) <= 1e-6 * max(1.0, abs(value)) else None
 
 
 def _state_sets(runs: list[Run], max_states: int = 6, spread: bool = False):
-    """[(P, {run index: step})] for the states drawn, matched across runs by pressure."""
+    """[(label, {run index: step})] for the states drawn, matched across runs by what was
+    requested (a state requested by rho(0) is matched on rho(0), not on P)."""
     ref = runs[0]
     out = []
     for step in _pick_steps(ref, max_states, spread):
-        P = _state_P(ref, step)
+        _name, column, value = requested_by(ref, step)
         steps = {0: step}
         for i, run in enumerate(runs[1:], start=1):
-            match = _matching_step(run, P)
+            match = _matching_step(run, column, value)
             if match is not None:
                 steps[i] = match
-        out.append((P, steps))
+        out.append((state_label(ref, step), steps))
     return out
 
 
@@ -427,12 +506,11 @@ def fig2_pressure_stretch(runs: list[Run]):
             if run.has(c1, c2):
                 pairs.append((c1, c2, r"$\theta = \pi - C$", "C2"))
                 break
-        ref = _is_reference(run, runs)
         for c1, c2, lab, color in pairs:
             if not run.has(c1, c2):
                 continue
-            _draw(ax1, run, runs, run.path[c1], run.path["P"], color, lab if ref else None, smooth=True)
-            _draw(ax2, run, runs, run.path[c2], run.path["P"], color, lab if ref else None, smooth=True)
+            _draw(ax1, run, runs, run.path[c1], run.path["P"], color, lab, smooth=True)
+            _draw(ax2, run, runs, run.path[c2], run.path["P"], color, lab, smooth=True)
     onset = _onset(runs[0])
     for ax in (ax1, ax2):
         for e in runs[0].events_of("limit_point"):
@@ -486,21 +564,22 @@ def fig3_meridian(runs: list[Run]):
     shaded: list = []
     fig, axes = _new_figure(n, 2, size=(max(6.0, 2.9 * n + 0.6), 5.6))
     top, bottom = axes[:n], axes[n:]
-    for col, (P, steps) in enumerate(sets):
+    for col, (label, steps) in enumerate(sets):
         ax1, ax2 = top[col], bottom[col]
         for i, step in steps.items():
             run = runs[i]
             f = run.state(step)
             ref = _is_reference(run, runs)
-            for ax, (a, b) in ((ax1, ("lam1", "lam2")), (ax2, ("T1", "T2"))):
-                _draw(ax, run, runs, f["theta"], f[a], "C0", _FIELD_LABELS[a] if ref else None)
-                _draw(ax, run, runs, f["theta"], f[b], "C3", _FIELD_LABELS[b] if ref else None,
-                      style="--")
+            for ax, names in ((ax1, ("lam1", "lam2")), (ax2, ("T1", "T2"))):
+                for name in names:
+                    color, style, marker = _FIELD_STYLES[name]
+                    _draw(ax, run, runs, f["theta"], f[name], color, _FIELD_LABELS[name],
+                          style=style, marker=marker)
                 if ref:
                     _junction_lines(ax, run, step, "0.3")
                     _wrinkled_spans(ax, f, shaded)
         ax2.axhline(0.0, color="k", lw=0.7)
-        ax1.set_title(f"$P = {P:.4g}$", fontsize=10)
+        ax1.set_title(label, fontsize=10)
         for ax in (ax1, ax2):
             _theta_axis(ax)
             ax.set_xlabel(r"$\theta$")
@@ -521,57 +600,92 @@ def fig3_meridian(runs: list[Run]):
     return fig
 
 
+def _least_margin_columns(run: Run) -> tuple[str, str]:
+    """The path's least-margin columns (smallest lam2: theta = pi on a compliant rim, pi - K on
+    a rigid one), or the theta = pi columns when the path has none."""
+    return ("wrinkle_l1", "wrinkle_l2") if run.has("wrinkle_l1", "wrinkle_l2") else (
+        "l1_pi", "l2_pi")
+
+
 def _domain_polygon(run: Run):
     """Vertices (lam1, lam2) of the region swept by the meridian along the path.
 
-    Bounded by the theta = 0 curve (smallest lam1), the last state's meridian (when saved) and
-    the least-margin curve (smallest lam2: theta = pi on a compliant rim, pi - K on a rigid
-    one), or the theta = pi curve when the path has no least-margin columns: the shaded
-    region of the paper's Fig. 4.
+    The region of the paper's Fig. 4 up to the last saved state S of the path: bounded by the
+    theta = 0 curve (smallest lam1) from the undeformed point (1, 1) to S, the meridian of S
+    (from theta = 0 to pi) and the least-margin curve (:func:`_least_margin_columns`) from S
+    back to the start, the two path curves drawn as the figure draws them (:func:`_dense`).
+    Each edge lies on one of these curves: where the path goes on past S (its last state was
+    not saved) the region is not closed by a chord but ends at S's meridian. None without a
+    saved deformed state (or without the columns).
     """
     if not run.has("l1_0", "l2_0", "l1_pi", "l2_pi"):
         return None
-    x = [run.path["l1_0"]]
-    y = [run.path["l2_0"]]
-    last = int(run.path["step"][-1])
-    if last in run.steps.tolist():
-        f = run.state(last)
-        x.append(f["lam1"])
-        y.append(f["lam2"])
-    lower = ("wrinkle_l1", "wrinkle_l2") if run.has("wrinkle_l1", "wrinkle_l2") else (
-        "l1_pi", "l2_pi")
-    x.append(run.path[lower[0]][::-1])
-    y.append(run.path[lower[1]][::-1])
-    return np.concatenate(x), np.concatenate(y)
+    steps = run.path["step"]
+    saved = set(run.steps.tolist())
+    rows = [i for i in range(steps.size) if int(steps[i]) in saved and int(steps[i]) > 0]
+    if not rows:
+        return None
+    last = rows[-1]
+    if last < steps.size - 1:
+        log.info("fig4: the path's last state (step %d) is not saved: the stretch domain is "
+                 "shaded up to step %d, the last saved one", int(steps[-1]), int(steps[last]))
+    f = run.state(int(steps[last]))
+    c1, c2 = _least_margin_columns(run)
+    upper = _finite(run.path["l1_0"][:last + 1], run.path["l2_0"][:last + 1])
+    lower = _finite(run.path[c1][:last + 1], run.path[c2][:last + 1])
+    x0, y0 = _dense(*upper)
+    x1, y1 = _dense(*lower)
+    return (np.concatenate([x0, f["lam1"], x1[::-1]]),
+            np.concatenate([y0, f["lam2"], y1[::-1]]))
+
+
+def _finite(x, y):
+    """The points of a curve where both coordinates are finite (a state without a value left
+    out: the undeformed state has no least-margin point)."""
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    ok = np.isfinite(x) & np.isfinite(y)
+    return x[ok], y[ok]
+
+
+#: Fig. 4's path curves: columns, label, colour, the reference's line (style, width, alpha,
+#: z-order) and the FE marker. The least-margin curve is a wide pale band *under* the theta = pi
+#: curve (on a compliant rim the two coincide: both stay visible), its FE markers crosses
+#: inside theta = pi's circles.
+_FIG4_CURVES = (
+    ("l1_0", "l2_0", r"$\theta = 0$", "C0", "-", 1.4, None, 2.4, "o"),
+    ("wrinkle_l1", "wrinkle_l2", "least-margin point", "0.25", "-", 4.5, 0.35, 2.1, "+"),
+    ("l1_pi", "l2_pi", r"$\theta = \pi$", "C4", "-", 1.4, None, 2.6, "o"),
+)
 
 
 def fig4_stretch_domain(runs: list[Run]):
     """Fig. 4: the path's stretch domain on the lam1-lam2 plane and the wrinkling boundaries."""
+    from matplotlib.lines import Line2D
+
     fig, (ax,) = _new_figure(1, size=(6.0, 5.6))
     ref = runs[0]
     xs, ys = [1.0], [1.0]
     poly = _domain_polygon(ref)
     if poly is not None:
-        ax.fill(*poly, color="C0", alpha=0.12, lw=0, label="stretches along the path")
+        ax.fill(*poly, color="C0", alpha=0.12, lw=0, label="stretches along the path",
+                zorder=1.0)
         xs += [poly[0].min(), poly[0].max()]
         ys += [poly[1].min(), poly[1].max()]
     for run in runs:
-        is_ref = _is_reference(run, runs)
-        for c1, c2, lab, color in (("l1_0", "l2_0", r"$\theta = 0$", "C0"),
-                                   ("l1_pi", "l2_pi", r"$\theta = \pi$", "C4"),
-                                   ("wrinkle_l1", "wrinkle_l2", "least-margin point", "k")):
+        for c1, c2, lab, color, style, lw, alpha, zorder, marker in _FIG4_CURVES:
             if run.has(c1, c2):
-                keep = run.path["step"] > 0  # the stress-free state has no least-margin point
-                style = ":" if c1 == "wrinkle_l1" else "-"
-                _draw(ax, run, runs, run.path[c1][keep], run.path[c2][keep], color,
-                      lab if is_ref else None, style=style, smooth=True)
-                xs += [run.path[c1].min(), run.path[c1].max()]
-                ys += [run.path[c2].min(), run.path[c2].max()]
+                x, y = _finite(run.path[c1][run.path["step"] > 0],
+                               run.path[c2][run.path["step"] > 0])
+                _draw(ax, run, runs, x, y, color, lab, style=style, smooth=True, marker=marker,
+                      lw=lw, alpha=alpha, zorder=zorder)
+                if x.size:
+                    xs += [x.min(), x.max()]
+                    ys += [y.min(), y.max()]
     labelled = []
     for step in _pick_steps(ref, max_states=8):
         f = ref.state(step)
-        ax.plot(f["lam1"], f["lam2"], color="0.55", lw=0.6)
-        labelled.append((_state_P(ref, step), f["lam1"][0], f["lam2"][0]))
+        ax.plot(f["lam1"], f["lam2"], color="0.55", lw=0.6, zorder=1.5)
+        labelled.append((_state_P(ref, step), state_label(ref, step), f["lam1"][0], f["lam2"][0]))
     x_lo, x_hi = min(0.9, 0.95 * min(xs)), 1.06 * max(xs)
     y_lo = 0.9 * min(min(ys), x_hi**-0.5)
     y_hi = 1.06 * max(ys)
@@ -587,7 +701,7 @@ def fig4_stretch_domain(runs: list[Run]):
     onset = _onset(ref)
     if onset is not None and onset[2] is not None:
         P, theta, lam1, lam2 = onset
-        ax.plot([lam1], [lam2], marker="*", ms=14, color="gold", mec="k", ls="none",
+        ax.plot([lam1], [lam2], marker="*", ms=14, color="gold", mec="k", ls="none", zorder=3,
                 label=f"wrinkling onset $P = {P:.5g}$, $\\theta = {_theta_text(theta)}$")
     ax.set_xlim(x_lo, x_hi)
     ax.set_ylim(y_lo, y_hi)
@@ -596,19 +710,56 @@ def fig4_stretch_domain(runs: list[Run]):
     # the undeformed point (where every curve starts), is left out
     u0, v0 = (1.0 - x_lo) / (x_hi - x_lo), (1.0 - y_lo) / (y_hi - y_lo)
     placed = [(u0, v0)]
-    for P, x, y in sorted(labelled, reverse=True):
+    for _P, text, x, y in sorted(labelled, key=lambda item: item[0], reverse=True):
         u, v = (x - x_lo) / (x_hi - x_lo), (y - y_lo) / (y_hi - y_lo)
         if any(math.hypot(u - a, v - b) < 0.07 for a, b in placed) or not (0.08 <= u <= 1):
             continue
         placed.append((u, v))
-        ax.text(x - 0.012 * (x_hi - x_lo), y + 0.004 * (y_hi - y_lo), f"$P = {P:.3g}$",
+        ax.text(x - 0.012 * (x_hi - x_lo), y + 0.004 * (y_hi - y_lo), text,
                 fontsize=7, color="0.3", ha="right", va="bottom")
     ax.set_xlabel(r"meridional stretch $\lambda_1$")
     ax.set_ylabel(r"circumferential stretch $\lambda_2$")
     ax.text(0.5, 0.02, r"wrinkled: $T_2 \leq 0$", transform=ax.transAxes, ha="center",
             va="bottom", color="C3", fontsize=8)
-    _outside_legend(fig, (ax,), runs, ncols=3)
+    extra = [(Line2D([], [], color="0.55", lw=0.6), "meridian of a saved state")] if labelled else []
+    _outside_legend(fig, (ax,), runs, ncols=3, extra=extra)
     _title(fig, runs, "stretch domain and zero-stress boundaries", "4")
+    return fig
+
+
+def fig5_stress_pressure(runs: list[Run]):
+    """Fig. 5: T1 (left) and T2 (right) at the equators theta = 0 and pi against P.
+
+    The stress resultants of ``path.csv`` (``T1_0``, ``T1_pi``, ``T2_0``, ``T2_pi``, per C1 h);
+    the wrinkling onset (T2 = 0 at the inner equator) and limit points are marked as in Fig. 2.
+    """
+    if not runs[0].has("P", "T1_0", "T1_pi", "T2_0", "T2_pi"):
+        return None
+    fig, (ax1, ax2) = _new_figure(2, size=(7.5, 3.9))
+    where = (("0", r"$\theta = 0$", "C0", "-", "o"), ("pi", r"$\theta = \pi$", "C3", "--", "s"))
+    for run in runs:
+        for k, lab, color, style, marker in where:
+            for ax, q in ((ax1, "T1"), (ax2, "T2")):
+                if run.has("P", f"{q}_{k}"):
+                    _draw(ax, run, runs, run.path["P"], run.path[f"{q}_{k}"], color, lab,
+                          style=style, marker=marker, smooth=True)
+    onset = _onset(runs[0])
+    for ax in (ax1, ax2):
+        for e in runs[0].events_of("limit_point"):
+            if e.get("P") is not None:
+                ax.axvline(e["P"], color="0.5", lw=0.8, ls=":")
+        if onset is not None and onset[0] is not None:
+            ax.axvline(onset[0], color="C1", lw=1.0, ls="-.",
+                       label=f"wrinkling onset, $P = {onset[0]:.4g}$")
+        ax.axhline(0.0, color="k", lw=0.6)
+        ax.set_xlabel(r"pressure $P = pR/(C_1 h)$")
+        ax.set_xlim(left=0)
+    ax1.set_ylabel(r"meridional resultant $T_1$ (per $C_1 h$)")
+    ax2.set_ylabel(r"circumferential resultant $T_2$ (per $C_1 h$)")
+    ax1.set_title("(a)", fontsize=10, loc="left")
+    ax2.set_title("(b)", fontsize=10, loc="left")
+    _outside_legend(fig, (ax1, ax2), runs, ncols=5)
+    _title(fig, runs, "stress resultants at the equators against pressure", "5")
     return fig
 
 
@@ -639,15 +790,14 @@ def fig6_cross_sections(runs: list[Run]):
     wrinkled_drawn: list = []
     height = r
     rho_max, rho_min = 1 + r, 1 - r
-    for (P, steps), color in zip(sets, colors, strict=True):
+    for (label, steps), color in zip(sets, colors, strict=True):
         for i, step in steps.items():
             run = runs[i]
             f = run.state(step)
             rho = np.r_[f["rho"], f["rho"][::-1]]
             eta = np.r_[f["eta"], -f["eta"][::-1]]
             is_ref = _is_reference(run, runs)
-            _draw(ax, run, runs, rho, eta, color, f"$P = {P:.4g}$" if is_ref else None,
-                  n_markers=36)
+            _draw(ax, run, runs, rho, eta, color, label if is_ref else None, n_markers=36)
             if is_ref:  # the wrinkled band: a wide translucent stroke over the meridian
                 for a, b in _wrinkled_runs(f["theta"], f):
                     seg = slice(max(a - 1, 0), b + 1)
@@ -733,7 +883,7 @@ def fig8_contact_stress(runs: list[Run]):
             if np.any(in_contact):
                 theta_lo = min(theta_lo, float(f["theta"][in_contact].min()))
     window = math.pi - 1.15 * max(math.pi - theta_lo, 0.02)
-    for (P, steps), color in zip(sets, colors, strict=True):
+    for (label, steps), color in zip(sets, colors, strict=True):
         for i, step in steps.items():
             run = runs[i]
             f = run.state(step)
@@ -742,7 +892,7 @@ def fig8_contact_stress(runs: list[Run]):
             shown = f["theta"] >= window
             is_ref = _is_reference(run, runs)
             _draw(ax, run, runs, f["theta"][shown], f["sigma_n"][shown], color,
-                  f"$P = {P:.4g}$" if is_ref else None, n_markers=20)
+                  label if is_ref else None, n_markers=20)
     ax.set_xlim(window, math.pi)
     ax.set_ylim(bottom=0)
     _pi_ticks(ax, window, math.pi)
@@ -829,6 +979,7 @@ FIGURES = {
     "fig2_pressure_stretch": fig2_pressure_stretch,
     "fig3_meridian": fig3_meridian,
     "fig4_stretch_domain": fig4_stretch_domain,
+    "fig5_stress_pressure": fig5_stress_pressure,
     "fig6_cross_sections": fig6_cross_sections,
     "fig7_contact_length": fig7_contact_length,
     "fig8_contact_stress": fig8_contact_stress,
@@ -876,11 +1027,19 @@ def plot_folder(folder: str | Path, out_dir: str | Path | None = None,
     out = prepare_out_dir(out_dir if out_dir is not None else folder)
     written = []
     for stem, fig in make_figures(runs).items():
-        target = out / f"{stem}.{fmt}"
-        fig.savefig(target, format=fmt, dpi=DPI, metadata=_metadata(fig, fmt))
-        written.append(target)
-        log.info("wrote %s", target)
+        written.append(save_figure(fig, out / f"{stem}.{fmt}", fmt))
     return written
+
+
+def save_figure(fig, target: Path, fmt: str = "png") -> Path:
+    """Write one figure as :func:`plot_folder` does: :data:`DPI`, the metadata of ``fmt``,
+    TrueType fonts in a PDF (:data:`PRINT_RC`). Returns ``target``."""
+    import matplotlib
+
+    with matplotlib.rc_context(PRINT_RC):
+        fig.savefig(target, format=fmt, dpi=DPI, metadata=_metadata(fig, fmt))
+    log.info("wrote %s", target)
+    return target
 
 
 def _metadata(fig, fmt: str) -> dict:

@@ -32,7 +32,8 @@ from .results import STATES, STATES_PART, UNREADABLE, PathState, read_folder, re
 log = logging.getLogger(__name__)
 
 __all__ = ["FIELD_TITLES", "FIELDS", "point_fields", "offscreen_backend", "select_state",
-           "render_state", "render_folder", "DPI"]
+           "render_state", "render_folder", "scalar_bar_args", "colour_bar_title",
+           "COLOUR_BAR_BOX", "DPI"]
 
 FIELD_TITLES = {
     "rho": "rho (radius, per R)",
@@ -157,6 +158,41 @@ def _colour_range(values: np.ndarray) -> tuple[float, float]:
     return lo, hi
 
 
+#: the colour bar's box in viewport coordinates (x, y of its lower left corner, width, height):
+#: the bar and its tick labels (VTK fits the labels into the box, above the bar)
+COLOUR_BAR_BOX = (0.2, 0.02, 0.6, 0.075)
+#: the gap between the box and the colour bar's title above it (viewport height)
+TITLE_GAP = 0.012
+
+
+def scalar_bar_args(title: str, font: int) -> dict:
+    """pyvista's ``scalar_bar_args`` of a picture: a horizontal bar in :data:`COLOUR_BAR_BOX`."""
+    x, y, width, height = COLOUR_BAR_BOX
+    return {"title": title, "color": "black", "vertical": False, "position_x": x,
+            "position_y": y, "width": width, "height": height, "title_font_size": font,
+            "label_font_size": font, "n_labels": 5, "fmt": "%.3g"}
+
+
+def colour_bar_title(plotter, title: str, font: int):
+    """Put the colour bar's title above its box, clear of the tick labels.
+
+    VTK draws a horizontal bar's title on the side of its tick labels and, with a title as
+    long as ``"T2 (circumferential stress resultant, per C1 h)"``, across them; so the bar
+    keeps no title of its own and the title is a text of ``font`` points, centred
+    :data:`TITLE_GAP` above :data:`COLOUR_BAR_BOX`. Returns the text actor.
+    """
+    bar = plotter.scalar_bars[title]
+    bar.SetTitle("")
+    x, y, width, height = COLOUR_BAR_BOX
+    text = plotter.add_text(title, position=(x + width / 2, y + height + TITLE_GAP),
+                            viewport=True, font_size=font, color="black")
+    prop = text.GetTextProperty()
+    prop.SetJustificationToCentered()
+    prop.SetVerticalJustificationToBottom()
+    prop.SetFontSize(font)  # add_text scales its font_size; the bar's labels are in this size
+    return text
+
+
 def _grid(pv, mesh):
     """A pyvista grid from a meshio mesh of one cell block (quads or lines)."""
     block = mesh.cells[0]
@@ -221,10 +257,8 @@ def render_state(state, scene, field: str = "T1", out: str | Path = "render.png"
     font = max(8, round(window_size[1] / 45))  # text in proportion to the picture
     plotter.add_mesh(torus, scalars=field, cmap=cmap, smooth_shading=True,
                      clim=_colour_range(np.asarray(fields[field], dtype=float)),
-                     scalar_bar_args={"title": title, "color": "black", "vertical": False,
-                                      "position_x": 0.2, "position_y": 0.04, "width": 0.6,
-                                      "title_font_size": font, "label_font_size": font,
-                                      "n_labels": 5, "fmt": "%.3g"})
+                     scalar_bar_args=scalar_bar_args(title, font))
+    colour_bar_title(plotter, title, font)
     if cutaway:  # outline the section at both cut faces
         rho, eta = fields["rho"], fields["eta"]
         rho = np.concatenate([rho, rho[-2::-1]])  # closed section: back along the lower half

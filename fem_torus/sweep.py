@@ -827,6 +827,51 @@ def _log_axis(values) -> bool:
 _QUANTITY_LABELS = {"wrinkling_P": "wrinkling onset pressure $P$", "P_end": "pressure at the end $P$",
                     "rho0_end": r"$\rho(0)$ at the end"}
 
+#: axis labels of the keys most often swept (others: :func:`key_label`)
+_KEY_LABELS = {
+    "rim.k": "rim stiffness $k$",
+    "rim.radius": "rim radius $a$ (per $R$)",
+    "torus.r": "sectional radius $r$ (per $R$)",
+    "material.C2": "Mooney–Rivlin $C_2$ (= $C_2 / C_1$)",
+    "material.mu": r"shear modulus $\mu$",
+    "fe.elements": "FE elements",
+    "fe.order": "FE element order",
+    "path.P_max": "largest pressure $P$",
+}
+#: at most this many distinct values of a key are each given a tick of their own
+_MAX_VALUE_TICKS = 12
+
+
+def key_label(key: str) -> str:
+    """A readable axis label of a swept scene key: ``"rim stiffness $k$"`` for ``rim.k``.
+
+    A key without a label of its own is named by the first phrase of its description
+    (:func:`fem_torus.scene.describe_keys`) and the key: ``"sectional radius (torus.r)"``.
+    """
+    if key in _KEY_LABELS:
+        return _KEY_LABELS[key]
+    from .scene import describe_keys
+
+    for name, _default, meaning in describe_keys():
+        if name == key and meaning:
+            phrase = meaning.split(";")[0].split(",")[0].split(" (")[0].strip()
+            return f"{phrase} ({key})" if phrase else key
+    return key
+
+
+def _value_ticks(axis, values, log_scale: bool) -> None:
+    """A tick at each swept value (``20, 100, 1000`` on a log axis too, not only the decades),
+    labelled as it was given; many values keep the automatic ticks."""
+    from matplotlib.ticker import FixedFormatter, FixedLocator, NullLocator
+
+    v = np.unique(np.asarray([x for x in values if np.isfinite(x)], dtype=float))
+    if not 0 < v.size <= _MAX_VALUE_TICKS:
+        return
+    axis.set_major_locator(FixedLocator(v))
+    axis.set_major_formatter(FixedFormatter([f"{x:g}" for x in v]))
+    if log_scale:
+        axis.set_minor_locator(NullLocator())  # no unlabelled decade ticks between them
+
 
 def plot_map(rows: list[dict], keys: list[str], path: Path, quantity: str = "wrinkling_P",
              title: str = ""):
@@ -834,8 +879,10 @@ def plot_map(rows: list[dict], keys: list[str], path: Path, quantity: str = "wri
 
     Points without a value are drawn apart by why: the path reached its end without the event
     ("no onset before the path's end") or it stopped or failed first ("path ended first").
-    Keys whose values span more than 20x (``rim.k``) get a log axis. 300 dpi; ``title`` and
-    the swept keys go into the file's metadata, not onto the picture. Returns the figure.
+    Keys whose values span more than 20x (``rim.k``) get a log axis. The axes are labelled by
+    what the keys mean (:func:`key_label`) with a tick at each swept value (up to 12 of them).
+    300 dpi (a PDF embeds TrueType fonts); ``title`` and the swept keys go into the file's
+    metadata, not onto the picture. Returns the figure.
     """
     from matplotlib.figure import Figure
 
@@ -877,16 +924,23 @@ def plot_map(rows: list[dict], keys: list[str], path: Path, quantity: str = "wri
                        label="no onset before the path's end")
         if ended.any():
             ax.scatter(x[ended], y[ended], s=90, marker="x", color="C3", label="path ended first")
-        ax.set_ylabel(keys[1])
+        ax.set_ylabel(key_label(keys[1]))
         if _log_axis(y):
             ax.set_yscale("log")
+        _value_ticks(ax.yaxis, y, _log_axis(y))
         if never.any() or ended.any():
             fig.legend(loc="outside lower center", ncols=2, fontsize=8)
-    ax.set_xlabel(keys[0])
+    ax.set_xlabel(key_label(keys[0]))
     if _log_axis(x):
         ax.set_xscale("log")
+    _value_ticks(ax.xaxis, x, _log_axis(x))
     ax.margins(0.08, 0.12)  # markers clear of the frame
     ax.grid(True, alpha=0.3)
     meta = {"Title": title or f"sweep over {', '.join(keys)}: {quantity}"}
-    fig.savefig(path, dpi=300, metadata=meta)
+    from matplotlib import rc_context
+
+    from .plots import PRINT_RC
+
+    with rc_context(PRINT_RC):
+        fig.savefig(path, dpi=300, metadata=meta)
     return fig

@@ -16,9 +16,9 @@ from fem_torus.pipeline import ResultStage  # noqa: E402
 from fem_torus.plots import load_runs, make_figures, plot_folder  # noqa: E402
 from fem_torus.scene import load_scene  # noqa: E402
 
-ALL = ["fig2_pressure_stretch", "fig3_meridian", "fig4_stretch_domain", "fig6_cross_sections",
-       "fig7_contact_length", "fig8_contact_stress"]
-NO_RIM = ALL[:4]
+ALL = ["fig2_pressure_stretch", "fig3_meridian", "fig4_stretch_domain", "fig5_stress_pressure",
+       "fig6_cross_sections", "fig7_contact_length", "fig8_contact_stress"]
+NO_RIM = ALL[:5]
 
 
 class Section:
@@ -173,7 +173,8 @@ def _distance_to_polyline(p, line):
 def test_only_figures_that_make_sense(folders, tmp_path):
     # no saved state: only the figures drawn from path.csv
     names = [p.stem for p in plot_folder(folders["bare"], tmp_path)]
-    assert names == ["fig2_pressure_stretch", "fig4_stretch_domain", "fig7_contact_length"]
+    assert names == ["fig2_pressure_stretch", "fig4_stretch_domain", "fig5_stress_pressure",
+                     "fig7_contact_length"]
 
 
 def test_compare_overlays_both_solvers(folders):
@@ -208,7 +209,7 @@ def test_fig4_marks_the_onset_state(folders):
 @pytest.mark.parametrize("fmt,magic", [("pdf", b"%PDF"), ("svg", b"<?xml")])
 def test_other_formats(folders, tmp_path, fmt, magic):
     written = plot_folder(folders["free"], tmp_path, fmt=fmt)
-    assert len(written) == 4
+    assert len(written) == 5
     for path in written:
         assert path.suffix == f".{fmt}" and path.read_bytes()[:5].startswith(magic)
 
@@ -216,7 +217,7 @@ def test_other_formats(folders, tmp_path, fmt, magic):
 def test_cli_plot(folders, tmp_path, capsys):
     assert main(["plot", str(folders["free"]), "--out", str(tmp_path / "figs")]) == 0
     printed = capsys.readouterr().out.split()
-    assert len(printed) == 4 and all((tmp_path / "figs" / p.split("/")[-1]).is_file()
+    assert len(printed) == 5 and all((tmp_path / "figs" / p.split("/")[-1]).is_file()
                                      for p in printed)
     assert main(["plot", str(tmp_path / "missing")]) == 2
     assert "no such folder" in capsys.readouterr().err
@@ -236,7 +237,8 @@ def real_folders(tmp_path_factory):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("kind,expected", [("rim", ALL), ("compare", NO_RIM)])
+@pytest.mark.parametrize("kind,expected", [("rim", ALL + ["pressure_volume"]),
+                                           ("compare", NO_RIM + ["pressure_volume"])])
 def test_real_folders(real_folders, tmp_path, kind, expected):
     written = plot_folder(real_folders[kind], tmp_path)
     assert [p.name for p in written] == [f"{stem}.png" for stem in expected]
@@ -264,7 +266,7 @@ def test_no_title_is_drawn(folders):
 
 @pytest.mark.parametrize("fmt,magic", [("pdf", b"%PDF"), ("svg", b"<?xml")])
 def test_pdf_and_svg_are_vector_files(folders, tmp_path, fmt, magic):
-    # the folder without saved states: Figs. 2, 4 and 7 only (quick to draw)
+    # the folder without saved states: Figs. 2, 4, 5 and 7 only (quick to draw)
     (path,) = [p for p in plot_folder(folders["bare"], tmp_path, fmt=fmt) if p.stem == "fig7_contact_length"]
     data = path.read_bytes()
     assert data.startswith(magic)

@@ -111,3 +111,44 @@ def test_render_a_real_state(solved_runs, command, tmp_path):  # noqa: F811 - th
     saturated = (rgb.max(axis=-1) - rgb.min(axis=-1) > 60) & drawn
     # as for the synthetic state: a body filling > 10 % of the frame, mostly colour-mapped
     assert drawn.mean() > 0.10 and saturated.sum() > 0.4 * drawn.sum()
+
+
+@pytest.mark.parametrize("size", [SIZE, (1600, 1200)])
+def test_the_colour_bar_title_sits_above_its_tick_labels(run_dir, tmp_path, monkeypatch, size):
+    # the title is a text of its own above the bar's box (VTK fits the tick labels into the
+    # box, on the title's side of a horizontal bar, where a long title ran across them)
+    pytest.importorskip("pyvista")
+    import fem_torus.render as render
+    from fem_torus.render import COLOUR_BAR_BOX, FIELD_TITLES
+
+    seen = {}
+    original = render.colour_bar_title
+
+    def recording(plotter, title, font):
+        text = original(plotter, title, font)
+        real_screenshot = plotter.screenshot
+
+        def screenshot(*args, **kwargs):  # measure once the picture is laid out
+            image = real_screenshot(*args, **kwargs)
+            bbox = [0.0] * 4  # about the text's anchor, in pixels
+            text.GetBoundingBox(plotter.renderer, bbox)
+            ax, ay = text.GetPositionCoordinate().GetComputedDisplayValue(plotter.renderer)
+            bbox = [ax + bbox[0], ax + bbox[1], ay + bbox[2], ay + bbox[3]]
+            seen.update(title=title, bar_title=plotter.scalar_bars[title].GetTitle(), bbox=bbox,
+                        bar=plotter.scalar_bars[title])
+            return image
+
+        plotter.screenshot = screenshot
+        return text
+
+    monkeypatch.setattr(render, "colour_bar_title", recording)
+    render_folder(run_dir, "T2", step=6, out=tmp_path / "bar.png", window_size=size)
+    assert seen["title"] == FIELD_TITLES["T2"] and seen["bar_title"] == ""
+    x, y, width, height = COLOUR_BAR_BOX
+    bar = seen["bar"]
+    assert bar.GetPosition() == pytest.approx((x, y)) and bar.GetPosition2() == pytest.approx(
+        (width, height))
+    xmin, xmax, ymin, ymax = seen["bbox"]
+    assert ymin >= (y + height) * size[1] - 0.5  # wholly above the bar and its labels
+    assert ymax <= 0.25 * size[1]  # and still at the bottom of the picture
+    assert xmin >= 0 and xmax <= size[0]  # not cut off

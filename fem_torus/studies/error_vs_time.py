@@ -9,6 +9,15 @@ with ``newton`` at an integrator tolerance ten times tighter than the tightest o
 ``e_max = max(shooting.e_max, 100 rtol)``: the residual of an integration that is only accurate
 to rtol cannot be driven below that.
 
+The ladder of runs is :data:`QUICK` by default (FE P1 and P2 on 8...256 elements, shooting
+with ``newton`` at rtol = 1e-6...1e-12: well under a minute on two cores) and :data:`FULL` for
+the published diagram (meshes up to 1024 elements and the paper's ``nelder-mead`` search,
+minutes per run on a long path). A run that stops before its path's end (``completed`` False)
+is kept with its error at the states it reached, and said so: ``incomplete`` lists them,
+:func:`format_table` and the figure mark them. A warning logged by a run is shown once: the
+timing repeats and the other runs that log the same line do not repeat it
+(:func:`each_warning_once`).
+
 Notes
 -----
 The observed order of an FE variant is the slope p of the least-squares fit
@@ -25,6 +34,7 @@ import csv
 import logging
 import math
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -36,10 +46,18 @@ from ..errors import InputError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Run", "StudyResult", "error_vs_time", "write_csv", "plot", "observed_orders"]
+__all__ = ["Run", "StudyResult", "QUICK", "FULL", "ladder_options", "error_vs_time", "write_csv",
+           "plot", "observed_orders", "format_table", "each_warning_once"]
 
 #: error below this is taken as "at the reference's accuracy" and left out of order fits
 ERROR_FLOOR = 1e-10
+
+#: the default ladder: every run of a bundled scene in a second or two
+QUICK = {"orders": (1, 2), "elements": (8, 16, 32, 64, 128, 256),
+         "rtols": (1e-6, 1e-8, 1e-10, 1e-12), "methods": ("newton",)}
+#: the published diagram's ladder (``--full``): fine meshes and the paper's Nelder-Mead search
+FULL = {"orders": (1, 2), "elements": (8, 16, 32, 64, 128, 256, 512, 1024),
+        "rtols": (1e-6, 1e-8, 1e-10, 1e-12), "methods": ("newton", "nelder-mead")}
 
 
 @dataclass
@@ -54,6 +72,12 @@ class Run:
     n_states: int
     completed: bool
     worst: str = ""
+    reason: str = ""  # why the path stopped early ("" when completed)
+
+    @property
+    def name(self) -> str:
+        """``"fe P2 128"``, ``"shooting newton 1e-08"``: the run in one phrase."""
+        return f"{self.solver} {self.variant} {self.resolution:g}"
 
 
 @dataclass
@@ -62,6 +86,70 @@ class StudyResult:
 
     runs: list[Run] = field(default_factory=list)
     reference: str = ""
+
+    @property
+    def incomplete(self) -> list[Run]:
+        """The runs whose path stopped before its end (``completed`` False)."""
+        return [r for r in self.runs if not r.completed]
+
+
+def ladder_options(full: bool, given) -> dict[str, str]:
+    """The ladder's command-line options as text: each given one as it is, the others from
+    :data:`FULL` (``full``) or :data:`QUICK`.
+
+    ``given`` has attributes ``orders``, ``elements``, ``rtols``, ``methods`` (None when not
+    given), as the parsed arguments of ``fem-torus study error-vs-time``.
+    """
+    ladder = FULL if full else QUICK
+    out = {}
+    for key, default in ladder.items():
+        value = getattr(given, key, None)
+        out[key] = value if value is not None else ",".join(
+            v if isinstance(v, str) else f"{v:g}" for v in default)
+    return out
+
+
+class _OncePerHandler(logging.Filter):
+    """Pass a warning (or worse) only the first time its logger logs that message."""
+
+    def __init__(self):
+        super().__init__()
+        self.seen: set[tuple[str, str]] = set()
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.levelno < logging.WARNING:
+            return True
+        key = (record.name, record.getMessage())
+        if key in self.seen:
+            return False
+        self.seen.add(key)
+        return True
+
+
+@contextmanager
+def each_warning_once():
+    """Within the block, each distinct warning reaches each log handler once.
+
+    A study traces the same scene many times (timing repeats, meshes that share a coarse-mesh
+    artefact): the solvers' warnings, one per path, would be printed once per run. The filter
+    sits on the handlers (the root logger's, the ``fem_torus`` and ``shooting_ref`` loggers'
+    and :data:`logging.lastResort`), which see the records of every logger below them.
+    """
+    handlers = list(logging.getLogger().handlers)
+    for name in ("fem_torus", "shooting_ref"):
+        handlers += logging.getLogger(name).handlers
+    if logging.lastResort is not None:
+        handlers.append(logging.lastResort)
+    filters = []
+    for handler in dict.fromkeys(handlers):
+        f = _OncePerHandler()
+        handler.addFilter(f)
+        filters.append((handler, f))
+    try:
+        yield
+    finally:
+        for handler, f in filters:
+            handler.removeFilter(f)
 
 
 def run_error(result, reference: dict[str, dict], scene) -> tuple[float, str]:
@@ -96,10 +184,10 @@ def _timed(fn, repeats: int):
 
 def error_vs_time(
     scene,
-    orders=(1, 2),
-    elements=(8, 16, 32, 64, 128, 256, 512, 1024),
-    rtols=(1e-6, 1e-8, 1e-10, 1e-12),
-    methods=("newton", "nelder-mead"),
+    orders=QUICK["orders"],
+    elements=QUICK["elements"],
+    rtols=QUICK["rtols"],
+    methods=QUICK["methods"],
     repeats: int = 3,
     progress=None,
     contacts=(),
@@ -111,11 +199,11 @@ def error_vs_time(
     scene : Scene
         The scene; its requested states are where errors are measured.
     orders, elements : sequences of int
-        FE element orders and mesh sizes (uniform meshes).
+        FE element orders and mesh sizes (uniform meshes); default :data:`QUICK`'s.
     rtols : sequence of float
         Integrator tolerances of the shooting ladder (``atol = rtol / 10``).
     methods : sequence of str
-        Shooting searches.
+        Shooting searches (default ``newton`` only; :data:`FULL` adds ``nelder-mead``).
     repeats : int
         Each run is timed this many times and the best time kept (runs above 5 s once).
     progress : callable, optional
@@ -124,7 +212,18 @@ def error_vs_time(
         Rigid rim only: further ``fe.contact`` methods to run beside the scene's own; every
         FE variant is then named ``P<order> <method>`` (e.g. ``P2 moving-node``,
         ``P2 active-set``).
+
+    Returns
+    -------
+    StudyResult
+        The runs in the order they ran; :attr:`StudyResult.incomplete` those that stopped
+        early. Each distinct warning of the solvers is logged once (:func:`each_warning_once`).
     """
+    with each_warning_once():
+        return _study(scene, orders, elements, rtols, methods, repeats, progress, contacts)
+
+
+def _study(scene, orders, elements, rtols, methods, repeats, progress, contacts) -> StudyResult:
     fe, shooting = SOLVERS["fe"], SOLVERS["shooting"]
     out = scene.output
     if not (out.at_P or out.at_rho0 or out.at_V or out.at_m):
@@ -151,7 +250,10 @@ def error_vs_time(
             wall = min(first, _timed(fn, repeats - 1)[0])
         err, where = run_error(result, reference, scene)
         run = Run(solver.name, variant, resolution, wall, err, len(result.states), result.completed,
-                  where)
+                  where, "" if result.completed else (result.reason or "stopped"))
+        if not run.completed:
+            log.info("%s did not complete (its path stopped early: %s); its error is that of "
+                     "the states it reached", run.name, run.reason)
         study.runs.append(run)
         if progress is not None:
             progress(run)
@@ -192,42 +294,104 @@ def observed_orders(study: StudyResult) -> dict[str, float]:
 
 
 def write_csv(study: StudyResult, path: Path) -> None:
-    """``error_vs_time.csv``: solver, variant, resolution, wall_s, error, and what explains it."""
+    """``error_vs_time.csv``: solver, variant, resolution, wall_s, error, and what explains it.
+
+    ``completed`` is 0 for a run whose path stopped early, ``reason`` says why (empty else).
+    """
     with open(path, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(["solver", "variant", "resolution", "wall_s", "error", "n_states",
-                    "completed", "worst"])
+                    "completed", "worst", "reason"])
         for r in study.runs:
             w.writerow([r.solver, r.variant, repr(r.resolution), repr(r.wall_s), repr(r.error),
-                        r.n_states, int(r.completed), r.worst])
+                        r.n_states, int(r.completed), r.worst, r.reason])
 
 
-def plot(study: StudyResult, path: Path, title: str = "") -> None:
-    """Log-log work-precision diagram: error against wall time, one line per variant."""
-    import matplotlib
+def format_table(study: StudyResult) -> str:
+    """The study as printed by ``fem-torus study error-vs-time``: one line per run.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    Columns solver, variant, resolution, wall_s, error and completed (1, or 0 for a run whose
+    path stopped early); below the table, each incomplete run with why it stopped.
+    """
+    lines = [f"reference: {study.reference}",
+             f"{'solver':<9}{'variant':<14}{'resolution':>11}{'wall_s':>11}{'error':>11}"
+             f"{'completed':>11}"]
+    for r in study.runs:
+        lines.append(f"{r.solver:<9}{r.variant:<14}{r.resolution:>11g}{r.wall_s:>11.4f}"
+                     f"{r.error:>11.2e}{int(r.completed):>11d}")
+    if study.incomplete:
+        lines.append(f"{len(study.incomplete)} of {len(study.runs)} runs did not complete "
+                     "(completed = 0; the error is that of the states reached):")
+        lines += [f"  {r.name}: {r.reason}" for r in study.incomplete]
+    return "\n".join(lines)
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.6))
-    markers = {"P1": "o", "P2": "s", "P3": "^", "newton": "D", "nelder-mead": "v",
-               "P1 active-set": "x", "P2 active-set": "+", "P1 moving-node": "o",
-               "P2 moving-node": "s"}
+
+_MARKERS = {"P1": "o", "P2": "s", "P3": "^", "newton": "D", "nelder-mead": "v",
+            "P1 active-set": "x", "P2 active-set": "+", "P1 moving-node": "o",
+            "P2 moving-node": "s"}
+
+
+def plot(study: StudyResult, path: Path | None = None, title: str = ""):
+    """Log-log work-precision diagram: error against wall time, one line per variant.
+
+    The legend sits below the axes (it never covers a point). A run that did not complete is
+    ringed in black (legend entry "did not complete"); a run with an infinite error (a requested
+    state not reached) is drawn at the top edge of the axes, its wall time on the x axis.
+    Written to ``path`` (300 dpi; a PDF with TrueType fonts) when given; returns the figure.
+    """
+    from matplotlib import rc_context
+    from matplotlib.figure import Figure
+    from matplotlib.transforms import blended_transform_factory
+
+    from ..plots import PRINT_RC
+
+    fig = Figure(figsize=(6.4, 5.0), dpi=300, layout="constrained")
+    ax = fig.subplots()
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    top = blended_transform_factory(ax.transData, ax.transAxes)
+    unreached_label = "a requested state not reached (error = inf)"
     for (solver, variant) in dict.fromkeys((r.solver, r.variant) for r in study.runs):
-        runs = [r for r in study.runs if r.variant == variant and r.solver == solver
-                and np.isfinite(r.error) and r.error > 0]
-        if not runs:
-            continue
+        runs = [r for r in study.runs if r.variant == variant and r.solver == solver]
+        shown = [r for r in runs if np.isfinite(r.error) and r.error > 0]
         label = f"FE {variant}" if solver == "fe" else f"shooting, {variant}"
-        ax.loglog([r.wall_s for r in runs], [r.error for r in runs],
-                  marker=markers.get(variant, "o"), ls="-" if solver == "fe" else "--",
-                  label=label)
+        marker = _MARKERS.get(variant, "o")
+        if shown:
+            (line,) = ax.plot([r.wall_s for r in shown], [r.error for r in shown],
+                                marker=marker, ls="-" if solver == "fe" else "--", label=label)
+            color = line.get_color()
+        else:
+            color = None
+        unreached = [r for r in runs if not np.isfinite(r.error)]
+        if unreached:
+            ax.plot([r.wall_s for r in unreached], [0.97] * len(unreached), marker=marker,
+                    ls="none", color=color, mfc="none", transform=top, clip_on=False,
+                    label=label if not shown else None)
+            ax.plot([r.wall_s for r in unreached], [0.97] * len(unreached), marker="^",
+                    ls="none", color="0.3", ms=3, transform=top, clip_on=False,
+                    label=unreached_label)
+            unreached_label = "_"
+    bad = [r for r in study.incomplete if np.isfinite(r.error) and r.error > 0]
+    if bad:
+        ax.plot([r.wall_s for r in bad], [r.error for r in bad], ls="none", marker="o", ms=13,
+                mfc="none", mec="k", mew=1.4, label="did not complete (completed = 0)",
+                zorder=3)
+    bad_inf = [r for r in study.incomplete if not np.isfinite(r.error)]
+    if bad_inf:
+        ax.plot([r.wall_s for r in bad_inf], [0.97] * len(bad_inf), ls="none", marker="o", ms=13,
+                mfc="none", mec="k", mew=1.4, transform=top, clip_on=False, zorder=3,
+                label=None if bad else "did not complete (completed = 0)")
     ax.set_xlabel("wall time per path  [s]")
     ax.set_ylabel("max relative error at requested states  [-]")
     if title:  # none by default: the file name says what it is (a figure for print)
         ax.set_title(title)
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize="small")
-    fig.tight_layout()
-    fig.savefig(path, dpi=300)
-    plt.close(fig)
+    handles, labels = ax.get_legend_handles_labels()
+    if handles:
+        fig.legend(handles, labels, loc="outside lower center", ncols=min(3, len(handles)),
+                   fontsize="small")
+    if path is not None:
+        with rc_context(PRINT_RC):
+            fig.savefig(path, dpi=300, metadata={"Title": title or f"error against run time "
+                                                 f"({study.reference})"})
+    return fig
