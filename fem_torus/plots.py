@@ -353,6 +353,39 @@ def _title(fig, runs: list[Run], what: str, number: str):
                                          + ", ".join(_solver_name(r) or "one" for r in runs)}
 
 
+def _units_of(run: Run):
+    """The scene's :class:`~fem_torus.units.UnitSystem` (None without ``[units]``)."""
+    if not run.scene.get("units"):
+        return None
+    from .scene import scene_from_dict
+    from .units import unit_system
+
+    try:
+        return unit_system(scene_from_dict(run.scene))
+    except Exception:  # noqa: BLE001 - a figure without its physical axis, never none at all
+        log.debug("scene.toml's [units] could not be read back", exc_info=True)
+        return None
+
+
+def physical_axis(ax, run: Run, which: str, kind: str, per: float = 1.0):
+    """With ``[units]``: a second axis on the other side of ``ax`` in physical units, the
+    nondimensional value times ``per`` times the unit factor (``kind``: "pressure",
+    "volume", "length"; e.g. the pressure in kPa beside P = pR/(C1 h)). Returns it, or None."""
+    units = _units_of(run)
+    if units is None:
+        return None
+    f = per * units.factor(kind)
+    label = {"pressure": "pressure $p$", "volume": "volume $V$", "length": "length"}[kind]
+    funcs = (lambda x: x * f, lambda x: x / f)
+    if which == "x":
+        sec = ax.secondary_xaxis("top", functions=funcs)
+        sec.set_xlabel(f"{label} ({units.labels[kind]})")
+    else:
+        sec = ax.secondary_yaxis("right", functions=funcs)
+        sec.set_ylabel(f"{label} ({units.labels[kind]})")
+    return sec
+
+
 def _theta_axis(ax):
     ax.set_xlim(0, math.pi)
     ax.set_xticks(*_PI_TICKS)
@@ -526,6 +559,7 @@ def fig2_pressure_stretch(runs: list[Run]):
     ax1.set_title("(a)", fontsize=10, loc="left")
     ax2.set_title("(b)", fontsize=10, loc="left")
     ax2.set_ylabel("")
+    physical_axis(ax2, runs[0], "y", "pressure")
     _outside_legend(fig, (ax1, ax2), runs, ncols=6)
     _title(fig, runs, "pressure against principal stretches", "2")
     return fig
@@ -756,6 +790,8 @@ def fig5_stress_pressure(runs: list[Run]):
         ax.set_xlim(left=0)
     ax1.set_ylabel(r"meridional resultant $T_1$ (per $C_1 h$)")
     ax2.set_ylabel(r"circumferential resultant $T_2$ (per $C_1 h$)")
+    for ax in (ax1, ax2):
+        physical_axis(ax, runs[0], "x", "pressure")
     ax1.set_title("(a)", fontsize=10, loc="left")
     ax2.set_title("(b)", fontsize=10, loc="left")
     _outside_legend(fig, (ax1, ax2), runs, ncols=5)
@@ -860,6 +896,8 @@ def fig7_contact_length(runs: list[Run]):
     ax.set_ylabel(r"contact length $l_c$ (per $R$, both halves)")
     ax.set_xlim(left=0)
     ax.set_ylim(bottom=0)
+    physical_axis(ax, runs[0], "x", "pressure")
+    physical_axis(ax, runs[0], "y", "length")
     if len(runs) > 1:
         ax.legend(loc="upper left")
     _title(fig, runs, "contact length against pressure", "7")
@@ -954,6 +992,9 @@ def pressure_volume(runs: list[Run]):
     ax2.axhline(0.0, color="0.6", lw=0.6)
     ax2.set_xlabel(r"enclosed volume $V / V_0$")
     ax2.set_ylabel(r"stiffness $V_0\, dP/dV$")
+    physical_axis(ax1, runs[0], "y", "pressure")
+    physical_axis(ax1, runs[0], "x", "volume", per=V0)
+    physical_axis(ax2, runs[0], "x", "volume", per=V0)
     ax1.set_title("(a)", fontsize=10, loc="left")
     ax2.set_title("(b)", fontsize=10, loc="left")
     _outside_legend(fig, (ax1, ax2), runs, ncols=4)

@@ -280,3 +280,30 @@ def test_pressure_volume_plots_the_volume_and_slope_columns(tmp_path):
     ok = np.isfinite(run.path["dP_dV"])
     np.testing.assert_allclose(slope.get_ydata(), run.path["dP_dV"][ok] * V0, rtol=1e-12)
     assert fig.fem_torus_meta["Title"].startswith("paper-free-C0.3: pressure against")
+
+
+def test_figures_of_a_scene_in_units_carry_a_physical_axis(tmp_path):
+    # with [units], the pressure axes get a second scale in the scene's display unit: the
+    # tube (R = 300 mm, h = 1.5 mm, C1 = 0.2 MPa) has C1 h / R = 1 kPa, so p in kPa equals P
+    # (to the factor's rounding, 1e-12)
+    from fem_torus.cli import main
+
+    out = tmp_path / "tube"
+    assert main(["solve", "tube-kPa-compliant-k20", "--out", str(out), "--set", "fe.elements=32",
+                 "--set", 'path.P_max="2 kPa"', "--set", 'output.at_P=["1 kPa"]', "-q"]) == 0
+    (run,) = load_runs(out)
+    figs = make_figures([run])
+    def second(fig):  # the secondary axes (children of the figure's axes)
+        return [c for ax in fig.axes for c in ax.child_axes]
+
+    primary = figs["fig2_pressure_stretch"].axes[1]
+    (sec,) = [c for c in second(figs["fig2_pressure_stretch"]) if "(kPa)" in c.get_ylabel()]
+    # the secondary axis's scale: P times the factor (1 kPa per unit of P)
+    forward, inverse = sec._functions
+    assert forward(2.0) == pytest.approx(2.0, rel=1e-12) and inverse(3.0) == pytest.approx(3.0, rel=1e-12)
+    assert "P = pR" in primary.get_ylabel() or primary.get_ylabel() == ""
+    labels = [c.get_xlabel() for c in second(figs["pressure_volume"])]
+    assert any("volume $V$ (L)" in lab for lab in labels)
+    # without [units] there is none
+    (plain,) = load_runs(write_folder(tmp_path / "plain", n_steps=4, onset=False))
+    assert second(make_figures([plain])["fig2_pressure_stretch"]) == []
