@@ -24,6 +24,7 @@ def _cli(*args):
                           text=True, timeout=120)
 
 
+@pytest.mark.slow
 def test_quiet_and_verbose_after_the_command(tmp_path):
     """``-q`` after the command silences progress and warnings as before it; ``-v`` after it
     logs at info level (the scene that was read)."""
@@ -36,6 +37,7 @@ def test_quiet_and_verbose_after_the_command(tmp_path):
     assert bad.returncode == 2 and "--set" in bad.stderr
 
 
+@pytest.mark.slow
 def test_solve_into_a_compare_folder_refuses_in_one_line(tmp_path, capsys):
     """A path command into a folder of another command (a compare's, the other solver's)
     refuses with one line naming it and writes nothing; the same command again is fine."""

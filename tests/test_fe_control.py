@@ -83,6 +83,7 @@ def test_controls_give_the_same_states(neo_volume, neo_pressure):
             assert a[q] == pytest.approx(b[q], rel=1e-12), q
 
 
+@pytest.mark.slow
 def test_dP_dV_is_the_slope_of_the_path():
     """dP/dV from the tangent against a central difference of three landed states V - d, V,
     V + d (d = 1e-3 V): their difference is O(d^2 P''') ~ 1e-6 of the slope; before and past

@@ -282,6 +282,7 @@ def test_pressure_volume_plots_the_volume_and_slope_columns(tmp_path):
     assert fig.fem_torus_meta["Title"].startswith("paper-free-C0.3: pressure against")
 
 
+@pytest.mark.slow
 def test_figures_of_a_scene_in_units_carry_a_physical_axis(tmp_path):
     # with [units], the pressure axes get a second scale in the scene's display unit: the
     # tube (R = 300 mm, h = 1.5 mm, C1 = 0.2 MPa) has C1 h / R = 1 kPa, so p in kPa equals P

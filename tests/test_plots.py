@@ -135,6 +135,7 @@ def _pixels_near(img, points, rgb, radius=2, tol=0.15):
     return np.array(near)
 
 
+@pytest.mark.slow
 def test_the_written_curve_lies_where_the_data_says(folders, tmp_path):
     # Fig. 7 of the synthetic rim folder: the line's pixels in the PNG that plot_folder
     # writes sit at (P, contact length) of path.csv, and not a fifth of the axis above it
@@ -214,6 +215,7 @@ def test_other_formats(folders, tmp_path, fmt, magic):
         assert path.suffix == f".{fmt}" and path.read_bytes()[:5].startswith(magic)
 
 
+@pytest.mark.slow
 def test_cli_plot(folders, tmp_path, capsys):
     assert main(["plot", str(folders["free"]), "--out", str(tmp_path / "figs")]) == 0
     printed = capsys.readouterr().out.split()
@@ -264,6 +266,7 @@ def test_no_title_is_drawn(folders):
     assert figs and all(fig.get_suptitle() == "" for fig in figs.values())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fmt,magic", [("pdf", b"%PDF"), ("svg", b"<?xml")])
 def test_pdf_and_svg_are_vector_files(folders, tmp_path, fmt, magic):
     # the folder without saved states: Figs. 2, 4, 5 and 7 only (quick to draw)

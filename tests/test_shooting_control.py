@@ -124,6 +124,7 @@ def test_a_checkpoint_without_volume_targets_still_loads(neo_volume):
 
 
 # -- gas control ---------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_gas_control_states_lie_on_the_pressure_path():
     # m = 1.5 is requested and the end (path.m_max): landed once, as a requested state
     gas = _trace("free-neo-hookean", ["load.control=gas", "output.at_P=[]", "output.at_rho0=[]",

@@ -51,7 +51,8 @@ def test_progress_lines_in_a_pipe_and_none_with_quiet(tmp_path, capsys, monkeypa
     assert len(lines) == n_states + 1
     last = lines[-1]
     assert f"{n_states} states" in last and "P = 1" in last and "rho0 = 1.518" in last
-    assert "states/s" in last and "left" not in last  # the end: nothing left to estimate
+    # the end: nothing left to estimate; a rate unless the run took under 0.05 s (noise)
+    assert ("states/s" in last or last.endswith(" 0.0 s")) and "left" not in last
     assert any("left" in e for e in lines[1:-1])  # on the way: P / P_max gives the time left
     assert main(["-q", "solve", "paper-free-C0.3", *SMALL, "--out", str(tmp_path / "b")]) == 0
     assert capsys.readouterr().err == ""
