@@ -19,7 +19,7 @@ CASES = {
     "paper-rigid-C0.5": ["output.at_P=[2.0, 3.0]", "path.P_max=3.0"],
 }
 FIELD_QUANTITIES = {"P", "rho0", "rho_pi", "eta_max", "l1_0", "l2_0", "l1_pi", "l2_pi",
-                    "T1_0", "T2_0", "T1_pi", "T2_pi", "l2_min", "volume"}
+                    "T1_0", "T2_0", "T1_pi", "T2_pi", "l2_min", "volume", "dP_dV"}
 
 
 # the main job's scene in the fast tier, the other four slow
@@ -41,7 +41,8 @@ def test_fe_agrees_with_shooting(name, tmp_path, capsys):
                              "verified", "note"]
     assert all(r["verified"] == "1" for r in rows)  # both solvers reach every requested state
     states = {r["state"] for r in rows}
-    assert len(states) == len(scene.output.at_P) + len(scene.output.at_rho0)
+    requested = {s for s in states if "=" in s}  # (the others are located events of both paths)
+    assert len(requested) == len(scene.output.at_P) + len(scene.output.at_rho0)
     for state in states:
         assert state in printed  # the summary names every state
     # Tolerances: relative 1e-5 for free inflation and 1e-4 with a rim (issue contract). The
