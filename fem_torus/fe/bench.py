@@ -52,8 +52,9 @@ def _rho_error(result, reference) -> float:
     err = 0.0
     for sa, sb in zip(a, b, strict=True):
         fa = sa.fields()
-        sp = sb.fe_problem.space  # the state's own mesh (a moved or refined one)
-        rho_ref = sp.eval_at(sb.fe_u, fa["theta"])[0]
+        ref = getattr(sb, "solution", None) or sb  # the FE state behind a reported one
+        sp = ref.fe_problem.space  # the state's own mesh (a moved or refined one)
+        rho_ref = sp.eval_at(ref.fe_u, fa["theta"])[0]
         err = max(err, float(np.max(np.abs(fa["rho"] - rho_ref))))
     return err
 
