@@ -205,12 +205,12 @@ def test_a_slow_first_integration_says_it_is_compiling(monkeypatch, caplog):
 
 def test_the_fe_benchmark_compares_reported_states():
     """``bench fe``'s accuracy column reads the FE state behind each reported one (it failed
-    with an AttributeError on the result's states): the same path gives 0, a coarser mesh the
+    with an AttributeError on the result's states): the same path gives 0 to rounding, a coarser mesh the
     difference of its nodal rho (below 1e-4 on 16 P2 elements at P = 1)."""
     from fem_torus.fe.bench import _rho_error
 
     scene = load_scene("paper-free-C0.3", ["path.P_max=1", "output.at_P=[1.0]", "output.at_rho0=[]"])
     fine = trace_path(scene.replace(**{"fe.elements": 64}))
-    assert _rho_error(fine, fine) == 0.0
+    assert _rho_error(fine, fine) < 1e-15  # (evaluated at its own nodes: rounding)
     coarse = trace_path(scene.replace(**{"fe.elements": 16}))
     assert 0.0 < _rho_error(coarse, fine) < 1e-4
