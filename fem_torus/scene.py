@@ -46,6 +46,7 @@ __all__ = [
     "RimSpec",
     "LoadSpec",
     "LANDINGS",
+    "LoadParameter",
     "gas_amount",
     "undeformed_volume",
     "PathSpec",
@@ -341,6 +342,55 @@ def gas_amount(P, V, r: float, P_ambient: float):
     """The amount of gas m = (P + P_ambient) V / (P_ambient V0) of a state (1 at the undeformed
     state: P = 0, V = V0; isothermal ideal gas, P the gauge pressure)."""
     return (P + P_ambient) * V / (P_ambient * undeformed_volume(r))
+
+
+class LoadParameter:
+    """The load parameter c of ``load.control`` from a state's P and V (both solvers' own
+    controls build on it).
+
+    c = P (``"pressure"``), V (``"volume"``) or m = (P + P_a) V / (P_a V0) (``"gas"``); along
+    the path dc/ds from dP/ds and dV/ds: dm/ds = (V dP/ds + (P + P_a) dV/ds) / (P_a V0).
+
+    Parameters
+    ----------
+    kind : {"pressure", "volume", "gas"}
+    r : float
+        Sectional radius (the undeformed volume V0 = 2 pi^2 r^2).
+    P_ambient : float
+        Ambient pressure of gas control (unused otherwise).
+    """
+
+    NAMES = {"pressure": "P", "volume": "V", "gas": "m"}
+    WORDS = {"pressure": "pressure", "volume": "volume", "gas": "amount of gas"}
+
+    def __init__(self, kind: str, r: float, P_ambient: float):
+        self.kind, self.r, self.P_ambient = kind, float(r), float(P_ambient)
+        self.V0 = undeformed_volume(r)
+
+    @property
+    def name(self) -> str:
+        """``"P"``, ``"V"`` or ``"m"``."""
+        return self.NAMES[self.kind]
+
+    @property
+    def word(self) -> str:
+        return self.WORDS[self.kind]
+
+    def of(self, P: float, V: float, quantity: str | None = None) -> float:
+        """``quantity`` (``"P"``, ``"V"``, ``"m"``; default: the control's) at (P, V)."""
+        quantity = quantity or self.name
+        if quantity == "P":
+            return float(P)
+        return float(V) if quantity == "V" else float(gas_amount(P, V, self.r, self.P_ambient))
+
+    def rate_at(self, P: float, V: float, dP: float, dV: float, quantity: str | None = None) -> float:
+        """The rate of ``quantity`` from the rates ``dP``, ``dV`` along the path at (P, V)."""
+        quantity = quantity or self.name
+        if quantity == "P":
+            return dP
+        if quantity == "V":
+            return dV
+        return (dP * V + (P + self.P_ambient) * dV) / (self.P_ambient * self.V0)
 
 
 #: what a path lands on (``output.at_*``) and ends at (``path.*_max``):

@@ -44,7 +44,7 @@ import math
 import numpy as np
 from numpy.polynomial import legendre
 
-from fem_torus.scene import gas_amount, undeformed_volume
+from fem_torus.scene import LoadParameter
 
 from .lanes import LaneSet, integrate_lanes
 from .multiple import MAX_STEPS, LinearSolver
@@ -56,50 +56,17 @@ __all__ = ["Control", "volume_rate", "path_rates"]
 _H = 1e-20
 
 
-class Control:
-    """The load parameter of ``load.control`` as a function of a state and its rates.
-
-    Parameters
-    ----------
-    kind : {"pressure", "volume", "gas"}
-    r : float
-        Sectional radius (the undeformed volume ``V0 = 2 pi^2 r^2``).
-    P_ambient : float
-        Ambient pressure of gas control (unused otherwise).
-    """
-
-    NAMES = {"pressure": "P", "volume": "V", "gas": "m"}
-    WORDS = {"pressure": "pressure", "volume": "volume", "gas": "amount of gas"}
-
-    def __init__(self, kind: str, r: float, P_ambient: float):
-        self.kind, self.r, self.P_ambient = kind, float(r), float(P_ambient)
-        self.V0 = undeformed_volume(r)
-
-    @property
-    def name(self) -> str:
-        """``"P"``, ``"V"`` or ``"m"``."""
-        return self.NAMES[self.kind]
-
-    @property
-    def word(self) -> str:
-        return self.WORDS[self.kind]
+class Control(LoadParameter):
+    """The load parameter of ``load.control`` (:class:`fem_torus.scene.LoadParameter`) of a
+    shooting state; :meth:`rate` from the rates of P and V along the path."""
 
     def value(self, state, quantity: str | None = None) -> float:
         """``quantity`` (``"P"``, ``"V"``, ``"m"``; default: the control's) at a state."""
-        quantity = quantity or self.name
-        if quantity == "P":
-            return float(state.P)
-        V = float(state.values["volume"])
-        return V if quantity == "V" else float(gas_amount(state.P, V, self.r, self.P_ambient))
+        return self.of(state.P, float(state.values["volume"]), quantity)
 
     def rate(self, P: float, V: float, dP: float, dV: float, quantity: str | None = None) -> float:
         """The rate of ``quantity`` from the rates ``dP``, ``dV`` along the path at ``(P, V)``."""
-        quantity = quantity or self.name
-        if quantity == "P":
-            return dP
-        if quantity == "V":
-            return dV
-        return (dP * V + (P + self.P_ambient) * dV) / (self.P_ambient * self.V0)
+        return self.rate_at(P, V, dP, dV, quantity)
 
 
 def volume_rate(problem, layout, X, dX) -> float:

@@ -34,53 +34,25 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from ..scene import gas_amount, undeformed_volume
+from ..scene import LoadParameter
 from .continuation import LimitPoint, Target
 
 __all__ = ["Control", "AtV", "AtM", "EndV", "EndM", "ControlLimit", "PressureExtremum",
            "control_targets"]
 
 
-class Control:
-    """The load parameter c of ``load.control`` as a function of a state and its tangent.
-
-    Parameters
-    ----------
-    kind : {"pressure", "volume", "gas"}
-    r : float
-        Sectional radius (the undeformed volume V0 = 2 pi^2 r^2).
-    P_ambient : float
-        Ambient pressure of gas control (unused otherwise).
-    """
-
-    NAMES = {"pressure": "P", "volume": "V", "gas": "m"}
-    WORDS = {"pressure": "pressure", "volume": "volume", "gas": "amount of gas"}
-
-    def __init__(self, kind: str, r: float, P_ambient: float):
-        self.kind, self.r, self.P_ambient = kind, float(r), float(P_ambient)
-        self.V0 = undeformed_volume(r)
-
-    @property
-    def name(self) -> str:
-        return self.NAMES[self.kind]
+class Control(LoadParameter):
+    """The load parameter c of ``load.control`` (:class:`fem_torus.scene.LoadParameter`) of an
+    FE state and its rate along a path tangent."""
 
     def value(self, state, kind: str | None = None) -> float:
         """c at a state (``kind``: another parameter than the control's: "V" or "m")."""
-        kind = kind or self.name
-        if kind == "P":
-            return float(state.P)
-        V = state.volume()
-        return V if kind == "V" else gas_amount(state.P, V, self.r, self.P_ambient)
+        return self.of(state.P, state.volume(), kind)
 
     def rate(self, state, tangent, kind: str | None = None) -> float:
         """dc/ds along the unit path tangent at a state."""
-        kind = kind or self.name
         dP, dV = state.rates(tangent)
-        if kind == "P":
-            return dP
-        if kind == "V":
-            return dV
-        return (dP * state.volume() + (state.P + self.P_ambient) * dV) / (self.P_ambient * self.V0)
+        return self.rate_at(state.P, state.volume(), dP, dV, kind)
 
 
 @dataclass
