@@ -164,6 +164,7 @@ class ErrorEstimator:
             self.failures += 1
             return None
         st = State(fine, x[:-1], P, active=fine.rim.copy_active())
+        st.light = True
         return st
 
     def _smooth(self, pb, law):

@@ -117,6 +117,9 @@ class State:
         self.extremum = ""  # "maximum" / "minimum" of P at a located limit point
         self.tangent = None  # the unit path tangent (u, P) at the state, where it is known
         self.err_est = None  # the error estimate (fem_torus.fe.estimate), set when reported
+        #: only the quantities an error estimate compares (no wrinkled bands; of the row's
+        #: extremes only eta_max and l2_min refined)
+        self.light = False
         self._volume = None
         self._rate = None
         self._cache = None
@@ -227,12 +230,20 @@ class State:
         tv = sp.theta[vtx]
         junction = getattr(sp, "junction_vertex", None)  # the rigid rim's moving vertex
         keys = ("eta_max", "T1_min", "T2_min", "l1_min", "l1_max", "l2_min", "l2_max")
-        found = refined_extremes(tv, np.stack([eta, T1, T2, lam1, lam1, lam2, lam2])[:, vtx],
-                                 _EXTREME_SIGNS, junction)
+        stack = np.stack([eta, T1, T2, lam1, lam1, lam2, lam2])[:, vtx]
+        if self.light:  # (an error estimate's refined state: only eta_max and l2_min refined)
+            pick = [0, 5]
+            found = [(float(v), float(tv[0])) for v in
+                     np.where(_EXTREME_SIGNS > 0, stack.min(1), stack.max(1))]
+            for i, f in zip(pick, refined_extremes(tv, stack[pick], _EXTREME_SIGNS[pick],
+                                                   junction), strict=True):
+                found[i] = f
+        else:
+            found = refined_extremes(tv, stack, _EXTREME_SIGNS, junction)
         ext = dict(zip(keys, found, strict=True))
         relaxed = getattr(law, "relaxed", False)
         bands = []
-        if relaxed:
+        if relaxed and not self.light:
             # relaxed resultants are >= 0 by construction: an interpolant dipping below 0
             # next to a region boundary (where they have a kink) is not a compression
             for key in ("T1_min", "T2_min"):
