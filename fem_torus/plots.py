@@ -386,6 +386,18 @@ def physical_axis(ax, run: Run, which: str, kind: str, per: float = 1.0):
     return sec
 
 
+def _pressure_marks(ax, run: Run, line, onset_style: str) -> None:
+    """The pressures of a run's limit points (dotted) and of its wrinkling onset (labelled),
+    as lines across a pressure axis: ``line`` is ``ax.axhline`` or ``ax.axvline``."""
+    for e in run.events_of("limit_point"):
+        if e.get("P") is not None:
+            line(e["P"], color="0.5", lw=0.8, ls=":")
+    onset = _onset(run)
+    if onset is not None and onset[0] is not None:
+        line(onset[0], color="C1", lw=1.0, ls=onset_style,
+             label=f"wrinkling onset, $P = {onset[0]:.4g}$")
+
+
 def _theta_axis(ax):
     ax.set_xlim(0, math.pi)
     ax.set_xticks(*_PI_TICKS)
@@ -544,14 +556,8 @@ def fig2_pressure_stretch(runs: list[Run]):
                 continue
             _draw(ax1, run, runs, run.path[c1], run.path["P"], color, lab, smooth=True)
             _draw(ax2, run, runs, run.path[c2], run.path["P"], color, lab, smooth=True)
-    onset = _onset(runs[0])
     for ax in (ax1, ax2):
-        for e in runs[0].events_of("limit_point"):
-            if e.get("P") is not None:
-                ax.axhline(e["P"], color="0.5", lw=0.8, ls=":")
-        if onset is not None and onset[0] is not None:
-            ax.axhline(onset[0], color="C1", lw=1.0, ls="--",
-                       label=f"wrinkling onset, $P = {onset[0]:.4g}$")
+        _pressure_marks(ax, runs[0], ax.axhline, "--")
         ax.set_ylabel(r"pressure $P = pR/(C_1 h)$")
         ax.set_ylim(bottom=0)
     ax1.set_xlabel(r"meridional stretch $\lambda_1$")
@@ -777,14 +783,8 @@ def fig5_stress_pressure(runs: list[Run]):
                 if run.has("P", f"{q}_{k}"):
                     _draw(ax, run, runs, run.path["P"], run.path[f"{q}_{k}"], color, lab,
                           style=style, marker=marker, smooth=True)
-    onset = _onset(runs[0])
     for ax in (ax1, ax2):
-        for e in runs[0].events_of("limit_point"):
-            if e.get("P") is not None:
-                ax.axvline(e["P"], color="0.5", lw=0.8, ls=":")
-        if onset is not None and onset[0] is not None:
-            ax.axvline(onset[0], color="C1", lw=1.0, ls="-.",
-                       label=f"wrinkling onset, $P = {onset[0]:.4g}$")
+        _pressure_marks(ax, runs[0], ax.axvline, "-.")
         ax.axhline(0.0, color="k", lw=0.6)
         ax.set_xlabel(r"pressure $P = pR/(C_1 h)$")
         ax.set_xlim(left=0)
