@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from newton_checks import dense_band
+from test_fe_assembly import _random_state
 
 from fem_torus.fe import membrane, pressure
 from fem_torus.fe.assembly import MeridianSpace, Problem
@@ -29,10 +30,8 @@ def _space(order, n=6, points=None):
     return MeridianSpace(mesh_from_points(uniform_points(n) if points is None else points), order)
 
 
-def _state(space, rng, amplitude=0.03):
-    u = space.interpolate(lambda t: 1.02 + 0.58 * np.cos(t) + 0.02 * np.sin(2 * t),
-                          lambda t: 0.66 * np.sin(t))
-    return u + amplitude * rng.standard_normal(space.n) * space.mass / space.mass.max()
+def _state(space, rng):
+    return _random_state(space, rng, amplitude=0.03)
 
 
 

@@ -15,32 +15,13 @@ import pytest
 
 pytest.importorskip("matplotlib")
 
-from test_plots import Section  # noqa: E402
+from test_plots import write_folder  # noqa: E402
 
-from fem_torus.output import PathWriter  # noqa: E402
-from fem_torus.pipeline import ResultStage  # noqa: E402
 from fem_torus.plots import _dense, load_runs, make_figures, save_figure  # noqa: E402
-from fem_torus.scene import load_scene  # noqa: E402
 
 # the synthetic path of test_plots: P = 5 t, t = i / 25, states 5, 10, ... requested; state 10
 # (rho(0) = 1.5 * 1.4 = 2.1) is requested by rho(0), the others by P
 RHO0_SETS = ["output.at_P=[1.0, 3.0, 4.0, 5.0]", "output.at_rho0=[2.1]"]
-
-
-def write_folder(out, scene_name="paper-compliant-k20-C0.3", fe=False, save="requested",
-                 n_steps=26, sets=(), onset=True):
-    scene = load_scene(scene_name, list(sets))
-    k = 0.0 if scene.rim is None else (scene.rim.k or 1e3)
-    ts = np.linspace(0, 1, n_steps)
-    with PathWriter(out, scene, save=save) as writer:
-        stage = ResultStage(scene, writer.add_state, writer.add_event)
-        for i, t in enumerate(ts):
-            stage.state(Section(i, t, scene.torus.r, scene.material.C2, k, fe=fe,
-                                requested=i % 5 == 0 and i > 0))
-        if onset:
-            writer.add_event({"kind": "wrinkling_onset", "P": 5.0 * ts[15], "rho0": 2.0,
-                              "theta": np.pi, "detail": "T2 = 0"})
-    return out
 
 
 @pytest.fixture(scope="module")

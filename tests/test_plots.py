@@ -60,8 +60,9 @@ class Section:
                 "requested": self.requested, "l1_min": f["lam1"].min()}
 
 
-def write_folder(out, scene_name, fe=False, save="requested", n_steps=26, onset=True):
-    scene = load_scene(scene_name)
+def write_folder(out, scene_name="paper-compliant-k20-C0.3", fe=False, save="requested",
+                 n_steps=26, onset=True, sets=()):
+    scene = load_scene(scene_name, list(sets))
     k = 0.0 if scene.rim is None else (scene.rim.k or 1e3)
     ts = np.linspace(0, 1, n_steps)
     with PathWriter(out, scene, save=save) as writer:

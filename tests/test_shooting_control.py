@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 import pytest
+from test_shooting import _trace
 
 from fem_torus.pipeline import ResultStage
 from fem_torus.scene import gas_amount, load_scene
@@ -29,12 +30,6 @@ NEO_VOLUME = ["load.control=volume", "output.at_P=[]", "output.at_rho0=[]",
 P_MAX_NEO = 3.0010024
 #: the shooting reference's pressure maximum on the relaxed compliant path
 P_MAX_RELAXED = 5.468372284
-
-
-def _trace(name, overrides):
-    result = trace_path(load_scene(name, list(overrides)))
-    assert result.completed, result.reason
-    return result
 
 
 @pytest.fixture(scope="module")
