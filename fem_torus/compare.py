@@ -141,15 +141,32 @@ def compare_results(fe_result, shooting_result, scene) -> list[CompareRow]:
         flag = _unrelaxed(fe_row, sh_row)
         if flag:
             log.warning("state %s: %s", label, flag)
-        for q in COMPARED + COMPARED_SLOPES:
-            if q in fe_row and q in sh_row:
-                a, b = value_of(fe_row[q]), value_of(sh_row[q])
-                if q in EMPTY_WHEN_TAUT and (math.isnan(a) or math.isnan(b)):
-                    if not (math.isnan(a) and math.isnan(b)):  # a region in one solver only
-                        rows.append(CompareRow(label, q, a, b, "wrinkled in one solver only"))
-                    continue
-                rows.append(CompareRow(label, q, a, b, flag))
+        rows += _quantity_rows(label, fe_row, sh_row, flag)
     rows += _event_rows(fe_result, shooting_result)
+    return rows
+
+
+def _quantity_rows(label: str, fe_row: dict, sh_row: dict, note: str = "", *,
+                   missing_too: bool = True) -> list[CompareRow]:
+    """One row per quantity both rows have (:data:`COMPARED`, then the slopes).
+
+    A wrinkled region of one solver only is a row with that note, none in either no row; any
+    other quantity without a value in a solver is a row (unverified) unless ``missing_too`` is
+    false (the events: a state at an extremum of V has no finite dP/dV).
+    """
+    rows = []
+    for q in COMPARED + COMPARED_SLOPES:
+        if q not in fe_row or q not in sh_row:
+            continue
+        a, b = value_of(fe_row[q]), value_of(sh_row[q])
+        if math.isnan(a) or math.isnan(b):
+            if q in EMPTY_WHEN_TAUT:
+                if not (math.isnan(a) and math.isnan(b)):  # a region in one solver only
+                    rows.append(CompareRow(label, q, a, b, "wrinkled in one solver only"))
+                continue
+            if not missing_too:
+                continue
+        rows.append(CompareRow(label, q, a, b, note))
     return rows
 
 
@@ -193,18 +210,7 @@ def _event_rows(fe_result, shooting_result) -> list[CompareRow]:
             fe_row, sh_row = _event_state(fe_result, fe_ev[i]), _event_state(shooting_result, sh_ev[i])
             if fe_row is None or sh_row is None:
                 fe_row, sh_row = fe_ev[i], sh_ev[i]  # the event's own P and rho0
-            for q in COMPARED + COMPARED_SLOPES:
-                if q not in fe_row or q not in sh_row:
-                    continue
-                a, b = value_of(fe_row[q]), value_of(sh_row[q])
-                if math.isnan(a) and math.isnan(b):
-                    continue
-                if q in EMPTY_WHEN_TAUT and (math.isnan(a) or math.isnan(b)):
-                    rows.append(CompareRow(label, q, a, b, "wrinkled in one solver only"))
-                    continue
-                if math.isnan(a) or math.isnan(b):
-                    continue  # (dP_dV has no finite value at an extremum of V)
-                rows.append(CompareRow(label, q, a, b))
+            rows += _quantity_rows(label, fe_row, sh_row, missing_too=False)
     return rows
 
 
