@@ -120,26 +120,13 @@ def _global_options_first(argv: list[str]) -> list[str]:
     """``-v`` / ``-vv`` / ``-q`` (and the long forms) wherever they stand, moved before the
     command, so that ``fem-torus solve SCENE -q`` means ``fem-torus -q solve SCENE``.
 
-    Tokens after ``--`` and the value of an option that takes one (``--set -q`` is no
-    option) stay where they are.
+    Tokens after ``--`` stay where they are. No option's value can be one of these words, so
+    an option left without its value (``--set -q``) is refused by the parser as before.
     """
-    front, rest = [], []
-    takes_value = ("--set", "--out", "--grid", "--orders", "--elements", "--rtols", "--methods",
-                   "--repeats", "--cases", "--limit", "--workers", "--field", "--format", "--only",
-                   "--scheduler", "--solver", "--state")
-    i = 0
-    while i < len(argv):
-        a = argv[i]
-        if a == "--":
-            rest += argv[i:]
-            break
-        if a in takes_value and i + 1 < len(argv):
-            rest += [a, argv[i + 1]]
-            i += 2
-            continue
-        (front if _GLOBAL_OPTION.match(a) else rest).append(a)
-        i += 1
-    return front + rest
+    cut = argv.index("--") if "--" in argv else len(argv)
+    head, tail = argv[:cut], argv[cut:]
+    return ([a for a in head if _GLOBAL_OPTION.match(a)]
+            + [a for a in head if not _GLOBAL_OPTION.match(a)] + tail)
 
 
 def _command_of(argv: list[str]) -> str:
