@@ -208,13 +208,8 @@ class ErrorEstimator:
         system.constrain_P(P)
         if isinstance(item, RigidJunction):
             # the junction vertex nearest theta_c, moved there; the fields carried over
-            theta_c = float(state.junction_theta)
-            J = item._vertex_for(theta_c)
-            lo, hi = item.window(J)
-            if not lo < theta_c < hi:
-                return fpb, None
-            u = item.transfer(fpb, state.fe_u, None, J, theta_c, space=state.fe_problem.space)
-            item.J, item.engaged = J, True
+            u = item.engaged_guess(state.fe_u, float(state.junction_theta),
+                                   space=state.fe_problem.space)
             return fpb, self._one_step(system, np.append(u, P))
         else:
             u0 = prolong(base.space, fpb.space, state.u)

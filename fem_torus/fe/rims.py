@@ -305,15 +305,21 @@ class _Junction:
         J = int(np.argmin(np.abs(self.vertices - theta_c)))
         return min(max(J, 1), self.n_elements - 1)
 
-    def _engage_at(self, system, u_guess, P, theta_c, opts, space=None):
-        """Solve the rim problem from fields ``u_guess`` (on ``space``) with the junction near
-        ``theta_c``: the vertex nearest it, theta_c kept inside its window."""
+    def engaged_guess(self, u_guess, theta_c, space=None):
+        """The rim problem's unknowns carrying fields ``u_guess`` (on ``space``) with the
+        junction at ``theta_c``: the vertex nearest it, theta_c kept inside its window. The
+        item is engaged there."""
         J = self._vertex_for(theta_c)
         lo, hi = self.window(J)
         if not lo < theta_c < hi:
             theta_c = 0.5 * (self.vertices[J] + hi)
         u = self.transfer(self.problem, u_guess, None, J, theta_c, space=space)
         self.J, self.engaged = J, True
+        return u
+
+    def _engage_at(self, system, u_guess, P, theta_c, opts, space=None):
+        """Solve the rim problem from :meth:`engaged_guess`."""
+        u = self.engaged_guess(u_guess, theta_c, space=space)
         return solve_point(system, np.append(u, P), opts, active=self.active)
 
     # -- states -------------------------------------------------------------------------------
