@@ -161,6 +161,33 @@ class _Hit:
         raise NotImplementedError
 
 
+class _RequestedTake:
+    """A requested state between two points: landed on, emitted as requested, done."""
+
+    def take(self, tracer, a, b) -> bool:
+        state = self.land(tracer, a, b)
+        self.targets(tracer).remove(self.value)
+        self.mark(state)
+        tracer._emit(state, requested=True)
+        return False
+
+
+class _EndTake:
+    """The end of the path between two points (requested too if it is a target)."""
+
+    def take(self, tracer, a, b) -> bool:
+        state = self.land(tracer, a, b)
+        tracer.finished = True
+        targets = self.targets(tracer)
+        requested = self.value in targets
+        if requested:
+            self.mark(state)
+        tracer._emit(state, requested=requested)
+        if requested:
+            targets.remove(self.value)
+        return True
+
+
 @dataclass(frozen=True)
 class _Linear(_Hit):
     """A target linear in ``Z``: ``Z[idx] = value`` (P or rho(0)), landed on exactly."""
@@ -168,28 +195,22 @@ class _Linear(_Hit):
     idx: int
     value: float
 
+    def land(self, tracer, a, b):
+        return tracer._land(a, b, self.idx, self.value)
 
-class _Requested(_Linear):
+    def targets(self, tracer) -> list:
+        return tracer.targets.get(self.idx, [])
+
+    def mark(self, state) -> None:
+        """(a landed state's kind stays as the state has it)"""
+
+
+class _Requested(_RequestedTake, _Linear):
     """A requested state (``output.at_P``, ``output.at_rho0``)."""
 
-    def take(self, tracer, a, b) -> bool:
-        state = tracer._land(a, b, self.idx, self.value)
-        tracer.targets[self.idx].remove(self.value)
-        tracer._emit(state, requested=True)
-        return False
 
-
-class _End(_Linear):
+class _End(_EndTake, _Linear):
     """The end of the path (``path.P_max``, ``path.rho0_max``)."""
-
-    def take(self, tracer, a, b) -> bool:
-        state = tracer._land(a, b, self.idx, self.value)
-        tracer.finished = True
-        requested = self.value in tracer.targets.get(self.idx, [])  # requested too if a target
-        tracer._emit(state, requested=requested)
-        if requested:
-            tracer.targets[self.idx].remove(self.value)
-        return True
 
 
 @dataclass(frozen=True)
@@ -200,32 +221,22 @@ class _OnControl(_Hit):
     quantity: str
     value: float
 
+    def land(self, tracer, a, b):
+        return tracer._land_on(a, b, self.quantity, self.value)
 
-class _RequestedOn(_OnControl):
+    def targets(self, tracer) -> list:
+        return tracer.c_targets.get(self.quantity, [])
+
+    def mark(self, state) -> None:
+        state.kind = f"at_{self.quantity}"
+
+
+class _RequestedOn(_RequestedTake, _OnControl):
     """A requested state (``output.at_V``, ``output.at_m``)."""
 
-    def take(self, tracer, a, b) -> bool:
-        state = tracer._land_on(a, b, self.quantity, self.value)
-        tracer.c_targets[self.quantity].remove(self.value)
-        state.kind = f"at_{self.quantity}"
-        tracer._emit(state, requested=True)
-        return False
 
-
-class _EndOn(_OnControl):
+class _EndOn(_EndTake, _OnControl):
     """The end of the path (``path.V_max``, ``path.m_max``)."""
-
-    def take(self, tracer, a, b) -> bool:
-        state = tracer._land_on(a, b, self.quantity, self.value)
-        tracer.finished = True
-        targets = tracer.c_targets.get(self.quantity, [])
-        requested = self.value in targets  # requested too if a target
-        if requested:
-            state.kind = f"at_{self.quantity}"
-        tracer._emit(state, requested=requested)
-        if requested:
-            targets.remove(self.value)
-        return True
 
 
 @dataclass(frozen=True)
