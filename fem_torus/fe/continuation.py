@@ -183,9 +183,7 @@ class LinearTarget(Target):
             s = system.wdot(a.t, res.x - a.x)
             if -1e-6 * ds <= s <= hi + 1e-6 * ds:
                 t = system.tangent(res.J, previous=a.t)
-                st = _make_state(system, res)
-                st.tangent = t
-                return s, st, t
+                return s, _make_state(system, res, tangent=t), t
             log.debug("landing on %s = %g converged outside the segment (s = %g of %g)",
                       self.kind, self.value, s, hi)
         return None
@@ -529,11 +527,14 @@ class LegOutcome:
     end_target: Target | None = None  # the end target that finished the leg
 
 
-def _make_state(system, res, kind="step", requested=False):
+def _make_state(system, res, kind="step", requested=False, tangent=None):
+    """The :class:`~.post.State` of a converged solve (``tangent``: its unit path tangent)."""
     pb = system.problem
     active = system.rim.copy_active()
-    return State(pb, res.x[: pb.n].copy(), float(res.x[-1]), kind=kind, requested=requested,
-                 active=active, iterations=res.iterations)
+    st = State(pb, res.x[: pb.n].copy(), float(res.x[-1]), kind=kind, requested=requested,
+               active=active, iterations=res.iterations)
+    st.tangent = tangent
+    return st
 
 
 def solve_point(system, x0, opts, *, active=None):
@@ -862,8 +863,7 @@ def _step(system, a: Point, ds: float, opts: LegOptions):
             if opts.P_floor is not None and res.x[-1] <= opts.P_floor:
                 res.reason = f"step to P = {res.x[-1]:.3g} <= {opts.P_floor:g}"
             elif turn <= opts.max_turn or changed_set:
-                st = _make_state(system, res)
-                st.tangent = t_b
+                st = _make_state(system, res, tangent=t_b)
                 res.reason = _inadmissible(st)
                 if not res.reason:
                     return Point(res.x.copy(), t_b, st, st.active), res, ds
@@ -902,9 +902,8 @@ def _root_find(system, tg, a, hi, opts, x_of, fa, fb):
         res = solve_point(system, x_of(s), opts, active=a.active)
         if not res.converged:
             raise _NoConvergence(res.reason)
-        st = _make_state(system, res)
         t = system.tangent(res.J, previous=a.t)
-        st.tangent = t
+        st = _make_state(system, res, tangent=t)
         cache[s] = (res, st, t)
         return cache[s]
 

@@ -140,7 +140,7 @@ class ControlLimit(Target):
     def event(self, state) -> dict:
         c = self.control
         return {"kind": "limit_point", "P": state.P, "rho0": state.row()["rho0"], "theta": None,
-                "detail": f"{c.WORDS[c.kind]} {state.extremum or 'extremum'}: d{c.name}/ds = 0 at "
+                "detail": f"{c.word} {state.extremum or 'extremum'}: d{c.name}/ds = 0 at "
                           f"{c.name} = {c.value(state):.10g} (load.control = {c.kind!r})"}
 
 
