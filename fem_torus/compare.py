@@ -562,7 +562,6 @@ def _run_concurrently(scene, out_dir: Path, resume: bool, progress, on_note):
             later.put(("end", None))
 
     thread = threading.Thread(target=run_shooting, name="compare-shooting", daemon=False)
-    thread.start()
 
     def hand_on(item):
         kind, value = item
@@ -580,6 +579,7 @@ def _run_concurrently(scene, out_dir: Path, resume: bool, progress, on_note):
             logging.getLogger(record.name).handle(record)
 
     try:
+        thread.start()  # (inside: an interrupt at any point lets the thread end below)
         try:
             on_state = None if progress is None else partial(progress, "fe")
             fe_result = trace_or_resume(scene, fe, out_dir / "fe", resume=resume, on_state=on_state,
@@ -601,8 +601,11 @@ def _run_concurrently(scene, out_dir: Path, resume: bool, progress, on_note):
         thread.join()
         drain_logs()
     except BaseException:
+        outcome.setdefault("fe_error", True)  # a shooting path not started yet is not started
+        fe_done.set()
         link.stop()
-        thread.join()
+        if thread.ident is not None:
+            thread.join()
         drain_logs()
         raise
     finally:

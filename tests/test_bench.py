@@ -409,3 +409,32 @@ def test_ctrl_c_of_a_concurrent_compare_is_an_interrupt(sequential, tmp_path, de
     if out.exists():
         assert main(["-q", "compare", *SMALL, "--out", str(out), "--resume"]) == 0
         _same_comparison(out, sequential)
+
+
+_INTERRUPT_AT_START = """
+import sys, threading
+import fem_torus.compare as compare_mod
+from fem_torus.scene import load_scene
+
+class Interrupting(threading.Thread):
+    def start(self):  # Ctrl-C right after the shooting thread has started
+        super().start()
+        if self.name == "compare-shooting":
+            raise KeyboardInterrupt
+
+compare_mod.threading.Thread = Interrupting
+scene = load_scene("paper-compliant-k20-C0.3", ["fe.elements=16", "path.P_max=1", "output.at_P=[1.0]"])
+try:
+    compare_mod._run_concurrently(scene, __import__("pathlib").Path(sys.argv[1]), False, None, None)
+except KeyboardInterrupt:
+    print("interrupted")
+"""
+
+
+@pytest.mark.skipif(not compare_mod.concurrent_available(), reason="needs fork and two cores")
+def test_an_interrupt_as_the_shooting_thread_starts_ends_the_compare(tmp_path):
+    # the shooting thread waits for the FE path to start or end; an interrupt before the FE
+    # path's own try block must still release it, or the process never exits (it hung once)
+    proc = subprocess.run([sys.executable, "-c", _INTERRUPT_AT_START, str(tmp_path / "c")],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0 and proc.stdout.strip() == "interrupted", proc.stderr
