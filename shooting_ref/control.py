@@ -42,13 +42,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numpy.polynomial import legendre
 
 from fem_torus.scene import LoadParameter
 
 from .lanes import LaneSet, integrate_lanes
 from .multiple import MAX_STEPS, LinearSolver
 from .problems import Breakdown
+from .state import step_quadrature
 
 __all__ = ["Control", "volume_rate", "path_rates"]
 
@@ -112,11 +112,7 @@ def volume_rate(problem, layout, X, dX) -> float:
     res = integrate_lanes(problem.model, perturbed, dense=True, max_steps=MAX_STEPS)
     if not res.ok:
         raise Breakdown(f"volume rate: {res.why}", math.nan)
-    x, w = legendre.leggauss(8)  # as build_state's quadrature: 8 points per solver step
-    ts = res.ts
-    half = 0.5 * np.diff(ts)
-    tau = (ts[:-1, None] + half[:, None] * (x[None, :] + 1.0)).ravel()
-    wt = (half[:, None] * w[None, :]).ravel()
+    tau, wt = step_quadrature(res.ts)  # build_state's quadrature
     Y = res.at(tau)  # (4, n, ng), complex
     rho, deta = Y[0], Y[3]
     vol = np.sum(wt[None, :] * length[:, None] * rho * rho * deta)

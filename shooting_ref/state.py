@@ -355,6 +355,17 @@ def build_state(problem, layout, X, n_output: int) -> ShootingState:
     )
 
 
+def step_quadrature(ts) -> tuple[np.ndarray, np.ndarray]:
+    """Eight Gauss-Legendre points per solver step of a lane integration (steps ``ts`` in
+    tau): the points and their weights in tau (the order-7 dense output is integrated far
+    below the integration error)."""
+    x, w = legendre.leggauss(8)
+    half = 0.5 * np.diff(ts)
+    tau = (ts[:-1, None] + half[:, None] * (x[None, :] + 1.0)).ravel()
+    wt = (half[:, None] * w[None, :]).ravel()
+    return tau, wt
+
+
 def _quadratures(problem, layout, X, res):
     """Energy, ``int rho^2 eta'`` and meridian length per lane, Gauss on each solver step.
 
@@ -367,11 +378,7 @@ def _quadratures(problem, layout, X, res):
     a, Lk = (v.real for v in problem.regions_of(layout, X))
     kb = problem.branch_k(layout)
     wb = problem.branch_w(layout)
-    x, w = legendre.leggauss(8)
-    ts = res.ts
-    half = 0.5 * np.diff(ts)
-    tau = (ts[:-1, None] + half[:, None] * (x[None, :] + 1.0)).ravel()
-    wt = (half[:, None] * w[None, :]).ravel()
+    tau, wt = step_quadrature(res.ts)
     Y = res.at(tau).real  # (4, n, ng)
     theta = a[:, None] + tau[None, :] * Lk[:, None]
     rho, _, drho, deta = Y
