@@ -247,14 +247,19 @@ class _End(LinearTarget):
         if not self.end or self.done:
             return ds
         idx = self.index(system)
-        rate = a.t[idx]
-        gap = self.value - a.x[idx]
-        if rate != 0.0 and gap / rate > 0.0:
-            over = 0.05 * abs(gap)
-            if self.overshoot is not None:
-                over = min(over, self.overshoot * abs(self.value))
-            ds = min(ds, (abs(gap) + over) / abs(rate))
-        return ds
+        limit = None if self.overshoot is None else self.overshoot * abs(self.value)
+        return capped_step(ds, self.value - a.x[idx], a.t[idx], limit)
+
+
+def capped_step(ds: float, gap: float, rate: float, limit: float | None = None) -> float:
+    """``ds`` shortened so that a predictor moving a quantity at ``rate`` per unit arc length
+    runs at most 5 % of its ``gap`` to an end past it (and at most ``limit``)."""
+    if rate != 0.0 and gap / rate > 0.0:
+        over = 0.05 * abs(gap)
+        if limit is not None:
+            over = min(over, limit)
+        ds = min(ds, (abs(gap) + over) / abs(rate))
+    return ds
 
 
 @dataclass

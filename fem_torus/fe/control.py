@@ -35,7 +35,7 @@ import math
 from dataclasses import dataclass
 
 from ..scene import LoadParameter
-from .continuation import LimitPoint, Target
+from .continuation import LimitPoint, Target, capped_step
 
 __all__ = ["Control", "AtV", "AtM", "EndV", "EndM", "ControlLimit", "PressureExtremum",
            "control_targets"]
@@ -99,11 +99,8 @@ class _EndOn(_OnParameter):
         (the linear estimate from the rate at ``a``)."""
         if self.done:
             return ds
-        gap = self.value - self.control.value(a.state, self.quantity)
-        rate = self.control.rate(a.state, a.t, self.quantity)
-        if rate != 0.0 and gap / rate > 0.0:
-            ds = min(ds, 1.05 * abs(gap) / abs(rate))
-        return ds
+        return capped_step(ds, self.value - self.control.value(a.state, self.quantity),
+                           self.control.rate(a.state, a.t, self.quantity))
 
 
 @dataclass
