@@ -93,6 +93,7 @@ def test_fe_bench_keeps_the_best_of_its_runs():
     assert 0.0 < result.stats["wall_s"] <= wall
 
 
+@pytest.mark.slow
 def test_shooting_bench_through_the_registry(capsys):
     args = ["--scenes", "paper-free-C0.3", "--methods", "newton", "--integrators", "compiled"]
     assert SOLVERS["shooting"].run_bench(args) == 0

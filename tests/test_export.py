@@ -377,25 +377,34 @@ E2E_SETTINGS = ["--set", "path.P_max=3.0", "--set", "output.at_P=[1.0, 3.0]",
                 "--set", "output.vtk_n_phi=32"]
 
 
-_E2E_RUNS: dict = {}  # shared with test_render.py, which imports the fixture
+class _Runs(dict):
+    """paper-compliant-k20-C0.3 up to P = 3 with --vtk, each solver's run made when first
+    asked for (``runs["shoot"]``, ``runs["solve"]``)."""
+
+    EXTRA = {"shoot": [], "solve": ["--set", "fe.elements=32"]}
+
+    def __init__(self, base):
+        super().__init__()
+        self.base = base
+
+    def __missing__(self, command):
+        from fem_torus.cli import main
+
+        folder = self.base / command
+        assert main([command, "paper-compliant-k20-C0.3", *E2E_SETTINGS, *self.EXTRA[command],
+                     "--vtk", "--out", str(folder)]) == 0
+        self[command] = folder
+        return folder
 
 
 @pytest.fixture(scope="session")
 def solved_runs(tmp_path_factory):
-    """paper-compliant-k20-C0.3 up to P = 3 by both solvers, with --vtk (about 7 s together)."""
-    from fem_torus.cli import main
-
-    if not _E2E_RUNS:
-        out = tmp_path_factory.mktemp("e2e")
-        for command, extra in (("shoot", []), ("solve", ["--set", "fe.elements=32"])):
-            folder = out / command
-            assert main([command, "paper-compliant-k20-C0.3", *E2E_SETTINGS, *extra, "--vtk",
-                         "--out", str(folder)]) == 0
-            _E2E_RUNS[command] = folder
-    return _E2E_RUNS
+    """The two solvers' real runs (:class:`_Runs`; shared with test_render.py, which imports
+    the fixture): the shooting one only where a test asks for it."""
+    return _Runs(tmp_path_factory.mktemp("e2e"))
 
 
-@pytest.mark.parametrize("command", ["shoot", "solve"])
+@pytest.mark.parametrize("command", [pytest.param("shoot", marks=pytest.mark.slow), "solve"])
 def test_real_path_vtk_agrees_with_the_solver(solved_runs, command):
     folder = solved_runs[command]
     with open(folder / "path.csv", encoding="utf-8") as fh:

@@ -104,7 +104,7 @@ def folders(tmp_path_factory):
 
 
 @pytest.mark.parametrize("kind,expected", [
-    ("rim", ALL),
+    pytest.param("rim", ALL, marks=pytest.mark.slow),
     pytest.param("free", NO_RIM, marks=pytest.mark.slow),
     pytest.param("compare", ALL, marks=pytest.mark.slow),
 ])

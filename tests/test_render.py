@@ -100,7 +100,7 @@ def test_without_pyvista_render_says_what_to_install(run_dir, monkeypatch, tmp_p
     assert not (tmp_path / "x.png").exists()
 
 
-@pytest.mark.parametrize("command", ["shoot", "solve"])
+@pytest.mark.parametrize("command", [pytest.param("shoot", marks=pytest.mark.slow), "solve"])
 def test_render_a_real_state(solved_runs, command, tmp_path):  # noqa: F811 - the fixture
     pytest.importorskip("pyvista")
     out = render_folder(solved_runs[command], "T2", P=3.0, out=tmp_path / "real.png",

@@ -139,6 +139,7 @@ def test_envelope_identity(name, request):
     assert dPi_dP == pytest.approx(-mid["volume"] / (4.0 * math.pi), rel=1e-6)
 
 
+@pytest.mark.slow
 def test_results_unchanged_when_rtol_tightened(free03):
     tight = _trace("paper-free-C0.3", [*ENVELOPE, "shooting.rtol=1e-13", "shooting.atol=1e-14"])
     for P in (1.0, 2.0, 4.0):

@@ -43,6 +43,7 @@ def test_errors_fall_with_resolution(study):
     assert all(r.completed and np.isfinite(r.wall_s) and r.wall_s > 0 for r in study.runs)
 
 
+@pytest.mark.slow
 def test_cli_writes_csv_and_png(tmp_path):
     args = ["study", "error-vs-time", "paper-free-C0.3", "--out", str(tmp_path),
             "--orders", "2", "--elements", "8,16", "--rtols", "1e-8",
