@@ -64,6 +64,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import gc
 import hashlib
 import io
 import itertools
@@ -397,12 +398,18 @@ def _make_executor(scheduler: str | None, workers: int | None) -> tuple[Executor
         from dask.distributed import Client
     except ImportError:
         raise InputError("--scheduler: Dask is not installed; pip install 'fem-torus[dask]'") from None
+    text = None
     try:
         client = Client(scheduler, timeout="10s")
     except Exception as exc:  # noqa: BLE001 - dask raises OSError, ValueError, TypeError, ...
         text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    if text is not None:
+        # the half-made client closes itself when collected; collected later, inside another
+        # client's start, that close waits for a lock the start holds (a deadlock seen once
+        # in the tests): collect it here, outside any client
+        gc.collect()
         raise InputError(f"--scheduler: cannot reach {scheduler!r} ({text}); give the address "
-                         "of a running Dask scheduler, e.g. tcp://host:8786") from None
+                         "of a running Dask scheduler, e.g. tcp://host:8786")
     return client.get_executor(), client
 
 
