@@ -486,6 +486,10 @@ class FESpec:
                                 "largest relative error of the compared quantities) by the same "
                                 "state solved on the mesh with each element split in two; it "
                                 "adds about half the path's time")
+    wrinkle_vertex: bool = _key(True, "past the wrinkling onset, each reported state is solved "
+                                "again on its mesh with a vertex at every wrinkle-region "
+                                "boundary, so relaxed states converge at the element's full "
+                                "order (false: the boundary stays inside an element)")
     ds_max: float = _key(0.2, "largest arc-length step (rms change of rho, eta and P)",
                          check=_positive)
     P_start: float | None = _key(None, "pressure of the taut starting state (default: "

@@ -173,7 +173,10 @@ def test_relaxed_path_past_the_onset(name):
         inside = f["theta"] > r["wrinkled_from"] + 1e-9
         # no hoop stress on the wrinkled region, and none lost elsewhere
         assert np.all(f["T2"][inside] == 0.0)
-        assert np.all(f["T2"][~inside] > 0.0) and np.all(f["T1"] > 0.0)
+        # (the boundary is a mesh vertex, fe.wrinkle_vertex: T2 vanishes there too)
+        taut = f["theta"] < r["wrinkled_from"] - 1e-9
+        assert np.all(f["T2"][taut] > 0.0) and np.all(f["T1"] > 0.0)
+        assert np.all(f["T2"][~taut & ~inside] >= 0.0)
         assert r["T2_min"] == 0.0 and r["T2_pi"] == 0.0
         # the geometric hoop stretch is below the natural width there: wrinkles
         assert np.all(f["lam2"][inside] * np.sqrt(f["lam1"][inside]) < 1.0 + 1e-9)
@@ -223,10 +226,14 @@ def test_resume_on_the_relaxed_leg_gives_the_same_states():
 
 
 # Fitted orders past the onset against 2048 P2 elements, P = 5.2, 5.5, 6.0 (free) and 5.25,
-# 5.3, 5.4 (compliant), 128 ... 1024 elements. Measured: free rho(0) 4.0, lam1(pi) 3.1,
-# lam2(pi) 2.9, wrinkled_from 3.5; compliant rho(0) 3.0, lam1(pi) 3.1, lam2(pi) 2.5,
-# wrinkled_from 4.3. The region boundary is not a mesh node: the element cut by it integrates
-# on a split rule, which keeps most of the order (without it: 1.5-2.7).
+# 5.3, 5.4 (compliant), 128 ... 1024 elements. The region boundary is a mesh vertex of every
+# reported state (fe.wrinkle_vertex): measured on 64 ... 512, free rho(0) 4.00, lam1(pi) 4.02,
+# lam2(pi) 3.99, wrinkled_from 4.1; compliant rho(0) 4.02, lam1(pi) 4.00, lam2(pi) 4.2,
+# wrinkled_from 5.0. With the boundary inside an element (split rule only): free lam2(pi) 2.9,
+# compliant 2.5. On 128 ... 1024 against 2048, wrinkled_from (the root of the hoop condition on
+# the taut side's fields, whose derivatives at a vertex converge at h^p) fits 2.3 (free) and
+# 3.1 (compliant), though smaller at every mesh than with the boundary inside (on 512: 2.3e-7
+# and 6.3e-8 against 8.3e-6 and 4e-6).
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["paper-free-C0.3", "paper-compliant-k20-C0.3"])
 def test_relaxed_mesh_convergence(name):
@@ -236,11 +243,12 @@ def test_relaxed_mesh_convergence(name):
         res = _relaxed_path(name, f"fe.elements={n}")
         assert res.completed, (n, res.reason)
         rows[n] = [s.row() for s in _at_P(res)]
-    for q, rate in (("rho0", 2.5), ("l1_pi", 2.5), ("l2_pi", 2.0), ("wrinkled_from", 2.5)):
+    for q, rate in (("rho0", 3.8), ("l1_pi", 3.8), ("l2_pi", 3.8), ("wrinkled_from", 2.0)):
         errs = [max(abs(a[q] - b[q]) / abs(b[q]) for a, b in zip(rows[n], rows[2048], strict=True))
                 for n in meshes]
         slope = np.polyfit(np.log(1.0 / np.array(meshes)), np.log(errs), 1)[0]
         assert slope >= rate, (q, slope, errs)
+        assert errs[2] < 1e-6, (q, errs)  # 512 elements (measured <= 3.6e-7)
 
 
 # FE against the shooting reference's relaxed paths (its own multi-region formulation:

@@ -147,16 +147,18 @@ def test_model_rim_radius():
 
 
 def test_default_radius_reproduces_the_paper_rim_bit_for_bit():
-    """rim.radius = 1 - r (given or by default) gives the rows of the code before the key,
-    bit for bit (the values below are the rows of that code for this scene)."""
+    """rim.radius = 1 - r (given or by default) gives the same rows bit for bit, and the rows
+    of the code before the key (the values below) to 1e-12: the last digits move with the
+    numpy and scipy builds (2e-15 measured between two), not with the code."""
     over = ["path.P_max=2.0", "output.at_P=[1.0]"]
     res = trace_path(load_scene("paper-compliant-k20-C0.3", over))
     same = trace_path(load_scene("paper-compliant-k20-C0.3", [*over, "rim.radius=0.5"]))
     assert res.completed and len(res.states) == 14
     last = res.states[-1].solution.values
     assert (last["rho0"], last["l1_pi"], last["contact_angle"], last["contact_length"]) == (
-        1.5543053221450795, 1.2202808971626422, 0.3413406009940512, 0.41511829985747023)
-    assert res.states[5]["rho0"] == 1.5007454298708023
+        pytest.approx((1.5543053221450795, 1.2202808971626422, 0.3413406009940512,
+                       0.41511829985747023), rel=1e-12))
+    assert res.states[5]["rho0"] == pytest.approx(1.5007454298708023, rel=1e-12)
     assert not [e for e in res.events if e["kind"].startswith("contact_")]
     for s, t in zip(res.states, same.states, strict=True):
         for key, v in s.solution.values.items():  # bit for bit (NaN: an empty field in both)
@@ -165,13 +167,15 @@ def test_default_radius_reproduces_the_paper_rim_bit_for_bit():
 
 # -- slow: the events ---------------------------------------------------------------------------
 def test_default_radius_rigid_rows_bit_for_bit():
-    """As above for the rigid rim (2 s): the rows of the code before ``rim.radius``."""
+    """As above for the rigid rim (2 s): the rows of the code before ``rim.radius`` (to 1e-12,
+    as above)."""
     res = trace_path(load_scene("paper-rigid-C0.3", ["path.P_max=2.0", "output.at_P=[1.0]"]))
     assert res.completed and len(res.states) == 16
     last = res.states[-1].solution.values
     assert (last["rho0"], last["l1_pi"], last["contact_angle"], last["contact_length"]) == (
-        1.5559831263975763, 1.1795738095762511, 0.1444846105962776, 0.1706096393730212)
-    assert res.states[5]["contact_angle"] == 0.01474004602973204
+        pytest.approx((1.5559831263975763, 1.1795738095762511, 0.1444846105962776,
+                       0.1706096393730212), rel=1e-12))
+    assert res.states[5]["contact_angle"] == pytest.approx(0.01474004602973204, rel=1e-12)
 
 
 @pytest.mark.slow

@@ -673,6 +673,7 @@ class Problem:
         h = sp.h[cut]
 
         def stretches(i, t):
+            """lam1, lam2 of elements ``cut[i]`` at their points ``t`` (arrays alike)."""
             pw = t[:, None] ** k
             dpw = np.zeros_like(pw)
             dpw[:, 1:] = k[1:] * t[:, None] ** k[:-1]
@@ -681,23 +682,48 @@ class Problem:
             theta = sp.x0[cut[i]] + h[i] * t
             return s / r, rho / (1.0 + r * np.cos(theta))
 
+        def condition(i, a, b, t):
+            """The boundary condition of the region pairs (a, b) at the points t."""
+            lam1, lam2 = stretches(i, t)
+            out = np.empty_like(t)
+            for pair in set(zip(a.tolist(), b.tolist(), strict=True)):
+                sel = (a == pair[0]) & (b == pair[1])
+                out[sel] = boundary_condition(*pair, lam1[sel], lam2[sel])
+            return out
+
         c = codes[cut]
         change = c[:, 1:] != c[:, :-1]  # (n, Q + 1)
         m = int(change.sum(1).max())
         breaks = np.ones((cut.size, m + 2))
         breaks[:, 0] = 0.0
-        for i in range(cut.size):
-            for j, pos in enumerate(np.flatnonzero(change[i])):
-                pair = (c[i, pos], c[i, pos + 1])
-                lo, hi = np.array([xi[pos]]), np.array([xi[pos + 1]])
-                f_lo = boundary_condition(*pair, *stretches(i, lo))
-                for _ in range(60):
-                    mid = 0.5 * (lo + hi)
-                    f_mid = boundary_condition(*pair, *stretches(i, mid))
-                    left = np.sign(f_mid) == np.sign(f_lo)
-                    lo, f_lo = np.where(left, mid, lo), np.where(left, f_mid, f_lo)
-                    hi = np.where(left, hi, mid)
-                breaks[i, 1 + j] = 0.5 * (lo + hi)[0]
+        # every change between two sample points at once: the Illinois variant of regula
+        # falsi (superlinear, the root kept bracketed), to rounding
+        ii, pos = np.nonzero(change)
+        slot = 1 + np.concatenate([np.arange(n) for n in change.sum(1)])
+        ca, cb = c[ii, pos], c[ii, pos + 1]
+        lo, hi = xi[pos].astype(float), xi[pos + 1].astype(float)
+        f_lo, f_hi = condition(ii, ca, cb, lo), condition(ii, ca, cb, hi)
+        side = np.zeros(lo.size, dtype=np.int8)  # the end kept last time (Illinois halving)
+        for _ in range(60):
+            live = (hi - lo > 4e-16) & (f_lo != 0.0) & (f_hi != 0.0)
+            if not live.any():
+                break
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = hi - f_hi * (hi - lo) / (f_hi - f_lo)
+            bad = ~np.isfinite(t) | (t <= lo) | (t >= hi)
+            t = np.where(bad, 0.5 * (lo + hi), t)
+            f_t = np.where(live, condition(ii, ca, cb, t), 0.0)
+            left = live & (np.sign(f_t) == np.sign(f_lo))  # the root is in (t, hi)
+            right = live & ~left
+            lo, f_lo = np.where(left, t, lo), np.where(left, f_t, f_lo)
+            hi, f_hi = np.where(right, t, hi), np.where(right, f_t, f_hi)
+            f_hi = np.where(left & (side == 1), 0.5 * f_hi, f_hi)
+            f_lo = np.where(right & (side == -1), 0.5 * f_lo, f_lo)
+            side = np.where(left, 1, np.where(right, -1, side)).astype(np.int8)
+        root = np.where(f_lo == 0.0, lo, np.where(f_hi == 0.0, hi, 0.5 * (lo + hi)))
+        # an end point where the pair's condition is not bracketed (rounding at a vertex):
+        # the end itself
+        breaks[ii, slot] = root
         breaks = np.sort(breaks, axis=1)
         phi, dphi, w, theta = sp.sub_quadrature(cut, breaks, rich=True)
         ys = sp._y(phi, dphi, rl[cut], el[cut])

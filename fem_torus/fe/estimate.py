@@ -235,7 +235,9 @@ class ErrorEstimator:
             log.debug("refined state at P = %.6g: no row (%s)", state.P, exc)
             self.failures += 1
             return math.nan
-        return estimate_of(a, b, 3.0 if a.get("relaxed") else 2.0 * self.order)
+        # a wrinkle boundary inside an element lowers the order (fe.wrinkle_vertex)
+        inside = a.get("relaxed") and not getattr(state, "wrinkle_vertices", False)
+        return estimate_of(a, b, 3.0 if inside else 2.0 * self.order)
 
 
 #: the stress resultants: a vanishing one (T2 at the wrinkling onset) is measured against this

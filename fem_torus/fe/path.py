@@ -42,7 +42,7 @@ from .continuation import (
     leg_items,
     trace_leg,
 )
-from .control import control_targets, is_end_reached
+from .control import Control, control_targets, is_end_reached
 from .estimate import ErrorEstimator
 from .layer import default_refinement, layer_layout
 from .mesh import build_mesh
@@ -50,6 +50,7 @@ from .post import State, undeformed_state
 from .rims import make_rim
 from .start import default_P_start, taut_start
 from .system import PathSystem
+from .wrinkle_vertex import WrinkleVertex
 
 log = logging.getLogger(__name__)
 
@@ -194,8 +195,21 @@ class _Driver:
         self.emitted: set = set()  # ids of the states reported (a state is reported once)
         fe = scene.fe
         self.estimator = ErrorEstimator(fe.order, fe.tol) if fe.error_estimate else None
+        self.wrinkle_vertex = None
+        if fe.wrinkle_vertex and scene.material.wrinkling == "relaxed":
+            load = scene.load
+            self.wrinkle_vertex = WrinkleVertex(fe.tol, Control(load.control, scene.torus.r,
+                                                                load.ambient))
+        self._replaced: list = []  # path states solved again: kept, their ids are in emitted
 
     def state(self, st, leg: LegPoint | None) -> None:
+        self.emitted.add(id(st))
+        if self.wrinkle_vertex is not None:
+            # a relaxed state: solved again with a vertex at each wrinkle boundary
+            placed = self.wrinkle_vertex(st)
+            if placed is not None:
+                self._replaced.append(st)
+                st = placed
         st.step = self.step
         self.step += 1
         if self.estimator is not None:
@@ -215,7 +229,6 @@ class _Driver:
                 wrinkled_start_P=self.run.info["wrinkled_start_P"],
                 onset_below_start=self.run.onset_below_start,
                 done_chain=any(kind == ChainLimit.kind for kind, _ in done))
-        self.emitted.add(id(st))
         self.stage.state(st, ck)
 
     def event(self, ev) -> None:

@@ -120,6 +120,9 @@ class State:
         #: only the quantities an error estimate compares (no wrinkled bands; of the row's
         #: extremes only eta_max and l2_min refined)
         self.light = False
+        #: the region boundaries of a state solved with vertices at them (the taut side's
+        #: root at each: :mod:`fem_torus.fe.wrinkle_vertex`); None otherwise
+        self.boundaries = None
         self._volume = None
         self._rate = None
         self._cache = None
@@ -249,6 +252,8 @@ class State:
             for key in ("T1_min", "T2_min"):
                 ext[key] = (max(ext[key][0], 0.0), ext[key][1])
             bands = wrinkled_bands(sp, u, pb.r, tv, lam1[vtx], lam2[vtx])
+            if self.boundaries is not None:  # the boundaries at vertices (.wrinkle_vertex)
+                bands = [tuple(_snap(t, self.boundaries) for t in band) for band in bands]
         self._cache = dict(
             theta=sp.theta.copy(), rho=rho, eta=eta, lam1=lam1, lam2=lam2, T1=T1, T2=T2,
             sigma_n=sigma, theta_q=sp.theta_q.ravel().copy(), lam1_q=lam1_q, lam2_q=lam2_q,
@@ -378,6 +383,12 @@ class State:
         c = self._cache  # the fields themselves (fields() hands out copies)
         return bool(np.isfinite(np.concatenate([np.asarray(c[k], dtype=float).ravel()
                                                 for k in _FIELD_KEYS])).all())
+
+
+def _snap(t: float, boundaries) -> float:
+    """A band end at the nearest of ``boundaries`` when within 1e-6 of it."""
+    near = min(boundaries, key=lambda b: abs(b - t))
+    return float(near) if abs(near - t) < 1e-6 else t
 
 
 def band_columns(bands, relaxed: bool) -> dict:
