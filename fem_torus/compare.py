@@ -22,6 +22,13 @@ negative stress resultant in either solver -- the taut-membrane energy past the 
 (``material.wrinkling = "none"``) -- is compared but every row of it carries the note
 "unrelaxed: ...", and a warning is logged: such a state is not a membrane state.
 
+Each row carries ``fe_err_est``, the FE path's own error estimate of the state the row is
+about (``err_est`` of its ``path.csv`` row, :mod:`fem_torus.fe.estimate`): the estimated
+relative error of the FE state, the largest over the estimated quantities, beside the
+difference to the reference that it predicts. It is empty (NaN in :class:`CompareRow`) when
+the scene did not ask for it (``fe.error_estimate = false``, the default), when the FE path
+did not reach the state, or when the estimate of the state failed.
+
 A requested state that the FE path reached and the shooting path did not (the reference
 stopped first: it says where and why in its ``events.csv``) is still listed, with an empty
 ``shooting`` value, ``verified = 0`` and the reason in ``note``: an FE result that nothing
@@ -54,8 +61,9 @@ from .scene import LANDINGS
 
 log = logging.getLogger(__name__)
 
-__all__ = ["COMPARED", "COMPARED_EVENTS", "CompareRow", "compare_results", "requested_rows", "value_of",
-           "run_compare", "write_compare_csv", "concurrent_available"]
+__all__ = ["COMPARED", "COMPARED_EVENTS", "CompareRow", "compare_results", "requested_rows",
+           "requested_states", "value_of", "err_est_of", "run_compare", "write_compare_csv",
+           "concurrent_available"]
 
 _FLOOR = {"contact_angle": 1e-8, "contact_length": 1e-8, "T1_0": 1e-8, "T2_0": 1e-8,
           "T1_pi": 1e-8, "T2_pi": 1e-8}
@@ -63,13 +71,28 @@ _FLOOR = {"contact_angle": 1e-8, "contact_length": 1e-8, "T1_0": 1e-8, "T2_0": 1
 
 @dataclass(frozen=True)
 class CompareRow:
-    """One requested state and quantity: the two values and their differences."""
+    """One requested state and quantity: the two values and their differences.
+
+    Attributes
+    ----------
+    state, quantity : str
+        The state's label (``"P=1"``, an event's kind) and the ``path.csv`` quantity.
+    fe, shooting : float
+        The two solvers' values (NaN: the solver did not reach the state).
+    note : str
+        Why the row is not a plain comparison ("" when it is).
+    fe_err_est : float
+        The FE path's error estimate of the state (``err_est`` of its row): the estimated
+        relative error, the largest over the estimated quantities; NaN when the FE row has
+        none (no ``fe.error_estimate``, the state not reached, a failed estimate).
+    """
 
     state: str
     quantity: str
     fe: float
     shooting: float
     note: str = ""
+    fe_err_est: float = math.nan
 
     @property
     def verified(self) -> bool:
@@ -91,22 +114,35 @@ def _targets(scene) -> list[tuple[str, str, float]]:
 
 
 def _find(states, column: str, value: float):
+    """The row of the first requested state whose ``column`` equals ``value`` (to 1e-9), or
+    None."""
+    state = _find_state(states, column, value)
+    return None if state is None else state.row()
+
+
+def _find_state(states, column: str, value: float):
     """The first requested state whose ``column`` equals ``value`` (to 1e-9), or None."""
     for state in states:
         row = state.row()
         if (row["requested"] and row.get(column) is not None
                 and abs(row[column] - value) <= 1e-9 * max(1.0, abs(value))):
-            return row
+            return state
     return None
 
 
 def requested_rows(result, scene) -> dict[str, dict]:
     """The path.csv row of each requested state a result reached, keyed by its label."""
+    return {label: state.row() for label, state in requested_states(result, scene).items()}
+
+
+def requested_states(result, scene) -> dict:
+    """Each requested state a result reached (its :class:`~fem_torus.results.PathState`),
+    keyed by its label (``"P=1"``, ``"rho0=3.5"``), in the order of the scene's targets."""
     out = {}
     for label, column, value in _targets(scene):
-        row = _find(result.states, column, value)
-        if row is not None:
-            out[label] = row
+        state = _find_state(result.states, column, value)
+        if state is not None:
+            out[label] = state
     return out
 
 
@@ -125,7 +161,9 @@ def compare_results(fe_result, shooting_result, scene) -> list[CompareRow]:
             note = ("unverified: the shooting reference did not reach this state "
                     f"({path_end(shooting_result, scene)})")
             log.warning("state %s: FE result %s", label, note)
-            rows += [CompareRow(label, q, value_of(fe_row[q]), math.nan, note) for q in _present(fe_row)]
+            est = err_est_of(fe_row)
+            rows += [CompareRow(label, q, value_of(fe_row[q]), math.nan, note, est)
+                     for q in _present(fe_row)]
             continue
         if fe_row is None and sh_row is not None:
             note = f"not compared: the FE path did not reach this state ({path_end(fe_result, scene)})"
@@ -155,6 +193,7 @@ def _quantity_rows(label: str, fe_row: dict, sh_row: dict, note: str = "", *,
     false (the events: a state at an extremum of V has no finite dP/dV).
     """
     rows = []
+    est = err_est_of(fe_row)
     for q in COMPARED + COMPARED_SLOPES:
         if q not in fe_row or q not in sh_row:
             continue
@@ -162,11 +201,11 @@ def _quantity_rows(label: str, fe_row: dict, sh_row: dict, note: str = "", *,
         if math.isnan(a) or math.isnan(b):
             if q in EMPTY_WHEN_TAUT:
                 if not (math.isnan(a) and math.isnan(b)):  # a region in one solver only
-                    rows.append(CompareRow(label, q, a, b, "wrinkled in one solver only"))
+                    rows.append(CompareRow(label, q, a, b, "wrinkled in one solver only", est))
                 continue
             if not missing_too:
                 continue
-        rows.append(CompareRow(label, q, a, b, note))
+        rows.append(CompareRow(label, q, a, b, note, est))
     return rows
 
 
@@ -205,7 +244,11 @@ def _event_rows(fe_result, shooting_result) -> list[CompareRow]:
                 log.warning("event %s at P = %.8g: %s", label, ev["P"], note)
                 a = value_of(ev["P"]) if which == "FE" else math.nan
                 b = value_of(ev["P"]) if which == "shooting" else math.nan
-                rows.append(CompareRow(label, "P", a, b, note))
+                est = math.nan
+                if which == "FE":
+                    fe_row = _event_state(fe_result, ev)
+                    est = math.nan if fe_row is None else err_est_of(fe_row)
+                rows.append(CompareRow(label, "P", a, b, note, est))
                 continue
             fe_row, sh_row = _event_state(fe_result, fe_ev[i]), _event_state(shooting_result, sh_ev[i])
             if fe_row is None or sh_row is None:
@@ -219,6 +262,12 @@ def _present(row: dict) -> list[str]:
     a taut state is no value: it is left out, as in a comparison of two taut states)."""
     return [q for q in COMPARED + COMPARED_SLOPES
             if q in row and not (q in EMPTY_WHEN_TAUT and row[q] is None)]
+
+
+def err_est_of(row: dict) -> float:
+    """The FE error estimate of a row (``err_est``) as a float; NaN when it has none (the
+    scene did not ask for it, a failed estimate, an event's own record)."""
+    return value_of(row.get("err_est"))
 
 
 def value_of(value) -> float:
@@ -236,23 +285,26 @@ def _unrelaxed(*rows) -> str:
 
 
 def write_compare_csv(rows: list[CompareRow], path: Path) -> None:
-    """Write ``compare.csv``: state, quantity, fe, shooting, abs_diff, rel_diff, verified, note.
+    """Write ``compare.csv``: state, quantity, fe, shooting, abs_diff, rel_diff, verified, note,
+    fe_err_est.
 
     Unverified rows (see the module notes) leave the missing value, ``abs_diff`` and
-    ``rel_diff`` empty. The file is replaced whole (a temporary file and a rename): a reader
-    never sees a part of it.
+    ``rel_diff`` empty; ``fe_err_est`` is empty where the FE row has no estimate. The file is
+    replaced whole (a temporary file and a rename): a reader never sees a part of it.
     """
     fh = io.StringIO(newline="")
     w = csv.writer(fh, lineterminator="\n")
-    w.writerow(["state", "quantity", "fe", "shooting", "abs_diff", "rel_diff", "verified", "note"])
+    w.writerow(["state", "quantity", "fe", "shooting", "abs_diff", "rel_diff", "verified", "note",
+                "fe_err_est"])
     for r in rows:
+        est = "" if math.isnan(r.fe_err_est) else repr(r.fe_err_est)
         if r.verified:
             w.writerow([r.state, r.quantity, repr(r.fe), repr(r.shooting),
-                        repr(r.abs_diff), repr(r.rel_diff), 1, r.note])
+                        repr(r.abs_diff), repr(r.rel_diff), 1, r.note, est])
         else:
             fe = "" if math.isnan(r.fe) else repr(r.fe)
             sh = "" if math.isnan(r.shooting) else repr(r.shooting)
-            w.writerow([r.state, r.quantity, fe, sh, "", "", 0, r.note])
+            w.writerow([r.state, r.quantity, fe, sh, "", "", 0, r.note, est])
     atomic_write(path, fh.getvalue())
 
 

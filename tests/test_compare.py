@@ -38,7 +38,8 @@ def test_fe_agrees_with_shooting(name, tmp_path, capsys):
     with open(tmp_path / "compare.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
     assert list(rows[0]) == ["state", "quantity", "fe", "shooting", "abs_diff", "rel_diff",
-                             "verified", "note"]
+                             "verified", "note", "fe_err_est"]
+    assert all(r["fe_err_est"] == "" for r in rows)  # no fe.error_estimate: no estimate
     assert all(r["verified"] == "1" for r in rows)  # both solvers reach every requested state
     states = {r["state"] for r in rows}
     requested = {s for s in states if "=" in s}  # (the others are located events of both paths)

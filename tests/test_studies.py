@@ -55,8 +55,12 @@ def test_cli_writes_csv_and_png(tmp_path):
         rows = list(csv.DictReader(fh))
     assert [(r["solver"], r["variant"], float(r["resolution"])) for r in rows] == [
         ("fe", "P2", 8.0), ("fe", "P2", 16.0), ("shooting", "newton", 1e-8)]
-    assert {"wall_s", "error"} <= set(rows[0])
+    assert {"wall_s", "error", "err_est", "effectivity"} <= set(rows[0])
     assert float(rows[1]["error"]) < float(rows[0]["error"])
+    # the FE runs' estimates predict their errors (effectivity 0.99 and 1.02 on 8 and 16 P2
+    # elements); the shooting run has none
+    assert all(0.3 <= float(r["effectivity"]) <= 3.0 for r in rows[:2])
+    assert rows[2]["err_est"] == rows[2]["effectivity"] == ""
     # the diagram has one series per (solver, variant): FE P2 and shooting newton
     img = imread(tmp_path / "error_vs_time.png")[..., :3]
     ink = np.any(img < 0.9, axis=-1).mean()  # an empty axes frame with labels is 1.9 % (300 dpi)
@@ -127,7 +131,8 @@ def test_an_incomplete_run_is_marked_in_table_figure_and_exit_status(tmp_path, c
         assert len(said) == 1
     out = capsys.readouterr().out
     header = next(line for line in out.splitlines() if line.startswith("solver"))
-    assert header.split() == ["solver", "variant", "resolution", "wall_s", "error", "completed"]
+    assert header.split() == ["solver", "variant", "resolution", "wall_s", "error", "err_est",
+                              "effectivity", "completed"]
     rows = {line.split()[2]: line.split() for line in out.splitlines()
             if line.startswith("fe ")}
     assert rows["8"][-1] == "0" and rows["16"][-1] == "1"
@@ -136,6 +141,13 @@ def test_an_incomplete_run_is_marked_in_table_figure_and_exit_status(tmp_path, c
         table = list(csv.DictReader(fh))
     assert [(r["resolution"], r["completed"], r["reason"]) for r in table] == [
         ("8", "0", "stopped by the test"), ("16", "1", ""), ("1e-08", "1", "")]
+    # each FE run estimates its error (64 P2 elements stand in for the reference here: their
+    # own error, ~1e-5, is below the estimate of 16 elements, 3e-3, by 300)
+    for r in table[:2]:
+        assert float(r["effectivity"]) == pytest.approx(float(r["err_est"]) / float(r["error"]),
+                                                        rel=1e-15)
+    assert 0.9 <= float(table[1]["effectivity"]) <= 1.1
+    assert table[2]["err_est"] == table[2]["effectivity"] == ""
 
 
 def test_the_figure_rings_incomplete_runs_and_keeps_its_legend_off_the_points():
@@ -165,6 +177,31 @@ def test_the_figure_rings_incomplete_runs_and_keeps_its_legend_off_the_points():
             assert not box.contains(*xy)
     labels = [t.get_text() for t in legend.get_texts()]
     assert "did not complete (completed = 0)" in labels and "FE P2" in labels
+
+
+def test_the_figure_draws_each_estimate_hollow_at_its_run_s_time():
+    """An FE run's err_est is a hollow marker of its variant's colour at the run's wall time
+    (one legend entry for all); a run without one (shooting, a failed estimate) has none."""
+    from fem_torus.studies.error_vs_time import Run, StudyResult, plot
+
+    nan = float("nan")
+    study = StudyResult([Run("fe", "P2", 8, 0.1, 1e-3, 10, True, err_est=1.2e-3),
+                         Run("fe", "P2", 16, 0.2, 1e-5, 10, True, err_est=nan),
+                         Run("fe", "P1", 16, 0.3, 1e-2, 10, True, err_est=6e-3),
+                         Run("shooting", "newton", 1e-6, 0.5, 2e-4, 10, True)],
+                        "shooting newton rtol=1e-07")
+    assert study.runs[0].effectivity == pytest.approx(1.2, rel=1e-15)
+    assert np.isnan(study.runs[1].effectivity) and np.isnan(study.runs[3].effectivity)
+    (ax,) = plot(study).axes
+    hollow = [ln for ln in ax.get_lines() if ln.get_markerfacecolor() == "none" and len(ln.get_xdata())]
+    assert sorted((tuple(ln.get_xdata()), tuple(ln.get_ydata())) for ln in hollow) == [
+        ((0.1,), (1.2e-3,)), ((0.3,), (6e-3,))]
+    solid = {ln.get_label(): ln for ln in ax.get_lines() if ln.get_label().startswith("FE P")}
+    for ln in hollow:  # the variant's colour and marker
+        line = solid["FE P2" if ln.get_xdata()[0] == 0.1 else "FE P1"]
+        assert (ln.get_color(), ln.get_marker()) == (line.get_color(), line.get_marker())
+    (legend,) = plot(study).legends
+    assert "FE estimate err_est (hollow)" in [t.get_text() for t in legend.get_texts()]
 
 
 def test_the_default_ladder_is_the_quick_one_and_full_the_published_one():

@@ -18,6 +18,14 @@ is kept with its error at the states it reached, and said so: ``incomplete`` lis
 timing repeats and the other runs that log the same line do not repeat it
 (:func:`each_warning_once`).
 
+Beside its true error, every FE run has its own estimate of it, ``err_est``: the largest
+a posteriori error estimate (:mod:`fem_torus.fe.estimate`, the ``err_est`` column of
+``path.csv`` under ``fe.error_estimate = true``) over the same requested states, and the
+effectivity ``err_est / error`` (near 1 in the asymptotic range: the estimate predicts the
+error the reference measures). The runs are timed with the estimate off (``wall_s`` is the time
+of the path alone); the estimate is then computed on the states of the last timed trace,
+outside the clock. Shooting runs have none (NaN: empty fields in the table and the csv).
+
 Notes
 -----
 The observed order of an FE variant is the slope p of the least-squares fit
@@ -41,13 +49,13 @@ from pathlib import Path
 import numpy as np
 
 from ..app import SOLVERS
-from ..compare import COMPARED, CompareRow, requested_rows, value_of
+from ..compare import COMPARED, CompareRow, requested_rows, requested_states, value_of
 from ..errors import InputError
 
 log = logging.getLogger(__name__)
 
 __all__ = ["Run", "StudyResult", "QUICK", "FULL", "ladder_options", "error_vs_time", "write_csv",
-           "plot", "observed_orders", "format_table", "each_warning_once"]
+           "plot", "observed_orders", "format_table", "each_warning_once", "run_estimate"]
 
 #: error below this is taken as "at the reference's accuracy" and left out of order fits
 ERROR_FLOOR = 1e-10
@@ -62,7 +70,26 @@ FULL = {"orders": (1, 2), "elements": (8, 16, 32, 64, 128, 256, 512, 1024),
 
 @dataclass
 class Run:
-    """One timed run of the study."""
+    """One timed run of the study.
+
+    Attributes
+    ----------
+    solver, variant : str
+        ``"fe"`` and ``"P2"`` (or ``"P2 active-set"``), ``"shooting"`` and its search.
+    resolution : float
+        Elements of an FE run, the integrator tolerance of a shooting run.
+    wall_s : float
+        Wall time of the path, best of the repeats (an FE run's without its error estimate).
+    error : float
+        Largest relative difference to the reference over the requested states (inf: a
+        requested state not reached).
+    n_states, completed, worst, reason
+        States of the path, whether it reached its end, where ``error`` is attained and why
+        the path stopped early ("" when completed).
+    err_est : float
+        An FE run's own estimate of ``error``: the largest ``err_est`` over the requested
+        states it reached (NaN for shooting runs, or when an estimate failed).
+    """
 
     solver: str
     variant: str
@@ -73,6 +100,14 @@ class Run:
     completed: bool
     worst: str = ""
     reason: str = ""  # why the path stopped early ("" when completed)
+    err_est: float = math.nan
+
+    @property
+    def effectivity(self) -> float:
+        """``err_est / error``; NaN without an estimate or a finite, nonzero error."""
+        if not (math.isfinite(self.err_est) and math.isfinite(self.error) and self.error > 0):
+            return math.nan
+        return self.err_est / self.error
 
     @property
     def name(self) -> str:
@@ -173,6 +208,38 @@ def run_error(result, reference: dict[str, dict], scene) -> tuple[float, str]:
     return worst, where
 
 
+def run_estimate(result, reference: dict[str, dict], scene) -> float:
+    """The largest FE error estimate over the requested states of ``reference`` a result reached.
+
+    ``scene`` is the run's own (its ``fe.order`` and ``fe.tol`` are the estimator's). Each state
+    is estimated as ``fe.error_estimate`` estimates it
+    (:class:`~fem_torus.fe.estimate.ErrorEstimator`: the same state solved on the mesh with
+    every element split); a state whose row has an ``err_est`` already keeps it. NaN when no
+    state was reached or the estimate of a reached one failed (its refined solve did not
+    converge): the largest of the others could understate the error.
+    """
+    from ..fe.estimate import ErrorEstimator
+
+    states = requested_states(result, scene)
+    estimator = ErrorEstimator(scene.fe.order, scene.fe.tol)
+    worst = math.nan
+    for label in reference:
+        state = states.get(label)
+        if state is None:
+            continue
+        est = value_of(state.row().get("err_est"))  # (a path that estimated already)
+        if math.isnan(est):
+            if state.solution is None:
+                log.info("%s: no FE solution to estimate the error of", label)
+                return math.nan
+            est = estimator(state.solution)
+        if math.isnan(est):
+            log.info("%s: no error estimate (the refined solve at P = %.6g failed)", label, state.P)
+            return math.nan
+        worst = est if math.isnan(worst) else max(worst, est)
+    return worst
+
+
 def _timed(fn, repeats: int):
     best, result = float("inf"), None
     for _ in range(max(1, repeats)):
@@ -191,6 +258,7 @@ def error_vs_time(
     repeats: int = 3,
     progress=None,
     contacts=(),
+    estimate: bool = True,
 ) -> StudyResult:
     """Run the work-precision study of one scene.
 
@@ -212,6 +280,9 @@ def error_vs_time(
         Rigid rim only: further ``fe.contact`` methods to run beside the scene's own; every
         FE variant is then named ``P<order> <method>`` (e.g. ``P2 moving-node``,
         ``P2 active-set``).
+    estimate : bool
+        Estimate every FE run's error (:attr:`Run.err_est`, see the module notes); False
+        leaves it NaN.
 
     Returns
     -------
@@ -220,10 +291,12 @@ def error_vs_time(
         early. Each distinct warning of the solvers is logged once (:func:`each_warning_once`).
     """
     with each_warning_once():
-        return _study(scene, orders, elements, rtols, methods, repeats, progress, contacts)
+        return _study(scene, orders, elements, rtols, methods, repeats, progress, contacts,
+                      estimate)
 
 
-def _study(scene, orders, elements, rtols, methods, repeats, progress, contacts) -> StudyResult:
+def _study(scene, orders, elements, rtols, methods, repeats, progress, contacts,
+           estimate) -> StudyResult:
     fe, shooting = SOLVERS["fe"], SOLVERS["shooting"]
     out = scene.output
     if not (out.at_P or out.at_rho0 or out.at_V or out.at_m):
@@ -249,8 +322,14 @@ def _study(scene, orders, elements, rtols, methods, repeats, progress, contacts)
         if repeats > 1 and first < 5.0:
             wall = min(first, _timed(fn, repeats - 1)[0])
         err, where = run_error(result, reference, scene)
+        est = math.nan
+        if estimate and solver.name == "fe":  # outside the clock: wall_s is the path's alone
+            est = run_estimate(result, reference, s)
         run = Run(solver.name, variant, resolution, wall, err, len(result.states), result.completed,
-                  where, "" if result.completed else (result.reason or "stopped"))
+                  where, "" if result.completed else (result.reason or "stopped"), est)
+        if math.isfinite(run.effectivity):
+            log.info("%s: error %.3g, estimated %.3g (effectivity %.3g)", run.name, err, est,
+                     run.effectivity)
         if not run.completed:
             log.info("%s did not complete (its path stopped early: %s); its error is that of "
                      "the states it reached", run.name, run.reason)
@@ -263,7 +342,8 @@ def _study(scene, orders, elements, rtols, methods, repeats, progress, contacts)
     for contact in (None, *extra):
         for order in orders:
             for n in elements:
-                s = scene.replace(**{"fe.order": order, "fe.elements": n})
+                s = scene.replace(**{"fe.order": order, "fe.elements": n,
+                                     "fe.error_estimate": False})
                 variant = f"P{order}"
                 if contact is not None:
                     s = s.replace(**{"fe.contact": contact})
@@ -293,32 +373,44 @@ def observed_orders(study: StudyResult) -> dict[str, float]:
     return orders
 
 
-def write_csv(study: StudyResult, path: Path) -> None:
-    """``error_vs_time.csv``: solver, variant, resolution, wall_s, error, and what explains it.
+def _field(value: float) -> str:
+    return "" if math.isnan(value) else repr(value)
 
-    ``completed`` is 0 for a run whose path stopped early, ``reason`` says why (empty else).
+
+def write_csv(study: StudyResult, path: Path) -> None:
+    """``error_vs_time.csv``: solver, variant, resolution, wall_s, error, what explains it, and
+    an FE run's estimate of its error.
+
+    ``completed`` is 0 for a run whose path stopped early, ``reason`` says why (empty else);
+    ``err_est`` and ``effectivity`` (err_est / error) are empty for shooting runs and where
+    there is no estimate (:attr:`Run.effectivity`).
     """
     with open(path, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(["solver", "variant", "resolution", "wall_s", "error", "n_states",
-                    "completed", "worst", "reason"])
+                    "completed", "worst", "reason", "err_est", "effectivity"])
         for r in study.runs:
             w.writerow([r.solver, r.variant, repr(r.resolution), repr(r.wall_s), repr(r.error),
-                        r.n_states, int(r.completed), r.worst, r.reason])
+                        r.n_states, int(r.completed), r.worst, r.reason, _field(r.err_est),
+                        _field(r.effectivity)])
 
 
 def format_table(study: StudyResult) -> str:
     """The study as printed by ``fem-torus study error-vs-time``: one line per run.
 
-    Columns solver, variant, resolution, wall_s, error and completed (1, or 0 for a run whose
-    path stopped early); below the table, each incomplete run with why it stopped.
+    Columns solver, variant, resolution, wall_s, error, err_est and effectivity (an FE run's
+    estimate of its error and err_est / error; ``-`` where there is none) and completed (1, or
+    0 for a run whose path stopped early); below the table, each incomplete run with why it
+    stopped.
     """
     lines = [f"reference: {study.reference}",
              f"{'solver':<9}{'variant':<14}{'resolution':>11}{'wall_s':>11}{'error':>11}"
-             f"{'completed':>11}"]
+             f"{'err_est':>11}{'effectivity':>13}{'completed':>11}"]
     for r in study.runs:
+        est = "-" if math.isnan(r.err_est) else f"{r.err_est:.2e}"
+        eff = "-" if math.isnan(r.effectivity) else f"{r.effectivity:.3f}"
         lines.append(f"{r.solver:<9}{r.variant:<14}{r.resolution:>11g}{r.wall_s:>11.4f}"
-                     f"{r.error:>11.2e}{int(r.completed):>11d}")
+                     f"{r.error:>11.2e}{est:>11}{eff:>13}{int(r.completed):>11d}")
     if study.incomplete:
         lines.append(f"{len(study.incomplete)} of {len(study.runs)} runs did not complete "
                      "(completed = 0; the error is that of the states reached):")
@@ -336,7 +428,9 @@ def plot(study: StudyResult, path: Path | None = None, title: str = ""):
 
     The legend sits below the axes (it never covers a point). A run that did not complete is
     ringed in black (legend entry "did not complete"); a run with an infinite error (a requested
-    state not reached) is drawn at the top edge of the axes, its wall time on the x axis.
+    state not reached) is drawn at the top edge of the axes, its wall time on the x axis. An FE
+    run's estimate of its error (:attr:`Run.err_est`) is a hollow marker of its variant's
+    colour at the same wall time (legend entry "FE estimate err_est (hollow)").
     Written to ``path`` (300 dpi; a PDF with TrueType fonts) when given; returns the figure.
     """
     from matplotlib import rc_context
@@ -351,6 +445,7 @@ def plot(study: StudyResult, path: Path | None = None, title: str = ""):
     ax.set_yscale("log")
     top = blended_transform_factory(ax.transData, ax.transAxes)
     unreached_label = "a requested state not reached (error = inf)"
+    estimate_marks: list[str] = []
     for (solver, variant) in dict.fromkeys((r.solver, r.variant) for r in study.runs):
         runs = [r for r in study.runs if r.variant == variant and r.solver == solver]
         shown = [r for r in runs if np.isfinite(r.error) and r.error > 0]
@@ -362,6 +457,15 @@ def plot(study: StudyResult, path: Path | None = None, title: str = ""):
             color = line.get_color()
         else:
             color = None
+        estimated = [r for r in runs if np.isfinite(r.err_est) and r.err_est > 0]
+        if estimated:
+            (est_line,) = ax.plot([r.wall_s for r in estimated], [r.err_est for r in estimated],
+                                  marker=marker, ls="none", mfc="none", ms=9, mew=1.2,
+                                  label="_nolegend_")
+            if color is None:
+                color = est_line.get_color()
+            est_line.set_color(color)
+            estimate_marks.append(marker)
         unreached = [r for r in runs if not np.isfinite(r.error)]
         if unreached:
             ax.plot([r.wall_s for r in unreached], [0.97] * len(unreached), marker=marker,
@@ -371,6 +475,9 @@ def plot(study: StudyResult, path: Path | None = None, title: str = ""):
                     ls="none", color="0.3", ms=3, transform=top, clip_on=False,
                     label=unreached_label)
             unreached_label = "_"
+    if estimate_marks:  # one legend entry for the estimates of every variant
+        ax.plot([], [], marker=estimate_marks[0], ls="none", mfc="none", ms=9, mew=1.2,
+                color="0.3", label="FE estimate err_est (hollow)")
     bad = [r for r in study.incomplete if np.isfinite(r.error) and r.error > 0]
     if bad:
         ax.plot([r.wall_s for r in bad], [r.error for r in bad], ls="none", marker="o", ms=13,
