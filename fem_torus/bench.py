@@ -47,10 +47,11 @@ log = logging.getLogger(__name__)
 __all__ = ["CHECKS", "Check", "main", "format_table", "find_probe", "parse_only", "run_checks"]
 
 #: the checks, in the order of the table
-CHECKS = ("k-sweep", "probe", "startup", "compare", "sweep")
+CHECKS = ("k-sweep", "probe", "startup", "compare", "sweep", "estimate")
 
 MAIN_SCENE = "paper-compliant-k20-C0.3"
-K_SWEEP_OVERRIDES = ("path.P_max=4", "output.at_P=[1, 2, 4]")
+#: (the mesh fixed: the rows time one discretisation, not fe.accuracy's choice of it)
+K_SWEEP_OVERRIDES = ("fe.elements=128", "path.P_max=4", "output.at_P=[1, 2, 4]")
 K_VALUES = (1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8)
 K_VALUES_QUICK = (1e2, 1e4, 1e6, 1e8)
 K_REFERENCE = 20.0
@@ -63,10 +64,13 @@ SWEEP_GRID = ("rim.k=" + ",".join(f"{10 ** (2 + 4 * i / 19):.4g}" for i in range
               "material.C2=0.1:0.5:10")
 SWEEP_GRID_QUICK = ("rim.k=" + ",".join(f"{10 ** (2 + 4 * i / 7):.4g}" for i in range(8)),
                     "material.C2=0.1:0.5:5")
-SWEEP_OVERRIDES = ("path.P_max=1", "output.at_P=[1]")
+SWEEP_OVERRIDES = ("fe.elements=128", "path.P_max=1", "output.at_P=[1]")
 SWEEP_WORKERS = 2
 
-BOUNDS = {"k-sweep": 3.0, "probe": 0.25, "startup": 0.25, "compare": 2.0, "sweep": 0.30}
+BOUNDS = {"k-sweep": 3.0, "probe": 0.25, "startup": 0.25, "compare": 2.0, "sweep": 0.30,
+          "estimate": 0.30}
+#: the error estimate's cost: the main scene on a fixed mesh, with and without it
+ESTIMATE_OVERRIDES = ("fe.elements=128",)
 
 
 @dataclass(frozen=True)
@@ -366,8 +370,35 @@ def check_sweep(quick: bool, tick: Tick) -> list[Check]:
                   BOUNDS["sweep"], unit="%")]
 
 
+def check_estimate(quick: bool, tick: Tick) -> list[Check]:
+    """The error estimate's share of the path: the main scene on 128 P2 elements without an
+    estimate, with one at its requested states (what ``fe.accuracy`` asks for) and at every
+    state (``fe.error_estimate = true``); in-process, interleaved, best of the repeats."""
+    from .scene import load_scene
+
+    base = load_scene(MAIN_SCENE, list(ESTIMATE_OVERRIDES))
+    kinds = {"none": base, "requested": base.replace(**{"fe.accuracy": 1.0e-2}),
+             "every": base.replace(**{"fe.error_estimate": True})}
+    # (fe.accuracy = 1e-2 is met on the first mesh: the run is the path with the requested
+    # states' estimates)
+    _trace_time(base)
+    best = {k: math.inf for k in kinds}
+    for _ in range(1 if quick else 3):
+        for k, scene in kinds.items():
+            best[k] = min(best[k], _trace_time(scene)[0])
+            tick(f"estimate: {k}")
+    rows = []
+    for k, what in (("requested", "requested states (fe.accuracy)"),
+                    ("every", "every state (fe.error_estimate)")):
+        share = best[k] / best["none"] - 1.0
+        rows.append(Check("estimate", f"estimate at {what}",
+                          f"{best[k]:.3f} s / {best['none']:.3f} s without", best[k] / best["none"],
+                          share, BOUNDS["estimate"], unit="%"))
+    return rows
+
+
 _RUNS = {"k-sweep": check_k_sweep, "probe": check_probe, "startup": check_startup,
-         "compare": check_compare, "sweep": check_sweep}
+         "compare": check_compare, "sweep": check_sweep, "estimate": check_estimate}
 
 
 def _count(name: str, quick: bool) -> int:
@@ -377,6 +408,8 @@ def _count(name: str, quick: bool) -> int:
         return (1 if quick else 3) * (ks + 2)
     if name == "probe":
         return 6
+    if name == "estimate":
+        return 3 * (1 if quick else 3)
     if name == "startup":
         return (3 if quick else 7) * (len(STARTUP_COMMANDS) + 1)
     if name == "compare":

@@ -65,6 +65,11 @@ __all__ = ["COMPARED", "COMPARED_EVENTS", "CompareRow", "compare_results", "requ
            "requested_states", "value_of", "err_est_of", "run_compare", "write_compare_csv",
            "concurrent_available"]
 
+#: the stress resultants at the equators, and the part of the largest of them below which a
+#: resultant's difference is not divided by its own value
+_RESULTANTS = ("T1_0", "T2_0", "T1_pi", "T2_pi")
+RESULTANT_FLOOR = 1e-8
+
 _FLOOR = {"contact_angle": 1e-8, "contact_length": 1e-8, "T1_0": 1e-8, "T2_0": 1e-8,
           "T1_pi": 1e-8, "T2_pi": 1e-8}
 
@@ -85,6 +90,10 @@ class CompareRow:
         The FE path's error estimate of the state (``err_est`` of its row): the estimated
         relative error, the largest over the estimated quantities; NaN when the FE row has
         none (no ``fe.error_estimate``, the state not reached, a failed estimate).
+    floor : float
+        A floor of the relative difference's denominator of this state besides the
+        quantity's own (:data:`_FLOOR`): for a stress resultant, :data:`RESULTANT_FLOOR` of
+        the state's largest resultant at the equators.
     """
 
     state: str
@@ -93,6 +102,7 @@ class CompareRow:
     shooting: float
     note: str = ""
     fe_err_est: float = math.nan
+    floor: float = 0.0
 
     @property
     def verified(self) -> bool:
@@ -105,7 +115,8 @@ class CompareRow:
 
     @property
     def rel_diff(self) -> float:
-        return self.abs_diff / max(abs(self.shooting), _FLOOR.get(self.quantity, 1e-12))
+        return self.abs_diff / max(abs(self.shooting), _FLOOR.get(self.quantity, 1e-12),
+                                   self.floor)
 
 
 def _targets(scene) -> list[tuple[str, str, float]]:
@@ -194,6 +205,11 @@ def _quantity_rows(label: str, fe_row: dict, sh_row: dict, note: str = "", *,
     """
     rows = []
     est = err_est_of(fe_row)
+    # a vanishing resultant (T2 at the wrinkling onset, zero there by construction in both
+    # solvers) is measured against the state's stress level, not against its own rounding
+    level = [abs(value_of(sh_row[q])) for q in _RESULTANTS if q in sh_row]
+    level = [v for v in level if math.isfinite(v)]
+    floor = RESULTANT_FLOOR * max(level) if level else 0.0
     for q in COMPARED + COMPARED_SLOPES:
         if q not in fe_row or q not in sh_row:
             continue
@@ -201,11 +217,12 @@ def _quantity_rows(label: str, fe_row: dict, sh_row: dict, note: str = "", *,
         if math.isnan(a) or math.isnan(b):
             if q in EMPTY_WHEN_TAUT:
                 if not (math.isnan(a) and math.isnan(b)):  # a region in one solver only
-                    rows.append(CompareRow(label, q, a, b, "wrinkled in one solver only", est))
+                    rows.append(CompareRow(label, q, a, b, "wrinkled in one solver only", est,
+                                           floor if q in _RESULTANTS else 0.0))
                 continue
             if not missing_too:
                 continue
-        rows.append(CompareRow(label, q, a, b, note, est))
+        rows.append(CompareRow(label, q, a, b, note, est, floor if q in _RESULTANTS else 0.0))
     return rows
 
 

@@ -79,6 +79,16 @@ def _positive(x):
     return None if x > 0 else "must be > 0"
 
 
+#: the first mesh of fe.accuracy, and the mesh of a scene that fixes nothing else
+DEFAULT_ELEMENTS = 128
+#: fe.accuracy when neither it nor fe.elements nor fe.mesh is given
+DEFAULT_ACCURACY = 1e-6
+
+
+def _accuracy(x):
+    return None if 1e-12 <= x <= 1e-2 else "must be between 1e-12 and 1e-2"
+
+
 #: stiffest compliant rim: beyond it the penalty is the rigid rim to ~1e-10 relative (the
 #: compliant solution approaches the rigid one as 1/k) and its contact layer is ~1e-5 of r wide
 MAX_RIM_K = 1e10
@@ -473,13 +483,20 @@ class FESpec:
     """Finite-element discretisation and path-following controls (read by the FE solver only)."""
 
     order: int = _key(2, "Lagrange element order", choices=(1, 2, 3))
-    elements: int = _key(128, "elements of the generated meridian mesh (see fe.grading; at most "
-                         f"{MAX_FE_UNKNOWNS // 6} for order 3)", check=_at_least(2))
+    elements: int | None = _key(None, "elements of the generated meridian mesh (see fe.grading; "
+                                f"at most {MAX_FE_UNKNOWNS // 6} for order 3); given (or fe.mesh), "
+                                "it fixes the mesh, else fe.accuracy picks it, from "
+                                f"{DEFAULT_ELEMENTS} up", check=_at_least(2))
     mesh: str | None = _key(None, "name of a bundled mesh (package data fem_torus/meshes/) or a "
                             "meshio-readable file")
     grading: float = _key(-1.0, "grading of the generated mesh toward theta = pi: element sizes "
                           "in the ratio (1 + g)/(1 - g) (0: uniform; -1: auto, 0.2 for the rigid "
                           "rim, finer at its contact junction, 0 otherwise)", check=_grading)
+    accuracy: float | None = _key(None, "the estimated relative error (path.csv: err_est) every "
+                                  "requested state must meet when neither fe.elements nor "
+                                  f"fe.mesh is given (default {DEFAULT_ACCURACY:g}): the path is "
+                                  f"traced on {DEFAULT_ELEMENTS} elements, and again on a finer "
+                                  "mesh until it does", check=_accuracy)
     tol: float = _key(1e-10, "Newton tolerance on the scaled residual and increment", check=_positive)
     max_iter: int = _key(30, "Newton iterations per step", check=_at_least(1))
     error_estimate: bool = _key(False, "estimate every state's error (path.csv: err_est, the "
@@ -513,6 +530,19 @@ class FESpec:
                                     f"at most {MAX_JUNCTION_PARTS}, on at least "
                                     f"{JUNCTION_BASE_ELEMENTS} base elements",
                                     check=_at_least(-1))
+
+    @property
+    def n_elements(self) -> int:
+        """Elements of the generated mesh: ``fe.elements``, else the first mesh fe.accuracy
+        tries."""
+        return DEFAULT_ELEMENTS if self.elements is None else int(self.elements)
+
+    @property
+    def target_accuracy(self) -> float | None:
+        """The accuracy that picks the mesh (None: fe.elements or fe.mesh fixes it)."""
+        if self.elements is not None or self.mesh is not None:
+            return None
+        return DEFAULT_ACCURACY if self.accuracy is None else float(self.accuracy)
 
 
 @dataclass(frozen=True)
@@ -619,6 +649,12 @@ class Scene:
             if "fe.grading" not in changes:
                 raw["fe"].pop("grading", None)
         if "fe.elements" in changes and "fe.mesh" not in changes:
+            raw["fe"].pop("mesh", None)
+        # a fixed mesh replaces the accuracy that picks one, and the other way round
+        if ("fe.elements" in changes or "fe.mesh" in changes) and "fe.accuracy" not in changes:
+            raw["fe"].pop("accuracy", None)
+        if "fe.accuracy" in changes and not {"fe.elements", "fe.mesh"} & set(changes):
+            raw["fe"].pop("elements", None)
             raw["fe"].pop("mesh", None)
         for dotted, value in changes.items():
             _set_dotted(raw, dotted, value)
@@ -856,22 +892,25 @@ def _check_consistency(scene: Scene, raw: dict) -> None:
     fe_raw = raw.get("fe", {})
     if "mesh" in fe_raw and "elements" in fe_raw:
         raise SceneError("fe.mesh", "give fe.mesh or fe.elements, not both")
+    if "accuracy" in fe_raw and ("mesh" in fe_raw or "elements" in fe_raw):
+        raise SceneError("fe.accuracy", "picks the mesh: give fe.accuracy, or fe.elements or "
+                         "fe.mesh to fix the mesh, not both")
     if "mesh" in fe_raw and "grading" in fe_raw:
         raise SceneError("fe.grading", "grades the generated mesh (fe.elements); fe.mesh names a "
                          "mesh of its own: give one of them")
-    unknowns = 2 * (scene.fe.order * scene.fe.elements + 1)
+    unknowns = 2 * (scene.fe.order * scene.fe.n_elements + 1)
     if unknowns > MAX_FE_UNKNOWNS:
         most = (MAX_FE_UNKNOWNS // 2 - 1) // scene.fe.order
         raise SceneError(
             "fe.elements",
-            f"must be <= {most} for fe.order = {scene.fe.order} (got {_shown(scene.fe.elements)}: "
+            f"must be <= {most} for fe.order = {scene.fe.order} (got {_shown(scene.fe.n_elements)}: "
             f"{_shown(unknowns)} unknowns would need {_mib(unknowns, FE_BYTES_PER_UNKNOWN)} of "
             "memory)")
     _check_junction_refinement(scene)
     if out.vtk:
         # the revolved surface: one vertex per meridian point and division, per state written
         points = max(scene.shooting.n_output,
-                     0 if scene.fe.mesh is not None else scene.fe.order * scene.fe.elements + 1)
+                     0 if scene.fe.mesh is not None else scene.fe.order * scene.fe.n_elements + 1)
         vertices = points * out.vtk_n_phi
         if vertices > MAX_VTK_VERTICES:
             raise SceneError(
@@ -936,9 +975,9 @@ def _check_junction_refinement(scene: Scene) -> None:
     fe, rim = scene.fe, scene.rim
     m = fe.junction_refinement
     refined = rim is not None and rim.kind == "compliant" and fe.mesh is None and m > 1
-    if m > MAX_JUNCTION_PARTS or (refined and 2 * (fe.order * (fe.elements + 4 * (m - 1)) + 1)
+    if m > MAX_JUNCTION_PARTS or (refined and 2 * (fe.order * (fe.n_elements + 4 * (m - 1)) + 1)
                                   > MAX_FE_UNKNOWNS):
-        base = None if fe.mesh is not None else fe.elements
+        base = None if fe.mesh is not None else fe.n_elements
         elements = (base if base is not None else 0) + 4 * (m - 1)
         unknowns = 2 * (fe.order * elements + 1)
         size = (f"{_shown(elements)} elements" if base is not None
@@ -951,7 +990,7 @@ def _check_junction_refinement(scene: Scene) -> None:
             f"{_shown(unknowns)} unknowns, {_mib(unknowns, FE_BYTES_PER_UNKNOWN)} of memory)")
     if rim is None or rim.kind != "compliant" or fe.mesh is not None:
         return
-    if fe.elements >= JUNCTION_BASE_ELEMENTS:
+    if fe.n_elements >= JUNCTION_BASE_ELEMENTS:
         return
     if m == -1:
         m = _auto_refinement(scene)
@@ -965,7 +1004,7 @@ def _check_junction_refinement(scene: Scene) -> None:
     raise SceneError(
         "fe.elements",
         f"must be >= {JUNCTION_BASE_ELEMENTS} when {what}: the refinement splits the 4 base "
-        f"elements at the contact junction, 1 before it and 3 after (got {fe.elements}); give "
+        f"elements at the contact junction, 1 before it and 3 after (got {fe.n_elements}); give "
         f"fe.elements >= {JUNCTION_BASE_ELEMENTS} or fe.junction_refinement = 0")
 
 
@@ -976,7 +1015,7 @@ def _auto_refinement(scene: Scene) -> int:
 
     fe = scene.fe
     grading = fe.grading if fe.grading >= 0 else 0.0  # auto: uniform for the compliant rim
-    x = graded_points(fe.elements, grading) if grading > 0 else uniform_points(fe.elements)
+    x = graded_points(fe.n_elements, grading) if grading > 0 else uniform_points(fe.n_elements)
     law = from_spec(scene.material)
     return default_refinement(scene.rim.k, law.modulus, float(max(x[1:] - x[:-1])), fe.order)
 

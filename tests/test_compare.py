@@ -39,10 +39,16 @@ def test_fe_agrees_with_shooting(name, tmp_path, capsys):
         rows = list(csv.DictReader(fh))
     assert list(rows[0]) == ["state", "quantity", "fe", "shooting", "abs_diff", "rel_diff",
                              "verified", "note", "fe_err_est"]
-    assert all(r["fe_err_est"] == "" for r in rows)  # no fe.error_estimate: no estimate
     assert all(r["verified"] == "1" for r in rows)  # both solvers reach every requested state
     states = {r["state"] for r in rows}
     requested = {s for s in states if "=" in s}  # (the others are located events of both paths)
+    # no [fe] table: fe.accuracy = 1e-6 picked the mesh; every requested state carries the
+    # estimate that met it (fe.error_estimate: every state; a fixed mesh: none)
+    for r in rows:
+        if r["state"] in requested and scene.fe.target_accuracy is not None:
+            assert 0.0 < float(r["fe_err_est"]) <= scene.fe.target_accuracy, r
+        elif scene.fe.target_accuracy is None and not scene.fe.error_estimate:
+            assert r["fe_err_est"] == "", r
     assert len(requested) == len(scene.output.at_P) + len(scene.output.at_rho0)
     for state in states:
         assert state in printed  # the summary names every state
@@ -51,7 +57,7 @@ def test_fe_agrees_with_shooting(name, tmp_path, capsys):
     # (the active set is resolved to a node), so these bounds hold with room but would catch
     # an O(h^2) P1-like or a wrong-model error.
     rel_tol = 1e-5 if scene.rim is None else 1e-4
-    h = math.pi / scene.fe.elements
+    h = math.pi / scene.fe.n_elements  # (the first mesh fe.accuracy tries: the coarsest)
     for r in rows:
         q, rel, diff = r["quantity"], float(r["rel_diff"]), float(r["abs_diff"])
         if q in FIELD_QUANTITIES:

@@ -308,7 +308,7 @@ def test_pressures_below_P_first_are_landed_on_and_a_coarse_start_is_no_onset():
     assert first["P"] == 1e-6 and res.states[1].requested
     assert first["T2_pi"] == pytest.approx(2.4999859354624966e-07, rel=1e-4)
     assert res.stats["wrinkled_start_P"] == 0.0
-    coarse = trace_path(load_scene("paper-free-C0.3", sets))
+    coarse = trace_path(load_scene("paper-free-C0.3", [*sets, "fe.elements=128"]))
     row = coarse.states[1].row()
     assert row["P"] == 1e-6 and row["T2_min"] < 0.0  # the discretisation artefact ...
     assert 1e-6 < coarse.stats["wrinkled_start_P"] < 0.01  # ... is reported, not an onset

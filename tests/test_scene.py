@@ -46,7 +46,9 @@ def test_defaults_fill_a_minimal_scene():
     assert scene.torus.r == 0.5
     assert scene.material.C2 == 0.3
     assert scene.rim is None
-    assert scene.fe.order == 2 and scene.fe.elements == 128
+    # no mesh given: fe.accuracy picks it, from 128 elements, for the default 1e-6
+    assert scene.fe.order == 2 and scene.fe.elements is None and scene.fe.n_elements == 128
+    assert scene.fe.target_accuracy == 1e-6
     assert scene.shooting.method == "newton"
     assert scene.output.at_P == [] and scene.output.vtk is False
 
@@ -68,9 +70,10 @@ def test_resolved_scene_round_trips_through_toml(tmp_path):
         file = tmp_path / f"{name}.toml"
         file.write_text(scene_to_toml(scene))
         assert load_scene(file) == scene
-        # the resolved file carries every default explicitly
+        # the resolved file carries every default explicitly (no fe.elements: fe.accuracy
+        # picks the mesh, and a resume takes the checkpoint's)
         raw = tomllib.loads(file.read_text())
-        assert set(raw["fe"]) >= {"order", "elements", "tol"}
+        assert set(raw["fe"]) >= {"order", "tol"} and "elements" not in raw["fe"]
         assert scene_to_dict(scene) == raw
 
 

@@ -155,7 +155,7 @@ def test_unverified_states_are_marked(tmp_path):
     assert all("the reason" in r.note for r in unverified)
     write_compare_csv(rows, tmp_path / "compare.csv")
     text = (tmp_path / "compare.csv").read_text().splitlines()
-    assert text[0].split(",")[-2:] == ["verified", "note"]
+    assert text[0].split(",")[-3:] == ["verified", "note", "fe_err_est"]
     p2 = [line for line in text if line.startswith("P=2")]
     assert p2 and all(",,,0," in line for line in p2)  # no shooting value, no difference
 

@@ -9,6 +9,7 @@ import pytest
 
 from fem_torus.output import PathWriter
 from fem_torus.pipeline import ResultStage
+from fem_torus.results import unstack
 from fem_torus.scene import load_scene
 from fem_torus.wrinkling import (
     SLACK,
@@ -360,7 +361,7 @@ def test_onset_fe_and_shooting_agree(name):
     # discretisation error of P2/128 elements is ~1e-7 here)
     assert abs(e_fe["P"] - e_ref["P"]) <= 1e-5 * e_ref["P"]
     # ... and its place to a mesh size (the FE locates the minimum between its points)
-    h = np.pi / scene.fe.elements
+    h = np.pi / scene.fe.n_elements
     assert abs(e_fe["theta"] - e_ref["theta"]) <= h
     # the onset is the last state (stop_at_wrinkling); there the check finds a resultant at
     # zero to solver tolerance (|T2| <= ~1e-10 -> margin ~1e-11), and the state before taut
@@ -409,8 +410,10 @@ def test_past_the_onset_the_inner_equator_wrinkles_meridionally(tmp_path):
     assert counts[0] > 0 and counts == sorted(counts)  # the wrinkled zone grows
     assert all(int(r["n_slack"]) == 0 for r in after)  # T1 stays positive: not slack
     with np.load(tmp_path / "states.npz") as npz:
-        code_q, theta_q = npz["wrinkle_q"][-1], npz["theta_q"][-1]
-        T1_q, T2_q = npz["T1_q"][-1], npz["T2_q"][-1]
+        # (the relaxed states' meshes may differ by a vertex at the wrinkle boundary, which
+        # splits an element: their fields are then stored per state)
+        last = unstack(dict(npz))[-1]
+    code_q, theta_q, T1_q, T2_q = (last[k] for k in ("wrinkle_q", "theta_q", "T1_q", "T2_q"))
     wrinkled = code_q != TAUT
     assert np.all(code_q[wrinkled] == WRINKLED_MERIDIONAL)  # circumferential stress lost
     assert theta_q[wrinkled].min() > 0.9 * np.pi  # a zone around the inner equator

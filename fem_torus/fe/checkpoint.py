@@ -52,6 +52,9 @@ class Checkpoint:
     P_start, wrinkled_start_P : float
         The taut start's pressure and the pressure up to which the first states are wrinkled
         (``result.stats``).
+    elements : int
+        The generated mesh's elements (0: a mesh file, or a checkpoint written before the
+        field): a resume under ``fe.accuracy`` continues on this mesh.
     """
 
     step: int
@@ -70,6 +73,7 @@ class Checkpoint:
     done_chain: bool = False
     done_at_V: np.ndarray = field(default_factory=lambda: np.zeros(0))
     done_at_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    elements: int = 0
 
     @property
     def P(self) -> float:
@@ -103,9 +107,10 @@ class Checkpoint:
                 raise ValueError(f"checkpoint format {fmt}, leg {arrays.get('leg')} (expected "
                                  f"format {FORMAT}, leg 2)")
             optional = ("relaxed", "onset_below_start", "done_chain")  # absent: False
+            # (elements absent: 0)
             landed = ("done_at_V", "done_at_m")  # absent: none
             missing = [f.name for f in fields(cls)
-                       if f.name not in arrays and f.name not in optional + landed]
+                       if f.name not in arrays and f.name not in (*optional, *landed, "elements")]
             if missing:
                 raise KeyError(missing[0])
             act = np.array(arrays["active"], dtype=bool).ravel()
@@ -123,6 +128,7 @@ class Checkpoint:
                 wrinkled_start_P=float(np.asarray(arrays["wrinkled_start_P"])),
                 **{k: bool(np.asarray(arrays[k])) for k in optional if k in arrays},
                 **{k: np.array(arrays[k], dtype=float).ravel() for k in landed if k in arrays},
+                elements=int(np.asarray(arrays["elements"])) if "elements" in arrays else 0,
             )
             if not (np.all(np.isfinite(ck.x)) and np.all(np.isfinite(ck.t))
                     and np.isfinite(ck.ds)) or ck.ds <= 0:

@@ -194,7 +194,7 @@ def build_mesh(fe, grading: float = 0.0) -> MeshLine:
         with this g.
     """
     if fe.mesh is None:
-        x = graded_points(fe.elements, grading) if grading > 0 else uniform_points(fe.elements)
+        x = graded_points(fe.n_elements, grading) if grading > 0 else uniform_points(fe.n_elements)
         return mesh_from_points(x, "fe.elements")
     name = str(fe.mesh)
     if "/" not in name and "\\" not in name and name in bundled_meshes():

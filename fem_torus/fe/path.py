@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from functools import partial
 from types import SimpleNamespace
 
 import numpy as np
@@ -178,9 +179,103 @@ def trace_path(scene, on_state=None, on_event=None, *, resume=None) -> PathResul
     points, the onset) have none (``state.checkpoint`` is None): a writer resumes from the
     checkpoint before them, and they are computed again.
     """
+    if scene.fe.target_accuracy is not None:
+        return _traced_to_accuracy(scene, on_state, on_event, resume)
     stage = ResultStage(scene, on_state, on_event)
     _Driver(scene, stage).run(resume)
     return stage.result
+
+
+#: at most this many meshes are tried for fe.accuracy (the first one included)
+MAX_MESHES = 4
+#: the next mesh aims at this part of fe.accuracy (the estimate's effectivity is 0.85 - 1.2)
+_AIM = 0.5
+
+
+def next_elements(n: int, worst: float, accuracy: float, order: int, most: int) -> int:
+    """Elements of the next mesh of fe.accuracy: the error falls like h^(2p) at the requested
+    states (nodal superconvergence of P1/P2, 2p = 6 taken for P3 as well),
+
+    .. math::
+
+        n' = n \\left(\frac{\\eta}{a\\,\alpha}\right)^{1/(2p)},
+
+    eta the largest estimate, a the accuracy, alpha = :data:`_AIM`; at least 1.25 n, at most
+    ``most``, rounded up to a multiple of 8. A failed estimate (NaN) doubles n.
+    """
+    if not math.isfinite(worst):
+        grow = 2.0
+    else:
+        grow = max((worst / (accuracy * _AIM)) ** (1.0 / (2.0 * order)), 1.25)
+    return int(min(most, 8 * math.ceil(n * grow / 8.0)))
+
+
+def _worst_estimate(result) -> tuple[float, float | None]:
+    """The largest err_est of the requested states of a result, and the P where it is."""
+    worst, where = 0.0, None
+    for st in result.states:
+        if not st.requested or st.step == 0:
+            continue
+        est = st.row().get("err_est")
+        value = math.nan if est is None else float(est)
+        if not (value <= worst):  # NaN counts as the worst
+            worst, where = value, st.P
+    return worst, where
+
+
+def _hold(held: list, call, item) -> None:
+    held.append((call, item))
+
+
+def _traced_to_accuracy(scene, on_state, on_event, resume) -> PathResult:
+    """The FE path on a mesh that meets ``fe.accuracy`` (see :class:`~fem_torus.scene.FESpec`).
+
+    The path is traced on fe.n_elements elements with an error estimate at every requested
+    state (:mod:`.estimate`); while the largest estimate exceeds the accuracy it is traced
+    again on :func:`next_elements` elements, at most :data:`MAX_MESHES` meshes. The states of
+    a run are handed on (``on_state``, ``on_event``) once it is accepted, in path order; the
+    result's ``stats`` holds ``meshes`` ([elements, largest estimate] of each run) and
+    ``wall_s`` the time of all of them. A resume continues on the checkpoint's mesh.
+    """
+    from ..scene import MAX_FE_UNKNOWNS
+
+    accuracy, order = scene.fe.target_accuracy, scene.fe.order
+    most = (MAX_FE_UNKNOWNS // 2 - 1) // order // 2  # room for a rim's junction layer
+    if resume is not None:
+        ck = Checkpoint.from_arrays(resume)
+        fixed = scene.replace(**{"fe.elements": ck.elements or scene.fe.n_elements})
+        stage = ResultStage(fixed, on_state, on_event)
+        _Driver(fixed, stage, estimate="requested").run(ck)
+        stage.result.stats["meshes"] = [[fixed.fe.n_elements, _worst_estimate(stage.result)[0]]]
+        return stage.result
+    wall0 = time.perf_counter()
+    n, meshes = scene.fe.n_elements, []
+    while True:
+        fixed = scene.replace(**{"fe.elements": n})
+        held: list = []  # what the run hands on, in order: replayed once it is accepted
+        stage = ResultStage(fixed, partial(_hold, held, on_state), partial(_hold, held, on_event))
+        _Driver(fixed, stage, estimate="requested").run(None)
+        worst, where = _worst_estimate(stage.result)
+        meshes.append([n, worst])
+        if worst <= accuracy:
+            break
+        nxt = next_elements(n, worst, accuracy, order, most)
+        if len(meshes) >= MAX_MESHES or nxt <= n:
+            log.warning("fe.accuracy = %g is not met: the largest error estimate is %.3g (at P = "
+                        "%s) on %d elements, the last mesh tried; give fe.elements to choose the "
+                        "mesh", accuracy, worst, "?" if where is None else f"{where:.6g}", n)
+            break
+        log.info("fe.accuracy = %g: the error estimate is %.3g at P = %s on %d elements: "
+                 "traced again on %d", accuracy, worst,
+                 "?" if where is None else f"{where:.6g}", n, nxt)
+        n = nxt
+    for call, item in held:
+        if call is not None:
+            call(item)
+    result = stage.result
+    result.stats["meshes"] = meshes
+    result.stats["wall_s"] = time.perf_counter() - wall0
+    return result
 
 
 class _Driver:
@@ -188,13 +283,16 @@ class _Driver:
     a continuation point (the one place that does) and hands states and events to the
     result stage."""
 
-    def __init__(self, scene, stage):
+    def __init__(self, scene, stage, estimate: str = "all"):
         self.scene, self.stage, self.result = scene, stage, stage.result
         self.step = 0
         self.checkpoints = True
         self.emitted: set = set()  # ids of the states reported (a state is reported once)
         fe = scene.fe
-        self.estimator = ErrorEstimator(fe.order, fe.tol) if fe.error_estimate else None
+        # every state's estimate (fe.error_estimate), or the requested states' (fe.accuracy)
+        self.estimate_all = bool(fe.error_estimate)
+        wanted = fe.error_estimate or estimate == "requested"
+        self.estimator = ErrorEstimator(fe.order, fe.tol) if wanted else None
         self.wrinkle_vertex = None
         if fe.wrinkle_vertex and scene.material.wrinkling == "relaxed":
             load = scene.load
@@ -212,13 +310,14 @@ class _Driver:
                 st = placed
         st.step = self.step
         self.step += 1
-        if self.estimator is not None:
-            st.err_est = self.estimator(st)
+        if self.estimator is not None:  # every row has the column (empty: not estimated)
+            st.err_est = self.estimator(st) if self.estimate_all or st.requested else math.nan
         ck = None
         if leg is not None and self.checkpoints:
             done = set(leg.done)
             ck = Checkpoint(
                 step=st.step, x=leg.x, t=leg.t, active=leg.active, ds=leg.ds,
+                elements=self.scene.fe.n_elements if self.scene.fe.mesh is None else 0,
                 steps_used=self.scene.path.max_steps - leg.budget,
                 done_at_P=np.array([v for k, v in done if k == "at_P"], dtype=float),
                 done_at_rho0=np.array([v for k, v in done if k == "at_rho0"], dtype=float),

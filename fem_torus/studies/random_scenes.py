@@ -128,7 +128,7 @@ def tolerance(scene) -> float:
     rim = scene.rim
     if rim is None or rim.kind == "rigid":
         return 1e-5
-    h = math.pi / scene.fe.elements
+    h = math.pi / scene.fe.n_elements
     modulus = from_spec(scene.material).modulus  # 1 + C2 for Mooney-Rivlin
     delta = math.sqrt(modulus / rim.k)
     if h > delta and default_refinement(rim.k, modulus, h, scene.fe.order) == 0:
