@@ -231,9 +231,10 @@ def test_resume_on_the_relaxed_leg_gives_the_same_states():
 # lam2(pi) 3.99, wrinkled_from 4.1; compliant rho(0) 4.02, lam1(pi) 4.00, lam2(pi) 4.2,
 # wrinkled_from 5.0. With the boundary inside an element (split rule only): free lam2(pi) 2.9,
 # compliant 2.5. On 128 ... 1024 against 2048, wrinkled_from (the root of the hoop condition on
-# the taut side's fields, whose derivatives at a vertex converge at h^p) fits 2.3 (free) and
-# 3.1 (compliant), though smaller at every mesh than with the boundary inside (on 512: 2.3e-7
-# and 6.3e-8 against 8.3e-6 and 4e-6).
+# the quintics through the taut side's vertex values of rho and eta, which superconverge)
+# fits 3.63 (free: 1.6e-7, 1.7e-8, 1.0e-9, 9.4e-11) and 3.87 (compliant: 1.9e-7, 1.2e-8,
+# 9.8e-10, 5.7e-11); on the taut element's own polynomials, whose derivatives at a vertex
+# converge at h^p only, it fitted 2.3 and 3.1 (on 512: 2.3e-7 and 6.3e-8).
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["paper-free-C0.3", "paper-compliant-k20-C0.3"])
 def test_relaxed_mesh_convergence(name):
@@ -243,7 +244,7 @@ def test_relaxed_mesh_convergence(name):
         res = _relaxed_path(name, f"fe.elements={n}")
         assert res.completed, (n, res.reason)
         rows[n] = [s.row() for s in _at_P(res)]
-    for q, rate in (("rho0", 3.8), ("l1_pi", 3.8), ("l2_pi", 3.8), ("wrinkled_from", 2.0)):
+    for q, rate in (("rho0", 3.8), ("l1_pi", 3.8), ("l2_pi", 3.8), ("wrinkled_from", 3.5)):
         errs = [max(abs(a[q] - b[q]) / abs(b[q]) for a, b in zip(rows[n], rows[2048], strict=True))
                 for n in meshes]
         slope = np.polyfit(np.log(1.0 / np.array(meshes)), np.log(errs), 1)[0]

@@ -3,8 +3,11 @@
 * the vertex layout: the nearest vertex moved to a boundary near it, an element split at one
   far from its ends, the ends and locked vertices kept;
 * a reported relaxed state: a vertex at its boundary, where the hoop condition
-  lam2 sqrt(lam1) = 1 holds on the taut side to the solver's tolerance, and the state a
-  converged discrete state (its Galerkin residual at rounding) at the path state's P;
+  lam2 sqrt(lam1) = 1 holds on the polynomials through the taut side's vertex values to the
+  vertex's tolerance, and the state a converged discrete state (its Galerkin residual at
+  rounding) at the path state's P;
+* the reported boundary against the shooting reference on the coarse default mesh (the
+  root from the vertex values, not from the element's derivatives);
 * the same state without the vertex (``fe.wrinkle_vertex = false``) is the old one;
 * the fitted orders past the onset (slow: ``tests/test_relaxed.py``).
 """
@@ -47,7 +50,7 @@ def test_the_band_ends_inside_the_meridian_are_the_boundaries():
 def _relaxed(*extra):
     return trace_path(load_scene("paper-free-C0.3", [
         "path.stop_at_wrinkling=false", "path.P_max=5.55", "path.rho0_max=20",
-        "output.at_P=[5.5]", "output.at_rho0=[]", *extra]))
+        "output.at_P=[5.5]", "output.at_rho0=[]", "fe.elements=128", *extra]))
 
 
 @pytest.fixture(scope="module")
@@ -67,16 +70,38 @@ def test_a_relaxed_state_has_a_vertex_at_its_boundary_where_the_hoop_tension_van
     j = int(np.argmin(np.abs(grid - theta_w)))
     # the vertex is the boundary (to the 1e-8 it is placed to: the row gives the last root)
     assert abs(grid[j] - theta_w) < 1e-8
-    # on the taut side (theta < theta_w) the element's fields meet lam2 sqrt(lam1) = 1 there
-    rho, _eta, drho, deta = pb.space.eval_at(u, np.array([grid[j]]))
-    lam1 = math.hypot(drho[0], deta[0]) / pb.r
-    lam2 = rho[0] / (1.0 + pb.r * math.cos(grid[j]))
-    # (to the vertex's 1e-8 times the condition's slope, about 3 here)
+    # on the taut side (theta < theta_w) the quintics through the vertex values of rho and eta
+    # at theta_{j-5} ... theta_j meet lam2 sqrt(lam1) = 1 there (to the vertex's 1e-8 times
+    # the condition's slope, about 3 here)
+    nodes = grid[j - 5: j + 1] - grid[j]
+    rho_v, eta_v = pb.space.eval_at(u, grid[j - 5: j + 1])[:2]
+    d_rho, d_eta = (np.polyval(np.polyder(np.polyfit(nodes, v, 5)), 0.0) for v in (rho_v, eta_v))
+    lam1 = math.hypot(d_rho, d_eta) / pb.r
+    lam2 = rho_v[-1] / (1.0 + pb.r * math.cos(grid[j]))
     assert abs(boundary_condition(TAUT, WRINKLED_MERIDIONAL, lam1, lam2)) < 1e-7
+    # the element's own derivatives there are off by their O(h^p) error (measured 1.4e-5)
+    _rho, _eta, drho, deta = pb.space.eval_at(u, np.array([grid[j]]))
+    lam1 = math.hypot(drho[0], deta[0]) / pb.r
+    assert abs(boundary_condition(TAUT, WRINKLED_MERIDIONAL, lam1, lam2)) < 1e-4
     # a converged discrete state: its Galerkin residual at rounding (scaled by the load's)
     R = pb.evaluate(u, fe.P, tangent=False).R
     load = pb.like().evaluate(u, 1.0, tangent=False).R - pb.like().evaluate(u, 0.0, tangent=False).R
     assert np.max(np.abs(R)) < 1e-9 * np.max(np.abs(load))
+
+
+# wrinkled_from at P = 5.5 of shooting_ref.trace_path with the overrides of _relaxed (its own
+# multi-region formulation); the FE on 1024 elements agrees to 5.5e-11
+SHOOTING_WRINKLED_FROM = 2.9850860371397596
+
+
+def test_the_boundary_from_the_taut_side_vertex_values_converges_at_their_order(
+        with_and_without):
+    res, _ = with_and_without
+    (st,) = [s for s in res.states if s.kind == "at_P"]
+    # 128 P2 elements: 1.2e-7 measured. The root of the hoop condition on the taut element's
+    # own polynomials, whose derivatives at the vertex converge at h^p only, is off by 3.1e-6
+    rel = abs(st.row()["wrinkled_from"] - SHOOTING_WRINKLED_FROM) / SHOOTING_WRINKLED_FROM
+    assert rel < 5e-7
 
 
 def test_without_the_vertex_the_boundary_stays_inside_an_element(with_and_without):

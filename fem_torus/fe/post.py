@@ -251,9 +251,9 @@ class State:
             # next to a region boundary (where they have a kink) is not a compression
             for key in ("T1_min", "T2_min"):
                 ext[key] = (max(ext[key][0], 0.0), ext[key][1])
-            bands = wrinkled_bands(sp, u, pb.r, tv, lam1[vtx], lam2[vtx])
-            if self.boundaries is not None:  # the boundaries at vertices (.wrinkle_vertex)
-                bands = [tuple(_snap(t, self.boundaries) for t in band) for band in bands]
+            # (the boundaries at vertices, .wrinkle_vertex: from the taut side's vertex values)
+            bands = wrinkled_bands(sp, u, pb.r, tv, lam1[vtx], lam2[vtx], self.boundaries,
+                                   pb.bound if pb.k is not None else None)
         self._cache = dict(
             theta=sp.theta.copy(), rho=rho, eta=eta, lam1=lam1, lam2=lam2, T1=T1, T2=T2,
             sigma_n=sigma, theta_q=sp.theta_q.ravel().copy(), lam1_q=lam1_q, lam2_q=lam2_q,
@@ -385,10 +385,14 @@ class State:
                                                 for k in _FIELD_KEYS])).all())
 
 
-def _snap(t: float, boundaries) -> float:
-    """A band end at the nearest of ``boundaries`` when within 1e-6 of it."""
-    near = min(boundaries, key=lambda b: abs(b - t))
-    return float(near) if abs(near - t) < 1e-6 else t
+def _snap(theta, i: int, j: int, boundaries) -> tuple[int, float] | None:
+    """The boundary at vertex i or j (a band's taut and wrinkled vertices), when one of
+    ``boundaries`` is within 1e-6 of it: (the vertex, the boundary); None otherwise."""
+    for k in (i, j):
+        near = min(boundaries, key=lambda t: abs(t - theta[k]))
+        if abs(near - theta[k]) < 1e-6:
+            return k, float(near)
+    return None
 
 
 def band_columns(bands, relaxed: bool) -> dict:
@@ -406,15 +410,48 @@ def band_columns(bands, relaxed: bool) -> dict:
             "wrinkled_bands": ";".join(f"{a:.10g}:{b:.10g}" for a, b in bands)}
 
 
-def wrinkled_bands(space, u, r, theta, lam1, lam2) -> list[tuple[float, float]]:
+def wrinkled_bands(space, u, r, theta, lam1, lam2, boundaries=None,
+                   bound=None) -> list[tuple[float, float]]:
     """The wrinkled (or slack) regions of a relaxed state as (theta from, theta to) pairs.
 
     A vertex is wrinkled when its stretches lie past a natural width
     (:func:`fem_torus.materials.relaxed.regions` on the recovered lam1 and lam2 = rho / A);
-    a run of such vertices is one region. Each end inside the meridian is the root, in the
-    element between a taut and a wrinkled vertex, of the natural-width condition on the FE
-    fields, ``lam2 sqrt(lam1) = 1`` (``lam1 sqrt(lam2) = 1`` for a circumferential one):
-    the boundary is not a mesh node, so it is found to the fields' accuracy there.
+    a run of such vertices is one region. Each end inside the meridian is a root of the
+    natural-width condition
+
+    .. math::
+
+        g = \\lambda_2 \\sqrt{\\lambda_1} - 1 = 0
+
+    (``lam1 sqrt(lam2) - 1`` for a circumferential region) near the element between a taut
+    and a wrinkled vertex:
+
+    * a state solved with a vertex at each boundary (``boundaries``, the last roots of
+      :mod:`fem_torus.fe.wrinkle_vertex`, each within 1e-8 of its vertex): the root of g on
+      the polynomials through the taut side's superconvergent vertex values of rho and eta
+      (:func:`~fem_torus.fe.wrinkle_vertex.taut_side_root`, ``bound`` the compliant rim's
+      radius), the state's own; the boundary itself when that has no root;
+    * otherwise the boundary is not a mesh node: the root of the cubic through g at four
+      taut vertices (recovered lam1), or of g on the element's FE fields, to the fields'
+      accuracy there.
+
+    Parameters
+    ----------
+    space : MeridianSpace
+    u : ndarray
+        The unknowns on ``space``.
+    r : float
+        The tube radius.
+    theta, lam1, lam2 : ndarray
+        The vertices and the stretches there (lam1 recovered).
+    boundaries : list of float, optional
+        The region boundaries at vertices.
+    bound : float, optional
+        The compliant rim's radius (None without a compliant rim).
+
+    Returns
+    -------
+    list of (float, float)
     """
     from scipy.optimize import brentq
 
@@ -434,6 +471,14 @@ def wrinkled_bands(space, u, r, theta, lam1, lam2) -> list[tuple[float, float]]:
         """The boundary between taut vertex i and wrinkled vertex j (adjacent)."""
         which = int(code[j])
         a, b = sorted((float(theta[i]), float(theta[j])))
+        at = None if not boundaries else _snap(theta, i, j, boundaries)
+        if at is not None:  # a vertex at the boundary
+            from .wrinkle_vertex import taut_side_root
+
+            k, t = at
+            root = taut_side_root(space, u, k, r, which, i < j, bound)
+            lo, hi = theta[max(k - 1, 0)], theta[min(k + 1, len(theta) - 1)]
+            return float(root) if root is not None and lo < root < hi else t
         # the condition is smooth on the taut side, and its vertex values (recovered lam1)
         # keep the nodes' accuracy: the cubic through four of them, continued to its root
         step = -1 if i < j else 1
