@@ -16,7 +16,7 @@ import pytest
 from fem_torus import load_scene
 from fem_torus.errors import SceneError
 from fem_torus.fe import trace_path
-from fem_torus.fe.path import next_elements
+from fem_torus.fe.path import next_elements, slow_decrease
 
 
 def test_accuracy_picks_the_mesh_only_when_no_mesh_is_given():
@@ -37,13 +37,22 @@ def test_accuracy_picks_the_mesh_only_when_no_mesh_is_given():
 
 
 def test_the_next_mesh_follows_the_order_of_the_error():
-    # P2: the error at the requested states falls like h^4: 16 times the error asks for twice
-    # the elements (aimed at half the accuracy: 2^(1/4) more), rounded up to a multiple of 8
-    assert next_elements(128, 8e-6, 1e-6, 2, 10_000) == 8 * -(-128 * (16.0 ** 0.25) / 8 // 1)
-    assert next_elements(128, 1.1e-6, 1e-6, 2, 10_000) == 160  # at least 1.25 times
+    # P2: the error at the requested states falls like h^4: 4 times the error asks for 2^(1/2)
+    # times the elements (aimed at half the accuracy: 2^(1/4) more), rounded up to a multiple
+    # of 8; at least 1.25 times, at most twice
+    assert next_elements(128, 2e-6, 1e-6, 2, 10_000) == 8 * -(-128 * (4.0 ** 0.25) / 8 // 1)
+    assert next_elements(128, 1.1e-6, 1e-6, 2, 10_000) == 160
+    assert next_elements(128, 1e-3, 1e-6, 2, 10_000) == 256
     assert next_elements(128, float("nan"), 1e-6, 2, 10_000) == 256  # a failed estimate
-    assert next_elements(128, 1.0, 1e-6, 2, 300) == 300  # the largest mesh allowed
-    assert next_elements(64, 4e-4, 1e-6, 1, 10_000) == 8 * -(-64 * (800.0 ** 0.5) / 8 // 1)
+    assert next_elements(128, 1.0, 1e-6, 2, 200) == 200  # the largest mesh allowed
+    assert next_elements(64, 1.5e-6, 1e-6, 1, 10_000) == 8 * -(-64 * (3.0 ** 0.5) / 8 // 1)
+
+
+def test_a_refinement_that_does_not_pay_stops():
+    # an estimate falling at first order where 4 is expected: the feature is not resolved
+    assert slow_decrease([[128, 1e-4], [256, 5e-5]], 2) == pytest.approx(1.0)
+    assert slow_decrease([[128, 1.6e-5], [256, 1e-6]], 2) is None  # order 4
+    assert slow_decrease([[128, 1e-4]], 2) is None
 
 
 @pytest.fixture(scope="module")

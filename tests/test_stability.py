@@ -42,7 +42,7 @@ RIGID_CONTACT_LENGTH_P4 = 0.33956768
 
 def test_penalty_at_the_rigid_limit_k_1e8():
     # the base mesh alone (no junction refinement): the nodal rim rule, the rigid rim's limit
-    res = trace_path(_case("k=1e8", "fe.junction_refinement=0"))
+    res = trace_path(_case("k=1e8", "fe.junction_refinement=0", "fe.elements=128"))
     assert res.completed and res.reason == ""
     # no penetration beyond the penalty's own sigma_n / k (measured 7e-8 at P = 4)
     gap = max(float(np.max(0.5 - s.fields()["rho"])) for s in res.states)

@@ -187,7 +187,9 @@ def trace_path(scene, on_state=None, on_event=None, *, resume=None) -> PathResul
 
 
 #: at most this many meshes are tried for fe.accuracy (the first one included)
-MAX_MESHES = 4
+MAX_MESHES = 5
+#: the most a mesh grows from one try to the next
+_GROW = 2.0
 #: the next mesh aims at this part of fe.accuracy (the estimate's effectivity is 0.85 - 1.2)
 _AIM = 0.5
 
@@ -200,14 +202,28 @@ def next_elements(n: int, worst: float, accuracy: float, order: int, most: int) 
 
         n' = n \\left(\frac{\\eta}{a\\,\alpha}\right)^{1/(2p)},
 
-    eta the largest estimate, a the accuracy, alpha = :data:`_AIM`; at least 1.25 n, at most
-    ``most``, rounded up to a multiple of 8. A failed estimate (NaN) doubles n.
+    eta the largest estimate, a the accuracy, alpha = :data:`_AIM`; at least 1.25 n and at
+    most :data:`_GROW` n (so that a feature the mesh does not resolve, whose estimate falls
+    more slowly, is seen on a mesh of moderate size: :func:`slow_decrease`) and ``most``,
+    rounded up to a multiple of 8. A failed estimate (NaN) doubles n.
     """
     if not math.isfinite(worst):
-        grow = 2.0
+        grow = _GROW
     else:
-        grow = max((worst / (accuracy * _AIM)) ** (1.0 / (2.0 * order)), 1.25)
+        grow = min(max((worst / (accuracy * _AIM)) ** (1.0 / (2.0 * order)), 1.25), _GROW)
     return int(min(most, 8 * math.ceil(n * grow / 8.0)))
+
+
+def slow_decrease(meshes, order: int) -> float | None:
+    """The observed order of the last two meshes' estimates when it is below half the
+    expected 2p (the refinement would not pay), else None."""
+    if len(meshes) < 2:
+        return None
+    (n0, e0), (n1, e1) = meshes[-2], meshes[-1]
+    if not (math.isfinite(e0) and math.isfinite(e1)) or e0 <= 0.0 or e1 <= 0.0 or n1 <= n0:
+        return None
+    observed = math.log(e0 / e1) / math.log(n1 / n0)
+    return observed if observed < order else None
 
 
 def _worst_estimate(result) -> tuple[float, float | None]:
@@ -246,10 +262,11 @@ def _traced_to_accuracy(scene, on_state, on_event, resume) -> PathResult:
         fixed = scene.replace(**{"fe.elements": ck.elements or scene.fe.n_elements})
         stage = ResultStage(fixed, on_state, on_event)
         _Driver(fixed, stage, estimate="requested").run(ck)
+        stage.result.scene = scene
         stage.result.stats["meshes"] = [[fixed.fe.n_elements, _worst_estimate(stage.result)[0]]]
         return stage.result
     wall0 = time.perf_counter()
-    n, meshes = scene.fe.n_elements, []
+    n, meshes, best = scene.fe.n_elements, [], None
     while True:
         fixed = scene.replace(**{"fe.elements": n})
         held: list = []  # what the run hands on, in order: replayed once it is accepted
@@ -257,22 +274,37 @@ def _traced_to_accuracy(scene, on_state, on_event, resume) -> PathResult:
         _Driver(fixed, stage, estimate="requested").run(None)
         worst, where = _worst_estimate(stage.result)
         meshes.append([n, worst])
+        at = "?" if where is None else f"{where:.6g}"
+        if best is None or worst < best[0] or not math.isfinite(best[0]):
+            best = (worst, stage, held, n)
         if worst <= accuracy:
             break
         nxt = next_elements(n, worst, accuracy, order, most)
-        if len(meshes) >= MAX_MESHES or nxt <= n:
-            log.warning("fe.accuracy = %g is not met: the largest error estimate is %.3g (at P = "
-                        "%s) on %d elements, the last mesh tried; give fe.elements to choose the "
-                        "mesh", accuracy, worst, "?" if where is None else f"{where:.6g}", n)
+        slow = slow_decrease(meshes, order)
+        why = None
+        if slow is not None:
+            why = (f"the error estimate went from {meshes[-2][1]:.3g} to {worst:.3g} from "
+                   f"{meshes[-2][0]} to {n} elements (order {slow:.2g}, where {2 * order} is "
+                   "expected: a feature the mesh does not resolve)")
+        elif not math.isfinite(worst) and len(meshes) >= 2:
+            why = f"the error estimate failed at P = {at} on {meshes[-2][0]} and {n} elements"
+        elif len(meshes) >= MAX_MESHES or nxt <= n:
+            why = (f"the largest error estimate is {worst:.3g} (at P = {at}) on {n} elements, "
+                   "the last mesh tried")
+        if why is not None:
+            log.warning("fe.accuracy = %g is not met: %s; the path on %d elements (estimate "
+                        "%.3g) stands, give fe.elements to choose the mesh", accuracy, why,
+                        best[3], best[0])
             break
         log.info("fe.accuracy = %g: the error estimate is %.3g at P = %s on %d elements: "
-                 "traced again on %d", accuracy, worst,
-                 "?" if where is None else f"{where:.6g}", n, nxt)
+                 "traced again on %d", accuracy, worst, at, n, nxt)
         n = nxt
+    _worst, stage, held, _n = best
     for call, item in held:
         if call is not None:
             call(item)
     result = stage.result
+    result.scene = scene  # (a resume with it continues on the checkpoint's mesh)
     result.stats["meshes"] = meshes
     result.stats["wall_s"] = time.perf_counter() - wall0
     return result
