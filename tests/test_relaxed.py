@@ -231,10 +231,12 @@ def test_resume_on_the_relaxed_leg_gives_the_same_states():
 # lam2(pi) 3.99, wrinkled_from 4.1; compliant rho(0) 4.02, lam1(pi) 4.00, lam2(pi) 4.2,
 # wrinkled_from 5.0. With the boundary inside an element (split rule only): free lam2(pi) 2.9,
 # compliant 2.5. On 128 ... 1024 against 2048, wrinkled_from (the root of the hoop condition on
-# the quintics through the taut side's vertex values of rho and eta, which superconverge)
-# fits 3.63 (free: 1.6e-7, 1.7e-8, 1.0e-9, 9.4e-11) and 3.87 (compliant: 1.9e-7, 1.2e-8,
-# 9.8e-10, 5.7e-11); on the taut element's own polynomials, whose derivatives at a vertex
-# converge at h^p only, it fitted 2.3 and 3.1 (on 512: 2.3e-7 and 6.3e-8).
+# the cubic through its superconvergent values at the boundary vertex and three taut ones,
+# lam1 recovered from the fluxes) fits 3.86 (free: 6.0e-7, 3.8e-8, 2.4e-9, 2.0e-10) and 3.66
+# (compliant: 2.1e-7, 1.4e-8, 1.05e-9, 1.06e-10; the 2048 run's own 4e-11, the vertex's 1e-8
+# times the root's sensitivity to it, flattens the fit); on the taut element's own
+# polynomials, whose derivatives at a vertex converge at h^p only, it fitted 2.3 and 3.1 (on
+# 512: 2.3e-7 and 6.3e-8).
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["paper-free-C0.3", "paper-compliant-k20-C0.3"])
 def test_relaxed_mesh_convergence(name):

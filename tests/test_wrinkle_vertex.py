@@ -3,9 +3,9 @@
 * the vertex layout: the nearest vertex moved to a boundary near it, an element split at one
   far from its ends, the ends and locked vertices kept;
 * a reported relaxed state: a vertex at its boundary, where the hoop condition
-  lam2 sqrt(lam1) = 1 holds on the polynomials through the taut side's vertex values to the
-  vertex's tolerance, and the state a converged discrete state (its Galerkin residual at
-  rounding) at the path state's P;
+  lam2 sqrt(lam1) = 1 holds on the row's stretches (lam1 recovered) to the vertex's
+  tolerance, and the state a converged discrete state (its Galerkin residual at rounding) at
+  the path state's P;
 * the reported boundary against the shooting reference on the coarse default mesh (the
   root from the vertex values, not from the element's derivatives);
 * the same state without the vertex (``fe.wrinkle_vertex = false``) is the old one;
@@ -70,18 +70,17 @@ def test_a_relaxed_state_has_a_vertex_at_its_boundary_where_the_hoop_tension_van
     j = int(np.argmin(np.abs(grid - theta_w)))
     # the vertex is the boundary (to the 1e-8 it is placed to: the row gives the last root)
     assert abs(grid[j] - theta_w) < 1e-8
-    # on the taut side (theta < theta_w) the quintics through the vertex values of rho and eta
-    # at theta_{j-5} ... theta_j meet lam2 sqrt(lam1) = 1 there (to the vertex's 1e-8 times
-    # the condition's slope, about 3 here)
-    nodes = grid[j - 5: j + 1] - grid[j]
-    rho_v, eta_v = pb.space.eval_at(u, grid[j - 5: j + 1])[:2]
-    d_rho, d_eta = (np.polyval(np.polyder(np.polyfit(nodes, v, 5)), 0.0) for v in (rho_v, eta_v))
-    lam1 = math.hypot(d_rho, d_eta) / pb.r
-    lam2 = rho_v[-1] / (1.0 + pb.r * math.cos(grid[j]))
-    assert abs(boundary_condition(TAUT, WRINKLED_MERIDIONAL, lam1, lam2)) < 1e-7
+    # the row's own stretches there (lam1 recovered from the fluxes) meet lam2 sqrt(lam1) = 1,
+    # to the vertex's 1e-8 times the condition's slope, about 3 here
+    f = st.fields()
+    k = int(np.argmin(np.abs(f["theta"] - grid[j])))
+    assert abs(boundary_condition(TAUT, WRINKLED_MERIDIONAL, f["lam1"][k], f["lam2"][k])) < 1e-7
+    # ... and on the side of the reported boundary their sign puts it: no hoop stress past it
+    assert np.all(f["T2"][f["theta"] > theta_w] == 0.0) and f["T2"][k - 1] > 0.0
     # the element's own derivatives there are off by their O(h^p) error (measured 1.4e-5)
-    _rho, _eta, drho, deta = pb.space.eval_at(u, np.array([grid[j]]))
+    rho, _eta, drho, deta = pb.space.eval_at(u, np.array([grid[j]]))
     lam1 = math.hypot(drho[0], deta[0]) / pb.r
+    lam2 = rho[0] / (1.0 + pb.r * math.cos(grid[j]))
     assert abs(boundary_condition(TAUT, WRINKLED_MERIDIONAL, lam1, lam2)) < 1e-4
     # a converged discrete state: its Galerkin residual at rounding (scaled by the load's)
     R = pb.evaluate(u, fe.P, tangent=False).R
@@ -89,8 +88,8 @@ def test_a_relaxed_state_has_a_vertex_at_its_boundary_where_the_hoop_tension_van
     assert np.max(np.abs(R)) < 1e-9 * np.max(np.abs(load))
 
 
-# wrinkled_from at P = 5.5 of shooting_ref.trace_path with the overrides of _relaxed (its own
-# multi-region formulation); the FE on 1024 elements agrees to 5.5e-11
+# wrinkled_from at P = 5.5 of shooting_ref.trace_path with the overrides of _relaxed but the
+# mesh (its own multi-region formulation); the FE on 1024 elements agrees to 7e-11
 SHOOTING_WRINKLED_FROM = 2.9850860371397596
 
 
@@ -98,8 +97,9 @@ def test_the_boundary_from_the_taut_side_vertex_values_converges_at_their_order(
         with_and_without):
     res, _ = with_and_without
     (st,) = [s for s in res.states if s.kind == "at_P"]
-    # 128 P2 elements: 1.2e-7 measured. The root of the hoop condition on the taut element's
-    # own polynomials, whose derivatives at the vertex converge at h^p only, is off by 3.1e-6
+    # 128 P2 elements: 2.3e-7 measured (the root of the hoop condition through the taut side's
+    # superconvergent vertex values). On the taut element's own polynomials, whose derivatives
+    # at the vertex converge at h^p only, it is off by 3.1e-6
     rel = abs(st.row()["wrinkled_from"] - SHOOTING_WRINKLED_FROM) / SHOOTING_WRINKLED_FROM
     assert rel < 5e-7
 

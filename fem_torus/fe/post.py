@@ -427,10 +427,10 @@ def wrinkled_bands(space, u, r, theta, lam1, lam2, boundaries=None,
     and a wrinkled vertex:
 
     * a state solved with a vertex at each boundary (``boundaries``, the last roots of
-      :mod:`fem_torus.fe.wrinkle_vertex`, each within 1e-8 of its vertex): the root of g on
-      the polynomials through the taut side's superconvergent vertex values of rho and eta
-      (:func:`~fem_torus.fe.wrinkle_vertex.taut_side_root`, ``bound`` the compliant rim's
-      radius), the state's own; the boundary itself when that has no root;
+      :mod:`fem_torus.fe.wrinkle_vertex`, each within 1e-8 of its vertex): the root of the
+      polynomial through g at that vertex and the next taut ones, from these superconvergent
+      vertex values (:func:`~fem_torus.fe.wrinkle_vertex.taut_side_root`, ``bound`` the
+      compliant rim's radius), the state's own; the boundary itself when that has no root;
     * otherwise the boundary is not a mesh node: the root of the cubic through g at four
       taut vertices (recovered lam1), or of g on the element's FE fields, to the fields'
       accuracy there.
@@ -476,7 +476,7 @@ def wrinkled_bands(space, u, r, theta, lam1, lam2, boundaries=None,
             from .wrinkle_vertex import taut_side_root
 
             k, t = at
-            root = taut_side_root(space, u, k, r, which, i < j, bound)
+            root = taut_side_root(space, u, k, r, which, i < j, (lam1, lam2), bound)
             lo, hi = theta[max(k - 1, 0)], theta[min(k + 1, len(theta) - 1)]
             return float(root) if root is not None and lo < root < hi else t
         # the condition is smooth on the taut side, and its vertex values (recovered lam1)

@@ -121,50 +121,50 @@ def place_vertices(vertices, boundaries, locked=()) -> tuple[np.ndarray, list[in
     return x, at
 
 
-#: taut elements whose vertex values the boundary's fitted polynomials interpolate (at most; at
-#: least _FIT_MIN, else the element's own polynomials)
-_FIT_ELEMENTS = 5
-_FIT_MIN = 3
+#: taut elements beyond the boundary vertex whose vertices the boundary's polynomial
+#: interpolates (at most; with fewer than _FIT_MIN the element's own polynomials are used)
+_FIT_ELEMENTS = 3
+_FIT_MIN = 2
 
 
-def taut_side_root(space, u, j: int, r: float, which: int, left_taut: bool,
+def taut_side_root(space, u, j: int, r: float, which: int, left_taut: bool, recovered=None,
                    bound: float | None = None) -> float | None:
     """The root of the boundary condition near vertex ``j``, from the taut side's vertex values.
 
-    In one dimension the nodal values of a Galerkin solution superconverge: at the vertices
-    rho and eta are accurate to O(h^{2p}), while the element's derivatives there are only
-    O(h^p). The boundary condition (:func:`fem_torus.materials.relaxed.boundary_condition`
-    between taut and ``which``)
+    In one dimension the vertex values of a Galerkin solution superconverge, O(h^{2p}): rho,
+    hence lam2 = rho / (1 + r cos theta), and lam1 recovered from the equilibrium fluxes
+    (:mod:`fem_torus.fe.post`, module notes) -- while the element's own derivatives at a
+    vertex are only O(h^p). The boundary condition
+    (:func:`fem_torus.materials.relaxed.boundary_condition` between taut and ``which``)
 
     .. math::
 
-        g(\\theta) = \\lambda_2 \\sqrt{\\lambda_1} - 1, \\qquad
-        \\lambda_1 = \\frac{\\sqrt{\\rho'^2 + \\eta'^2}}{r}, \\qquad
-        \\lambda_2 = \\frac{\\rho}{1 + r \\cos\\theta}
+        g_i = \\lambda_{2,i} \\sqrt{\\lambda_{1,i}} - 1
 
-    (``lam1 sqrt(lam2) - 1`` for a region wrinkled around the circumference) is therefore
-    evaluated on the polynomials R, H of degree m interpolating rho and eta at the m + 1
-    vertices theta_j, theta_{j -+ 1}, ..., theta_{j -+ m} of the m taut elements next to the
-    vertex (the boundary vertex included: the fields are smooth on each side of it),
+    (``lam1 sqrt(lam2) - 1`` for a region wrinkled around the circumference) is taken at the
+    m + 1 vertices theta_j, theta_{j -+ 1}, ..., theta_{j -+ m} of the m taut elements next
+    to the vertex (the boundary vertex included: the fields are smooth on each side of it),
+    and the root sought of their interpolating polynomial,
 
     .. math::
 
-        R(\\theta_{j \\mp i}) = \\rho_h(\\theta_{j \\mp i}), \\quad
-        H(\\theta_{j \\mp i}) = \\eta_h(\\theta_{j \\mp i}), \\qquad i = 0, \\dots, m,
+        G(\\theta_{j \\mp i}) = g_{j \\mp i}, \\quad i = 0, \\dots, m, \\qquad
+        G(\\theta_w) = 0,
 
-    whose derivative at theta_j has the interpolation error O(h^m) and the nodal values'
-    O(h^{2p}) (their errors are smooth along the meridian, so their differences do not lose
-    a power of h). The root of g on R, H within half an element of the vertex (continued
-    past it) is found by Brent's method. With m = 5 it converges at about the nodal values'
-    order: past the onset, against 2048 P2 elements on 128 ... 1024, orders 3.6 (free) and
-    3.9 (compliant rim), 1.6e-7 and 1.9e-7 on 128; the root on the element's own polynomials
-    (derivatives O(h^p)) had 2.3 and 3.1, 9.6e-6 and 2.1e-5.
+    within half an element of the vertex (continued past it), by Brent's method. With the
+    vertex at the boundary, g_j is small and theta_w - theta_j = -g_j / G'(theta_j) to second
+    order: theta_w has the vertex values' accuracy (measured past the onset against 2048 P2
+    elements on 128 ... 1024: order 3.9 free, 3.7 compliant rim, 6.0e-7 and 2.1e-7 on 128; the
+    root on the element's own polynomials had 2.3 and 3.1, 9.6e-6 and 2.1e-5). It also lies on
+    the side of theta_j where g_j puts it: a vertex beyond theta_w is wrinkled by its own
+    stretches (the row's region codes and resultants), one short of it taut.
 
-    The stencil takes up to :data:`_FIT_ELEMENTS` elements, each taut at its quadrature
-    points, none beyond a rim junction (the space's ``junction_vertex``, or with ``bound``
-    the compliant rim's radius a: an element where rho - a changes sign), where the fields
-    have a kink. With fewer than :data:`_FIT_MIN` such elements g is taken on the element's
-    own polynomials next to the vertex, continued past it.
+    The stencil takes up to :data:`_FIT_ELEMENTS` elements whose far vertices are taut, none
+    beyond a rim junction (the space's ``junction_vertex``, or with ``bound`` the compliant
+    rim's radius a: an element whose vertices lie on either side of rho = a), where the fields
+    have a kink. With fewer than :data:`_FIT_MIN` such elements, without ``recovered``, or
+    when G keeps its sign, g is taken on the element's own polynomials next to the vertex,
+    continued past it.
 
     Parameters
     ----------
@@ -181,6 +181,8 @@ def taut_side_root(space, u, j: int, r: float, which: int, left_taut: bool,
         or :data:`~fem_torus.materials.relaxed.WRINKLED_CIRCUMFERENTIAL`).
     left_taut : bool
         The taut side is theta < theta_j.
+    recovered : tuple of ndarray, optional
+        (lam1, lam2) at every vertex, lam1 recovered (the state's row fields there).
     bound : float, optional
         The compliant rim's radius (None without a compliant rim).
 
@@ -195,46 +197,40 @@ def taut_side_root(space, u, j: int, r: float, which: int, left_taut: bool,
 
     grid = np.append(space.x0, space.x1[-1])
     step = -1 if left_taut else 1
-    junction = getattr(space, "junction_vertex", None)
-    y = space.qp_values(u)
-    thq = space.theta_q
-    m = 0
-    while m < _FIT_ELEMENTS:
-        e = j - 1 - m if left_taut else j + m
-        far = j + step * (m + 1)
-        if not 0 <= far < grid.size:
-            break
-        lam1 = np.hypot(y[1, e], y[2, e]) / r
-        lam2 = y[0, e] / (1.0 + r * np.cos(thq[e]))
-        if np.any(regions(lam1, lam2) != TAUT):
-            break
-        if bound is not None:
-            ends = space.eval_at(u, grid[[e, e + 1]])[0]
-            gap = np.concatenate([ends, y[0, e]]) - bound
-            if np.any(gap > 0.0) and np.any(gap <= 0.0):
-                break
-        m += 1
-        if junction is not None and far == junction:
-            break  # (the junction vertex may end the stencil, not lie inside it)
-
     h = float(space.h[j - 1] if left_taut else space.h[j])
-    x0 = float(grid[j])
-    if m >= _FIT_MIN:
-        nodes = j + step * np.arange(m + 1)
-        rho, eta = space.eval_at(u, grid[nodes])[:2]
-        s = (grid[nodes] - x0) / h  # the vertices in units of the adjacent element
-        V = np.vander(s, m + 1, increasing=True)
-        cr, ce = np.linalg.solve(V, rho), np.linalg.solve(V, eta)  # increasing powers of s
-        k = np.arange(m + 1)
-        lo, hi = -0.5, 0.5
-    else:  # the element's polynomials, in its own xi
-        e = j - 1 if left_taut else j
-        rl, el = space.local(u)
-        cr, ce = rl[e] @ space.poly, el[e] @ space.poly
-        k = np.arange(space.order + 1)
-        x0 = float(space.x0[e])
-        end = 1.0 if left_taut else 0.0
-        lo, hi = end - 0.5, end + 0.5
+    if recovered is not None:
+        lam1, lam2 = (np.asarray(v, dtype=float) for v in recovered)
+        code = regions(lam1, lam2)
+        rho = lam2 * (1.0 + r * np.cos(grid))
+        junction = getattr(space, "junction_vertex", None)
+        m = 0
+        while m < _FIT_ELEMENTS:
+            far = j + step * (m + 1)
+            if not 0 <= far < grid.size or code[far] != TAUT:
+                break
+            if bound is not None and (rho[far] > bound) != (rho[far - step] > bound):
+                break
+            m += 1
+            if junction is not None and far == junction:
+                break  # (the junction vertex may end the stencil, not lie inside it)
+        if m >= _FIT_MIN:
+            nodes = j + step * np.arange(m + 1)
+            s = (grid[nodes] - grid[j]) / h  # the vertices in units of the adjacent element
+            c = np.linalg.solve(np.vander(s, m + 1, increasing=True),
+                                boundary_condition(TAUT, which, lam1[nodes], lam2[nodes]))
+
+            def fitted(xi):
+                return float(np.polynomial.polynomial.polyval(xi, c))
+
+            if fitted(-0.5) * fitted(0.5) <= 0.0:
+                return float(grid[j]) + h * brentq(fitted, -0.5, 0.5, xtol=1e-15, rtol=1e-15)
+
+    # the element's polynomials of rho and eta, in its own xi
+    e = j - 1 if left_taut else j
+    rl, el = space.local(u)
+    cr, ce = rl[e] @ space.poly, el[e] @ space.poly  # increasing powers of xi
+    x0 = float(space.x0[e])
+    k = np.arange(space.order + 1)
 
     def g(xi):
         pw = xi**k
@@ -245,6 +241,8 @@ def taut_side_root(space, u, j: int, r: float, which: int, left_taut: bool,
         lam2 = rho / (1.0 + r * math.cos(x0 + h * xi))
         return float(boundary_condition(TAUT, which, lam1, lam2))
 
+    end = 1.0 if left_taut else 0.0
+    lo, hi = end - 0.5, end + 0.5
     try:
         g_lo, g_hi = g(lo), g(hi)
     except (ValueError, ArithmeticError):
@@ -388,11 +386,17 @@ class WrinkleVertex:
             real_pb, real_u = fine.fe_problem, fine.fe_u
             if rigid:
                 theta_c = float(fine.junction_theta)
+            # the stretches at the vertices, lam1 recovered (the row's fields; no bands)
+            probe = State(fpb, res[0][:-1], P, active=item.copy_active())
+            probe.light = True
+            fields = probe.fields()
+            vp = real_pb.space.vertex_points
+            recovered = (fields["lam1"][vp], fields["lam2"][vp])
             moved = 0.0
             for i, (left_taut, which) in enumerate(sides):
                 j = at[i]
                 root = self._root(real_pb.space, real_u, x[j], fpb.r, which, left_taut,
-                                  fpb.bound if fpb.k is not None else None)
+                                  recovered, fpb.bound if fpb.k is not None else None)
                 if root is None or not x[j - 1] < root < x[j + 1]:
                     continue
                 moved = max(moved, abs(root - x[j]))
@@ -413,14 +417,14 @@ class WrinkleVertex:
             return None
         return fine
 
-    def _root(self, space, u, t, r, which, left_taut, bound=None):
-        """taut_side_root at the vertex of ``space`` at theta ``t`` (``bound``: the compliant
-        rim's radius, None without one)."""
+    def _root(self, space, u, t, r, which, left_taut, recovered=None, bound=None):
+        """taut_side_root at the vertex of ``space`` at theta ``t`` (``recovered``: lam1, lam2
+        at the vertices; ``bound``: the compliant rim's radius, None without one)."""
         grid = np.append(space.x0, space.x1[-1])
         j = int(np.argmin(np.abs(grid - t)))
         if j in (0, grid.size - 1):
             return None
-        return taut_side_root(space, u, j, r, which, left_taut, bound)
+        return taut_side_root(space, u, j, r, which, left_taut, recovered, bound)
 
     def _constrained(self, system, u0, P, rho0, kind, one_step=False, plane=None):
         """Solve under the state's constraint (module notes, step 2): (x, P) or None.
