@@ -134,9 +134,11 @@ def test_relaxed_derivatives_against_finite_differences(law, point):
 
 
 def test_newton_matrix_of_a_relaxed_state_matches_finite_differences():
+    # (fe.wrinkle_vertex = false: the path's own state, its boundary inside an element)
     scene = load_scene("paper-free-C0.3", ["fe.elements=24", "path.stop_at_wrinkling=false",
                                            "path.P_max=5.6", "output.at_P=[5.5]",
-                                           "output.at_rho0=[]", "path.rho0_max=20"])
+                                           "output.at_rho0=[]", "path.rho0_max=20",
+                                           "fe.wrinkle_vertex=false"])
     res = trace_path(scene)
     (st,) = [s for s in res.states if s.kind == "at_P"]
     assert st.row()["n_wrinkled_regions"] == 1

@@ -29,11 +29,12 @@ The path is followed on its own mesh, as before. Each reported relaxed state is 
    mesh by interpolation), which is regular at a limit point of P, of rho(0) and of V.
    Without a tangent on the state's own mesh (a rim's moving junction) the same P, or the
    same rho(0) at a located limit point, pressure extremum or requested rho(0).
-3. The boundary of the new solution is the root of g on the taut side's element polynomials,
-   continued past the vertex; the vertex is moved there and step 2 repeated, until it moves
-   less than 1e-8. A vertex off the boundary by d changes the state by about 0.2 d^2, and
-   the map from vertex to root contracts by a factor of about 1e-3: two to four solves, the
-   first from the path's state, each later one a Newton step.
+3. The boundary of the new solution is the root of the cubic through g at the boundary
+   vertex and the three taut vertices beyond it (lam2 from the nodal rho, lam1 recovered
+   from the fluxes: both superconvergent, O(h^2p)); the vertex is moved there and step 2
+   repeated until it moves less than 1e-8. A vertex off the boundary by d changes the state
+   by about 0.2 d^2, and the map from vertex to root contracts by 1e-5 to 3e-2: two or three
+   solves, the first from the path's state, each later one a Newton step.
 
 The resulting state is a converged discrete state of the same model on a mesh that differs
 from the path's by one vertex per boundary; its rates along the path (``dP_dV``) are the path
@@ -310,6 +311,12 @@ class WrinkleVertex:
         out.extremum, out.tangent = state.extremum, state.tangent
         out._rate = state.rates() if state.tangent is not None else None
         out.wrinkle_vertices = True
+        # (its row made only now, with the path's rates in place)
+        if not out.finite() or np.min(out.fields()["lam2"]) <= 0.0:
+            self.failures += 1
+            log.debug("the state at P = %.6g keeps its boundary inside an element (the state "
+                      "on the boundary's mesh is not finite)", state.P)
+            return None
         return out
 
     def _solve(self, state, bounds):
@@ -413,8 +420,6 @@ class WrinkleVertex:
                 return None
             fine = State(system.problem, res[0][:-1], res[1], active=system.rim.copy_active())
         fine.boundaries = [float(x[j]) for j in at]  # the last roots: within 1e-8 of the vertices
-        if not fine.finite() or np.min(fine.fields()["lam2"]) <= 0.0:
-            return None
         return fine
 
     def _root(self, space, u, t, r, which, left_taut, recovered=None, bound=None):
