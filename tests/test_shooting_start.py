@@ -168,6 +168,23 @@ def test_unverified_states_are_marked(tmp_path):
 RANDOM = draw_scenes(40, seed=2026)
 
 
+# The error estimate on the same scenes (every law and rim, a third past the onset), on 64
+# elements (twice for the fat tori and the relaxed paths), where the FE errors are large enough
+# to be measured against the shooting reference (rtol 1e-12): err_est / true error in
+# [0.3, 3] wherever the true error exceeds 1e-10 (issue contract).
+@pytest.mark.slow
+@pytest.mark.parametrize("index", range(len(RANDOM)))
+def test_random_scene_error_estimate_is_within_a_factor_3(index):
+    base = RANDOM[index]
+    scene = base.replace(**{"fe.elements": max(base.fe.n_elements // 4, 64),
+                            "fe.error_estimate": True})
+    out = run_scene(scene)
+    assert out.fe_completed and out.shooting_completed, (out.fe_reason, out.shooting_reason)
+    measured = [(state, est, true) for state, est, true in out.estimates if true > 1e-10]
+    for state, est, true in measured:
+        assert 0.3 <= est / true <= 3.0, (state, est, true)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("index", range(len(RANDOM)))
 def test_random_scene_both_solvers_finish_and_agree(index):

@@ -1,7 +1,9 @@
 """A posteriori error estimate of an FE state: the same state on the uniformly refined mesh.
 
 For a converged state u_h at pressure P, the estimator solves the same discrete problem at the
-same P on the mesh of the state with every element split in two (h/2), starting from u_h
+same P (at the same rho(0) for a state landed on a requested rho(0): the error of a quantity at
+a fixed rho(0) is another than at a fixed P) on the mesh of the state with every element split
+in two (h/2), starting from u_h
 interpolated there, and compares the contract quantities Q (:data:`QUANTITIES`: the radii,
 stretches and stress resultants at the equators, the largest height, the volume, the contact
 angle and length) of the two states. In the asymptotic range Q_h - Q = c h^p + ..., so
@@ -65,8 +67,13 @@ QUANTITIES = {
     "l2_min": 1e-12, "volume": 1e-12, "contact_angle": 1e-8, "contact_length": 1e-8,
 }  # fmt: skip
 
-#: a one-step correction larger than this (relative) is iterated to convergence
+#: a first Newton correction larger than this (relative) is iterated to convergence
 _ONE_STEP = 1e-4
+#: a correction below this leaves an error of about its square: the refined state is solved;
+#: one step from the prolonged state left up to 1e-8 (the error of a state whose own error is
+#: 1e-9 was then overestimated 30-fold: random scenes on 128 elements)
+_STEP_DONE = 1e-8
+_STEPS = 3
 
 
 def richardson_factor(p: float) -> float:
@@ -154,7 +161,7 @@ class ErrorEstimator:
             else:
                 pb = state.fe_problem
                 fine, system = self._smooth(pb, law)
-                system.constrain_P(P)
+                self._constrain(system, state)
                 u0 = prolong(pb.space, fine.space, state.fe_u)
                 x = self._one_step(system, np.append(u0, P))
         except (SingularMatrix, ArithmeticError, ValueError) as exc:
@@ -163,7 +170,7 @@ class ErrorEstimator:
         if x is None:
             self.failures += 1
             return None
-        st = State(fine, x[:-1], P, active=fine.rim.copy_active())
+        st = State(fine, x[:-1], float(x[-1]), active=fine.rim.copy_active())
         st.light = True
         return st
 
@@ -182,15 +189,31 @@ class ErrorEstimator:
         self._last = (key, made)
         return made
 
+    @staticmethod
+    def _constrain(system, state) -> None:
+        """The refined state under the state's own constraint: its rho(0) for a state landed
+        on a rho(0) (the error of a quantity at a fixed rho(0) is not its error at a fixed P),
+        else its P."""
+        if state.kind in ("at_rho0", "end_rho0"):
+            system.constrain_rho0(float(state.row()["rho0"]))
+        else:
+            system.constrain_P(state.P)
+
     def _one_step(self, system, x0):
-        """One Newton step from x0, iterated to convergence if its correction is large."""
-        F, J = system.evaluate(x0)
-        if F is None:
-            return None
-        dx = J.solve(F)
-        x = x0 - dx
-        if system.increment_norm(dx, x0) <= _ONE_STEP and np.all(np.isfinite(x)):
-            return x
+        """Newton steps from x0 while their correction is above :data:`_STEP_DONE` (at most
+        :data:`_STEPS`), iterated to convergence if the first one is large."""
+        x = x0
+        for i in range(_STEPS):
+            F, J = system.evaluate(x)
+            if F is None:
+                return None
+            dx = J.solve(F)
+            inc = system.increment_norm(dx, x)
+            x = x - dx
+            if not np.all(np.isfinite(x)) or (i == 0 and inc > _ONE_STEP):
+                break
+            if inc <= _STEP_DONE:
+                return x
         res = solve_point(system, x, self.opts)
         return res.x if res.converged else None
 
@@ -205,7 +228,7 @@ class ErrorEstimator:
             item = RigidJunction(fpb) if isinstance(rim, RigidJunction) else RigidNodes(fpb)
             self._rigid = {key: (fpb, item, PathSystem(fpb, rim=item))}
         fpb, item, system = self._rigid[key]
-        system.constrain_P(P)
+        self._constrain(system, state)
         if isinstance(item, RigidJunction):
             # the junction vertex nearest theta_c, moved there; the fields carried over
             u = item.engaged_guess(state.fe_u, float(state.junction_theta),

@@ -155,6 +155,12 @@ class SceneOutcome:
     contact_events : list of tuple
         ``(kind, P_fe, P_shooting)`` of the lift-offs and touch-downs of the two paths in path
         order (None for a P the other solver lacks).
+    estimates : list of tuple
+        ``(state, err_est, true)`` of each requested state both reached whose FE row has an
+        error estimate (``fe.error_estimate`` or ``fe.accuracy``): the estimate and the true
+        error, the FE row's relative difference from the reference's over the estimated
+        quantities with the estimate's floors (:func:`fem_torus.fe.estimate.estimate_of` at
+        p = infinity: no Richardson factor).
     """
 
     scene: object
@@ -170,6 +176,7 @@ class SceneOutcome:
     onset: tuple | None = None
     missing: list = field(default_factory=list)
     contact_events: list = field(default_factory=list)
+    estimates: list = field(default_factory=list)
 
     @property
     def finished(self) -> bool:
@@ -216,8 +223,22 @@ def run_scene(scene) -> SceneOutcome:
     return SceneOutcome(
         scene, bool(fe.completed), fe.reason, bool(sh.completed), sh.reason,
         len(reached[0] & reached[1]), worst, where, t1 - t0, t2 - t1, onset,
-        sorted(reached[0] ^ reached[1]), contact_events(fe, sh),
+        sorted(reached[0] ^ reached[1]), contact_events(fe, sh), estimates(fe, sh, scene),
     )  # fmt: skip
+
+
+def estimates(fe, sh, scene) -> list:
+    """``(state, err_est, true error)`` of the requested states of two paths (SceneOutcome)."""
+    from ..fe.estimate import estimate_of
+
+    ref = requested_rows(sh, scene)
+    out = []
+    for label, row in requested_rows(fe, scene).items():
+        est = row.get("err_est")
+        if est is None or label not in ref:
+            continue
+        out.append((label, float(est), estimate_of(row, ref[label], math.inf)))
+    return out
 
 
 def contact_events(fe, sh) -> list:
