@@ -24,6 +24,8 @@ def _true_errors(scene, fine_factor=8, shooting=False):
     """(err_est, true error) at each requested state: the true error the largest relative
     difference to the same requested state on a mesh ``fine_factor`` times finer (or of the
     shooting reference)."""
+    # (the scene's mesh fixed: fe.accuracy would pick another)
+    scene = scene.replace(**{"fe.elements": scene.fe.n_elements})
     res = trace_path(scene.replace(**{"fe.error_estimate": True}))
     if shooting:
         from shooting_ref import trace_path as shoot

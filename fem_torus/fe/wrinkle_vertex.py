@@ -308,8 +308,10 @@ class WrinkleVertex:
             log.debug("the state at P = %.6g keeps its boundary inside an element", state.P)
             return None
         out.kind, out.requested, out.iterations = state.kind, state.requested, state.iterations
-        out.extremum, out.tangent = state.extremum, state.tangent
-        out._rate = state.rates() if state.tangent is not None else None
+        out.extremum = state.extremum
+        if state.tangent is not None and out.tangent is None:
+            # no tangent of its own (its system was singular there): the path's rates
+            out.tangent, out._rate = state.tangent, state.rates()
         out.wrinkle_vertices = True
         # (its row made only now, with the path's rates in place)
         if not out.finite() or np.min(out.fields()["lam2"]) <= 0.0:
@@ -420,7 +422,24 @@ class WrinkleVertex:
                 return None
             fine = State(system.problem, res[0][:-1], res[1], active=system.rim.copy_active())
         fine.boundaries = [float(x[j]) for j in at]  # the last roots: within 1e-8 of the vertices
+        if state.tangent is not None:
+            fine.tangent = self._tangent(system, fine, state)
         return fine
+
+    @staticmethod
+    def _tangent(system, fine, state):
+        """The unit path tangent of the state on its own mesh (oriented as the path's), from
+        the Newton matrix there: its dP_dV has the state's accuracy; None if singular."""
+        x = np.append(fine.u, fine.P)
+        try:
+            F, J = system.evaluate(x)
+        except (SingularMatrix, ArithmeticError, ValueError):
+            return None
+        if F is None:
+            return None
+        t_P = float(np.asarray(state.tangent)[-1])
+        t = system.tangent(J, sign=1.0 if t_P >= 0.0 else -1.0)
+        return t if np.all(np.isfinite(t)) else None
 
     def _root(self, space, u, t, r, which, left_taut, recovered=None, bound=None):
         """taut_side_root at the vertex of ``space`` at theta ``t`` (``recovered``: lam1, lam2
