@@ -56,7 +56,7 @@ from pathlib import Path
 
 from .app import SOLVERS, Solver, path_end, trace_or_resume
 from .output import atomic_write
-from .results import COMPARED, COMPARED_SLOPES, EMPTY_WHEN_TAUT
+from .results import COMPARED, COMPARED_EVENTS, COMPARED_SLOPES, EMPTY_WHEN_TAUT
 from .scene import LANDINGS
 
 log = logging.getLogger(__name__)
@@ -226,9 +226,6 @@ def _quantity_rows(label: str, fe_row: dict, sh_row: dict, note: str = "", *,
     return rows
 
 
-#: the events whose states are compared too (each kind paired in path order)
-COMPARED_EVENTS = ("wrinkling_onset", "limit_point", "pressure_maximum", "pressure_minimum",
-                   "contact_lost", "contact_made", "chain_limit")
 
 
 def _event_state(result, event) -> dict | None:

@@ -71,6 +71,11 @@ __all__ = [
     "state_at", "NotOnPath", "STATES", "STATES_PART", "UNREADABLE",
 ]  # fmt: skip
 
+#: the events whose states are compared too (each kind paired in path order), and estimated
+#: with the requested states (fe.accuracy)
+COMPARED_EVENTS = ("wrinkling_onset", "limit_point", "pressure_maximum", "pressure_minimum",
+                   "contact_lost", "contact_made", "chain_limit")
+
 #: required ``path.csv`` columns, in order (meanings and units: docs/outputs.md)
 PATH_COLUMNS = [
     "step", "P", "rho0", "rho_pi", "eta_max",

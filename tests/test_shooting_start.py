@@ -201,3 +201,20 @@ def test_random_scene_both_solvers_finish_and_agree(index):
     for kind, P_fe, P_sh in out.contact_events:
         assert P_fe is not None and P_sh is not None and "/" not in kind, out.contact_events
         assert abs(P_fe - P_sh) <= 1e-8 * P_sh, (kind, P_fe, P_sh)
+
+
+# The same scenes with no [fe] table: fe.accuracy = 1e-6 picks each mesh. Every compared
+# quantity of every requested state both solvers reach, within 1e-6 of the shooting reference
+# (stress resultants against the state's stress level, as above).
+@pytest.mark.slow
+@pytest.mark.parametrize("index", range(len(RANDOM)))
+def test_random_scene_with_no_fe_table_meets_the_default_accuracy(index):
+    from fem_torus.scene import scene_from_dict, scene_to_dict
+
+    raw = scene_to_dict(RANDOM[index])
+    raw["fe"].pop("elements", None)
+    scene = scene_from_dict(raw)
+    assert scene.fe.target_accuracy == 1e-6
+    out = run_scene(scene)
+    assert out.fe_completed and out.shooting_completed, (out.fe_reason, out.shooting_reason)
+    assert out.worst < 1e-6, (out.worst, out.worst_where)

@@ -157,7 +157,7 @@ class ErrorEstimator:
         self.solves += 1
         try:
             if isinstance(rim, RigidJunction | RigidNodes) and np.any(state.active):
-                fine, x = self._rigid_solve(state, rim)
+                fine, x, system = self._rigid_solve(state, rim)
             else:
                 pb = state.fe_problem
                 fine, system = self._smooth(pb, law)
@@ -172,7 +172,21 @@ class ErrorEstimator:
             return None
         st = State(fine, x[:-1], float(x[-1]), active=fine.rim.copy_active())
         st.light = True
+        if state.tangent is not None:  # its own tangent: dP_dV estimated too
+            st.tangent = self._tangent(system, x, state.tangent)
         return st
+
+    @staticmethod
+    def _tangent(system, x, along):
+        """The unit path tangent at the refined state x (None where its matrix is singular)."""
+        try:
+            F, J = system.evaluate(x)
+        except (SingularMatrix, ArithmeticError, ValueError):
+            return None
+        if F is None:
+            return None
+        t = system.tangent(J, sign=1.0 if float(np.asarray(along)[-1]) >= 0.0 else -1.0)
+        return t if np.all(np.isfinite(t)) else None
 
     def _smooth(self, pb, law):
         """The refined problem and system of a free or compliant state's problem ``pb`` (the
@@ -233,14 +247,14 @@ class ErrorEstimator:
             # the junction vertex nearest theta_c, moved there; the fields carried over
             u = item.engaged_guess(state.fe_u, float(state.junction_theta),
                                    space=state.fe_problem.space)
-            return fpb, self._one_step(system, np.append(u, P))
+            return fpb, self._one_step(system, np.append(u, P)), system
         else:
             u0 = prolong(base.space, fpb.space, state.u)
             res = solve_point(system, np.append(u0, P), self.opts,
                               active=np.zeros(item.dofs.size, dtype=bool))
         if not res.converged:
-            return fpb, None
-        return fpb, res.x
+            return fpb, None, system
+        return fpb, res.x, system
 
     # -- the estimate ---------------------------------------------------------------------------
     def __call__(self, state, row: dict | None = None) -> float:
@@ -260,13 +274,42 @@ class ErrorEstimator:
             return math.nan
         # a wrinkle boundary inside an element lowers the order (fe.wrinkle_vertex)
         inside = a.get("relaxed") and not getattr(state, "wrinkle_vertices", False)
-        return estimate_of(a, b, 3.0 if inside else 2.0 * self.order)
+        p = 3.0 if inside else 2.0 * self.order
+        est = estimate_of(a, b, p)
+        if state.kind in ("contact_made", "contact_lost"):
+            shift = event_shift(state, a, b)
+            if shift is not None:
+                est = max(est, richardson_factor(p) * shift)
+        return est
 
 
 #: the stress resultants: a vanishing one (T2 at the wrinkling onset) is measured against this
 #: part of the largest resultant of the state (its error at a fixed P is absolute, not relative)
 _RESULTANTS = ("T1_0", "T2_0", "T1_pi", "T2_pi")
 _RESULTANT_FLOOR = 1e-2
+_SLOPE_FLOOR = 1e-2
+
+
+def event_shift(state, a: dict, b: dict) -> float | None:
+    """The relative change of a touch-down's or lift-off's P on the refined mesh.
+
+    The event is where rho(pi) = a (the rim radius) on the path; the refined state at the
+    same P has rho(pi) off a by delta, so its event lies at P - delta / (d rho(pi) / dP), the
+    rate along the path's tangent: |delta / (d rho(pi)/dP)| / P. None without a tangent or
+    where rho(pi) is not an unknown of the state's own (a junction's moved mesh).
+    """
+    t = state.tangent
+    if t is None or state.P == 0.0:
+        return None
+    sp = state.problem.space
+    i = int(sp.rho_index[np.argmax(sp.scalar_pos)])
+    t = np.asarray(t, dtype=float)
+    if i >= state.u.size or abs(state.u[i] - float(a["rho_pi"])) > 1e-9 or t[-1] == 0.0:
+        return None
+    rate = t[i] / t[-1]  # d rho(pi) / dP along the path
+    if rate == 0.0 or not math.isfinite(rate):
+        return None
+    return abs((float(b["rho_pi"]) - float(a["rho_pi"])) / rate) / abs(state.P)
 
 
 def estimate_of(a: dict, b: dict, p: float) -> float:
@@ -282,4 +325,10 @@ def estimate_of(a: dict, b: dict, p: float) -> float:
         if q in _RESULTANTS:
             floor = max(floor, scale)
         worst = max(worst, factor * abs(qa - qb) / max(abs(qb), floor))
+    # the slope of the pressure-volume curve, where both have it: against 1e-2 of P / V (it
+    # vanishes at a pressure maximum, where its error is absolute)
+    qa, qb = a.get("dP_dV"), b.get("dP_dV")
+    if qa is not None and qb is not None and math.isfinite(qa) and math.isfinite(qb):
+        floor = _SLOPE_FLOOR * abs(float(b["P"])) / float(b["volume"])
+        worst = max(worst, factor * abs(qa - qb) / max(abs(qb), floor, 1e-300))
     return worst

@@ -22,7 +22,7 @@ import numpy as np
 from ..errors import SceneError
 from ..materials import from_spec
 from ..pipeline import ResultStage
-from ..results import PathResult
+from ..results import COMPARED_EVENTS, PathResult
 from ..scene import JUNCTION_BASE_ELEMENTS
 from .assembly import MeridianSpace, Problem
 from .checkpoint import Checkpoint
@@ -226,11 +226,17 @@ def slow_decrease(meshes, order: int) -> float | None:
     return observed if observed < order else None
 
 
+#: the located events whose states are estimated with the requested ones (those compare.csv
+#: compares)
+ESTIMATED_EVENTS = COMPARED_EVENTS
+
+
 def _worst_estimate(result) -> tuple[float, float | None]:
-    """The largest err_est of the requested states of a result, and the P where it is."""
+    """The largest err_est of the requested and located-event states of a result, and the P
+    where it is."""
     worst, where = 0.0, None
     for st in result.states:
-        if not st.requested or st.step == 0:
+        if not (st.requested or st.kind in ESTIMATED_EVENTS) or st.step == 0:
             continue
         est = st.row().get("err_est")
         value = math.nan if est is None else float(est)
@@ -343,7 +349,8 @@ class _Driver:
         st.step = self.step
         self.step += 1
         if self.estimator is not None:  # every row has the column (empty: not estimated)
-            st.err_est = self.estimator(st) if self.estimate_all or st.requested else math.nan
+            wanted = self.estimate_all or st.requested or st.kind in ESTIMATED_EVENTS
+            st.err_est = self.estimator(st) if wanted else math.nan
         ck = None
         if leg is not None and self.checkpoints:
             done = set(leg.done)
