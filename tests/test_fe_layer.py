@@ -127,7 +127,8 @@ def _worst(res, ref):
 # with 14 parts (180 elements) 6.7e-6; 232 base with 7 parts (256 elements) 5.0e-6; 128 base
 # with 16 parts (188 elements) 2.2e-6. The contact length sets it.
 @pytest.mark.slow
-@pytest.mark.parametrize("sets, elements, bound", [(("fe.junction_refinement=14",), 180, 1e-5),
+@pytest.mark.parametrize("sets, elements, bound", [(("fe.elements=128",
+                                                      "fe.junction_refinement=14"), 180, 1e-5),
                                                     (("fe.elements=232",
                                                       "fe.junction_refinement=7"), 256, 1e-5)])
 def test_k_1e5_against_shooting(shooting_k1e5, sets, elements, bound):
@@ -173,7 +174,8 @@ def test_k_1e6_resolved_by_the_parts_rule():
     sets = ["rim.k=1e6", "path.P_max=4.0", "output.at_P=[1.0, 2.0, 4.0]"]
     ref = shooting_ref.trace_path(load_scene("paper-compliant-k20-C0.3", sets))
     assert ref.completed
-    res = trace_path(load_scene("paper-compliant-k20-C0.3", [*sets, "fe.junction_refinement=44"]))
+    res = trace_path(load_scene("paper-compliant-k20-C0.3", [*sets, "fe.elements=128",
+                                                             "fe.junction_refinement=44"]))
     assert res.completed
     assert res.states[-1].solution.fe_problem.space.n_elements == 128 + 4 * 43
     worst = _worst(res, {round(s.P, 9): s.row() for s in ref.states if s.requested})

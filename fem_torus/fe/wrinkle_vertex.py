@@ -62,6 +62,10 @@ __all__ = ["WrinkleVertex", "interior_boundaries", "place_vertices", "taut_side_
 
 #: states placed where P is not a regular parameter: solved again at their rho(0)
 AT_RHO0 = ("at_rho0", "end_rho0", "limit_point", "pressure_maximum", "pressure_minimum")
+#: states placed where a rate along the path vanishes (dP/ds, dV/ds, dm/ds): they keep the
+#: path's tangent, which defines them (their own, on a mesh one vertex apart, is off by the
+#: discretisation error: a finite dP/dV at the maximum of V)
+RATE_EVENTS = ("limit_point", "pressure_maximum", "pressure_minimum")
 #: requested states on the load parameter: solved again at its value by a secant on P
 ON_PARAMETER = {"at_V": "V", "at_m": "m", "end_V": "V", "end_m": "m"}
 
@@ -422,7 +426,7 @@ class WrinkleVertex:
                 return None
             fine = State(system.problem, res[0][:-1], res[1], active=system.rim.copy_active())
         fine.boundaries = [float(x[j]) for j in at]  # the last roots: within 1e-8 of the vertices
-        if state.tangent is not None:
+        if state.tangent is not None and kind not in RATE_EVENTS:
             fine.tangent = self._tangent(system, fine, state)
         return fine
 
