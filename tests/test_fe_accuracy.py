@@ -144,3 +144,22 @@ def test_a_scene_with_no_fe_table_meets_1e6_against_the_shooting_reference(name,
     assert rows
     worst = max(rows, key=lambda r: r.rel_diff)
     assert worst.rel_diff < 1e-6, (worst, fe.stats["meshes"])
+
+
+def test_a_limit_point_is_estimated_at_its_rho0():
+    """At the pressure maximum of the neo-Hookean torus a fixed P has no regular solution on
+    the refined mesh: refined at the state's rho(0), the estimate is within a factor 3 of the
+    true error (a mesh 8 times finer); at a fixed P it was the square root of it."""
+    import math
+
+    from fem_torus.fe.estimate import estimate_of
+
+    def limit(n, *extra):
+        res = trace_path(load_scene("free-neo-hookean", [f"fe.elements={n}", *extra]))
+        (st,) = [s for s in res.states if s.kind == "limit_point"]
+        return st.row()
+
+    a, ref = limit(32, "fe.error_estimate=true"), limit(256)
+    true = estimate_of(a, ref, math.inf)
+    assert true > 1e-9  # (measured 5.1e-6 on 32 elements, T2(pi))
+    assert 0.3 <= a["err_est"] / true <= 3.0, (a["err_est"], true)

@@ -67,6 +67,10 @@ QUANTITIES = {
     "l2_min": 1e-12, "volume": 1e-12, "contact_angle": 1e-8, "contact_length": 1e-8,
 }  # fmt: skip
 
+#: the states placed where a rate along the path vanishes
+_RATE_EVENTS = ("limit_point", "pressure_maximum", "pressure_minimum")
+#: the states refined at their rho(0) (the others at their P)
+_AT_RHO0 = ("at_rho0", "end_rho0", "limit_point", "pressure_maximum", "pressure_minimum")
 #: a first Newton correction larger than this (relative) is iterated to convergence
 _ONE_STEP = 1e-4
 #: a correction below this leaves an error of about its square: the refined state is solved;
@@ -172,7 +176,9 @@ class ErrorEstimator:
             return None
         st = State(fine, x[:-1], float(x[-1]), active=fine.rim.copy_active())
         st.light = True
-        if state.tangent is not None:  # its own tangent: dP_dV estimated too
+        if state.tangent is not None and state.kind not in _RATE_EVENTS:
+            # its own tangent: dP_dV estimated too (not where a rate along the path vanishes
+            # by definition: the refined state is not at its own limit point)
             st.tangent = self._tangent(system, x, state.tangent)
         return st
 
@@ -206,9 +212,10 @@ class ErrorEstimator:
     @staticmethod
     def _constrain(system, state) -> None:
         """The refined state under the state's own constraint: its rho(0) for a state landed
-        on a rho(0) (the error of a quantity at a fixed rho(0) is not its error at a fixed P),
-        else its P."""
-        if state.kind in ("at_rho0", "end_rho0"):
+        on a rho(0) (the error of a quantity at a fixed rho(0) is not its error at a fixed P)
+        and at a limit point of P (where a fixed P has no regular solution: the estimate
+        would fall like the square root of the error), else its P."""
+        if state.kind in _AT_RHO0:
             system.constrain_rho0(float(state.row()["rho0"]))
         else:
             system.constrain_P(state.P)
