@@ -42,7 +42,17 @@ log = logging.getLogger(__name__)
 __all__ = ["Point", "LegPoint", "Target", "LinearTarget", "AtP", "AtRho0", "EndP", "EndRho0", "LimitPoint",
            "WrinklingOnset", "ContactOnRhoPi", "ContactReaction", "ContactSwitch", "contact_event",
            "ChainLimit", "CHAIN_STOP", "TARGETS", "LegOptions", "LegOutcome", "leg_items",
-           "trace_leg", "solve_point"]
+           "trace_leg", "solve_point", "RATE_KINDS", "AT_RHO0_KINDS"]
+
+
+#: the kinds of the states placed where a rate along the path vanishes (dP/ds; dV/ds or dm/ds
+#: under volume or gas control): their tangent defines them; a state of the same problem on
+#: another mesh is not at its own such point (a finite dP/dV at the maximum of V)
+RATE_KINDS = ("limit_point", "pressure_maximum", "pressure_minimum")
+#: the kinds of the states solved again, on another mesh, at their rho(0) rather than their
+#: P: a requested rho(0), and where P is not a regular parameter (a fixed P there has no
+#: regular solution)
+AT_RHO0_KINDS = ("at_rho0", "end_rho0", *RATE_KINDS)
 
 
 @dataclass

@@ -50,7 +50,7 @@ import numpy as np
 from skfem import MeshLine
 
 from .assembly import MeridianSpace
-from .continuation import LegOptions, solve_point
+from .continuation import AT_RHO0_KINDS, RATE_KINDS, LegOptions, solve_point
 from .junction import space_on, stencils_of
 from .linear import SingularMatrix
 from .post import State
@@ -67,10 +67,6 @@ QUANTITIES = {
     "l2_min": 1e-12, "volume": 1e-12, "contact_angle": 1e-8, "contact_length": 1e-8,
 }  # fmt: skip
 
-#: the states placed where a rate along the path vanishes
-_RATE_EVENTS = ("limit_point", "pressure_maximum", "pressure_minimum")
-#: the states refined at their rho(0) (the others at their P)
-_AT_RHO0 = ("at_rho0", "end_rho0", "limit_point", "pressure_maximum", "pressure_minimum")
 #: a first Newton correction larger than this (relative) is iterated to convergence
 _ONE_STEP = 1e-4
 #: a correction below this leaves an error of about its square: the refined state is solved;
@@ -176,23 +172,11 @@ class ErrorEstimator:
             return None
         st = State(fine, x[:-1], float(x[-1]), active=fine.rim.copy_active())
         st.light = True
-        if state.tangent is not None and state.kind not in _RATE_EVENTS:
+        if state.tangent is not None and state.kind not in RATE_KINDS:
             # its own tangent: dP_dV estimated too (not where a rate along the path vanishes
             # by definition: the refined state is not at its own limit point)
-            st.tangent = self._tangent(system, x, state.tangent)
+            st.tangent = system.tangent_at(x, sign=1.0 if state.tangent[-1] >= 0.0 else -1.0)
         return st
-
-    @staticmethod
-    def _tangent(system, x, along):
-        """The unit path tangent at the refined state x (None where its matrix is singular)."""
-        try:
-            F, J = system.evaluate(x)
-        except (SingularMatrix, ArithmeticError, ValueError):
-            return None
-        if F is None:
-            return None
-        t = system.tangent(J, sign=1.0 if float(np.asarray(along)[-1]) >= 0.0 else -1.0)
-        return t if np.all(np.isfinite(t)) else None
 
     def _smooth(self, pb, law):
         """The refined problem and system of a free or compliant state's problem ``pb`` (the
@@ -215,7 +199,7 @@ class ErrorEstimator:
         on a rho(0) (the error of a quantity at a fixed rho(0) is not its error at a fixed P)
         and at a limit point of P (where a fixed P has no regular solution: the estimate
         would fall like the square root of the error), else its P."""
-        if state.kind in _AT_RHO0:
+        if state.kind in AT_RHO0_KINDS:
             system.constrain_rho0(float(state.row()["rho0"]))
         else:
             system.constrain_P(state.P)

@@ -200,7 +200,7 @@ def next_elements(n: int, worst: float, accuracy: float, order: int, most: int) 
 
     .. math::
 
-        n' = n \\left(\frac{\\eta}{a\\,\alpha}\right)^{1/(2p)},
+        n' = n \\left(\\frac{\\eta}{a\\,\\alpha}\\right)^{1/(2p)},
 
     eta the largest estimate, a the accuracy, alpha = :data:`_AIM`; at least 1.25 n and at
     most :data:`_GROW` n (so that a feature the mesh does not resolve, whose estimate falls

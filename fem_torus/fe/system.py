@@ -23,7 +23,7 @@ import numpy as np
 
 from ..materials import Relaxed
 from ..materials.relaxed import regions
-from .linear import BorderedBand, band_matvec
+from .linear import BorderedBand, SingularMatrix, band_matvec
 from .rims import NoRim
 
 __all__ = ["PathSystem"]
@@ -313,6 +313,20 @@ class PathSystem:
         elif t[self.n] * sign < 0.0:
             t = -t
         return t
+
+
+    def tangent_at(self, x, sign: float = 1.0):
+        """The unit path tangent at a converged point x of this system (:meth:`tangent`, with
+        sign(t_P) = ``sign``), from its Newton matrix there; None where that is singular or
+        the tangent not finite."""
+        try:
+            F, J = self.evaluate(x)
+        except (SingularMatrix, ArithmeticError, ValueError):
+            return None
+        if F is None:
+            return None
+        t = self.tangent(J, sign=sign)
+        return t if np.all(np.isfinite(t)) else None
 
 
 class _Jacobian:

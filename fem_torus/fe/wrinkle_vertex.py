@@ -50,7 +50,7 @@ import numpy as np
 from skfem import MeshLine
 
 from .assembly import MeridianSpace
-from .continuation import LegOptions, solve_point
+from .continuation import AT_RHO0_KINDS, RATE_KINDS, LegOptions, solve_point
 from .junction import space_on, stencils_of
 from .linear import SingularMatrix
 from .post import State
@@ -60,12 +60,6 @@ log = logging.getLogger(__name__)
 
 __all__ = ["WrinkleVertex", "interior_boundaries", "place_vertices", "taut_side_root"]
 
-#: states placed where P is not a regular parameter: solved again at their rho(0)
-AT_RHO0 = ("at_rho0", "end_rho0", "limit_point", "pressure_maximum", "pressure_minimum")
-#: states placed where a rate along the path vanishes (dP/ds, dV/ds, dm/ds): they keep the
-#: path's tangent, which defines them (their own, on a mesh one vertex apart, is off by the
-#: discretisation error: a finite dP/dV at the maximum of V)
-RATE_EVENTS = ("limit_point", "pressure_maximum", "pressure_minimum")
 #: requested states on the load parameter: solved again at its value by a secant on P
 ON_PARAMETER = {"at_V": "V", "at_m": "m", "end_V": "V", "end_m": "m"}
 
@@ -426,24 +420,12 @@ class WrinkleVertex:
                 return None
             fine = State(system.problem, res[0][:-1], res[1], active=system.rim.copy_active())
         fine.boundaries = [float(x[j]) for j in at]  # the last roots: within 1e-8 of the vertices
-        if state.tangent is not None and kind not in RATE_EVENTS:
-            fine.tangent = self._tangent(system, fine, state)
+        if state.tangent is not None and kind not in RATE_KINDS:
+            # its own tangent (oriented as the path's): its dP_dV has the state's accuracy;
+            # a limit point or extremum keeps the path's, which defines it
+            sign = 1.0 if state.tangent[-1] >= 0.0 else -1.0
+            fine.tangent = system.tangent_at(np.append(fine.u, fine.P), sign=sign)
         return fine
-
-    @staticmethod
-    def _tangent(system, fine, state):
-        """The unit path tangent of the state on its own mesh (oriented as the path's), from
-        the Newton matrix there: its dP_dV has the state's accuracy; None if singular."""
-        x = np.append(fine.u, fine.P)
-        try:
-            F, J = system.evaluate(x)
-        except (SingularMatrix, ArithmeticError, ValueError):
-            return None
-        if F is None:
-            return None
-        t_P = float(np.asarray(state.tangent)[-1])
-        t = system.tangent(J, sign=1.0 if t_P >= 0.0 else -1.0)
-        return t if np.all(np.isfinite(t)) else None
 
     def _root(self, space, u, t, r, which, left_taut, recovered=None, bound=None):
         """taut_side_root at the vertex of ``space`` at theta ``t`` (``recovered``: lam1, lam2
@@ -460,7 +442,7 @@ class WrinkleVertex:
         the constraint (c, value) c . x = value, else P or rho(0) by the state's kind."""
         if plane is not None:
             system.constrain(plane[0], plane[1], "normal")
-        elif kind in AT_RHO0:
+        elif kind in AT_RHO0_KINDS:
             system.constrain_rho0(rho0)
         else:
             system.constrain_P(P)
