@@ -68,7 +68,7 @@ __all__ = [
     "special_file",
     "encode_record", "read_records", "encode_states_npz", "read_npz_records", "stack", "unstack",
     "read_state_records", "read_states",
-    "state_at", "NotOnPath", "STATES", "STATES_PART", "UNREADABLE",
+    "state_at", "NotOnPath", "STATES", "STATES_PART", "UNREADABLE", "ModeSet", "MODE_FAMILIES",
 ]  # fmt: skip
 
 #: the events whose states are compared too (each kind paired in path order), and estimated
@@ -110,6 +110,41 @@ UNREADABLE = (OSError, ValueError, EOFError, KeyError, zlib.error, zipfile.BadZi
 
 _RECORD_MAGIC = b"FTS2"
 _RECORD_HEAD = struct.Struct("<4sQI")  # magic, payload length, CRC-32 of the payload
+
+
+#: the two families of modes about the plane eta = 0 (``modes.csv`` column ``family``)
+MODE_FAMILIES = ("symmetric", "antisymmetric")
+
+
+@dataclass(frozen=True)
+class ModeSet:
+    """The lowest small-vibration modes of one state for one wavenumber and family.
+
+    Both solvers return these (:func:`fem_torus.fe.modes`, :func:`shooting_ref.modes`); the
+    displacement is ``u = (u_r cos n phi, u_phi sin n phi, u_z cos n phi)`` about the
+    axisymmetric state, on the upper half theta in [0, pi] (the family gives the lower half:
+    ``symmetric`` has u_r, u_phi even and u_z odd about eta = 0, ``antisymmetric`` the
+    opposite). Frequencies are in units of sqrt(C1 / (rho_m R^2)).
+
+    Attributes
+    ----------
+    n : int
+        Circumferential wavenumber (0, 1, 2, ...).
+    family : str
+        "symmetric" or "antisymmetric".
+    omega2 : ndarray
+        The lowest eigenvalues omega^2, ascending (negative where the state is unstable).
+    theta : ndarray
+        Material coordinates of the shape samples, [0, pi].
+    shapes : ndarray
+        ``(len(omega2), 3, len(theta))``: u_r, u_phi, u_z of each mode (largest |u| = 1).
+    """
+
+    n: int
+    family: str
+    omega2: np.ndarray
+    theta: np.ndarray
+    shapes: np.ndarray
 
 
 @runtime_checkable
