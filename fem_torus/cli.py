@@ -180,7 +180,19 @@ def _add_compare_args(p) -> None:
     _add_scene_args(p, out="./<scene name>")
     p.add_argument("--resume", action="store_true",
                    help="continue a stopped or killed comparison in --out (each solver's folder)")
+    p.add_argument("--modes", action="store_true",
+                   help="also compute both solvers' modes at the requested states and compare "
+                        "them (modes_compare.csv; each solver's modes.csv in fe/, shooting/)")
     p.set_defaults(func=cmd_compare)
+
+
+def _add_modes_args(p) -> None:
+    _add_scene_args(p, out="./<scene name>")
+    p.add_argument("--vtk", action="store_true",
+                   help="also write each mode as a vector field on the revolved torus")
+    p.add_argument("--solver", choices=("fe", "shooting"), default="fe",
+                   help="whose states and modes (default: fe)")
+    p.set_defaults(func=cmd_modes)
 
 
 def _add_study_args(p) -> None:
@@ -240,7 +252,7 @@ def _add_bench_args(p) -> None:
     table = p.add_argument_group("options of the speed table (before or after all / sweep)")
     table.add_argument("--quick", action="store_true", help="fewer repeats, smaller sweeps")
     table.add_argument("--only", default=None, metavar="NAME[,NAME]",
-                       help="only these checks: k-sweep, probe, startup, compare, sweep")
+                       help="only these checks: k-sweep, probe, startup, compare, sweep, estimate")
     p.set_defaults(func=cmd_bench)
 
 
@@ -275,6 +287,10 @@ _COMMANDS = (
     ("compare", "FE and shooting on the same scene, side by side",
      "fe/ and shooting/ (each as solve / shoot writes it) and compare.csv in --out", "",
      _add_compare_args),
+    ("modes", "small vibrations about the requested states: the lowest omega^2 of each "
+     "wavenumber n and family ([modes] n, count)",
+     "the files of solve, modes.csv and modes_SSSSS.npz (mode shapes) in --out; "
+     "vtk/modes_SSSSS.vtu with --vtk", "", _add_modes_args),
     ("study", "studies over many runs", "", "", _add_study_args),
     ("sweep", "run a parameter grid of scenes in parallel",
      "sweep.csv and sweep_map.png (with matplotlib) in --out", "", _add_sweep_args),
@@ -414,10 +430,21 @@ def cmd_compare(args) -> int:
 
     scene = _load(args)
     out = args.out or Path(scene.name)
+    if args.modes and args.resume:
+        raise InputError("--modes: a comparison of modes traces both paths afresh (the states "
+                         "of a resumed path are on disk only); drop --resume or --modes")
     with FolderLock(prepare_out_dir(out)), _PathProgress(scene) as progress:
         check_folder_command(out, "compare")
+        # (the modes need each solver's own states: both run in this process)
         rows, fe_result, sh_result = run_compare(scene, out, resume=args.resume,
-                                                 progress=progress, on_note=_note)
+                                                 progress=progress, on_note=_note,
+                                                 concurrent=False if args.modes else None)
+        from .modes import compare_modes_folder, remove_modes
+
+        if args.modes:
+            mode_rows = compare_modes_folder(scene, out, fe_result, sh_result)
+        else:
+            remove_modes(out)  # (an earlier compare --modes: its modes are not this run's)
     worst = worst_by_state(rows)
     print(f"{scene.name}: FE {len(fe_result.states)} states, shooting "
           f"{len(sh_result.states)} states -> {out}/compare.csv")
@@ -427,12 +454,48 @@ def cmd_compare(args) -> int:
               f"shooting {r.shooting:.10g})")
     for state, note in {r.state: r.note for r in rows if r.note}.items():
         print(f"{state:<12} {'-':>18}  {note}")
+    if args.modes:
+        print(f"modes: {len(mode_rows)} omega^2 compared -> {out}/modes_compare.csv")
+        worst_modes: dict = {}
+        for r in mode_rows:
+            if r.state not in worst_modes or r.rel_diff > worst_modes[r.state].rel_diff:
+                worst_modes[r.state] = r
+        for state, r in worst_modes.items():
+            print(f"{state:<12} {r.rel_diff:>18.3e}  omega^2 n = {r.n} {r.family} j = {r.j} "
+                  f"(fe {r.fe:.10g}, shooting {r.shooting:.10g})")
     stopped = [name for name, res in (("FE", fe_result), ("shooting", sh_result))
                if not res.completed]
     for name, res in (("FE", fe_result), ("shooting", sh_result)):
         if not res.completed:
             print(f"{name} path stopped: {res.reason}", file=sys.stderr)
     return EXIT_STOPPED if stopped else EXIT_OK
+
+
+def _print_modes(name: str, table: dict) -> None:
+    """The lowest omega^2 of each state, wavenumber and family (a few per line)."""
+    for label, (_state, sets) in table.items():
+        print(f"{label}:")
+        for s in sets:
+            values = " ".join(f"{w:.6g}" for w in s.omega2)
+            print(f"  n = {s.n:<2d} {s.family:<13} omega^2: {values}")
+
+
+def cmd_modes(args) -> int:
+    from .modes import run_modes
+
+    scene = _load(args)
+    out = args.out or Path(scene.name)
+    with _PathProgress(scene) as show:
+        result, table, rows = run_modes(
+            scene, out, solver=args.solver, vtk=args.vtk,
+            on_state=lambda state: show(args.solver, state), on_note=_note)
+    n = sum(len(s.omega2) for _st, sets in table.values() for s in sets)
+    print(f"{scene.name}: modes of {len(table)} states ({n} eigenvalues) -> {out}/modes.csv")
+    _print_modes(scene.name, table)
+    if not result.completed:
+        print(f"stopped: {result.reason}", file=sys.stderr)
+        return EXIT_STOPPED
+    return EXIT_OK
 
 
 def _csv_list(text: str, conv, option: str) -> list:

@@ -94,6 +94,7 @@ def test_a_chain_limit_stop_resumes_to_the_same_stop(command, tmp_path):
     assert_same_folder(out, before)
 
 
+@pytest.mark.slow
 def test_kills_at_the_writes_around_an_event_resume_to_the_uninterrupted_run(tmp_path,
                                                                              monkeypatch):
     argv = ["solve", *RELAXED]

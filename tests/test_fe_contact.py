@@ -161,6 +161,7 @@ def test_rigid_contact_never_penetrates_and_forces_push(name):
     assert angles[0] > 0.0 and angles[-1] > 5 * angles[0]
 
 
+@pytest.mark.slow
 def test_paper_findings_on_the_rim_scenes():
     rigid3 = {r["P"]: (r, s) for s in trace_path(load_scene("paper-rigid-C0.3")).states
               if s.kind == "at_P" for r in [s.row()]}

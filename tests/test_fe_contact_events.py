@@ -63,7 +63,8 @@ def _event_state(result, kind):
     return next(i for i, st in enumerate(result.states) if st.kind == kind)
 
 
-@pytest.mark.parametrize("raw", [LIFTOFF_RIGID, LIFTOFF_COMPLIANT], ids=["rigid", "compliant"])
+@pytest.mark.parametrize("raw", [LIFTOFF_RIGID, pytest.param(LIFTOFF_COMPLIANT, marks=pytest.mark.slow)],
+                         ids=["rigid", "compliant"])
 def test_lift_off_is_a_located_state_and_the_path_goes_on_free(raw):
     res = _traced(raw["name"])
     assert res.completed, res.reason

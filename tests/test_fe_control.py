@@ -100,6 +100,7 @@ def test_dP_dV_is_the_slope_of_the_path():
         assert mid["dP_dV"] == pytest.approx(central, rel=2e-5, abs=1e-7), (name, V)
 
 
+@pytest.mark.slow
 def test_gas_control_lies_on_the_pressure_path():
     """Gas control (P + P_a) V = m P_a V0: at a requested m the state is the pressure path's
     state at that P (V within 1e-8, the landing tolerances of both); m = 1 at the undeformed

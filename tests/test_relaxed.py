@@ -158,7 +158,7 @@ def test_newton_matrix_of_a_relaxed_state_matches_finite_differences():
     assert np.max(np.abs(A - fd)) < 1e-7 * np.max(np.abs(A))
 
 
-@pytest.mark.parametrize("name", ["paper-free-C0.3", "paper-compliant-k20-C0.3"])
+@pytest.mark.parametrize("name", ["paper-free-C0.3", pytest.param("paper-compliant-k20-C0.3", marks=pytest.mark.slow)])
 def test_relaxed_path_past_the_onset(name):
     res = _relaxed_path(name)
     assert res.completed, res.reason
@@ -187,6 +187,7 @@ def test_relaxed_path_past_the_onset(name):
     assert all(s.row()["relaxed"] == 0 for s in res.states if s.P < onset["P"] - 1e-9)
 
 
+@pytest.mark.slow
 def test_wrinkling_none_keeps_the_unrelaxed_path_and_is_flagged(tmp_path):
     scene = load_scene("paper-free-C0.3", ["path.stop_at_wrinkling=false", "path.P_max=5.6",
                                            "output.at_P=[5.5]", "output.at_rho0=[]",

@@ -146,6 +146,7 @@ def test_model_rim_radius():
     assert Model(0.5, 0.3, radius=0.4).rim_radius == 0.4
 
 
+@pytest.mark.slow
 def test_default_radius_reproduces_the_paper_rim_bit_for_bit():
     """rim.radius = 1 - r (given or by default) gives the same rows bit for bit, and the rows
     of the code before the key (the values below) to 1e-12: the last digits move with the

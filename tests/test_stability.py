@@ -103,6 +103,7 @@ def test_stiff_rim_k_1e5_resolved_on_2048_elements():
 UNRELAXED = ("material.wrinkling=none",)
 
 
+@pytest.mark.slow
 def test_strongly_stiffening_material_C2_5():
     res = trace_path(_case("C2=5", *UNRELAXED))
     assert res.completed

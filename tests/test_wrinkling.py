@@ -346,7 +346,7 @@ def solve(tmp_path, scene, *sets):
     return read_csv(tmp_path / "path.csv"), read_csv(tmp_path / "events.csv")
 
 
-@pytest.mark.parametrize("name", [COMPLIANT[0], pytest.param(COMPLIANT[1], marks=pytest.mark.slow)])
+@pytest.mark.parametrize("name", [pytest.param(c, marks=pytest.mark.slow) for c in COMPLIANT[:2]])
 def test_onset_fe_and_shooting_agree(name):
     import shooting_ref
     from fem_torus import fe

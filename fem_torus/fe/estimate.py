@@ -157,13 +157,13 @@ class ErrorEstimator:
         self.solves += 1
         try:
             if isinstance(rim, RigidJunction | RigidNodes) and np.any(state.active):
-                fine, x, system = self._rigid_solve(state, rim)
+                fine, x, J, system = self._rigid_solve(state, rim)
             else:
                 pb = state.fe_problem
                 fine, system = self._smooth(pb, law)
                 self._constrain(system, state)
                 u0 = prolong(pb.space, fine.space, state.fe_u)
-                x = self._one_step(system, np.append(u0, P))
+                x, J = self._one_step(system, np.append(u0, P))
         except (SingularMatrix, ArithmeticError, ValueError) as exc:
             log.debug("refined solve at P = %.6g failed: %s", P, exc)
             x = None
@@ -174,8 +174,12 @@ class ErrorEstimator:
         st.light = True
         if state.tangent is not None and state.kind not in RATE_KINDS:
             # its own tangent: dP_dV estimated too (not where a rate along the path vanishes
-            # by definition: the refined state is not at its own limit point)
-            st.tangent = system.tangent_at(x, sign=1.0 if state.tangent[-1] >= 0.0 else -1.0)
+            # by definition: the refined state is not at its own limit point), from the last
+            # Newton matrix when there is one, a step of at most _STEP_DONE from x
+            sign = 1.0 if state.tangent[-1] >= 0.0 else -1.0
+            t = None if J is None else system.tangent(J, sign=sign)
+            st.tangent = t if t is not None and np.all(np.isfinite(t)) else \
+                system.tangent_at(x, sign=sign)
         return st
 
     def _smooth(self, pb, law):
@@ -206,21 +210,26 @@ class ErrorEstimator:
 
     def _one_step(self, system, x0):
         """Newton steps from x0 while their correction is above :data:`_STEP_DONE` (at most
-        :data:`_STEPS`), iterated to convergence if the first one is large."""
+        :data:`_STEPS`), iterated to convergence if the first one is large.
+
+        Returns the solution and the Newton matrix of the last step (its bordered solve holds
+        K^-1 R_P, the path tangent: at a point within the last correction of the solution),
+        ``(None, None)`` when it fails.
+        """
         x = x0
         for i in range(_STEPS):
             F, J = system.evaluate(x)
             if F is None:
-                return None
+                return None, None
             dx = J.solve(F)
             inc = system.increment_norm(dx, x)
             x = x - dx
             if not np.all(np.isfinite(x)) or (i == 0 and inc > _ONE_STEP):
                 break
             if inc <= _STEP_DONE:
-                return x
+                return x, J
         res = solve_point(system, x, self.opts)
-        return res.x if res.converged else None
+        return (res.x, res.J) if res.converged else (None, None)
 
     def _rigid_solve(self, state, rim):
         """The rigid rim's refined state: its contact set (and junction) found again."""
@@ -238,14 +247,14 @@ class ErrorEstimator:
             # the junction vertex nearest theta_c, moved there; the fields carried over
             u = item.engaged_guess(state.fe_u, float(state.junction_theta),
                                    space=state.fe_problem.space)
-            return fpb, self._one_step(system, np.append(u, P)), system
+            return (fpb, *self._one_step(system, np.append(u, P)), system)
         else:
             u0 = prolong(base.space, fpb.space, state.u)
             res = solve_point(system, np.append(u0, P), self.opts,
                               active=np.zeros(item.dofs.size, dtype=bool))
         if not res.converged:
-            return fpb, None, system
-        return fpb, res.x, system
+            return fpb, None, None, system
+        return fpb, res.x, res.J, system
 
     # -- the estimate ---------------------------------------------------------------------------
     def __call__(self, state, row: dict | None = None) -> float:
