@@ -102,7 +102,7 @@ def check_own_files(folder: Path, names=None) -> None:
 
 
 #: the files that mark an output folder as a command's (its own, beside the solvers' path files)
-_COMMAND_FILES = (("compare", "compare.csv"), ("sweep", "sweep.csv"),
+_COMMAND_FILES = (("compare", "compare.csv"), ("sweep", "sweep.csv"), ("modes", "modes.csv"),
                   ("study error-vs-time", "error_vs_time.csv"), ("study stability", "stability.csv"))
 _SOLVER_COMMANDS = {"fe": "solve", "shooting": "shoot"}
 
@@ -138,8 +138,10 @@ def check_folder_command(folder: str | Path, command: str) -> None:
     two runs' files): one line naming the command and the file that tells it."""
     found = folder_command(folder)
     if found is None or found[0] == command or (found[0] == "solve or shoot"
-                                                and command in ("solve", "shoot")):
+                                                and command in ("solve", "shoot", "modes")):
         return
+    if command == "modes" and found[0] in ("solve", "shoot"):
+        return  # (its path files are a solve's or shoot's: run again, with the modes beside)
     other, name = found
     raise InputError(f"--out: {folder} holds the output of fem-torus {other} ({name}); "
                      f"fem-torus {command} would mix its files with it: choose another --out")

@@ -53,6 +53,7 @@ __all__ = [
     "OutputSpec",
     "FESpec",
     "ShootingSpec",
+    "ModesSpec",
     "UnitsSpec",
     "load_scene",
     "scene_from_dict",
@@ -561,6 +562,36 @@ class ShootingSpec:
                           check=_pressure_at_least(MIN_PRESSURE))
 
 
+#: the largest circumferential wavenumber and number of modes per wavenumber and family
+MAX_MODE_N = 64
+MAX_MODE_COUNT = 64
+
+
+def _wavenumbers(ns):
+    if not ns:
+        return "must list at least one wavenumber"
+    if any(n < 0 or n > MAX_MODE_N for n in ns):
+        return f"each must be an integer in [0, {MAX_MODE_N}]"
+    if len(set(ns)) != len(ns):
+        return "must not repeat a wavenumber"
+    return None
+
+
+@dataclass(frozen=True)
+class ModesSpec:
+    """Small vibrations about the requested states (optional table; ``fem-torus modes``):
+    the lowest ``count`` omega^2 of each circumferential wavenumber in ``n`` and each family
+    (symmetric and antisymmetric about eta = 0)."""
+
+    n: list[int] = _key([0, 1, 2, 3], "circumferential wavenumbers n of the modes (u ~ cos n phi)",
+                        check=_wavenumbers)
+    count: int = _key(6, "lowest eigenvalues omega^2 per wavenumber and family",
+                      check=_both(_at_least(1), lambda x: None if x <= MAX_MODE_COUNT
+                                  else f"must be <= {MAX_MODE_COUNT}"))
+    track: bool = _key(False, "follow the lowest omega^2 of each n along the path and locate "
+                       "where one crosses zero (events.csv: instability)")
+
+
 def _stress_keys_doc() -> str:
     by_key: dict[str, list[str]] = {}
     for model, keys in STRESS_KEYS.items():
@@ -613,6 +644,7 @@ _TABLES: dict[str, type] = {
     "fe": FESpec,
     "shooting": ShootingSpec,
     "units": UnitsSpec,
+    "modes": ModesSpec,
 }
 
 
@@ -634,6 +666,12 @@ class Scene:
     fe: FESpec
     shooting: ShootingSpec
     units: UnitsSpec | None = None
+    modes: ModesSpec | None = None
+
+    @property
+    def modes_spec(self) -> ModesSpec:
+        """The ``[modes]`` table, or its defaults when the scene has none."""
+        return ModesSpec() if self.modes is None else self.modes
 
     @property
     def rim_radius(self) -> float | None:
@@ -788,7 +826,7 @@ def scene_from_dict(raw: dict, *, default_name: str = "scene") -> Scene:
     raw = _with_units(raw)
     parts = {}
     for table, cls in _TABLES.items():
-        if table in ("rim", "units") and table not in raw:
+        if table in ("rim", "units", "modes") and table not in raw:
             parts[table] = None
             continue
         parts[table] = _build_table(table, cls, raw.get(table, {}))
