@@ -17,7 +17,8 @@ requested states of a traced path and writes what they found:
   shooting reference's omega^2 side by side.
 
 The displacement about the axisymmetric state is u = u_r cos(n phi) e_r + u_phi sin(n phi) e_phi
-+ u_z cos(n phi) e_z; the ``symmetric`` family has u_r, u_phi even and u_z odd about the plane
++ u_z cos(n phi) e_z (for n = 0 the torsion u_phi e_phi, constant in phi like u_r and u_z: it
+decouples from them); the ``symmetric`` family has u_r, u_phi even and u_z odd about the plane
 eta = 0, the ``antisymmetric`` one the opposite. omega^2 is in units of C1 / (rho_m R^2),
 rho_m the membrane's density (undeformed areal mass rho_m h).
 """
@@ -28,6 +29,7 @@ import csv
 import io
 import logging
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -182,7 +184,9 @@ def mode_field(s: ModeSet, j: int, theta: np.ndarray, phi: np.ndarray) -> np.nda
     even = 1.0 if s.family == "symmetric" else -1.0  # and of u_r's, u_phi's
     ur, uphi = np.where(lower, even * ur, ur), np.where(lower, even * uphi, uphi)
     uz = np.where(lower, odd * uz, uz)
-    c, sn = np.cos(s.n * phi)[:, None], np.sin(s.n * phi)[:, None]
+    c = np.cos(s.n * phi)[:, None]
+    # (n = 0: the torsional u_phi is constant in phi, as u_r and u_z are)
+    sn = np.sin(s.n * phi)[:, None] if s.n else np.ones_like(c)
     cp, sp = np.cos(phi)[:, None], np.sin(phi)[:, None]
     a_r, a_phi, a_z = ur[None, :] * c, uphi[None, :] * sn, uz[None, :] * c
     return np.stack([a_r * cp - a_phi * sp, a_r * sp + a_phi * cp, a_z], axis=-1).reshape(-1, 3)
@@ -206,9 +210,12 @@ def write_modes_vtk(out_dir: str | Path, state, sets: list[ModeSet], n_phi: int 
     folder = Path(out_dir) / "vtk"
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"modes_{int(state.step):05d}.vtu"
-    fh = io.BytesIO()
-    meshio.write(fh, mesh, file_format="vtu")
-    atomic_write(path, fh.getvalue())
+    part = folder / f".{path.name}.{os.getpid()}.part"
+    try:
+        meshio.write(part, mesh, file_format="vtu")
+        os.replace(part, path)  # (a reader never sees a part of the file)
+    finally:
+        part.unlink(missing_ok=True)
     return path
 
 
