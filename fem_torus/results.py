@@ -122,7 +122,8 @@ class ModeSet:
 
     Both solvers return these (:func:`fem_torus.fe.modes`, :func:`shooting_ref.modes`); the
     displacement is ``u = (u_r cos n phi, u_phi sin n phi, u_z cos n phi)`` about the
-    axisymmetric state, on the upper half theta in [0, pi] (the family gives the lower half:
+    axisymmetric state (for n = 0, u_phi constant in phi: a torsion), on the upper half
+    theta in [0, pi] (the family gives the lower half:
     ``symmetric`` has u_r, u_phi even and u_z odd about eta = 0, ``antisymmetric`` the
     opposite). Frequencies are in units of sqrt(C1 / (rho_m R^2)).
 
