@@ -45,10 +45,12 @@ import math
 import re
 from dataclasses import dataclass
 from decimal import Decimal, InvalidOperation, localcontext
-
-import numpy as np
+from typing import TYPE_CHECKING
 
 from .errors import SceneError
+
+if TYPE_CHECKING:  # (numpy on first use: the scene format imports this module)
+    import numpy as np
 
 log = logging.getLogger(__name__)
 
@@ -494,6 +496,8 @@ def wall_stretch(lam1, lam2):
     natural width lam1^(-1/2) at which the wrinkled wall is stretched; the wall's thickness
     is that of the natural width (:mod:`fem_torus.materials.relaxed`).
     """
+    import numpy as np  # (on first use: the scene format imports this module)
+
     from .materials.relaxed import SLACK, WRINKLED_CIRCUMFERENTIAL, WRINKLED_MERIDIONAL, regions
 
     lam1 = np.asarray(lam1, dtype=float)
@@ -519,6 +523,8 @@ def stress_fields(fields: dict) -> dict[str, np.ndarray]:
     over the geometric hoop length, and lambda1 lambda2 T1 = lambda1 W_1 is again its true
     stress. Returns ``lambda3``, ``sigma1``, ``sigma2``.
     """
+    import numpy as np
+
     lam1 = np.asarray(fields["lam1"], dtype=float)
     lam2 = np.asarray(fields["lam2"], dtype=float)
     area = lam1 * lam2
@@ -536,6 +542,8 @@ def stress_columns(row: dict, fields: dict | None) -> dict[str, float]:
     meridian points of ``fields`` ``sigma1_max``, ``sigma2_max`` and ``lambda3_min`` (the
     thinnest wall).
     """
+    import numpy as np
+
     out: dict[str, float] = {}
     for end in ("0", "pi"):
         l1, l2 = float(row[f"l1_{end}"]), float(row[f"l2_{end}"])

@@ -158,7 +158,8 @@ def test_newton_matrix_of_a_relaxed_state_matches_finite_differences():
     assert np.max(np.abs(A - fd)) < 1e-7 * np.max(np.abs(A))
 
 
-@pytest.mark.parametrize("name", ["paper-free-C0.3", pytest.param("paper-compliant-k20-C0.3", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("name", ["paper-free-C0.3",
+                                  pytest.param("paper-compliant-k20-C0.3", marks=pytest.mark.slow)])
 def test_relaxed_path_past_the_onset(name):
     res = _relaxed_path(name)
     assert res.completed, res.reason

@@ -164,8 +164,8 @@ def _single_stretches(model, kind, Z):
     return out
 
 
-@pytest.mark.parametrize("kind", [pytest.param("free", marks=pytest.mark.slow), pytest.param("rigid", marks=pytest.mark.slow),
-                                  pytest.param("compliant", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("kind", [pytest.param(k, marks=pytest.mark.slow)
+                                  for k in ("free", "rigid", "compliant")])
 def test_newton_and_nelder_mead_agree(kind, request):
     result = request.getfixturevalue({"free": "free03", "rigid": "rigid03",
                                       "compliant": "compliant03"}[kind])

@@ -27,12 +27,11 @@ Examples
 
 from __future__ import annotations
 
-from ._base import Material, i1_terms
-from .gent import Gent
-from .mooney_rivlin import MooneyRivlin, NeoHookean
-from .ogden import Ogden
-from .relaxed import Relaxed
-from .yeoh import Yeoh
+import importlib
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # (the laws are imported on first use, below)
+    from ._base import Material
 
 __all__ = [
     "Material",
@@ -58,8 +57,32 @@ MODEL_KEYS = {
 }
 
 
+#: where each law lives: imported on first use (the scene format reads MODEL_KEYS without
+#: numpy, so that ``fem-torus scenes`` starts fast)
+_LAWS = {"Material": "_base", "i1_terms": "_base", "Gent": "gent", "MooneyRivlin": "mooney_rivlin",
+         "NeoHookean": "mooney_rivlin", "Ogden": "ogden", "Relaxed": "relaxed", "Yeoh": "yeoh"}
+
+
+def __getattr__(name: str):
+    module = _LAWS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted([*globals(), *_LAWS])
+
+
 def from_spec(spec) -> Material:
     """The material of a scene's ``[material]`` table (a :class:`~fem_torus.scene.MaterialSpec`)."""
+    from .gent import Gent
+    from .mooney_rivlin import MooneyRivlin, NeoHookean
+    from .ogden import Ogden
+    from .yeoh import Yeoh
+
     model = spec.model
     if model == "neo-hookean":
         return NeoHookean()
@@ -76,6 +99,9 @@ def from_spec(spec) -> Material:
 
 def as_material(material) -> Material:
     """A :class:`Material` from a material, a scene's material table or a Mooney-Rivlin C2."""
+    from ._base import Material
+    from .mooney_rivlin import MooneyRivlin
+
     if isinstance(material, Material):
         return material
     if hasattr(material, "model"):
