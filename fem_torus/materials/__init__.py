@@ -99,11 +99,9 @@ def from_spec(spec) -> Material:
 
 def as_material(material) -> Material:
     """A :class:`Material` from a material, a scene's material table or a Mooney-Rivlin C2."""
-    from ._base import Material
-    from .mooney_rivlin import MooneyRivlin
-
+    Material = globals().get("Material") or __getattr__("Material")  # (once imported: a lookup)
     if isinstance(material, Material):
         return material
     if hasattr(material, "model"):
         return from_spec(material)
-    return MooneyRivlin(float(material))
+    return __getattr__("MooneyRivlin")(float(material))
