@@ -42,7 +42,8 @@ log = logging.getLogger(__name__)
 __all__ = ["MODES_COLUMNS", "COMPARE_COLUMNS", "state_modes", "modes_of_result", "mode_rows",
            "write_modes_csv", "write_mode_shapes", "read_mode_shapes", "mode_field",
            "write_modes_vtk", "compare_modes", "write_modes_compare_csv", "ModeRow", "run_modes",
-           "compare_modes_folder", "write_modes_folder", "remove_modes"]
+           "compare_modes_folder", "write_modes_folder", "remove_modes", "rigid_motions",
+           "elastic_omega2"]
 
 #: ``modes.csv`` columns
 MODES_COLUMNS = ["state", "P", "rho0", "n", "family", "j", "omega2", "omega"]
@@ -96,6 +97,49 @@ def modes_of_result(result, scene, solver: str, *, on_state=None) -> dict:
             on_state(label, state)
         out[label] = (state, state_modes(state.solution, solver, spec.n, spec.count))
     return out
+
+
+#: a mode whose shape has this cosine (area-weighted) with a rigid motion is that motion
+RIGID_COSINE = 1.0 - 1e-6
+
+
+def rigid_motions(n: int, family: str, theta, rho, eta) -> list[np.ndarray]:
+    """The rigid-body motions of wavenumber ``n`` and ``family`` on a state's meridian
+    ``(rho, eta)(theta)``, as ``(3, len(theta))`` fields u_r, u_phi, u_z.
+
+    n = 0: the rotation about the axis u_phi = rho (symmetric) and the axial translation
+    u_z = 1 (antisymmetric); n = 1: the lateral translation e_x, u_r = 1, u_phi = -1
+    (symmetric) and the tilt e_y x x, u_r = eta, u_phi = -eta, u_z = -rho (antisymmetric).
+    """
+    one, zero = np.ones_like(theta), np.zeros_like(theta)
+    if n == 0:
+        return [np.stack([zero, rho, zero])] if family == "symmetric" else [np.stack([zero, zero, one])]
+    if n == 1:
+        return ([np.stack([one, -one, zero])] if family == "symmetric"
+                else [np.stack([eta, -eta, -rho])])
+    return []
+
+
+def elastic_omega2(s: ModeSet, fields: dict, r: float) -> np.ndarray:
+    """The omega^2 of ``s`` without the rigid-body modes: those whose shape is a rigid motion
+    (:func:`rigid_motions` on the state's ``fields``) to a cosine of :data:`RIGID_COSINE` in
+    the mass inner product int u . v dA0 (dA0 = r (1 + r cos theta) dtheta)."""
+    theta = np.asarray(s.theta, dtype=float)
+    rho = np.interp(theta, fields["theta"], fields["rho"])
+    eta = np.interp(theta, fields["theta"], fields["eta"])
+    weight = np.gradient(theta) * r * (1.0 + r * np.cos(theta))
+
+    def dot(a, b):
+        return float(np.sum(weight * np.sum(a * b, axis=0)))
+
+    keep = []
+    motions = rigid_motions(int(s.n), s.family, theta, rho, eta)
+    for w2, shape in zip(np.asarray(s.omega2, dtype=float), np.asarray(s.shapes), strict=True):
+        rigid = any(abs(dot(shape, m)) >= RIGID_COSINE * math.sqrt(dot(shape, shape) * dot(m, m))
+                    for m in motions)
+        if not rigid:
+            keep.append(w2)
+    return np.asarray(keep)
 
 
 def _omega(omega2: float) -> float | None:

@@ -157,3 +157,19 @@ def test_mode_rows_follow_the_sets():
     assert [(r["n"], r["family"], r["j"]) for r in rows[:4]] == [
         (0, "symmetric", 1), (0, "symmetric", 2), (0, "antisymmetric", 1), (0, "antisymmetric", 2)]
     assert rows[-1]["omega"] is None and rows[-1]["omega2"] == -0.25
+
+
+def test_elastic_omega2_drops_exactly_the_rigid_motions():
+    theta, rho, eta = _section()
+    fields = {"theta": theta, "rho": rho, "eta": eta}
+    from fem_torus.modes import elastic_omega2
+
+    for s in _rigid_sets(theta, rho, eta):
+        # mode 1 is the family's rigid motion; mode 2 is another field (or, for n = 1, the
+        # same one: both dropped), and a rigid motion perturbed by 1e-2 is kept
+        got = elastic_omega2(s, fields, R)
+        same = np.allclose(s.shapes[0], s.shapes[1])
+        assert got.tolist() == ([] if same else [s.omega2[1]]), (s.n, s.family)
+        bent = ModeSet(s.n, s.family, s.omega2[:1], theta,
+                       s.shapes[:1] + 1e-2 * np.sin(3 * theta))
+        assert elastic_omega2(bent, fields, R).tolist() == s.omega2[:1].tolist()
