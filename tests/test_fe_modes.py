@@ -231,7 +231,9 @@ def _form_and_differences(st, n, family, part, control="pressure", gas=None, see
     scale = np.max(np.abs(U))
     U, v = U / scale, v / scale
     f_n = 1.0 if n == 0 else 0.5  # the mean of cos^2 n phi (the matrices take it as 1)
-    t = 1e-4
+    # steps t and t / 2 (max |u| = 1): the rim's energy has a kink in its second derivative
+    # where the gap closes, which a point may cross within 2 t: a shorter step there
+    t = 1e-4 if only == "rim" else 2e-4
     E = {h: _energy_3d(st, U, n, family, h * t, gas, only)[0] for h in (-2, -1, -0.5, 0, 0.5, 1, 2)}
 
     def second(s):  # the fourth-order central difference with step s t
@@ -245,9 +247,10 @@ def _form_and_differences(st, n, family, part, control="pressure", gas=None, see
 def test_second_variation_is_the_3d_energys(which, request):
     """v^T K v = d^2/dt^2 Pi(x0 + t u) for random u of every (n, family, part).
 
-    Fourth-order central differences with steps t = 1e-4 and t / 2 (max |u| = 1, random nodal
+    Fourth-order central differences with steps t = 2e-4 and t / 2 (max |u| = 1, random nodal
     values), extrapolated: truncation ~ (t |u'|)^6 and rounding ~ 1e-16 Pi / t^2, both below
-    1e-8 of the form; a missing term or a wrong factor shows at 1e-4 or more.
+    1e-8 of the form (measured: at most 7e-9, the rigid rim's state); a missing term or a
+    wrong factor shows at 1e-4 or more.
     """
     _scene, st = request.getfixturevalue(which)
     if which == "relaxed":
