@@ -54,7 +54,7 @@ COMPARE_COLUMNS = ["state", "n", "family", "j", "fe", "shooting", "abs_diff", "r
 ZERO_FLOOR = 1e-6
 
 
-def state_modes(solution, solver: str, n=(0, 1, 2, 3), count: int = 6) -> list[ModeSet]:
+def state_modes(solution, solver: str, n=(0, 1, 2, 3), count: int = 6, scene=None) -> list[ModeSet]:
     """The modes of one solver state (a :class:`~fem_torus.results.PathState`'s ``solution``).
 
     Parameters
@@ -68,6 +68,9 @@ def state_modes(solution, solver: str, n=(0, 1, 2, 3), count: int = 6) -> list[M
         Circumferential wavenumbers.
     count : int
         Lowest omega^2 per wavenumber and family.
+    scene : Scene, optional
+        The path's scene: its ``load.control`` (and ambient pressure) enter the n = 0 modes
+        (the states do not record it); None is pressure control.
     """
     if solver in ("fe", "solve"):
         from .fe.modes import modes
@@ -75,7 +78,7 @@ def state_modes(solution, solver: str, n=(0, 1, 2, 3), count: int = 6) -> list[M
         from shooting_ref.modes import modes
     else:
         raise ValueError(f"unknown solver {solver!r} (allowed: fe, shooting)")
-    return list(modes(solution, n=tuple(int(k) for k in n), count=int(count)))
+    return list(modes(solution, n=tuple(int(k) for k in n), count=int(count), control=scene))
 
 
 def modes_of_result(result, scene, solver: str, *, on_state=None) -> dict:
@@ -95,7 +98,7 @@ def modes_of_result(result, scene, solver: str, *, on_state=None) -> dict:
                              "the path in this process to compute its modes")
         if on_state is not None:
             on_state(label, state)
-        out[label] = (state, state_modes(state.solution, solver, spec.n, spec.count))
+        out[label] = (state, state_modes(state.solution, solver, spec.n, spec.count, scene))
     return out
 
 

@@ -52,7 +52,7 @@ RATE_KINDS = ("limit_point", "pressure_maximum", "pressure_minimum")
 #: the kinds of the states solved again, on another mesh, at their rho(0) rather than their
 #: P: a requested rho(0), and where P is not a regular parameter (a fixed P there has no
 #: regular solution)
-AT_RHO0_KINDS = ("at_rho0", "end_rho0", *RATE_KINDS)
+AT_RHO0_KINDS = ("at_rho0", "end_rho0", "instability", *RATE_KINDS)
 
 
 @dataclass
@@ -122,6 +122,8 @@ class Target:
     kind = ""
     state_kind = ""
     requested = False
+    #: of targets found at the same point, the state (and its kind) of the highest is reported
+    priority = 0
 
     def f(self, x, system, state=None, tangent=None) -> float:
         """Signed function of a point whose root is the target (positive before it)."""
@@ -809,12 +811,19 @@ def _segment_hits(system, targets, a, b, ds, values_a, values_b, opts):
             st, t = b.state, b.t
         hits.append((s_hit, tg, st, t))
     hits.sort(key=lambda h: h[0])
-    # one state for targets at the same point
+    # one state for targets at the same point: that of the target of the highest priority (a
+    # limit point's, not an instability's found there too), which then comes first
+    groups: list[list] = []
+    for h in hits:
+        if groups and abs(h[0] - groups[-1][-1][0]) <= 1e-9 * ds:
+            groups[-1].append(h)
+        else:
+            groups.append([h])
     merged = []
-    for s_hit, tg, st, t in hits:
-        if merged and abs(s_hit - merged[-1][0]) <= 1e-9 * ds:
-            st, t = merged[-1][2], merged[-1][3]
-        merged.append((s_hit, tg, st, t))
+    for group in groups:
+        group.sort(key=lambda h: -h[1].priority)  # (stable: path order among equals)
+        s0, st, t = group[0][0], group[0][2], group[0][3]
+        merged += [(s0, tg, st, t) for _s, tg, _st, _t in group]
     # ends last among coincident hits, so that every event at the end point is reported
     merged.sort(key=lambda h: (h[0] if not (merged and abs(h[0] - hi) <= 1e-9 * ds) else hi,
                                1 if h[1].end else 0))

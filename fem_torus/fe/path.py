@@ -49,6 +49,7 @@ from .layer import default_refinement, layer_layout
 from .mesh import build_mesh
 from .post import State, undeformed_state
 from .rims import make_rim
+from .stability import instability_targets
 from .start import default_P_start, taut_start
 from .system import PathSystem
 from .wrinkle_vertex import WrinkleVertex
@@ -480,6 +481,8 @@ class _PathRun:
         self.control, requested, control_ends, self.limits = control_targets(scene)
         self.requested += requested
         self.wrinkle = WrinklingOnset(end=path.stop_at_wrinkling)
+        # modes.track: where an elastic omega^2 of a wavenumber crosses zero (.stability)
+        self.stability = instability_targets(scene)
         # past the onset the path goes on with the relaxed energy (material.wrinkling)
         self.relax_at_onset = (not path.stop_at_wrinkling
                                and scene.material.wrinkling == "relaxed")
@@ -616,7 +619,8 @@ class _PathRun:
           part goes on (a checkpoint at that point resumes there; one at the end of the part
           before the switch makes the switch again).
         """
-        targets = self.requested + self.ends + [*self.limits, self.wrinkle] + self.contact
+        targets = (self.requested + self.ends + [*self.limits, self.wrinkle] + self.contact
+                   + self.stability)
         if self.chain is not None:
             targets.append(self.chain)
         system, opts = self.system, self.opts
