@@ -378,6 +378,8 @@ def run_modes(scene, out_dir: str | Path, *, solver: str = "fe", vtk: bool = Fal
 
     out_dir = prepare_out_dir(out_dir)
     check_folder_command(out_dir, "modes")
+    with FolderLock(out_dir):
+        remove_modes(out_dir)  # (an earlier run's: the path is traced afresh, then its modes)
     if vtk and not scene.output.vtk:
         scene = scene.replace(**{"output.vtk": True})
     result = trace_to_folder(scene, solver, out_dir, on_state=on_state, on_note=on_note)
