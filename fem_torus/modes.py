@@ -72,13 +72,16 @@ def state_modes(solution, solver: str, n=(0, 1, 2, 3), count: int = 6, scene=Non
         The path's scene: its ``load.control`` (and ambient pressure) enter the n = 0 modes
         (the states do not record it); None is pressure control.
     """
+    ns, count = tuple(int(k) for k in n), int(count)
     if solver in ("fe", "solve"):
         from .fe.modes import modes
-    elif solver in ("shooting", "shoot"):
+
+        return list(modes(solution, n=ns, count=count, control=scene))
+    if solver in ("shooting", "shoot"):
         from shooting_ref.modes import modes
-    else:
-        raise ValueError(f"unknown solver {solver!r} (allowed: fe, shooting)")
-    return list(modes(solution, n=tuple(int(k) for k in n), count=int(count), control=scene))
+
+        return list(modes(solution, n=ns, count=count, scene=scene))
+    raise ValueError(f"unknown solver {solver!r} (allowed: fe, shooting)")
 
 
 def modes_of_result(result, scene, solver: str, *, on_state=None) -> dict:
