@@ -455,9 +455,13 @@ def cmd_compare(args) -> int:
     for state, note in {r.state: r.note for r in rows if r.note}.items():
         print(f"{state:<12} {'-':>18}  {note}")
     if args.modes:
-        print(f"modes: {len(mode_rows)} omega^2 compared -> {out}/modes_compare.csv")
+        rigid = sum(r.rigid_body for r in mode_rows)
+        print(f"modes: {len(mode_rows)} omega^2 compared ({rigid} rigid-body zeros) -> "
+              f"{out}/modes_compare.csv")
         worst_modes: dict = {}
         for r in mode_rows:
+            if r.rigid_body:
+                continue  # (zeros of both: their difference is rounding)
             if r.state not in worst_modes or r.rel_diff > worst_modes[r.state].rel_diff:
                 worst_modes[r.state] = r
         for state, r in worst_modes.items():

@@ -43,12 +43,13 @@ __all__ = ["MODES_COLUMNS", "COMPARE_COLUMNS", "state_modes", "modes_of_result",
            "write_modes_csv", "write_mode_shapes", "read_mode_shapes", "mode_field",
            "write_modes_vtk", "compare_modes", "write_modes_compare_csv", "ModeRow", "run_modes",
            "compare_modes_folder", "write_modes_folder", "remove_modes", "rigid_motions",
-           "elastic_omega2"]
+           "elastic_omega2", "rigid_flags"]
 
 #: ``modes.csv`` columns
 MODES_COLUMNS = ["state", "P", "rho0", "n", "family", "j", "omega2", "omega"]
 #: ``modes_compare.csv`` columns
-COMPARE_COLUMNS = ["state", "n", "family", "j", "fe", "shooting", "abs_diff", "rel_diff"]
+COMPARE_COLUMNS = ["state", "n", "family", "j", "fe", "shooting", "abs_diff", "rel_diff",
+                   "rigid_body"]
 #: an omega^2 is compared relative to max(|shooting|, this part of the largest |omega^2| of its
 #: set): a rigid-body zero (|omega^2| ~ 1e-10 in either solver) has no relative error of its own
 ZERO_FLOOR = 1e-6
@@ -126,8 +127,8 @@ def rigid_motions(n: int, family: str, theta, rho, eta) -> list[np.ndarray]:
     return []
 
 
-def elastic_omega2(s: ModeSet, fields: dict, r: float) -> np.ndarray:
-    """The omega^2 of ``s`` without the rigid-body modes: those whose shape is a rigid motion
+def rigid_flags(s: ModeSet, fields: dict, r: float) -> np.ndarray:
+    """Which modes of ``s`` are rigid-body modes: those whose shape is a rigid motion
     (:func:`rigid_motions` on the state's ``fields``) to a cosine of :data:`RIGID_COSINE` in
     the mass inner product int u . v dA0 (dA0 = r (1 + r cos theta) dtheta)."""
     theta = np.asarray(s.theta, dtype=float)
@@ -138,14 +139,15 @@ def elastic_omega2(s: ModeSet, fields: dict, r: float) -> np.ndarray:
     def dot(a, b):
         return float(np.sum(weight * np.sum(a * b, axis=0)))
 
-    keep = []
     motions = rigid_motions(int(s.n), s.family, theta, rho, eta)
-    for w2, shape in zip(np.asarray(s.omega2, dtype=float), np.asarray(s.shapes), strict=True):
-        rigid = any(abs(dot(shape, m)) >= RIGID_COSINE * math.sqrt(dot(shape, shape) * dot(m, m))
-                    for m in motions)
-        if not rigid:
-            keep.append(w2)
-    return np.asarray(keep)
+    return np.array([any(abs(dot(shape, m)) >= RIGID_COSINE * math.sqrt(dot(shape, shape)
+                                                                       * dot(m, m))
+                         for m in motions) for shape in np.asarray(s.shapes)], dtype=bool)
+
+
+def elastic_omega2(s: ModeSet, fields: dict, r: float) -> np.ndarray:
+    """The omega^2 of ``s`` without its rigid-body modes (:func:`rigid_flags`)."""
+    return np.asarray(s.omega2, dtype=float)[~rigid_flags(s, fields, r)]
 
 
 def _omega(omega2: float) -> float | None:
@@ -272,11 +274,12 @@ def write_modes_vtk(out_dir: str | Path, state, sets: list[ModeSet], n_phi: int 
 class ModeRow:
     """One ``modes_compare.csv`` row: one omega^2 of both solvers."""
 
-    __slots__ = ("state", "n", "family", "j", "fe", "shooting", "floor")
+    __slots__ = ("state", "n", "family", "j", "fe", "shooting", "floor", "rigid_body")
 
-    def __init__(self, state, n, family, j, fe, shooting, floor):
+    def __init__(self, state, n, family, j, fe, shooting, floor, rigid_body=False):
         self.state, self.n, self.family, self.j = state, int(n), family, int(j)
         self.fe, self.shooting, self.floor = float(fe), float(shooting), float(floor)
+        self.rigid_body = int(bool(rigid_body))
 
     @property
     def abs_diff(self) -> float:
@@ -290,12 +293,14 @@ class ModeRow:
         return {c: getattr(self, c) for c in COMPARE_COLUMNS}
 
 
-def compare_modes(fe_table: dict, shooting_table: dict) -> list[ModeRow]:
+def compare_modes(fe_table: dict, shooting_table: dict, r: float | None = None) -> list[ModeRow]:
     """The omega^2 of both solvers side by side, state by state, for every wavenumber, family
     and mode index both computed. ``rel_diff`` is relative to max(|shooting|,
-    :data:`ZERO_FLOOR` x the largest |omega^2| of its set)."""
+    :data:`ZERO_FLOOR` x the largest |omega^2| of its set); ``rigid_body`` marks the modes
+    whose FE shape is a rigid motion (:func:`rigid_flags`, with the sectional radius ``r``;
+    none marked without it): zeros of both solvers, whose difference is rounding."""
     rows = []
-    for label, (_state, fe_sets) in fe_table.items():
+    for label, (state, fe_sets) in fe_table.items():
         if label not in shooting_table:
             continue
         sh = {(s.n, s.family): s for s in shooting_table[label][1]}
@@ -306,7 +311,10 @@ def compare_modes(fe_table: dict, shooting_table: dict) -> list[ModeRow]:
             a, b = np.asarray(s.omega2, dtype=float), np.asarray(other.omega2, dtype=float)
             m = min(a.size, b.size)
             floor = ZERO_FLOOR * float(np.max(np.abs(b[:m]))) if m else 0.0
-            rows += [ModeRow(label, s.n, s.family, j + 1, a[j], b[j], floor) for j in range(m)]
+            rigid = (rigid_flags(s, state.fields(), r) if r is not None and state.saved
+                     else np.zeros(a.size, dtype=bool))
+            rows += [ModeRow(label, s.n, s.family, j + 1, a[j], b[j], floor, rigid[j])
+                     for j in range(m)]
     return rows
 
 
@@ -401,6 +409,6 @@ def compare_modes_folder(scene, out_dir: str | Path, fe_result, shooting_result)
     for solver, result in (("fe", fe_result), ("shooting", shooting_result)):
         tables[solver] = modes_of_result(result, scene, solver)
         write_modes_folder(out_dir / solver, tables[solver])
-    rows = compare_modes(tables["fe"], tables["shooting"])
+    rows = compare_modes(tables["fe"], tables["shooting"], scene.torus.r)
     write_modes_compare_csv(rows, out_dir / "modes_compare.csv")
     return rows

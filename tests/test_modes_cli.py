@@ -62,3 +62,32 @@ def test_bad_modes_keys_are_one_line_naming_the_key(setting, key, tmp_path, caps
     assert main(["modes", "paper-free-C0.3", "--set", setting, "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and key in err[0]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scene", ["paper-free-C0.3", "paper-compliant-k20-C0.3", "paper-rigid-C0.3"])
+def test_compare_modes_fe_256_and_shooting_agree_within_1e_6(scene, tmp_path):
+    """The issue's check: FE (P2, 256 elements) and the shooting reference on the lowest 6
+    elastic omega^2 of each n = 0..3 and family at P = 1 and 2 (count 7: the rigid-body zero
+    of a set, where it has one, is the seventh lowest's companion)."""
+    out = tmp_path / "cmp"
+    assert main(["-q", "compare", scene, "--modes", "--set", "output.at_P=[1.0, 2.0]",
+                 "--set", "path.P_max=2.0", "--set", "fe.elements=256",
+                 "--set", "modes.count=7", "--out", str(out)]) == 0
+    with open(out / "modes_compare.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    elastic = {}
+    for r in rows:
+        if r["rigid_body"] == "0":
+            elastic.setdefault((r["state"], r["n"], r["family"]), []).append(float(r["rel_diff"]))
+    assert {k[0] for k in elastic} == {"P=1", "P=2"} and len(elastic) == 2 * 4 * 2
+    for key, diffs in elastic.items():
+        assert len(diffs) >= 6, key
+        assert max(diffs[:6]) < 1e-6, (key, max(diffs[:6]))
+    zeros = [r for r in rows if r["rigid_body"] == "1"]
+    # free: four rigid-body zeros per state; a rim keeps the two of n = 0
+    assert len(zeros) == 2 * (4 if "free" in scene else 2)
+    for r in zeros:  # zeros of both solvers, to 1e-8 of their set's scale
+        assert abs(float(r["fe"])) < 1e-8 and abs(float(r["shooting"])) < 1e-8
+    # each solver's modes.csv is in its folder
+    assert (out / "fe" / "modes.csv").is_file() and (out / "shooting" / "modes.csv").is_file()
