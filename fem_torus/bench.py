@@ -47,7 +47,7 @@ log = logging.getLogger(__name__)
 __all__ = ["CHECKS", "Check", "main", "format_table", "find_probe", "parse_only", "run_checks"]
 
 #: the checks, in the order of the table
-CHECKS = ("k-sweep", "probe", "startup", "compare", "sweep", "estimate")
+CHECKS = ("k-sweep", "probe", "startup", "compare", "sweep", "estimate", "modes")
 
 MAIN_SCENE = "paper-compliant-k20-C0.3"
 #: (the mesh fixed: the rows time one discretisation, not fe.accuracy's choice of it)
@@ -68,7 +68,10 @@ SWEEP_OVERRIDES = ("fe.elements=128", "path.P_max=1", "output.at_P=[1]")
 SWEEP_WORKERS = 2
 
 BOUNDS = {"k-sweep": 3.0, "probe": 0.25, "startup": 0.25, "compare": 2.0, "sweep": 0.30,
-          "estimate": 0.30}
+          "estimate": 0.30, "modes": 1.0}
+#: the modes of one state: n = 0..3, both families, 6 each (P2 x 128, the state at P = 2)
+MODES_OVERRIDES = ("fe.elements=128", "path.P_max=2", "output.at_P=[2]")
+MODES_SCENES = ("paper-free-C0.3", "paper-compliant-k20-C0.3", "paper-rigid-C0.3")
 #: the error estimate's cost: the main scene on a fixed mesh, with and without it
 ESTIMATE_OVERRIDES = ("fe.elements=128",)
 
@@ -397,8 +400,32 @@ def check_estimate(quick: bool, tick: Tick) -> list[Check]:
     return rows
 
 
+def check_modes(quick: bool, tick: Tick) -> list[Check]:
+    """The FE modes of one state (n = 0..3, both families, the lowest 6 each; P2 x 128, the
+    state at P = 2) on each paper rim, in-process, best of the repeats, against 1 s."""
+    from .fe.modes import modes
+    from .scene import load_scene
+
+    rows = []
+    for name in MODES_SCENES:
+        scene = load_scene(name, list(MODES_OVERRIDES))
+        state = next(s for s in _trace_time(scene)[1].states if s.requested and s.P == 2.0)
+        modes(state.solution, control=scene)  # first-call costs out of the timing
+        best = math.inf
+        for _ in range(2 if quick else 5):
+            t0 = time.perf_counter()
+            modes(state.solution, n=(0, 1, 2, 3), count=6, control=scene)
+            best = min(best, time.perf_counter() - t0)
+            tick(f"modes {name}")
+        rows.append(Check("modes", f"FE modes of one state, n = 0..3 ({name})",
+                          f"{best:.3f} s (P2 x 128, P = 2, 6 per n and family)", None, best,
+                          BOUNDS["modes"], unit="s"))
+    return rows
+
+
 _RUNS = {"k-sweep": check_k_sweep, "probe": check_probe, "startup": check_startup,
-         "compare": check_compare, "sweep": check_sweep, "estimate": check_estimate}
+         "compare": check_compare, "sweep": check_sweep, "estimate": check_estimate,
+         "modes": check_modes}
 
 
 def _count(name: str, quick: bool) -> int:
@@ -410,6 +437,8 @@ def _count(name: str, quick: bool) -> int:
         return 6
     if name == "estimate":
         return 3 * (1 if quick else 3)
+    if name == "modes":
+        return len(MODES_SCENES) * (2 if quick else 5)
     if name == "startup":
         return (3 if quick else 7) * (len(STARTUP_COMMANDS) + 1)
     if name == "compare":

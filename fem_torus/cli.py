@@ -252,7 +252,7 @@ def _add_bench_args(p) -> None:
     table = p.add_argument_group("options of the speed table (before or after all / sweep)")
     table.add_argument("--quick", action="store_true", help="fewer repeats, smaller sweeps")
     table.add_argument("--only", default=None, metavar="NAME[,NAME]",
-                       help="only these checks: k-sweep, probe, startup, compare, sweep, estimate")
+                       help="only these checks: k-sweep, probe, startup, compare, sweep, estimate, modes")
     p.set_defaults(func=cmd_bench)
 
 
