@@ -63,7 +63,7 @@ class Instability(Target):
     priority = -1  # (at a pressure maximum the state is the limit point's)
 
     def f(self, x, system, state=None, tangent=None) -> float:
-        from ..modes import elastic_omega2
+        from ..results import elastic_omega2
 
         s = self.cache.sets(state, self.n)[self.family]
         w = elastic_omega2(s, state.fields(), float(state.problem.r))
