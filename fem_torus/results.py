@@ -75,7 +75,7 @@ __all__ = [
 #: the events whose states are compared too (each kind paired in path order), and estimated
 #: with the requested states (fe.accuracy)
 COMPARED_EVENTS = ("wrinkling_onset", "limit_point", "pressure_maximum", "pressure_minimum",
-                   "contact_lost", "contact_made", "chain_limit")
+                   "contact_lost", "contact_made", "chain_limit", "instability")
 
 #: required ``path.csv`` columns, in order (meanings and units: docs/outputs.md)
 PATH_COLUMNS = [

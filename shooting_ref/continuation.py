@@ -94,6 +94,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from fem_torus.errors import InputError
+from fem_torus.results import MODE_FAMILIES, elastic_omega2
 
 from .checkpoint import Checkpoint
 from .control import Control, path_rates
@@ -300,6 +301,19 @@ class _Touch(_Hit):
 
 
 @dataclass(frozen=True)
+class _Instability(_Hit):
+    """``modes.track``: the lowest elastic omega^2 of wavenumber ``n`` and ``family`` changes
+    sign (:mod:`shooting_ref.modes`)."""
+
+    n: int = 0
+    family: str = "symmetric"
+
+    def take(self, tracer, a, b) -> bool:
+        tracer._instability(a, b, self.n, self.family)
+        return False
+
+
+@dataclass(frozen=True)
 class _Chain(_Hit):
     """The Gent law's limit used up to ``CHAIN_STOP`` somewhere: the path stops there."""
 
@@ -409,6 +423,11 @@ class Tracer:
         self._last_failure = (np.zeros(self.nz), math.inf, "")
         self._method_used = "newton"
         self._onset: _Point | None = None  # the onset, when the path goes on relaxed from it
+        # modes.track: the wavenumbers and families whose lowest elastic omega^2 is followed
+        spec = getattr(scene, "modes", None)
+        self.track = ([(int(n), f) for n in spec.n for f in MODE_FAMILIES]
+                      if spec is not None and spec.track else [])
+        self._modes_of: dict = {}  # id(state) -> (state, {n: {family: ModeSet}})
 
     @property
     def kind(self) -> str | None:
@@ -911,11 +930,44 @@ class Tracer:
             ca, cb = _chain_use(a.state, self.model.law)[0], _chain_use(b.state, self.model.law)[0]
             if ca < CHAIN_STOP <= cb:
                 hits.append(_Chain((CHAIN_STOP - ca) / (cb - ca)))
+        for n, family in self.track:
+            fa, fb = (self._lowest_elastic(p.state, n, family) for p in (a, b))
+            if (fa > 0.0) != (fb > 0.0):
+                hits.append(_Instability(fa / (fa - fb), n, family))
         self._control_hits(a, b, hits)
         for hit in sorted(hits, key=lambda h: h.frac):  # stable: ties in the order above
             if hit.take(self, a, b):
                 return True
         return False
+
+    def _lowest_elastic(self, state: ShootingState, n: int, family: str) -> float:
+        """The lowest omega^2 of wavenumber ``n`` and ``family`` at ``state`` without the
+        rigid-body modes (:func:`fem_torus.results.elastic_omega2`); the modes of a state are
+        computed once per wavenumber."""
+        from .modes import modes
+
+        held = self._modes_of.get(id(state))
+        if held is None or held[0] is not state:
+            if len(self._modes_of) > 64:  # (the states of the last few steps suffice)
+                self._modes_of.clear()
+            held = self._modes_of[id(state)] = (state, {})
+        sets = held[1]
+        if n not in sets:
+            sets[n] = {m.family: m for m in modes(state, n=(n,), count=2, scene=self.scene)}
+        w = elastic_omega2(sets[n][family], state.arrays, self.model.r)
+        if w.size == 0:
+            raise _Stop(f"modes.track: no elastic mode among the two lowest of n = {n}, {family} "
+                        f"at P = {state.P:.8g}")
+        return float(np.min(w))
+
+    def _instability(self, a: _Point, b: _Point, n: int, family: str) -> None:
+        """Locate where the lowest elastic omega^2 of ``n`` and ``family`` vanishes between
+        ``a`` and ``b`` (Brent's method on the continuation parameter); emit the event."""
+        p = self._root(a, b, lambda q: self._lowest_elastic(q.state, n, family))
+        shape = "an axisymmetric" if n == 0 else "a non-axisymmetric"
+        self._event("instability", p.state,
+                    detail=f"n = {n}, {family}: the lowest elastic omega^2 crosses zero "
+                           f"(stiffness lost to {shape} mode)")
 
     def _control_hits(self, a: _Point, b: _Point, hits: list[_Hit]) -> None:
         """The targets on V and m between ``a`` and ``b`` and, under volume or gas control, an
