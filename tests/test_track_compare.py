@@ -47,3 +47,21 @@ def test_volume_control_has_no_n0_instability_in_either_solver(tmp_path):
         events = read_folder(out).events
         assert not [e for e in events if e["kind"] == "instability"], sub
         assert [e["kind"] for e in events].count("pressure_maximum") == 1, sub
+
+
+@pytest.mark.slow
+def test_the_compliant_rim_loses_stability_to_n1_before_the_wrinkling_onset(tmp_path):
+    """Found by tracking: on the paper's compliant scene the lowest n = 1 symmetric elastic
+    omega^2 (a lateral shift of the torus on its springs) crosses zero at P = 5.17863, before
+    the wrinkling onset at P = 5.19044. Both solvers, each from its own modes; measured
+    4.7e-8 apart (the FE on its default mesh for fe.accuracy = 1e-6)."""
+    out = tmp_path / "cmp"
+    assert main(["-q", "compare", "paper-compliant-k20-C0.3", "--set", "modes.track=true",
+                 "--set", "modes.n=[1]", "--out", str(out)]) == 0
+    fe, sh = _instabilities(out / "fe"), _instabilities(out / "shooting")
+    assert len(fe) == len(sh) == 1
+    assert fe[0]["detail"].startswith("n = 1, symmetric")
+    assert fe[0]["P"] == pytest.approx(5.17863, abs=1e-5)
+    assert fe[0]["P"] == pytest.approx(sh[0]["P"], rel=1e-6)
+    onset = [e for e in read_folder(out / "fe").events if e["kind"] == "wrinkling_onset"]
+    assert onset and onset[0]["P"] > fe[0]["P"] + 0.01
