@@ -403,7 +403,7 @@ def check_estimate(quick: bool, tick: Tick) -> list[Check]:
 def check_modes(quick: bool, tick: Tick) -> list[Check]:
     """The FE modes of one state (n = 0..3, both families, the lowest 6 each; P2 x 128, the
     state at P = 2) on each paper rim, in-process, best of the repeats, against 1 s."""
-    from .fe.modes import modes
+    from .fe.vibration import modes
     from .scene import load_scene
 
     rows = []

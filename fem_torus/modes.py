@@ -1,7 +1,7 @@
 """Small vibrations about the requested states: ``fem-torus modes`` and ``compare --modes``.
 
-Each solver computes the modes of its own states (:func:`fem_torus.fe.modes.modes`, the FE's
-generalized eigenproblem of the second variation; :func:`shooting_ref.modes.modes`, the
+Each solver computes the modes of its own states (:func:`fem_torus.fe.modes`, the FE's
+generalized eigenproblem of the second variation; :func:`shooting_ref.modes`, the
 linearised meridian ODEs as a two-point eigenvalue problem); this module runs them at the
 requested states of a traced path and writes what they found:
 
@@ -75,11 +75,11 @@ def state_modes(solution, solver: str, n=(0, 1, 2, 3), count: int = 6, scene=Non
     """
     ns, count = tuple(int(k) for k in n), int(count)
     if solver in ("fe", "solve"):
-        from .fe.modes import modes
+        from .fe.vibration import modes
 
         return list(modes(solution, n=ns, count=count, control=scene))
     if solver in ("shooting", "shoot"):
-        from shooting_ref.modes import modes
+        from shooting_ref.vibration import modes
 
         return list(modes(solution, n=ns, count=count, scene=scene))
     raise ValueError(f"unknown solver {solver!r} (allowed: fe, shooting)")

@@ -20,6 +20,9 @@ switches between the rim's problem and the free one at the located events ``cont
 (lift-off: C -> 0) and ``contact_made`` (touch-down: rho(pi) falls to a). Under volume or gas
 control (``load.control``, ``control``) the same path lands on requested volumes and amounts
 of gas; every state has the slope ``dP_dV`` of the pressure-volume curve from its path tangent.
+The small vibrations of a state (``vibration``, :func:`modes`) solve the linearised meridian
+equations as a two-point eigenvalue problem, and ``modes.track`` locates where an elastic
+omega^2 of a wavenumber crosses zero along the path (``instability`` events).
 
 It imports nothing from the finite-element package but the scene format and the results
 contract (``fem_torus.results``, with the result stage ``fem_torus.pipeline`` that completes
@@ -41,9 +44,11 @@ from .problems import CompliantProblem, FreeProblem, RigidProblem
 from .relaxed import RelaxedLayout, RelaxedShooting
 from .rims import CompliantRim, FreeRim, RigidRim, Rim, rim_item
 from .state import ShootingState
+from .vibration import modes
 
 __all__ = [
     "trace_path",
+    "modes",
     "Checkpoint",
     "ShootingState",
     "Model",

@@ -303,7 +303,7 @@ class _Touch(_Hit):
 @dataclass(frozen=True)
 class _Instability(_Hit):
     """``modes.track``: the lowest elastic omega^2 of wavenumber ``n`` and ``family`` changes
-    sign (:mod:`shooting_ref.modes`)."""
+    sign (:mod:`shooting_ref.vibration`)."""
 
     n: int = 0
     family: str = "symmetric"
@@ -944,7 +944,7 @@ class Tracer:
         """The lowest omega^2 of wavenumber ``n`` and ``family`` at ``state`` without the
         rigid-body modes (:func:`fem_torus.results.elastic_omega2`); the modes of a state are
         computed once per wavenumber."""
-        from .modes import modes
+        from .vibration import modes
 
         held = self._modes_of.get(id(state))
         if held is None or held[0] is not state:

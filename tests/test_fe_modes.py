@@ -1,4 +1,4 @@
-"""Small vibrations of FE states (:mod:`fem_torus.fe.modes`).
+"""Small vibrations of FE states (:mod:`fem_torus.fe.vibration`).
 
 * the rigid-body modes: zeros of the free torus (axial translation, rotation about the axis,
   lateral translation, tilt) with their exact shapes; with a rim only the two n = 0 ones;
@@ -23,7 +23,7 @@ from newton_checks import dense_band
 
 from fem_torus import load_scene
 from fem_torus.fe import State, trace_path
-from fem_torus.fe.modes import mode_matrices, modes, node_map, quadrature_points, stress_moduli
+from fem_torus.fe.vibration import mode_matrices, modes, node_map, quadrature_points, stress_moduli
 from fem_torus.materials import Gent, MooneyRivlin, NeoHookean, Ogden, Yeoh
 from fem_torus.results import MODE_FAMILIES, ModeSet
 
@@ -149,7 +149,7 @@ def _energy_3d(state, U, n, family, t, gas=None, part=None):
     by the 2 x 2 eigenvalues, W of the state's law; V = -(1/3) oint x . (x_theta x x_phi)
     (that normal points inward); the compliant rim (k/2) <a - |x_perp|>_+^2 |x_theta x x_phi|;
     the rigid rim's Lagrangian term -sum mu_a (|x_perp| - a) at its contact nodes; phi by the
-    trapezoidal rule. None of the second-variation formulas of fem_torus.fe.modes is used.
+    trapezoidal rule. None of the second-variation formulas of fem_torus.fe.vibration is used.
     """
     fe = state.solution
     pb, u = fe.fe_problem, fe.fe_u

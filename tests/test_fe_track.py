@@ -12,8 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fem_torus.fe import trace_path
-from fem_torus.fe.modes import modes
+from fem_torus.fe import modes, trace_path
 from fem_torus.modes import elastic_omega2
 from fem_torus.scene import load_scene
 

@@ -1,4 +1,4 @@
-"""Small vibrations of the shooting reference (``shooting_ref.modes``).
+"""Small vibrations of the shooting reference (``shooting_ref.vibration``).
 
 The omega^2 of a state are the roots of the determinant of a multiple-shooting matrix of the
 Euler-Lagrange system of the second variation; the checks here hold its coefficients against
@@ -19,7 +19,7 @@ from fem_torus.results import MODE_FAMILIES, ModeSet
 from fem_torus.scene import load_scene
 from shooting_ref import trace_path
 from shooting_ref.material import derivatives, energy, law_of
-from shooting_ref.modes import (
+from shooting_ref.vibration import (
     Meridian,
     Piece,
     Shooter,

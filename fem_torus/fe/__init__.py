@@ -14,10 +14,13 @@ one concept per module:
   arc-length path driver, the whole path of a scene; :mod:`.checkpoint` -- the driver's
   continuation state (the one codec of its restart data);
 * :mod:`.post` -- stretches, stress resultants, path.csv rows and fields of a state;
+* :mod:`.vibration` -- small vibrations of a state (:func:`modes`: mass and the second
+  variation of the 3-D energy per wavenumber), :mod:`.stability` -- ``modes.track``'s targets;
 * :mod:`.bench` -- the benchmark table (``fem-torus bench fe``).
 """
 
 from .path import PathResult, build_problem, trace_path
 from .post import State
+from .vibration import modes
 
-__all__ = ["trace_path", "PathResult", "State", "build_problem"]
+__all__ = ["trace_path", "PathResult", "State", "build_problem", "modes"]

@@ -2,7 +2,7 @@
 
 For each wavenumber n of ``modes.n`` and each family, the target's function along the path is
 the lowest elastic eigenvalue omega^2 of the state's small vibrations
-(:func:`fem_torus.fe.modes.modes`; the rigid-body modes, zeros at every state, are left out
+(:func:`fem_torus.fe.modes`; the rigid-body modes, zeros at every state, are left out
 by their shapes, :func:`fem_torus.modes.elastic_omega2`). The continuation driver locates its
 roots like any other target (a root-find in arc length between two accepted points, each
 trial a converged state): an ``instability`` event (``events.csv``) with the wavenumber and
@@ -40,7 +40,7 @@ class _ModeCache:
         self._sets = weakref.WeakKeyDictionary()
 
     def sets(self, state, n: int):
-        from .modes import modes
+        from .vibration import modes
 
         per_state = self._sets.setdefault(state, {})
         if n not in per_state:

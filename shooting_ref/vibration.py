@@ -113,7 +113,7 @@ Examples
 --------
 >>> from fem_torus.scene import load_scene
 >>> from shooting_ref import trace_path
->>> from shooting_ref.modes import modes
+>>> from shooting_ref import modes
 >>> scene = load_scene("paper-free-C0.3")
 >>> state = trace_path(scene).states[-1]  # doctest: +SKIP
 >>> sets = modes(state.solution, n=(0, 1), count=4, scene=scene)  # doctest: +SKIP
