@@ -441,8 +441,9 @@ def cmd_compare(args) -> int:
                                                  concurrent=False if args.modes else None)
         from .modes import compare_modes_folder, remove_modes
 
+        mode_failures: list[str] = []
         if args.modes:
-            mode_rows = compare_modes_folder(scene, out, fe_result, sh_result)
+            mode_rows, mode_failures = compare_modes_folder(scene, out, fe_result, sh_result)
         else:
             remove_modes(out)  # (an earlier compare --modes: its modes are not this run's)
     worst = worst_by_state(rows)
@@ -467,12 +468,14 @@ def cmd_compare(args) -> int:
         for state, r in worst_modes.items():
             print(f"{state:<12} {r.rel_diff:>18.3e}  omega^2 n = {r.n} {r.family} j = {r.j} "
                   f"(fe {r.fe:.10g}, shooting {r.shooting:.10g})")
+    for line in mode_failures:
+        print(line, file=sys.stderr)
     stopped = [name for name, res in (("FE", fe_result), ("shooting", sh_result))
                if not res.completed]
     for name, res in (("FE", fe_result), ("shooting", sh_result)):
         if not res.completed:
             print(f"{name} path stopped: {res.reason}", file=sys.stderr)
-    return EXIT_STOPPED if stopped else EXIT_OK
+    return EXIT_STOPPED if stopped or mode_failures else EXIT_OK
 
 
 def _print_modes(name: str, table: dict) -> None:
@@ -490,16 +493,17 @@ def cmd_modes(args) -> int:
     scene = _load(args)
     out = args.out or Path(scene.name)
     with _PathProgress(scene) as show:
-        result, table, rows = run_modes(
+        result, table, rows, failed = run_modes(
             scene, out, solver=args.solver, vtk=args.vtk,
             on_state=lambda state: show(args.solver, state), on_note=_note)
     n = sum(len(s.omega2) for _st, sets in table.values() for s in sets)
     print(f"{scene.name}: modes of {len(table)} states ({n} eigenvalues) -> {out}/modes.csv")
     _print_modes(scene.name, table)
+    for line in failed:
+        print(line, file=sys.stderr)
     if not result.completed:
         print(f"stopped: {result.reason}", file=sys.stderr)
-        return EXIT_STOPPED
-    return EXIT_OK
+    return EXIT_STOPPED if failed or not result.completed else EXIT_OK
 
 
 def _csv_list(text: str, conv, option: str) -> list:

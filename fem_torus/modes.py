@@ -85,12 +85,18 @@ def state_modes(solution, solver: str, n=(0, 1, 2, 3), count: int = 6, scene=Non
     raise ValueError(f"unknown solver {solver!r} (allowed: fe, shooting)")
 
 
-def modes_of_result(result, scene, solver: str, *, on_state=None) -> dict:
+#: what a solver's modes raise when they cannot be computed at a state
+MODE_FAILURES = (ArithmeticError, ValueError, RuntimeError, np.linalg.LinAlgError)
+
+
+def modes_of_result(result, scene, solver: str, *, on_state=None, failures=None) -> dict:
     """The modes of every requested state of ``result`` (traced in this process: its states
     carry their solver states), keyed by the state's label (``"P=1"``, as in compare.csv).
 
     Returns ``{label: (PathState, [ModeSet, ...])}`` in the order of the scene's targets.
-    ``on_state(label, state)`` is called before each state's modes are computed.
+    ``on_state(label, state)`` is called before each state's modes are computed. A state
+    whose modes fail is left out with a warning, and ``failures`` (a list) gets one line per
+    such state saying where and why; without the list the failure is raised.
     """
     from .compare import requested_states
 
@@ -102,7 +108,17 @@ def modes_of_result(result, scene, solver: str, *, on_state=None) -> dict:
                              "the path in this process to compute its modes")
         if on_state is not None:
             on_state(label, state)
-        out[label] = (state, state_modes(state.solution, solver, spec.n, spec.count, scene))
+        try:
+            sets = state_modes(state.solution, solver, spec.n, spec.count, scene)
+        except MODE_FAILURES as exc:
+            if failures is None:
+                raise
+            line = (f"{solver} modes of state {label} (P = {state.P:.6g}) failed: "
+                    f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}")
+            log.warning("%s", line)
+            failures.append(line)
+            continue
+        out[label] = (state, sets)
     return out
 
 
@@ -337,8 +353,9 @@ def run_modes(scene, out_dir: str | Path, *, solver: str = "fe", vtk: bool = Fal
 
     Returns
     -------
-    (PathResult, dict, list of dict)
-        The path, :func:`modes_of_result`'s table and the ``modes.csv`` rows.
+    (PathResult, dict, list of dict, list of str)
+        The path, :func:`modes_of_result`'s table, the ``modes.csv`` rows and a line for
+        each state whose modes failed (its rows are missing).
     """
     from .app import trace_to_folder
     from .output import FolderLock, check_folder_command, prepare_out_dir
@@ -350,21 +367,24 @@ def run_modes(scene, out_dir: str | Path, *, solver: str = "fe", vtk: bool = Fal
     if vtk and not scene.output.vtk:
         scene = scene.replace(**{"output.vtk": True})
     result = trace_to_folder(scene, solver, out_dir, on_state=on_state, on_note=on_note)
-    table = modes_of_result(result, scene, solver, on_state=on_modes)
+    failures: list[str] = []
+    table = modes_of_result(result, scene, solver, on_state=on_modes, failures=failures)
     with FolderLock(out_dir):
         rows = write_modes_folder(out_dir, table, vtk=vtk, n_phi=scene.output.vtk_n_phi,
                                   r=scene.torus.r)
-    return result, table, rows
+    return result, table, rows, failures
 
 
-def compare_modes_folder(scene, out_dir: str | Path, fe_result, shooting_result) -> list[ModeRow]:
+def compare_modes_folder(scene, out_dir: str | Path, fe_result, shooting_result):
     """``compare --modes``: both solvers' modes at the requested states, each written into its
-    folder (``fe/``, ``shooting/``), and ``modes_compare.csv`` in ``out_dir``."""
+    folder (``fe/``, ``shooting/``), and ``modes_compare.csv`` in ``out_dir``. Returns the
+    rows of ``modes_compare.csv`` and a line per state whose modes failed in a solver."""
     out_dir = Path(out_dir)
     tables = {}
+    failures: list[str] = []
     for solver, result in (("fe", fe_result), ("shooting", shooting_result)):
-        tables[solver] = modes_of_result(result, scene, solver)
+        tables[solver] = modes_of_result(result, scene, solver, failures=failures)
         write_modes_folder(out_dir / solver, tables[solver])
     rows = compare_modes(tables["fe"], tables["shooting"], scene.torus.r)
     write_modes_compare_csv(rows, out_dir / "modes_compare.csv")
-    return rows
+    return rows, failures

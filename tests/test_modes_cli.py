@@ -91,3 +91,26 @@ def test_compare_modes_fe_256_and_shooting_agree_within_1e_6(scene, tmp_path):
         assert abs(float(r["fe"])) < 1e-8 and abs(float(r["shooting"])) < 1e-8
     # each solver's modes.csv is in its folder
     assert (out / "fe" / "modes.csv").is_file() and (out / "shooting" / "modes.csv").is_file()
+
+
+def test_a_state_whose_modes_fail_is_one_line_and_the_others_are_written(tmp_path, capsys,
+                                                                         monkeypatch):
+    import fem_torus.fe.vibration as vibration
+
+    real = vibration.modes
+
+    def failing(state, *args, **kwargs):
+        if abs(state.P - 2.0) < 1e-12:
+            raise ArithmeticError("the shifted matrix is singular")
+        return real(state, *args, **kwargs)
+
+    monkeypatch.setattr(vibration, "modes", failing)
+    out = tmp_path / "free"
+    code = main(["modes", "paper-free-C0.3", "--set", "output.at_P=[1.0, 2.0]",
+                 "--set", "path.P_max=2.0", "--set", "fe.elements=64", "--set", "modes.n=[2]",
+                 "--set", "modes.count=2", "--out", str(out)])
+    assert code == 3  # the path is complete, a state's modes are missing: exit 3
+    err = [line for line in capsys.readouterr().err.splitlines() if "failed" in line]
+    assert err == ["fe modes of state P=2 (P = 2) failed: the shifted matrix is singular"]
+    assert {r["state"] for r in _rows(out)} == {"P=1"}
+    assert len(list(out.glob("modes_*.npz"))) == 1
