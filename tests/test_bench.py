@@ -266,6 +266,7 @@ def sequential(tmp_path_factory):
         mp.undo()
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not compare_mod.concurrent_available(), reason="needs fork and two cores")
 def test_concurrent_compare_writes_the_sequential_folder(sequential, tmp_path, monkeypatch, capsys):
     out = _compare(tmp_path, "con", True, monkeypatch)

@@ -74,6 +74,7 @@ def test_stress_free_start_works_on_coarse_and_fine_meshes(order, n, tol):
     assert at1["rho0"] == pytest.approx(SHOOT_RHO0_AT_P1_FULL, abs=tol)
 
 
+@pytest.mark.slow
 def test_neo_hookean_passes_its_pressure_maximum_and_comes_back_down():
     import shooting_ref
 

@@ -61,7 +61,8 @@ def _zeros(s: ModeSet, first: float) -> int:
 
 
 # -- the rigid-body modes ---------------------------------------------------------------------
-@pytest.mark.parametrize("name", [FREE, COMPLIANT, RIGID])
+@pytest.mark.parametrize("name", [FREE, pytest.param(COMPLIANT, marks=pytest.mark.slow),
+                                  pytest.param(RIGID, marks=pytest.mark.slow)])
 def test_rigid_body_modes_are_zeros(paper, name):
     scene, state = paper(name)
     sets = {(s.n, s.family): s for s in modes(state, n=(0, 1), count=3, scene=scene)}
@@ -216,7 +217,7 @@ def test_shear_modulus_at_equal_stretches():
 
 
 # -- shooting against the Ritz values -----------------------------------------------------------
-@pytest.mark.parametrize("name", [FREE, COMPLIANT, RIGID])
+@pytest.mark.parametrize("name", [FREE, COMPLIANT, pytest.param(RIGID, marks=pytest.mark.slow)])
 def test_shooting_agrees_with_ritz(paper, name):
     """Two discretisations of the same quadratic form: the shooting roots (DOP853 at rtol
     1e-12, segments growing by e^3 at most; started from a coarse Ritz, degree 6) and the
@@ -253,6 +254,7 @@ def test_paper_values(paper):
 
 
 # -- load control ----------------------------------------------------------------------------
+@pytest.mark.slow
 def test_volume_and_gas_control(paper):
     """The control acts on n = 0 symmetric in-plane modes only. The volume constraint and the
     gas stiffness raise them (a constraint and a positive rank-one term: each omega^2 rises,

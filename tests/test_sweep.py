@@ -112,6 +112,7 @@ def test_rerun_with_a_changed_base_scene_runs_every_point_again(tmp_path):
     assert _table(tmp_path / "sweep.csv")[1:] == [[*r.values()] for r in [*harder, *soft]]
 
 
+@pytest.mark.slow
 def test_a_crashing_point_and_a_dying_worker_are_rows_marked_failed(tmp_path, monkeypatch, capsys):
     import os
 
