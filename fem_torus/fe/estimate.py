@@ -74,6 +74,10 @@ _ONE_STEP = 1e-4
 #: 1e-9 was then overestimated 30-fold: random scenes on 128 elements)
 _STEP_DONE = 1e-8
 _STEPS = 3
+#: the last Newton matrix gives the refined state's tangent when its step was below this: a
+#: matrix 1e-8 off the solution moved dP_dV by ~1e-8, three to seven times a true error of a
+#: few 1e-9 (random scenes at a requested rho(0))
+_TANGENT_STEP = 1e-11
 
 
 def richardson_factor(p: float) -> float:
@@ -212,9 +216,9 @@ class ErrorEstimator:
         """Newton steps from x0 while their correction is above :data:`_STEP_DONE` (at most
         :data:`_STEPS`), iterated to convergence if the first one is large.
 
-        Returns the solution and the Newton matrix of the last step (its bordered solve holds
-        K^-1 R_P, the path tangent: at a point within the last correction of the solution),
-        ``(None, None)`` when it fails.
+        Returns the solution and the Newton matrix of the last step when that step was below
+        :data:`_TANGENT_STEP` (its bordered solve holds K^-1 R_P, the path tangent, then as
+        accurate as at the solution itself), else None for it; ``(None, None)`` when it fails.
         """
         x = x0
         for i in range(_STEPS):
@@ -227,7 +231,7 @@ class ErrorEstimator:
             if not np.all(np.isfinite(x)) or (i == 0 and inc > _ONE_STEP):
                 break
             if inc <= _STEP_DONE:
-                return x, J
+                return x, (J if inc <= _TANGENT_STEP else None)
         res = solve_point(system, x, self.opts)
         return (res.x, res.J) if res.converged else (None, None)
 
