@@ -104,10 +104,26 @@ antisymmetric :math:`U_r = U_\varphi = F_z = 0`. Rigid junction ``pi - C``: :mat
 :math:`\lambda` are two more components (``G(0) = 0``; at pi ``G = 0`` or
 ``kappa G - lambda = 0``).
 
+**The compliant rim's penalty layer.** On the contact side of the junction ``pi - C`` the
+state relaxes from ``rho = a`` to its indentation within a layer of width :math:`1/\kappa`,
+:math:`\kappa \approx \sqrt{k\rho s^2/(\rho_0 W_1)}` (~3e-4 rad at k ~ 2e7): the
+coefficients vary on that scale there, and so does ``U_r`` of every mode (the same rate
+:math:`\kappa` makes the stiff solutions of the modes' system). The junction is an end of
+the Ritz elements and of the shooting segments, and both are graded geometrically from it
+into the layer (:meth:`Meridian._layer`). Without that, the Chebyshev series of a segment
+holding the layer (the n = 0 torsion's, whose own rates are slow) decay to only ~3e-2 and the
+Ritz values are 1e-3 off: inaccurate roots, found from far.
+
 **Accuracy and cost.** On the paper scenes at P = 1 and 2 the shooting roots and the Ritz
 values agree to ~1e-12 relative and the rigid-body zeros come out below ~4e-12
-(``tests/test_shooting_modes.py``); one state's modes for n = 0..3, 8 per (n, family), take
-about 2 s (the Ritz solve and ~5000 evaluations of the interpolated coefficients).
+(``tests/test_shooting_modes.py``). On the compliant paper scene at P = 2 with k = 1e4,
+1e6, 1e8 and a Gent torus on a rim of k = 2.3e7 the lowest elastic omega^2 of n = 0..2 agree
+with the FE's (P2, 512 and 1024 elements) to 1e-8 .. 1e-9 (k = 1e4: 1e-7 .. 7e-7, the FE's
+own scatter across meshes), the Ritz values with the shooting roots to ~1e-9. The shooting
+matrix is block bidiagonal and factorised banded (LAPACK ``gbtrf``), so the cost grows
+linearly with the segments (~250 on the stiffest rims, whose contact region holds
+:math:`\int\kappa \sim 10^3`): one state's modes for n = 0..2, 4 per (n, family), take
+1-4 s, most of it the DOP853 integrations of the segments' fundamental matrices.
 
 Examples
 --------
@@ -129,12 +145,13 @@ import numpy as np
 from numpy.polynomial import legendre
 from scipy import linalg
 from scipy.integrate import solve_ivp
+from scipy.linalg import lapack
 
 from fem_torus.results import MODE_FAMILIES, ModeSet
 
 from .material import derivatives, energy, law_of, relaxed_derivatives, relaxed_energy
 from .meridian import Model
-from .multiple import MultipleShooting
+from .multiple import MultipleShooting, growth_rates
 from .relaxed import RelaxedLayout, RelaxedShooting
 from .rims import rim_item
 
@@ -147,6 +164,7 @@ __all__ = [
     "membrane_moduli",
     "quadratic_form",
     "ritz",
+    "graded_nodes",
     "Shooter",
     "energy_3d",
 ]
@@ -167,6 +185,10 @@ CHEB_DEGREE = 28
 SEGMENT_EXPONENT, MIN_SEGMENTS = 3.0, 16
 #: Ritz discretisation: element length (rad) and polynomial degree
 RITZ_ELEMENT, RITZ_DEGREE = 0.4, 12
+#: the compliant rim's penalty layer (contact side of the junction, width 1 / kappa): the
+#: first shooting segment and Ritz element there, in layer widths, and their growth ratio
+LAYER_FIRST, LAYER_RATIO = 2.0, 2.0
+RITZ_LAYER_FIRST, RITZ_LAYER_RATIO = 2.0, 2.0
 
 
 # ---------------------------------------------------------------------------------------------
@@ -201,6 +223,8 @@ class Meridian:
     The multiple-shooting vector ``X`` of the state is integrated once more with dense output
     (the same problem, layout and tolerances the path used); the rigid contact region is the
     state's own: ``rho = a``, ``rho' = 0`` and ``eta'`` from the shared first integral.
+    ``pieces`` are the parts on which the coefficients are smooth (:class:`Piece`), ``layer``
+    the compliant rim's penalty layer ``(theta_c, width)`` or None (:meth:`_layer`).
     """
 
     def __init__(self, state, scene):
@@ -236,6 +260,28 @@ class Meridian:
         if kind == "rigid":
             self.region = problem.rim.far_end(model, self.res.y_end[:, -1], X)[1]
         self.pieces = self._pieces()
+        self.layer = self._layer()
+
+    def _layer(self):
+        r"""``(theta_c, width)`` of the compliant rim's penalty layer, or None.
+
+        On the contact side of the junction ``theta_c = pi - C`` the state relaxes from ``rho
+        = a`` to the indentation ``a - rho ~ p / k`` like :math:`e^{-\kappa s}`, with the
+        static variational equations' rate :math:`\kappa \approx \sqrt{k\rho s^2/(\rho_0
+        W_1)}` at the junction (:func:`~shooting_ref.multiple.growth_rates`, the one the path's
+        layouts are made of; the modes' own stiff rate there is the same to ~1e-3). The
+        coefficients of the form vary on the width :math:`1/\kappa` there: shooting segments and
+        Ritz elements are graded into it. None without a compliant contact, or where the layer
+        is as wide as the contact region (:math:`\kappa C \le 1`: nothing to grade).
+        """
+        if self.kind != "compliant" or not self.C > 0.0:
+            return None
+        tc = math.pi - self.C
+        y = self.at([tc])
+        kappa = float(growth_rates(self.model, np.array([tc]), y, self.P, self.k)[0])
+        if not (math.isfinite(kappa) and kappa * self.C > 1.0):
+            return None
+        return tc, 1.0 / kappa
 
     def _pieces(self) -> list[Piece]:
         ends = [0.0, math.pi]
@@ -495,11 +541,31 @@ def _basis(p: int, x):
     return val, der
 
 
+def graded_nodes(lo: float, hi: float, first: float, ratio: float, longest: float) -> np.ndarray:
+    """Nodes from ``lo`` to ``hi``: lengths ``first * ratio**i`` from ``lo`` while below
+    ``longest`` (and the rest of the interval longer than the next), then equal lengths of
+    at most ``longest``."""
+    nodes = [lo]
+    h = first
+    while h < longest and nodes[-1] + h * (1.0 + ratio) < hi:
+        nodes.append(nodes[-1] + h)
+        h *= ratio
+    rest = hi - nodes[-1]
+    ne = max(1, int(math.ceil(rest / longest - 1e-9)))
+    return np.concatenate([nodes[:-1], np.linspace(nodes[-1], hi, ne + 1)])
+
+
 def _elements(mer: Meridian, h: float):
+    """Ritz elements ``(lo, hi, piece)``: at most ``h`` long, graded geometrically into the
+    penalty layer (:meth:`Meridian._layer`) on the contact piece."""
     out = []
     for pc in mer.pieces:
-        ne = max(1, int(math.ceil((pc.hi - pc.lo) / h - 1e-9)))
-        t = np.linspace(pc.lo, pc.hi, ne + 1)
+        if mer.layer is not None and pc.contact and pc.lo == mer.layer[0]:
+            width = mer.layer[1]
+            t = graded_nodes(pc.lo, pc.hi, RITZ_LAYER_FIRST * width, RITZ_LAYER_RATIO, h)
+        else:
+            ne = max(1, int(math.ceil((pc.hi - pc.lo) / h - 1e-9)))
+            t = np.linspace(pc.lo, pc.hi, ne + 1)
         out += [(float(a), float(b), pc) for a, b in zip(t[:-1], t[1:], strict=True)]
     return out
 
@@ -516,7 +582,9 @@ def ritz(
     r"""The lowest ``count`` eigenvalues of a Ritz discretisation of the quadratic form.
 
     Legendre spectral elements of ``degree`` (continuous, hierarchical basis), elements of at
-    most ``element`` rad on each piece, Gauss quadrature of ``degree + 12`` points; essential
+    most ``element`` rad on each piece (on the compliant contact piece graded from the junction
+    into the penalty layer: lengths ``RITZ_LAYER_FIRST * width * RITZ_LAYER_RATIO**i``, see
+    :meth:`Meridian._layer`), Gauss quadrature of ``degree + 12`` points; essential
     conditions (the family's, and ``U_r = 0`` on the rigid contact region) by removing
     degrees of freedom, the volume constraint by a null-space basis, the gas stiffness as a
     rank-one term. Returns the eigenvalues (ascending), and with ``vectors`` also
@@ -693,15 +761,20 @@ class Shooter:
     -----
     The meridian is split into segments (the pieces' ends are segment ends) short enough that
     the frozen-coefficient growth rate :math:`\kappa` (largest real part of the eigenvalues of
-    the system matrix at ``omega2_max``) gives ``int kappa <= SEGMENT_EXPONENT`` on each. On
-    a segment the coefficient matrices are Chebyshev interpolants (degree ``CHEB_DEGREE``) of
-    their values at the state's meridian; the fundamental matrices of all segments and of
-    several omega^2 are integrated as one DOP853 system in the segment's parameter
-    ``tau in [0, 1]``. The shooting matrix ``S(omega2)`` holds the admissible start at theta =
-    0 (the free half of the components), the matching of consecutive segments (at the rigid
-    junction ``U_r = 0`` and the shared components), and the conditions at pi; its determinant
-    vanishes at the eigenvalues (the system is Hamiltonian: ``det Phi = 1`` on every segment,
-    so ``det S`` is a smooth function of omega^2).
+    the system matrix at ``omega2_max``) gives ``int kappa <= SEGMENT_EXPONENT`` on each; on
+    the compliant contact piece the segments are also graded from the junction into the
+    penalty layer (lengths ``LAYER_FIRST * width * LAYER_RATIO**i``, a segment count
+    :math:`\ln(1 + (q - 1)s/h_0)/(q - 1)` added to the rates'), so that no segment holds more
+    than a few layer widths of the coefficients' fast variation there. On a segment the
+    coefficient matrices are Chebyshev interpolants (degree ``CHEB_DEGREE``) of their values
+    at the state's meridian; the fundamental matrices of all segments and of several omega^2
+    are integrated as one DOP853 system in the segment's parameter ``tau in [0, 1]``. The
+    shooting matrix ``S(omega2)`` holds the admissible start at theta = 0 (the free half of
+    the components), the matching of consecutive segments (at the rigid junction ``U_r = 0``
+    and the shared components), and the conditions at pi; its determinant vanishes at the
+    eigenvalues (the system is Hamiltonian: ``det Phi = 1`` on every segment, so ``det S`` is
+    a smooth function of omega^2). ``S`` is block bidiagonal: its determinant and, at a root,
+    its null vector (inverse iteration) come from banded LU factors with partial pivoting.
     """
 
     def __init__(self, mer: Meridian, system: System, omega2_max: float, rtol: float = RTOL):
@@ -710,6 +783,7 @@ class Shooter:
         nc = len(system.comps)
         self.nc = nc
         self.k = 2 * nc + (2 if self.aug else 0)
+        self._pattern = None
         self._segments(max(float(omega2_max), 0.0))
         self._fit()
 
@@ -720,8 +794,14 @@ class Shooter:
 
     def _segments(self, omega2_max):
         segs = []
+        layer = self.mer.layer
         for pc in self.mer.pieces:
+            graded = layer is not None and pc.contact and pc.lo == layer[0]
             t = np.linspace(pc.lo, pc.hi, 201)
+            if graded:  # (sampled on the layer's scale too)
+                h0 = LAYER_FIRST * layer[1]
+                t = np.union1d(t, pc.lo + np.geomspace(1e-2 * h0, pc.hi - pc.lo, 120))
+                t = t[t <= pc.hi]
             M0, E = self._matrices(pc, t)
             with np.errstate(all="ignore"):
                 ev = np.linalg.eigvals(M0 - omega2_max * E)
@@ -729,6 +809,9 @@ class Shooter:
             kappa[~np.isfinite(kappa)] = 0.0
             dens = kappa / SEGMENT_EXPONENT + MIN_SEGMENTS / math.pi
             cum = np.concatenate([[0.0], np.cumsum(0.5 * (dens[1:] + dens[:-1]) * np.diff(t))])
+            if graded:  # the layer's count: density 1 / (h0 + (q - 1) s), lengths h0 q^i
+                q = LAYER_RATIO
+                cum = cum + np.log1p((q - 1.0) * (t - pc.lo) / h0) / (q - 1.0)
             ns = max(1, int(math.ceil(cum[-1] - 1e-9)))
             nodes = np.interp(np.linspace(0.0, cum[-1], ns + 1), cum, t)
             nodes[0], nodes[-1] = pc.lo, pc.hi
@@ -748,27 +831,50 @@ class Shooter:
         m, k = len(self.segs), self.k
         C0 = np.empty((d + 1, m, k, k))
         CE = np.empty((d + 1, m, k, k))
-        tail = 0.0
-        for s, (a, b, pc) in enumerate(self.segs):
-            theta = a + 0.5 * (b - a) * (x + 1.0)
+        a, L = self.theta_a, self.length
+        for pc in {id(sg[2]): sg[2] for sg in self.segs}.values():  # one evaluation per piece
+            idx = np.array([i for i, sg in enumerate(self.segs) if sg[2] is pc])
+            theta = (a[idx, None] + 0.5 * L[idx, None] * (x[None, :] + 1.0)).ravel()
             M0, E = self._matrices(pc, theta)
-            C0[:, s] = np.tensordot(W, M0, axes=(1, 0))
-            CE[:, s] = np.tensordot(W, E, axes=(1, 0))
-            scale = np.max(np.abs(C0[0, s])) + 1e-300
-            tail = max(tail, float(np.max(np.abs(C0[-3:, s]))) / scale)
+            M0 = M0.reshape(idx.size, d + 1, k, k)
+            E = E.reshape(idx.size, d + 1, k, k)
+            C0[:, idx] = np.einsum("ij,sjab->isab", W, M0)
+            CE[:, idx] = np.einsum("ij,sjab->isab", W, E)
+        scale = np.max(np.abs(C0[0]), axis=(1, 2)) + 1e-300
+        if self.mer.kind == "compliant":
+            # (on the contact: the entries hold k (a - rho), known to ~eps k a only, the noise
+            # of the state's rho times the stiffness; against the stiff term k J ~ k a r)
+            contact = np.array([sg[2].contact for sg in self.segs])
+            scale = np.where(contact, np.maximum(scale, self.mer.k * self.mer.a * self.mer.r), scale)
+        tails = np.max(np.abs(C0[-3:]), axis=(0, 2, 3)) / scale
+        tail = float(np.max(tails))
         if tail > 1e-11:
             log.warning("modes: Chebyshev coefficients of the shooting segments decay to %.2g only", tail)
         self.cheb_tail = tail
         self.C0, self.CE = C0, CE
+        nc = self.nc
+        cm = CE[:, :, nc + np.arange(nc), np.arange(nc)]  # the mass at (F_c, U_c): (d + 1, m, nc)
+        self._C = np.concatenate([C0.reshape(d + 1, -1), cm.reshape(d + 1, -1)], axis=1)
 
-    def _coeffs(self, tau):
+    def _coeffs(self, tau, full: bool = True):
+        """``(M0, E)`` of every segment at ``tau`` (shapes (m, k, k)); with ``full`` False
+        ``(M0, mass)``, the mass (m, nc) at the entries ``(F_c, U_c)`` of ``E`` (all others
+        are zero)."""
         x = 2.0 * tau - 1.0
         d = self.C0.shape[0] - 1
         T = np.empty(d + 1)
         T[0], T[1] = 1.0, x
         for i in range(2, d + 1):
             T[i] = 2.0 * x * T[i - 1] - T[i - 2]
-        return np.tensordot(T, self.C0, axes=(0, 0)), np.tensordot(T, self.CE, axes=(0, 0))
+        vals = T @ self._C
+        m, k, nc = self.C0.shape[1], self.k, self.nc
+        M0 = vals[: m * k * k].reshape(m, k, k)
+        mass = vals[m * k * k :].reshape(m, nc)
+        if not full:
+            return M0, mass
+        E = np.zeros((m, k, k))
+        E[:, nc + np.arange(nc), np.arange(nc)] = mass
+        return M0, E
 
     def coefficients_at(self, theta):
         """The interpolated ``(M0, E)`` at angles ``theta`` (for checks)."""
@@ -784,25 +890,32 @@ class Shooter:
     def _integrate(self, omega2, Y0, dense=False):
         """Integrate ``Y' = L (M0 - omega2 E) Y`` on all segments for every omega2 at once.
 
-        ``Y0``: shape (b, m, k, q) start values (q columns). Returns the end values (and the
-        OdeSolution with ``dense``)."""
+        ``Y0``: shape (b, m, k, q) start values (q columns). Returns the end values, same
+        shape (and with ``dense`` the OdeSolution, whose values are ordered (m, k, b, q)).
+
+        The state is held as (m, k, b q): one product of each segment's ``M0`` with all
+        columns of all omega2, and the mass term ``E Y`` (``E`` holds the mass ``r rho0`` at
+        ``(F_c, U_c)`` only) as a scaled copy of the U rows."""
         omega2 = np.asarray(omega2, dtype=float)
-        shape = Y0.shape
-        Lk = self.length[None, :, None, None]
-        w2 = omega2[:, None, None, None]
+        b, m, k, q = Y0.shape
+        nc = self.nc
+        w2 = np.repeat(omega2, q)[None, None, :]
+        L = self.length[:, None, None]
 
         def rhs(tau, y):
-            M0, E = self._coeffs(tau)
-            Y = y.reshape(shape)
-            return (Lk * ((M0[None] - w2 * E[None]) @ Y)).ravel()
+            M0, mass = self._coeffs(tau, full=False)
+            Y = y.reshape(m, k, b * q)
+            out = M0 @ Y
+            out[:, nc : 2 * nc] -= mass[:, :, None] * w2 * Y[:, :nc]
+            return (L * out).ravel()
 
-        sol = solve_ivp(
-            rhs, (0.0, 1.0), Y0.ravel(), method="DOP853", rtol=self.rtol, atol=ATOL, dense_output=dense
-        )
+        y0 = np.ascontiguousarray(Y0.transpose(1, 2, 0, 3)).ravel()
+        sol = solve_ivp(rhs, (0.0, 1.0), y0, method="DOP853", rtol=self.rtol, atol=ATOL, dense_output=dense)
         if sol.status != 0:
             raise RuntimeError(f"modes: shooting integration failed: {sol.message}")
         self.nfev = getattr(self, "nfev", 0) + sol.nfev
-        return sol.y[:, -1].reshape(shape), (sol.sol if dense else None)
+        end = sol.y[:, -1].reshape(m, k, b, q).transpose(2, 0, 1, 3)
+        return end, (sol.sol if dense else None)
 
     def fundamental(self, omega2):
         """Fundamental matrices of every segment: shape (b, m, k, k)."""
@@ -845,42 +958,129 @@ class Shooter:
             vecs.append(e)
         return np.array(vecs).T if start else np.array(vecs)
 
-    def matrix(self, Phi):
-        """The square shooting matrix from one omega2's fundamental matrices (m, k, k); also
-        the maps from its unknowns to every segment's start (a list of (k, size) arrays)."""
-        m = len(self.segs)
+    def _structure(self):
+        """The pattern of the shooting matrix (independent of omega2), made once.
+
+        The matrix is square (``n`` unknowns: the free half of the start state at 0, then
+        every later segment's start state) and block bidiagonal: the rows of the junction
+        between segments s and s + 1 hold columns of s (its end state, entries of
+        ``Phi[s]``) and of s + 1 (minus its start); the conditions at pi hold entries of the
+        last ``Phi``. Each entry is ``coef * Phi.flat[src]`` summed (or a constant), kept as
+        coordinates ``(rows, cols)``; ``starts[s]`` (k, size_s) maps the unknowns
+        ``offs[s]:offs[s + 1]`` to the start state of segment s.
+        """
+        if self._pattern is not None:
+            return self._pattern
+        m, k = len(self.segs), self.k
         pos = [self._positions(a) for a in self.act]
-        E0 = self._end_rows(self.act[0], True)
-        sizes = [E0.shape[1]] + [len(p) for p in pos[1:]]
-        offs = np.concatenate([[0], np.cumsum(sizes)])
-        n = int(offs[-1])
-        starts = []
-        for s in range(m):
-            Ps = np.zeros((self.k, n))
-            if s == 0:
-                Ps[:, : sizes[0]] = E0
-            else:
-                Ps[pos[s], offs[s] + np.arange(sizes[s])] = 1.0
+        starts = [self._end_rows(self.act[0], True)]
+        for s in range(1, m):
+            Ps = np.zeros((k, len(pos[s])))
+            Ps[pos[s], np.arange(len(pos[s]))] = 1.0
             starts.append(Ps)
-        rows = []
+        offs = np.concatenate([[0], np.cumsum([P.shape[1] for P in starts])]).astype(int)
+        n = int(offs[-1])
+        rows, cols, src, coef = [], [], [], []
+        crow, ccol = [], []  # the constants, all -1 (minus the next start)
+        row = 0
+
+        def take(r0, s, comp_rows, weights=None):
+            """Rows r0.. of S: ``weights @ Phi[s][:, start comps]`` (one row per entry of
+            ``comp_rows``, or the rows of ``weights``)."""
+            cs = np.argmax(starts[s], axis=0)  # (the start component of each unknown)
+            W = np.eye(k)[comp_rows] if weights is None else weights
+            for i, j in zip(*np.nonzero(W), strict=True):
+                rows.append(np.full(cs.size, r0 + i))
+                cols.append(offs[s] + np.arange(cs.size))
+                src.append(s * k * k + j * k + cs)
+                coef.append(np.full(cs.size, W[i, j]))
+            return W.shape[0]
+
         for s in range(m - 1):
-            end = Phi[s] @ starts[s]  # (k, n) end state of segment s
             nxt = pos[s + 1]
-            rows.append(end[nxt] - starts[s + 1][nxt])
+            take(row, s, nxt)
+            crow.append(row + np.arange(len(nxt)))
+            ccol.append(offs[s + 1] + np.arange(len(nxt)))
+            row += len(nxt)
             gone = [q for q in pos[s] if q not in set(nxt) and q < self.nc]  # U_c dropped
             if gone:
-                rows.append(end[gone])
-        rows.append(self._end_rows(self.act[-1], False) @ (Phi[m - 1] @ starts[m - 1]))
-        S = np.vstack(rows)
-        if S.shape != (n, n):
-            raise RuntimeError(f"modes: shooting matrix {S.shape} is not square")
-        return S, starts
+                row += take(row, s, gone)
+        row += take(row, m - 1, None, self._end_rows(self.act[-1], False))
+        if row != n:
+            raise RuntimeError(f"modes: shooting matrix ({row}, {n}) is not square")
+        rows, cols = np.concatenate(rows), np.concatenate(cols)
+        crow = np.concatenate(crow) if crow else np.zeros(0, dtype=int)
+        ccol = np.concatenate(ccol) if ccol else np.zeros(0, dtype=int)
+        kl = int(max(np.max(rows - cols), np.max(crow - ccol, initial=0), 0))
+        ku = int(max(np.max(cols - rows), np.max(ccol - crow, initial=0), 0))
+        self._pattern = {
+            "n": n, "rows": rows, "cols": cols, "src": np.concatenate(src),
+            "coef": np.concatenate(coef), "crow": crow, "ccol": ccol,
+            "kl": kl, "ku": ku, "starts": starts, "offs": offs,
+        }
+        return self._pattern
+
+    def matrix(self, Phi):
+        """The square shooting matrix (dense, for checks) from one omega2's fundamental
+        matrices (m, k, k); also the maps from its unknowns to every segment's start (a list
+        of (k, size) arrays)."""
+        pat = self._structure()
+        n = pat["n"]
+        vals = pat["coef"] * np.asarray(Phi).ravel()[pat["src"]]
+        S = np.bincount(pat["rows"] * n + pat["cols"], weights=vals, minlength=n * n).reshape(n, n)
+        S[pat["crow"], pat["ccol"]] -= 1.0
+        full = []
+        for s, P in enumerate(pat["starts"]):
+            Ps = np.zeros((self.k, n))
+            Ps[:, pat["offs"][s] : pat["offs"][s + 1]] = P
+            full.append(Ps)
+        return S, full
+
+    def _factor(self, Phi):
+        """The banded LU factors of one omega2's shooting matrix (LAPACK ``gbtrf``, partial
+        pivoting: O(m k^3) where the dense matrix would cost O((m k)^3)).
+
+        Returns ``(lu, ipiv, kl, ku)``."""
+        pat = self._structure()
+        n, kl, ku = pat["n"], pat["kl"], pat["ku"]
+        band = kl + ku + pat["rows"] - pat["cols"]
+        vals = pat["coef"] * np.asarray(Phi).ravel()[pat["src"]]
+        size = (2 * kl + ku + 1) * n
+        ab = np.bincount(band * n + pat["cols"], weights=vals, minlength=size)
+        np.subtract.at(ab, (kl + ku + pat["crow"] - pat["ccol"]) * n + pat["ccol"], 1.0)
+        lu, ipiv, info = lapack.dgbtrf(ab.reshape(2 * kl + ku + 1, n), kl, ku)
+        if info < 0:
+            raise RuntimeError(f"modes: banded factorisation failed (info = {info})")
+        return lu, ipiv, kl, ku
 
     def det(self, omega2):
-        """``(sign, log|det S|)`` at each omega2."""
+        """``(sign, log|det S|)`` at each omega2 (from the banded LU factors)."""
         Phi = self.fundamental(omega2)
-        out = [np.linalg.slogdet(self.matrix(Phi[b])[0]) for b in range(Phi.shape[0])]
-        return np.array([o[0] for o in out]), np.array([o[1] for o in out])
+        sign, logdet = np.empty(Phi.shape[0]), np.empty(Phi.shape[0])
+        for b in range(Phi.shape[0]):
+            lu, ipiv, kl, ku = self._factor(Phi[b])
+            u = lu[kl + ku]
+            swaps = int(np.count_nonzero(ipiv != np.arange(ipiv.size)))
+            with np.errstate(divide="ignore"):
+                logdet[b] = float(np.sum(np.log(np.abs(u))))
+            sign[b] = 0.0 if np.any(u == 0.0) else float(np.prod(np.sign(u))) * (-1.0) ** swaps
+        return sign, logdet
+
+    def null_vector(self, Phi):
+        """The unknowns of the shooting matrix's null vector at a root (two steps of inverse
+        iteration on the banded factors), and the maps ``starts`` and offsets ``offs`` of
+        :meth:`_structure`."""
+        lu, ipiv, kl, ku = self._factor(Phi)
+        pat = self._structure()
+        starts, offs = pat["starts"], pat["offs"]
+        u = lu[kl + ku]
+        tiny = np.finfo(float).eps * max(float(np.max(np.abs(u))), 1e-300)
+        u[np.abs(u) < tiny] = tiny  # (an exact zero pivot: the root itself)
+        z = np.random.default_rng(0).standard_normal(u.size)
+        for _ in range(2):
+            z = lapack.dgbtrs(lu, kl, ku, z, ipiv)[0]
+            z /= np.linalg.norm(z)
+        return z, starts, offs
 
     def roots(self, guesses, scale: float, *, xtol: float = 1e-13, max_iter: int = 12):
         r"""Eigenvalues near ``guesses``: the secant method on :math:`\det S(\omega^2)`.
@@ -938,15 +1138,14 @@ class Shooter:
         m, k = len(self.segs), self.k
         Y0 = np.zeros((omega2.size, m, k, 1))
         for b in range(omega2.size):
-            S, starts = self.matrix(Phi[b])
-            z = linalg.svd(S)[2][-1]
+            z, starts, offs = self.null_vector(Phi[b])
             for s in range(m):
-                Y0[b, s, :, 0] = starts[s] @ z
+                Y0[b, s, :, 0] = starts[s] @ z[offs[s] : offs[s + 1]]
         _, sol = self._integrate(omega2, Y0, dense=True)
         theta = np.asarray(theta, dtype=float)
         seg = np.clip(np.searchsorted(self.theta_a, theta, side="right") - 1, 0, m - 1)
         tau = np.clip((theta - self.theta_a[seg]) / self.length[seg], 0.0, 1.0)
-        Y = sol(tau).reshape(omega2.size, m, k, theta.size)  # every segment at every tau
+        Y = sol(tau).reshape(m, k, omega2.size, theta.size).transpose(2, 0, 1, 3)  # all at every tau
         vals = Y[:, seg, :, np.arange(theta.size)]  # (len(theta), b, k)
         U = np.zeros((omega2.size, 3, theta.size))
         for i, c in enumerate(self.system.comps):
@@ -1088,6 +1287,7 @@ def modes(
     theta=None,
     degree: int = RITZ_DEGREE,
     stats: dict | None = None,
+    threads: int | None = 1,
 ) -> list[ModeSet]:
     r"""The lowest small-vibration modes of a converged shooting state.
 
@@ -1111,6 +1311,10 @@ def modes(
     stats : dict, optional
         Filled with the work done (``segments``, ``nfev``, ``ritz_gap``: the largest relative
         difference between a Ritz value and its shooting eigenvalue).
+    threads : int or None
+        BLAS threads inside the call (``threadpoolctl``; None leaves the pools as they are).
+        The linear algebra is small (Ritz matrices of a few hundred unknowns, banded shooting
+        matrices): more threads only cost time, on a busy machine many times the call's own.
 
     Returns
     -------
@@ -1129,6 +1333,15 @@ def modes(
         scene = getattr(getattr(state, "solution", None) or state, "scene", None)
         if scene is None:
             raise TypeError("modes() needs the scene the state was traced for (scene=...)")
+    if threads is None:
+        return _modes(state, n, count, scene, theta, degree, stats)
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=threads):
+        return _modes(state, n, count, scene, theta, degree, stats)
+
+
+def _modes(state, n, count, scene, theta, degree, stats):
     mer = Meridian(state, scene)
     if theta is None:
         theta = np.asarray(mer.state.arrays["theta"], dtype=float)

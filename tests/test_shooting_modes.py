@@ -38,6 +38,17 @@ FREE, COMPLIANT, RIGID = "paper-free-C0.3", "paper-compliant-k20-C0.3", "paper-r
 ZERO = 1e-8
 
 
+@pytest.fixture(autouse=True)
+def _one_blas_thread():
+    """The checks call the Ritz solver directly, outside ``modes`` (which limits BLAS to one
+    thread itself): its matrices of a few hundred unknowns take up to 50 times longer with
+    competing BLAS threads on a busy machine."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):
+        yield
+
+
 @pytest.fixture(scope="module")
 def paper():
     """``paper(name, P)``: (scene, state) of a paper scene at P, traced once per scene."""
@@ -337,3 +348,95 @@ def test_relaxed_state():
         elastic = s.omega2[np.abs(s.omega2) > 1e-6]
         assert np.min(np.abs(w[:, None] - elastic[None, :]), axis=0).max() < 1e-10 * elastic.max()
         assert _zeros(s, 1.0) == (1 if s.n < 2 else 0)
+
+
+# -- stiff compliant rims: the penalty layer ---------------------------------------------------
+def test_graded_nodes():
+    """The grading into the layer: lengths first * ratio^i from the start while below the
+    longest (and the rest longer than the next), then equal lengths of at most the longest;
+    the ends exact (a float sum of lengths would move them by ~1e-16, a node apart)."""
+    from shooting_ref.vibration import graded_nodes
+
+    t = graded_nodes(1.0, 1.5, 1e-3, 2.0, 0.1)
+    h = np.diff(t)
+    assert t[0] == 1.0 and t[-1] == 1.5 and np.all(h > 0.0)
+    np.testing.assert_allclose(h[:7], 1e-3 * 2.0 ** np.arange(7), rtol=1e-12)
+    assert np.all(h <= 0.1 + 1e-15)
+    np.testing.assert_allclose(h[7:], h[-1], rtol=1e-12)  # (then equal)
+    # a layer as wide as the interval: one element, no grading
+    np.testing.assert_array_equal(graded_nodes(0.0, 0.1, 0.2, 2.0, 0.4), [0.0, 0.1])
+
+
+def test_stiff_rim_layer_is_resolved(caplog):
+    """Compliant paper scene at k = 1e5, P = 2: a penalty layer ~6.5e-3 rad wide on the contact
+    side of the junction (1 / kappa, the static rate there). With the Ritz elements graded
+    into it the starting values (degree 12) agree with degree 24 to ~1e-13 (ungraded: 1.5e-7);
+    held to 1e-10. With the shooting segments graded into it every Chebyshev series decays
+    below 1e-11 -- no warning (ungraded the torsion's segment holding the layer stops at
+    5.5e-10) -- and the roots agree with the degree-24 Ritz values as on the paper's k = 20
+    (1e-10, the bound of ``test_shooting_agrees_with_ritz``)."""
+    scene = load_scene(COMPLIANT, ["rim.k=1e5"]).replace(
+        **{"path.P_max": 2.0, "output.at_P": [2.0], "output.at_rho0": []}
+    )
+    state = [s for s in trace_path(scene).states if s.requested][0].solution
+    mer = Meridian(state, scene)
+    theta_c, width = mer.layer
+    assert theta_c == math.pi - mer.C and 3e-3 < width < 1e-2
+    # the state's indentation k (a - rho) rises like 1 - exp(-s / width) to the outer solution
+    # (1 - 1/e = 0.63 at one width, 0.993 at five; the outer one varies by ~1 % over ten)
+    p = mer.k * (mer.a - mer.at(theta_c + np.array([0.0, 1.0, 5.0, 10.0]) * width)[0])
+    assert p[0] == 0.0 and 0.55 < p[1] / p[3] < 0.7 and 0.97 < p[2] / p[3] < 1.0
+    caplog.set_level("WARNING", logger="shooting_ref.vibration")
+    sets = {(s.n, s.family): s.omega2 for s in modes(state, n=(0, 1), count=3, scene=scene)}
+    assert not caplog.records, [r.getMessage() for r in caplog.records]
+    for n, family in ((0, SYM), (1, ANTI)):
+        fine = np.sort(np.concatenate(
+            [ritz(mer, system, 3, degree=24) for system in systems_of(n, family, "pressure")]
+        ))[:3]
+        start = np.sort(np.concatenate(
+            [ritz(mer, system, 3) for system in systems_of(n, family, "pressure")]
+        ))[:3]
+        scale = float(np.max(np.abs(fine)))
+        floor = np.maximum(np.abs(fine), 1e-3 * scale)
+        assert np.all(np.abs(start - fine) / floor < 1e-10), (n, family, start, fine)
+        assert np.all(np.abs(sets[n, family] - fine) / floor < 1e-10), (n, family, sets[n, family], fine)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["paper-k1e8", "random-1"])
+def test_stiff_rim_agrees_with_fe(case, caplog):
+    """Stiff compliant rims, far beyond the paper's k = 20: the paper scene at k = 1e8 (P = 2,
+    layer 2e-4 rad) and the random draw's Gent torus on a rim of k = 2.3e7 (r = 0.6375, layer
+    3.5e-4 rad). The lowest 4 omega^2 of n = 0, 1, 2 and both families against the FE's (P2,
+    the scene's mesh, graded into the layer), rigid-body modes left out, relative to
+    max(|omega2|, 1e-6 of the set's largest): measured 2.1e-7 and 8e-9 (the FE's discretisation
+    error: with 512 and 1024 elements it agrees to 2e-9 and 1e-9); held to 1e-6, the issue's
+    bound. No warning (Chebyshev series converged, roots where the Ritz values put them)."""
+    from fem_torus.fe import modes as fe_modes
+    from fem_torus.fe import trace_path as fe_trace
+    from fem_torus.results import rigid_flags
+    from fem_torus.studies.random_scenes import draw_scenes
+
+    if case == "random-1":
+        scene = draw_scenes(40, seed=2026)[1]
+    else:
+        scene = load_scene(COMPLIANT, ["rim.k=1e8"]).replace(
+            **{"path.P_max": 2.0, "output.at_P": [2.0], "output.at_rho0": []}
+        )
+    fe, sh = fe_trace(scene), trace_path(scene)
+    a = [s for s in fe.states if s.requested][-1]
+    b = min((s for s in sh.states if s.requested), key=lambda s: abs(s.P - a.P))
+    assert abs(b.P - a.P) <= 1e-6 * a.P
+    A = fe_modes(a.solution, n=(0, 1, 2), count=4, control=scene)
+    caplog.set_level("WARNING", logger="shooting_ref.vibration")
+    B = modes(b.solution, n=(0, 1, 2), count=4, scene=scene)
+    assert not caplog.records, [r.getMessage() for r in caplog.records]
+    worst = 0.0
+    for x, y in zip(A, B, strict=True):
+        assert (x.n, x.family) == (y.n, y.family)
+        rigid = rigid_flags(x, a.fields(), scene.torus.r)
+        assert np.array_equal(rigid, rigid_flags(y, b.fields(), scene.torus.r))
+        floor = 1e-6 * float(np.max(np.abs(y.omega2)))
+        for j in np.flatnonzero(~rigid):
+            worst = max(worst, abs(x.omega2[j] - y.omega2[j]) / max(abs(y.omega2[j]), floor))
+    assert worst < 1e-6, worst
