@@ -480,11 +480,17 @@ def cmd_compare(args) -> int:
 
 def _print_modes(name: str, table: dict) -> None:
     """The lowest omega^2 of each state, wavenumber and family (a few per line)."""
-    for label, (_state, sets) in table.items():
+    import numpy as np
+
+    for label, (_state, sets, *rest) in table.items():
+        est = rest[0] if rest else {}
         print(f"{label}:")
         for s in sets:
             values = " ".join(f"{w:.6g}" for w in s.omega2)
-            print(f"  n = {s.n:<2d} {s.family:<13} omega^2: {values}")
+            e = est.get((s.n, s.family))
+            e = None if e is None else np.asarray(e)[~np.isnan(e)]  # (rigid-body modes: NaN)
+            worst = "" if e is None or not e.size else f"  (err_est <= {float(e.max()):.1e})"
+            print(f"  n = {s.n:<2d} {s.family:<13} omega^2: {values}{worst}")
 
 
 def cmd_modes(args) -> int:
@@ -496,7 +502,7 @@ def cmd_modes(args) -> int:
         result, table, rows, failed = run_modes(
             scene, out, solver=args.solver, vtk=args.vtk,
             on_state=lambda state: show(args.solver, state), on_note=_note)
-    n = sum(len(s.omega2) for _st, sets in table.values() for s in sets)
+    n = sum(len(s.omega2) for _st, sets, *_e in table.values() for s in sets)
     print(f"{scene.name}: modes of {len(table)} states ({n} eigenvalues) -> {out}/modes.csv")
     _print_modes(scene.name, table)
     for line in failed:

@@ -46,10 +46,10 @@ __all__ = ["MODES_COLUMNS", "COMPARE_COLUMNS", "state_modes", "modes_of_result",
            "elastic_omega2", "rigid_flags"]
 
 #: ``modes.csv`` columns
-MODES_COLUMNS = ["state", "P", "rho0", "n", "family", "j", "omega2", "omega"]
+MODES_COLUMNS = ["state", "P", "rho0", "n", "family", "j", "omega2", "omega", "err_est"]
 #: ``modes_compare.csv`` columns
 COMPARE_COLUMNS = ["state", "n", "family", "j", "fe", "shooting", "abs_diff", "rel_diff",
-                   "rigid_body"]
+                   "rigid_body", "fe_err_est"]
 #: an omega^2 is compared relative to max(|shooting|, this part of the largest |omega^2| of its
 #: set): a rigid-body zero (|omega^2| ~ 1e-10 in either solver) has no relative error of its own
 ZERO_FLOOR = 1e-6
@@ -85,6 +85,46 @@ def state_modes(solution, solver: str, n=(0, 1, 2, 3), count: int = 6, scene=Non
     raise ValueError(f"unknown solver {solver!r} (allowed: fe, shooting)")
 
 
+def fe_mode_estimates(solution, sets: list[ModeSet], scene) -> dict:
+    r"""The FE's error estimate of each omega^2: the same modes of the state solved again on
+    its mesh with every element split (:meth:`fem_torus.fe.estimate.ErrorEstimator.refined`,
+    the state's own ``err_est``), and, at the order 2p of the eigenvalues of P_p elements,
+
+    .. math::
+
+        \eta_j = \frac{|\omega^2_{j,h} - \omega^2_{j,h/2}|}{(1 - 2^{-2p})
+                  \max(|\omega^2_{j,h/2}|, 10^{-6} \max_k |\omega^2_{k,h/2}|)}
+
+    (the floor of ``modes_compare.csv``), NaN for a rigid-body mode (a zero: no error of its
+    own). Returns ``{(n, family): ndarray}``; empty when the refined state cannot be solved
+    or its modes fail (the column is then empty).
+    """
+    from .fe.estimate import ErrorEstimator, richardson_factor
+    from .fe.vibration import modes
+
+    order = int(solution.problem.space.order)
+    try:
+        fine = ErrorEstimator(order, tol=scene.fe.tol).refined(solution)
+        if fine is None:
+            return {}
+        count = max(len(s.omega2) for s in sets)
+        finer = {(f.n, f.family): np.asarray(f.omega2, dtype=float)
+                 for f in modes(fine, n=tuple(sorted({s.n for s in sets})), count=count,
+                                control=scene)}
+    except MODE_FAILURES as exc:
+        log.warning("the error estimate of the modes at P = %.6g failed: %s", solution.P, exc)
+        return {}
+    factor = richardson_factor(2.0 * order)
+    out = {}
+    for s in sets:
+        a, b = np.asarray(s.omega2, dtype=float), finer[(s.n, s.family)][: len(s.omega2)]
+        floor = ZERO_FLOOR * float(np.max(np.abs(b)))
+        e = factor * np.abs(a - b) / np.maximum(np.abs(b), max(floor, 1e-300))
+        e[rigid_flags(s, solution.fields(), float(solution.problem.r))] = math.nan
+        out[(s.n, s.family)] = e
+    return out
+
+
 #: what a solver's modes raise when they cannot be computed at a state
 MODE_FAILURES = (ArithmeticError, ValueError, RuntimeError, np.linalg.LinAlgError)
 
@@ -93,7 +133,8 @@ def modes_of_result(result, scene, solver: str, *, on_state=None, failures=None)
     """The modes of every requested state of ``result`` (traced in this process: its states
     carry their solver states), keyed by the state's label (``"P=1"``, as in compare.csv).
 
-    Returns ``{label: (PathState, [ModeSet, ...])}`` in the order of the scene's targets.
+    Returns ``{label: (PathState, [ModeSet, ...], estimates)}`` in the order of the scene's
+    targets; ``estimates`` is :func:`fe_mode_estimates`'s (empty for the shooting reference).
     ``on_state(label, state)`` is called before each state's modes are computed. A state
     whose modes fail is left out with a warning, and ``failures`` (a list) gets one line per
     such state saying where and why; without the list the failure is raised.
@@ -110,6 +151,8 @@ def modes_of_result(result, scene, solver: str, *, on_state=None, failures=None)
             on_state(label, state)
         try:
             sets = state_modes(state.solution, solver, spec.n, spec.count, scene)
+            est = (fe_mode_estimates(state.solution, sets, scene) if solver in ("fe", "solve")
+                   else {})
         except MODE_FAILURES as exc:
             if failures is None:
                 raise
@@ -118,7 +161,7 @@ def modes_of_result(result, scene, solver: str, *, on_state=None, failures=None)
             log.warning("%s", line)
             failures.append(line)
             continue
-        out[label] = (state, sets)
+        out[label] = (state, sets, est)
     return out
 
 
@@ -129,13 +172,17 @@ def _omega(omega2: float) -> float | None:
 def mode_rows(table: dict) -> list[dict]:
     """The ``modes.csv`` rows of :func:`modes_of_result`'s table."""
     rows = []
-    for label, (state, sets) in table.items():
+    for label, (state, sets, *rest) in table.items():
         row = state.row()
+        est = rest[0] if rest else {}
         for s in sets:
+            e = est.get((s.n, s.family))
             for j, w2 in enumerate(np.asarray(s.omega2, dtype=float), start=1):
                 rows.append({"state": label, "P": float(row["P"]), "rho0": float(row["rho0"]),
                              "n": int(s.n), "family": s.family, "j": j, "omega2": float(w2),
-                             "omega": _omega(float(w2))})
+                             "omega": _omega(float(w2)),
+                             "err_est": None if e is None or math.isnan(e[j - 1])
+                             else float(e[j - 1])})
     return rows
 
 
@@ -246,12 +293,15 @@ def write_modes_vtk(out_dir: str | Path, state, sets: list[ModeSet], n_phi: int 
 class ModeRow:
     """One ``modes_compare.csv`` row: one omega^2 of both solvers."""
 
-    __slots__ = ("state", "n", "family", "j", "fe", "shooting", "floor", "rigid_body")
+    __slots__ = ("state", "n", "family", "j", "fe", "shooting", "floor", "rigid_body",
+                 "fe_err_est")
 
-    def __init__(self, state, n, family, j, fe, shooting, floor, rigid_body=False):
+    def __init__(self, state, n, family, j, fe, shooting, floor, rigid_body=False,
+                 fe_err_est=None):
         self.state, self.n, self.family, self.j = state, int(n), family, int(j)
         self.fe, self.shooting, self.floor = float(fe), float(shooting), float(floor)
         self.rigid_body = int(bool(rigid_body))
+        self.fe_err_est = None if fe_err_est is None else float(fe_err_est)
 
     @property
     def abs_diff(self) -> float:
@@ -272,9 +322,10 @@ def compare_modes(fe_table: dict, shooting_table: dict, r: float | None = None) 
     whose FE shape is a rigid motion (:func:`rigid_flags`, with the sectional radius ``r``;
     none marked without it): zeros of both solvers, whose difference is rounding."""
     rows = []
-    for label, (state, fe_sets) in fe_table.items():
+    for label, (state, fe_sets, *rest) in fe_table.items():
         if label not in shooting_table:
             continue
+        est = rest[0] if rest else {}
         sh = {(s.n, s.family): s for s in shooting_table[label][1]}
         for s in fe_sets:
             other = sh.get((s.n, s.family))
@@ -285,7 +336,9 @@ def compare_modes(fe_table: dict, shooting_table: dict, r: float | None = None) 
             floor = ZERO_FLOOR * float(np.max(np.abs(b[:m]))) if m else 0.0
             rigid = (rigid_flags(s, state.fields(), r) if r is not None and state.saved
                      else np.zeros(a.size, dtype=bool))
-            rows += [ModeRow(label, s.n, s.family, j + 1, a[j], b[j], floor, rigid[j])
+            e = est.get((s.n, s.family))
+            rows += [ModeRow(label, s.n, s.family, j + 1, a[j], b[j], floor, rigid[j],
+                             None if e is None or math.isnan(e[j]) else e[j])
                      for j in range(m)]
     return rows
 
@@ -323,7 +376,7 @@ def write_modes_folder(out_dir: str | Path, table: dict, *, vtk: bool = False, n
     (:func:`modes_of_result`) into ``out_dir``; returns the rows of ``modes.csv``."""
     out_dir = Path(out_dir)
     keep: set[str] = set()
-    for _label, (state, sets) in table.items():
+    for _label, (state, sets, *_est) in table.items():
         keep.add(write_mode_shapes(out_dir, state.step, sets).name)
         if vtk:
             keep.add(write_modes_vtk(out_dir, state, sets, n_phi=n_phi, r=r).name)

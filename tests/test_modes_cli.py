@@ -114,3 +114,31 @@ def test_a_state_whose_modes_fail_is_one_line_and_the_others_are_written(tmp_pat
     assert err == ["fe modes of state P=2 (P = 2) failed: the shifted matrix is singular"]
     assert {r["state"] for r in _rows(out)} == {"P=1"}
     assert len(list(out.glob("modes_*.npz"))) == 1
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scene", ["paper-free-C0.3", "paper-compliant-k20-C0.3", "paper-rigid-C0.3"])
+def test_the_fe_estimate_of_omega2_against_its_true_error(scene, tmp_path):
+    """The FE's err_est of each omega^2 (the refined state's modes) against its difference
+    from the shooting reference, on 64 elements where the errors are measurable: effectivity
+    1.00 on the free and rigid scenes (measured 0.99-1.01, bound [0.5, 2]: the Richardson
+    factor at order 4 is exact in the asymptotic range); on the compliant rim, whose penalty
+    junction lies inside an element, the median (measured 1.01) within [0.5, 2]."""
+    out = tmp_path / "cmp"
+    assert main(["-q", "compare", scene, "--modes", "--set", "output.at_P=[2.0]",
+                 "--set", "path.P_max=2.0", "--set", "fe.elements=64",
+                 "--set", "modes.count=5", "--out", str(out)]) == 0
+    with open(out / "modes_compare.csv", newline="") as fh:
+        rows = [r for r in csv.DictReader(fh) if r["rigid_body"] == "0"]
+    assert all(r["fe_err_est"] != "" for r in rows)
+    eff = [float(r["fe_err_est"]) / float(r["rel_diff"]) for r in rows
+           if float(r["rel_diff"]) > 1e-9]
+    assert len(eff) >= 20
+    if "compliant" in scene:
+        assert 0.5 <= sorted(eff)[len(eff) // 2] <= 2.0
+    else:
+        assert 0.5 <= min(eff) and max(eff) <= 2.0
+    with open(out / "fe" / "modes.csv", newline="") as fh:
+        fe_rows = list(csv.DictReader(fh))
+    # a rigid-body mode has no estimate of its own; every other mode has one
+    assert all((r["err_est"] == "") == (abs(float(r["omega2"])) < 1e-8) for r in fe_rows)
