@@ -9,6 +9,7 @@ of pressure control and the load controls. Each tolerance carries its reason.
 
 from __future__ import annotations
 
+import logging
 import math
 
 import numpy as np
@@ -388,7 +389,11 @@ def test_stiff_rim_layer_is_resolved(caplog):
     assert p[0] == 0.0 and 0.55 < p[1] / p[3] < 0.7 and 0.97 < p[2] / p[3] < 1.0
     caplog.set_level("WARNING", logger="shooting_ref.vibration")
     sets = {(s.n, s.family): s.omega2 for s in modes(state, n=(0, 1), count=3, scene=scene)}
-    assert not caplog.records, [r.getMessage() for r in caplog.records]
+    # (the modes' own warnings: other loggers' records depend on the levels earlier tests in
+    # the process left, e.g. the shooting start's progress lines at INFO)
+    warned = [r.getMessage() for r in caplog.records
+              if r.name == "shooting_ref.vibration" and r.levelno >= logging.WARNING]
+    assert not warned, warned
     for n, family in ((0, SYM), (1, ANTI)):
         fine = np.sort(np.concatenate(
             [ritz(mer, system, 3, degree=24) for system in systems_of(n, family, "pressure")]
@@ -430,7 +435,11 @@ def test_stiff_rim_agrees_with_fe(case, caplog):
     A = fe_modes(a.solution, n=(0, 1, 2), count=4, control=scene)
     caplog.set_level("WARNING", logger="shooting_ref.vibration")
     B = modes(b.solution, n=(0, 1, 2), count=4, scene=scene)
-    assert not caplog.records, [r.getMessage() for r in caplog.records]
+    # (the modes' own warnings: other loggers' records depend on the levels earlier tests in
+    # the process left, e.g. the shooting start's progress lines at INFO)
+    warned = [r.getMessage() for r in caplog.records
+              if r.name == "shooting_ref.vibration" and r.levelno >= logging.WARNING]
+    assert not warned, warned
     worst = 0.0
     for x, y in zip(A, B, strict=True):
         assert (x.n, x.family) == (y.n, y.family)
