@@ -368,6 +368,7 @@ def test_graded_nodes():
     np.testing.assert_array_equal(graded_nodes(0.0, 0.1, 0.2, 2.0, 0.4), [0.0, 0.1])
 
 
+@pytest.mark.slow
 def test_stiff_rim_layer_is_resolved(caplog):
     """Compliant paper scene at k = 1e5, P = 2: a penalty layer ~6.5e-3 rad wide on the contact
     side of the junction (1 / kappa, the static rate there). With the Ritz elements graded
