@@ -435,17 +435,18 @@ def cmd_compare(args) -> int:
                          "of a resumed path are on disk only); drop --resume or --modes")
     with FolderLock(prepare_out_dir(out)), _PathProgress(scene) as progress:
         check_folder_command(out, "compare")
+        from .modes import compare_modes_folder, remove_modes
+
+        # an earlier compare --modes: its modes are not this run's (and its fe/ and shooting/
+        # would read as a modes run's folders)
+        remove_modes(out)
         # (the modes need each solver's own states: both run in this process)
         rows, fe_result, sh_result = run_compare(scene, out, resume=args.resume,
                                                  progress=progress, on_note=_note,
                                                  concurrent=False if args.modes else None)
-        from .modes import compare_modes_folder, remove_modes
-
         mode_failures: list[str] = []
         if args.modes:
             mode_rows, mode_failures = compare_modes_folder(scene, out, fe_result, sh_result)
-        else:
-            remove_modes(out)  # (an earlier compare --modes: its modes are not this run's)
     worst = worst_by_state(rows)
     print(f"{scene.name}: FE {len(fe_result.states)} states, shooting "
           f"{len(sh_result.states)} states -> {out}/compare.csv")

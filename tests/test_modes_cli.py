@@ -142,3 +142,18 @@ def test_the_fe_estimate_of_omega2_against_its_true_error(scene, tmp_path):
         fe_rows = list(csv.DictReader(fh))
     # a rigid-body mode has no estimate of its own; every other mode has one
     assert all((r["err_est"] == "") == (abs(float(r["omega2"])) < 1e-8) for r in fe_rows)
+
+
+@pytest.mark.slow
+def test_compare_after_compare_modes_in_the_same_folder(tmp_path):
+    """A compare with --modes, then without, then with again, into one folder: each exits 0
+    and the folder holds the last run's files only (no modes after the plain one)."""
+    out = tmp_path / "cmp"
+    args = ["-q", "compare", "paper-free-C0.3", *FREE_P1, "--set", "modes.n=[2]", "--out", str(out)]
+    assert main([*args, "--modes"]) == 0
+    assert (out / "modes_compare.csv").is_file() and (out / "fe" / "modes.csv").is_file()
+    assert main(args) == 0
+    assert not list(out.rglob("modes*"))
+    assert main([*args, "--modes"]) == 0
+    with open(out / "modes_compare.csv", newline="") as fh:
+        assert {r["n"] for r in csv.DictReader(fh)} == {"2"}
