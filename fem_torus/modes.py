@@ -43,7 +43,7 @@ __all__ = ["MODES_COLUMNS", "COMPARE_COLUMNS", "state_modes", "modes_of_result",
            "write_modes_csv", "write_mode_shapes", "read_mode_shapes", "mode_field",
            "write_modes_vtk", "compare_modes", "write_modes_compare_csv", "ModeRow", "run_modes",
            "compare_modes_folder", "write_modes_folder", "remove_modes", "rigid_motions",
-           "elastic_omega2", "rigid_flags"]
+           "elastic_omega2", "rigid_flags", "largest_elastic_difference"]
 
 #: ``modes.csv`` columns
 MODES_COLUMNS = ["state", "P", "rho0", "n", "family", "j", "omega2", "omega", "err_est"]
@@ -341,6 +341,31 @@ def compare_modes(fe_table: dict, shooting_table: dict, r: float | None = None) 
                              None if e is None or math.isnan(e[j]) else e[j])
                      for j in range(m)]
     return rows
+
+
+def largest_elastic_difference(a_sets: list[ModeSet], b_sets: list[ModeSet], a_fields: dict,
+                               b_fields: dict, r: float) -> float:
+    """The largest relative difference of two solvers' omega^2 (``b`` the reference) over the
+    modes that are not rigid-body modes, relative to max(|b|, :data:`ZERO_FLOOR` x the
+    largest |omega^2| of its set); ``*_fields`` are each state's meridian fields.
+
+    Raises
+    ------
+    ValueError
+        When the sets are not of the same wavenumbers and families, or the two solvers do not
+        find the same modes rigid.
+    """
+    worst = 0.0
+    for x, y in zip(a_sets, b_sets, strict=True):
+        if (x.n, x.family) != (y.n, y.family):
+            raise ValueError(f"mode sets differ: n = {x.n} {x.family} against {y.n} {y.family}")
+        rigid = rigid_flags(x, a_fields, r)
+        if not np.array_equal(rigid, rigid_flags(y, b_fields, r)):
+            raise ValueError(f"the solvers' rigid-body modes differ for n = {x.n}, {x.family}")
+        floor = ZERO_FLOOR * float(np.max(np.abs(y.omega2)))
+        for j in np.flatnonzero(~rigid):
+            worst = max(worst, abs(x.omega2[j] - y.omega2[j]) / max(abs(y.omega2[j]), floor))
+    return worst
 
 
 def write_modes_compare_csv(rows: list[ModeRow], path: str | Path) -> None:

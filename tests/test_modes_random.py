@@ -10,12 +10,11 @@ of the set), rigid-body modes left out. Bound 1e-6 (the issue's); measured 2.3e-
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
 from fem_torus.fe import modes as fe_modes
 from fem_torus.fe import trace_path as fe_trace
-from fem_torus.results import rigid_flags
+from fem_torus.modes import largest_elastic_difference
 from fem_torus.studies.random_scenes import draw_scenes
 from shooting_ref import modes as sh_modes
 from shooting_ref import trace_path as sh_trace
@@ -36,12 +35,4 @@ def test_random_scene_modes_agree(index):
     assert abs(b.P - a.P) <= 1e-6 * a.P  # the same requested state (the paths agree to ~1e-7)
     A = fe_modes(a.solution, n=(0, 1, 2), count=4, control=scene)
     B = sh_modes(b.solution, n=(0, 1, 2), count=4, scene=scene)
-    worst = 0.0
-    for x, y in zip(A, B, strict=True):
-        assert (x.n, x.family) == (y.n, y.family)
-        rigid = rigid_flags(x, a.fields(), scene.torus.r)
-        assert np.array_equal(rigid, rigid_flags(y, b.fields(), scene.torus.r))
-        floor = 1e-6 * float(np.max(np.abs(y.omega2)))
-        for j in np.flatnonzero(~rigid):
-            worst = max(worst, abs(x.omega2[j] - y.omega2[j]) / max(abs(y.omega2[j]), floor))
-    assert worst < 1e-6
+    assert largest_elastic_difference(A, B, a.fields(), b.fields(), scene.torus.r) < 1e-6

@@ -420,7 +420,6 @@ def test_stiff_rim_agrees_with_fe(case, caplog):
     bound. No warning (Chebyshev series converged, roots where the Ritz values put them)."""
     from fem_torus.fe import modes as fe_modes
     from fem_torus.fe import trace_path as fe_trace
-    from fem_torus.results import rigid_flags
     from fem_torus.studies.random_scenes import draw_scenes
 
     if case == "random-1":
@@ -441,12 +440,7 @@ def test_stiff_rim_agrees_with_fe(case, caplog):
     warned = [r.getMessage() for r in caplog.records
               if r.name == "shooting_ref.vibration" and r.levelno >= logging.WARNING]
     assert not warned, warned
-    worst = 0.0
-    for x, y in zip(A, B, strict=True):
-        assert (x.n, x.family) == (y.n, y.family)
-        rigid = rigid_flags(x, a.fields(), scene.torus.r)
-        assert np.array_equal(rigid, rigid_flags(y, b.fields(), scene.torus.r))
-        floor = 1e-6 * float(np.max(np.abs(y.omega2)))
-        for j in np.flatnonzero(~rigid):
-            worst = max(worst, abs(x.omega2[j] - y.omega2[j]) / max(abs(y.omega2[j]), floor))
+    from fem_torus.modes import largest_elastic_difference
+
+    worst = largest_elastic_difference(A, B, a.fields(), b.fields(), scene.torus.r)
     assert worst < 1e-6, worst
