@@ -479,12 +479,11 @@ def cmd_compare(args) -> int:
     return EXIT_STOPPED if stopped or mode_failures else EXIT_OK
 
 
-def _print_modes(name: str, table: dict) -> None:
+def _print_modes(table: dict) -> None:
     """The lowest omega^2 of each state, wavenumber and family (a few per line)."""
     import numpy as np
 
-    for label, (_state, sets, *rest) in table.items():
-        est = rest[0] if rest else {}
+    for label, (_state, sets, est) in table.items():
         print(f"{label}:")
         for s in sets:
             values = " ".join(f"{w:.6g}" for w in s.omega2)
@@ -503,9 +502,9 @@ def cmd_modes(args) -> int:
         result, table, rows, failed = run_modes(
             scene, out, solver=args.solver, vtk=args.vtk,
             on_state=lambda state: show(args.solver, state), on_note=_note)
-    n = sum(len(s.omega2) for _st, sets, *_e in table.values() for s in sets)
+    n = sum(len(s.omega2) for _st, sets, _est in table.values() for s in sets)
     print(f"{scene.name}: modes of {len(table)} states ({n} eigenvalues) -> {out}/modes.csv")
-    _print_modes(scene.name, table)
+    _print_modes(table)
     for line in failed:
         print(line, file=sys.stderr)
     if not result.completed:

@@ -43,7 +43,8 @@ __all__ = ["MODES_COLUMNS", "COMPARE_COLUMNS", "state_modes", "modes_of_result",
            "write_modes_csv", "write_mode_shapes", "read_mode_shapes", "mode_field",
            "write_modes_vtk", "compare_modes", "write_modes_compare_csv", "ModeRow", "run_modes",
            "compare_modes_folder", "write_modes_folder", "remove_modes", "rigid_motions",
-           "elastic_omega2", "rigid_flags", "largest_elastic_difference"]
+           "elastic_omega2", "rigid_flags", "largest_elastic_difference",
+           "relative_difference", "fe_mode_estimates"]
 
 #: ``modes.csv`` columns
 MODES_COLUMNS = ["state", "P", "rho0", "n", "family", "j", "omega2", "omega", "err_est"]
@@ -85,6 +86,14 @@ def state_modes(solution, solver: str, n=(0, 1, 2, 3), count: int = 6, scene=Non
     raise ValueError(f"unknown solver {solver!r} (allowed: fe, shooting)")
 
 
+def relative_difference(a, b) -> np.ndarray:
+    """|a - b| / max(|b|, :data:`ZERO_FLOOR` x max |b|) of two solvers' or two meshes' omega^2
+    of one set (``b`` the reference): a rigid-body zero is measured against its set."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    floor = max(ZERO_FLOOR * float(np.max(np.abs(b))), 1e-300)
+    return np.abs(a - b) / np.maximum(np.abs(b), floor)
+
+
 def fe_mode_estimates(solution, sets: list[ModeSet], scene) -> dict:
     r"""The FE's error estimate of each omega^2: the same modes of the state solved again on
     its mesh with every element split (:meth:`fem_torus.fe.estimate.ErrorEstimator.refined`,
@@ -117,9 +126,7 @@ def fe_mode_estimates(solution, sets: list[ModeSet], scene) -> dict:
     factor = richardson_factor(2.0 * order)
     out = {}
     for s in sets:
-        a, b = np.asarray(s.omega2, dtype=float), finer[(s.n, s.family)][: len(s.omega2)]
-        floor = ZERO_FLOOR * float(np.max(np.abs(b)))
-        e = factor * np.abs(a - b) / np.maximum(np.abs(b), max(floor, 1e-300))
+        e = factor * relative_difference(s.omega2, finer[(s.n, s.family)][: len(s.omega2)])
         e[rigid_flags(s, solution.fields(), float(solution.problem.r))] = math.nan
         out[(s.n, s.family)] = e
     return out
@@ -172,9 +179,8 @@ def _omega(omega2: float) -> float | None:
 def mode_rows(table: dict) -> list[dict]:
     """The ``modes.csv`` rows of :func:`modes_of_result`'s table."""
     rows = []
-    for label, (state, sets, *rest) in table.items():
+    for label, (state, sets, est) in table.items():
         row = state.row()
-        est = rest[0] if rest else {}
         for s in sets:
             e = est.get((s.n, s.family))
             for j, w2 in enumerate(np.asarray(s.omega2, dtype=float), start=1):
@@ -322,10 +328,9 @@ def compare_modes(fe_table: dict, shooting_table: dict, r: float | None = None) 
     whose FE shape is a rigid motion (:func:`rigid_flags`, with the sectional radius ``r``;
     none marked without it): zeros of both solvers, whose difference is rounding."""
     rows = []
-    for label, (state, fe_sets, *rest) in fe_table.items():
+    for label, (state, fe_sets, est) in fe_table.items():
         if label not in shooting_table:
             continue
-        est = rest[0] if rest else {}
         sh = {(s.n, s.family): s for s in shooting_table[label][1]}
         for s in fe_sets:
             other = sh.get((s.n, s.family))
@@ -362,9 +367,8 @@ def largest_elastic_difference(a_sets: list[ModeSet], b_sets: list[ModeSet], a_f
         rigid = rigid_flags(x, a_fields, r)
         if not np.array_equal(rigid, rigid_flags(y, b_fields, r)):
             raise ValueError(f"the solvers' rigid-body modes differ for n = {x.n}, {x.family}")
-        floor = ZERO_FLOOR * float(np.max(np.abs(y.omega2)))
-        for j in np.flatnonzero(~rigid):
-            worst = max(worst, abs(x.omega2[j] - y.omega2[j]) / max(abs(y.omega2[j]), floor))
+        if np.any(~rigid):
+            worst = max(worst, float(np.max(relative_difference(x.omega2, y.omega2)[~rigid])))
     return worst
 
 
@@ -401,7 +405,7 @@ def write_modes_folder(out_dir: str | Path, table: dict, *, vtk: bool = False, n
     (:func:`modes_of_result`) into ``out_dir``; returns the rows of ``modes.csv``."""
     out_dir = Path(out_dir)
     keep: set[str] = set()
-    for _label, (state, sets, *_est) in table.items():
+    for _label, (state, sets, _est) in table.items():
         keep.add(write_mode_shapes(out_dir, state.step, sets).name)
         if vtk:
             keep.add(write_modes_vtk(out_dir, state, sets, n_phi=n_phi, r=r).name)

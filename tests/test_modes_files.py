@@ -90,7 +90,7 @@ def test_modes_csv_rows_shapes_and_vtk_read_back(tmp_path):
     sets = _rigid_sets(theta, rho, eta)
     fields = {"theta": theta, "rho": rho, "eta": eta}
     state = PathState({"step": 7, "P": 1.0, "rho0": float(rho[0]), "requested": 1}, fields)
-    table = {"P=1": (state, sets)}
+    table = {"P=1": (state, sets, {})}
     rows = write_modes_folder(tmp_path, table, vtk=True, n_phi=16, r=R)
     with open(tmp_path / "modes.csv", newline="") as fh:
         got = list(csv.DictReader(fh))
@@ -123,9 +123,9 @@ def test_a_second_run_leaves_no_mode_file_of_the_first(tmp_path):
     def state(step):
         return PathState({"step": step, "P": 1.0 + step, "rho0": 1.6, "requested": 1}, fields)
 
-    write_modes_folder(tmp_path, {"P=1": (state(3), sets), "P=2": (state(9), sets)}, vtk=True,
+    write_modes_folder(tmp_path, {"P=1": (state(3), sets, {}), "P=2": (state(9), sets, {})}, vtk=True,
                        n_phi=8)
-    write_modes_folder(tmp_path, {"P=1": (state(4), sets)}, vtk=False)
+    write_modes_folder(tmp_path, {"P=1": (state(4), sets, {})}, vtk=False)
     assert sorted(p.name for p in tmp_path.glob("modes_*.npz")) == ["modes_00004.npz"]
     assert not list((tmp_path / "vtk").glob("modes_*.vtu"))
     remove_modes(tmp_path)
@@ -138,7 +138,7 @@ def test_compare_measures_a_zero_against_its_set():
     state = PathState({"step": 1, "P": 1.0, "rho0": 1.6, "requested": 1})
     other = [ModeSet(s.n, s.family, s.omega2 * (1 + 1e-7) + 3e-11, s.theta, s.shapes)
              for s in sets]
-    rows = compare_modes({"P=1": (state, sets)}, {"P=1": (state, other)})
+    rows = compare_modes({"P=1": (state, sets, {})}, {"P=1": (state, other, {})})
     assert len(rows) == 8
     # elastic: the relative change 1e-7 (to the 3e-11 shift); a zero: 3e-11 against 1e-6 of
     # the set's largest |omega2|
@@ -153,7 +153,7 @@ def test_mode_rows_follow_the_sets():
     theta, rho, eta = _section()
     sets = _rigid_sets(theta, rho, eta)
     state = PathState({"step": 1, "P": 2.0, "rho0": 1.6, "requested": 1})
-    rows = mode_rows({"P=2": (state, sets)})
+    rows = mode_rows({"P=2": (state, sets, {})})
     assert [(r["n"], r["family"], r["j"]) for r in rows[:4]] == [
         (0, "symmetric", 1), (0, "symmetric", 2), (0, "antisymmetric", 1), (0, "antisymmetric", 2)]
     assert rows[-1]["omega"] is None and rows[-1]["omega2"] == -0.25
