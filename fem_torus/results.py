@@ -69,7 +69,8 @@ __all__ = [
     "encode_record", "read_records", "encode_states_npz", "read_npz_records", "stack", "unstack",
     "read_state_records", "read_states",
     "state_at", "NotOnPath", "STATES", "STATES_PART", "UNREADABLE", "ModeSet", "MODE_FAMILIES",
-    "RIGID_COSINE", "rigid_motions", "rigid_flags", "elastic_omega2",
+    "RIGID_COSINE", "rigid_motions", "rigid_flags", "elastic_omega2", "TRACK_COUNT",
+    "lowest_elastic_omega2", "instability_detail",
 ]  # fmt: skip
 
 #: the events whose states are compared too (each kind paired in path order), and estimated
@@ -191,6 +192,25 @@ def rigid_flags(s: ModeSet, fields: dict, r: float) -> np.ndarray:
 def elastic_omega2(s: ModeSet, fields: dict, r: float) -> np.ndarray:
     """The omega^2 of ``s`` without its rigid-body modes (:func:`rigid_flags`)."""
     return np.asarray(s.omega2, dtype=float)[~rigid_flags(s, fields, r)]
+
+
+#: the modes each solver computes per wavenumber and family to follow them along a path
+#: (``modes.track``): at most one rigid-body mode, and the lowest elastic one
+TRACK_COUNT = 2
+
+
+def lowest_elastic_omega2(s: ModeSet, fields: dict, r: float) -> float:
+    """The lowest omega^2 of ``s`` that is not a rigid-body mode (what ``modes.track``
+    follows); NaN when every mode of ``s`` is rigid."""
+    w = elastic_omega2(s, fields, r)
+    return float(np.min(w)) if w.size else math.nan
+
+
+def instability_detail(n: int, family: str) -> str:
+    """The ``detail`` of an ``instability`` event (both solvers write the same)."""
+    shape = "an axisymmetric" if n == 0 else "a non-axisymmetric"
+    return (f"n = {n}, {family}: the lowest elastic omega^2 crosses zero (stiffness lost to "
+            f"{shape} mode)")
 
 
 

@@ -94,7 +94,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from fem_torus.errors import InputError
-from fem_torus.results import MODE_FAMILIES, elastic_omega2
+from fem_torus.results import MODE_FAMILIES, TRACK_COUNT, instability_detail, lowest_elastic_omega2
 
 from .checkpoint import Checkpoint
 from .control import Control, path_rates
@@ -942,7 +942,7 @@ class Tracer:
 
     def _lowest_elastic(self, state: ShootingState, n: int, family: str) -> float:
         """The lowest omega^2 of wavenumber ``n`` and ``family`` at ``state`` without the
-        rigid-body modes (:func:`fem_torus.results.elastic_omega2`); the modes of a state are
+        rigid-body modes (:func:`fem_torus.results.lowest_elastic_omega2`); the modes of a state are
         computed once per wavenumber."""
         from .vibration import modes
 
@@ -953,21 +953,19 @@ class Tracer:
             held = self._modes_of[id(state)] = (state, {})
         sets = held[1]
         if n not in sets:
-            sets[n] = {m.family: m for m in modes(state, n=(n,), count=2, scene=self.scene)}
-        w = elastic_omega2(sets[n][family], state.arrays, self.model.r)
-        if w.size == 0:
-            raise _Stop(f"modes.track: no elastic mode among the two lowest of n = {n}, {family} "
-                        f"at P = {state.P:.8g}")
-        return float(np.min(w))
+            sets[n] = {m.family: m for m in modes(state, n=(n,), count=TRACK_COUNT,
+                                                  scene=self.scene)}
+        w = lowest_elastic_omega2(sets[n][family], state.arrays, self.model.r)
+        if math.isnan(w):
+            raise _Stop(f"modes.track: no elastic mode among the {TRACK_COUNT} lowest of n = {n}, "
+                        f"{family} at P = {state.P:.8g}")
+        return w
 
     def _instability(self, a: _Point, b: _Point, n: int, family: str) -> None:
         """Locate where the lowest elastic omega^2 of ``n`` and ``family`` vanishes between
         ``a`` and ``b`` (Brent's method on the continuation parameter); emit the event."""
         p = self._root(a, b, lambda q: self._lowest_elastic(q.state, n, family))
-        shape = "an axisymmetric" if n == 0 else "a non-axisymmetric"
-        self._event("instability", p.state,
-                    detail=f"n = {n}, {family}: the lowest elastic omega^2 crosses zero "
-                           f"(stiffness lost to {shape} mode)")
+        self._event("instability", p.state, detail=instability_detail(n, family))
 
     def _control_hits(self, a: _Point, b: _Point, hits: list[_Hit]) -> None:
         """The targets on V and m between ``a`` and ``b`` and, under volume or gas control, an

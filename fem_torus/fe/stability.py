@@ -3,7 +3,7 @@
 For each wavenumber n of ``modes.n`` and each family, the target's function along the path is
 the lowest elastic eigenvalue omega^2 of the state's small vibrations
 (:func:`fem_torus.fe.modes`; the rigid-body modes, zeros at every state, are left out
-by their shapes, :func:`fem_torus.modes.elastic_omega2`). The continuation driver locates its
+by their shapes, :func:`fem_torus.results.lowest_elastic_omega2`). The continuation driver locates its
 roots like any other target (a root-find in arc length between two accepted points, each
 trial a converged state): an ``instability`` event (``events.csv``) with the wavenumber and
 family in its detail, and a state of kind ``instability``.
@@ -17,16 +17,12 @@ follow the new branch.
 
 from __future__ import annotations
 
-import logging
+import math
 import weakref
 from dataclasses import dataclass, field
 
-import numpy as np
-
-from ..results import MODE_FAMILIES
+from ..results import MODE_FAMILIES, TRACK_COUNT, instability_detail, lowest_elastic_omega2
 from .continuation import Target
-
-log = logging.getLogger(__name__)
 
 __all__ = ["Instability", "instability_targets"]
 
@@ -63,20 +59,16 @@ class Instability(Target):
     priority = -1  # (at a pressure maximum the state is the limit point's)
 
     def f(self, x, system, state=None, tangent=None) -> float:
-        from ..results import elastic_omega2
-
         s = self.cache.sets(state, self.n)[self.family]
-        w = elastic_omega2(s, state.fields(), float(state.problem.r))
-        if w.size == 0:  # (every computed mode rigid: more are asked for than rigid ones)
+        w = lowest_elastic_omega2(s, state.fields(), float(state.problem.r))
+        if math.isnan(w):  # (every computed mode rigid: more are asked for than rigid ones)
             raise ArithmeticError(f"no elastic mode among the {self.cache.count} lowest of n = "
                                   f"{self.n}, {self.family}")
-        return float(np.min(w))
+        return w
 
     def event(self, state) -> dict:
-        shape = "an axisymmetric" if self.n == 0 else "a non-axisymmetric"
         return {"kind": "instability", "P": state.P, "rho0": state.row()["rho0"], "theta": None,
-                "detail": f"n = {self.n}, {self.family}: the lowest elastic omega^2 crosses "
-                          f"zero (stiffness lost to {shape} mode)"}
+                "detail": instability_detail(self.n, self.family)}
 
 
 def instability_targets(scene) -> list[Instability]:
@@ -84,7 +76,6 @@ def instability_targets(scene) -> list[Instability]:
     if scene.modes is None or not scene.modes.track:
         return []
     spec = scene.modes
-    # the rigid-body modes (at most one per wavenumber and family) and the lowest elastic one
-    cache = _ModeCache(scene, 2)
+    cache = _ModeCache(scene, TRACK_COUNT)
     return [Instability(n=int(n), family=family, cache=cache) for n in spec.n
             for family in MODE_FAMILIES]
