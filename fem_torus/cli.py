@@ -460,13 +460,8 @@ def cmd_compare(args) -> int:
         rigid = sum(r.rigid_body for r in mode_rows)
         print(f"modes: {len(mode_rows)} omega^2 compared ({rigid} rigid-body zeros) -> "
               f"{out}/modes_compare.csv")
-        worst_modes: dict = {}
-        for r in mode_rows:
-            if r.rigid_body:
-                continue  # (zeros of both: their difference is rounding)
-            if r.state not in worst_modes or r.rel_diff > worst_modes[r.state].rel_diff:
-                worst_modes[r.state] = r
-        for state, r in worst_modes.items():
+        # (rigid-body zeros of both solvers left out: their difference is rounding)
+        for state, r in worst_by_state(mode_rows, use=lambda r: not r.rigid_body).items():
             print(f"{state:<12} {r.rel_diff:>18.3e}  omega^2 n = {r.n} {r.family} j = {r.j} "
                   f"(fe {r.fe:.10g}, shooting {r.shooting:.10g})")
     for line in mode_failures:

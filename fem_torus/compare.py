@@ -322,11 +322,13 @@ def write_compare_csv(rows: list[CompareRow], path: Path) -> None:
     atomic_write(path, fh.getvalue())
 
 
-def worst_by_state(rows: list[CompareRow]) -> dict[str, CompareRow]:
-    """For each state, the row with the largest relative difference."""
-    worst: dict[str, CompareRow] = {}
+def worst_by_state(rows: list, use=None) -> dict:
+    """For each state, the row with the largest relative difference among the rows ``use``
+    accepts (default: the verified ones; any rows with ``state`` and ``rel_diff``, the
+    :class:`fem_torus.modes.ModeRow` s too)."""
+    worst: dict = {}
     for r in rows:
-        if not r.verified:
+        if not (r.verified if use is None else use(r)):
             continue
         if r.state not in worst or r.rel_diff > worst[r.state].rel_diff:
             worst[r.state] = r
