@@ -74,10 +74,6 @@ _ONE_STEP = 1e-4
 #: 1e-9 was then overestimated 30-fold: random scenes on 128 elements)
 _STEP_DONE = 1e-8
 _STEPS = 3
-#: the last Newton matrix gives the refined state's tangent when its step was below this: a
-#: matrix 1e-8 off the solution moved dP_dV by ~1e-8, three to seven times a true error of a
-#: few 1e-9 (random scenes at a requested rho(0))
-_TANGENT_STEP = 1e-11
 
 
 def richardson_factor(p: float) -> float:
@@ -161,13 +157,13 @@ class ErrorEstimator:
         self.solves += 1
         try:
             if isinstance(rim, RigidJunction | RigidNodes) and np.any(state.active):
-                fine, x, J, system = self._rigid_solve(state, rim)
+                fine, x, system = self._rigid_solve(state, rim)
             else:
                 pb = state.fe_problem
                 fine, system = self._smooth(pb, law)
                 self._constrain(system, state)
                 u0 = prolong(pb.space, fine.space, state.fe_u)
-                x, J = self._one_step(system, np.append(u0, P))
+                x = self._one_step(system, np.append(u0, P))
         except (SingularMatrix, ArithmeticError, ValueError) as exc:
             log.debug("refined solve at P = %.6g failed: %s", P, exc)
             x = None
@@ -178,12 +174,8 @@ class ErrorEstimator:
         st.light = True
         if state.tangent is not None and state.kind not in RATE_KINDS:
             # its own tangent: dP_dV estimated too (not where a rate along the path vanishes
-            # by definition: the refined state is not at its own limit point), from the last
-            # Newton matrix when there is one, a step of at most _STEP_DONE from x
-            sign = 1.0 if state.tangent[-1] >= 0.0 else -1.0
-            t = None if J is None else system.tangent(J, sign=sign)
-            st.tangent = t if t is not None and np.all(np.isfinite(t)) else \
-                system.tangent_at(x, sign=sign)
+            # by definition: the refined state is not at its own limit point)
+            st.tangent = system.tangent_at(x, sign=1.0 if state.tangent[-1] >= 0.0 else -1.0)
         return st
 
     def _smooth(self, pb, law):
@@ -214,26 +206,21 @@ class ErrorEstimator:
 
     def _one_step(self, system, x0):
         """Newton steps from x0 while their correction is above :data:`_STEP_DONE` (at most
-        :data:`_STEPS`), iterated to convergence if the first one is large.
-
-        Returns the solution and the Newton matrix of the last step when that step was below
-        :data:`_TANGENT_STEP` (its bordered solve holds K^-1 R_P, the path tangent, then as
-        accurate as at the solution itself), else None for it; ``(None, None)`` when it fails.
-        """
+        :data:`_STEPS`), iterated to convergence if the first one is large."""
         x = x0
         for i in range(_STEPS):
             F, J = system.evaluate(x)
             if F is None:
-                return None, None
+                return None
             dx = J.solve(F)
             inc = system.increment_norm(dx, x)
             x = x - dx
             if not np.all(np.isfinite(x)) or (i == 0 and inc > _ONE_STEP):
                 break
             if inc <= _STEP_DONE:
-                return x, (J if inc <= _TANGENT_STEP else None)
+                return x
         res = solve_point(system, x, self.opts)
-        return (res.x, res.J) if res.converged else (None, None)
+        return res.x if res.converged else None
 
     def _rigid_solve(self, state, rim):
         """The rigid rim's refined state: its contact set (and junction) found again."""
@@ -251,14 +238,14 @@ class ErrorEstimator:
             # the junction vertex nearest theta_c, moved there; the fields carried over
             u = item.engaged_guess(state.fe_u, float(state.junction_theta),
                                    space=state.fe_problem.space)
-            return (fpb, *self._one_step(system, np.append(u, P)), system)
+            return fpb, self._one_step(system, np.append(u, P)), system
         else:
             u0 = prolong(base.space, fpb.space, state.u)
             res = solve_point(system, np.append(u0, P), self.opts,
                               active=np.zeros(item.dofs.size, dtype=bool))
         if not res.converged:
-            return fpb, None, None, system
-        return fpb, res.x, res.J, system
+            return fpb, None, system
+        return fpb, res.x, system
 
     # -- the estimate ---------------------------------------------------------------------------
     def __call__(self, state, row: dict | None = None) -> float:
