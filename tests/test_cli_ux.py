@@ -71,6 +71,7 @@ def test_not_on_path_suggests_only_what_the_scene_accepts():
         res.at(P=2.0)
 
 
+@pytest.mark.slow
 def test_wrinkled_fraction_is_a_length_of_the_meridian():
     """``wrinkled_fraction``: the linear margin's negative part per pi. One interval from
     m = -1 to +1 is half negative; a relaxed state's region [theta_w, pi] gives

@@ -127,6 +127,7 @@ def tiny_study():
     return study, fe.scenes
 
 
+@pytest.mark.slow
 def test_the_study_estimates_every_fe_run_outside_the_clock(tiny_study, tmp_path):
     """``err_est`` beside ``error`` for each FE run, ``effectivity`` = err_est / error to
     rounding; the P2 runs' effectivity within [0.3, 3] (measured 1.02 and 1.05 on 16 and 32

@@ -99,6 +99,7 @@ def test_rigid_rim_converges_to_shooting(shooting, name, order, meshes, band, an
     assert max(errs[q][-1] for q in QUANTITIES) < 5e-5
 
 
+@pytest.mark.slow
 def test_penalty_converges_to_the_rigid_rim_like_one_over_k():
     """k = 1e2 .. 1e8 on one mesh: |compliant - rigid| ~ 1/k, Newton converging at every k.
 

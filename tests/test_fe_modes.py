@@ -409,7 +409,8 @@ def test_pressure_maximum_is_a_zero_of_the_symmetric_n0_family(neo_paths):
 
 
 # -- convergence --------------------------------------------------------------------------------
-@pytest.mark.parametrize("name", ["paper-free-C0.3", "paper-rigid-C0.3"])
+@pytest.mark.parametrize("name", ["paper-free-C0.3",
+                                  pytest.param("paper-rigid-C0.3", marks=pytest.mark.slow)])
 def test_omega2_converges_at_order_four(name):
     """P2 on 64, 128, 256 elements at P = 1: the elastic omega^2 converge like h^4
     (eigenvalues at twice the energy-norm order 2): measured orders 3.95 - 4.05, except two

@@ -44,6 +44,7 @@ def test_the_n0_instability_is_the_pressure_maximum_and_volume_control_removes_i
     assert len(_events(vol, "pressure_maximum")) == 1
 
 
+@pytest.mark.slow
 def test_the_sign_of_the_lowest_elastic_omega2_changes_at_the_event():
     res = _track("modes.n=[0]")
     P_inst = _events(res, "instability")[0]["P"]

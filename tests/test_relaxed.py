@@ -158,8 +158,8 @@ def test_newton_matrix_of_a_relaxed_state_matches_finite_differences():
     assert np.max(np.abs(A - fd)) < 1e-7 * np.max(np.abs(A))
 
 
-@pytest.mark.parametrize("name", ["paper-free-C0.3",
-                                  pytest.param("paper-compliant-k20-C0.3", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow)
+                                  for n in ("paper-free-C0.3", "paper-compliant-k20-C0.3")])
 def test_relaxed_path_past_the_onset(name):
     res = _relaxed_path(name)
     assert res.completed, res.reason
@@ -209,6 +209,7 @@ def test_wrinkling_none_keeps_the_unrelaxed_path_and_is_flagged(tmp_path):
     assert sr.row()["rho0"] > r["rho0"]
 
 
+@pytest.mark.slow
 def test_resume_on_the_relaxed_leg_gives_the_same_states():
     scene = load_scene("paper-free-C0.3", ["path.stop_at_wrinkling=false", "path.P_max=5.6",
                                            "output.at_P=[5.2, 5.5]", "path.rho0_max=20"])

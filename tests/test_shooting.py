@@ -61,8 +61,8 @@ def compliant05():
 
 
 # the free path in the fast tier; the others (about 1 s each to trace) are slow
-PATHS = ["free03", *(pytest.param(name, marks=pytest.mark.slow)
-                     for name in ("neo", "rigid03", "rigid05", "compliant03", "compliant05"))]
+PATHS = [pytest.param(name, marks=pytest.mark.slow)
+         for name in ("free03", "neo", "rigid03", "rigid05", "compliant03", "compliant05")]
 
 
 def _at(result, P):

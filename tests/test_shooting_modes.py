@@ -115,7 +115,7 @@ def test_rigid_body_shapes(paper):
         np.testing.assert_allclose(shape, u, atol=1e-7, err_msg=str(key))
 
 
-@pytest.mark.parametrize("name", [FREE, RIGID])
+@pytest.mark.parametrize("name", [FREE, pytest.param(RIGID, marks=pytest.mark.slow)])
 def test_shapes_are_the_ritz_eigenvectors(paper, name):
     """The shapes from the shooting matrix's null vectors, integrated along the segments, are
     the Ritz eigenvectors (degree 16) at the Ritz quadrature points, both normalised to max
@@ -182,7 +182,7 @@ def _fd_check(mer, n, family, pieces, volume="swept"):
     return form * (2.0 * math.pi if n == 0 else math.pi), d2
 
 
-@pytest.mark.parametrize("name", [FREE, COMPLIANT, RIGID])
+@pytest.mark.parametrize("name", [FREE, COMPLIANT, pytest.param(RIGID, marks=pytest.mark.slow)])
 def test_quadratic_form_is_the_second_derivative_of_the_3d_energy(paper, name):
     """The form (membrane with shear, pressure, compliant rim, rigid rim's multiplier) against
     a 5-point second difference of the 3-D energy integrated over theta (Gauss, 80 points) and

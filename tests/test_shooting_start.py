@@ -114,6 +114,7 @@ def test_homotopy_start_reaches_the_first_state(case):
         assert 0.0 < state.values["contact_angle"] < 0.5
 
 
+@pytest.mark.slow
 def test_homotopy_start_is_the_continued_path():
     """The start's state at P_first equals the path's state traced up to that P from below.
 

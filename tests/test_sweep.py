@@ -97,6 +97,7 @@ def test_sweep_cli_bad_grid(capsys, tmp_path, monkeypatch):
 SMALL = ["fe.elements=16", "path.P_max=1.0", "output.at_P=[1.0]"]
 
 
+@pytest.mark.slow
 def test_rerun_with_a_changed_base_scene_runs_every_point_again(tmp_path):
     grids = [parse_grid("rim.k=20,200")]
     soft = run_sweep(load_scene("paper-compliant-k20-C0.3", SMALL), grids, tmp_path, workers=1)
@@ -228,6 +229,7 @@ def _unique_keys(path):
     return rows, header
 
 
+@pytest.mark.slow
 def test_a_second_sweep_into_the_folder_keeps_the_first_ones_rows(tmp_path):
     scene = load_scene("paper-compliant-k20-C0.3", SMALL)
     first = run_sweep(scene, [parse_grid("rim.k=20,200")], tmp_path, workers=1)

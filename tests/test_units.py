@@ -307,6 +307,7 @@ def test_max_stretch_must_exceed_one(capsys, tmp_path):
 # -- the files ---------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_the_resolved_scene_reads_back_and_resumes(tmp_path, capsys):
     out = tmp_path / "tube"
     args = ["solve", "tube-kPa-compliant-k20", "--set", "fe.elements=32", "--set", "output.vtk=true",
