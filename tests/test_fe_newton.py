@@ -37,7 +37,9 @@ def test_newton_converges_quadratically_near_a_solution(order, k):
     res = newton(system, x0, tol=1e-13, max_iter=20)
     assert isinstance(res, NewtonResult) and res.converged and res.reason == "converged"
     r = np.asarray(res.residuals)
-    assert len(r) == res.iterations + 1 and theta.size > 0
+    # (a last correction below tol is taken without evaluating its result: no residual)
+    assert len(r) == res.iterations + (1 if res.final_correction is None else 0)
+    assert theta.size > 0
     # quadratic convergence r_{k+1} ~ C r_k^2: the slope of log r_{k+1} against log r_k is 2
     # (fitted over the steps above the roundoff floor 1e-14; +-0.3 allows for C varying)
     pairs = np.array([(a, b) for a, b in zip(r[:-1], r[1:], strict=True)
@@ -47,6 +49,28 @@ def test_newton_converges_quadratically_near_a_solution(order, k):
     assert slope == pytest.approx(2.0, abs=0.3), r
     # the solution is the same one (unique near x*)
     assert np.max(np.abs(res.x - x_star)) < 1e-10
+
+
+@pytest.mark.parametrize("k", [None, 20.0])
+def test_a_correction_below_the_tolerance_ends_the_solve_without_an_evaluation(k):
+    """Where the correction from the tangent at x_k is below tol, x_k - dx is returned unevaluated:
+    its error is of the order of that correction squared (Newton's quadratic convergence), so
+    it lies far inside the tolerance (1e-6 here: the result within 1e-10 of the solution, the
+    square 1e-12 with a margin of 100 for the constant), and one evaluation is saved."""
+    system = _system(2, k=k)
+    x_star = _converged(system, 3.0)
+    x0 = x_star.copy()
+    x0[:-1] += 1e-4 * np.cos(3.0 * np.linspace(0.0, np.pi, system.n))
+    calls = []
+    evaluate = system.evaluate
+    system.evaluate = lambda x: (calls.append(1), evaluate(x))[1]
+    res = newton(system, x0, tol=1e-6, max_iter=20)
+    assert res.converged and res.final_correction is not None
+    assert res.final_correction <= 1e-6
+    assert np.max(np.abs(res.x - x_star)) < 1e-10
+    # one evaluation per step but the last: the start and the steps whose results were checked
+    assert len(calls) == res.iterations
+    assert len(res.residuals) == res.iterations
 
 
 def test_newton_result_reports_failure_with_a_reason():

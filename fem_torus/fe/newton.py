@@ -15,7 +15,11 @@ Notes
 -----
 Convergence needs both tests: the scaled residual ||F|| <= tol and the estimated error after
 the last increment, theta_k ||dx_k|| <= tol with the observed contraction
-theta_k = min(1, ||dx_k|| / ||dx_{k-1}||) (1 for the first step). A step is accepted if the
+theta_k = min(1, ||dx_k|| / ||dx_{k-1}||) (1 for the first step). It is also reached, one
+evaluation earlier, where ||F(x_k)|| <= tol and the next correction dx = J(x_k)^{-1} F(x_k)
+(from the tangent already factorised at x_k) is itself below tol: the result is then
+x_k - dx, whose error is of the order of ||dx||^2 (Newton's quadratic convergence), with
+F and J those of x_k (a tangent within tol of the solution's). A step is accepted if the
 residual decreases, ||F(x - a J^{-1} F)|| <= (1 - 1e-4 a) ||F(x)||; otherwise a is halved (at most
 ``max_cuts`` times). An invalid or non-finite trial point counts as an increase.
 """
@@ -47,7 +51,7 @@ class NewtonResult:
     iterations : int
         Newton steps taken (linear solves).
     residuals : list of float
-        Scaled residual norm at the start and after every step.
+        Scaled residual norm at the start and after every step but an unevaluated last one.
     increments : list of float
         Scaled norm of every accepted increment.
     reason : str
@@ -55,7 +59,11 @@ class NewtonResult:
     cuts : int
         Step halvings of the line search.
     F, J :
-        Residual and linearisation at ``x`` (reused by the caller for the path tangent).
+        Residual and linearisation at ``x``, or at the iterate before it when the last
+        correction was below the tolerance (module notes); reused for the path tangent.
+    final_correction : float or None
+        The scaled norm of that last correction, taken without evaluating its result (None
+        when the result of every step was evaluated).
     """
 
     x: np.ndarray
@@ -67,6 +75,7 @@ class NewtonResult:
     cuts: int = 0
     F: np.ndarray | None = None
     J: object | None = None
+    final_correction: float | None = None
 
 
 def newton(system, x0, *, tol=1e-10, max_iter=30, max_cuts=8, divergence=1e8) -> NewtonResult:
@@ -82,6 +91,7 @@ def newton(system, x0, *, tol=1e-10, max_iter=30, max_cuts=8, divergence=1e8) ->
     res = NewtonResult(x, False, 0, [r], [], "", 0, F, J)
     r0 = r
     prev_inc = None
+    changed = True  # the starting point is never accepted without a step
     for it in range(1, max_iter + 1):
         try:
             dx = J.solve(F)
@@ -92,6 +102,17 @@ def newton(system, x0, *, tol=1e-10, max_iter=30, max_cuts=8, divergence=1e8) ->
             res.reason = "non-finite increment"
             return res
         inc = system.increment_norm(dx, x)
+        if not changed and r <= tol and inc <= tol:
+            # the correction from the exact tangent at x is below the tolerance: x - dx is
+            # within about its square of the solution, and no evaluation is spent on a point
+            # that would only confirm it (F and J stay those of x)
+            res.x = x - dx
+            res.iterations = it
+            res.increments.append(inc)
+            res.final_correction = inc
+            res.converged = True
+            res.reason = "converged"
+            return res
         alpha = 1.0
         for _cut in range(max_cuts + 1):
             xt = x - alpha * dx
