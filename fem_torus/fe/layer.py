@@ -520,15 +520,21 @@ class GradedJunction(MovingJunction):
     def column(self, pb, u_eff, P) -> np.ndarray:
         """dR/dtheta_c at fixed nodal values on the moved mesh ``pb``.
 
-        Only the elements that move depend on theta_c. On those whose integrand is smooth the
-        derivative is the complex step through their ends (exact to rounding: f'(x) =
-        Im f(x + i eps) / eps, eps = 1e-30). An element that the assembly splits -- at a root
-        of rho_h - a inside it, or at a wrinkled region's boundary -- takes a central
-        difference of the assembly itself on those elements alone (:func:`_window`), so that
-        the column is that of the residual Newton solves (the complex step on the plain Gauss
-        rule there stalled Newton where a wrinkle boundary crossed the junction's elements).
-        The difference's step is 1e-4 of the smallest moving element: truncation ~1e-8 of the
-        column, rounding ~1e-16 times the rows' terms over the step.
+        Only the elements that move depend on theta_c. Their derivative is the complex step
+        through their ends (exact to rounding: f'(x) = Im f(x + i eps) / eps, eps = 1e-30) on
+        the element's own Gauss rule, also where the assembly splits an element at a root of
+        rho_h - a: there the split is a fixed point xi* of the reference element (a root of
+        the nodal values' polynomial), and the rim and pressure terms do not depend on the
+        element's ends at all (with s d theta = |dy/dxi| d xi their integrands times the
+        weight are functions of xi alone, on any rule in xi), so that the split rule
+        contributes nothing and the membrane term's plain rule is the one the assembly uses.
+        An element split at a wrinkled region's boundary, which moves in xi with the element,
+        takes a central difference of the assembly itself on those elements alone
+        (:func:`_window`), so that the column is that of the residual Newton solves (the
+        complex step on the plain Gauss rule there stalled Newton where a wrinkle boundary
+        crossed the junction's elements). The difference's step is 1e-4 of the smallest
+        moving element: truncation ~1e-8 of the column, rounding ~1e-16 times the rows' terms
+        over the step.
         """
         sp = pb.space
         J = self.J
@@ -557,14 +563,11 @@ class GradedJunction(MovingJunction):
         return col[: sp.n]
 
     def _cut(self, pb, u_eff, elems) -> np.ndarray:
-        """Which of ``elems`` the assembly splits: a root of rho_h - a strictly inside, or (a
-        relaxed law) a wrinkled region's boundary."""
-        sp = pb.space
-        rl = np.append(u_eff, 0.0)[sp.e_rho[elems]]
-        breaks = pb._junction_breaks(rl)
-        cut = ((breaks > 0.0) & (breaks < 1.0)).any(1)  # as the assembly decides
+        """Which of ``elems`` the assembly splits at a wrinkled region's boundary (a relaxed
+        law), as it decides."""
+        cut = np.zeros(elems.size, dtype=bool)
         if getattr(pb.material, "relaxed", False):
-            parts = pb._wrinkle_parts(u_eff, sp.qp_values(u_eff))
+            parts = pb._wrinkle_parts(u_eff, pb.space.qp_values(u_eff))
             if parts is not None:
                 cut |= np.isin(elems, parts[0])
         return cut

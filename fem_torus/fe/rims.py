@@ -69,6 +69,11 @@ C_STOP = 1e-3
 #: after a touch-down the rim branch starts at C = C_START h_last
 C_START = 2e-3
 
+#: how far toward the edge of its junction vertex's window a predictor may move theta_c
+WINDOW_SHARE = 0.9
+#: on the rim branch a predictor toward P = 0 lowers P by at most this share of it
+P_FALL = 0.5
+
 
 class NoRim:
     """Free inflation: no rim terms, no constraints, nothing carried along the path.
@@ -294,6 +299,31 @@ class _Junction:
 
     def forget(self) -> None:
         self._cache = None  # its moved problem is made again from the relaxed one
+
+    def step_limit(self, x, t) -> float:
+        """The longest step ds whose predictor x + ds t keeps theta_c inside the window of
+        the junction vertex (:data:`WINDOW_SHARE` of the way to its edge); inf off the rim
+        or where the tangent does not move theta_c.
+
+        A predictor past the window is no point of the moved mesh (its vertices would
+        cross): its trial fails before any evaluation, and the step halved after it leaves
+        the path at half its step length for several steps (fast junctions of soft rims).
+        """
+        if not self.engaged:
+            return math.inf
+        cap = math.inf
+        P, dP = float(x[-1]), float(t[-1])
+        if P > 0.0 and dP < 0.0:
+            # toward P = 0 the contact region shrinks to a point, its angle a power of P: a
+            # predictor linear in arc length over P falling tenfold misses the junction
+            cap = P_FALL * P / -dP
+        slot = self.slot_of(self.J)
+        rate, theta = float(t[slot]), float(x[slot])
+        lo, hi = self.window()
+        room = hi - theta if rate > 0.0 else theta - lo
+        if rate == 0.0 or room <= 0.0:
+            return cap
+        return min(cap, WINDOW_SHARE * room / abs(rate))
 
     def update(self, system, x) -> bool:
         if not self.engaged:
