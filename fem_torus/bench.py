@@ -386,7 +386,9 @@ def check_estimate(quick: bool, tick: Tick) -> list[Check]:
     # states' estimates)
     _trace_time(base)
     best = {k: math.inf for k in kinds}
-    for _ in range(1 if quick else 3):
+    # (five rounds: with the best of three, one run timed the path without an estimate at
+    # 0.47 s, where it takes 0.32 s, and showed the every-state estimate at 29 % of it)
+    for _ in range(1 if quick else 5):
         for k, scene in kinds.items():
             best[k] = min(best[k], _trace_time(scene)[0])
             tick(f"estimate: {k}")
