@@ -113,3 +113,76 @@ def test_a_vanishing_resultant_is_measured_against_the_state_s_resultants():
     a = {q: 1.0 for q in QUANTITIES} | {"T1_pi": 59.0, "T2_pi": 0.0}
     b = dict(a, T2_pi=-1.1e-6)
     assert estimate_of(a, b, 4) == pytest.approx(16 / 15 * 1.1e-6 / 0.59, rel=1e-12)
+
+
+def _every_state_estimates(scene):
+    """(state, err_est, its full refined estimate over QUANTITIES without the slope, quick)
+    of each in-between state of ``scene`` traced with ``fe.error_estimate``."""
+    from fem_torus.fe import estimate as est_mod
+
+    made = []
+    quick_states = set()
+    original = est_mod.ErrorEstimator.__call__
+
+    def spy(self, state, row=None, quick=False):
+        if not made or made[-1] is not self:
+            made.append(self)
+        before = self.quick
+        value = original(self, state, row, quick)
+        if self.quick > before:
+            quick_states.add(id(state))
+        return value
+
+    est_mod.ErrorEstimator.__call__ = spy
+    try:
+        res = trace_path(scene.replace(**{"fe.error_estimate": True}))
+    finally:
+        est_mod.ErrorEstimator.__call__ = original
+    check = est_mod.ErrorEstimator(scene.fe.order, scene.fe.tol)
+    out = []
+    for ps in res.states:
+        st = ps.solution
+        if st.P == 0.0 or st.requested or st.kind != "step":
+            continue
+        fine = check.refined(st)
+        b = dict(fine.row(), dP_dV=None)
+        a = st.row()
+        out.append((st, a["err_est"], estimate_of(a, b, check._order_of(st, a)),
+                    id(st) in quick_states))
+    return out
+
+
+@pytest.mark.parametrize("name, sets", [
+    ("paper-free-C0.3", ["fe.elements=32", "path.P_max=4", "output.at_P=[1, 2, 4]"]),
+    ("paper-compliant-k20-C0.3", ["fe.elements=48", "path.P_max=4", "output.at_P=[1, 2, 4]"]),
+])
+def test_states_between_the_requested_ones_take_one_refined_step(name, sets):
+    """A state between requested ones starts its refined state from the previous state's
+    defect, one Newton and one chord step: most of them do (measured: all but the first after
+    a requested state or event), and their estimate is the full refined solve's over the
+    compared quantities (without the slope dP/dV, which needs the refined tangent) to 1e-5
+    (measured 2e-7 to 8e-7: the chord step leaves about 1e-9 relative of the unknowns)."""
+    rows = _every_state_estimates(load_scene(name, sets))
+    quick = [r for r in rows if r[3]]
+    assert len(quick) >= 0.7 * len(rows), (len(quick), len(rows))
+    for st, got, full, _q in quick:
+        assert got == pytest.approx(full, rel=1e-5), st.P
+
+
+def test_the_equators_row_equals_the_full_one_there():
+    """lam1 recovered at the two equators alone (``State.ends_only``, the end elements'
+    reactions only) gives the row's equator values of the full recovery exactly (the same
+    arithmetic: q1 = 0 there), on the free and the compliant rim."""
+    from fem_torus.fe.post import State
+
+    for name in ("paper-free-C0.3", "paper-compliant-k20-C0.3"):
+        res = trace_path(load_scene(name, ["fe.elements=32", "path.P_max=2", "output.at_P=[2]"]))
+        st = res.states[-1].solution
+        rows = []
+        for ends in (False, True):
+            s = State(st.problem, st.u, st.P, active=st.active)
+            s.light, s.ends_only = True, ends
+            rows.append(s.row())
+        for q in ("l1_0", "l1_pi", "T1_0", "T2_0", "T1_pi", "T2_pi", "contact_angle",
+                  "contact_length", "volume"):
+            assert rows[1][q] == pytest.approx(rows[0][q], rel=1e-14, abs=1e-300), (name, q)

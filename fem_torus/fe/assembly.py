@@ -580,18 +580,21 @@ class Problem:
         pr = pressure.density(y, P, order)
         return [a + b for a, b in zip(out, pr, strict=True)]
 
-    def _rim_parts(self, u, y):
+    def _rim_parts(self, u, y, elements=None):
         """Quadrature sets for the rim term: plain elements and elements cut at the junction.
 
         Candidates are the elements with rho < 1 - r at a node or a quadrature point; those
         whose polynomial rho_h - (1 - r) has real roots inside are split at every root. Roots
         enter and leave through the element ends or appear as double roots, so the split
-        rule, and with it the residual, changes continuously with u.
+        rule, and with it the residual, changes continuously with u. ``elements`` (sorted)
+        restricts the candidates to these.
         """
         sp = self.space
         rl, el = sp.local(u)
         vals = rl @ sp.out_vals.T  # rho at the p+1 output points of each element
         cand = np.flatnonzero((vals <= self.bound).any(1) | (y[0] <= self.bound).any(1))
+        if elements is not None:
+            cand = cand[np.isin(cand, elements)]
         parts = []
         if cand.size == 0:
             return parts
@@ -968,18 +971,50 @@ class Problem:
         if split is not None:
             elems, _phi, _dphi, w, ys, A = split
             per_elem[elems] = (w * self._density(ys, A, P, 1)[1][0]).sum(1)
-        # eta reaction at theta = 0 (local vertex 0 of element 0) and at pi (vertex 1 of last)
-        L0 = -float((sp.wq[0] * g[2][0] * sp.dphi[0, :, 0]).sum())
-        L1 = float((sp.wq[-1] * g[2][-1] * sp.dphi[-1, :, 1]).sum())
+        L0, L1 = self._end_reactions(g)
         if self.k is not None:
-            for elems, _phi, dphi, w, ys in self._rim_parts(u, y):
-                gr = contact.compliant_density(ys, self.bound, self.k, 1)[1]
+            for part in self._rim_parts(u, y):
+                elems, w, gr = part[0], part[3], self._rim_gradient(part)
                 per_elem = per_elem + np.bincount(elems, (w * gr[0]).sum(1),
                                                   minlength=sp.n_elements)
-                if elems[0] == 0:
-                    L0 -= float((w[0] * gr[2][0] * dphi[0, :, 0]).sum())
-                if elems[-1] == sp.n_elements - 1:
-                    L1 += float((w[-1] * gr[2][-1] * dphi[-1, :, 1]).sum())
+                L0, L1 = self._add_rim_reactions(part, gr, L0, L1)
         q1 = np.concatenate([[0.0], np.cumsum(per_elem)])
         q1[-1] = 0.0  # the natural condition at pi (sum of all rho equations)
         return q1, 0.5 * (L0 + L1)
+
+    def end_flux(self, u, P, y=None) -> float:
+        """The constant L of the first integral alone (:meth:`rho_flux`'s q2 without the
+        pressure term) from the two end elements: at the equators, where q1 = 0, the
+        recovered flux needs nothing else."""
+        sp = self.space
+        if y is None:
+            y = sp.qp_values(u)
+        ends = np.unique([0, sp.n_elements - 1])
+        ye = y[:, ends]
+        g = membrane.derivatives(ye, self.A_q[ends], self.r, self.material, 1)
+        pressure.add_derivatives(ye, P, g)
+        L0, L1 = self._end_reactions(g)
+        if self.k is not None:
+            for part in self._rim_parts(u, y, ends):
+                L0, L1 = self._add_rim_reactions(part, self._rim_gradient(part), L0, L1)
+        return 0.5 * (L0 + L1)
+
+    def _end_reactions(self, g):
+        """The eta reactions at theta = 0 (local vertex 0 of the first element) and at pi
+        (vertex 1 of the last) of the gradient ``g`` of the first and last elements' points."""
+        sp = self.space
+        L0 = -float((sp.wq[0] * g[2][0] * sp.dphi[0, :, 0]).sum())
+        L1 = float((sp.wq[-1] * g[2][-1] * sp.dphi[-1, :, 1]).sum())
+        return L0, L1
+
+    def _rim_gradient(self, part):
+        return contact.compliant_density(part[4], self.bound, self.k, 1)[1]
+
+    def _add_rim_reactions(self, part, gr, L0, L1):
+        """The compliant rim's share of the eta reactions of one rim part."""
+        elems, _phi, dphi, w, _ys = part
+        if elems[0] == 0:
+            L0 -= float((w[0] * gr[2][0] * dphi[0, :, 0]).sum())
+        if elems[-1] == self.space.n_elements - 1:
+            L1 += float((w[-1] * gr[2][-1] * dphi[-1, :, 1]).sum())
+        return L0, L1

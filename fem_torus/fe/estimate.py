@@ -35,6 +35,20 @@ within the discretisation error of the refined solution, so one step leaves an e
 square) and a Newton solve for the rigid rim, whose contact set and junction are found again
 on the refined mesh (the moving junction: theta_c is an unknown there too).
 
+States between the requested ones (``fe.error_estimate = true``) take a cheaper road where
+their problem is smooth (free and compliant, on their own mesh): the refined state of the
+path's previous state is carried, as its defect d = x_{h/2} - I x_h (the refined unknowns less
+the prolonged ones), to start the next one from I x_h + d. Along a path d changes by a small
+part of itself per step, so that one Newton step of the refined problem from there, and one
+chord step with the same factors (a residual, no new tangent), reach the refined state: the
+chord correction |dx_2| measures the error the Newton step left, and the state is taken
+where it is below :data:`_QUICK_DONE` (the chord step then leaves about K |dx_1| |dx_2|, K
+the problem's Newton constant); the full solve is made otherwise. Such a state has no
+refined tangent: its ``err_est`` covers the compared quantities of
+:data:`QUANTITIES` and not the slope dP/dV (each requested state's and event's estimate, what
+``fe.accuracy`` and ``compare.csv`` use, covers it). Its row reads lam1 at the two equators
+alone (:attr:`.post.State.ends_only`).
+
 The refined mesh of a state is its own mesh split: the moved mesh of a gliding or moving
 junction (the compliant rim's penalty acts on any mesh, so the refined problem is the plain
 compliant one there); for the rigid rim the base mesh split, on which a junction item of its
@@ -47,6 +61,7 @@ import logging
 import math
 
 import numpy as np
+from scipy.linalg.lapack import dgbtrf, dgbtrs
 from skfem import MeshLine
 
 from .assembly import MeridianSpace
@@ -74,6 +89,9 @@ _ONE_STEP = 1e-4
 #: 1e-9 was then overestimated 30-fold: random scenes on 128 elements)
 _STEP_DONE = 1e-8
 _STEPS = 3
+#: an in-between state's refined state is the chord step's result where its correction is
+#: below this (module notes)
+_QUICK_DONE = 1e-9
 
 
 def richardson_factor(p: float) -> float:
@@ -135,6 +153,9 @@ class ErrorEstimator:
         self._last = None  # (key, (problem, system)) of the last smooth refined problem
         self.solves = 0
         self.failures = 0
+        #: in-between states estimated by one refined step (module notes)
+        self.quick = 0
+        self._defect = None  # refined less prolonged unknowns of the last smooth state
 
     # -- the refined problem --------------------------------------------------------------------
     def _space(self, space):
@@ -162,8 +183,9 @@ class ErrorEstimator:
                 pb = state.fe_problem
                 fine, system = self._smooth(pb, law)
                 self._constrain(system, state)
-                u0 = prolong(pb.space, fine.space, state.fe_u)
-                x = self._one_step(system, np.append(u0, P))
+                x0 = np.append(prolong(pb.space, fine.space, state.fe_u), P)
+                x = self._one_step(system, x0)
+                self._defect = None if x is None else x - x0
         except (SingularMatrix, ArithmeticError, ValueError) as exc:
             log.debug("refined solve at P = %.6g failed: %s", P, exc)
             x = None
@@ -247,12 +269,67 @@ class ErrorEstimator:
             return fpb, None, system
         return fpb, res.x, system
 
+    def _order_of(self, state, row) -> float:
+        """The order p of the state's quantities: 2 x the element order, 3 where a wrinkle
+        boundary lies inside an element (``fe.wrinkle_vertex`` false)."""
+        inside = row.get("relaxed") and not getattr(state, "wrinkle_vertices", False)
+        return 3.0 if inside else 2.0 * self.order
+
+    def _quick_row(self, state):
+        """The row of the refined state reached from the carried defect by one Newton and one
+        chord step (module notes) and that state's unknowns less the prolonged ones; None
+        where the road does not apply (no defect of the same unknowns, a rigid rim, a state
+        landed on a rho(0)) or does not arrive."""
+        from .rims import RigidJunction, RigidNodes
+
+        d = self._defect
+        if (d is None or state.kind in AT_RHO0_KINDS
+                or isinstance(state.problem.rim, RigidJunction | RigidNodes)):
+            return None
+        pb = state.fe_problem
+        fine, _system = self._smooth(pb, state.law)
+        u0 = prolong(pb.space, fine.space, state.fe_u)
+        if d.size != u0.size + 1:
+            return None
+        sp, P = fine.space, state.P
+        u = u0 + d[:-1]
+        with np.errstate(all="ignore"):
+            ev = fine.evaluate(u, P)
+            if not (ev.valid and np.all(np.isfinite(ev.R)) and np.all(np.isfinite(ev.band))):
+                return None
+            lu, piv, info = dgbtrf(ev.band, sp.kl, sp.ku)
+            if info != 0:
+                return None
+            u = u - dgbtrs(lu, sp.kl, sp.ku, ev.R, piv)[0]  # the Newton step
+            chord = fine.evaluate(u, P, tangent=False)
+            if not (chord.valid and np.all(np.isfinite(chord.R))):
+                return None
+            du = dgbtrs(lu, sp.kl, sp.ku, chord.R, piv)[0]  # the chord step
+        inc = float(np.max(np.abs(du))) / (1.0 + float(np.max(np.abs(u))))
+        if not inc <= _QUICK_DONE:
+            return None
+        u = u - du
+        st = State(fine, u, P, active=fine.rim.copy_active())
+        st.light = st.ends_only = True
+        try:
+            row = st.row()
+        except (ArithmeticError, ValueError, IndexError):
+            return None
+        return row, np.append(u - u0, 0.0)
+
     # -- the estimate ---------------------------------------------------------------------------
-    def __call__(self, state, row: dict | None = None) -> float:
+    def __call__(self, state, row: dict | None = None, quick: bool = False) -> float:
         """``err_est`` of a converged state (0 at P = 0, the exact undeformed torus; NaN when
-        the refined solve fails). ``row`` is the state's own row, when already made."""
+        the refined solve fails). ``row`` is the state's own row, when already made; ``quick``
+        lets a state between requested ones take one refined step (module notes)."""
         if state.P == 0.0:
             return 0.0
+        found = self._quick_row(state) if quick else None
+        if found is not None:
+            b, self._defect = found
+            self.quick += 1
+            a = state.row() if row is None else row
+            return estimate_of(a, b, self._order_of(state, a))
         fine = self.refined(state)
         if fine is None:
             return math.nan
@@ -263,9 +340,7 @@ class ErrorEstimator:
             log.debug("refined state at P = %.6g: no row (%s)", state.P, exc)
             self.failures += 1
             return math.nan
-        # a wrinkle boundary inside an element lowers the order (fe.wrinkle_vertex)
-        inside = a.get("relaxed") and not getattr(state, "wrinkle_vertices", False)
-        p = 3.0 if inside else 2.0 * self.order
+        p = self._order_of(state, a)
         est = estimate_of(a, b, p)
         if state.kind in ("contact_made", "contact_lost"):
             shift = event_shift(state, a, b)

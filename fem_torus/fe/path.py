@@ -350,8 +350,10 @@ class _Driver:
         st.step = self.step
         self.step += 1
         if self.estimator is not None:  # every row has the column (empty: not estimated)
-            wanted = self.estimate_all or st.requested or st.kind in ESTIMATED_EVENTS
-            st.err_est = self.estimator(st) if wanted else math.nan
+            full = st.requested or st.kind in ESTIMATED_EVENTS
+            wanted = self.estimate_all or full
+            # (a state between them may take one refined step: fem_torus.fe.estimate)
+            st.err_est = self.estimator(st, quick=not full) if wanted else math.nan
         ck = None
         if leg is not None and self.checkpoints:
             done = set(leg.done)

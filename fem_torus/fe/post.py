@@ -120,6 +120,9 @@ class State:
         #: only the quantities an error estimate compares (no wrinkled bands; of the row's
         #: extremes only eta_max and l2_min refined)
         self.light = False
+        #: lam1 recovered at the two equators only (the other vertices keep the direct value:
+        #: the error estimate's one-step states, whose row it reads at the equators alone)
+        self.ends_only = False
         #: the region boundaries of a state solved with vertices at them (the taut side's
         #: root at each: :mod:`fem_torus.fe.wrinkle_vertex`); None otherwise
         self.boundaries = None
@@ -215,8 +218,13 @@ class State:
         vtx = sp.vertex_points
         mu = self._multipliers()
         y = sp.qp_values(u)
-        lam1[vtx], drho_v = self._recovered_lam1(rho[vtx], drho[vtx], deta[vtx], A[vtx],
-                                                 lam2[vtx], lam1[vtx], mu, y)
+        if self.ends_only and mu is None:
+            ends = vtx[[0, -1]]
+            lam1[ends] = self._recovered_ends(rho[ends], drho[ends], deta[ends], A[ends],
+                                              lam2[ends], lam1[ends], y)
+        else:
+            lam1[vtx] = self._recovered_lam1(rho[vtx], drho[vtx], deta[vtx], A[vtx],
+                                             lam2[vtx], lam1[vtx], mu, y)
         if sp.interior_points.size:
             lam1[sp.interior_points] = (sp.interior_weights
                                         * lam1[vtx][sp.interior_stencil]).sum(1)
@@ -274,6 +282,16 @@ class State:
             before = np.concatenate([[0.0], np.cumsum(mu)])[vtx]
             q1 = q1 - before
             q1[self.contact_set[vtx]] = 0.0  # rho' = 0 on the rim
+        return self._lam1_from_flux(q1, L, rho, drho, deta, A, lam2, lam1_direct)
+
+    def _recovered_ends(self, rho, drho, deta, A, lam2, lam1_direct, y=None):
+        """:meth:`_recovered_lam1` at the two equators alone (q1 = 0 there)."""
+        pb = self.fe_problem
+        L = pb.end_flux(self.fe_u, self.P, y)
+        return self._lam1_from_flux(np.zeros(2), L, rho, drho, deta, A, lam2, lam1_direct)
+
+    def _lam1_from_flux(self, q1, L, rho, drho, deta, A, lam2, lam1_direct):
+        pb = self.fe_problem
         q2 = L + 0.5 * self.P * rho**2
         mag = np.hypot(q1, q2)
         sign = np.sign(q1 * drho + q2 * deta)
@@ -282,11 +300,7 @@ class State:
         if pb.k is not None:
             f = contact.compliant_factor(rho, pb.bound, pb.k)
         W1 = (sign * mag - f) / A
-        lam1 = self.law.lam1_from_W1(W1, lam2, guess=lam1_direct)
-        # rho' = s t1 with the flux direction t = sign (q1, q2) / |q|
-        safe = np.where(mag > 0.0, mag, 1.0)
-        drho_rec = np.where(mag > 0.0, pb.r * lam1 * sign * q1 / safe, drho)
-        return lam1, drho_rec
+        return self.law.lam1_from_W1(W1, lam2, guess=lam1_direct)
 
     def _multipliers(self):
         """Rigid rim: contact forces mu per output point (None without a rigid rim)."""
