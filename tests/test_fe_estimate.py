@@ -186,3 +186,26 @@ def test_the_equators_row_equals_the_full_one_there():
         for q in ("l1_0", "l1_pi", "T1_0", "T2_0", "T1_pi", "T2_pi", "contact_angle",
                   "contact_length", "volume"):
             assert rows[1][q] == pytest.approx(rows[0][q], rel=1e-14, abs=1e-300), (name, q)
+
+
+#: random scenes (tests/test_shooting_start.py's draw): Gent compliant (k = 2.3e7), Yeoh free
+#: past the onset, Ogden compliant (k = 3.2e4), neo-Hookean compliant (k = 8.3e7; k = 1.9e5 at
+#: r = 0.9; k = 53 at r = 0.72), Gent compliant (k = 836), neo-Hookean free
+RANDOM_QUICK = (1, 3, 4, 8, 12, 17, 21, 30)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("index", RANDOM_QUICK)
+def test_random_scene_states_between_take_the_refined_step_to_the_same_estimate(index):
+    """On random scenes of every law and compliant rims up to k = 8e7 (64 elements, as the
+    random-scene effectivity test): the one-step estimates of the states between the requested
+    ones equal the full refined solve's within 1e-4 (measured 2e-7 to 4e-5; the full solve is
+    iterated to 1e-10, the one step's chord correction is below 1e-9), and most states take it."""
+    from fem_torus.studies.random_scenes import draw_scenes
+
+    base = draw_scenes(40, seed=2026)[index]
+    rows = _every_state_estimates(base.replace(**{"fe.elements": max(base.fe.n_elements // 4, 64)}))
+    quick = [r for r in rows if r[3]]
+    assert len(quick) >= 0.6 * len(rows), (len(quick), len(rows))
+    for st, got, full, _q in quick:
+        assert got == pytest.approx(full, rel=1e-4), st.P

@@ -84,11 +84,13 @@ QUANTITIES = {
 
 #: a first Newton correction larger than this (relative) is iterated to convergence
 _ONE_STEP = 1e-4
-#: a correction below this leaves an error of about its square: the refined state is solved;
-#: one step from the prolonged state left up to 1e-8 (the error of a state whose own error is
-#: 1e-9 was then overestimated 30-fold: random scenes on 128 elements)
-_STEP_DONE = 1e-8
-_STEPS = 3
+#: a correction below this leaves an error of about K times its square (K the Newton
+#: constant): the refined state is solved. One step from the prolonged state left up to 1e-8
+#: (the error of a state whose own error is 1e-9 was then overestimated 30-fold: random scenes
+#: on 128 elements); stopping at 1e-8 left 1.7e-9 where K ~ 1e7 (a stiffening Yeoh law at
+#: lam1 ~ 3.5: an estimate of 4.4e-9 came out 7.2e-9)
+_STEP_DONE = 1e-10
+_STEPS = 4
 #: an in-between state's refined state is the chord step's result where its correction is
 #: below this (module notes)
 _QUICK_DONE = 1e-9
