@@ -176,6 +176,12 @@ def _omega(omega2: float) -> float | None:
     return math.sqrt(omega2) if omega2 >= 0.0 else None
 
 
+def _estimate_of(est, j: int) -> float | None:
+    """The FE's estimate of mode ``j`` of one set (:func:`fe_mode_estimates`), None where it has
+    none (no estimates, a rigid-body mode)."""
+    return None if est is None or math.isnan(est[j]) else float(est[j])
+
+
 def mode_rows(table: dict) -> list[dict]:
     """The ``modes.csv`` rows of :func:`modes_of_result`'s table."""
     rows = []
@@ -187,8 +193,7 @@ def mode_rows(table: dict) -> list[dict]:
                 rows.append({"state": label, "P": float(row["P"]), "rho0": float(row["rho0"]),
                              "n": int(s.n), "family": s.family, "j": j, "omega2": float(w2),
                              "omega": _omega(float(w2)),
-                             "err_est": None if e is None or math.isnan(e[j - 1])
-                             else float(e[j - 1])})
+                             "err_est": _estimate_of(e, j - 1)})
     return rows
 
 
@@ -343,7 +348,7 @@ def compare_modes(fe_table: dict, shooting_table: dict, r: float | None = None) 
                      else np.zeros(a.size, dtype=bool))
             e = est.get((s.n, s.family))
             rows += [ModeRow(label, s.n, s.family, j + 1, a[j], b[j], floor, rigid[j],
-                             None if e is None or math.isnan(e[j]) else e[j])
+                             _estimate_of(e, j))
                      for j in range(m)]
     return rows
 

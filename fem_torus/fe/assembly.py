@@ -519,6 +519,12 @@ class Evaluation:
         self.R, self.R_P, self.band, self.energy = R, R_P, band, energy
         self.valid = valid  # rho > 0, s > 0 (and inside a limit of the law) at every quadrature point
 
+    def usable(self) -> bool:
+        """A valid point whose residual (and tangent, when assembled) is finite: a point a
+        Newton step may start from."""
+        return bool(self.valid and np.all(np.isfinite(self.R))
+                    and (self.band is None or np.all(np.isfinite(self.band))))
+
 
 class Problem:
     """The discrete potential of one scene on one space: membrane, pressure, compliant rim.

@@ -869,12 +869,10 @@ def _step(system, a: Point, ds: float, opts: LegOptions):
     junction's window shortens it first (``rim.step_limit``: the predictor stays a point of
     the moved mesh)."""
     res = None
-    limit = getattr(system.rim, "step_limit", None)
-    if limit is not None:
-        system.rim.restore(a.active)
-        cap = limit(a.x, a.t)
-        if cap >= 2.0 * opts.ds_min:
-            ds = min(ds, cap)
+    system.rim.restore(a.active)
+    cap = system.rim.step_limit(a.x, a.t)
+    if cap >= 2.0 * opts.ds_min:
+        ds = min(ds, cap)
     while ds >= opts.ds_min:
         system.constrain_arc(a.t, a.x, ds)
         res = solve_point(system, a.x + ds * a.t, opts, active=a.active)

@@ -289,7 +289,7 @@ class ErrorEstimator:
                 or isinstance(state.problem.rim, RigidJunction | RigidNodes)):
             return None
         pb = state.fe_problem
-        fine, _system = self._smooth(pb, state.law)
+        fine, system = self._smooth(pb, state.law)
         u0 = prolong(pb.space, fine.space, state.fe_u)
         if d.size != u0.size + 1:
             return None
@@ -297,18 +297,17 @@ class ErrorEstimator:
         u = u0 + d[:-1]
         with np.errstate(all="ignore"):
             ev = fine.evaluate(u, P)
-            if not (ev.valid and np.all(np.isfinite(ev.R)) and np.all(np.isfinite(ev.band))):
+            if not ev.usable():
                 return None
             lu, piv, info = dgbtrf(ev.band, sp.kl, sp.ku)
             if info != 0:
                 return None
             u = u - dgbtrs(lu, sp.kl, sp.ku, ev.R, piv)[0]  # the Newton step
             chord = fine.evaluate(u, P, tangent=False)
-            if not (chord.valid and np.all(np.isfinite(chord.R))):
+            if not chord.usable():
                 return None
             du = dgbtrs(lu, sp.kl, sp.ku, chord.R, piv)[0]  # the chord step
-        inc = float(np.max(np.abs(du))) / (1.0 + float(np.max(np.abs(u))))
-        if not inc <= _QUICK_DONE:
+        if not system.increment_norm(np.append(du, 0.0), np.append(u, P)) <= _QUICK_DONE:
             return None
         u = u - du
         st = State(fine, u, P, active=fine.rim.copy_active())

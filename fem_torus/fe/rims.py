@@ -119,6 +119,11 @@ class NoRim:
             self.active = np.array(active, dtype=bool)
             self.reset_history()
 
+    def step_limit(self, x, t) -> float:
+        """The longest continuation step from ``x`` along ``t`` the item allows (inf: none;
+        a junction's window, :meth:`_Junction.step_limit`)."""
+        return math.inf
+
     def reset_history(self) -> None:
         """Start a new Newton solve."""
 

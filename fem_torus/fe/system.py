@@ -158,7 +158,7 @@ class PathSystem:
         u, P = x[:n], x[n]
         with np.errstate(all="ignore"):
             ev = pb.evaluate(u, P)
-        if not (ev.valid and np.all(np.isfinite(ev.R)) and np.all(np.isfinite(ev.band))):
+        if not ev.usable():
             return None, None
         self._last_x, self._last_R = x.copy(), ev.R
         F = np.empty(n + 1)
@@ -211,8 +211,7 @@ class PathSystem:
         self.problem.timer += time.perf_counter() - t0  # assembly on the moved mesh
         self.problem.calls += 1
         arrays = extra.values() if isinstance(extra, dict) else [extra]
-        if not (ev.valid and np.all(np.isfinite(ev.R)) and np.all(np.isfinite(ev.band))
-                and all(np.all(np.isfinite(a)) for a in arrays)):
+        if not (ev.usable() and all(np.all(np.isfinite(a)) for a in arrays)):
             return None
         self._last_x, self._last_R = x.copy(), ev.R
         return u, P, u_eff, ev, extra
