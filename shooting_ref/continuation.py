@@ -551,7 +551,7 @@ class Tracer:
         # the accurate tangent of the state's rates (dP_dV, control) is computed when needed,
         # from a Jacobian at X itself (the one above may be the search's, up to _JAC_REUSE off)
         state.source = (self.problem, self.param, at_X)
-        full = LinearSolver(J, self.param % len(X)).tangent()
+        full = LinearSolver.of(J, self.param % len(X)).tangent()
         t = np.append(full[: self.nz], full[-1]) if self.relaxed else full[: self.nz]
         # what single shooting would see: the product of the segments' sensitivities, kept
         # normalised (near P = 0 it reaches e^6700) with its log-norm summed aside

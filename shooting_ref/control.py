@@ -146,5 +146,5 @@ def path_rates(problem, layout, X, fixed: int, J=None) -> tuple[np.ndarray, floa
     """
     if J is None:
         J = problem.jacobian(layout, X)[1]
-    t = LinearSolver(J, fixed % len(X)).tangent()
+    t = LinearSolver.of(J, fixed % len(X)).tangent()
     return t, float(t[2]), volume_rate(problem, layout, X, t)

@@ -76,6 +76,8 @@ MIN_SEGMENTS = 16
 #: a stiff rim integrated at rtol = 1e-13 up to a few thousand; far more means a trajectory
 #: running into slackness (Newton's trial points have a tighter cap, see ``search``)
 MAX_STEPS = 20000
+#: layouts whose index plans (:class:`_Plan`) a problem keeps: a path uses a few at a time
+PLANS_KEPT = 8
 
 
 @dataclass(frozen=True)
@@ -106,21 +108,53 @@ class Layout:
 
 
 class LinearSolver:
-    """A factorised Jacobian with the continuation parameter's column removed."""
+    """A factorised Jacobian with the continuation parameter's column removed.
+
+    :meth:`of` hands out the solver of a Jacobian that was factorised already (the search's
+    latest Jacobian serves the state's tangent and rates too).
+    """
+
+    #: the latest solvers, ``(J, fixed, solver)``, newest last
+    _recent: list = []
+    _KEPT = 4
+
+    @classmethod
+    def of(cls, J, fixed: int) -> LinearSolver:
+        """The solver of ``J`` without column ``fixed``: a recent one of this very matrix
+        (``J`` is not changed after it is made), else a new one."""
+        for entry in cls._recent:
+            if entry[0] is J and entry[1] == fixed:
+                return entry[2]
+        solver = cls(J, fixed)
+        cls._recent = [*cls._recent[1 - cls._KEPT :], (J, fixed, solver)]
+        return solver
 
     def __init__(self, J, fixed: int):
         self.fixed = fixed
         n = J.shape[1]
         self.idx = np.array([i for i in range(n) if i != fixed])
         J = sp.csc_matrix(J)
-        self.col = J[:, fixed].toarray().ravel()
-        Jf = J[:, self.idx]
+        if not J.has_canonical_format:  # (an entry given twice: summed, as a slice sums it)
+            J = J.copy()
+            J.sum_duplicates()
+        # the column of the parameter and the matrix without it, straight from the CSC arrays
+        # (the same entries, in the same order, as ``J[:, fixed]`` and ``J[:, idx]``)
+        lo, hi = int(J.indptr[fixed]), int(J.indptr[fixed + 1])
+        self.col = np.zeros(J.shape[0], dtype=J.dtype)
+        np.add.at(self.col, J.indices[lo:hi], J.data[lo:hi])
+        keep = np.ones(J.nnz, dtype=bool)
+        keep[lo:hi] = False
+        indptr = np.delete(J.indptr, fixed + 1)
+        indptr[fixed + 1 :] -= hi - lo
+        data, indices = J.data[keep], J.indices[keep]
         if n <= 80:
-            self._dense = np.asarray(Jf.todense())
+            dense = np.zeros((J.shape[0], n - 1), dtype=J.dtype)
+            dense[indices, np.repeat(np.arange(n - 1), np.diff(indptr))] += data
+            self._dense = dense
             self._lu = None
         else:
             self._dense = None
-            self._lu = splu(Jf.tocsc())
+            self._lu = splu(sp.csc_matrix((data, indices, indptr), shape=(J.shape[0], n - 1)))
 
     def solve(self, b):
         if self._lu is not None:
@@ -139,6 +173,83 @@ class LinearSolver:
         t[self.fixed] = 1.0
         t[self.idx] = -self.solve(self.col)
         return t
+
+
+class _Plan:
+    """What a layout fixes of a problem's arrays, computed once per layout.
+
+    Attributes
+    ----------
+    smap : ndarray
+        The start map (:meth:`MultipleShooting._start_map`), read-only.
+    start_pos, start_src : ndarray
+        Flat positions in the lanes' start states (4, n) and the entries of ``X`` they take.
+    fractions : dict
+        Per region (``"free"``, ``"contact"``, ``"wrinkled"``): its lanes' starts and lengths
+        as fractions of the region.
+    """
+
+    def __init__(self, problem, layout):
+        smap = problem._start_map(layout)
+        smap.flags.writeable = False
+        self.smap = smap
+        flat = smap.T.ravel()
+        self.start_pos = np.flatnonzero(flat >= 0)
+        self.start_src = flat[self.start_pos]
+        self.fractions = {}
+        for name in ("free", "contact", "wrinkled"):
+            nodes = getattr(layout, name, None)
+            if nodes is not None:
+                t = np.concatenate([[0.0], nodes, [1.0]])
+                self.fractions[name] = (t[:-1], np.diff(t))
+        self._jacobians = {}
+
+    def jacobian(self, nc: int, nbc: int, size: int):
+        """The sparsity pattern of :meth:`MultipleShooting.jacobian` with ``nc`` copies.
+
+        Returns ``(gather, rows, indices, indptr)``: the Jacobian's values are ``V[gather] *
+        w[rows]`` in CSC order (columns, then rows, ascending) with ``V`` the lanes'
+        sensitivities (n, 4, nc) raveled, then the far-end block (nbc, nc) raveled, then
+        -1; ``indices`` and ``indptr`` are its CSC arrays. None if an entry repeats.
+        """
+        key = (nc, nbc, size)
+        if key not in self._jacobians:
+            self._jacobians[key] = self._pattern(nc, nbc, size)
+        return self._jacobians[key]
+
+    def _pattern(self, nc, nbc, size):
+        smap = self.smap
+        n = smap.shape[0]
+        extra = [2] + ([3] if nc == 6 else [])
+        rows, cols, gather = [], [], []
+
+        def put(r0, nr, j, base):
+            for c in range(4):
+                if smap[j, c] >= 0:
+                    rows.extend(r0 + i for i in range(nr))
+                    cols.extend([int(smap[j, c])] * nr)
+                    gather.extend(base + i * nc + c for i in range(nr))
+            for q, col in enumerate(extra):
+                rows.extend(r0 + i for i in range(nr))
+                cols.extend([col] * nr)
+                gather.extend(base + i * nc + 4 + q for i in range(nr))
+
+        minus_one = (n - 1) * 4 * nc + nbc * nc
+        for j in range(n - 1):
+            put(4 * j, 4, j, j * 4 * nc)
+            for c in range(4):
+                if smap[j + 1, c] >= 0:
+                    rows.append(4 * j + c)
+                    cols.append(int(smap[j + 1, c]))
+                    gather.append(minus_one)
+        put(4 * (n - 1), nbc, n - 1, (n - 1) * 4 * nc)
+        rows, cols, gather = np.array(rows), np.array(cols), np.array(gather)
+        if np.unique(rows * size + cols).size != rows.size:
+            return None
+        order = np.lexsort((rows, cols))
+        indptr = np.concatenate([[0], np.cumsum(np.bincount(cols, minlength=size))])
+        return (gather[order], rows[order], rows[order].astype(np.int32),
+                indptr.astype(np.int32))
 
 
 class MultipleShooting:
@@ -161,6 +272,19 @@ class MultipleShooting:
         self.integrations = 0  # calls of the lane integrator
         self.last_steps = 0  # integration steps of the latest call
         self.names = ("rho0", "eta1", "P", "C")[: self.nz]
+        self._plans = {}
+
+    def _plan(self, layout: Layout) -> _Plan:
+        """The index plan of ``layout`` (kept for the latest :data:`PLANS_KEPT` layouts)."""
+        try:
+            plan = self._plans.get(layout)
+        except TypeError:  # a layout of lists: not kept
+            return _Plan(self, layout)
+        if plan is None:
+            if len(self._plans) >= PLANS_KEPT:
+                del self._plans[next(iter(self._plans))]
+            plan = self._plans[layout] = _Plan(self, layout)
+        return plan
 
     @property
     def kind(self) -> str | None:
@@ -185,14 +309,15 @@ class MultipleShooting:
 
     def regions(self, layout: Layout, C):
         """Lane ends ``(theta_a, length)`` (arrays, complex if ``C`` is) of every lane."""
-        tf = np.concatenate([[0.0], layout.free, [1.0]])
+        fractions = self._plan(layout).fractions
+        tf, dtf = fractions["free"]
         theta_F = self.rim.free_end(C)
-        theta_a = [tf[:-1] * theta_F]
-        length = [np.diff(tf) * theta_F]
+        theta_a = [tf * theta_F]
+        length = [dtf * theta_F]
         if self.rim.contact_lanes:
-            tc = np.concatenate([[0.0], layout.contact, [1.0]])
-            theta_a.append(theta_F + tc[:-1] * C)
-            length.append(np.diff(tc) * C)
+            tc, dtc = fractions["contact"]
+            theta_a.append(theta_F + tc * C)
+            length.append(dtc * C)
         return np.concatenate(theta_a), np.concatenate(length)
 
     def regions_of(self, layout: Layout, X):
@@ -222,13 +347,9 @@ class MultipleShooting:
 
     def starts(self, layout: Layout, X) -> np.ndarray:
         """Start states of all lanes, shape (4, n)."""
-        smap = self._start_map(layout)
-        n = len(smap)
-        y = np.zeros((4, n))
-        for c in range(4):
-            cols = smap[:, c]
-            have = cols >= 0
-            y[c, have] = X[cols[have]]
+        plan = self._plan(layout)
+        y = np.zeros((4, plan.smap.shape[0]))
+        y.reshape(-1)[plan.start_pos] = X[plan.start_src]
         if self.rim.contact_lanes:  # the junction: rho = a
             y[0, len(layout.free) + 1] = self.model.rim_radius
         return y
@@ -261,9 +382,12 @@ class MultipleShooting:
             Cc[5 * n :] += 1j * h
         theta_a = np.empty(nc * n, dtype=complex)
         length = np.empty(nc * n, dtype=complex)
+        ends = {}  # the copies share C but the last (C + i h)
         for c in range(nc):
-            a, L = self.regions(layout, Cc[c * n])
-            theta_a[c * n : (c + 1) * n], length[c * n : (c + 1) * n] = a, L
+            Cj = Cc[c * n]
+            if Cj not in ends:
+                ends[Cj] = self.regions(layout, Cj)
+            theta_a[c * n : (c + 1) * n], length[c * n : (c + 1) * n] = ends[Cj]
         return LaneSet(Y, theta_a, length, Pc, np.tile(k, nc), n), n, nc
 
     def integrate(self, layout: Layout, X, *, copies=False, dense=False, max_steps=MAX_STEPS) -> LaneResult:
@@ -301,9 +425,8 @@ class MultipleShooting:
 
     def _assemble(self, layout, X, y_end):
         """Residual from the lanes' end states (4, n)."""
-        smap = self._start_map(layout)
         starts = self.starts(layout, X)
-        n = smap.shape[0]
+        n = starts.shape[1]
         R = np.empty(4 * (n - 1) + self.nbc)
         R[: 4 * (n - 1)] = (y_end[:, :-1] - starts[:, 1:]).T.ravel()
         R[4 * (n - 1) :] = self._bc(y_end[:, -1], X)[0]
@@ -323,20 +446,29 @@ class MultipleShooting:
         Returns
         -------
         R : ndarray
-        J : scipy.sparse.csr_matrix, shape (size - 1, size)
+        J : scipy.sparse.csc_matrix, shape (size - 1, size)
         Phi : ndarray, shape (n, 4, nc)
             ``d y_end / d (start state, P[, C])`` of every lane.
         """
         X = np.asarray(X, dtype=float)
         res = self.integrate(layout, X, copies=True)
-        lanes_n = self._start_map(layout).shape[0]
+        plan = self._plan(layout)
+        smap = plan.smap
+        lanes_n = smap.shape[0]
         nc = res.y_end.shape[1] // lanes_n
         Yc = res.y_end.reshape(4, nc, lanes_n)
         y_end = Yc[:, 0, :].real
         Phi = np.transpose(Yc.imag, (2, 0, 1)) / CS_STEP  # (n, 4, nc)
         R = self._assemble(layout, X, y_end)
-        smap = self._start_map(layout)
         size = self.size(layout)
+        far = self.rim.far_end_sensitivity(self.model, Phi[-1], Yc[:, :, -1], X, nc)
+        w = self._weights(layout, X)
+        pattern = plan.jacobian(nc, far.shape[0], size)
+        V = np.concatenate([Phi[:-1].ravel(), np.ravel(far), [-1.0]])
+        if pattern is not None:
+            gather, rows, indices, indptr = pattern
+            J = sp.csc_matrix((V[gather] * w[rows], indices, indptr), shape=(size - 1, size))
+            return R, J, Phi
         rows, cols, vals = [], [], []
 
         def put(r0, D, j):
@@ -365,11 +497,9 @@ class MultipleShooting:
                     rows.append(np.array([r0 + c]))
                     cols.append(np.array([col]))
                     vals.append(np.array([-1.0]))
-        r0 = 4 * (lanes_n - 1)
-        put(r0, self.rim.far_end_sensitivity(self.model, Phi[-1], Yc[:, :, -1], X, nc), lanes_n - 1)
+        put(4 * (lanes_n - 1), far, lanes_n - 1)
         rows, vals = np.concatenate(rows), np.concatenate(vals)
-        w = self._weights(layout, X)
-        J = sp.csr_matrix((vals * w[rows], (rows, np.concatenate(cols))), shape=(size - 1, size))
+        J = sp.csc_matrix((vals * w[rows], (rows, np.concatenate(cols))), shape=(size - 1, size))
         return R, J, Phi
 
     def evaluate(self, layout: Layout, X, res: LaneResult, theta) -> np.ndarray:
@@ -377,18 +507,26 @@ class MultipleShooting:
 
         Points beyond the integrated part (the rigid contact region) get the last lane's end.
         """
-        theta = np.atleast_1d(np.asarray(theta, dtype=float))
+        return self.meridian_of(layout, X, res)(theta)
+
+    def meridian_of(self, layout: Layout, X, res: LaneResult):
+        """:meth:`evaluate` of one dense result as a function of the angles alone (the lanes'
+        ends placed once)."""
         a, L = (v.real for v in self.regions_of(layout, X))
         n = len(a)
-        j = np.clip(np.searchsorted(a, theta, side="right") - 1, 0, n - 1)
-        # (a zero-length lane -- the wrinkled region of the onset, theta_w = pi -- is its start)
-        tau = np.clip(np.divide(theta - a[j], L[j], out=np.zeros_like(theta), where=L[j] != 0.0), 0.0, 1.0)
-        out = np.empty((4, theta.size))
-        # evaluate lane by lane at its own points (the dense output holds all lanes)
-        for lane in np.unique(j):
-            sel = np.flatnonzero(j == lane)
-            out[:, sel] = res.at(tau[sel])[:, lane, :].real
-        return out
+
+        def at(theta) -> np.ndarray:
+            theta = np.atleast_1d(np.asarray(theta, dtype=float))
+            j = np.clip(np.searchsorted(a, theta, side="right") - 1, 0, n - 1)
+            # (a zero-length lane -- the wrinkled region of the onset, theta_w = pi -- is its
+            # start)
+            Lj = L[j]
+            tau = np.clip(np.divide(theta - a[j], Lj, out=np.zeros_like(theta), where=Lj != 0.0), 0.0, 1.0)
+            # every lane at every point in one call (the dense output holds all lanes), then
+            # each point's own lane
+            return res.at(tau)[:, j, np.arange(theta.size)].real
+
+        return at
 
     # -- layouts -----------------------------------------------------------------------------
     def resample(self, layout: Layout, X, new: Layout) -> np.ndarray:

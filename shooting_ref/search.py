@@ -327,7 +327,7 @@ def ms_newton(
     # trial points may take a few times the steps of the start (stiff rims need hundreds)
     trial_steps = max(_TRIAL_STEPS, 3 * problem.last_steps)
     jacobians += 1
-    solver = LinearSolver(J, fixed)
+    solver = LinearSolver.of(J, fixed)
     norm = float(np.linalg.norm(R))
     fresh = True
     it = 0
@@ -361,7 +361,7 @@ def ms_newton(
             R, J, Phi = problem.jacobian(layout, X)
             latest = (X.copy(), J, Phi)
             jacobians += 1
-            solver, fresh = LinearSolver(J, fixed), True
+            solver, fresh = LinearSolver.of(J, fixed), True
             norm = float(np.linalg.norm(R))
             continue
         ratio = norm1 / norm
@@ -373,7 +373,7 @@ def ms_newton(
             R, J, Phi = problem.jacobian(layout, X)
             latest = (X.copy(), J, Phi)
             jacobians += 1
-            solver, fresh = LinearSolver(J, fixed), True
+            solver, fresh = LinearSolver.of(J, fixed), True
             norm = float(np.linalg.norm(R))
         else:
             fresh = False

@@ -7,6 +7,7 @@ evaluates everything a state reports; :class:`ShootingState` follows the state p
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -139,12 +140,15 @@ def _grid(n: int) -> np.ndarray:
     return np.linspace(0.0, math.pi, n)
 
 
+def _stretches(theta, y, r):
+    """The meridional and hoop stretches ``(lam1, lam2)`` of the meridian ``y`` at ``theta``."""
+    return np.hypot(y[2], y[3]) / r, y[0] / (1.0 + r * np.cos(theta))
+
+
 def _kinematics(theta, y, r, law, theta_w=math.nan):
     """Stretches and resultants; hoop-wrinkled (relaxed) at ``theta >= theta_w``: ``T2 = 0``,
     ``T1 = w'(lam1) / lam2`` with the geometric ``lam2 = rho / (1 + r cos theta)``."""
-    rho0 = 1.0 + r * np.cos(theta)
-    lam1 = np.hypot(y[2], y[3]) / r
-    lam2 = y[0] / rho0
+    lam1, lam2 = _stretches(theta, y, r)
     T1, T2 = resultants(lam1, lam2, law)
     wrinkled = theta >= theta_w
     if np.any(wrinkled):
@@ -245,14 +249,16 @@ def build_state(problem, layout, X, n_output: int) -> ShootingState:
     wrinkled = problem.wrinkled_region(X)
     theta_w = wrinkled[0] if wrinkled is not None else math.nan
 
+    integrated = problem.meridian_of(layout, X, res)
+
     def meridian(theta):
         theta = np.atleast_1d(np.asarray(theta, dtype=float))
         if region is None:
-            return problem.evaluate(layout, X, res, theta)
+            return integrated(theta)
         out = np.empty((4, theta.size))
         contact = theta > theta_F
         free = ~contact
-        out[:, free] = problem.evaluate(layout, X, res, theta[free])
+        out[:, free] = integrated(theta[free])
         tc = theta[contact]
         out[0, contact] = rim
         out[1, contact] = eta_j + region.eta_from_junction(tc)
@@ -279,8 +285,12 @@ def build_state(problem, layout, X, n_output: int) -> ShootingState:
     def quantity(name):
         def f(t):
             yy = meridian(t)
+            if name == "eta":
+                return yy[1]
+            if name in ("lam1", "lam2"):
+                return _stretches(t, yy, r)[name == "lam2"]
             l1, l2, t1, t2 = _kinematics(t, yy, r, law, theta_w)
-            return {"lam1": l1, "lam2": l2, "T1": t1, "T2": t2, "eta": yy[1]}[name]
+            return {"T1": t1, "T2": t2}[name]
 
         return f
 
@@ -355,11 +365,19 @@ def build_state(problem, layout, X, n_output: int) -> ShootingState:
     )
 
 
+@functools.cache
+def _gauss8() -> tuple[np.ndarray, np.ndarray]:
+    """The eight Gauss-Legendre points and weights on [-1, 1] (read-only)."""
+    x, w = legendre.leggauss(8)
+    x.flags.writeable = w.flags.writeable = False
+    return x, w
+
+
 def step_quadrature(ts) -> tuple[np.ndarray, np.ndarray]:
     """Eight Gauss-Legendre points per solver step of a lane integration (steps ``ts`` in
     tau): the points and their weights in tau (the order-7 dense output is integrated far
     below the integration error)."""
-    x, w = legendre.leggauss(8)
+    x, w = _gauss8()
     half = 0.5 * np.diff(ts)
     tau = (ts[:-1, None] + half[:, None] * (x[None, :] + 1.0)).ravel()
     wt = (half[:, None] * w[None, :]).ravel()
