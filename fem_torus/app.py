@@ -30,6 +30,7 @@ from __future__ import annotations
 import contextlib
 import importlib
 import logging
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -48,13 +49,24 @@ __all__ = ["Solver", "SOLVERS", "get_solver", "trace_to_folder", "trace_or_resum
 SOLVER_THREADS = 1
 
 
+#: (the thread pools found, the number of modules imported then): a search of the loaded
+#: libraries costs about a millisecond, which a sweep of small solves pays on every point
+_POOLS: list = [None, -1]
+
+
 def solver_threads(limit: int | None = SOLVER_THREADS):
-    """A context in which BLAS and OpenMP pools use at most ``limit`` threads (None: no limit)."""
+    """A context in which BLAS and OpenMP pools use at most ``limit`` threads (None: no limit).
+
+    The pools are searched for once, and again after an import (a module imported since may
+    have loaded a library with a pool of its own).
+    """
     if limit is None:
         return contextlib.nullcontext()
-    from threadpoolctl import threadpool_limits
+    from threadpoolctl import ThreadpoolController
 
-    return threadpool_limits(limits=limit)
+    if _POOLS[1] != len(sys.modules):
+        _POOLS[0], _POOLS[1] = ThreadpoolController(), len(sys.modules)
+    return _POOLS[0].limit(limits=limit)
 
 
 @dataclass(frozen=True)

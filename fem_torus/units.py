@@ -504,10 +504,12 @@ def wall_stretch(lam1, lam2):
     lam2 = np.asarray(lam2, dtype=float)
     code = regions(lam1, lam2)
     with np.errstate(divide="ignore", invalid="ignore"):
-        lam3 = 1.0 / (lam1 * lam2)
-        lam3 = np.where(code == WRINKLED_MERIDIONAL, lam1 ** -0.5, lam3)
-        lam3 = np.where(code == WRINKLED_CIRCUMFERENTIAL, lam2 ** -0.5, lam3)
-    return np.where(code == SLACK, 1.0, lam3)
+        lam3 = np.asarray(1.0 / (lam1 * lam2))
+        if code.any():  # (the points that are not taut: most states have none)
+            lam3 = np.where(code == WRINKLED_MERIDIONAL, lam1 ** -0.5, lam3)
+            lam3 = np.where(code == WRINKLED_CIRCUMFERENTIAL, lam2 ** -0.5, lam3)
+            lam3 = np.where(code == SLACK, 1.0, lam3)
+    return lam3
 
 
 def stress_fields(fields: dict) -> dict[str, np.ndarray]:
@@ -545,17 +547,23 @@ def stress_columns(row: dict, fields: dict | None) -> dict[str, float]:
     import numpy as np
 
     out: dict[str, float] = {}
-    for end in ("0", "pi"):
-        l1, l2 = float(row[f"l1_{end}"]), float(row[f"l2_{end}"])
-        out[f"lambda3_{end}"] = float(wall_stretch(l1, l2))
-        out[f"sigma1_{end}"] = l1 * l2 * float(row[f"T1_{end}"])
-        out[f"sigma2_{end}"] = l1 * l2 * float(row[f"T2_{end}"])
-    if fields:
-        f = stress_fields(fields)
-        out["sigma1_max"] = float(np.max(f["sigma1"]))
-        out["sigma2_max"] = float(np.max(f["sigma2"]))
-        out["lambda3_min"] = float(np.min(f["lambda3"]))
+    ends = ("0", "pi")
+    l1 = [float(row[f"l1_{end}"]) for end in ends]
+    l2 = [float(row[f"l2_{end}"]) for end in ends]
+    if fields:  # the two equators and the meridian points in one call of wall_stretch
+        lam1 = np.asarray(fields["lam1"], dtype=float)
+        lam2 = np.asarray(fields["lam2"], dtype=float)
+        lam3 = wall_stretch(np.concatenate([l1, lam1]), np.concatenate([l2, lam2]))
+        area = lam1 * lam2
+        out["sigma1_max"] = float(np.max(area * np.asarray(fields["T1"], dtype=float)))
+        out["sigma2_max"] = float(np.max(area * np.asarray(fields["T2"], dtype=float)))
+        out["lambda3_min"] = float(np.min(lam3[2:]))
     else:  # pragma: no cover - every reported state has fields
+        lam3 = wall_stretch(np.array(l1), np.array(l2))
         out.update({k: None for k in ("sigma1_max", "sigma2_max", "lambda3_min")})
+    for i, end in enumerate(ends):
+        out[f"lambda3_{end}"] = float(lam3[i])
+        out[f"sigma1_{end}"] = l1[i] * l2[i] * float(row[f"T1_{end}"])
+        out[f"sigma2_{end}"] = l1[i] * l2[i] * float(row[f"T2_{end}"])
     return {c: out[c] for c in ("lambda3_0", "lambda3_pi", "lambda3_min", "sigma1_0", "sigma2_0",
                                 "sigma1_pi", "sigma2_pi", "sigma1_max", "sigma2_max")}

@@ -268,6 +268,19 @@ class PointCheck:
         return cls(theta, lam1, lam2, _codes_from_margins(m1, m2, tol), np.minimum(m1, m2),
                    np.maximum(m1, m2))
 
+    @classmethod
+    def of_both(cls, a, b, tol: float = 0.0) -> tuple[PointCheck, PointCheck]:
+        """:meth:`of` of two sets of points ``a`` and ``b``, each (theta, lam1, lam2) of 1-D
+        arrays, in one pass over both (the same values as two calls)."""
+        parts = [[np.asarray(v, dtype=float).ravel() for v in p] for p in (a, b)]
+        n = parts[0][1].size
+        if any(p[0].size != p[1].size for p in parts):  # (a broadcast theta: one at a time)
+            return cls.of(*a, tol), cls.of(*b, tol)
+        both = cls.of(*(np.concatenate([x, y]) for x, y in zip(*parts, strict=True)), tol)
+        return tuple(cls(*(f[sl] for f in (both.theta, both.lam1, both.lam2, both.code,
+                                            both.margin, both.margin_max)))
+                     for sl in (slice(None, n), slice(n, None)))
+
 
 @dataclass(frozen=True)
 class WrinkleAnnotation:
@@ -389,7 +402,7 @@ def fraction_below(theta, margin) -> float:
     """
     theta = np.asarray(theta, dtype=float)
     m = np.asarray(margin, dtype=float)
-    if theta.size < 2:
+    if theta.size < 2 or not (m < 0).any():  # (taut everywhere: nothing below)
         return 0.0
     a, b = m[:-1], m[1:]
     h = np.diff(theta)
@@ -411,17 +424,20 @@ def _element_index(theta: np.ndarray, theta_q: np.ndarray, order: int | None):
     if n_elements < 1 or np.any(np.diff(vertices) <= 0):
         return None
     index = np.clip(np.searchsorted(vertices, theta_q, side="right") - 1, 0, n_elements - 1)
-    if np.unique(index).size != n_elements:  # some element without points: layout unknown
-        return None
+    if not np.bincount(index, minlength=n_elements).all():  # an element without points:
+        return None  # layout unknown
     return index, n_elements
 
 
 def _element_summary(code, margin, index, n_elements):
-    order = np.argsort(index, kind="stable")
-    idx = index[order]
+    if np.all(index[1:] >= index[:-1]):  # (the points in element order already)
+        idx = index
+    else:
+        order = np.argsort(index, kind="stable")
+        idx, code, margin = index[order], code[order], margin[order]
     starts = np.flatnonzero(np.r_[True, idx[1:] != idx[:-1]])
-    element_code = np.bitwise_or.reduceat(code[order], starts).astype(_CODE_DTYPE)
-    element_margin = np.minimum.reduceat(margin[order], starts)
+    element_code = np.bitwise_or.reduceat(code, starts).astype(_CODE_DTYPE)
+    element_margin = np.minimum.reduceat(margin, starts)
     assert element_code.size == n_elements
     return element_code, element_margin
 
@@ -452,10 +468,12 @@ def annotate(fields: Mapping[str, np.ndarray], law, *, order: int | None = None,
     """
     _checked_law(law)
     theta = np.asarray(fields["theta"], dtype=float)
-    nodes = PointCheck.of(theta, fields["lam1"], fields["lam2"], tol)
     if not all(name in fields for name in ("theta_q", "lam1_q", "lam2_q")):
+        nodes = PointCheck.of(theta, fields["lam1"], fields["lam2"], tol)
         return WrinkleAnnotation(nodes, nodes)
-    points = PointCheck.of(fields["theta_q"], fields["lam1_q"], fields["lam2_q"], tol)
+    nodes, points = PointCheck.of_both((theta, fields["lam1"], fields["lam2"]),
+                                       (fields["theta_q"], fields["lam1_q"], fields["lam2_q"]),
+                                       tol)
     element_code = element_margin = None
     found = _element_index(theta, points.theta, order)
     if found is not None:

@@ -227,3 +227,49 @@ def test_fused_law_and_membrane_derivatives_are_the_separate_ones(law):
     _, gp, hp = pressure.density(y, 1.9, 2)
     assert np.allclose(g3 - g2, gp, rtol=1e-14, atol=1e-14)
     assert np.allclose(h3 - h2, hp, rtol=1e-14, atol=1e-14)
+
+
+def test_band_row_sums_and_products_are_the_dense_matrix_ones():
+    """The row scale's sum_j |K_ij| and the band product K x, on a random band with every
+    diagonal filled (the workspace rows zero, as gbtrf storage has them), equal the dense
+    matrix's to rounding."""
+    from fem_torus.fe.linear import band_abs_row_sums, band_matvec
+
+    rng = np.random.default_rng(11)
+    kl, ku, n = 5, 5, 37
+    band = np.zeros((2 * kl + ku + 1, n))
+    band[kl:] = rng.standard_normal((kl + ku + 1, n))
+    K = dense_band(band, kl, ku, n)
+    x = rng.standard_normal(n)
+    assert np.allclose(band_abs_row_sums(band, kl, ku), np.abs(K).sum(1), rtol=1e-14, atol=0)
+    assert np.allclose(band_matvec(band, kl, ku, x), K @ x, rtol=1e-13, atol=1e-13)
+
+
+def test_one_pass_over_two_point_sets_is_two_point_checks():
+    """The tension check of the nodes and the quadrature points in one pass
+    (:meth:`PointCheck.of_both`) gives each set's codes and margins exactly, here with points
+    of every region (taut, either wrinkling, slack)."""
+    from fem_torus.wrinkling import PointCheck
+
+    rng = np.random.default_rng(3)
+    sets = [(np.sort(rng.uniform(0, np.pi, m)), rng.uniform(0.5, 2.0, m), rng.uniform(0.5, 2.0, m))
+            for m in (17, 40)]
+    both = PointCheck.of_both(*sets)
+    for one, (theta, lam1, lam2) in zip(both, sets, strict=True):
+        ref = PointCheck.of(theta, lam1, lam2)
+        assert len(set(ref.code.tolist())) == 4  # (every region among the points)
+        for name in ("theta", "lam1", "lam2", "code", "margin", "margin_max"):
+            assert np.array_equal(getattr(one, name), getattr(ref, name)), name
+
+
+@pytest.mark.parametrize("C2", [0.0, 0.3, 2.0])
+def test_the_inverted_law_recovers_lam1_from_any_start(C2):
+    """Mooney-Rivlin W_1(lam1, lam2) = W1 solved for lam1 (the flux recovery's inversion)
+    from the FE value nearby and from 1, over stretches 0.6..4, to 4 ulp."""
+    law = MooneyRivlin(C2)
+    rng = np.random.default_rng(7)
+    lam1, lam2 = rng.uniform(0.6, 4.0, 200), rng.uniform(0.6, 4.0, 200)
+    W1 = law.dW(lam1, lam2)[0]
+    for guess in (lam1 * (1 + 1e-6 * rng.standard_normal(200)), np.ones(200)):
+        got = law.lam1_from_W1(W1, lam2, guess)
+        assert np.max(np.abs(got / lam1 - 1.0)) < 1e-15 * 4

@@ -522,8 +522,10 @@ class Evaluation:
     def usable(self) -> bool:
         """A valid point whose residual (and tangent, when assembled) is finite: a point a
         Newton step may start from."""
-        return bool(self.valid and np.all(np.isfinite(self.R))
-                    and (self.band is None or np.all(np.isfinite(self.band))))
+        # (a sum is finite only where every term is: a NaN or an infinity carries through,
+        # and finite terms overflow only beyond 1e308, a point no step may start from either)
+        return bool(self.valid and math.isfinite(float(np.sum(self.R)))
+                    and (self.band is None or math.isfinite(float(np.sum(self.band)))))
 
 
 class Problem:

@@ -175,10 +175,10 @@ class LinearTarget(Target):
         idx = self.index(system)
         # crossing of the Hermite interpolant (bisection on the scalar cubic)
         lo, up = 0.0, hi
-        flo = x_of(lo)[idx] - self.value
+        flo = x_of.component(lo, idx) - self.value
         for _ in range(60):
             mid = 0.5 * (lo + up)
-            fm = x_of(mid)[idx] - self.value
+            fm = x_of.component(mid, idx) - self.value
             if (fm > 0) == (flo > 0):
                 lo, flo = mid, fm
             else:
@@ -566,20 +566,39 @@ def solve_point(system, x0, opts, *, active=None):
     return res
 
 
-def _hermite(a: Point, b: Point, ds: float, system):
-    """x(s), s in [0, ds]: cubic Hermite through (x_a, t_a), (x_b, t_b / (t_a.W t_b))."""
-    mb = b.t / max(system.wdot(a.t, b.t), 1e-3)
-    xa, xb, ma = a.x, b.x, a.t
+class _Hermite:
+    """x(s), s in [0, ds]: cubic Hermite through (x_a, t_a), (x_b, t_b / (t_a.W t_b)).
 
-    def x_of(s):
-        tau = s / ds
-        h00 = 2 * tau**3 - 3 * tau**2 + 1
-        h10 = tau**3 - 2 * tau**2 + tau
-        h01 = -2 * tau**3 + 3 * tau**2
-        h11 = tau**3 - tau**2
-        return h00 * xa + h10 * ds * ma + h01 * xb + h11 * ds * mb
+    .. math::
 
-    return x_of
+        x(s) = h_{00}(\\tau) x_a + h_{10}(\\tau) \\Delta s \\, m_a + h_{01}(\\tau) x_b
+               + h_{11}(\\tau) \\Delta s \\, m_b, \\qquad \\tau = s / \\Delta s
+
+    Calling it gives the whole vector; :meth:`component` one unknown of it (what a landing's
+    bisection on that unknown needs, without forming the others).
+    """
+
+    def __init__(self, a: Point, b: Point, ds: float, system):
+        self.xa, self.xb, self.ma = a.x, b.x, a.t
+        self.mb = b.t / max(system.wdot(a.t, b.t), 1e-3)
+        self.ds = ds
+
+    def _basis(self, s):
+        tau = s / self.ds
+        return (2 * tau**3 - 3 * tau**2 + 1, tau**3 - 2 * tau**2 + tau,
+                -2 * tau**3 + 3 * tau**2, tau**3 - tau**2)
+
+    def __call__(self, s):
+        h00, h10, h01, h11 = self._basis(s)
+        ds = self.ds
+        return h00 * self.xa + h10 * ds * self.ma + h01 * self.xb + h11 * ds * self.mb
+
+    def component(self, s, i: int) -> float:
+        """Unknown ``i`` of x(s)."""
+        h00, h10, h01, h11 = self._basis(s)
+        ds = self.ds
+        return float(h00 * self.xa[i] + h10 * ds * self.ma[i] + h01 * self.xb[i]
+                     + h11 * ds * self.mb[i])
 
 
 def _crossed(fa: float, fb: float) -> bool:
@@ -906,7 +925,7 @@ def _step(system, a: Point, ds: float, opts: LegOptions):
 
 def _locate(system, tg: Target, a: Point, b: Point, ds: float, hi: float, opts, fa, fb):
     """(s, State, tangent) of the target on the segment a -> b within s in (0, hi], or None."""
-    x_of = _hermite(a, b, ds, system)
+    x_of = _Hermite(a, b, ds, system)
     hit = _locate_any(system, tg, a, b, ds, hi, opts, fa, fb, x_of)
     if hit is not None and _inadmissible(hit[1]):
         log.warning("%s located at P = %.6g dropped: %s", tg.kind, hit[1].P, _inadmissible(hit[1]))

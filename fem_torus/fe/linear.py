@@ -36,7 +36,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg.lapack import dgbtrf, dgbtrs
 
-__all__ = ["BorderedBand", "SingularMatrix", "band_matvec"]
+__all__ = ["BorderedBand", "SingularMatrix", "band_abs_row_sums", "band_matvec"]
 
 
 class SingularMatrix(ArithmeticError):
@@ -53,7 +53,23 @@ def band_matvec(ab, kl, ku, x):
     n = x.size
     w = kl + ku + 1
     prod = np.zeros((w, n + w))
-    prod[:, ku:ku + n] = ab[kl:kl + w] * x  # prod[r, j + ku] = ab[kl + r, j] x_j, r = ku + d
+    # prod[r, j + ku] = ab[kl + r, j] x_j, r = ku + d
+    np.multiply(ab[kl:kl + w], x, out=prod[:, ku:ku + n])
+    return _diagonal_sums(prod, n, w, ku)
+
+
+def band_abs_row_sums(ab, kl, ku):
+    """The row sums of |K|, sum_j |K_ij|, for K in gbtrf band storage ``ab`` (the products
+    of :func:`band_matvec` with x = 1, without forming them)."""
+    n = ab.shape[1]
+    w = kl + ku + 1
+    prod = np.zeros((w, n + w))
+    np.abs(ab[kl:kl + w], out=prod[:, ku:ku + n])
+    return _diagonal_sums(prod, n, w, ku)
+
+
+def _diagonal_sums(prod, n, w, ku):
+    """y_i = sum over the diagonals of the products laid out by :func:`band_matvec`."""
     # y_i = sum_r prod[r, i - (r - ku) + ku] = sum_r prod[r, i + 2 ku - r]: a skewed view whose
     # row r starts r columns to the left
     flat = prod.ravel()

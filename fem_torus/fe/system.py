@@ -23,7 +23,7 @@ import numpy as np
 
 from ..materials import Relaxed
 from ..materials.relaxed import regions
-from .linear import BorderedBand, SingularMatrix, band_matvec
+from .linear import BorderedBand, SingularMatrix, band_abs_row_sums
 from .rims import NoRim
 
 __all__ = ["PathSystem"]
@@ -62,7 +62,6 @@ class PathSystem:
         self._last_x = None
         self._last_R = None
         self._arc = None
-        self._ones = np.ones(n)
         self.newton_iterations = 0  # all Newton steps of all solves (for the benchmark)
         self.line_search_cuts = 0  # halvings of Newton steps by the line search
         self.step_cuts = 0  # rejected (halved) continuation steps
@@ -190,7 +189,7 @@ class PathSystem:
         # row scale: sum_j |K_ij| max|u| (the size of the terms that cancel in R, whose
         # roundoff grows like 1/h^2: derivatives of nodal values) plus a pressure-sized floor,
         # so that one tolerance fits every mesh and order (a backward-error residual)
-        scale = band_matvec(np.abs(band), sp.kl, sp.ku, self._ones) * float(np.max(np.abs(u)))
+        scale = band_abs_row_sums(band, sp.kl, sp.ku) * float(np.max(np.abs(u)))
         scale += sp.mass * self.residual_scale(x[n])
         J = BorderedBand(band, sp.kl, sp.ku, R_P, self.c[:n], self.c[n], column=column)
         return F, _Jacobian(J, scale)

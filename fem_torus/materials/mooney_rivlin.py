@@ -102,15 +102,17 @@ class MooneyRivlin(Material):
         With f(lam1) = lam1 - lam1^-3 lam2^-2, W_1 = 2 (1 + C2 lam2^2) f(lam1), and
         f'(lam1) = 1 + 3 lam1^-4 lam2^-2 > 0, so the root is unique.
         """
-        target = np.asarray(W1, dtype=float) / (2.0 * (1.0 + self.C2 * lam2**2))
-        lam = np.array(guess, dtype=float, copy=True)
+        x2 = lam2 * lam2
+        target = np.asarray(W1, dtype=float) / (2.0 * (1.0 + self.C2 * x2))
+        lam = np.asarray(guess, dtype=float)
         lam = np.where(np.isfinite(lam) & (lam > 0), lam, 1.0)
-        c = 1.0 / lam2**2
+        c = 1.0 / x2
         for _ in range(iterations):
-            f = lam - c / lam**3 - target
-            step = f / (1.0 + 3.0 * c / lam**4)
-            new = lam - step
-            new = np.where(new > 0, new, 0.5 * lam)
+            inv = 1.0 / lam
+            a = c * (inv * inv * inv)  # c / lam^3 (products: the powers' libm calls cost more)
+            new = lam - (lam - a - target) / (1.0 + 3.0 * a * inv)
+            if not (new > 0).all():
+                new = np.where(new > 0, new, 0.5 * lam)
             done = (np.abs(new - lam) <= 1e-15 * new).all()
             lam = new
             if done:
