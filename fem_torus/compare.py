@@ -475,16 +475,32 @@ def _child_main(conn, other, parent: int, name: str) -> None:
     """Run one solver's path for the parent: wait for (scene, resume), send every state,
     event and log record, then the end (the result's own data) or the failure. ``other`` is
     the parent's end of the pipe, closed here (the parent's death is then an end of file)."""
-    import importlib
-    import pickle
-
     other.close()
     _child_setup(parent)
-    lock = threading.Lock()
+    # the messages leave through a thread of their own: a state the parent has not read yet
+    # (a full pipe, while its FE path holds its interpreter) waits in the queue, not the path
+    outbox: queue.Queue = queue.Queue()
 
-    def send(message):
-        with lock:
-            conn.send(message)
+    def pump():
+        while (message := outbox.get()) is not None:
+            try:
+                conn.send(message)
+            except (OSError, ValueError):  # the parent is gone: nothing to send to
+                return
+
+    sender = threading.Thread(target=pump, name="compare-send", daemon=True)
+    sender.start()
+    try:
+        _child_path(conn, name, outbox.put)
+    finally:
+        outbox.put(None)
+        sender.join()
+
+
+def _child_path(conn, name: str, send) -> None:
+    """:func:`_child_main`'s path: every message handed to ``send``."""
+    import importlib
+    import pickle
 
     for logger in [logging.getLogger(), *(v for v in logging.root.manager.loggerDict.values()
                                           if isinstance(v, logging.Logger))]:
