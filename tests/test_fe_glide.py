@@ -155,26 +155,27 @@ def test_sherman_morrison_column_solve_matches_a_dense_solve():
 @pytest.mark.slow
 def test_cost_does_not_grow_with_the_rim_stiffness():
     counts = {}
-    for k in (1e2, 1e4, 1e6, 1e8):
+    for k in (1e2, 1e4, 1e6, 1e7, 1e8):
         res = trace_path(load_scene("paper-compliant-k20-C0.3", [f"rim.k={k}", *TO_P4]))
         assert res.completed, (k, res.reason)
         counts[k] = (res.stats["steps"], res.stats["newton_iterations"], res.stats["elements"],
                      res.stats["step_cuts"], res.stats["line_search_cuts"])
     soft = trace_path(load_scene("paper-compliant-k20-C0.3", TO_P4)).stats
     for k, (steps, newton, elements, step_cuts, ls_cuts) in counts.items():
-        # measured: 25 steps / 77 iterations at k = 20; 37 / 127 at k = 1e2 (a soft rim's
+        # measured: 25 steps / 77 iterations at k = 20; 35 / 120 at k = 1e2 (a soft rim's
         # gliding nodes sweep the curved meridian: a larger second-order predictor error),
-        # 31 to 33 steps and at most 3.6 iterations per step for k = 1e4 ... 1e8 (the parts
+        # 30 to 31 steps and at most 3.3 iterations per step for k = 1e4 ... 1e8 (the parts
         # rule took 377 steps at k = 1e8)
         assert steps <= (1.8 if k < 1e3 else 1.4) * soft["steps"], (k, counts)
-        assert newton <= 5 * steps, (k, counts)
+        assert newton <= (5 if k < 1e3 else 3.6) * steps, (k, counts)
         assert elements <= 128 + 50, (k, counts)
         # no trial step whose predictor leaves the junction's window (measured: none; 5 at
         # k = 1e2 before the window limited the step), and few step halvings of the line
-        # search (measured: at most 23, 18 of them the start's; 101 at k = 1e8 before the rim
-        # branch's predictor toward P = 0 was limited to halve P)
+        # search (measured: at most 2; 23 at k = 1e6 and 33 at k = 1e7 with the predictor made
+        # on the anchor it was leaving, 101 at k = 1e8 before the rim branch's predictor
+        # toward P = 0 was limited to halve P)
         assert step_cuts <= 1, (k, counts)
-        assert ls_cuts <= 30, (k, counts)
+        assert ls_cuts <= 8, (k, counts)
     # no growth with k past the soft rims: 1e4 ... 1e8 within 15 % of each other
     stiff = [counts[k][0] for k in (1e4, 1e6, 1e8)]
     assert max(stiff) <= 1.15 * min(stiff), counts

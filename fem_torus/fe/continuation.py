@@ -677,6 +677,11 @@ def leg_items(system, start: Point, targets: list[Target], opts: LegOptions, *,
             out.end_state = a.state
             return out
         ds_try = _cap_at_ends(system, a, ds, targets)
+        system.rim.restore(a.active)
+        moved = system.rim.rebase(system, a.x, a.t, ds_try)
+        if moved is not None:  # the step starts from the point carried to the predicted mesh
+            a = Point(moved[0], moved[1], a.state, system.rim.copy_active())
+            values_a = {id(tg): tg.f_at(a, system) for tg in targets}
         while True:
             b, res, ds_used = _step(system, a, ds_try, opts)
             if b is None:

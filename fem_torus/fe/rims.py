@@ -124,6 +124,11 @@ class NoRim:
         a junction's window, :meth:`_Junction.step_limit`)."""
         return math.inf
 
+    def rebase(self, system, x, t, ds):
+        """The path point (x, t) carried to the mesh a step of ``ds`` along t predicts onto,
+        or None where the item's mesh stays (:meth:`CompliantJunction.rebase`)."""
+        return None
+
     def reset_history(self) -> None:
         """Start a new Newton solve."""
 
@@ -512,6 +517,41 @@ class CompliantJunction(_Junction, GradedJunction, CompliantRim):
         if not self.engaged:
             return system.assemble(self.problem, x)
         return system.assemble_gliding(self, x)
+
+    def rebase(self, system, x, t, ds):
+        """(x, t) on the previous anchor's mesh, when a predictor x + ds t would put theta_c
+        below the band where the junction passes to it (:meth:`update`); else None.
+
+        The predictor is then made on the mesh its corrector ends on. Made on this anchor's,
+        it would squeeze the graded free side [x_{J-1}, theta_c] toward the window's edge and
+        extrapolate the nodal values of a mesh that moves far: a poor guess of the layer,
+        which Newton's method, carried to the neighbour at its first update, followed in
+        line-search cuts (k = 1e7: 11 iterations and 20 cuts where the carried predictor takes
+        4). Toward pi (a shrinking contact region) the contact side is the one that
+        shortens, by a part of its reach only, and the anchor passes at the update as before.
+        The point is carried as the update carries an iterate (theta_c below the anchor
+        vertex: inside the new window); the tangent as the difference of two carried points,
+        of unit length again.
+        """
+        if not self.engaged:
+            return None
+        n, J, xv = system.n, self.J, self.vertices
+        slot = self.slot_of(J)
+        theta = float(x[slot])
+        target = theta + ds * float(t[slot])
+        if not (J > 1 and target < xv[J] + self.band[0] * (xv[J] - xv[J - 1]) and theta < xv[J]):
+            return None
+        J_new = J - 1
+
+        def carry(v):
+            return np.append(self.transfer(self.problem, v[:n], J, J_new), v[n])
+
+        x_new = carry(x)
+        eps = 1e-6 / max(float(np.max(np.abs(t[:n]))), 1e-300)
+        t_new = (carry(x + eps * t) - x_new) / eps
+        self.J = J_new
+        self.moves += 1
+        return x_new, t_new / system.wnorm(t_new)
 
     def update(self, system, x) -> bool:
         """Pass the junction to the neighbouring anchor when theta_c nears it (in place).
