@@ -754,11 +754,9 @@ def modes(state, n=(0, 1, 2, 3), count: int = 6, *, control=None, P_ambient=None
         One per n (in the order given) and family (symmetric, then antisymmetric): omega^2
         ascending (units C1 / (rho_m R^2)), the shapes at the state's nodes.
     """
-    if threads is None:
-        return _modes(state, n, count, control, P_ambient, method)
-    from threadpoolctl import threadpool_limits
+    from ..app import solver_threads  # (the thread pools found once, as for the paths)
 
-    with threadpool_limits(limits=threads):
+    with solver_threads(threads):
         return _modes(state, n, count, control, P_ambient, method)
 
 
