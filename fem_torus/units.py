@@ -550,16 +550,13 @@ def stress_columns(row: dict, fields: dict | None) -> dict[str, float]:
     ends = ("0", "pi")
     l1 = [float(row[f"l1_{end}"]) for end in ends]
     l2 = [float(row[f"l2_{end}"]) for end in ends]
-    if fields:  # the two equators and the meridian points in one call of wall_stretch
-        lam1 = np.asarray(fields["lam1"], dtype=float)
-        lam2 = np.asarray(fields["lam2"], dtype=float)
-        lam3 = wall_stretch(np.concatenate([l1, lam1]), np.concatenate([l2, lam2]))
-        area = lam1 * lam2
-        out["sigma1_max"] = float(np.max(area * np.asarray(fields["T1"], dtype=float)))
-        out["sigma2_max"] = float(np.max(area * np.asarray(fields["T2"], dtype=float)))
-        out["lambda3_min"] = float(np.min(lam3[2:]))
+    lam3 = wall_stretch(np.array(l1), np.array(l2))  # (both equators in one call)
+    if fields:
+        f = stress_fields(fields)
+        out["sigma1_max"] = float(np.max(f["sigma1"]))
+        out["sigma2_max"] = float(np.max(f["sigma2"]))
+        out["lambda3_min"] = float(np.min(f["lambda3"]))
     else:  # pragma: no cover - every reported state has fields
-        lam3 = wall_stretch(np.array(l1), np.array(l2))
         out.update({k: None for k in ("sigma1_max", "sigma2_max", "lambda3_min")})
     for i, end in enumerate(ends):
         out[f"lambda3_{end}"] = float(lam3[i])

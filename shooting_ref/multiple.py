@@ -207,10 +207,12 @@ class _Plan:
     def jacobian(self, nc: int, nbc: int, size: int):
         """The sparsity pattern of :meth:`MultipleShooting.jacobian` with ``nc`` copies.
 
-        Returns ``(gather, rows, indices, indptr)``: the Jacobian's values are ``V[gather] *
-        w[rows]`` in CSC order (columns, then rows, ascending) with ``V`` the lanes'
-        sensitivities (n, 4, nc) raveled, then the far-end block (nbc, nc) raveled, then
-        -1; ``indices`` and ``indptr`` are its CSC arrays. None if an entry repeats.
+        Returns ``(gather, rows, cols, csc)``: the Jacobian's entries are ``V[gather] *
+        w[rows]`` at ``(rows, cols)``, with ``V`` the lanes' sensitivities (n, 4, nc) raveled,
+        then the far-end block (nbc, nc) raveled, then -1. ``csc`` is ``(order, indices,
+        indptr)``, the permutation of the entries into CSC order (columns, then rows,
+        ascending) and its CSC arrays; None where an entry repeats (the matrix then sums
+        them).
         """
         key = (nc, nbc, size)
         if key not in self._jacobians:
@@ -245,11 +247,10 @@ class _Plan:
         put(4 * (n - 1), nbc, n - 1, (n - 1) * 4 * nc)
         rows, cols, gather = np.array(rows), np.array(cols), np.array(gather)
         if np.unique(rows * size + cols).size != rows.size:
-            return None
+            return gather, rows, cols, None
         order = np.lexsort((rows, cols))
         indptr = np.concatenate([[0], np.cumsum(np.bincount(cols, minlength=size))])
-        return (gather[order], rows[order], rows[order].astype(np.int32),
-                indptr.astype(np.int32))
+        return gather, rows, cols, (order, rows[order].astype(np.int32), indptr.astype(np.int32))
 
 
 class MultipleShooting:
@@ -463,43 +464,14 @@ class MultipleShooting:
         size = self.size(layout)
         far = self.rim.far_end_sensitivity(self.model, Phi[-1], Yc[:, :, -1], X, nc)
         w = self._weights(layout, X)
-        pattern = plan.jacobian(nc, far.shape[0], size)
+        gather, rows, cols, csc = plan.jacobian(nc, far.shape[0], size)
         V = np.concatenate([Phi[:-1].ravel(), np.ravel(far), [-1.0]])
-        if pattern is not None:
-            gather, rows, indices, indptr = pattern
-            J = sp.csc_matrix((V[gather] * w[rows], indices, indptr), shape=(size - 1, size))
-            return R, J, Phi
-        rows, cols, vals = [], [], []
-
-        def put(r0, D, j):
-            """Rows ``r0 + (0..len(D)-1)`` get ``D`` (len x nc) through lane j's columns."""
-            nr = D.shape[0]
-            for c in range(4):
-                col = smap[j, c]
-                if col >= 0:
-                    rows.append(r0 + np.arange(nr))
-                    cols.append(np.full(nr, col))
-                    vals.append(D[:, c])
-            rows.append(r0 + np.arange(nr))
-            cols.append(np.full(nr, 2))
-            vals.append(D[:, 4])
-            if nc == 6:
-                rows.append(r0 + np.arange(nr))
-                cols.append(np.full(nr, 3))
-                vals.append(D[:, 5])
-
-        for j in range(lanes_n - 1):
-            r0 = 4 * j
-            put(r0, Phi[j], j)
-            for c in range(4):
-                col = smap[j + 1, c]
-                if col >= 0:
-                    rows.append(np.array([r0 + c]))
-                    cols.append(np.array([col]))
-                    vals.append(np.array([-1.0]))
-        put(4 * (lanes_n - 1), far, lanes_n - 1)
-        rows, vals = np.concatenate(rows), np.concatenate(vals)
-        J = sp.csc_matrix((vals * w[rows], (rows, np.concatenate(cols))), shape=(size - 1, size))
+        vals = V[gather] * w[rows]
+        if csc is None:  # (an entry given twice: summed)
+            J = sp.csc_matrix((vals, (rows, cols)), shape=(size - 1, size))
+        else:
+            order, indices, indptr = csc
+            J = sp.csc_matrix((vals[order], indices, indptr), shape=(size - 1, size))
         return R, J, Phi
 
     def evaluate(self, layout: Layout, X, res: LaneResult, theta) -> np.ndarray:

@@ -260,15 +260,21 @@ class MovingJunction:
         self._place(u_new, J_new, theta_c)
         return u_new
 
+    def below_band(self, J: int, theta_c: float) -> bool:
+        """Whether theta_c lies below junction vertex J's band, where the junction passes to
+        vertex J - 1 (:meth:`update`)."""
+        x = self.vertices
+        return J > 1 and theta_c < x[J] + self.band[0] * (x[J] - x[J - 1])
+
     def update(self, problem, u) -> bool:
         """Pass the junction to a neighbour when theta_c nears it (in place); True if moved."""
         moved = False
-        lo, hi = self.band
+        hi = self.band[1]
         for _ in range(self.n_elements):
             t = float(u[self.slot])
             J = self.J
             x = self.vertices
-            if J > 1 and t < x[J] + lo * (x[J] - x[J - 1]):
+            if self.below_band(J, t):
                 J_new = J - 1
             elif J < self.n_elements - 1 and t > x[J] + hi * (x[J + 1] - x[J]):
                 J_new = J + 1

@@ -535,23 +535,22 @@ class CompliantJunction(_Junction, GradedJunction, CompliantRim):
         """
         if not self.engaged:
             return None
-        n, J, xv = system.n, self.J, self.vertices
+        J = self.J
         slot = self.slot_of(J)
         theta = float(x[slot])
-        target = theta + ds * float(t[slot])
-        if not (J > 1 and target < xv[J] + self.band[0] * (xv[J] - xv[J - 1]) and theta < xv[J]):
+        if not (theta < self.vertices[J] and self.below_band(J, theta + ds * float(t[slot]))):
             return None
-        J_new = J - 1
-
-        def carry(v):
-            return np.append(self.transfer(self.problem, v[:n], J, J_new), v[n])
-
-        x_new = carry(x)
-        eps = 1e-6 / max(float(np.max(np.abs(t[:n]))), 1e-300)
-        t_new = (carry(x + eps * t) - x_new) / eps
-        self.J = J_new
+        x_new, t_new = system.carried(self._carry(system.n, J, J - 1), x, t)
+        self.J = J - 1
         self.moves += 1
         return x_new, t_new / system.wnorm(t_new)
+
+    def _carry(self, n: int, J_old: int, J_new: int):
+        """The map of unknowns (u, P) of anchor J_old's mesh onto J_new's (the fields carried)."""
+        def carry(v):
+            return np.append(self.transfer(self.problem, v[:n], J_old, J_new), v[n])
+
+        return carry
 
     def update(self, system, x) -> bool:
         """Pass the junction to the neighbouring anchor when theta_c nears it (in place).
@@ -566,11 +565,7 @@ class CompliantJunction(_Junction, GradedJunction, CompliantRim):
         J0 = self.J
         if not MovingJunction.update(self, self.problem, x[:n].view()):
             return False
-
-        def carry(v):
-            return np.append(self.transfer(self.problem, v[:n], J0, self.J), v[n])
-
-        system.carry_constraint(carry, self.slot_of(J0), self.slot_of(self.J))
+        system.carry_constraint(self._carry(n, J0, self.J), self.slot_of(J0), self.slot_of(self.J))
         return True
 
     def solve_at(self, system, x0, opts):

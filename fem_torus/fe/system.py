@@ -133,12 +133,17 @@ class PathSystem:
         """
         if self.kind == "arc":
             t, x_ref, s = self._arc
-            x_new = carry(x_ref)
-            eps = 1e-6 / max(float(np.max(np.abs(t[: self.n]))), 1e-300)
-            t_new = (carry(x_ref + eps * t) - x_new) / eps
+            x_new, t_new = self.carried(carry, x_ref, t)
             self.constrain_arc(t_new, x_new, s)
         elif self.c[old_slot] == 1.0 and np.count_nonzero(self.c) == 1:
             self.constrain_dof(new_slot, self.value, self.kind)
+
+    def carried(self, carry, x, t):
+        """(carry(x), the direction t at x carried: the difference quotient of two carried
+        points, carry(x + eps t) - carry(x) over eps)."""
+        x_new = carry(x)
+        eps = 1e-6 / max(float(np.max(np.abs(t[: self.n]))), 1e-300)
+        return x_new, (carry(x + eps * t) - x_new) / eps
 
     # -- evaluation -------------------------------------------------------------------------------
     def evaluate(self, x):
