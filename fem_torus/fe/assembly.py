@@ -599,10 +599,15 @@ class Problem:
         """
         sp = self.space
         rl, el = sp.local(u)
-        vals = rl @ sp.out_vals.T  # rho at the p+1 output points of each element
-        cand = np.flatnonzero((vals <= self.bound).any(1) | (y[0] <= self.bound).any(1))
-        if elements is not None:
-            cand = cand[np.isin(cand, elements)]
+        if elements is None:
+            vals = rl @ sp.out_vals.T  # rho at the p+1 output points of each element
+            cand = np.flatnonzero((vals <= self.bound).any(1) | (y[0] <= self.bound).any(1))
+            vals = vals[cand]
+        else:  # (only these elements' values)
+            elements = np.asarray(elements)
+            vals = rl[elements] @ sp.out_vals.T
+            under = (vals <= self.bound).any(1) | (y[0][elements] <= self.bound).any(1)
+            cand, vals = elements[under], vals[under]
         parts = []
         if cand.size == 0:
             return parts
@@ -618,7 +623,7 @@ class Problem:
         # an element below the rim at all its nodes has no root inside unless rho_h bulges
         # above a between them (P2: a concave parabola whose vertex is above a); only the
         # others are root-found
-        below = (vals[cand] < self.bound).all(1)
+        below = (vals < self.bound).all(1)
         if sp.order == 2:
             c = (rl[cand] @ sp.poly)  # increasing powers: c0 + c1 xi + c2 xi^2
             c2 = c[:, 2]

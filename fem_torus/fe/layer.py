@@ -49,10 +49,12 @@ log = logging.getLogger(__name__)
 __all__ = ["FollowingRefinement", "GradedJunction", "LayerLayout", "junction_theta", "layer_layout"]
 
 
-def junction_theta(problem, u) -> float | None:
-    """theta_c: the last root of rho_h = 1 - r (None when the meridian is off the rim)."""
+def junction_theta(problem, u, rho=None) -> float | None:
+    """theta_c: the last root of rho_h = 1 - r (None when the meridian is off the rim);
+    ``rho`` the output points' values of ``u``, when the caller has them."""
     sp = problem.space
-    rho = sp.point_values(u)[0]
+    if rho is None:
+        rho = sp.point_values(u)[0]
     if rho[-1] >= problem.bound:
         return None
     above = np.flatnonzero(rho >= problem.bound)

@@ -237,7 +237,7 @@ class State:
         T1, T1_q, T2, T2_q = T1[:nn], T1[nn:], T2[:nn], T2[nn:]
         volume = pressure.enclosed_volume(y, sp.wq)
         sigma = self._contact_stress(rho, y, mu)
-        angle, length = contact_geometry(self, rho, sigma, mu)
+        angle, length = contact_geometry(self, rho, sigma, mu, y)
         tv = sp.theta[vtx]
         junction = getattr(sp, "junction_vertex", None)  # the rigid rim's moving vertex
         keys = ("eta_max", "T1_min", "T2_min", "l1_min", "l1_max", "l2_min", "l2_max")
@@ -649,7 +649,7 @@ def refined_extreme(x, v, sign, split=None):
     return sign * float(best), float(where)
 
 
-def contact_geometry(state, rho, sigma=None, mu=None):
+def contact_geometry(state, rho, sigma=None, mu=None, y=None):
     """Contact angle C (undeformed, from the inner equator) and contact length (both halves).
 
     Compliant rim: C = pi - theta_j with theta_j the last root of rho_h = 1 - r (the FE
@@ -657,7 +657,8 @@ def contact_geometry(state, rho, sigma=None, mu=None):
     compliant rim on the nodal rule (so stiff that its junction layer is far thinner than an
     element) has its junction from the same force balance, with the rim's nodal forces: the
     FE polynomial cannot follow the layer, and its root wanders within the element. The
-    length is 2 int s dtheta over [theta_j, pi].
+    length is 2 int s dtheta over [theta_j, pi]. ``y``: the quadrature-point values of the
+    state (:meth:`~.assembly.MeridianSpace.qp_values`), when the caller has them.
     """
     pb = state.fe_problem
     bound = pb.bound
@@ -675,8 +676,8 @@ def contact_geometry(state, rho, sigma=None, mu=None):
         # the penalty layer is thinner than an element: the rim acts like the rigid one
         theta_j = _rigid_junction(state, sigma, _rim_forces(state), rho < bound)
     else:
-        theta_j = junction_theta(pb, state.fe_u)
-    return math.pi - theta_j, 2.0 * _arc_length(state, theta_j)
+        theta_j = junction_theta(pb, state.fe_u, rho)
+    return math.pi - theta_j, 2.0 * _arc_length(state, theta_j, y)
 
 
 def _thin_layer(pb) -> bool:
@@ -769,18 +770,22 @@ def _partial_integral(state, e, xi, coef):
     return val, f_xi
 
 
-def _arc_length(state, theta_j):
-    """int_{theta_j}^{pi} s dtheta of the FE meridian."""
+def _arc_length(state, theta_j, y=None):
+    """int_{theta_j}^{pi} s dtheta of the FE meridian: the element holding theta_j on the
+    element's Gauss rule over [xi_j, 1], the elements after it on their own rule (from
+    ``y``, the quadrature-point values, when given)."""
     sp = state.fe_problem.space
     e = int(np.clip(np.searchsorted(sp.x1, theta_j, side="right"), 0, sp.n_elements - 1))
     xi = (theta_j - sp.x0[e]) / sp.h[e]
-    elems = np.arange(e, sp.n_elements)
-    breaks = np.zeros((elems.size, 2))
-    breaks[:, 1] = 1.0
-    breaks[0, 0] = min(max(xi, 0.0), 1.0)
-    phi, dphi, w, _ = sp.sub_quadrature(elems, breaks)
-    y = sp.element_values(state.fe_u, elems, phi, dphi)
-    return float(np.sum(w * np.hypot(y[1], y[2])))
+    first = np.array([e])
+    phi, dphi, w, _ = sp.sub_quadrature(first, np.array([[min(max(xi, 0.0), 1.0), 1.0]]))
+    ye = sp.element_values(state.fe_u, first, phi, dphi)
+    length = float(np.sum(w * np.hypot(ye[1], ye[2])))
+    if e + 1 < sp.n_elements:
+        if y is None:
+            y = sp.qp_values(state.fe_u)
+        length += float(np.sum(sp.wq[e + 1:] * np.hypot(y[1][e + 1:], y[2][e + 1:])))
+    return length
 
 
 def undeformed_state(problem) -> State:
