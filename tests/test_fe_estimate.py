@@ -169,23 +169,27 @@ def test_states_between_the_requested_ones_take_one_refined_step(name, sets):
         assert got == pytest.approx(full, rel=1e-5), st.P
 
 
-def test_the_equators_row_equals_the_full_one_there():
-    """lam1 recovered at the two equators alone (``State.ends_only``, the end elements'
-    reactions only) gives the row's equator values of the full recovery exactly (the same
-    arithmetic: q1 = 0 there), on the free and the compliant rim."""
+def test_the_compared_quantities_alone_equal_the_row_s():
+    """``State.quantities`` (lam1 recovered at the two equators alone, from the end elements'
+    reactions, the resultants there, two refined extremes, the volume and the contact
+    geometry) gives the row's values of every compared quantity: to 1e-14 (the same
+    arithmetic; a law evaluated at two points instead of all may round differently), on the
+    free path, on the compliant rim in contact and on its gliding junction's moved mesh."""
     from fem_torus.fe.post import State
 
-    for name in ("paper-free-C0.3", "paper-compliant-k20-C0.3"):
-        res = trace_path(load_scene(name, ["fe.elements=32", "path.P_max=2", "output.at_P=[2]"]))
+    for name, sets in (("paper-free-C0.3", []), ("paper-compliant-k20-C0.3", []),
+                       ("paper-compliant-k20-C0.3", ["rim.k=1e4"])):
+        res = trace_path(load_scene(name, ["fe.elements=32", "path.P_max=2", "output.at_P=[2]",
+                                           *sets]))
         st = res.states[-1].solution
-        rows = []
-        for ends in (False, True):
-            s = State(st.problem, st.u, st.P, active=st.active)
-            s.light, s.ends_only = True, ends
-            rows.append(s.row())
-        for q in ("l1_0", "l1_pi", "T1_0", "T2_0", "T1_pi", "T2_pi", "contact_angle",
-                  "contact_length", "volume"):
-            assert rows[1][q] == pytest.approx(rows[0][q], rel=1e-14, abs=1e-300), (name, q)
+        s = State(st.fe_problem, st.fe_u, st.P, active=st.active)
+        s.light = True
+        row, got = s.row(), s.quantities()
+        assert set(got) == {*QUANTITIES, "P"}
+        if name != "paper-free-C0.3":
+            assert row["contact_length"] > 0.1  # (the rim's quantities are compared)
+        for q in QUANTITIES:
+            assert got[q] == pytest.approx(row[q], rel=1e-14, abs=1e-300), (name, sets, q)
 
 
 #: random scenes (tests/test_shooting_start.py's draw): Gent compliant (k = 2.3e7), Yeoh free

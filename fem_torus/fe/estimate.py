@@ -46,8 +46,8 @@ where it is below :data:`_QUICK_DONE` (the chord step then leaves about K |dx_1|
 the problem's Newton constant); the full solve is made otherwise. Such a state has no
 refined tangent: its ``err_est`` covers the compared quantities of
 :data:`QUANTITIES` and not the slope dP/dV (each requested state's and event's estimate, what
-``fe.accuracy`` and ``compare.csv`` use, covers it). Its row reads lam1 at the two equators
-alone (:attr:`.post.State.ends_only`).
+``fe.accuracy`` and ``compare.csv`` use, covers it). Of its row only the compared quantities
+are made (:meth:`.post.State.quantities`: lam1 at the two equators alone).
 
 The refined mesh of a state is its own mesh split: the moved mesh of a gliding or moving
 junction (the compliant rim's penalty acts on any mesh, so the refined problem is the plain
@@ -310,10 +310,8 @@ class ErrorEstimator:
         if not system.increment_norm(np.append(du, 0.0), np.append(u, P)) <= _QUICK_DONE:
             return None
         u = u - du
-        st = State(fine, u, P, active=fine.rim.copy_active())
-        st.light = st.ends_only = True
         try:
-            row = st.row()
+            row = State(fine, u, P, active=fine.rim.copy_active()).quantities()
         except (ArithmeticError, ValueError, IndexError):
             return None
         return row, np.append(u - u0, 0.0)

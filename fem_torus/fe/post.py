@@ -120,9 +120,6 @@ class State:
         #: only the quantities an error estimate compares (no wrinkled bands; of the row's
         #: extremes only eta_max and l2_min refined)
         self.light = False
-        #: lam1 recovered at the two equators only (the other vertices keep the direct value:
-        #: the error estimate's one-step states, whose row it reads at the equators alone)
-        self.ends_only = False
         #: the region boundaries of a state solved with vertices at them (the taut side's
         #: root at each: :mod:`fem_torus.fe.wrinkle_vertex`); None otherwise
         self.boundaries = None
@@ -218,13 +215,8 @@ class State:
         vtx = sp.vertex_points
         mu = self._multipliers()
         y = sp.qp_values(u)
-        if self.ends_only and mu is None:
-            ends = vtx[[0, -1]]
-            lam1[ends] = self._recovered_ends(rho[ends], drho[ends], deta[ends], A[ends],
-                                              lam2[ends], lam1[ends], y)
-        else:
-            lam1[vtx] = self._recovered_lam1(rho[vtx], drho[vtx], deta[vtx], A[vtx],
-                                             lam2[vtx], lam1[vtx], mu, y)
+        lam1[vtx] = self._recovered_lam1(rho[vtx], drho[vtx], deta[vtx], A[vtx],
+                                         lam2[vtx], lam1[vtx], mu, y)
         if sp.interior_points.size:
             lam1[sp.interior_points] = (sp.interior_weights
                                         * lam1[vtx][sp.interior_stencil]).sum(1)
@@ -269,6 +261,41 @@ class State:
             extremes=ext, relaxed=relaxed, bands=bands,
         )
         return self._cache
+
+    def quantities(self) -> dict:
+        """The row's values of the quantities an error estimate compares alone
+        (:data:`fem_torus.fe.estimate.QUANTITIES`, and ``P``), for a state without a rigid rim.
+
+        What :meth:`row` computes for them, and no more: lam1 recovered at the two equators
+        (q1 = 0 there: the end elements' reactions give it), the resultants there, the volume,
+        the contact geometry, and of the extremes eta_max and l2_min (refined as in a
+        ``light`` state's row). The error estimate's states between requested ones read
+        these (:mod:`fem_torus.fe.estimate`).
+        """
+        pb = self.fe_problem
+        sp = pb.space
+        u = self.fe_u
+        rho, eta, drho, deta = sp.point_values(u)
+        A = 1.0 + pb.r * np.cos(sp.theta)
+        lam2 = rho / A
+        vtx = sp.vertex_points
+        ends = vtx[[0, -1]]
+        y = sp.qp_values(u)
+        lam1 = self._recovered_ends(rho[ends], drho[ends], deta[ends], A[ends], lam2[ends],
+                                    np.hypot(drho[ends], deta[ends]) / pb.r, y)
+        T1, T2 = self.law.stress_resultants(lam1, lam2[ends])
+        angle, length = contact_geometry(self, rho, self._contact_stress(rho, y, None), None, y)
+        (eta_max, _), (l2_min, _) = refined_extremes(
+            sp.theta[vtx], np.stack([eta[vtx], lam2[vtx]]), _EXTREME_SIGNS[[0, 5]],
+            getattr(sp, "junction_vertex", None))
+        return {
+            "P": self.P, "rho0": float(rho[0]), "rho_pi": float(rho[-1]), "eta_max": eta_max,
+            "l1_0": float(lam1[0]), "l2_0": float(lam2[0]), "l1_pi": float(lam1[1]),
+            "l2_pi": float(lam2[-1]), "T1_0": float(T1[0]), "T2_0": float(T2[0]),
+            "T1_pi": float(T1[1]), "T2_pi": float(T2[1]), "l2_min": l2_min,
+            "volume": pressure.enclosed_volume(y, sp.wq), "contact_angle": angle,
+            "contact_length": length,
+        }
 
     def _recovered_lam1(self, rho, drho, deta, A, lam2, lam1_direct, mu, y=None):
         """lam1 at the vertices from the equilibrium fluxes (module notes); ``y`` the
