@@ -235,7 +235,7 @@ class State:
         keys = ("eta_max", "T1_min", "T2_min", "l1_min", "l1_max", "l2_min", "l2_max")
         stack = np.stack([eta, T1, T2, lam1, lam1, lam2, lam2])[:, vtx]
         if self.light:  # (an error estimate's refined state: only eta_max and l2_min refined)
-            pick = [0, 5]
+            pick = _LIGHT_EXTREMES
             found = [(float(v), float(tv[0])) for v in
                      np.where(_EXTREME_SIGNS > 0, stack.min(1), stack.max(1))]
             for i, f in zip(pick, refined_extremes(tv, stack[pick], _EXTREME_SIGNS[pick],
@@ -286,7 +286,7 @@ class State:
         T1, T2 = self.law.stress_resultants(lam1, lam2[ends])
         angle, length = contact_geometry(self, rho, self._contact_stress(rho, y, None), None, y)
         (eta_max, _), (l2_min, _) = refined_extremes(
-            sp.theta[vtx], np.stack([eta[vtx], lam2[vtx]]), _EXTREME_SIGNS[[0, 5]],
+            sp.theta[vtx], np.stack([eta[vtx], lam2[vtx]]), _EXTREME_SIGNS[_LIGHT_EXTREMES],
             getattr(sp, "junction_vertex", None))
         return {
             "P": self.P, "rho0": float(rho[0]), "rho_pi": float(rho[-1]), "eta_max": eta_max,
@@ -544,6 +544,8 @@ def wrinkled_bands(space, u, r, theta, lam1, lam2, boundaries=None,
 
 #: sign of each row extreme of a state (-1: a maximum), in the order of State._compute's keys
 _EXTREME_SIGNS = np.array([-1.0, 1.0, 1.0, 1.0, -1.0, 1.0, -1.0])
+#: the two of them a ``light`` state refines, eta_max and l2_min (the error estimate's)
+_LIGHT_EXTREMES = [0, 5]
 
 
 def refined_extremes(x, values, signs, split=None):
